@@ -1,0 +1,1 @@
+"""fw core: contracts and orchestration. Concrete components live in `fw.plugins`."""

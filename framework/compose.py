@@ -1,0 +1,157 @@
+"""Study -> plan: every component resolved, configured and checked to fit together before any work."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from .episodes import storage_of
+from .errors import CompositionError, RegistryError, StudyError
+from .registry import Component, Registry, load_registry
+from .study import ComponentRef, Study, study_error
+
+
+@dataclass
+class Step:
+    """One configured component of the plan; ``make()`` gives a fresh instance (one per seed)."""
+
+    component: Component
+    config: BaseModel
+
+    @property
+    def name(self) -> str:
+        return self.component.name
+
+    @property
+    def trainer(self) -> str:
+        return self.component.tags.get("trainer", "fit")
+
+    def make(self) -> Any:
+        return self.component.factory(self.config)
+
+
+@dataclass
+class StreamPlan:
+    name: str
+    modality: str
+    fit: list[Step] = field(default_factory=list)
+    neural: list[Step] = field(default_factory=list)
+    output: str = "sequence"
+
+
+@dataclass
+class Plan:
+    study: Study
+    dataset: Step
+    streams: dict[str, StreamPlan]
+    fusion: Step | None
+    fusion_side: str | None  # "fit" (numpy, before training) or "lightning" (a module) or None
+    head: Step
+    steps: bool  # the head labels every step (decision: majority-vote)
+
+    @property
+    def neural(self) -> bool:
+        return self.head.trainer == "lightning"
+
+
+def _resolve(registry: Registry, study: Study, kind: str, ref: ComponentRef, where: str,
+             params_where: str | None = None) -> Step:
+    try:
+        component = registry.get(kind, ref.name)
+    except RegistryError as exc:
+        raise StudyError(study.file, where, str(exc)) from None
+    try:
+        config = component.config.model_validate(ref.params)
+    except ValidationError as exc:
+        raise study_error(study.file, exc, prefix=params_where or f"{where}.{ref.name}", model=component.config) from None
+    return Step(component, config)
+
+
+def _refuse(study: Study, where: str, why: str) -> CompositionError:
+    return CompositionError(f"{study.file or study.name}: {where}: {why}")
+
+
+def compose(study: Study, registry: Registry | None = None) -> Plan:
+    registry = registry or load_registry()
+    dataset = _resolve(registry, study, "dataset", ComponentRef(name=study.data.source, params=study.data.params),
+                       "data.source", params_where="data.params")
+
+    streams: dict[str, StreamPlan] = {}
+    for sname, spec in study.streams.items():
+        plan = StreamPlan(sname, spec.modality)
+        where = f"streams.{sname}"
+        current = "raw"
+        if not spec.encoders and storage_of(spec.modality) != "table":
+            raise _refuse(study, where, f"a '{spec.modality}' stream is not numeric and needs at least one encoder "
+                                        f"(see `fw plugins` for encoders that accept {spec.modality})")
+        if not spec.encoders:
+            current = "sequence"
+        for i, ref in enumerate(spec.encoders):
+            step = _resolve(registry, study, "encoder", ref, f"{where}.encoders[{i}]")
+            tags = step.component.tags
+            accepts = tags.get("modality")
+            takes = tags.get("input", "raw" if accepts else "sequence")
+            if current == "raw":
+                ok_modality = accepts == "any" or (accepts and spec.modality in accepts)
+                ok_numeric = takes == "sequence" and storage_of(spec.modality) == "table"
+                if not (ok_modality or ok_numeric):
+                    wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else f"{takes} features"
+                    raise _refuse(study, f"{where}.encoders[{i}]",
+                                  f"encoder '{ref.name}' takes {wants}, but stream '{sname}' is a "
+                                  f"'{spec.modality}' stream; choose an encoder for {spec.modality}")
+            elif takes != current:
+                raise _refuse(study, f"{where}.encoders[{i}]",
+                              f"encoder '{ref.name}' takes {takes} input, but the encoder before it gives a {current}")
+            if step.trainer == "fit" and plan.neural:
+                raise _refuse(study, f"{where}.encoders[{i}]",
+                              f"encoder '{ref.name}' computes fixed features and cannot follow the trainable "
+                              f"'{plan.neural[-1].name}'; put fit encoders first in the chain")
+            (plan.fit if step.trainer == "fit" else plan.neural).append(step)
+            current = tags.get("output", "sequence")
+        plan.output = current
+        streams[sname] = plan
+
+    fusion = None
+    fusion_side = None
+    outputs = {n: p.output for n, p in streams.items()}
+    if study.fusion is None:
+        if len(streams) > 1:
+            raise _refuse(study, "fusion", f"{len(streams)} streams ({', '.join(streams)}) need a fusion; "
+                                           f"choices: {', '.join(registry.names('fusion'))}")
+        head_input = next(iter(outputs.values()))
+    else:
+        fusion = _resolve(registry, study, "fusion", study.fusion, "fusion")
+        takes = fusion.component.tags.get("input", "sequence")
+        for n, kind in outputs.items():
+            if kind != takes:
+                hint = " (end its chain with a sequence model such as lstm to pool it)" if takes == "vector" else ""
+                raise _refuse(study, "fusion", f"'{fusion.name}' fuses {takes}s, but stream '{n}' gives a {kind}{hint}")
+        any_neural = any(p.neural for p in streams.values())
+        # Fixed features are fused with numpy before training; trainable chains need the fusion's module.
+        fusion_side = "lightning" if any_neural else "fit"
+        if any_neural and fusion.component.tags.get("trainer") != "lightning":
+            names = [s.name for p in streams.values() for s in p.neural]
+            raise _refuse(study, "fusion", f"'{fusion.name}' fuses fixed features before training, but the chains "
+                                           f"end with trainable encoders ({', '.join(names)})")
+        head_input = fusion.component.tags.get("output", "sequence")
+
+    head = _resolve(registry, study, "head", study.head, "head")
+    htags = head.component.tags
+    if htags.get("input", "sequence") != head_input and htags.get("input") != "any":
+        raise _refuse(study, "head", f"head '{head.name}' takes {htags.get('input')}s, but "
+                                     f"{'the fusion' if fusion else 'the stream'} gives a {head_input}"
+                                     + (" (a per-step head needs sequence features: use early-window fusion or a "
+                                        "sequence encoder)" if htags.get("steps") else ""))
+    steps = study.decision == "majority-vote"
+    if steps and not htags.get("steps"):
+        raise _refuse(study, "decision", f"majority-vote needs a head that labels every step; '{head.name}' gives one "
+                                         "label per episode: use decision: episode")
+    if steps and head_input != "sequence":
+        raise _refuse(study, "decision", "majority-vote needs per-step labels, but the head gets one vector per episode")
+    if head.trainer == "fit":
+        neural = [s.name for p in streams.values() for s in p.neural]
+        if neural:
+            raise _refuse(study, "head", f"head '{head.name}' is fitted on fixed features, but the chains hold trainable "
+                                         f"encoders ({', '.join(neural)}); use a neural head or fit encoders")
+    return Plan(study, dataset, streams, fusion, fusion_side, head, steps)

@@ -1,0 +1,61 @@
+"""Scores as in the thesis: weighted and per-class precision, recall and F-score, the normalised
+confusion matrix, mean +- std over seeds, at state (every step) and case (episode) level."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+
+
+def majority_vote(step_labels: np.ndarray, n_classes: int) -> tuple[int, np.ndarray]:
+    """Algorithm 3: every step votes with equal weight; the class with most votes wins (ties: lowest index).
+
+    Returns the winning class and the vote shares (a distribution over classes)."""
+    votes = np.bincount(np.asarray(step_labels, dtype=int), minlength=n_classes).astype(float)
+    return int(np.argmax(votes)), votes / max(votes.sum(), 1.0)
+
+
+def scores(y_true: np.ndarray, y_pred: np.ndarray, classes: list[str]) -> dict[str, Any]:
+    """Weighted and per-class precision/recall/F1, accuracy and the row-normalised confusion matrix."""
+    labels = list(range(len(classes)))
+    p, r, f, support = precision_recall_fscore_support(y_true, y_pred, labels=labels, zero_division=0)
+    pw, rw, fw, _ = precision_recall_fscore_support(y_true, y_pred, labels=labels, average="weighted", zero_division=0)
+    cm = confusion_matrix(y_true, y_pred, labels=labels).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cm_norm = np.nan_to_num(cm / cm.sum(axis=1, keepdims=True))
+    return {
+        "precision_weighted": float(pw), "recall_weighted": float(rw), "f1_weighted": float(fw),
+        "accuracy": float(np.mean(np.asarray(y_true) == np.asarray(y_pred))) if len(y_true) else 0.0,
+        "per_class": {c: {"precision": float(p[i]), "recall": float(r[i]), "f1": float(f[i]), "support": int(support[i])}
+                      for i, c in enumerate(classes)},
+        "confusion": cm.astype(int).tolist(), "confusion_normalized": cm_norm.tolist(),
+    }
+
+
+def evaluate(predictions: list[Any], classes: list[str]) -> dict[str, dict[str, Any]]:
+    """Case-level scores, and state-level ones when the head labels steps."""
+    out = {"case": scores(np.array([p.true for p in predictions]), np.array([p.pred for p in predictions]), classes)}
+    if predictions and predictions[0].step_pred is not None:
+        out["state"] = scores(np.concatenate([p.step_true for p in predictions]),
+                              np.concatenate([p.step_pred for p in predictions]), classes)
+    return out
+
+
+SUMMARY_KEYS = ("precision_weighted", "recall_weighted", "f1_weighted", "accuracy")
+
+
+def aggregate(per_split: list[dict[str, dict[str, Any]]], classes: list[str]) -> dict[str, Any]:
+    """Mean and std over splits of every headline and per-class score; the mean normalised confusion matrix."""
+    out: dict[str, Any] = {}
+    for level in per_split[0]:
+        runs = [r[level] for r in per_split]
+        summary = {k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
+                   for k in SUMMARY_KEYS}
+        per_class = {c: {m: {"mean": float(np.mean([r["per_class"][c][m] for r in runs])),
+                             "std": float(np.std([r["per_class"][c][m] for r in runs]))}
+                         for m in ("precision", "recall", "f1")} for c in classes}
+        out[level] = {**summary, "per_class": per_class,
+                      "confusion_normalized": np.mean([r["confusion_normalized"] for r in runs], axis=0).tolist(),
+                      "confusion": np.sum([r["confusion"] for r in runs], axis=0).astype(int).tolist()}
+    return out

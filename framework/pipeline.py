@@ -1,0 +1,239 @@
+"""The one pipeline interface: fit on the train split, predict episodes (and steps) on the test split.
+
+Fit encoders run first on each stream; a numpy fusion then joins the streams; the rest —
+trainable encoders, a module fusion and a neural head — is one ``LightningModule`` trained
+by a Lightning ``Trainer``. A fit head (scikit-learn style) replaces the neural part.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .components import Features
+from .compose import Plan
+from .episodes import Episode, Stream
+from .metrics import majority_vote
+from .protocol import validation_split
+
+EpochCallback = Callable[[int, dict[str, float]], None]
+IGNORE = -100
+
+
+@dataclass
+class Prediction:
+    episode: str
+    true: int
+    pred: int
+    probs: np.ndarray
+    step_true: np.ndarray | None = None
+    step_pred: np.ndarray | None = None
+
+
+def _quiet_lightning() -> None:
+    for name in ("lightning", "lightning.pytorch", "lightning.fabric", "pytorch_lightning"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    warnings.filterwarnings("ignore", message=".*treespec.*")
+
+
+class Pipeline:
+    """A plan made concrete for one seed."""
+
+    def __init__(self, plan: Plan, classes: list[str], safe_class: str, seed: int = 0):
+        self.plan = plan
+        self.classes, self.safe_class, self.seed = list(classes), safe_class, seed
+        self.index = {c: i for i, c in enumerate(self.classes)}
+        self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
+        self.fusion = plan.fusion.make() if plan.fusion else None
+        self.head = plan.head.make()
+        self.model: Any = None
+        self.history: list[dict[str, float]] = []
+
+    # ---- features ----------------------------------------------------------------------
+    def _stream_inputs(self, episodes: list[Episode], name: str) -> list[Any]:
+        modality = self.plan.streams[name].modality
+        out = []
+        for ep in episodes:
+            stream = ep.streams.get(modality)
+            if stream is None:
+                from .errors import DataError
+                raise DataError(f"episode '{ep.id}' has no '{modality}' stream (it has {', '.join(ep.streams)})")
+            out.append(stream)
+        return out
+
+    def features(self, episodes: list[Episode], fit: bool = False) -> dict[str, list[Features]]:
+        """Run every fit encoder (fitting it first when ``fit``) and a numpy fusion."""
+        per_stream: dict[str, list[Features]] = {}
+        for name, encoders in self.fit_encoders.items():
+            items: list[Any] = self._stream_inputs(episodes, name)
+            for enc in encoders:
+                if fit:
+                    enc.fit(items, episodes)
+                items = [enc.transform(x) for x in items]
+            per_stream[name] = [x if isinstance(x, Features) else Features.from_stream(x) for x in items]
+        if self.fusion is not None and self.plan.fusion_side == "fit":
+            fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
+            return {"fused": fused}
+        return per_stream
+
+    def _targets(self, episodes: list[Episode], feats: dict[str, list[Features]]) -> tuple[np.ndarray, list[np.ndarray] | None]:
+        y = np.array([self.index[e.label] for e in episodes])
+        if not self.plan.steps:
+            return y, None
+        (only,) = feats.values()
+        steps = [np.array([self.index[l] for l in ep.step_labels(f.times, self.safe_class)])
+                 for ep, f in zip(episodes, only)]
+        return y, steps
+
+    # ---- fit / predict -----------------------------------------------------------------
+    def fit(self, train: list[Episode], epoch_callbacks: list[EpochCallback] = ()) -> "Pipeline":
+        feats = self.features(train, fit=True)
+        y, y_steps = self._targets(train, feats)
+        if self.plan.neural:
+            self._fit_neural(train, feats, y, y_steps, list(epoch_callbacks))
+        else:
+            (X,) = feats.values()
+            self.head.fit(X, y, y_steps)
+        return self
+
+    def predict(self, episodes: list[Episode]) -> list[Prediction]:
+        feats = self.features(episodes)
+        y, y_steps = self._targets(episodes, feats) if all(e.label in self.index for e in episodes) else \
+            (np.full(len(episodes), -1), None)
+        if self.plan.neural:
+            probs_list = self._predict_neural(feats)
+        else:
+            (X,) = feats.values()
+            if self.plan.steps:
+                steps = self.head.predict_steps(X)
+                probs_list = [np.eye(len(self.classes))[s] for s in steps]
+            else:
+                probs_list = list(self.head.predict_proba(X))
+        out = []
+        for i, ep in enumerate(episodes):
+            p = np.asarray(probs_list[i])
+            if self.plan.steps:
+                step_pred = p.argmax(axis=-1)
+                pred, votes = majority_vote(step_pred, len(self.classes))
+                out.append(Prediction(ep.id, int(y[i]), pred, votes, y_steps[i] if y_steps else None, step_pred))
+            else:
+                out.append(Prediction(ep.id, int(y[i]), int(p.argmax()), p))
+        return out
+
+    # ---- neural part -------------------------------------------------------------------
+    def _build_model(self, feats: dict[str, list[Features]]) -> Any:
+        from .neural import ComposedModel
+        self.input_dims = {n: (f[0].dim, f[0].kind) for n, f in feats.items()}
+        dims = {n: d for n, (d, _) in self.input_dims.items()}
+        kinds = {n: k for n, (_, k) in self.input_dims.items()}
+        neural = {} if "fused" in feats else {n: [s.make() for s in p.neural] for n, p in self.plan.streams.items()}
+        fusion = self.fusion if self.plan.fusion_side == "lightning" else None
+        return ComposedModel(dims, kinds, neural, fusion, self.head, len(self.classes), self.plan.steps)
+
+    def _fit_neural(self, episodes: list[Episode], feats: dict[str, list[Features]], y: np.ndarray,
+                    y_steps: list[np.ndarray] | None, callbacks: list[EpochCallback]) -> None:
+        import lightning as L
+        import torch
+        from .neural import EpisodeData, History, LitModule, make_loader
+
+        _quiet_lightning()
+        spec = self.plan.study.train
+        L.seed_everything(self.seed, workers=True, verbose=False)
+        self.model = self._build_model(feats)
+        weights = None
+        if spec.class_weights == "balanced":
+            counts = np.bincount(y, minlength=len(self.classes)).astype(float)
+            weights = torch.tensor(np.where(counts > 0, counts.sum() / (len(counts) * np.maximum(counts, 1)), 0.0),
+                                   dtype=torch.float32)
+        groups = [e.group for e in episodes] if all(e.group for e in episodes) else None
+        tr, va = validation_split(y, groups, spec.val_fraction, self.seed)
+        targets = y_steps if y_steps is not None else list(y)
+        data = EpisodeData(feats, targets)
+        train_loader = make_loader(data.subset(tr), spec.batch_size, shuffle=True, seed=self.seed)
+        val_loader = make_loader(data.subset(va), spec.batch_size) if len(va) else None
+        lit = LitModule(self.model, spec.lr, spec.weight_decay, weights)
+        history = History(monitor="val_loss" if val_loader else "train_loss", patience=spec.early_stopping.patience,
+                          min_delta=spec.early_stopping.min_delta, callbacks=callbacks)
+        trainer = L.Trainer(
+            max_epochs=spec.epochs, accelerator=spec.accelerator, devices=spec.devices, strategy=spec.strategy,
+            num_nodes=spec.num_nodes, logger=False, enable_checkpointing=False, enable_model_summary=False,
+            enable_progress_bar=spec.progress and sys.stderr.isatty(), deterministic=True,
+            gradient_clip_val=spec.gradient_clip, callbacks=[history], num_sanity_val_steps=0,
+        )
+        trainer.fit(lit, train_loader, val_loader)
+        if history.best_state is not None:
+            self.model.load_state_dict(history.best_state)
+        self.history = history.rows
+
+    def _predict_neural(self, feats: dict[str, list[Features]]) -> list[np.ndarray]:
+        import torch
+        from .neural import EpisodeData, make_loader
+        n = len(next(iter(feats.values())))
+        data = EpisodeData(feats, [0] * n)
+        self.model.eval()
+        out: list[np.ndarray] = []
+        with torch.no_grad():
+            for batch in make_loader(data, 64):
+                logits = torch.softmax(self.model(batch["inputs"]), dim=-1).numpy()
+                if self.plan.steps:
+                    lengths = batch["lengths"].numpy()
+                    out.extend(logits[i, :lengths[i]] for i in range(len(logits)))
+                else:
+                    out.extend(logits)
+        return out
+
+    # ---- save / load -------------------------------------------------------------------
+    def save(self, folder: str | Path) -> Path:
+        """A model folder: pipeline.json, fit-encoder states (npz, no pickles), model.pt (a state dict) or the fit head."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, np.ndarray] = {}
+        states: dict[str, Any] = {}
+        for name, encoders in self.fit_encoders.items():
+            for i, enc in enumerate(encoders):
+                key = f"{name}.{i}"
+                state = enc.state()
+                states[key] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
+                arrays.update({f"{key}.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
+        np.savez(folder / "encoders.npz", **arrays)
+        doc = {"study": self.plan.study.to_dict(), "classes": self.classes, "safe_class": self.safe_class,
+               "seed": self.seed, "encoder_states": states}
+        if self.plan.neural:
+            import torch
+            doc["input_dims"] = self.input_dims
+            torch.save(self.model.state_dict(), folder / "model.pt")
+        else:
+            self.head.save(folder)
+        (folder / "pipeline.json").write_text(json.dumps(doc, indent=1))
+        return folder
+
+    @staticmethod
+    def load(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan]) -> "Pipeline":
+        folder = Path(folder)
+        doc = json.loads((folder / "pipeline.json").read_text())
+        pipe = Pipeline(plan_for(doc["study"]), doc["classes"], doc["safe_class"], doc["seed"])
+        with np.load(folder / "encoders.npz", allow_pickle=False) as arrays:
+            for name, encoders in pipe.fit_encoders.items():
+                for i, enc in enumerate(encoders):
+                    key = f"{name}.{i}"
+                    state = dict(doc["encoder_states"].get(key, {}))
+                    state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
+                    enc.load_state(state)
+        if pipe.plan.neural:
+            import torch
+            shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
+                      for n, (d, k) in doc["input_dims"].items()}
+            pipe.model = pipe._build_model(shapes)
+            pipe.model.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
+        else:
+            pipe.head.load(folder)
+        return pipe
+

@@ -1,0 +1,351 @@
+"""Study files: schema, safe YAML loading, ``extends:`` and ``--set`` overrides.
+
+A study composes a data source, per-stream encoder chains, a fusion and a head, and says
+how to train, evaluate, search and track. Relative paths inside a study are relative to
+the study file that is run.
+"""
+from __future__ import annotations
+
+import copy
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+
+from .errors import StudyError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ComponentRef(_Strict):
+    """A component by name with its parameters; in YAML ``lstm`` or ``{lstm: {hidden: 128}}``."""
+
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_yaml(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return {"name": value, "params": {}}
+        if isinstance(value, dict) and set(value) != {"name", "params"} and set(value) != {"name"}:
+            if len(value) != 1:
+                raise ValueError(f"a component is a name or a one-key mapping {{name: {{params}}}}, got keys {sorted(value)}")
+            (name, params), = value.items()
+            if params is not None and not isinstance(params, dict):
+                raise ValueError(f"the parameters of '{name}' must be a mapping, got {params!r}")
+            return {"name": name, "params": params or {}}
+        return value
+
+    def to_yaml(self) -> Any:
+        return {self.name: self.params} if self.params else self.name
+
+
+class DataSpec(_Strict):
+    source: str
+    params: dict[str, Any] = Field(default_factory=dict)
+    skip_bad: bool = False
+
+
+class StreamSpec(_Strict):
+    modality: str
+    encoders: list[ComponentRef] = Field(default_factory=list)
+
+
+class EarlyStopping(_Strict):
+    patience: int = Field(10, ge=0, description="epochs without improvement of val_loss; 0 turns it off")
+    min_delta: float = 0.0
+
+
+class TrainSpec(_Strict):
+    epochs: int = Field(100, ge=1)
+    lr: float = Field(1e-3, gt=0)
+    batch_size: int = Field(16, ge=1)
+    weight_decay: float = Field(0.0, ge=0)
+    class_weights: Literal["balanced", "none"] = "none"
+    val_fraction: float = Field(0.15, ge=0, lt=1)
+    early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    gradient_clip: float | None = Field(None, gt=0)
+    accelerator: str = "cpu"
+    strategy: str = "auto"
+    devices: int | str = 1
+    num_nodes: int = Field(1, ge=1)
+    progress: bool = True
+
+
+class ProtocolSpec(_Strict):
+    split: Literal["holdout", "kfold"] = "holdout"
+    test_size: float = Field(0.2, gt=0, lt=1)
+    folds: int = Field(5, ge=2)
+    seeds: int = Field(10, ge=1)
+    first_seed: int = Field(0, ge=0)
+    groups: Literal["auto", "off"] = Field("auto", description="auto: keep each recording group on one side when the data set has groups")
+
+
+class Distribution(_Strict):
+    type: Literal["float", "int", "categorical"]
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: list[Any] | None = None
+    when: dict[str, Any] | None = Field(None, description="only sampled when these other parameters take these values")
+
+    @model_validator(mode="after")
+    def _complete(self) -> "Distribution":
+        if self.type == "categorical" and not self.choices:
+            raise ValueError("a categorical distribution needs 'choices'")
+        if self.type != "categorical" and (self.low is None or self.high is None or self.low > self.high):
+            raise ValueError(f"a {self.type} distribution needs 'low' <= 'high'")
+        return self
+
+
+class SearchSpec(_Strict):
+    params: dict[str, Distribution]
+    metric: str = "f1_weighted"
+    direction: Literal["maximize", "minimize"] = "maximize"
+    trials: int = Field(20, ge=1)
+    sampler: Literal["tpe", "random"] = "tpe"
+    seed: int = 0
+    pruner: Literal["none", "median", "hyperband"] = "median"
+    protocol: dict[str, Any] = Field(default_factory=dict, description="overrides of `protocol` for each trial, e.g. {seeds: 3}")
+
+
+class TrackingSpec(_Strict):
+    uri: str | None = Field(None, description="MLflow tracking URI; default sqlite:///mlflow.db in the working folder")
+    experiment: str | None = Field(None, description="MLflow experiment; default the study name")
+    save_models: bool = True
+
+
+class Study(_Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+    data: DataSpec
+    streams: dict[str, StreamSpec] = Field(min_length=1)
+    fusion: ComponentRef | None = None
+    head: ComponentRef
+    decision: Literal["majority-vote", "episode"] = "episode"
+    train: TrainSpec = Field(default_factory=TrainSpec)
+    protocol: ProtocolSpec = Field(default_factory=ProtocolSpec)
+    search: SearchSpec | None = None
+    tracking: TrackingSpec = Field(default_factory=TrackingSpec)
+
+    _file: Path | None = PrivateAttr(None)
+
+    @field_validator("streams")
+    @classmethod
+    def _stream_names(cls, streams: dict[str, StreamSpec]) -> dict[str, StreamSpec]:
+        for name in streams:
+            if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name):
+                raise ValueError(f"stream name {name!r} must be an identifier (letters, digits, _)")
+        return streams
+
+    @property
+    def file(self) -> Path | None:
+        return self._file
+
+    @property
+    def base_dir(self) -> Path:
+        return self._file.parent if self._file else Path.cwd()
+
+    def resolve_path(self, value: str | Path) -> Path:
+        """A path written in the study, relative to the study file."""
+        path = Path(value).expanduser()
+        return path if path.is_absolute() else (self.base_dir / path).resolve()
+
+    def to_dict(self) -> dict[str, Any]:
+        out = self.model_dump(mode="json", exclude_none=True)
+        out["streams"] = {k: {"modality": s.modality, "encoders": [e.to_yaml() for e in s.encoders]}
+                          for k, s in self.streams.items()}
+        out["head"] = self.head.to_yaml()
+        if self.fusion:
+            out["fusion"] = self.fusion.to_yaml()
+        return out
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+# ---- loading -----------------------------------------------------------------------------
+
+def _read_yaml(path: Path, where: str) -> dict[str, Any]:
+    if not path.is_file():
+        raise StudyError(where or None, "", f"study file {path} does not exist")
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise StudyError(path, "", f"is not valid YAML{at}: {getattr(exc, 'problem', exc)}") from None
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise StudyError(path, "", "a study file must be a mapping of fields (name, data, streams, ...)", type(raw).__name__)
+    return raw
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Mappings merge key by key; anything else (lists included) is replaced. ``null`` deletes."""
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if value is None and key in out:
+            del out[key]
+        elif isinstance(value, dict) and isinstance(out.get(key), dict) and not _is_component(value, out[key]):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _is_component(new: dict[str, Any], old: dict[str, Any]) -> bool:
+    """A one-key component mapping naming another component replaces rather than merges."""
+    return len(new) == 1 and len(old) == 1 and next(iter(new)) != next(iter(old)) and \
+        all(isinstance(v, (dict, type(None))) for v in (*new.values(), *old.values()))
+
+
+def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The study mapping with every ``extends:`` applied (base first, this file's fields over it)."""
+    path = Path(path).resolve()
+    if path in _chain:
+        raise StudyError(path, "extends", "extends itself through " + " -> ".join(p.name for p in (*_chain, path)))
+    raw = _read_yaml(path, str(_chain[-1]) if _chain else "")
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    if not isinstance(parent, str):
+        raise StudyError(path, "extends", "must be the path of one other study file", parent)
+    base = load_raw(path.parent / parent, (*_chain, path))
+    return deep_merge(base, raw)
+
+
+_SEGMENT = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def _segments(dotted: str) -> list[str | int]:
+    out: list[str | int] = []
+    for name, index in _SEGMENT.findall(dotted):
+        out.append(int(index) if index else (int(name) if name.isdigit() else name))
+    return out
+
+
+def apply_override(raw: dict[str, Any], assignment: str) -> None:
+    """Apply ``a.b.c=value`` (value parsed as YAML) in place; lists are indexed by number."""
+    if "=" not in assignment:
+        raise StudyError(None, assignment, "an override is written path=value, e.g. train.lr=3e-4")
+    dotted, text = assignment.split("=", 1)
+    path = _segments(dotted.strip())
+    if not path:
+        raise StudyError(None, assignment, "an override needs a field path before '='")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        value = text
+    node: Any = raw
+    for i, seg in enumerate(path[:-1]):
+        nxt = path[i + 1]
+        if isinstance(node, list):
+            if not isinstance(seg, int) or seg >= len(node):
+                raise StudyError(None, dotted, f"no list item {seg} here (the list has {len(node)})")
+            if isinstance(node[seg], str) and node[seg] == nxt:  # a bare component name gets params
+                node[seg] = {node[seg]: {}}
+            node = node[seg]
+            continue
+        if not isinstance(node, dict):
+            raise StudyError(None, dotted, f"'{'.'.join(map(str, path[:i]))}' is a value, not a mapping")
+        if isinstance(node.get(seg), str) and node[seg] == nxt:
+            node[seg] = {node[seg]: {}}
+        elif isinstance(node.get(seg), dict) and len(node[seg]) == 1 and nxt in node[seg] and node[seg][nxt] is None:
+            node[seg][nxt] = {}
+        node = node.setdefault(seg, {} if not isinstance(nxt, int) else [])
+    last = path[-1]
+    if isinstance(node, list):
+        if not isinstance(last, int) or last >= len(node):
+            raise StudyError(None, dotted, f"no list item {last} here (the list has {len(node)})")
+        node[last] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise StudyError(None, dotted, "the path goes through a value, not a mapping")
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def validation_problems(exc: ValidationError) -> list[tuple[str, str, Any, str | None]]:
+    """(field path, message, bad value, allowed) of every pydantic error."""
+    rows = []
+    for err in exc.errors(include_url=False):
+        loc = tuple(p for p in err["loc"] if p not in ("function-after[_complete()]",))
+        allowed = None
+        ctx = err.get("ctx") or {}
+        if "expected" in ctx:
+            allowed = str(ctx["expected"])
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field"
+        if err["type"] == "missing":
+            msg = "field required"
+        value = err.get("input") if err["type"] not in ("missing",) else None
+        if isinstance(value, dict) and err["type"] != "extra_forbidden":
+            value = None
+        rows.append((_loc(loc), msg.removeprefix("Value error, "), value, allowed))
+    return rows
+
+
+def study_error(file: Path | str | None, exc: ValidationError, prefix: str = "",
+                model: type[BaseModel] | None = None) -> StudyError:
+    problems = validation_problems(exc)
+    lines = []
+    for path, msg, value, allowed in problems:
+        full = ".".join(p for p in (prefix, path) if p).replace(".[", "[")
+        if allowed is None and msg == "unknown field" and model is not None:
+            allowed = ", ".join(model.model_fields)
+        lines.append(str(StudyError(file, full, msg, value, allowed)))
+    err = StudyError(file, "", "")
+    err.args = ("\n".join(lines),)
+    return err
+
+
+def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Study:
+    """Read, extend, override and validate a study file (components are checked by compose)."""
+    path = Path(path)
+    raw = load_raw(path)
+    for assignment in overrides:
+        try:
+            apply_override(raw, assignment)
+        except StudyError as exc:
+            raise StudyError(path, "", f"--set {assignment}: {exc}") from None
+    return study_from_dict(raw, path)
+
+
+def study_from_dict(raw: dict[str, Any], file: str | Path | None = None) -> Study:
+    try:
+        study = Study.model_validate(raw)
+    except ValidationError as exc:
+        raise study_error(file, exc, model=Study) from None
+    study._file = Path(file).resolve() if file else None
+    return study
+
+
+def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{'a': {'b': 1}, 'l': [x, y]}`` -> ``{'a.b': 1, 'l.0': x, 'l.1': y}``."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            out.update(flatten(value, name + "."))
+        elif isinstance(value, list) and value and any(isinstance(v, (dict, list)) for v in value):
+            out.update(flatten({str(i): v for i, v in enumerate(value)}, name + "."))
+        else:
+            out[name] = value
+    return out

@@ -1,0 +1,30 @@
+"""The on-disk episode format as a data source: ``data: {source: episodes, params: {path: DIR}}``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from fw.framework.episodes import EpisodeSet, open_dataset
+from fw.framework.hookspecs import hookimpl
+
+
+class EpisodesConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    path: str = Field(description="folder with dataset.json (relative to the study file)")
+
+
+class EpisodesSource:
+    """Episodes in fw's on-disk format (written by fw data simulate / fw data import)."""
+
+    def __init__(self, config: EpisodesConfig):
+        self.config = config
+
+    def open(self, base_dir: Path) -> EpisodeSet:
+        path = Path(self.config.path).expanduser()
+        return open_dataset(path if path.is_absolute() else base_dir / path)
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("dataset", "episodes", EpisodesSource, config=EpisodesConfig, tags={"modality": "any"})

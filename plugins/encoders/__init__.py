@@ -1,0 +1,1 @@
+"""fw built-in encoders."""
