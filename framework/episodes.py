@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
 import math
 import os
@@ -326,8 +325,17 @@ def read_stream(folder: Path, entry: dict[str, Any]) -> Stream:
 def read_episode(folder: Path, lazy: bool = True) -> Episode:
     doc = json.loads((folder / EPISODE_FILE).read_text())
     streams: dict[str, Stream] = {}
+    def load(entry: dict[str, Any]) -> Stream:
+        try:
+            return read_stream(folder, entry)
+        except DataError:
+            raise
+        except Exception as exc:  # unreadable files surface as a data error naming the episode
+            raise DataError(f"episode '{doc['id']}': stream '{entry['modality']}' cannot be read "
+                            f"({type(exc).__name__}: {exc}); run `fw data check` on the data set") from None
+
     for name, entry in doc["streams"].items():
-        loader = (lambda e=entry: read_stream(folder, e))
+        loader = (lambda e=entry: load(e))
         streams[name] = _LazyStream(entry["modality"], loader) if lazy else loader()
     return Episode(doc["id"], doc["label"], streams, doc.get("onset"), doc.get("group"), doc.get("meta", {}))
 
@@ -482,9 +490,3 @@ def summarize(episodes: EpisodeSet) -> dict[str, Any]:
         "groups": len(set(episodes.groups)) if episodes.groups else None,
         "bad_episodes": len(episodes.problems),
     }
-
-
-def dump_json(data: Any) -> str:
-    buf = io.StringIO()
-    json.dump(data, buf, indent=1)
-    return buf.getvalue()

@@ -24,6 +24,14 @@ TAG_VALUES = {
 }
 
 
+class _Required:
+    def __repr__(self) -> str:
+        return "(required)"
+
+
+REQUIRED = _Required()
+
+
 class NoConfig(BaseModel):
     """Config of a component without parameters."""
 
@@ -44,7 +52,7 @@ class Component:
         """(name, type, default) of every config field."""
         rows = []
         for fname, info in self.config.model_fields.items():
-            default = "required" if info.is_required() else info.get_default(call_default_factory=True)
+            default = REQUIRED if info.is_required() else info.get_default(call_default_factory=True)
             annotation = getattr(info.annotation, "__name__", None) or str(info.annotation)
             rows.append((fname, annotation.replace("typing.", ""), default))
         return rows

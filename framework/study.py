@@ -324,7 +324,7 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         try:
             apply_override(raw, assignment)
         except StudyError as exc:
-            raise StudyError(path, "", f"--set {assignment}: {exc}") from None
+            raise StudyError(path, f"--set {assignment}", exc.problem) from None
     return study_from_dict(raw, path)
 
 

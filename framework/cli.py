@@ -1,0 +1,176 @@
+"""The `fw` command line."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from .errors import FwError
+
+err_console = Console(stderr=True)
+
+
+def _study(args: argparse.Namespace):
+    from .study import load_study
+    return load_study(args.study, args.set or [])
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    from .registry import load_registry
+    table = Table(title="fw components")
+    for col in ("kind", "name", "source", "tags", "parameters (default)"):
+        table.add_column(col, overflow="fold")
+    for c in load_registry():
+        if args.kind and c.kind != args.kind:
+            continue
+        tags = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) else v}" for k, v in c.tags.items())
+        params = "\n".join(f"{n}: {t} = {d!r}" for n, t, d in c.parameters()) or "-"
+        table.add_row(c.kind, c.name, c.source, tags, params)
+    Console(width=max(120, Console().width)).print(table)
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from .compose import compose
+    study = _study(args)
+    plan = compose(study)
+    chains = "; ".join(f"{n} ({p.modality}): " + (" -> ".join(s.name for s in p.fit + p.neural) or "raw") + f" => {p.output}"
+                       for n, p in plan.streams.items())
+    print(f"{args.study}: valid study '{study.name}'")
+    print(f"  data: {plan.dataset.name}\n  streams: {chains}\n  fusion: {plan.fusion.name if plan.fusion else '-'}"
+          f"\n  head: {plan.head.name} ({plan.head.trainer}), decision: {study.decision}"
+          f"\n  protocol: {study.protocol.split}, {study.protocol.seeds} seed(s)")
+    if args.print:
+        print(study.to_yaml())
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .runner import run
+    study = _study(args)
+    run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad)
+    return 0
+
+
+def cmd_data_info(args: argparse.Namespace) -> int:
+    from .episodes import open_dataset, summarize
+    data = open_dataset(args.path)
+    info = summarize(data)
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    console = Console()
+    console.print(f"[b]{info['name']}[/b]: {info['episodes']} episodes, safe class '{info['safe_class']}'"
+                  + (f", {info['groups']} recording groups" if info["groups"] else ""))
+    d = info["duration_s"]
+    console.print(f"duration: {d['min']:.2f} s to {d['max']:.2f} s (mean {d['mean']:.2f} s)")
+    t = Table(title="episodes per class")
+    t.add_column("class")
+    t.add_column("episodes", justify="right")
+    for c, n in info["classes"].items():
+        t.add_row(c, str(n))
+    console.print(t)
+    m = Table(title="modalities")
+    for col in ("modality", "rate (Hz)", "mean length"):
+        m.add_column(col, justify="right" if col != "modality" else "left")
+    for name, v in info["modalities"].items():
+        m.add_row(name, f"{v['rate_hz']:.1f}", f"{v['mean_length']:.1f}")
+    console.print(m)
+    if data.problems:
+        console.print(f"[yellow]{len(data.problems)} bad episode(s) left out of these numbers; see `fw data check {args.path}`[/yellow]")
+    return 0
+
+
+def cmd_data_check(args: argparse.Namespace) -> int:
+    from .episodes import check_dataset, read_manifest
+    manifest = read_manifest(args.path)
+    problems = check_dataset(args.path, manifest)
+    n = len(manifest["episodes"])
+    if not problems:
+        print(f"{args.path}: all {n} episodes are good")
+        return 0
+    print(f"{args.path}: {len(problems)} bad episode(s) of {n}:")
+    for ep, why in problems:
+        print(f"  {ep}: {why}")
+    return 1
+
+
+def cmd_ui(args: argparse.Namespace) -> int:
+    from .tracking import resolve_uri
+    study_uri = None
+    if args.study:
+        study_uri = _study(argparse.Namespace(study=args.study, set=[])).tracking.uri
+    uri = resolve_uri(args.tracking_uri, study_uri)
+    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", "127.0.0.1",
+           "--port", str(args.port), "--workers", "1"]
+    print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)", flush=True)
+    try:
+        return subprocess.call(cmd, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
+    except KeyboardInterrupt:
+        return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fw", description="Identify robot manipulation anomalies: compose, run, tune "
+                                                       "and compare studies of plugins.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def with_study(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("study", help="study YAML file")
+        sp.add_argument("--set", action="append", metavar="PATH=VALUE",
+                        help="override any field, e.g. --set train.lr=3e-4 --set protocol.seeds=3")
+
+    sp = sub.add_parser("plugins", help="list every component: kind, name, source package, parameters")
+    sp.add_argument("--kind", choices=["dataset", "encoder", "fusion", "head"])
+    sp.set_defaults(func=cmd_plugins)
+
+    sp = sub.add_parser("validate", help="check a study file and its composition without running it")
+    with_study(sp)
+    sp.add_argument("--print", action="store_true", help="print the resolved study (extends and --set applied)")
+    sp.set_defaults(func=cmd_validate)
+
+    sp = sub.add_parser("run", help="run a study: train and evaluate over its protocol, log to MLflow")
+    with_study(sp)
+    sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
+    sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
+    sp.set_defaults(func=cmd_run)
+
+    data = sub.add_parser("data", help="data sets: info, check").add_subparsers(dest="data_command", required=True,
+                                                                                 metavar="DATA_COMMAND")
+    sp = data.add_parser("info", help="episodes per class, durations, modalities and rates")
+    sp.add_argument("path")
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_data_info)
+    sp = data.add_parser("check", help="list every bad episode with its reason (exit 1 if any)")
+    sp.add_argument("path")
+    sp.set_defaults(func=cmd_data_check)
+
+    sp = sub.add_parser("ui", help="start the MLflow UI on 127.0.0.1 over a study's store")
+    sp.add_argument("study", nargs="?", help="study whose tracking.uri to use")
+    sp.add_argument("--tracking-uri")
+    sp.add_argument("--port", type=int, default=5000)
+    sp.set_defaults(func=cmd_ui)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except FwError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        return 2
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+"""Result tables (terminal, JSON, CSV) and pictures (confusion matrices, learning curves)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+LEVEL_TITLE = {"case": "case level (one label per episode)", "state": "state level (every step)"}
+
+
+def pm(stat: dict[str, float], scale: float = 100.0) -> str:
+    return f"{stat['mean'] * scale:.2f} ± {stat['std'] * scale:.2f}"
+
+
+def result_tables(summary: dict[str, Any], classes: list[str], title: str, n_splits: int) -> list[Table]:
+    tables = []
+    for level, res in summary.items():
+        t = Table(title=f"{title}: {LEVEL_TITLE.get(level, level)}, mean ± std over {n_splits} splits (%)")
+        t.add_column("class")
+        for col in ("precision", "recall", "F1"):
+            t.add_column(col, justify="right")
+        for c in classes:
+            pc = res["per_class"][c]
+            t.add_row(c, pm(pc["precision"]), pm(pc["recall"]), pm(pc["f1"]))
+        t.add_row("[b]weighted[/b]", pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]),
+                  end_section=True)
+        t.caption = f"F1 (weighted) {pm(res['f1_weighted'])} · accuracy {pm(res['accuracy'])}"
+        tables.append(t)
+    return tables
+
+
+def print_results(console: Console, summary: dict[str, Any], classes: list[str], title: str, n_splits: int) -> None:
+    for table in result_tables(summary, classes, title, n_splits):
+        console.print(table)
+    for level, res in summary.items():
+        console.print(f"{level}: f1_weighted = {res['f1_weighted']['mean']:.4f} ± {res['f1_weighted']['std']:.4f}")
+
+
+def save_results(folder: Path, results: dict[str, Any]) -> tuple[Path, Path]:
+    """results.json (everything) and results.csv (level, class, metric, mean, std)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    json_path = folder / "results.json"
+    json_path.write_text(json.dumps(results, indent=1))
+    csv_path = folder / "results.csv"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["level", "class", "metric", "mean", "std"])
+        for level, res in results["summary"].items():
+            for metric in ("precision_weighted", "recall_weighted", "f1_weighted", "accuracy"):
+                w.writerow([level, "(all)", metric, res[metric]["mean"], res[metric]["std"]])
+            for c, pc in res["per_class"].items():
+                for metric, stat in pc.items():
+                    w.writerow([level, c, metric, stat["mean"], stat["std"]])
+    return json_path, csv_path
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, path: Path) -> Path:
+    plt = _plt()
+    m = np.asarray(matrix, dtype=float)
+    size = max(4.0, 0.7 * len(classes) + 2)
+    fig, ax = plt.subplots(figsize=(size, size * 0.9))
+    im = ax.imshow(m, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right")
+    ax.set_yticks(range(len(classes)), classes)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", color="white" if m[i, j] > 0.5 else "black",
+                    fontsize=9)
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curves(histories: dict[str, list[dict[str, float]]], title: str, path: Path) -> Path | None:
+    histories = {k: v for k, v in histories.items() if v}
+    if not histories:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, rows in histories.items():
+        epochs = [r["epoch"] for r in rows]
+        for ax, metric in zip(axes, ("loss", "acc")):
+            for split, style in (("train", "-"), ("val", "--")):
+                key = f"{split}_{metric}"
+                values = [r.get(key, np.nan) for r in rows]
+                if not np.all(np.isnan(values)):
+                    ax.plot(epochs, values, style, label=f"{name} {split}", alpha=0.8)
+    for ax, metric in zip(axes, ("cross-entropy loss", "accuracy")):
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+    if len(histories) <= 4:
+        axes[1].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,5 @@
+# expect: is not valid YAML at line 5
+name: x
+streams:
+  a: {modality: wrench
+head: lstm

@@ -1,0 +1,2 @@
+# expect: does not exist
+extends: no_such_base.yaml

@@ -1,0 +1,2 @@
+# expect: a study file must be a mapping of fields
+- name: x

@@ -1,0 +1,5 @@
+# expect: fusion: 2 streams (wrench, gripper) need a fusion; choices: late-concat
+extends: base.yaml
+streams:
+  wrench: {modality: wrench, encoders: [standardize]}
+  gripper: {modality: gripper, encoders: [standardize]}

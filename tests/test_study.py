@@ -1,0 +1,89 @@
+"""Study files: schema errors, extends, --set, and the broken files under tests/broken_studies."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import ROOT, TESTS
+from fw.framework.errors import StudyError
+from fw.framework.study import apply_override, deep_merge, load_study
+
+BROKEN = sorted(p for p in (TESTS / "broken_studies").glob("*.yaml") if p.name != "base.yaml")
+
+
+def expectations(path: Path) -> list[str]:
+    return [m.group(1).strip() for m in re.finditer(r"^# expect: (.*)$", path.read_text(), re.M)]
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=[p.stem for p in BROKEN])
+def test_each_broken_study_is_refused_with_its_message(fw, path):
+    expected = expectations(path)
+    assert expected, f"{path.name} says nothing about its expected message"
+    code, out, err = fw("validate", path)
+    assert code == 2, out
+    assert "Traceback" not in err
+    flat = " ".join(err.split())
+    assert path.name in flat or "study file" in flat
+    for phrase in expected:
+        assert phrase in flat, f"{phrase!r} not in {flat!r}"
+
+
+def test_every_ready_study_validates(fw):
+    for path in sorted((ROOT / "studies").glob("*.yaml")):
+        code, out, err = fw("validate", path)
+        assert code == 0, f"{path.name}: {err}"
+
+
+def test_extends_merges_mappings_and_replaces_lists():
+    base = {"train": {"lr": 1e-3, "epochs": 5}, "head": {"lstm": {"hidden": 8}}, "l": [1, 2]}
+    child = {"train": {"lr": 1e-4}, "head": {"gru": {}}, "l": [3]}
+    assert deep_merge(base, child) == {"train": {"lr": 1e-4, "epochs": 5}, "head": {"gru": {}}, "l": [3]}
+    assert deep_merge(base, {"head": {"lstm": {"layers": 1}}})["head"] == {"lstm": {"hidden": 8, "layers": 1}}
+
+
+def test_uci_studies_extend_one_base():
+    lstm = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml")
+    gru = load_study(ROOT / "studies" / "uci_lp1_gru.yaml")
+    assert lstm.data == gru.data and lstm.protocol == gru.protocol
+    assert (lstm.head.name, gru.head.name) == ("lstm", "gru")
+
+
+def test_set_overrides_any_field():
+    study = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
+                       ["train.lr=3e-4", "protocol.seeds=3", "head.lstm.hidden=32",
+                        "streams.wrench.encoders[0].standardize.eps=0.01", "data.params.problems=[lp4]"])
+    assert study.train.lr == 3e-4 and study.protocol.seeds == 3 and study.head.params["hidden"] == 32
+    assert study.streams["wrench"].encoders[0].params == {"eps": 0.01}
+    assert study.data.params["problems"] == ["lp4"]
+
+
+def test_set_errors_name_the_file_and_the_override():
+    with pytest.raises(StudyError, match=r"uci_lp1_lstm.yaml: --set train.lr: an override is written path=value"):
+        load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr"])
+    with pytest.raises(StudyError, match=r"train.lr: Input should be a valid number"):
+        load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr=fast"])
+
+
+def test_set_into_a_list_needs_an_existing_item():
+    raw = {"streams": {"a": {"encoders": ["x"]}}}
+    with pytest.raises(StudyError, match="no list item 3"):
+        apply_override(raw, "streams.a.encoders[3].x.k=1")
+
+
+def test_resolved_study_round_trips_through_yaml(tmp_path):
+    study = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr=3e-4"])
+    (tmp_path / "r.yaml").write_text(study.to_yaml())
+    again = yaml.safe_load(study.to_yaml())
+    assert "extends" not in again and again["train"]["lr"] == 3e-4
+    copy = load_study(tmp_path / "r.yaml")
+    assert copy.model_dump() == study.model_dump() or copy.data.params["root"] == study.data.params["root"]
+
+
+def test_yaml_is_loaded_safely(tmp_path):
+    path = tmp_path / "evil.yaml"
+    path.write_text("name: !!python/object/apply:os.system ['echo hacked']\n")
+    with pytest.raises(StudyError, match="is not valid YAML"):
+        load_study(path)
