@@ -1,8 +1,11 @@
 """Study files: schema, safe YAML loading, ``extends:`` and ``--set`` overrides.
 
 A study composes a data source, per-stream encoder chains, a fusion and a head, and says
-how to train, evaluate, search and track. Relative paths inside a study are relative to
-the study file that is run.
+how to train, evaluate, search and track.
+
+Paths: in ``data.params``, a string that starts with ``./``, ``../`` or ``~`` is a path
+relative to the file that writes it (or to the working folder for ``--set``), so a study
+may extend a base from another folder. Other relative paths are relative to the study run.
 """
 from __future__ import annotations
 
@@ -206,12 +209,30 @@ def _is_component(new: dict[str, Any], old: dict[str, Any]) -> bool:
         all(isinstance(v, (dict, type(None))) for v in (*new.values(), *old.values()))
 
 
+def _anchor(value: Any, base: Path) -> Any:
+    if isinstance(value, str) and value.startswith(("./", "../", "~")):
+        return str((base / Path(value).expanduser()).resolve())
+    if isinstance(value, list):
+        return [_anchor(v, base) for v in value]
+    return value
+
+
+def _anchor_paths(raw: dict[str, Any], base: Path) -> None:
+    """Make the relative paths in ``data.params`` absolute, relative to ``base`` (see the module doc)."""
+    data = raw.get("data")
+    params = data.get("params") if isinstance(data, dict) else None
+    if isinstance(params, dict):
+        for key, value in params.items():
+            params[key] = _anchor(value, base)
+
+
 def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     """The study mapping with every ``extends:`` applied (base first, this file's fields over it)."""
     path = Path(path).resolve()
     if path in _chain:
         raise StudyError(path, "extends", "extends itself through " + " -> ".join(p.name for p in (*_chain, path)))
     raw = _read_yaml(path, str(_chain[-1]) if _chain else "")
+    _anchor_paths(raw, path.parent)
     parent = raw.pop("extends", None)
     if parent is None:
         return raw
@@ -243,6 +264,8 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
         value = text
+    if path[:2] == ["data", "params"]:
+        value = _anchor(value, Path.cwd())
     node: Any = raw
     for i, seg in enumerate(path[:-1]):
         nxt = path[i + 1]

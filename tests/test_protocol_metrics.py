@@ -1,0 +1,68 @@
+"""Splits and scores."""
+from __future__ import annotations
+
+import numpy as np
+
+from fw.framework.metrics import aggregate, majority_vote, scores
+from fw.framework.protocol import splits, validation_split
+from fw.framework.study import ProtocolSpec
+
+LABELS = ["a"] * 20 + ["b"] * 10 + ["c"] * 10
+
+
+def test_holdout_is_stratified_80_20_and_seeded():
+    out = splits(ProtocolSpec(seeds=3), LABELS, None)
+    assert [s.name for s in out] == ["seed0", "seed1", "seed2"]
+    y = np.array(LABELS)
+    for s in out:
+        assert len(s.test) == 8 and sorted(y[s.test].tolist()) == ["a"] * 4 + ["b"] * 2 + ["c"] * 2
+        assert not set(s.train) & set(s.test)
+    assert not np.array_equal(out[0].test, out[1].test)
+    assert np.array_equal(out[0].test, splits(ProtocolSpec(seeds=1), LABELS, None)[0].test)
+
+
+def test_kfold_covers_every_episode_once_per_seed():
+    out = splits(ProtocolSpec(split="kfold", folds=4, seeds=2), LABELS, None)
+    assert len(out) == 8
+    for seed in (0, 1):
+        tests = np.concatenate([s.test for s in out if s.seed == seed])
+        assert sorted(tests) == list(range(len(LABELS)))
+
+
+def test_group_aware_versions_keep_groups_together():
+    groups = [f"g{i // 3}" for i in range(len(LABELS))]
+    for spec in (ProtocolSpec(seeds=3), ProtocolSpec(split="kfold", folds=3, seeds=1)):
+        for s in splits(spec, LABELS, groups):
+            g = np.array(groups)
+            assert not set(g[s.train]) & set(g[s.test])
+    ungrouped = splits(ProtocolSpec(seeds=1, groups="off"), LABELS, groups)[0]
+    assert len(ungrouped.test) == 8
+
+
+def test_validation_split_is_inside_the_train_split():
+    y = np.array([0] * 10 + [1] * 10)
+    train, val = validation_split(y, None, 0.2, 0)
+    assert len(val) == 4 and not set(train) & set(val) and sorted([*train, *val]) == list(range(20))
+    assert len(validation_split(y, None, 0.0, 0)[1]) == 0
+
+
+def test_majority_vote_counts_and_breaks_ties_to_the_first_class():
+    cls, share = majority_vote(np.array([0, 2, 2, 1]), 3)
+    assert cls == 2 and np.allclose(share, [0.25, 0.25, 0.5])
+    cls, share = majority_vote(np.array([1, 0, 1, 0]), 3)
+    assert cls == 0 and np.allclose(share, [0.5, 0.5, 0])
+
+
+def test_scores_weighted_and_per_class():
+    s = scores(np.array([0, 0, 1, 1]), np.array([0, 1, 1, 1]), ["x", "y"])
+    assert s["per_class"]["x"] == {"precision": 1.0, "recall": 0.5, "f1": 2 / 3, "support": 2}
+    assert np.isclose(s["f1_weighted"], (2 / 3 + 0.8) / 2)
+    assert s["confusion_normalized"] == [[0.5, 0.5], [0.0, 1.0]]
+
+
+def test_aggregate_gives_mean_and_std():
+    a = {"case": scores(np.array([0, 1]), np.array([0, 1]), ["x", "y"])}
+    b = {"case": scores(np.array([0, 1]), np.array([1, 0]), ["x", "y"])}
+    agg = aggregate([a, b], ["x", "y"])["case"]
+    assert agg["f1_weighted"] == {"mean": 0.5, "std": 0.5}
+    assert agg["confusion_normalized"] == [[0.5, 0.5], [0.5, 0.5]]

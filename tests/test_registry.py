@@ -1,0 +1,113 @@
+"""The plugin system: entry-point discovery, the registry's errors, `fw plugins`, third-party plugins."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from pydantic import BaseModel
+
+from conftest import ROOT, TESTS, fw_subprocess
+from fw.framework.errors import RegistryError
+from fw.framework.registry import Registry, _ScopedRegistry, load_registry
+
+
+def install_fake_distribution(site: Path, dist: str, entry_points: dict[str, str], package: Path | None = None) -> Path:
+    """What pip leaves in site-packages for a package with entry points (METADATA + entry_points.txt)."""
+    info = site / f"{dist.replace('-', '_')}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[fw]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
+    if package is not None:
+        shutil.copytree(package, site / package.name)
+    return site
+
+
+def test_builtins_come_through_entry_points():
+    registry = load_registry()
+    for kind, name in [("head", "lstm"), ("head", "gru"), ("head", "rnn"), ("head", "mlp"),
+                       ("dataset", "uci-robot-failures"), ("dataset", "episodes"), ("fusion", "late-concat")]:
+        assert registry.get(kind, name).source == "fw"
+
+
+def test_unknown_name_lists_choices_and_suggests():
+    with pytest.raises(RegistryError) as info:
+        load_registry().get("head", "lstn")
+    message = str(info.value)
+    assert "did you mean 'lstm'?" in message and "Choices: gru, lstm, mlp, rnn" in message
+
+
+def test_duplicate_name_names_both_sources():
+    registry = Registry()
+    _ScopedRegistry(registry, "pkg-one").add("head", "same", object)
+    with pytest.raises(RegistryError, match="head 'same' is registered twice: by 'pkg-one' and by 'pkg-two'"):
+        _ScopedRegistry(registry, "pkg-two").add("head", "same", object)
+
+
+def test_bad_tags_are_refused_at_registration():
+    with pytest.raises(RegistryError, match="output='matrix'"):
+        _ScopedRegistry(Registry(), "pkg").add("encoder", "x", object, tags={"output": "matrix"})
+
+
+def test_fw_plugins_prints_kind_name_source_and_defaults(fw):
+    code, out, _ = fw("plugins")
+    assert code == 0
+    flat = " ".join(out.split())
+    for word in ("dataset", "encoder", "fusion", "head", "lstm", "gru", "rnn", "mlp", "uci-robot-failures"):
+        assert word in flat
+    assert "hidden: int = 128" in flat and "dropout: float = 0.4" in flat and "path: str = (required)" in flat
+
+
+def test_an_out_of_tree_plugin_is_listed_and_usable_from_a_study(tmp_path):
+    site = install_fake_distribution(tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"},
+                                     TESTS / "plugin_pkg" / "fw_extra_plugin")
+    env = {"PYTHONPATH": str(site)}
+    listed = fw_subprocess("plugins", "--kind", "encoder", env=env)
+    assert listed.returncode == 0, listed.stderr
+    assert "extra-scale" in listed.stdout and "fw-extra-plugin" in listed.stdout
+    study = tmp_path / "study.yaml"
+    study.write_text(f"""
+extends: {ROOT / 'studies' / 'uci_lp1_lstm.yaml'}
+name: with-extra
+streams:
+  wrench: {{modality: wrench, encoders: [standardize, {{extra-scale: {{factor: 2.0}}}}, pool]}}
+head: {{mlp: {{hidden: [16]}}}}
+""")
+    run = fw_subprocess("run", study, "--set", "protocol.seeds=1", "--set", "train.epochs=3", env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "f1_weighted" in run.stdout
+
+
+def test_a_plugin_that_fails_to_import_is_named(tmp_path):
+    pkg = tmp_path / "src" / "broken_fw_plugin"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("import no_such_module_anywhere\n")
+    site = install_fake_distribution(tmp_path / "site", "broken-fw-plugin", {"broken": "broken_fw_plugin"}, pkg)
+    result = fw_subprocess("plugins", env={"PYTHONPATH": str(site)})
+    assert result.returncode == 2
+    assert "plugin 'broken' (broken_fw_plugin, from package 'broken-fw-plugin') failed to import" in result.stderr
+    assert "No module named 'no_such_module_anywhere'" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_a_plugin_registering_a_taken_name_is_refused_naming_both(tmp_path):
+    pkg = tmp_path / "src" / "dup_fw_plugin"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(
+        "from fw.framework.hookspecs import hookimpl\n"
+        "@hookimpl\ndef fw_register(registry):\n    registry.add('head', 'lstm', object)\n")
+    site = install_fake_distribution(tmp_path / "site", "dup-fw-plugin", {"dup": "dup_fw_plugin"}, pkg)
+    result = fw_subprocess("plugins", env={"PYTHONPATH": str(site)})
+    assert result.returncode == 2
+    assert "head 'lstm' is registered twice" in result.stderr
+    assert "'fw'" in result.stderr and "'dup-fw-plugin'" in result.stderr
+
+
+def test_parameters_come_from_the_config_model():
+    class Cfg(BaseModel):
+        a: int = 3
+        b: str
+    registry = Registry()
+    registry.add("head", "h", object, config=Cfg)
+    rows = {n: d for n, _, d in registry.get("head", "h").parameters()}
+    assert rows["a"] == 3 and repr(rows["b"]) == "(required)"
