@@ -1,0 +1,54 @@
+"""`fw ui` serves the MLflow UI on 127.0.0.1 over a study's store."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from conftest import ROOT
+from fw.framework.runner import run
+from fw.framework.study import load_study
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(url: str, timeout: float = 90) -> bytes:
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=5) as r:
+                return r.read()
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+
+
+def test_fw_ui_serves_the_study_store(tmp_path):
+    run(load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
+                   ["protocol.seeds=1", "train.epochs=2", "train.progress=false"]), console=None)
+    port = free_port()
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        page = wait_for(f"http://127.0.0.1:{port}/")
+        assert b"<html" in page.lower()
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search",
+                                     data=json.dumps({"max_results": 10}).encode(),
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            names = [e["name"] for e in json.load(r)["experiments"]]
+        assert "uci-lp1-lstm" in names
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
