@@ -10,6 +10,7 @@ may extend a base from another folder. Other relative paths are relative to the 
 from __future__ import annotations
 
 import copy
+import os
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -238,8 +239,25 @@ def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
         return raw
     if not isinstance(parent, str):
         raise StudyError(path, "extends", "must be the path of one other study file", parent)
-    base = load_raw(path.parent / parent, (*_chain, path))
+    base = load_raw(find_base(parent, path), (*_chain, path))
     return deep_merge(base, raw)
+
+
+def study_search_path(here: Path) -> list[Path]:
+    """Where ``extends:`` looks: beside the file, then FW_STUDY_PATH, then fw's own studies/ folder."""
+    extra = [Path(p) for p in os.environ.get("FW_STUDY_PATH", "").split(os.pathsep) if p]
+    return [here.parent, *extra, Path(__file__).resolve().parents[1] / "studies"]
+
+
+def find_base(name: str, here: Path) -> Path:
+    candidate = Path(name).expanduser()
+    if candidate.is_absolute():
+        return candidate
+    folders = study_search_path(here)
+    for folder in folders:
+        if (folder / candidate).is_file():
+            return folder / candidate
+    raise StudyError(here, "extends", f"no study file '{name}' in " + ", ".join(str(f) for f in folders))
 
 
 _SEGMENT = re.compile(r"([^.\[\]]+)|\[(\d+)\]")

@@ -87,3 +87,20 @@ def test_yaml_is_loaded_safely(tmp_path):
     path.write_text("name: !!python/object/apply:os.system ['echo hacked']\n")
     with pytest.raises(StudyError, match="is not valid YAML"):
         load_study(path)
+
+
+def test_a_study_copied_elsewhere_still_finds_its_base_among_the_ready_studies(tmp_path):
+    copy = tmp_path / "mine.yaml"
+    copy.write_text((ROOT / "studies" / "uci_lp1_gru.yaml").read_text())
+    study = load_study(copy)
+    assert study.head.name == "gru" and study.data.source == "uci-robot-failures"
+    assert Path(study.data.params["root"]).resolve() == (ROOT / ".." / "shared" / "data" /
+                                                         "uci-robot-execution-failures").resolve()
+
+
+def test_fw_study_path_is_searched(tmp_path, monkeypatch):
+    (tmp_path / "bases").mkdir()
+    (tmp_path / "bases" / "b.yaml").write_text((ROOT / "studies" / "uci_base.yaml").read_text())
+    (tmp_path / "child.yaml").write_text("extends: b.yaml\nname: child\n")
+    monkeypatch.setenv("FW_STUDY_PATH", str(tmp_path / "bases"))
+    assert load_study(tmp_path / "child.yaml").name == "child"
