@@ -94,13 +94,13 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
             takes = tags.get("input", "raw" if accepts else "sequence")
             if current == "raw":
                 ok_modality = accepts == "any" or (accepts and spec.modality in accepts)
-                ok_numeric = takes == "sequence" and storage_of(spec.modality) == "table"
+                ok_numeric = takes in ("sequence", "any") and storage_of(spec.modality) == "table"
                 if not (ok_modality or ok_numeric):
-                    wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else f"{takes} features"
+                    wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"
                     raise _refuse(study, f"{where}.encoders[{i}]",
                                   f"encoder '{ref.name}' takes {wants}, but stream '{sname}' is a "
                                   f"'{spec.modality}' stream; choose an encoder for {spec.modality}")
-            elif takes != current:
+            elif takes not in (current, "any"):
                 raise _refuse(study, f"{where}.encoders[{i}]",
                               f"encoder '{ref.name}' takes {takes} input, but the encoder before it gives a {current}")
             if step.trainer == "fit" and plan.neural:
@@ -108,7 +108,8 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
                               f"encoder '{ref.name}' computes fixed features and cannot follow the trainable "
                               f"'{plan.neural[-1].name}'; put fit encoders first in the chain")
             (plan.fit if step.trainer == "fit" else plan.neural).append(step)
-            current = tags.get("output", "sequence")
+            output = tags.get("output", "sequence")
+            current = "sequence" if current == "raw" and output == "same" else (current if output == "same" else output)
         plan.output = current
         streams[sname] = plan
 

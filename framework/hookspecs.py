@@ -38,8 +38,11 @@ def fw_register(registry: "Registry") -> None:
 
     - ``modality``: the stream modalities an encoder accepts as raw input (a tuple, or ``"any"``),
       or ``input``: ``"sequence"``/``"vector"`` for an encoder that follows another one;
-    - ``output``: ``"sequence"`` (T x D on a clock) or ``"vector"`` (D);
+    - ``output``: ``"sequence"`` (T x D on a clock) or ``"vector"`` (D), or ``"same"`` as the
+      input (with ``input: "any"``);
     - ``trainer``: ``"lightning"`` (a torch module trained end to end) or ``"fit"``
       (a scikit-learn style estimator fitted on the train split);
+    - ``frozen``: True for a fit encoder whose output does not depend on the train split
+      (pretrained CNNs, MFCC, fixed statistics): its features are cached on disk;
     - heads: ``input`` (``sequence``/``vector``) and ``steps`` (True when it labels every step).
     """

@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .cache import FeatureCache, chain_token
 from .components import Features
 from .compose import Plan
 from .episodes import Episode, Stream
@@ -47,8 +48,11 @@ def _quiet_lightning() -> None:
 class Pipeline:
     """A plan made concrete for one seed."""
 
-    def __init__(self, plan: Plan, classes: list[str], safe_class: str, seed: int = 0):
+    def __init__(self, plan: Plan, classes: list[str], safe_class: str, seed: int = 0,
+                 fingerprint: str | None = None, cache: FeatureCache | None = None):
         self.plan = plan
+        self.fingerprint = fingerprint
+        self.cache = cache if cache is not None else (FeatureCache() if fingerprint else None)
         self.classes, self.safe_class, self.seed = list(classes), safe_class, seed
         self.index = {c: i for i, c in enumerate(self.classes)}
         self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
@@ -69,12 +73,38 @@ class Pipeline:
             out.append(stream)
         return out
 
+    def _frozen_prefix(self, name: str, episodes: list[Episode]) -> tuple[list[Any], int]:
+        """The stream's inputs after its leading frozen encoders, from the feature cache where it has them."""
+        steps = self.plan.streams[name].fit
+        encoders = self.fit_encoders[name]
+        n = 0
+        while n < len(steps) and steps[n].component.tags.get("frozen"):
+            n += 1
+        items: list[Any] = self._stream_inputs(episodes, name)
+        if n == 0:
+            return items, 0
+        chain = [chain_token(s.name, s.config, e) for s, e in zip(steps[:n], encoders[:n])]
+        modality = self.plan.streams[name].modality
+        use_cache = self.cache is not None and self.fingerprint is not None
+        out = []
+        for ep, item in zip(episodes, items):
+            key = self.cache.key(self.fingerprint, ep.id, modality, chain) if use_cache else ""
+            feats = self.cache.get(key) if use_cache else None
+            if feats is None:
+                for enc in encoders[:n]:
+                    item = enc.transform(item)
+                feats = item
+                if use_cache:
+                    self.cache.put(key, feats)
+            out.append(feats)
+        return out, n
+
     def features(self, episodes: list[Episode], fit: bool = False) -> dict[str, list[Features]]:
-        """Run every fit encoder (fitting it first when ``fit``) and a numpy fusion."""
+        """Run every fit encoder (fitting it first when ``fit``) and a numpy fusion; frozen ones through the cache."""
         per_stream: dict[str, list[Features]] = {}
         for name, encoders in self.fit_encoders.items():
-            items: list[Any] = self._stream_inputs(episodes, name)
-            for enc in encoders:
+            items, done = self._frozen_prefix(name, episodes)
+            for enc in encoders[done:]:
                 if fit:
                     enc.fit(items, episodes)
                 items = [enc.transform(x) for x in items]

@@ -18,8 +18,8 @@ from .errors import RegistryError
 
 KINDS = ("dataset", "encoder", "fusion", "head")
 TAG_VALUES = {
-    "output": ("sequence", "vector"),
-    "input": ("raw", "sequence", "vector"),
+    "output": ("sequence", "vector", "same"),
+    "input": ("raw", "sequence", "vector", "any"),
     "trainer": ("lightning", "fit"),
 }
 

@@ -50,7 +50,8 @@ def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[Episode
 def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=()) -> tuple[Pipeline, dict[str, Any]]:
     train = [data.episodes[i] for i in split.train]
     test = [data.episodes[i] for i in split.test]
-    pipe = Pipeline(plan, data.classes, data.safe_class, seed=split.seed).fit(train, epoch_callbacks)
+    pipe = Pipeline(plan, data.classes, data.safe_class, seed=split.seed, fingerprint=data.fingerprint)
+    pipe.fit(train, epoch_callbacks)
     return pipe, evaluate(pipe.predict(test), data.classes)
 
 

@@ -16,7 +16,7 @@ class StandardizeConfig(BaseModel):
 
 
 class Standardize:
-    """Per-channel z-score with the mean and std of the train split."""
+    """Per-channel (or per-feature, on vectors) z-score with the mean and std of the train split."""
 
     def __init__(self, config: StandardizeConfig):
         self.config = config
@@ -27,7 +27,8 @@ class Standardize:
         return item if isinstance(item, Features) else Features.from_stream(item)
 
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
-        stacked = np.concatenate([self._values(x).values.reshape(-1, self._values(x).dim) for x in inputs])
+        feats = [self._values(x) for x in inputs]
+        stacked = np.concatenate([f.values.reshape(-1, f.dim) for f in feats])
         self.mean = stacked.mean(axis=0)
         self.std = stacked.std(axis=0) + self.config.eps
 
@@ -78,6 +79,6 @@ class Pool:
 @hookimpl
 def fw_register(registry):
     registry.add("encoder", "standardize", Standardize, config=StandardizeConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
+                 tags={"input": "any", "output": "same", "trainer": "fit"})
     registry.add("encoder", "pool", Pool, config=PoolConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "fit"})
+                 tags={"input": "sequence", "output": "vector", "trainer": "fit", "frozen": True})

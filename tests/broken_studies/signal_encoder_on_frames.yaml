@@ -1,4 +1,4 @@
-# expect: streams.camera.encoders[0]: encoder 'standardize' takes sequence features, but stream 'camera' is a 'frames' stream
+# expect: streams.camera.encoders[0]: encoder 'standardize' takes numeric features, but stream 'camera' is a 'frames' stream
 extends: base.yaml
 streams:
   camera: {modality: frames, encoders: [standardize]}
