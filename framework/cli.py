@@ -55,7 +55,38 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     study = _study(args)
-    run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad)
+    run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from .tuning import tune
+    study = _study(args)
+    tune(study, trials=args.trials, storage=args.storage, study_name=args.study_name, tracking_uri=args.tracking_uri,
+         out=Path(args.out) if args.out else None, heartbeat_s=args.heartbeat, grace_s=args.grace)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .tracking import Tracker, resolve_uri
+    tracker = Tracker.existing(resolve_uri(args.tracking_uri), args.experiment)
+    runs = tracker.client.search_runs([tracker.experiment_id], max_results=5000)
+    kinds = {"run", "trial"} if not args.all else {"run", "trial", "tune", None}
+    rows = [r for r in runs if r.data.tags.get("fw.kind") in kinds or (args.all and "fw.split" in r.data.tags)]
+    metric = args.metric
+    rows.sort(key=lambda r: (metric not in r.data.metrics, -r.data.metrics.get(metric, 0.0)))
+    table = Table(title=f"experiment '{args.experiment}': {len(rows)} runs by {metric}")
+    for col in ("run", "id", "kind", "status", metric, "± std", "trial", "started"):
+        table.add_column(col, justify="right" if col in (metric, "± std") else "left")
+    import datetime
+    for r in rows:
+        std = r.data.metrics.get(f"case_{metric}_std")
+        value = r.data.metrics.get(metric)
+        table.add_row(r.info.run_name or "-", r.info.run_id[:8], r.data.tags.get("fw.kind", "split"), r.info.status,
+                      f"{value:.4f}" if value is not None else "-", f"{std:.4f}" if std is not None else "",
+                      r.data.tags.get("fw.trial", ""),
+                      datetime.datetime.fromtimestamp(r.info.start_time / 1000).strftime("%Y-%m-%d %H:%M:%S"))
+    Console(width=max(120, Console().width)).print(table)
     return 0
 
 
@@ -140,7 +171,29 @@ def parser() -> argparse.ArgumentParser:
     with_study(sp)
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
+    sp.add_argument("--resume", action="store_true",
+                    help="finish the newest unfinished run of this same study: only its missing splits run")
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("tune", help="Optuna search over the study's search: block; writes the best study file")
+    with_study(sp)
+    sp.add_argument("--trials", type=int, help="trials to run in this worker (default: search.trials)")
+    sp.add_argument("--storage", help="Optuna storage URL (default sqlite:///optuna.db; postgresql://... to share)")
+    sp.add_argument("--study-name", help="Optuna study name (default: the study's name); workers with the same "
+                                         "storage and name share one search")
+    sp.add_argument("--tracking-uri", help="MLflow tracking URI")
+    sp.add_argument("--out", help="folder for the best study file (default: the working folder)")
+    sp.add_argument("--heartbeat", type=int, default=30, help="seconds between trial heartbeats")
+    sp.add_argument("--grace", type=int, help="seconds without heartbeat before a trial counts as failed "
+                                              "(default: twice the heartbeat)")
+    sp.set_defaults(func=cmd_tune)
+
+    sp = sub.add_parser("compare", help="table of an experiment's runs, sorted by a metric, from MLflow")
+    sp.add_argument("experiment", help="MLflow experiment (= study name)")
+    sp.add_argument("--metric", default="f1_weighted")
+    sp.add_argument("--tracking-uri")
+    sp.add_argument("--all", action="store_true", help="also list the per-split runs and tuning parents")
+    sp.set_defaults(func=cmd_compare)
 
     data = sub.add_parser("data", help="data sets: info, check").add_subparsers(dest="data_command", required=True,
                                                                                  metavar="DATA_COMMAND")

@@ -117,15 +117,16 @@ class LitModule(L.LightningModule):
     def training_step(self, batch: dict[str, Any], _: int) -> torch.Tensor:
         loss, acc = self._step(batch)
         n = len(batch["y"])
-        self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n)
-        self.log("train_acc", acc, on_step=False, on_epoch=True, batch_size=n)
+        # sync_dist: under DDP every process sees the same epoch metrics, so early stopping agrees
+        self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
+        self.log("train_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
         return loss
 
     def validation_step(self, batch: dict[str, Any], _: int) -> None:
         loss, acc = self._step(batch)
         n = len(batch["y"])
-        self.log("val_loss", loss, on_step=False, on_epoch=True, batch_size=n, prog_bar=True)
-        self.log("val_acc", acc, on_step=False, on_epoch=True, batch_size=n)
+        self.log("val_loss", loss, on_step=False, on_epoch=True, batch_size=n, prog_bar=True, sync_dist=True)
+        self.log("val_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)

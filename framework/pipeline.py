@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 import warnings
 from dataclasses import dataclass
@@ -60,6 +61,7 @@ class Pipeline:
         self.head = plan.head.make()
         self.model: Any = None
         self.history: list[dict[str, float]] = []
+        self.world_size = 1  # processes that trained the model (DDP)
 
     # ---- features ----------------------------------------------------------------------
     def _stream_inputs(self, episodes: list[Episode], name: str) -> list[Any]:
@@ -198,7 +200,14 @@ class Pipeline:
             enable_progress_bar=spec.progress and sys.stderr.isatty(), deterministic=True,
             gradient_clip_val=spec.gradient_clip, callbacks=[history], num_sanity_val_steps=0,
         )
-        trainer.fit(lit, train_loader, val_loader)
+        try:
+            trainer.fit(lit, train_loader, val_loader)
+        except SystemExit:
+            if trainer.interrupted:  # Lightning turns Ctrl-C into exit(1) and ignores SIGINT from then on
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+                raise KeyboardInterrupt from None
+            raise
+        self.world_size = trainer.world_size
         if history.best_state is not None:
             self.model.load_state_dict(history.best_state)
         self.history = history.rows

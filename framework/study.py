@@ -275,15 +275,20 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if "=" not in assignment:
         raise StudyError(None, assignment, "an override is written path=value, e.g. train.lr=3e-4")
     dotted, text = assignment.split("=", 1)
-    path = _segments(dotted.strip())
-    if not path:
-        raise StudyError(None, assignment, "an override needs a field path before '='")
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
         value = text
-    if path[:2] == ["data", "params"]:
+    if _segments(dotted.strip())[:2] == ["data", "params"]:
         value = _anchor(value, Path.cwd())
+    set_path(raw, dotted.strip(), value)
+
+
+def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set the field at ``dotted`` (``a.b[0].c``) in a study mapping; a bare component name gains params."""
+    path = _segments(dotted)
+    if not path:
+        raise StudyError(None, dotted, "an override needs a field path before '='")
     node: Any = raw
     for i, seg in enumerate(path[:-1]):
         nxt = path[i + 1]

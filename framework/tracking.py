@@ -38,24 +38,57 @@ def _artifact_root(uri: str) -> str | None:
     return None
 
 
+def retry_concurrent(action, what: str, attempts: int = 6):
+    """Run ``action``; when several workers create the same store, table or experiment at once, one of them
+    wins and the others see an integrity error: wait and try again (it then exists)."""
+    for attempt in range(attempts):
+        try:
+            return action()
+        except Exception as exc:
+            text = f"{type(exc).__name__}: {exc}"
+            racing = any(word in text for word in ("IntegrityError", "UniqueViolation", "already exists",
+                                                  "RESOURCE_ALREADY_EXISTS", "database is locked"))
+            if not racing or attempt == attempts - 1:
+                raise FwError(f"cannot open {what}: {text.splitlines()[0]}") from None
+            time.sleep(0.5 * (attempt + 1))
+
+
 class Tracker:
     def __init__(self, uri: str, experiment: str):
         _quiet()
         from mlflow.tracking import MlflowClient
         self.uri = uri
-        try:
-            self.client = MlflowClient(tracking_uri=uri)
-            found = self.client.get_experiment_by_name(experiment)
-        except Exception as exc:  # a bad URI or an unreachable server is the user's to fix
-            raise FwError(f"cannot open the MLflow store {uri}: {type(exc).__name__}: {exc}. "
-                          "Check --tracking-uri / MLFLOW_TRACKING_URI / tracking.uri") from None
-        if found is None:
-            root = _artifact_root(uri)
-            self.experiment_id = self.client.create_experiment(
-                experiment, artifact_location=f"{root}/{experiment}" if root else None)
-        else:
-            self.experiment_id = found.experiment_id
         self.experiment = experiment
+
+        def open_store() -> tuple[Any, str]:
+            client = MlflowClient(tracking_uri=uri)
+            found = client.get_experiment_by_name(experiment)
+            if found is not None:
+                return client, found.experiment_id
+            root = _artifact_root(uri)
+            # the MLflow UI opens such an experiment in its model-training view
+            return client, client.create_experiment(experiment, artifact_location=f"{root}/{experiment}" if root else None,
+                                                    tags={"mlflow.experimentKind": "custom_model_development"})
+
+        self.client, self.experiment_id = retry_concurrent(
+            open_store, f"the MLflow store {uri} (check --tracking-uri / MLFLOW_TRACKING_URI / tracking.uri)")
+
+    @classmethod
+    def existing(cls, uri: str, experiment: str) -> "Tracker":
+        """A tracker over an experiment that must exist (for reading)."""
+        _quiet()
+        from mlflow.tracking import MlflowClient
+        client = MlflowClient(tracking_uri=uri)
+        try:
+            found = client.get_experiment_by_name(experiment)
+            names = [e.name for e in client.search_experiments()] if found is None else []
+        except Exception as exc:
+            raise FwError(f"cannot open the MLflow store {uri}: {type(exc).__name__}: {exc}") from None
+        if found is None:
+            from .registry import did_you_mean
+            raise FwError(f"no experiment '{experiment}' in {uri}{did_you_mean(experiment, names)} "
+                          f"Experiments: {', '.join(names) or 'none'}")
+        return cls(uri, experiment)
 
     def start(self, name: str, parent: str | None = None, tags: dict[str, str] | None = None) -> str:
         all_tags = dict(tags or {})
@@ -77,11 +110,11 @@ class Tracker:
             run_id = self.start(name, parent, tags)
         try:
             yield run_id
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, SystemExit):
             self.end(run_id, "KILLED")
             raise
-        except BaseException:
-            self.end(run_id, "FAILED")
+        except BaseException as exc:  # an exception may say how its run ends (a pruned trial: KILLED)
+            self.end(run_id, getattr(exc, "fw_run_status", "FAILED"))
             raise
         self.end(run_id, "FINISHED")
 

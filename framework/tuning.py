@@ -1,0 +1,255 @@
+"""`fw tune`: Optuna search over a study's `search:` block, tracked in MLflow.
+
+Storage is Optuna's own relational storage: a SQLite file by default, a PostgreSQL URL to
+share one search among workers on several machines. Trials carry a heartbeat, so a trial
+whose worker was killed is marked FAIL (in Optuna and in MLflow) when any worker next
+starts a trial, and the search goes on.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rich.console import Console
+from rich.table import Table
+
+from .errors import FwError, StudyError
+from .runner import RunResult, run
+from .study import Distribution, SearchSpec, Study, set_path, study_from_dict
+from .tracking import Tracker, resolve_uri, retry_concurrent
+
+
+def default_storage() -> str:
+    return f"sqlite:///{(Path.cwd() / 'optuna.db').as_posix()}"
+
+
+def _optuna():
+    import warnings
+
+    import optuna
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    return optuna
+
+
+class Pruned(Exception):
+    """Raised inside training when Optuna's pruner stops a trial; its MLflow runs end KILLED."""
+
+    fw_run_status = "KILLED"
+
+
+def sample(trial: Any, params: dict[str, Distribution]) -> dict[str, Any]:
+    """Sample every parameter whose ``when`` conditions hold on the values sampled before it."""
+    values: dict[str, Any] = {}
+    for path, dist in params.items():
+        if dist.when and any(values.get(k, _MISSING) != v for k, v in dist.when.items()):
+            continue
+        if dist.type == "categorical":
+            values[path] = trial.suggest_categorical(path, dist.choices)
+        elif dist.type == "int":
+            values[path] = trial.suggest_int(path, int(dist.low), int(dist.high), step=int(dist.step or 1), log=dist.log)
+        else:
+            values[path] = trial.suggest_float(path, dist.low, dist.high, step=dist.step, log=dist.log)
+    return values
+
+
+_MISSING = object()
+
+
+def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
+    """The study with sampled values at their config paths (and the search's cheaper protocol)."""
+    raw = study.to_dict()
+    for path, value in values.items():
+        set_path(raw, path, value)
+    if cheap and study.search and study.search.protocol:
+        raw["protocol"] = {**raw.get("protocol", {}), **study.search.protocol}
+    try:
+        return study_from_dict(raw, study.file)
+    except StudyError as exc:
+        raise StudyError(study.file, "search.params", f"a sampled configuration is not a valid study: {exc}") from None
+
+
+def _sampler(search: SearchSpec, worker: int):
+    optuna = _optuna()
+    seed = search.seed + 1000 * worker  # workers of one search must not draw the same values
+    return optuna.samplers.TPESampler(seed=seed) if search.sampler == "tpe" else optuna.samplers.RandomSampler(seed=seed)
+
+
+def _pruner(search: SearchSpec, epochs: int):
+    optuna = _optuna()
+    if search.pruner == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=min(5, epochs))
+    if search.pruner == "hyperband":
+        return optuna.pruners.HyperbandPruner(min_resource=1, max_resource=epochs)
+    return optuna.pruners.NopPruner()
+
+
+@dataclass
+class TuneResult:
+    study_name: str
+    best_value: float
+    best_params: dict[str, Any]
+    best_file: Path
+    n_complete: int
+    parent_run: str
+
+
+def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
+    """One MLflow parent run per Optuna study, shared by every worker: the oldest one tagged with it wins."""
+    query = f"tags.`fw.optuna_study` = '{name}' and tags.`fw.kind` = 'tune'"
+    found = tracker.client.search_runs([tracker.experiment_id], query, order_by=["attributes.start_time ASC"])
+    if found:
+        return found[0].info.run_id
+    mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": storage})
+    found = tracker.client.search_runs([tracker.experiment_id], query, order_by=["attributes.start_time ASC"])
+    oldest = min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id
+    if oldest != mine:
+        tracker.client.delete_run(mine)
+    return oldest
+
+
+def _mark_failed(tracker: Tracker):
+    """Optuna's callback for a trial whose heartbeat stopped: its MLflow runs end FAILED too."""
+    def callback(study: Any, trial: Any) -> None:
+        run_id = trial.user_attrs.get("mlflow_run_id")
+        if not run_id:
+            return
+        tracker.tags(run_id, {"fw.trial_state": "FAIL"})
+        children = tracker.client.search_runs([tracker.experiment_id], f"tags.mlflow.parentRunId = '{run_id}'")
+        for r in [*children, tracker.client.get_run(run_id)]:
+            if r.info.status == "RUNNING":
+                tracker.end(r.info.run_id, "FAILED")
+    return callback
+
+
+def tune(study: Study, trials: int | None = None, storage: str | None = None, study_name: str | None = None,
+         tracking_uri: str | None = None, out: Path | None = None, console: Console | None = None,
+         heartbeat_s: int = 30, grace_s: int | None = None) -> TuneResult:
+    if study.search is None:
+        raise StudyError(study.file, "search", "the study has no search block; add `search: {params: {train.lr: "
+                                              "{type: float, low: 1e-4, high: 1e-2, log: true}}}` to tune it")
+    optuna = _optuna()
+    search = study.search
+    console = console or Console()
+    storage = storage or default_storage()
+    name = study_name or study.name
+    tracker = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name)
+    rdb = retry_concurrent(lambda: optuna.storages.RDBStorage(
+        storage, heartbeat_interval=heartbeat_s, grace_period=grace_s or 2 * heartbeat_s,
+        heartbeat_stale_trial_callback=_mark_failed(tracker)), f"the Optuna storage {storage}")
+    ostudy = retry_concurrent(lambda: optuna.create_study(
+        storage=rdb, study_name=name, direction=search.direction, load_if_exists=True,
+        sampler=optuna.samplers.RandomSampler(), pruner=_pruner(search, study.train.epochs)),
+        f"the Optuna study '{name}' in {storage}")
+    worker = sum(1 for k in ostudy.user_attrs if k.startswith("fw.worker:"))
+    ostudy.set_user_attr(f"fw.worker:{socket.gethostname()}:{os.getpid()}:{worker}", True)
+    ostudy.sampler = _sampler(search, worker)
+    parent = _parent_run(tracker, name, storage)
+    prune_metric = "val_acc" if search.direction == "maximize" else "val_loss"
+    quiet = Console(quiet=True)
+
+    def objective(trial: Any) -> float:
+        values = sample(trial, search.params)
+        trial_study = configure(study, values, cheap=True)
+        epochs = trial_study.train.epochs
+
+        def report(split: int, epoch: int, metrics: dict[str, float]) -> None:
+            if prune_metric in metrics:
+                trial.report(metrics[prune_metric], step=split * epochs + epoch)
+                if trial.should_prune():
+                    raise Pruned(f"trial {trial.number} pruned at split {split}, epoch {epoch}")
+
+        def started(run_id: str) -> None:
+            trial.set_user_attr("mlflow_run_id", run_id)
+            tracker.tags(run_id, {"fw.trial_state": "RUNNING"})
+
+        tags = {"fw.kind": "trial", "fw.optuna_study": name, "fw.trial": str(trial.number)}
+        console.print(f"trial {trial.number}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+        try:
+            result: RunResult = run(trial_study, tracking_uri=tracker.uri, console=quiet, tags=tags, parent_run=parent,
+                                    epoch_hook=report, on_start=started, name=f"trial {trial.number}")
+        except Pruned:
+            tracker.tags(trial.user_attrs["mlflow_run_id"], {"fw.trial_state": "PRUNED"})
+            raise optuna.TrialPruned() from None
+        except BaseException:
+            if "mlflow_run_id" in trial.user_attrs:
+                tracker.tags(trial.user_attrs["mlflow_run_id"], {"fw.trial_state": "FAIL"})
+            raise
+        value = result.objective(search.metric)
+        tracker.tags(result.run_id, {"fw.trial_state": "COMPLETE"})
+        tracker.metrics(result.run_id, {"objective": value})
+        console.print(f"trial {trial.number}: {search.metric} = {value:.4f}")
+        return value
+
+    n = trials or search.trials
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        ostudy.optimize(objective, n_trials=n, catch=())
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return _finish(ostudy, study, tracker, parent, name, out or Path.cwd(), console)
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt  # a killed worker marks its trial FAIL and its MLflow runs KILLED
+
+
+def _finish(ostudy: Any, study: Study, tracker: Tracker, parent: str, name: str, out: Path,
+            console: Console) -> TuneResult:
+    optuna = _optuna()
+    complete = [t for t in ostudy.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        raise FwError(f"no trial of '{name}' completed; see the failed trials in MLflow")
+    best = ostudy.best_trial
+    best_study = configure(study, best.params, cheap=False)
+    doc = best_study.to_dict()
+    doc.pop("search", None)
+    out.mkdir(parents=True, exist_ok=True)
+    best_file = out / f"{study.name}-best.yaml"
+    best_file.write_text(f"# best of Optuna study '{name}': trial {best.number}, {study.search.metric} = "
+                         f"{best.value:.4f}\n" + yaml.safe_dump(doc, sort_keys=False))
+    table = Table(title=f"Optuna study '{name}': {len(ostudy.trials)} trials")
+    for col in ("trial", "state", study.search.metric, "params"):
+        table.add_column(col)
+    for t in sorted(ostudy.trials, key=lambda t: (t.value is None, -(t.value or 0) if study.search.direction == "maximize"
+                                                  else (t.value or 0))):
+        table.add_row(str(t.number), t.state.name, f"{t.value:.4f}" if t.value is not None else "-",
+                      ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items()))
+    console.print(table)
+    console.print(f"best: trial {best.number}, {study.search.metric} = {best.value:.4f}; study file: {best_file}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for png in _plots(ostudy, Path(tmp)):
+            tracker.artifact(parent, png)
+        tracker.artifact(parent, best_file)
+    tracker.metrics(parent, {"best_objective": best.value, "trials_complete": len(complete)})
+    tracker.tags(parent, {"fw.best_trial": str(best.number)})
+    return TuneResult(name, best.value, best.params, best_file, len(complete), parent)
+
+
+def _plots(ostudy: Any, folder: Path) -> list[Path]:
+    """Optuna's optimisation history and parameter importances as PNGs."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization import matplotlib as ovm
+    out = []
+    for name, plot in (("optimization_history", ovm.plot_optimization_history),
+                       ("param_importances", ovm.plot_param_importances)):
+        try:
+            ax = plot(ostudy)
+        except (ValueError, RuntimeError, ZeroDivisionError):  # e.g. importances need two finished trials
+            continue
+        fig = ax.figure if hasattr(ax, "figure") else ax[0].figure
+        fig.set_size_inches(8, 5)
+        fig.tight_layout()
+        path = folder / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        out.append(path)
+    return out

@@ -1,0 +1,239 @@
+"""`fw tune`: search spaces, pruning, MLflow parent/trial runs, best study file, kill and resume,
+several workers on one PostgreSQL study; and `fw run --resume`, `fw compare`."""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+from mlflow.tracking import MlflowClient
+
+from conftest import ROOT, fw_subprocess
+from fw.framework import runner as runner_module
+from fw.framework.runner import run
+from fw.framework.study import load_study
+from fw.framework.tuning import sample, tune
+
+STUDY = ROOT / "studies" / "uci_lp1_lstm.yaml"
+FAST = ["train.epochs=3", "train.progress=false", "search.protocol.seeds=1", "protocol.seeds=2"]
+
+
+def client(tmp_path) -> MlflowClient:
+    return MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+
+
+def runs_of(c: MlflowClient, experiment: str = "uci-lp1-lstm"):
+    exp = c.get_experiment_by_name(experiment)
+    return c.search_runs([exp.experiment_id], max_results=1000)
+
+
+def fw_argv(*overrides: str) -> list[str]:
+    return [a for o in overrides for a in ("--set", o)]
+
+
+def test_conditional_parameters_are_sampled_only_when_their_condition_holds():
+    study = load_study(STUDY)
+    params = study.search.params
+    one = sample(optuna.trial.FixedTrial({"train.lr": 1e-3, "head.lstm.hidden": 32, "head.lstm.layers": 1}), params)
+    assert "head.lstm.dropout" not in one
+    two = sample(optuna.trial.FixedTrial({"train.lr": 1e-3, "head.lstm.hidden": 32, "head.lstm.layers": 2,
+                                          "head.lstm.dropout": 0.3}), params)
+    assert two["head.lstm.dropout"] == 0.3
+
+
+def test_tune_writes_a_runnable_best_study_and_tracks_every_trial(tmp_path):
+    result = tune(load_study(STUDY, FAST), trials=3, out=tmp_path)
+    best = load_study(result.best_file)
+    assert best.search is None and best.protocol.seeds == 2  # the full protocol, not the cheaper one
+    for path, value in result.best_params.items():
+        section, *rest = path.split(".")
+        node = best.to_dict()[section]
+        for key in rest:
+            node = node[key]
+        assert node == value
+    ostudy = optuna.load_study(study_name="uci-lp1-lstm", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert [t.state.name for t in ostudy.trials] == ["COMPLETE"] * 3
+    # the pruner is fed by Lightning's per-epoch metrics
+    assert all(len(t.intermediate_values) == 3 for t in ostudy.trials)
+    runs = runs_of(client(tmp_path))
+    parent = [r for r in runs if r.data.tags.get("fw.kind") == "tune"]
+    trials = [r for r in runs if r.data.tags.get("fw.kind") == "trial"]
+    assert len(parent) == 1 and len(trials) == 3
+    assert {r.data.tags["mlflow.parentRunId"] for r in trials} == {parent[0].info.run_id}
+    assert sorted(r.data.tags["fw.trial"] for r in trials) == ["0", "1", "2"]
+    assert {r.data.tags["fw.trial_state"] for r in trials} == {"COMPLETE"}
+    for r, t in zip(sorted(trials, key=lambda r: r.data.tags["fw.trial"]), ostudy.trials):
+        assert float(r.data.params["train.lr"]) == pytest.approx(t.params["train.lr"])
+        assert r.data.metrics["objective"] == pytest.approx(t.value)
+    c = client(tmp_path)
+    assert len(c.get_metric_history(trials[0].info.run_id, "mean_train_loss")) == 3
+    artifacts = {a.path for a in c.list_artifacts(parent[0].info.run_id)}
+    assert {"optimization_history.png", "param_importances.png", "uci-lp1-lstm-best.yaml"} <= artifacts
+
+
+def test_a_pruned_trial_is_pruned_in_optuna_and_killed_in_mlflow(tmp_path, monkeypatch):
+    monkeypatch.setattr(optuna.trial.Trial, "should_prune", lambda self: self.number == 1)
+    tune(load_study(STUDY, FAST), trials=2, out=tmp_path)
+    ostudy = optuna.load_study(study_name="uci-lp1-lstm", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert [t.state.name for t in ostudy.trials] == ["COMPLETE", "PRUNED"]
+    pruned = [r for r in runs_of(client(tmp_path)) if r.data.tags.get("fw.trial") == "1"][0]
+    assert pruned.info.status == "KILLED" and pruned.data.tags["fw.trial_state"] == "PRUNED"
+
+
+def test_fw_tune_and_fw_compare_on_the_command_line(fw, tmp_path):
+    code, out, err = fw("tune", STUDY, "--trials", "2", *fw_argv(*FAST))
+    assert code == 0, err
+    assert (tmp_path / "uci-lp1-lstm-best.yaml").is_file()
+    code, out, _ = fw("compare", "uci-lp1-lstm")
+    assert code == 0
+    lines = [l for l in out.splitlines() if "trial" in l and "FINISHED" in l]
+    assert len(lines) == 2
+    values = [float(l.split("│")[5]) for l in lines]
+    assert values == sorted(values, reverse=True)
+    code, _, err = fw("compare", "uci-lp1-lstn")
+    assert code == 2 and "did you mean 'uci-lp1-lstm'?" in err
+
+
+def test_tune_without_search_block_says_what_to_add(fw, tmp_path):
+    code, _, err = fw("tune", STUDY, "--set", "search=null")
+    assert code == 2 and "has no search block" in err
+
+
+def _wait_for_running_trial(c: MlflowClient, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            runs = runs_of(c)
+        except Exception:
+            runs = []
+        if any(r.data.tags.get("fw.kind") == "trial" and r.info.status == "RUNNING" for r in runs):
+            return
+        time.sleep(0.5)
+    raise AssertionError("no trial started")
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill", "sigterm"])
+def test_a_killed_tune_continues_and_its_trial_is_failed_everywhere(tmp_path, how):
+    slow = ["train.epochs=400", "train.early_stopping.patience=0", "train.progress=false", "search.protocol.seeds=1"]
+    args = ["tune", STUDY, "--trials", "1", "--heartbeat", "1", "--grace", "2", *fw_argv(*slow)]
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), *map(str, args)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    _wait_for_running_trial(client(tmp_path))
+    time.sleep(1.0)
+    proc.send_signal(how)
+    proc.wait(timeout=60)
+    time.sleep(3)  # past the grace period: the killed trial's heartbeat has stopped
+    again = fw_subprocess("tune", STUDY, "--trials", "1", "--heartbeat", "1", "--grace", "2", *fw_argv(*FAST),
+                          cwd=tmp_path)
+    assert again.returncode == 0, again.stdout + again.stderr
+    ostudy = optuna.load_study(study_name="uci-lp1-lstm", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert [t.state.name for t in ostudy.trials] == ["FAIL", "COMPLETE"]
+    trials = {r.data.tags["fw.trial"]: r for r in runs_of(client(tmp_path)) if r.data.tags.get("fw.kind") == "trial"}
+    assert set(trials) == {"0", "1"}
+    assert trials["0"].data.tags["fw.trial_state"] == "FAIL"
+    assert trials["0"].info.status == ("FAILED" if how == signal.SIGKILL else "KILLED")
+    assert trials["1"].info.status == "FINISHED"
+
+
+def test_run_resume_finishes_only_the_missing_splits(tmp_path, monkeypatch):
+    study = load_study(STUDY, ["protocol.seeds=3", "train.epochs=3", "train.progress=false"])
+    real = runner_module.run_split
+    calls = []
+
+    def interrupted_on_the_second(plan, data, split, hooks=()):
+        calls.append(split.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(plan, data, split, hooks)
+
+    monkeypatch.setattr(runner_module, "run_split", interrupted_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        run(study, console=None)
+    monkeypatch.setattr(runner_module, "run_split", real)
+    resumed = run(study, console=None, resume=True)
+    assert resumed.resumed == ["seed0"] and list(resumed.per_split) == ["seed0", "seed1", "seed2"]
+    c = client(tmp_path)
+    parents = [r for r in runs_of(c) if r.data.tags.get("fw.kind") == "run"]
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    assert parents[0].info.run_id == resumed.run_id
+    fresh = run(study, console=None)
+    assert fresh.per_split == resumed.per_split  # resuming changes nothing in the numbers
+
+
+def test_ddp_with_two_cpu_processes(tmp_path):
+    result = fw_subprocess("run", STUDY, *fw_argv("protocol.seeds=1", "train.epochs=2", "train.strategy=ddp",
+                                                  "train.devices=2", "train.progress=false"), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.count("f1_weighted =") == 1  # one process reports
+    runs = runs_of(client(tmp_path))
+    assert len(runs) == 2  # one parent and one split, not one per process
+    split = [r for r in runs if "fw.split" in r.data.tags][0]
+    assert split.data.params["world_size"] == "2"
+
+
+# ---- several workers on one PostgreSQL study ------------------------------------------------
+
+def _pg_bin() -> Path | None:
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    return found[-1].parent if found else None
+
+
+@pytest.fixture(scope="module")
+def postgres():
+    """A private PostgreSQL server on localhost (Debian's package), with databases optuna and mlflow."""
+    bindir = _pg_bin()
+    if bindir is None:
+        if os.environ.get("FW_REQUIRE_POSTGRES") == "1":
+            pytest.fail("PostgreSQL is not installed (apt-get install postgresql)")
+        pytest.skip("PostgreSQL is not installed")
+    data = Path(tempfile.mkdtemp(prefix="fw-pg-"))
+    as_user: list[str] = []
+    if os.geteuid() == 0:  # the server refuses to run as root
+        shutil.chown(data, "postgres")
+        as_user = ["runuser", "-u", "postgres", "--"]
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data / "db"), "-U", "postgres", "--auth=trust"],
+                   check=True, capture_output=True)
+    subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data / "db"), "-w", "-l", str(data / "log"),
+                    "-o", f"-p {port} -k {data} -c listen_addresses=127.0.0.1", "start"], check=True, capture_output=True)
+    try:
+        for db in ("optuna", "mlflow"):
+            subprocess.run([str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-c",
+                            f"create database {db}"], check=True, capture_output=True)
+        yield f"postgresql://postgres@127.0.0.1:{port}"
+    finally:
+        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data / "db"), "-m", "fast", "stop"],
+                       capture_output=True)
+        shutil.rmtree(data, ignore_errors=True)
+
+
+def test_two_workers_share_one_study_on_postgresql(tmp_path, postgres):
+    storage, tracking = f"{postgres}/optuna", f"{postgres}/mlflow"
+    args = ["tune", STUDY, "--trials", "2", "--storage", storage, "--study-name", "shared", "--tracking-uri", tracking,
+            *fw_argv(*FAST)]
+    exe = str(Path(sys.executable).with_name("fw"))
+    workers = [subprocess.Popen([exe, *map(str, args)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True) for _ in range(2)]
+    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    assert [w.returncode for w in workers] == [0, 0], "\n".join(o[-2000:] for o in outputs)
+    ostudy = optuna.load_study(study_name="shared", storage=storage)
+    assert sorted(t.number for t in ostudy.trials) == [0, 1, 2, 3]
+    assert {t.state.name for t in ostudy.trials} == {"COMPLETE"}
+    assert len({tuple(sorted(t.params.items())) for t in ostudy.trials}) == 4  # the workers drew different values
+    c = MlflowClient(tracking_uri=tracking)
+    runs = runs_of(c)
+    trials = [r for r in runs if r.data.tags.get("fw.kind") == "trial"]
+    assert sorted(r.data.tags["fw.trial"] for r in trials) == ["0", "1", "2", "3"]  # each recorded once
+    parents = [r for r in runs if r.data.tags.get("fw.kind") == "tune"]
+    assert len(parents) == 1
+    assert {r.data.tags["mlflow.parentRunId"] for r in trials} == {parents[0].info.run_id}
