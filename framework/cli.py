@@ -133,6 +133,33 @@ def cmd_data_check(args: argparse.Namespace) -> int:
     return 1
 
 
+def cmd_data_import(args: argparse.Namespace) -> int:
+    from .importing import import_episodes
+    importer = args.importer
+    episodes = importer.episodes(args)
+    written = import_episodes(Path(args.out), episodes, importer.safe_class, f"fw data import {args.importer_name}")
+    print(f"imported {len(written)} episode(s) into {args.out}: {', '.join(written)}")
+    return 0
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from .predict import predict
+    from .tracking import resolve_uri
+    results = predict(args.model, args.episodes, resolve_uri(args.tracking_uri))
+    if args.json:
+        print(json.dumps(results, indent=1))
+        return 0
+    console = Console()
+    for r in results:
+        probs = "  ".join(f"{c} {p:.2f}" for c, p in sorted(r["probabilities"].items(), key=lambda kv: -kv[1]))
+        truth = f" (labelled {r['true']})" if "true" in r else ""
+        console.print(f"[b]{r['episode']}[/b]: {r['class']}{truth}   {probs}", highlight=False)
+        if "steps" in r:
+            console.print("  steps: " + " | ".join(f"{s['start']:.2f}-{s['end']:.2f} s {s['label']} x{s['steps']}"
+                                                  for s in r["steps"]), highlight=False)
+    return 0
+
+
 def cmd_ui(args: argparse.Namespace) -> int:
     from .tracking import resolve_uri
     study_uri = None
@@ -148,7 +175,13 @@ def cmd_ui(args: argparse.Namespace) -> int:
         return 0
 
 
-def parser() -> argparse.ArgumentParser:
+def _wants(argv: list[str] | None, *words: str) -> bool:
+    """Whether the command line starts with these words (plugins are loaded only where needed)."""
+    argv = sys.argv[1:] if argv is None else argv
+    return [a for a in argv if not a.startswith("-")][:len(words)] == list(words)
+
+
+def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fw", description="Identify robot manipulation anomalies: compose, run, tune "
                                                        "and compare studies of plugins.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -195,7 +228,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--all", action="store_true", help="also list the per-split runs and tuning parents")
     sp.set_defaults(func=cmd_compare)
 
-    data = sub.add_parser("data", help="data sets: info, check").add_subparsers(dest="data_command", required=True,
+    data = sub.add_parser("data", help="data sets: info, check, import").add_subparsers(dest="data_command", required=True,
                                                                                  metavar="DATA_COMMAND")
     sp = data.add_parser("info", help="episodes per class, durations, modalities and rates")
     sp.add_argument("path")
@@ -204,6 +237,26 @@ def parser() -> argparse.ArgumentParser:
     sp = data.add_parser("check", help="list every bad episode with its reason (exit 1 if any)")
     sp.add_argument("path")
     sp.set_defaults(func=cmd_data_check)
+
+    sp = data.add_parser("import", help="import your own recordings (rosbag, files, ...) as episodes")
+    importers = sp.add_subparsers(dest="importer_name", required=True, metavar="IMPORTER")
+    if _wants(argv, "data", "import"):
+        from .registry import load_registry
+        for component in load_registry():
+            if component.kind != "importer":
+                continue
+            isp = importers.add_parser(component.name, help=component.doc)
+            isp.add_argument("--out", required=True, help="data set folder (created, or extended)")
+            instance = component.factory(component.config())
+            instance.add_arguments(isp)
+            isp.set_defaults(func=cmd_data_import, importer=instance)
+
+    sp = sub.add_parser("predict", help="label new episodes with a model saved by fw run")
+    sp.add_argument("model", help="a model folder, or the MLflow run id of a run or split")
+    sp.add_argument("episodes", nargs="+", help="episode folders or data sets")
+    sp.add_argument("--tracking-uri")
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_predict)
 
     sp = sub.add_parser("ui", help="start the MLflow UI on 127.0.0.1 over a study's store")
     sp.add_argument("study", nargs="?", help="study whose tracking.uri to use")
@@ -214,8 +267,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
     try:
+        args = parser(argv).parse_args(argv)
         return args.func(args)
     except FwError as exc:
         err_console.print(f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True)

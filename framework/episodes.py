@@ -203,7 +203,7 @@ def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
             w.setnchannels(1)
             w.setsampwidth(2)
             w.setframerate(rate)
-            w.writeframes((pcm * 32767).astype("<i2").tobytes())
+            w.writeframes(np.round(pcm * 32767).astype("<i2").tobytes())
         entry.update(file=f"{stream.modality}.wav", start=float(times[0]) if len(times) else 0.0, rate=rate)
     elif kind == "records":
         with open(folder / f"{stream.modality}.jsonl", "w") as f:
@@ -243,22 +243,37 @@ def write_episode(root: Path, episode: Episode) -> dict[str, str]:
 
 
 class DatasetWriter:
-    """Writes episodes one by one, then the manifest (atomically) on ``close``."""
+    """Writes episodes one by one, then the manifest (atomically) on ``close``.
 
-    def __init__(self, root: str | Path, name: str, classes: Iterable[str], safe_class: str,
-                 info: dict[str, Any] | None = None):
+    With ``append``, an existing data set is extended (its manifest is rewritten on close);
+    with ``classes=None``, the classes are the labels of the episodes added."""
+
+    def __init__(self, root: str | Path, name: str, classes: Iterable[str] | None, safe_class: str,
+                 info: dict[str, Any] | None = None, append: bool = False):
         self.root = Path(root)
-        self.name, self.classes, self.safe_class = name, list(classes), safe_class
+        self.name, self.safe_class = name, safe_class
+        self.open_classes = classes is None
+        self.classes = list(classes or [])
         self.info = info or {}
         self.entries: list[dict[str, Any]] = []
         self.modalities: set[str] = set()
-        (self.root / "episodes").mkdir(parents=True, exist_ok=True)
         if (self.root / MANIFEST).exists():
-            raise DataError(f"{self.root} already holds a data set ({MANIFEST}); choose an empty folder")
+            if not append:
+                raise DataError(f"{self.root} already holds a data set ({MANIFEST}); choose an empty folder")
+            old = read_manifest(self.root)
+            self.name, self.safe_class = old.get("name", name), old["safe_class"]
+            self.classes = list(dict.fromkeys([*old["classes"], *self.classes]))
+            self.entries = list(old["episodes"])
+            self.modalities = set(old.get("modalities", []))
+            self.info = {k: v for k, v in old.items() if k not in
+                         ("format", "version", "name", "classes", "safe_class", "modalities", "created", "episodes")}
+        (self.root / "episodes").mkdir(parents=True, exist_ok=True)
 
     def add(self, episode: Episode, extra: dict[str, Any] | None = None) -> None:
         if episode.label not in self.classes:
-            raise DataError(f"episode '{episode.id}' has label '{episode.label}', not one of {self.classes}")
+            if not self.open_classes:
+                raise DataError(f"episode '{episode.id}' has label '{episode.label}', not one of {self.classes}")
+            self.classes.append(episode.label)
         sums = write_episode(self.root, episode)
         self.modalities.update(s.modality for s in episode.streams.values())
         self.entries.append({"id": episode.id, "label": episode.label, "group": episode.group,

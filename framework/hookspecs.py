@@ -32,7 +32,7 @@ def fw_register(registry: "Registry") -> None:
     """Add components to the registry.
 
     Call ``registry.add(kind, name, factory, config=PydanticModel, tags={...})`` once per
-    component. ``kind`` is one of ``dataset``, ``encoder``, ``fusion``, ``head``. The
+    component. ``kind`` is one of ``dataset``, ``encoder``, ``fusion``, ``head``, ``importer``. The
     factory is called with one validated config instance. Tags say what the component
     accepts and gives, so that incompatible studies are refused before any work starts:
 
@@ -44,5 +44,7 @@ def fw_register(registry: "Registry") -> None:
       (a scikit-learn style estimator fitted on the train split);
     - ``frozen``: True for a fit encoder whose output does not depend on the train split
       (pretrained CNNs, MFCC, fixed statistics): its features are cached on disk;
+    - importers (``fw data import NAME``): the factory is the class itself, with
+      ``add_arguments(parser)`` and ``run(args) -> Path`` (see ``fw.framework.importing``);
     - heads: ``input`` (``sequence``/``vector``) and ``steps`` (True when it labels every step).
     """

@@ -36,6 +36,7 @@ class Prediction:
     probs: np.ndarray
     step_true: np.ndarray | None = None
     step_pred: np.ndarray | None = None
+    step_times: np.ndarray | None = None
 
 
 def _quiet_lightning() -> None:
@@ -155,7 +156,9 @@ class Pipeline:
             if self.plan.steps:
                 step_pred = p.argmax(axis=-1)
                 pred, votes = majority_vote(step_pred, len(self.classes))
-                out.append(Prediction(ep.id, int(y[i]), pred, votes, y_steps[i] if y_steps else None, step_pred))
+                (seq,) = feats.values()
+                out.append(Prediction(ep.id, int(y[i]), pred, votes, y_steps[i] if y_steps else None, step_pred,
+                                      seq[i].times))
             else:
                 out.append(Prediction(ep.id, int(y[i]), int(p.argmax()), p))
         return out

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict
 from . import hookspecs
 from .errors import RegistryError
 
-KINDS = ("dataset", "encoder", "fusion", "head")
+KINDS = ("dataset", "encoder", "fusion", "head", "importer")
 TAG_VALUES = {
     "output": ("sequence", "vector", "same"),
     "input": ("raw", "sequence", "vector", "any"),

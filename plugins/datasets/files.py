@@ -1,0 +1,220 @@
+"""`fw data import files`: episodes from a video or animated GIF, a WAV and CSV files.
+
+One episode from files on the command line::
+
+    fw data import files --out DIR [--id ID] [--label L] [--onset S] clip.gif audio.wav gripper.csv
+
+Many episodes from a labels CSV (paths relative to it; empty cells are allowed)::
+
+    id,label,onset,frames,audio,gripper,wrench
+    run01,safe,,run01.mp4,run01.wav,run01_gripper.csv,
+    run02,DIS,3.2,run02.mp4,run02.wav,run02_gripper.csv,
+
+A numeric CSV has a header; its time column is ``t``, ``time`` or ``timestamp`` (seconds;
+absolute clocks are shifted to start at 0), the other columns are its channels. Its
+modality is its column name in the labels CSV, or the file name (``gripper.csv``,
+``wrench_left.csv``), or ``--csv MODALITY=FILE``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import wave
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from fw.framework.episodes import Episode, Stream
+from fw.framework.errors import DataError
+from fw.framework.hookspecs import hookimpl
+from fw.framework.importing import episode_id
+
+VIDEO = {".gif", ".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v"}
+AUDIO = {".wav"}
+TIME_COLUMNS = ("t", "time", "timestamp", "stamp")
+MEDIA_COLUMNS = ("frames", "video", "audio")
+
+
+def read_frames(path: Path) -> Stream:
+    """Frames with their timestamps: GIF frame durations, or a video's presentation times."""
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    if path.suffix.lower() == ".gif":
+        from PIL import Image, ImageSequence
+        try:
+            with Image.open(path) as img:
+                frames, times, t = [], [], 0.0
+                for frame in ImageSequence.Iterator(img):
+                    frames.append(np.asarray(frame.convert("RGB")))
+                    times.append(t)
+                    t += (frame.info.get("duration") or 100) / 1000.0
+        except Exception as exc:
+            raise DataError(f"{path}: cannot decode the GIF: {exc}") from None
+        return Stream("frames", np.array(times), frames)
+    try:
+        import av
+    except ImportError:
+        raise DataError(f"{path}: reading video files needs PyAV: pip install -e '.[video]'") from None
+    try:
+        with av.open(str(path)) as container:
+            frames, times = [], []
+            for frame in container.decode(video=0):
+                frames.append(frame.to_ndarray(format="rgb24"))
+                times.append(float(frame.time) if frame.time is not None else len(times) / 30.0)
+    except Exception as exc:
+        raise DataError(f"{path}: cannot decode the video: {exc}") from None
+    if not frames:
+        raise DataError(f"{path}: the video has no frames")
+    t = np.array(times)
+    return Stream("frames", t - t[0], frames)
+
+
+def read_wav(path: Path) -> Stream:
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    try:
+        with wave.open(str(path), "rb") as w:
+            rate, width, channels, n = w.getframerate(), w.getsampwidth(), w.getnchannels(), w.getnframes()
+            raw = w.readframes(n)
+    except (wave.Error, EOFError) as exc:
+        raise DataError(f"{path}: not a readable WAV file: {exc}") from None
+    if width == 2:
+        pcm = np.frombuffer(raw, "<i2").astype(np.float32) / 32767.0
+    elif width == 4:
+        pcm = np.frombuffer(raw, "<i4").astype(np.float32) / 2147483647.0
+    elif width == 1:
+        pcm = (np.frombuffer(raw, np.uint8).astype(np.float32) - 128) / 127.0
+    else:
+        raise DataError(f"{path}: {8 * width}-bit WAV is not supported; use 8, 16 or 32-bit PCM")
+    return Stream.audio(pcm.reshape(-1, channels).mean(axis=1), rate)
+
+
+def read_csv(path: Path, modality: str) -> Stream:
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f) if r]
+    if len(rows) < 2:
+        raise DataError(f"{path}: needs a header row and at least one row of values")
+    header = [h.strip() for h in rows[0]]
+    lower = [h.lower() for h in header]
+    tcol = next((lower.index(c) for c in TIME_COLUMNS if c in lower), None)
+    if tcol is None:
+        raise DataError(f"{path}: no time column; name one of {', '.join(TIME_COLUMNS)}")
+    try:
+        values = np.array([[float(v) for v in r] for r in rows[1:]], dtype=np.float64)
+    except ValueError as exc:
+        raise DataError(f"{path}: a value is not a number ({exc})") from None
+    times = values[:, tcol]
+    times = times - times[0] if times[0] > 1e6 else times  # an absolute clock (epoch seconds) starts at 0
+    channels = [i for i in range(len(header)) if i != tcol]
+    return Stream(modality, times, values[:, channels], columns=[header[i] for i in channels])
+
+
+def modality_of(path: Path) -> str:
+    stem = path.stem.lower()
+    for known in ("gripper", "wrench", "symbols"):
+        if stem == known or stem.startswith(known + "_") or stem.endswith("_" + known):
+            return known
+    return episode_id(path.stem).replace("-", "_")
+
+
+def build(files: list[Path], csv_modalities: dict[str, Path], eid: str, label: str, onset: float | None) -> Episode:
+    streams: dict[str, Stream] = {}
+
+    def put(stream: Stream, source: Path) -> None:
+        if stream.modality in streams:
+            raise DataError(f"episode '{eid}': two files give the '{stream.modality}' stream (the second is {source})")
+        streams[stream.modality] = stream
+
+    for path in files:
+        suffix = path.suffix.lower()
+        if suffix in VIDEO:
+            put(read_frames(path), path)
+        elif suffix in AUDIO:
+            put(read_wav(path), path)
+        elif suffix == ".csv":
+            put(read_csv(path, modality_of(path)), path)
+        else:
+            raise DataError(f"{path}: unknown kind of file; give a video or GIF ({', '.join(sorted(VIDEO))}), "
+                            "a .wav or a .csv")
+    for modality, path in csv_modalities.items():
+        put(read_csv(path, modality), path)
+    if not streams:
+        raise DataError(f"episode '{eid}' has no files")
+    return Episode(eid, label, streams, onset=onset, meta={"imported_from": [str(p) for p in files]})
+
+
+def _onset(text: str, where: str) -> float | None:
+    if text is None or str(text).strip() == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise DataError(f"{where}: onset {text!r} is not a number of seconds") from None
+
+
+class FilesImporter:
+    """Episodes from video/GIF, WAV and CSV files, one from the command line or many from a labels CSV."""
+
+    def __init__(self, config=None):
+        self.config = config
+        self.safe_class = "safe"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("files", nargs="*", type=Path, help="video or GIF, WAV and CSV files of one episode")
+        parser.add_argument("--labels", type=Path, help="CSV with columns id,label,onset and one column per modality")
+        parser.add_argument("--id", help="episode id (default: the first file's name)")
+        parser.add_argument("--label", default="unlabeled", help="episode label (default: unlabeled)")
+        parser.add_argument("--onset", help="anomaly onset in seconds from the episode start")
+        parser.add_argument("--safe-class", default="safe", help="the class of episodes without anomaly")
+        parser.add_argument("--csv", action="append", default=[], metavar="MODALITY=FILE",
+                            help="a numeric CSV as the stream of MODALITY")
+
+    def episodes(self, args: argparse.Namespace) -> Iterator[Episode]:
+        self.safe_class = args.safe_class
+        return self._episodes(args)
+
+    def _episodes(self, args: argparse.Namespace) -> Iterator[Episode]:
+        if args.labels:
+            if args.files:
+                raise DataError("give either files of one episode or --labels, not both")
+            yield from self._from_labels(args.labels)
+            return
+        if not args.files and not args.csv:
+            raise DataError("nothing to import: give the files of an episode, or --labels LABELS.csv")
+        extra = {}
+        for item in args.csv:
+            modality, _, file = item.partition("=")
+            if not file:
+                raise DataError(f"--csv {item}: write MODALITY=FILE, e.g. --csv gripper=grip.csv")
+            extra[modality] = Path(file)
+        first = (args.files or list(extra.values()))[0]
+        yield build(list(args.files), extra, episode_id(args.id or first.stem), args.label,
+                    _onset(args.onset, "--onset"))
+
+    def _from_labels(self, labels: Path) -> Iterable[Episode]:
+        if not labels.is_file():
+            raise DataError(f"{labels}: no such file")
+        with open(labels, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows or "label" not in rows[0]:
+            raise DataError(f"{labels}: needs a header with at least 'label' and one file column")
+        base = labels.parent
+        for n, row in enumerate(rows, 2):
+            row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+            files = [base / row[c] for c in MEDIA_COLUMNS if row.get(c)]
+            csvs = {c: base / v for c, v in row.items()
+                    if v and c not in (*MEDIA_COLUMNS, "id", "episode", "label", "onset")}
+            eid = row.get("id") or row.get("episode") or (files[0].stem if files else f"row{n}")
+            try:
+                yield build(files, csvs, episode_id(eid), row["label"] or "unlabeled",
+                            _onset(row.get("onset"), f"{labels.name} line {n}"))
+            except DataError as exc:
+                raise DataError(f"{labels.name} line {n}: {exc}") from None
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("importer", "files", FilesImporter)

@@ -1,0 +1,47 @@
+"""Classical frame encoders: no network, no weights (the CNN encoders live in their own module)."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from fw.framework.components import Features
+from fw.framework.hookspecs import hookimpl
+
+
+class FramePixelsConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    size: int = Field(16, ge=2, le=256, description="frames are resized to size x size")
+    grayscale: bool = False
+
+
+class FramePixels:
+    """Each frame resized to a small thumbnail and flattened to [0, 1] pixels (the input of IPCA baselines)."""
+
+    def __init__(self, config: FramePixelsConfig):
+        self.config = config
+
+    def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
+        """Nothing to learn."""
+
+    def transform(self, stream: Any) -> Features:
+        from PIL import Image
+        size, gray = self.config.size, self.config.grayscale
+        rows = []
+        for frame in stream.data:
+            img = Image.fromarray(np.asarray(frame, dtype=np.uint8)).convert("L" if gray else "RGB")
+            rows.append(np.asarray(img.resize((size, size), Image.BILINEAR), dtype=np.float32).reshape(-1) / 255.0)
+        return Features(np.stack(rows), np.asarray(stream.times, dtype=np.float64), "sequence")
+
+    def state(self) -> dict[str, Any]:
+        return {}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Stateless."""
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("encoder", "frame-pixels", FramePixels, config=FramePixelsConfig,
+                 tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True})
