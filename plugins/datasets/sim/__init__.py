@@ -1,0 +1,241 @@
+"""`sim-tabletop`: a PyBullet tabletop where a Franka Panda performs the thesis' tasks and the thesis'
+anomalies really happen, recorded by a head camera, a microphone, the gripper and a scene interpreter.
+
+Every episode is a pure function of (seed, index, parameters): the same seed gives byte-identical
+episodes with any number of workers or shards. The label follows the physics outcome: an episode
+whose outcome contradicts its intended class is simulated again with a new attempt seed (up to
+``attempts`` times) and otherwise relabelled; the manifest says which.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Iterator, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from fw.framework.cache import cache_root
+from fw.framework.episodes import (EPISODE_FILE, MANIFEST, DatasetWriter, Episode, EpisodeSet, Stream, _sha256,
+                                   open_dataset, read_manifest, write_episode)
+from fw.framework.errors import DataError
+from fw.framework.hookspecs import hookimpl
+
+CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
+TABLE_6_1 = {"safe": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18, "SPC": 43, "FCA": 24}  # of 249
+VERSION = 1  # bump when the simulation changes what it writes: cached sets are keyed by it
+
+
+class SimConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    episodes: int = Field(70, ge=1)
+    seed: int = 0
+    classes: list[str] = Field(default_factory=lambda: list(CLASSES))
+    proportions: Literal["table-6.1", "uniform"] = Field("table-6.1", description="class shares of the set")
+    image_size: int = Field(224, ge=16, le=512)
+    camera_hz: float = Field(10.0, gt=0, le=60)
+    symbol_hz: float = Field(10.0, gt=0, le=60)
+    gripper_hz: float = Field(50.0, gt=0, le=500)
+    audio_rate: int = Field(16000, ge=8000, le=48000)
+    attempts: int = Field(6, ge=1, le=20, description="simulations per episode before it is relabelled")
+    workers: int = Field(1, ge=1, description="processes (the set does not depend on it)")
+
+    @field_validator("classes")
+    @classmethod
+    def _known(cls, value: list[str]) -> list[str]:
+        bad = [c for c in value if c not in CLASSES]
+        if bad:
+            raise ValueError(f"unknown class {bad[0]!r}; choose from {', '.join(CLASSES)}")
+        if not value:
+            raise ValueError("name at least one class")
+        return [c for c in CLASSES if c in value]
+
+    def content_key(self) -> str:
+        """Identifies what the set holds (workers aside)."""
+        doc = self.model_dump(exclude={"workers"})
+        return hashlib.sha256(json.dumps([VERSION, doc], sort_keys=True).encode()).hexdigest()[:16]
+
+
+def intents(config: SimConfig) -> list[str]:
+    """The intended class of every episode: the class shares by largest remainder, in a seeded order."""
+    shares = {c: (TABLE_6_1[c] if config.proportions == "table-6.1" else 1.0) for c in config.classes}
+    total = sum(shares.values())
+    exact = {c: config.episodes * s / total for c, s in shares.items()}
+    counts = {c: int(np.floor(v)) for c, v in exact.items()}
+    for c in sorted(exact, key=lambda c: (-(exact[c] - counts[c]), CLASSES.index(c)))[:config.episodes - sum(counts.values())]:
+        counts[c] += 1
+    order = [c for c in config.classes for _ in range(counts[c])]
+    np.random.default_rng([config.seed, 7]).shuffle(order)
+    return order
+
+
+def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episode, dict[str, Any]]:
+    """One episode: attempts with fresh seeds until the physics gives the intended class, else relabel."""
+    from .sensors import Recorder, synthesise_audio
+    from .tasks import SAFE_TASKS, TASK_OF, TASKS
+    from .world import World
+    tried = []
+    result = None
+    for attempt in range(config.attempts):
+        rng = np.random.default_rng([config.seed, index, attempt])
+        task = TASK_OF.get(intent) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
+        world = World.create(rng)
+        try:
+            rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz)
+            world.hooks.append(rec)
+            world.wait(0.3)
+            outcome = TASKS[task](world, rng, intent)
+            world.wait(0.3)
+            duration = world.t
+        finally:
+            world.close()
+        tried.append(outcome.label)
+        result = (rng, rec, outcome, duration, attempt, task, world)
+        if outcome.label == intent:
+            break
+        if attempt == config.attempts - 1 and outcome.label in config.classes:
+            break
+    rng, rec, outcome, duration, attempt, task, world = result
+    if outcome.label not in config.classes:
+        raise DataError(f"episode {index}: {config.attempts} simulations of a {intent} episode all ended "
+                        f"'{outcome.label}' ({outcome.note}); raise attempts")
+    audio, sound_events = synthesise_audio(rec, duration, config.audio_rate, rng)
+    skip = int(rng.integers(0, int(0.03 * config.audio_rate)))  # the microphone starts on its own clock
+    streams = {
+        "frames": Stream("frames", np.array(rec.frame_times), rec.frames),
+        "audio": Stream.audio(audio[skip:], config.audio_rate, start=skip / config.audio_rate),
+        "gripper": Stream("gripper", np.array(rec.gripper_times), np.array(rec.gripper),
+                          columns=["opening", "force", "laser"]),
+        "symbols": Stream("symbols", np.array(rec.symbol_times), rec.symbols),
+    }
+    info = {"intended": intent, "attempts": attempt + 1, "outcomes": tried,
+            "relabelled": outcome.label != intent, "task": task}
+    meta = {"task": task, "note": outcome.note, "sound_events": sound_events, "sim": info,
+            "objects": {n: {"kind": o.kind, "role": o.role, "size": round(o.size, 4)}
+                        for n, o in world.objects.items()}}
+    onset = None if outcome.label == "safe" else round(float(outcome.onset if outcome.onset is not None else 0.0), 4)
+    ep = Episode(f"ep{index:05d}", outcome.label, streams, onset=onset, group=f"ep{index:05d}", meta=meta)
+    return ep, info
+
+
+def _write_one(args: tuple[str, dict, int, str]) -> tuple[int, dict[str, str], dict[str, Any], str]:
+    root, cfg, index, intent = args
+    config = SimConfig.model_validate(cfg)
+    ep, info = simulate_episode(config, index, intent)
+    sums = write_episode(Path(root), ep)
+    return index, sums, info, ep.label
+
+
+def _done(root: Path) -> dict[str, tuple[str, dict[str, str], dict[str, Any]]]:
+    """Episodes a previous, interrupted run finished (complete folders; temporary ones are dropped)."""
+    out = {}
+    folder = root / "episodes"
+    if not folder.is_dir():
+        return out
+    for sub in sorted(folder.iterdir()):
+        if sub.name.startswith(".tmp-"):
+            shutil.rmtree(sub, ignore_errors=True)
+            continue
+        doc_path = sub / EPISODE_FILE
+        if doc_path.is_file():
+            doc = json.loads(doc_path.read_text())
+            sums = {q.relative_to(sub).as_posix(): _sha256(q) for q in sorted(sub.rglob("*")) if q.is_file()}
+            out[sub.name] = (doc["label"], sums, doc.get("meta", {}).get("sim", {}))
+    return out
+
+
+def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True) -> Path:
+    """Write (or complete) the data set at ``out``; with a shard I/N only the episodes with index % N == I."""
+    out = Path(out)
+    if (out / MANIFEST).exists():
+        manifest = read_manifest(out)
+        if manifest.get("sim", {}).get("key") == config.content_key() and manifest.get("shard") == list(shard):
+            return out
+        raise DataError(f"{out} already holds a different data set; choose an empty folder")
+    plan = [(i, c) for i, c in enumerate(intents(config)) if i % shard[1] == shard[0]]
+    done = _done(out)
+    todo = [(i, c) for i, c in plan if f"ep{i:05d}" not in done]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "episodes").mkdir(exist_ok=True)
+    results = {eid: v for eid, v in done.items()}
+    jobs = [(str(out), config.model_dump(), i, c) for i, c in todo]
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    bar = Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TimeRemainingColumn(), disable=not progress, transient=False)
+    with bar:
+        task = bar.add_task("episodes", total=len(plan), completed=len(plan) - len(todo))
+        if config.workers > 1 and len(jobs) > 1:
+            with ProcessPoolExecutor(config.workers) as pool:
+                for index, sums, info, label in pool.map(_write_one, jobs):
+                    results[f"ep{index:05d}"] = (label, sums, info)
+                    bar.advance(task)
+        else:
+            for job in jobs:
+                index, sums, info, label = _write_one(job)
+                results[f"ep{index:05d}"] = (label, sums, info)
+                bar.advance(task)
+    writer = DatasetWriter(out, f"sim-tabletop-{config.content_key()}", list(config.classes), "safe",
+                           info={"sim": {"key": config.content_key(), "version": VERSION,
+                                         "params": config.model_dump(exclude={"workers"})},
+                                 "shard": list(shard)}, append=False)
+    for eid in sorted(results):
+        label, sums, info = results[eid]
+        writer.entries.append({"id": eid, "label": label, "group": eid, "files": sums, "sim": info})
+    writer.modalities = {"frames", "audio", "gripper", "symbols"}
+    writer.close()
+    return out
+
+
+def merge(out: Path, parts: list[Path]) -> Path:
+    """Join shards of one simulated set into one data set with one manifest."""
+    manifests = [read_manifest(p) for p in parts]
+    keys = {m.get("sim", {}).get("key") for m in manifests}
+    if len(keys) != 1 or None in keys:
+        raise DataError("the parts are not shards of one simulated set (their parameters differ)")
+    shards = sorted(tuple(m["shard"]) for m in manifests)
+    n = shards[0][1]
+    if sorted(s[0] for s in shards) != list(range(n)) or any(s[1] != n for s in shards):
+        raise DataError(f"shards {', '.join(f'{a}/{b}' for a, b in shards)} do not make a whole set of {n}")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise DataError(f"{out} is not empty")
+    (out / "episodes").mkdir(parents=True)
+    first = manifests[0]
+    writer = DatasetWriter(out, first["name"], first["classes"], first["safe_class"],
+                           info={"sim": first["sim"], "shard": [0, 1]})
+    for part, manifest in zip(parts, manifests):
+        for entry in manifest["episodes"]:
+            shutil.copytree(part / "episodes" / entry["id"], out / "episodes" / entry["id"])
+            writer.entries.append(entry)
+        writer.modalities.update(manifest["modalities"])
+    writer.close()
+    return out
+
+
+class SimTabletop:
+    """PyBullet tabletop: a Panda performs pick/place, stack, push, pour, place-into; anomalies really happen."""
+
+    def __init__(self, config: SimConfig):
+        self.config = config
+
+    def open(self, base_dir: Path) -> EpisodeSet:
+        folder = cache_root() / "sim-tabletop" / self.config.content_key()
+        if not (folder / MANIFEST).exists():
+            generate(folder, self.config)
+        return open_dataset(folder)
+
+    def simulate(self, out: Path, shard: tuple[int, int] = (0, 1), progress: bool = True) -> Path:
+        return generate(out, self.config, shard, progress)
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("dataset", "sim-tabletop", SimTabletop, config=SimConfig,
+                 tags={"modality": ("frames", "audio", "gripper", "symbols")})
+
+
+__all__ = ["SimConfig", "SimTabletop", "generate", "merge", "intents", "simulate_episode", "CLASSES", "TABLE_6_1"]

@@ -1,0 +1,238 @@
+"""The robot's sensors, each on its own clock with jitter: a head camera (RGB + segmentation), a scene
+interpreter's symbols, the gripper (opening, force, laser), and 16 kHz audio synthesised from the
+simulation (impacts from contact events, ego-noise from joint velocities, background noise)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from .world import TABLE_Z, World
+
+# modal synthesis per material: (base frequency Hz for a 5 cm object, decay s, partial ratios)
+MATERIALS = {
+    "block": (1400.0, 0.035, (1.0, 2.32, 4.1)),
+    "box": (650.0, 0.05, (1.0, 1.9, 3.3)),
+    "fruit": (420.0, 0.07, (1.0, 2.7)),
+    "bottle": (900.0, 0.09, (1.0, 2.1, 3.9, 5.2)),
+    "sphere": (3200.0, 0.012, (1.0, 2.6)),
+    "container": (520.0, 0.08, (1.0, 1.6, 2.9)),
+    "cup": (1100.0, 0.05, (1.0, 2.2, 3.6)),
+    "hand": (180.0, 0.03, (1.0,)),
+    "table": (260.0, 0.06, (1.0, 2.4)),
+}
+
+
+@dataclass
+class Clock:
+    """Samples at a nominal rate with per-sample jitter and a start offset, like a real sensor driver."""
+
+    rate: float
+    rng: np.random.Generator
+    jitter: float = 0.08
+    next: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.next = float(self.rng.uniform(0, 1.0 / self.rate))
+
+    def due(self, t: float) -> bool:
+        if t + 1e-9 < self.next:
+            return False
+        self.next += (1.0 / self.rate) * (1.0 + self.rng.uniform(-self.jitter, self.jitter))
+        return True
+
+
+@dataclass
+class Recorder:
+    world: World
+    rng: np.random.Generator
+    image_size: int = 224
+    camera_hz: float = 10.0
+    symbol_hz: float = 10.0
+    gripper_hz: float = 50.0
+    miss_rate: float = 0.03
+    position_noise: float = 0.004
+    frames: list[np.ndarray] = field(default_factory=list)
+    frame_times: list[float] = field(default_factory=list)
+    symbols: list[dict] = field(default_factory=list)
+    symbol_times: list[float] = field(default_factory=list)
+    gripper: list[list[float]] = field(default_factory=list)
+    gripper_times: list[float] = field(default_factory=list)
+    speed: list[tuple[float, float]] = field(default_factory=list)
+    impacts: list[tuple[float, float, str, float, bool]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        r = self.rng
+        self.camera = Clock(self.camera_hz, r, 0.05)
+        self.symbol_clock = Clock(self.symbol_hz, r, 0.1)
+        self.gripper_clock = Clock(self.gripper_hz, r, 0.05)
+        self.speed_clock = Clock(200.0, r, 0.0)
+        # a camera facing the robot across the table, above it, as a head camera sees its workspace
+        eye = np.array([0.98, 0.2, 1.08]) + r.uniform(-0.03, 0.03, 3)
+        look = np.array([0.47, 0.0, TABLE_Z + 0.04]) + r.uniform(-0.02, 0.02, 3)
+        self.view = p.computeViewMatrix(eye.tolist(), look.tolist(), [0, 0, 1])
+        self.proj = p.computeProjectionMatrixFOV(float(r.uniform(50, 56)), 1.0, 0.1, 3.0)
+        self.light = {"lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
+                      "lightColor": r.uniform(0.85, 1.0, 3).tolist(), "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
+                      "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)), "lightSpecularCoeff": float(r.uniform(0.1, 0.4))}
+        self.seg: np.ndarray | None = None
+        self.first_pos: dict[str, np.ndarray] = {}
+        self.last_pos: dict[str, np.ndarray] = {}
+        self.contacts: set[tuple[int, int]] = set()
+        self.names = {}
+        world_start = self.world.t
+        self.t0 = world_start
+
+    def __call__(self, w: World) -> None:
+        t = w.t - self.t0
+        if self.speed_clock.due(t):
+            self.speed.append((t, w.joint_speed()))
+        self._impacts(w, t)
+        if self.gripper_clock.due(t):
+            self.gripper_times.append(t)
+            self.gripper.append([w.opening(), w.finger_force(), w.laser()])
+        if self.camera.due(t):
+            self._render(w, t)
+        if self.symbol_clock.due(t):
+            self._symbols(w, t)
+
+    # ---- camera ---------------------------------------------------------------------------
+    def _render(self, w: World, t: float) -> None:
+        s = self.image_size
+        _, _, rgb, _, seg = p.getCameraImage(s, s, self.view, self.proj, renderer=p.ER_TINY_RENDERER,
+                                             shadow=1, physicsClientId=w.client, **self.light)
+        self.frames.append(np.asarray(rgb, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy())
+        self.seg = np.asarray(seg).reshape(s, s)
+        self.frame_times.append(t)
+
+    # ---- scene interpreter ----------------------------------------------------------------
+    def _symbols(self, w: World, t: float) -> None:
+        seg = self.seg
+        robot_pixels = seg == w.robot if seg is not None else None
+        objects = {}
+        for name, obj in w.objects.items():
+            if obj.kind == "hand":
+                continue
+            pos, _ = w.pose(name)
+            in_scene = abs(pos[1]) < 0.45 and 0.1 < pos[0] < 0.95 and pos[2] > TABLE_Z - 0.05
+            visible = int(np.sum(seg == obj.body)) if seg is not None else 0
+            if visible >= 6 and in_scene:
+                exists = "yes"
+            elif in_scene and robot_pixels is not None and robot_pixels.any():
+                exists = "unknown"  # the arm hides it
+            else:
+                exists = "no"
+            if exists == "yes" and self.rng.random() < self.miss_rate:
+                exists = "no" if self.rng.random() < 0.5 else "unknown"  # a missed detection
+            record = {"kind": obj.kind, "role": obj.role, "exists": exists}
+            if exists == "yes":
+                seen = pos + self.rng.normal(0, self.position_noise, 3)
+                self.first_pos.setdefault(name, seen)
+                moved = bool(np.linalg.norm((seen - self.last_pos.get(name, seen))[:2]) > 0.03)
+                self.last_pos[name] = seen
+                record.update(pos=[round(float(v), 4) for v in seen], moved=moved,
+                              displacement=round(float(np.linalg.norm((seen - self.first_pos[name])[:2])), 4))
+            objects[name] = record
+        on = []
+        for a, oa in w.objects.items():
+            if objects.get(a, {}).get("exists") != "yes":
+                continue
+            pa, _ = w.pose(a)
+            for b, ob in w.objects.items():
+                if a == b or objects.get(b, {}).get("exists") != "yes" or ob.kind in ("hand",):
+                    continue
+                pb, _ = w.pose(b)
+                gap = (pa[2] - oa.height / 2) - (pb[2] + ob.height / 2)
+                if ob.kind in ("container", "cup"):
+                    gap = (pa[2] - oa.height / 2) - (pb[2] - ob.height / 2)
+                offset = float(np.linalg.norm(pa[:2] - pb[:2]))
+                if -0.01 < gap < 0.02 and offset < ob.size / 2 + 0.01:
+                    on.append([a, b, round(offset, 4)])
+        self.symbol_times.append(t)
+        self.symbols.append({"phase": w.phase, "skill": w.skill, "objects": objects, "on": on})
+
+    # ---- contacts -> impacts --------------------------------------------------------------
+    def _kind(self, w: World, body: int) -> str:
+        if body == w.table:
+            return "table"
+        if body in w.spheres:
+            return "sphere"
+        if body == w.robot:
+            return "robot"
+        if body not in self.names:
+            self.names[body] = next((o.kind for o in w.objects.values() if o.body == body), "table")
+        return self.names[body]
+
+    def _impacts(self, w: World, t: float) -> None:
+        now: dict[tuple[int, int], float] = {}
+        for cp in p.getContactPoints(physicsClientId=w.client):
+            a, b = cp[1], cp[2]
+            if a == b or a == 0 and b == 0:
+                continue
+            key = (min(a, b), max(a, b))
+            now[key] = now.get(key, 0.0) + cp[9]
+        for key, force in now.items():
+            if key in self.contacts or force < 0.5:
+                continue
+            kinds = [self._kind(w, b) for b in key]
+            robot = "robot" in kinds
+            material = next((k for k in kinds if k not in ("table", "robot")), "table")
+            size = 0.05
+            for o in w.objects.values():
+                if o.body in key:
+                    size = o.size
+            if material == "sphere":
+                size = 0.013
+            impulse = force * (1.0 / 240.0)
+            self.impacts.append((t, impulse, material, size, robot))
+        self.contacts = set(now)
+
+
+def synthesise_audio(rec: Recorder, duration: float, rate: int, rng: np.random.Generator) -> tuple[np.ndarray, list[dict]]:
+    """16 kHz mono audio and its ground-truth sound events (no-sound / drop / ego-noise)."""
+    n = int(duration * rate)
+    t = np.arange(n) / rate
+    audio = np.zeros(n, dtype=np.float64)
+    # background: low-level noise and a faint room hum
+    audio += rng.normal(0, 0.002, n) + 0.0015 * np.sin(2 * np.pi * (50 + rng.uniform(-1, 1)) * t)
+    # ego-noise: motor harmonics and noise that follow the joint speed
+    events: list[dict] = []
+    if rec.speed:
+        st, sv = np.array(rec.speed).T
+        speed = np.interp(t, st, sv)
+        level = np.clip(speed / 2.0, 0, 1)
+        f0 = 110 + 60 * level
+        phase = 2 * np.pi * np.cumsum(f0) / rate
+        hum = sum(np.sin(k * phase) / k for k in (1, 2, 3, 5))
+        noise = np.convolve(rng.normal(0, 1, n), np.ones(8) / 8, mode="same")
+        audio += level * (0.02 * hum + 0.01 * noise)
+        moving = speed > 0.15
+        edges = np.flatnonzero(np.diff(moving.astype(int)))
+        bounds = [0, *edges + 1, n]
+        for s, e in zip(bounds[:-1], bounds[1:]):
+            if moving[s] and (e - s) / rate > 0.15:
+                events.append({"start": round(s / rate, 4), "end": round(e / rate, 4), "class": "ego-noise"})
+    # impacts: damped modes, loudness from the impulse, spectrum and decay from material and size
+    for when, impulse, material, size, robot in rec.impacts:
+        base, decay, ratios = MATERIALS.get(material, MATERIALS["block"])
+        f = base * (0.05 / max(size, 0.005)) ** 0.5 * rng.uniform(0.93, 1.07)
+        amp = float(np.clip(0.08 * math.sqrt(impulse * 40), 0, 0.6))
+        if amp < 0.004:
+            continue
+        i0 = int(when * rate)
+        m = min(n - i0, int(decay * 8 * rate))
+        if m <= 0:
+            continue
+        tt = np.arange(m) / rate
+        sound = sum(np.sin(2 * np.pi * f * r * tt + rng.uniform(0, 6.3)) * np.exp(-tt / (decay / r ** 0.5)) / r
+                    for r in ratios)
+        audio[i0:i0 + m] += amp * sound
+        if not robot and amp > 0.02 and material != "table":
+            events.append({"start": round(when, 4), "end": round(when + min(0.3, decay * 5), 4), "class": "drop"})
+    peak = np.max(np.abs(audio)) if n else 0
+    if peak > 0.98:
+        audio *= 0.98 / peak
+    events.sort(key=lambda e: (e["start"], e["class"]))
+    return audio.astype(np.float32), events

@@ -1,0 +1,265 @@
+"""The PyBullet tabletop: a table, a Franka Panda with IK skills, objects, containers and a "hand".
+
+Everything runs in DIRECT mode (no display). Skills are plain functions that step the world
+until they are done; every step goes through :meth:`World.step`, where the sensors sample
+on their own clocks.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+DT = 1.0 / 240.0
+TABLE_Z = 0.625
+ARM_JOINTS = list(range(7))
+FINGERS = (9, 10)
+EE_LINK = 11
+DOWN = p.getQuaternionFromEuler([math.pi, 0.0, 0.0])
+REST = [0.0, -0.6, 0.0, -2.4, 0.0, 1.9, 0.785]
+HOME = (0.35, 0.0, TABLE_Z + 0.35)
+
+
+@dataclass
+class Obj:
+    """A scene object: its body id, name, kind (block, fruit, bottle, box, cup, container, sphere) and size (m)."""
+
+    body: int
+    name: str
+    kind: str
+    size: float
+    role: str = "other"
+    height: float = 0.0
+
+
+@dataclass
+class World:
+    client: int
+    rng: np.random.Generator
+    robot: int = -1
+    table: int = -1
+    objects: dict[str, Obj] = field(default_factory=dict)
+    spheres: list[int] = field(default_factory=list)
+    t: float = 0.0
+    phase: str = "idle"
+    skill: str = "idle"
+    hooks: list[Callable[["World"], None]] = field(default_factory=list)
+    grasp: int | None = None
+    held: str | None = None
+    target: np.ndarray = field(default_factory=lambda: np.array(HOME))
+    orientation: tuple = DOWN
+
+    # ---- setup ----------------------------------------------------------------------------
+    @staticmethod
+    def create(rng: np.random.Generator) -> "World":
+        client = p.connect(p.DIRECT)
+        w = World(client, rng)
+        w.reset()
+        return w
+
+    def reset(self) -> None:
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(DT, physicsClientId=c)
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        p.loadURDF("plane.urdf", physicsClientId=c)
+        self.table = p.loadURDF("table/table.urdf", [0.5, 0, 0], useFixedBase=True, physicsClientId=c)
+        self.robot = p.loadURDF("franka_panda/panda.urdf", [0, 0, TABLE_Z], useFixedBase=True,
+                                flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT, physicsClientId=c)
+        for j, q in zip(ARM_JOINTS, REST):
+            p.resetJointState(self.robot, j, q, physicsClientId=c)
+        for j in FINGERS:
+            p.resetJointState(self.robot, j, 0.04, physicsClientId=c)
+            p.changeDynamics(self.robot, j, lateralFriction=1.5, physicsClientId=c)
+        self.objects, self.spheres, self.t, self.hooks = {}, [], 0.0, []
+        self.grasp, self.held = None, None
+        self.finger_target = 0.04
+        self.target = np.array(self.ee_pos())
+        self.orientation = DOWN
+
+    def close(self) -> None:
+        p.disconnect(self.client)
+
+    # ---- bodies ---------------------------------------------------------------------------
+    def _body(self, shapes: list[tuple[list[float], list[float]]], mass: float, pos, rgba, orn=(0, 0, 0, 1),
+              friction: float = 0.8) -> int:
+        """A rigid body from boxes: [(half extents, offset)]."""
+        c = self.client
+        col = p.createCollisionShapeArray([p.GEOM_BOX] * len(shapes), halfExtents=[s[0] for s in shapes],
+                                          collisionFramePositions=[s[1] for s in shapes], physicsClientId=c)
+        vis = p.createVisualShapeArray([p.GEOM_BOX] * len(shapes), halfExtents=[s[0] for s in shapes],
+                                       visualFramePositions=[s[1] for s in shapes],
+                                       rgbaColors=[rgba] * len(shapes), physicsClientId=c)
+        body = p.createMultiBody(mass, col, vis, pos, orn, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=friction, rollingFriction=0.0005, spinningFriction=0.001,
+                         physicsClientId=c)
+        return body
+
+    def add(self, obj: Obj) -> Obj:
+        self.objects[obj.name] = obj
+        return obj
+
+    def block(self, name: str, pos, size: float, rgba, mass: float = 0.1, role: str = "other", yaw: float = 0.0) -> Obj:
+        h = size / 2
+        body = self._body([([h, h, h], [0, 0, 0])], mass, [pos[0], pos[1], TABLE_Z + h + 0.0005], rgba,
+                          p.getQuaternionFromEuler([0, 0, yaw]))
+        return self.add(Obj(body, name, "block", size, role, size))
+
+    def box(self, name: str, pos, size: tuple[float, float, float], rgba, mass: float = 0.3, role: str = "other") -> Obj:
+        body = self._body([([s / 2 for s in size], [0, 0, 0])], mass, [pos[0], pos[1], TABLE_Z + size[2] / 2 + 0.0005], rgba)
+        return self.add(Obj(body, name, "box", max(size), role, size[2]))
+
+    def fruit(self, name: str, pos, radius: float, rgba, mass: float = 0.08, role: str = "other") -> Obj:
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=c)
+        body = p.createMultiBody(mass, col, vis, [pos[0], pos[1], TABLE_Z + radius + 0.0005], physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=0.9, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=c)
+        return self.add(Obj(body, name, "fruit", 2 * radius, role, 2 * radius))
+
+    def bottle(self, name: str, pos, radius: float, height: float, rgba, mass: float = 0.25, role: str = "other") -> Obj:
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba, physicsClientId=c)
+        body = p.createMultiBody(mass, col, vis, [pos[0], pos[1], TABLE_Z + height / 2 + 0.0005], physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
+        return self.add(Obj(body, name, "bottle", 2 * radius, role, height))
+
+    def open_box(self, name: str, pos, inner: float, height: float, wall: float, rgba, mass: float, kind: str,
+                 role: str = "other") -> Obj:
+        """A container open at the top (cup or bin): a floor and four walls in one rigid body."""
+        hi, hw, hh = inner / 2, wall / 2, height / 2
+        shapes = [([hi + wall, hi + wall, hw], [0, 0, -hh + hw]),
+                  ([hw, hi + wall, hh], [hi + hw, 0, 0]), ([hw, hi + wall, hh], [-hi - hw, 0, 0]),
+                  ([hi, hw, hh], [0, hi + hw, 0]), ([hi, hw, hh], [0, -hi - hw, 0])]
+        body = self._body(shapes, mass, [pos[0], pos[1], TABLE_Z + hh + 0.0005], rgba, friction=0.9)
+        return self.add(Obj(body, name, kind, inner + 2 * wall, role, height))
+
+    def sphere(self, pos, radius: float, rgba) -> int:
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=c)
+        body = p.createMultiBody(0.004, col, vis, pos, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=0.4, restitution=0.2, physicsClientId=c)
+        self.spheres.append(body)
+        return body
+
+    def hand(self, pos) -> Obj:
+        """The body that stands for a human hand: skin coloured, moved by a force-limited constraint."""
+        body = self._body([([0.045, 0.03, 0.02], [0, 0, 0])], 0.6, pos, [0.87, 0.67, 0.53, 1.0], friction=1.2)
+        obj = self.add(Obj(body, "hand", "hand", 0.09, "hand", 0.04))
+        self.hand_mover = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
+                                             physicsClientId=self.client)
+        return obj
+
+    def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = p.getBasePositionAndOrientation(self.objects[name].body, physicsClientId=self.client)
+        return np.array(pos), np.array(orn)
+
+    def tilt(self, name: str) -> float:
+        """Angle (degrees) between the object's up axis and the world's."""
+        _, orn = self.pose(name)
+        m = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return float(np.degrees(np.arccos(np.clip(m[2, 2], -1, 1))))
+
+    # ---- robot ----------------------------------------------------------------------------
+    def ee_pos(self) -> np.ndarray:
+        return np.array(p.getLinkState(self.robot, EE_LINK, physicsClientId=self.client)[4])
+
+    def opening(self) -> float:
+        return float(sum(p.getJointState(self.robot, j, physicsClientId=self.client)[0] for j in FINGERS))
+
+    def joint_speed(self) -> float:
+        return float(np.linalg.norm([p.getJointState(self.robot, j, physicsClientId=self.client)[1]
+                                     for j in ARM_JOINTS]))
+
+    def step(self) -> None:
+        c = self.client
+        q = p.calculateInverseKinematics(self.robot, EE_LINK, self.target.tolist(), self.orientation,
+                                         restPoses=REST + [0, 0, 0.04, 0.04, 0], maxNumIterations=30,
+                                         residualThreshold=1e-4, physicsClientId=c)
+        p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=q[:7],
+                                    forces=[240] * 7, positionGains=[0.05] * 7, physicsClientId=c)
+        p.setJointMotorControlArray(self.robot, list(FINGERS), p.POSITION_CONTROL,
+                                    targetPositions=[self.finger_target] * 2, forces=[40, 40], physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+        self.t += DT
+        for hook in self.hooks:
+            hook(self)
+
+    def wait(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / DT))):
+            self.step()
+
+    def move(self, goal, speed: float = 0.25, orientation=None, settle: float = 0.15, timeout: float = 6.0) -> None:
+        """Move the gripper target in a straight line at ``speed`` m/s, then let the arm settle."""
+        goal = np.asarray(goal, dtype=float)
+        start = self.target.copy()
+        start_orn = np.array(self.orientation)
+        end_orn = np.array(orientation if orientation is not None else self.orientation)
+        n = max(1, int(np.linalg.norm(goal - start) / speed / DT))
+        for i in range(1, n + 1):
+            a = i / n
+            self.target = start + (goal - start) * a
+            if orientation is not None:
+                self.orientation = tuple(p.getQuaternionSlerp(start_orn.tolist(), end_orn.tolist(), a))
+            self.step()
+        deadline = self.t + timeout
+        settled = self.t + settle
+        while self.t < settled or (np.linalg.norm(self.ee_pos() - goal) > 0.01 and self.t < deadline):
+            self.step()
+
+    def gripper(self, opening: float, seconds: float = 0.5) -> None:
+        self.finger_target = opening / 2
+        self.wait(seconds)
+
+    def attach(self, name: str) -> None:
+        """Hold the object rigidly in the closed fingers (contact stays physical; the constraint keeps it steady)."""
+        body = self.objects[name].body
+        c = self.client
+        ee = p.getLinkState(self.robot, EE_LINK, physicsClientId=c)
+        obj_pos, obj_orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
+        inv_pos, inv_orn = p.invertTransform(ee[4], ee[5])
+        rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn)
+        self.grasp = p.createConstraint(self.robot, EE_LINK, body, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
+                                        rel_orn, physicsClientId=c)
+        p.changeConstraint(self.grasp, maxForce=60, physicsClientId=c)
+        self.held = name
+
+    def detach(self) -> None:
+        if self.grasp is not None:
+            p.removeConstraint(self.grasp, physicsClientId=self.client)
+        self.grasp, self.held = None, None
+
+    def finger_force(self) -> float:
+        """Sum of the normal forces of the fingers' contacts (N)."""
+        total = 0.0
+        for link in FINGERS:
+            for cp in p.getContactPoints(bodyA=self.robot, linkIndexA=link, physicsClientId=self.client):
+                total += cp[9]
+        return float(total)
+
+    def laser(self) -> float:
+        """Distance (m) from the gripper down to whatever is below it (0.5 m when nothing)."""
+        start = self.ee_pos() - np.array([0, 0, 0.01])
+        end = start - np.array([0, 0, 0.5])
+        hit = p.rayTest(start.tolist(), end.tolist(), physicsClientId=self.client)[0]
+        return 0.5 if hit[0] < 0 else float(hit[2] * 0.5)
+
+    def move_hand(self, goal, speed: float = 0.35) -> None:
+        """Move the hand body along a straight line (it pushes and carries what it holds)."""
+        hand = self.objects["hand"].body
+        c = self.client
+        start = np.array(p.getBasePositionAndOrientation(hand, physicsClientId=c)[0])
+        goal = np.asarray(goal, dtype=float)
+        n = max(1, int(np.linalg.norm(goal - start) / speed / DT))
+        for i in range(1, n + 1):
+            p.changeConstraint(self.hand_mover, (start + (goal - start) * i / n).tolist(), maxForce=80,
+                               physicsClientId=c)
+            self.step()
