@@ -133,6 +133,53 @@ def cmd_data_check(args: argparse.Namespace) -> int:
     return 1
 
 
+def _simulator(source: str):
+    from .registry import load_registry
+    component = load_registry().get("dataset", source)
+    if not hasattr(component.factory, "simulate"):
+        raise FwError(f"dataset '{source}' does not simulate; simulators: "
+                      + ", ".join(c.name for c in load_registry() if c.kind == "dataset" and hasattr(c.factory, "simulate")))
+    return component
+
+
+def cmd_data_simulate(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+    from .study import study_error
+    component = _simulator(args.source)
+    params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
+                                "image_size": args.image_size, "workers": args.workers,
+                                "proportions": args.proportions, "camera_hz": args.camera_hz}.items() if v is not None}
+    try:
+        config = component.config.model_validate(params)
+    except ValidationError as exc:
+        raise study_error("fw data simulate", exc) from None
+    shard = (0, 1)
+    if args.shard:
+        try:
+            i, n = (int(v) for v in args.shard.split("/"))
+            assert 0 <= i < n
+        except (ValueError, AssertionError):
+            raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
+        shard = (i, n)
+    out = component.factory(config).simulate(Path(args.out), shard)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_data_merge(args: argparse.Namespace) -> int:
+    component = _simulator(args.source)
+    out = component.factory.merge(Path(args.out), [Path(p) for p in args.parts])
+    print(f"merged {len(args.parts)} parts into {out}")
+    return 0
+
+
+def cmd_data_show(args: argparse.Namespace) -> int:
+    from .report import contact_sheet
+    out = contact_sheet(Path(args.path), args.episode, Path(args.out) if args.out else None)
+    print(f"contact sheet: {out}")
+    return 0
+
+
 def cmd_data_import(args: argparse.Namespace) -> int:
     from .importing import import_episodes
     importer = args.importer
@@ -237,6 +284,29 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp = data.add_parser("check", help="list every bad episode with its reason (exit 1 if any)")
     sp.add_argument("path")
     sp.set_defaults(func=cmd_data_check)
+
+    sp = data.add_parser("simulate", help="write a simulated data set (PyBullet tabletop) in the episode format")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--episodes", type=int)
+    sp.add_argument("--seed", type=int)
+    sp.add_argument("--classes", nargs="+", help="a subset of safe LOC DIS EUA OTA SPC FCA")
+    sp.add_argument("--proportions", choices=["table-6.1", "uniform"])
+    sp.add_argument("--image-size", type=int)
+    sp.add_argument("--camera-hz", type=float)
+    sp.add_argument("--workers", type=int)
+    sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
+    sp.add_argument("--source", default="sim-tabletop", help=argparse.SUPPRESS)
+    sp.set_defaults(func=cmd_data_simulate)
+    sp = data.add_parser("merge", help="join the shards of one simulated set into one data set")
+    sp.add_argument("out")
+    sp.add_argument("parts", nargs="+")
+    sp.add_argument("--source", default="sim-tabletop", help=argparse.SUPPRESS)
+    sp.set_defaults(func=cmd_data_merge)
+    sp = data.add_parser("show", help="a contact-sheet PNG of one episode: frames, audio, gripper, symbols, onset")
+    sp.add_argument("path")
+    sp.add_argument("episode")
+    sp.add_argument("--out", help="PNG path (default: ./<episode>.png)")
+    sp.set_defaults(func=cmd_data_show)
 
     sp = data.add_parser("import", help="import your own recordings (rosbag, files, ...) as episodes")
     importers = sp.add_subparsers(dest="importer_name", required=True, metavar="IMPORTER")

@@ -113,3 +113,75 @@ def plot_learning_curves(histories: dict[str, list[dict[str, float]]], title: st
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def contact_sheet(root: Path, episode_id: str, out: Path | None = None, n_frames: int = 8) -> Path:
+    """One episode at a glance (thesis Fig. 5.7): frames, audio spectrogram, gripper and laser, symbols, onset."""
+    from .episodes import open_dataset
+    from .errors import DataError
+    data = open_dataset(root, check=False)
+    found = [e for e in data.episodes if e.id == episode_id]
+    if not found:
+        raise DataError(f"no episode '{episode_id}' in {root}; it has {', '.join(e.id for e in data.episodes[:8])}"
+                        + (" ..." if len(data.episodes) > 8 else ""))
+    ep = found[0]
+    plt = _plt()
+    panels = [m for m in ("audio", "gripper", "wrench", "symbols") if m in ep.streams]
+    fig = plt.figure(figsize=(16, 3.2 + 2.0 * len(panels)))
+    grid = fig.add_gridspec(1 + len(panels), n_frames, height_ratios=[1.6] + [1.0] * len(panels))
+    t_end = ep.duration + min(s.times[0] for s in ep.streams.values())
+    title = f"{episode_id}: {ep.label}" + (f", onset {ep.onset:.2f} s" if ep.onset is not None else "")
+    if ep.meta.get("task"):
+        title += f" — task {ep.meta['task']}" + (f" ({ep.meta['note']})" if ep.meta.get("note") else "")
+    fig.suptitle(title, fontsize=12)
+    if "frames" in ep.streams:
+        frames = ep.streams["frames"]
+        picks = np.linspace(0, len(frames) - 1, n_frames).astype(int)
+        for k, i in enumerate(picks):
+            ax = fig.add_subplot(grid[0, k])
+            ax.imshow(frames.data[i])
+            ax.set_title(f"{frames.times[i]:.2f} s", fontsize=8,
+                         color="red" if ep.onset is not None and frames.times[i] >= ep.onset else "black")
+            ax.axis("off")
+    row = 1
+    for modality in panels:
+        ax = fig.add_subplot(grid[row, :])
+        s = ep.streams[modality]
+        if modality == "audio":
+            ax.specgram(np.asarray(s.data), NFFT=512, Fs=s.rate, noverlap=256, cmap="magma",
+                        xextent=(s.times[0], s.times[-1]))
+            ax.set_ylabel("audio Hz")
+            for ev in ep.meta.get("sound_events", []):
+                if ev["class"] == "drop":
+                    ax.axvspan(ev["start"], ev["end"], color="cyan", alpha=0.25)
+        elif modality == "symbols":
+            phases = [r.get("phase", "") for r in s.data]
+            names = list(dict.fromkeys(phases))
+            ax.step(s.times, [names.index(ph) for ph in phases], where="post", color="tab:purple")
+            ax.set_yticks(range(len(names)), names, fontsize=7)
+            objects = sorted({o for r in s.data for o in r.get("objects", {})})
+            for j, obj in enumerate(objects):
+                states = [r.get("objects", {}).get(obj, {}).get("exists", "no") for r in s.data]
+                colours = {"yes": "tab:green", "unknown": "tab:orange", "no": "tab:red"}
+                ax.scatter(s.times, [len(names) + 0.5 + j * 0.4] * len(s.times), c=[colours[x] for x in states],
+                           s=6, marker="s")
+                ax.text(t_end, len(names) + 0.5 + j * 0.4, f" {obj}", fontsize=6, va="center")
+            ax.set_ylabel("phase / exists")
+        else:
+            values = np.asarray(s.data)
+            for c in range(values.shape[1]):
+                v = values[:, c]
+                scale = np.max(np.abs(v)) or 1.0
+                ax.plot(s.times, v / scale, label=f"{(s.columns or [])[c] if s.columns else c} (max {scale:.3g})")
+            ax.legend(fontsize=7, loc="upper right")
+            ax.set_ylabel(f"{modality} (normalised)")
+        if ep.onset is not None:
+            ax.axvline(ep.onset, color="red", linestyle="--", linewidth=1.5)
+        ax.set_xlim(0, t_end)
+        row += 1
+    ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    out = out or Path.cwd() / f"{episode_id}.png"
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out

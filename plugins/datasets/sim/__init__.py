@@ -231,6 +231,10 @@ class SimTabletop:
     def simulate(self, out: Path, shard: tuple[int, int] = (0, 1), progress: bool = True) -> Path:
         return generate(out, self.config, shard, progress)
 
+    @staticmethod
+    def merge(out: Path, parts: list[Path]) -> Path:
+        return merge(out, parts)
+
 
 @hookimpl
 def fw_register(registry):

@@ -139,15 +139,20 @@ def push(w: World, name: str, height: float, distance: float, direction=(1.0, 0.
     w.move(w.target + np.array([0, 0, 0.15]), 0.2)
 
 
-def pour(w: World, container_xy, container_height: float, angle: float = 2.1) -> None:
-    """pour-started, pouring, pour-ended: tilt the held cup about the fingers' axis over the container."""
+def pour(w: World, container_xy, container_height: float, angle: float = 1.9, seconds: float = 1.2) -> None:
+    """pour-started, pouring, pour-ended: the held cup turns about the fingers' axis over the container."""
     set_phase(w, "pour", "pour-started")
-    above = np.array([container_xy[0] - 0.05, container_xy[1], TABLE_Z + container_height + 0.16])
+    above = np.array([container_xy[0], container_xy[1], TABLE_Z + container_height + 0.1])
     w.move(above, 0.2)
     set_phase(w, "pour", "pouring")
-    tilted = p.multiplyTransforms([0, 0, 0], p.getQuaternionFromEuler([0, angle, 0]), [0, 0, 0], DOWN)[1]
-    w.move(above, 0.2, orientation=tilted, settle=1.4, timeout=0.0)
-    w.move(above, 0.2, orientation=DOWN, settle=0.6, timeout=0.0)
+    n = int(seconds * 240)
+    for i in range(1, n + 1):
+        w.pivot(angle * i / n)
+        w.step()
+    w.wait(1.0)
+    for i in range(n, -1, -1):
+        w.pivot(angle * i / n)
+        w.step()
     set_phase(w, "pour", "pour-ended")
 
 
@@ -325,7 +330,7 @@ def _spill_count(w: World, bin_xy, half: float) -> int:
     for s in w.spheres:
         pos = p.getBasePositionAndOrientation(s, physicsClientId=w.client)[0]
         inside = abs(pos[0] - bin_xy[0]) < half and abs(pos[1] - bin_xy[1]) < half
-        if pos[2] < TABLE_Z + 0.02 and not inside:
+        if pos[2] < TABLE_Z + 0.011 and not inside:  # resting on the table top itself, not in a cup or bin
             out += 1
     return out
 
@@ -334,36 +339,36 @@ def task_pour(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     """Pour small spheres from a cup into a container; SPC: the container is already partly full and overflows."""
     cup_xy = spot(rng, (0.45, 0.5), (-0.2, -0.14))
     bin_xy = spot(rng, (0.52, 0.58), (0.02, 0.1))
-    inner, height = rng.uniform(0.09, 0.11), rng.uniform(0.035, 0.045)
-    box = _container(w, rng, bin_xy, inner, height)
+    inner, height = rng.uniform(0.075, 0.09), rng.uniform(0.03, 0.04)
+    _container(w, rng, bin_xy, inner, height)
     cname, rgba = colour(rng, {"white"})
     cup = w.open_box(f"cup_{cname}", cup_xy, 0.05, 0.075, 0.005, rgba, 0.12, "cup", "target")
-    radius = 0.0065
+    radius, pitch = 0.008, 0.0165
     srgba = [*colour(rng)[1][:3], 1.0]
-    n_cup = int(rng.integers(22, 30))
-    for i in range(n_cup):
-        w.sphere([cup_xy[0] + (i % 3 - 1) * 0.014, cup_xy[1] + ((i // 3) % 3 - 1) * 0.014,
-                  TABLE_Z + 0.015 + 0.014 * (i // 9)], radius, srgba)
+    for i in range(int(rng.integers(20, 25))):
+        w.sphere([cup_xy[0] + (i % 3 - 1) * pitch * 0.95, cup_xy[1] + ((i // 3) % 3 - 1) * pitch * 0.95,
+                  TABLE_Z + 0.016 + pitch * (i // 9)], radius, srgba)
     if intent == "SPC":
-        per_row = int(inner // 0.0135)
-        fill = int(per_row * per_row * rng.uniform(2.0, 2.6))
+        per_row = int((inner - 0.002) // pitch)
+        fill = int(per_row * per_row * rng.uniform(2.1, 2.5))
         for i in range(fill):
             gx, gy, layer = i % per_row, (i // per_row) % per_row, i // (per_row * per_row)
-            w.sphere([bin_xy[0] - inner / 2 + 0.008 + gx * 0.0135, bin_xy[1] - inner / 2 + 0.008 + gy * 0.0135,
-                      TABLE_Z + 0.012 + layer * 0.0135], radius, [0.8, 0.8, 0.8, 1.0])
+            w.sphere([bin_xy[0] - (per_row - 1) * pitch / 2 + gx * pitch, bin_xy[1] - (per_row - 1) * pitch / 2 + gy * pitch,
+                      TABLE_Z + 0.015 + layer * pitch], radius, [0.85, 0.85, 0.85, 1.0])
     distractors(w, rng, [cup_xy, bin_xy], {cname})
     w.wait(0.6)
-    before = _spill_count(w, bin_xy, inner / 2 + 0.006)
-    spilled = Monitor(w, lambda w: _spill_count(w, bin_xy, inner / 2 + 0.006) - before >= 2)
+    half = inner / 2 + 0.006
+    before = _spill_count(w, bin_xy, half)
     move_to(w, [cup_xy[0], cup_xy[1], TABLE_Z + 0.2], "move-towards-object", 0.3)
-    if not pick_up(w, cup.name, grip_height=0.05, lift=0.18, speed=0.2):
+    if not pick_up(w, cup.name, grip_height=0.065, lift=0.16, speed=0.2):
         go_home(w)
         return Outcome("unclear", None, "pour", "the cup was not grasped")
+    spilled = Monitor(w, lambda w: _spill_count(w, bin_xy, half) - before >= 1)
     pour(w, bin_xy, height)
-    put_down(w, cup_xy, TABLE_Z + 0.05, "put-down")
+    put_down(w, cup_xy, TABLE_Z + 0.065, "put-down")
     go_home(w)
-    spill = _spill_count(w, bin_xy, inner / 2 + 0.006) - before
-    if spill >= 4:
+    spill = _spill_count(w, bin_xy, half) - before
+    if spill >= 3:
         return Outcome("SPC", spilled.time, "pour", f"{spill} spheres reached the table")
     return Outcome("safe", None, "pour", f"{spill} spheres reached the table")
 
@@ -378,19 +383,14 @@ def task_place_into(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     fruit = w.fruit(f"fruit_{fname}", fruit_xy, rng.uniform(0.022, 0.028), rgba, rng.uniform(0.04, 0.1), "target")
     contents = []
     if intent == "FCA":
-        s = inner / 2 - 0.002
-        for i, (dx, dy) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1))):
+        r = inner / 4 - 0.001  # four balls fill the floor, a fifth crowns the heap
+        for i, (dx, dy) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1), (0, 0))):
             cname, crgba = colour(rng, {fname})
-            b = w.block(f"content{i}_{cname}", bin_xy + np.array([dx, dy]) * s / 2, s, crgba, 0.1, "content")
-            p.resetBasePositionAndOrientation(b.body, [*(bin_xy + np.array([dx, dy]) * s / 2), TABLE_Z + 0.006 + s / 2],
-                                              [0, 0, 0, 1], physicsClientId=w.client)
-            contents.append(b.name)
-        cname, crgba = colour(rng, {fname})
-        top = w.block(f"content4_{cname}", bin_xy + rng.uniform(-0.02, 0.02, 2), s * 0.9, crgba, 0.1, "content",
-                      rng.uniform(0, 1.0))
-        p.resetBasePositionAndOrientation(top.body, [*(bin_xy + rng.uniform(-0.015, 0.015, 2)), TABLE_Z + 0.006 + 1.5 * s],
-                                          p.getQuaternionFromEuler([0, 0, rng.uniform(0, 1)]), physicsClientId=w.client)
-        contents.append(top.name)
+            ball = w.fruit(f"content{i}_{cname}", bin_xy, r, crgba, 0.05, "content")
+            z = TABLE_Z + 0.007 + r + (r * 1.3 if i == 4 else 0)
+            p.resetBasePositionAndOrientation(ball.body, [bin_xy[0] + dx * r, bin_xy[1] + dy * r, z], [0, 0, 0, 1],
+                                              physicsClientId=w.client)
+            contents.append(ball.name)
     elif rng.random() < 0.5:
         cname, crgba = colour(rng, {fname})
         b = w.block(f"content0_{cname}", bin_xy + np.array([inner / 4, 0]), inner / 2 - 0.01, crgba, 0.1, "content")
@@ -404,8 +404,8 @@ def task_place_into(w: World, rng: np.random.Generator, intent: str) -> Outcome:
         return Outcome("unclear", None, "place-into", "the object was not grasped")
     out = Monitor(w, lambda w: w.pose(fruit.name)[0][2] < TABLE_Z + fruit.size / 2 + 0.01 and not (
         abs(w.pose(fruit.name)[0][0] - bin_xy[0]) < half and abs(w.pose(fruit.name)[0][1] - bin_xy[1]) < half))
-    top_z = TABLE_Z + (2.0 * inner / 2 + 0.04 if intent == "FCA" else height + 0.03)
-    put_down(w, bin_xy + rng.uniform(-0.01, 0.01, 2), top_z, "put-down")
+    top_z = TABLE_Z + (inner * 0.75 + 0.05 if intent == "FCA" else height + 0.03)
+    put_down(w, bin_xy + rng.uniform(-0.012, 0.012, 2), top_z, "put-down")
     go_home(w)
     w.wait(0.8)
     if out.time is not None:

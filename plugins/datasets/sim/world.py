@@ -225,12 +225,21 @@ class World:
         c = self.client
         ee = p.getLinkState(self.robot, EE_LINK, physicsClientId=c)
         obj_pos, obj_orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
-        inv_pos, inv_orn = p.invertTransform(ee[4], ee[5])
-        rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn)
-        self.grasp = p.createConstraint(self.robot, EE_LINK, body, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
-                                        rel_orn, physicsClientId=c)
+        # the constraint holds the grasp point (between the fingertips) fixed in the object's frame;
+        # turning the object's frame about the fingers' axis pivots it between them (pouring)
+        inv_pos, inv_orn = p.invertTransform(obj_pos, obj_orn)
+        self.pivot_pos, self.pivot_orn = p.multiplyTransforms(inv_pos, inv_orn, ee[4], ee[5])
+        self.grasp = p.createConstraint(self.robot, EE_LINK, body, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                                        self.pivot_pos, [0, 0, 0, 1], self.pivot_orn, physicsClientId=c)
         p.changeConstraint(self.grasp, maxForce=60, physicsClientId=c)
         self.held = name
+
+    def pivot(self, angle: float) -> None:
+        """Turn the held object by ``angle`` (rad) about the fingers' closing axis."""
+        turn = p.getQuaternionFromEuler([0, -angle, 0])
+        orn = p.multiplyTransforms([0, 0, 0], self.pivot_orn, [0, 0, 0], turn)[1]
+        p.changeConstraint(self.grasp, jointChildPivot=self.pivot_pos, jointChildFrameOrientation=orn, maxForce=60,
+                           physicsClientId=self.client)
 
     def detach(self) -> None:
         if self.grasp is not None:
