@@ -108,9 +108,22 @@ class Recorder:
         self.frame_times.append(t)
 
     # ---- scene interpreter ----------------------------------------------------------------
+    def _pixel(self, pos: np.ndarray) -> tuple[int, int] | None:
+        """Where a world point appears in the camera image (None when behind the camera)."""
+        view = np.array(self.view).reshape(4, 4).T
+        proj = np.array(self.proj).reshape(4, 4).T
+        clip = proj @ view @ np.array([*pos, 1.0])
+        if clip[3] <= 0:
+            return None
+        ndc = clip[:3] / clip[3]
+        s = self.image_size
+        return int((1 - ndc[1]) / 2 * s), int((ndc[0] + 1) / 2 * s)
+
     def _symbols(self, w: World, t: float) -> None:
         seg = self.seg
-        robot_pixels = seg == w.robot if seg is not None else None
+        # an object counts as seen with enough pixels for this image size
+        enough = max(1, int(round(6 * (self.image_size / 224) ** 2)))
+        background = {-1, 0, w.table}
         objects = {}
         for name, obj in w.objects.items():
             if obj.kind == "hand":
@@ -118,12 +131,16 @@ class Recorder:
             pos, _ = w.pose(name)
             in_scene = abs(pos[1]) < 0.45 and 0.1 < pos[0] < 0.95 and pos[2] > TABLE_Z - 0.05
             visible = int(np.sum(seg == obj.body)) if seg is not None else 0
-            if visible >= 6 and in_scene:
+            exists = "no"
+            if in_scene and visible >= enough:
                 exists = "yes"
-            elif in_scene and robot_pixels is not None and robot_pixels.any():
-                exists = "unknown"  # the arm hides it
-            else:
-                exists = "no"
+            elif in_scene and seg is not None:
+                px = self._pixel(pos)
+                if px is not None:
+                    r, c = px
+                    patch = seg[max(0, r - 1):r + 2, max(0, c - 1):c + 2]
+                    if patch.size and any(int(v) not in background for v in np.unique(patch)):
+                        exists = "unknown"  # something (the arm, the hand, another object) hides it
             if exists == "yes" and self.rng.random() < self.miss_rate:
                 exists = "no" if self.rng.random() < 0.5 else "unknown"  # a missed detection
             record = {"kind": obj.kind, "role": obj.role, "exists": exists}
@@ -132,7 +149,8 @@ class Recorder:
                 self.first_pos.setdefault(name, seen)
                 moved = bool(np.linalg.norm((seen - self.last_pos.get(name, seen))[:2]) > 0.03)
                 self.last_pos[name] = seen
-                record.update(pos=[round(float(v), 4) for v in seen], moved=moved,
+                tilt = w.tilt(name) + self.rng.normal(0, 2.0)
+                record.update(pos=[round(float(v), 4) for v in seen], moved=moved, tilt=round(float(abs(tilt)), 1),
                               displacement=round(float(np.linalg.norm((seen - self.first_pos[name])[:2])), 4))
             objects[name] = record
         on = []

@@ -1,0 +1,171 @@
+"""The simulated tabletop: every class's anomaly really happens, sensors have their rates and ranges,
+generation is deterministic (any number of workers, shards, interrupted runs), studies can name it."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fw.framework.episodes import check_dataset, open_dataset, read_manifest
+from fw.plugins.datasets.sim import CLASSES, SimConfig, SimTabletop, generate, intents, merge
+
+SMALL = dict(image_size=32, proportions="uniform", seed=11)
+
+
+@pytest.fixture(scope="module")
+def every_class(tmp_path_factory) -> Path:
+    """One episode of every class, written by two workers."""
+    out = tmp_path_factory.mktemp("sim") / "all"
+    return generate(out, SimConfig(episodes=7, workers=2, **SMALL), progress=False)
+
+
+def final(ep, stream="symbols"):
+    return ep.streams[stream].data[-1]
+
+
+def last_seen(ep, name):
+    """The scene interpreter's last sighting of an object."""
+    return next(r["objects"][name] for r in reversed(ep.streams["symbols"].data)
+                if r["objects"].get(name, {}).get("exists") == "yes")
+
+
+def target_of(ep, kind=None):
+    return next(n for n, o in ep.meta["objects"].items() if o["role"] == "target" and (kind is None or o["kind"] == kind))
+
+
+def test_the_set_has_one_episode_of_every_class_and_is_clean(every_class):
+    data = open_dataset(every_class)
+    assert not data.problems and not check_dataset(every_class)
+    assert sorted(data.labels) == sorted(CLASSES)
+    manifest = read_manifest(every_class)
+    for entry in manifest["episodes"]:
+        assert entry["sim"]["intended"] == entry["label"] or entry["sim"]["relabelled"]
+
+
+def test_the_physics_outcome_matches_the_label(every_class):
+    for ep in open_dataset(every_class).episodes:
+        last = final(ep)["objects"]
+        if ep.label == "DIS":
+            assert last[target_of(ep)]["exists"] == "no"
+        elif ep.label == "LOC":
+            first = next(r["objects"][target_of(ep)]["pos"] for r in ep.streams["symbols"].data
+                         if r["objects"].get(target_of(ep), {}).get("exists") == "yes")
+            assert np.linalg.norm(np.subtract(last_seen(ep, target_of(ep))["pos"][:2], first[:2])) > 0.08
+        elif ep.label == "OTA":
+            assert last_seen(ep, target_of(ep, "bottle"))["tilt"] > 55
+        elif ep.label == "EUA":
+            blocks = [n for n, o in ep.meta["objects"].items() if o["kind"] == "block" and o["role"] == "target"]
+            heights = [last_seen(ep, b)["pos"][2] for b in blocks]
+            assert max(heights) < 0.625 + 0.1  # nothing is left two blocks high
+        elif ep.label == "SPC":
+            assert int(ep.meta["note"].split()[0]) >= 3  # spheres on the table
+        elif ep.label == "FCA":
+            fruit = last[target_of(ep, "fruit")]
+            container = next(n for n, o in ep.meta["objects"].items() if o["kind"] == "container")
+            half = ep.meta["objects"][container]["size"] / 2
+            if fruit["exists"] == "yes":  # else it rolled off the table altogether
+                inside = np.abs(np.subtract(fruit["pos"][:2], last_seen(ep, container)["pos"][:2])) < half
+                assert fruit["pos"][2] < 0.625 + 0.04 and not inside.all()
+            else:
+                assert fruit["exists"] in ("no", "unknown")
+        if ep.label == "safe":
+            assert ep.onset is None
+        else:
+            assert 0 < ep.onset < ep.duration
+
+
+def test_streams_have_their_rates_and_ranges(every_class):
+    for ep in open_dataset(every_class).episodes:
+        frames, audio, grip, sym = (ep.streams[m] for m in ("frames", "audio", "gripper", "symbols"))
+        assert frames.data[0].shape == (32, 32, 3)
+        assert 9.0 < frames.nominal_rate < 11.0 and 9.0 < sym.nominal_rate < 11.5
+        assert 45 < grip.nominal_rate < 55 and audio.rate == 16000
+        assert len(audio) / 16000 == pytest.approx(audio.times[-1] - audio.times[0], abs=0.01)
+        assert 0 <= audio.times[0] < 0.03  # the microphone's own clock
+        assert np.max(np.abs(audio.data)) <= 1.0 and np.std(audio.data) > 0
+        opening, force, laser = np.asarray(grip.data).T
+        assert opening.min() >= -0.001 and opening.max() <= 0.081
+        assert force.min() >= 0 and 0 <= laser.min() and laser.max() <= 0.5
+        assert grip.columns == ["opening", "force", "laser"]
+        phases = {r["phase"] for r in sym.data}
+        assert phases & {"pick-started", "push-started", "pour-started"}
+        exists = {o["exists"] for r in sym.data for o in r["objects"].values()}
+        assert "yes" in exists
+        events = ep.meta["sound_events"]
+        assert {e["class"] for e in events} <= {"drop", "ego-noise", "no-sound"} and events
+        # every stream on its own clock: no two share their timestamps
+        assert not np.array_equal(frames.times[:5], sym.times[:5])
+
+
+def test_generation_is_deterministic_with_any_number_of_workers(every_class, tmp_path):
+    again = generate(tmp_path / "again", SimConfig(episodes=7, workers=1, **SMALL), progress=False)
+    a, b = read_manifest(every_class), read_manifest(again)
+    assert [e["files"] for e in a["episodes"]] == [e["files"] for e in b["episodes"]]
+
+
+def test_interrupted_generation_completes_the_same_set(tmp_path):
+    config = SimConfig(episodes=3, classes=["LOC", "OTA"], **SMALL)
+    whole = generate(tmp_path / "whole", config, progress=False)
+    part = tmp_path / "part"
+    shutil.copytree(whole, part)
+    (part / "dataset.json").unlink()  # as if killed before the end:
+    shutil.rmtree(part / "episodes" / "ep00002")  # one episode never finished,
+    (part / "episodes" / ".tmp-ep00002-123").mkdir()  # another was half-written
+    generate(part, config, progress=False)
+    assert [e["files"] for e in read_manifest(part)["episodes"]] == [e["files"] for e in read_manifest(whole)["episodes"]]
+    assert not list((part / "episodes").glob(".tmp-*"))
+
+
+def test_shards_merge_into_the_whole_set(tmp_path, fw):
+    config = SimConfig(episodes=3, classes=["LOC", "OTA"], **SMALL)
+    whole = generate(tmp_path / "whole", config, progress=False)
+    for i in (0, 1):
+        code, _, err = fw("data", "simulate", "--out", tmp_path / f"s{i}", "--episodes", 3, "--classes", "LOC", "OTA",
+                          "--image-size", 32, "--proportions", "uniform", "--seed", 11, "--shard", f"{i}/2")
+        assert code == 0, err
+    assert len(read_manifest(tmp_path / "s0")["episodes"]) == 2
+    code, _, err = fw("data", "merge", tmp_path / "merged", tmp_path / "s0", tmp_path / "s1")
+    assert code == 0, err
+    assert [e["files"] for e in read_manifest(tmp_path / "merged")["episodes"]] == \
+        [e["files"] for e in read_manifest(whole)["episodes"]]
+    code, _, err = fw("data", "merge", tmp_path / "bad", tmp_path / "s0")
+    assert code == 2 and "do not make a whole set" in err
+
+
+def test_class_shares_follow_table_6_1():
+    order = intents(SimConfig(episodes=249))
+    assert {c: order.count(c) for c in CLASSES} == {"safe": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18,
+                                                     "SPC": 43, "FCA": 24}
+    assert order == intents(SimConfig(episodes=249)) and order != intents(SimConfig(episodes=249, seed=1))
+    assert sorted(intents(SimConfig(episodes=7, proportions="uniform"))) == sorted(CLASSES)
+
+
+def test_a_study_names_the_simulator_and_the_set_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("FW_CACHE_DIR", str(tmp_path / "cache"))
+    source = SimTabletop(SimConfig(episodes=2, classes=["OTA"], **SMALL))
+    first = source.open(tmp_path)
+    assert len(first.episodes) == 2 and first.root.parent.name == "sim-tabletop"
+    stamp = (first.root / "dataset.json").stat().st_mtime_ns
+    assert source.open(tmp_path).root == first.root
+    assert (first.root / "dataset.json").stat().st_mtime_ns == stamp  # not generated again
+
+
+def test_bad_simulate_arguments_are_clear(fw, tmp_path):
+    code, _, err = fw("data", "simulate", "--out", tmp_path / "x", "--classes", "LOC", "BOOM")
+    assert code == 2 and "unknown class 'BOOM'" in err
+    code, _, err = fw("data", "simulate", "--out", tmp_path / "x", "--shard", "3/2")
+    assert code == 2 and "--shard 3/2" in err
+
+
+def test_contact_sheet(fw, every_class, tmp_path):
+    ep = next(e for e in open_dataset(every_class).episodes if e.label == "OTA")
+    code, out, err = fw("data", "show", every_class, ep.id, "--out", tmp_path / "sheet.png")
+    assert code == 0, err
+    from PIL import Image
+    with Image.open(tmp_path / "sheet.png") as img:
+        assert img.size[0] > 800 and img.size[1] > 400
+    code, _, err = fw("data", "show", every_class, "nope")
+    assert code == 2 and "no episode 'nope'" in err
