@@ -181,6 +181,8 @@ class Pipeline:
 
         _quiet_lightning()
         spec = self.plan.study.train
+        if spec.threads:
+            torch.set_num_threads(spec.threads)
         L.seed_everything(self.seed, workers=True, verbose=False)
         self.model = self._build_model(feats)
         weights = None

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.model_selection import ShuffleSplit, StratifiedGroupKFold, StratifiedKFold, StratifiedShuffleSplit
 
+from .errors import FwError
 from .study import ProtocolSpec
 
 
@@ -23,8 +24,18 @@ def _group_folds(n_splits: int, seed: int) -> StratifiedGroupKFold:
     return StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
 
 
+def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
+    need = spec.folds if spec.split == "kfold" else 2
+    values, counts = np.unique(y, return_counts=True)
+    few = [f"{v} ({c})" for v, c in zip(values, counts) if c < need]
+    if few:
+        raise FwError(f"stratified {spec.split} splits need at least {need} episodes of every class; too few: "
+                      f"{', '.join(few)}. Add episodes, or leave those classes out of the data set")
+
+
 def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> list[Split]:
     y = np.asarray(labels)
+    _check_counts(y, spec)
     idx = np.arange(len(y))
     use_groups = groups is not None and spec.groups == "auto"
     g = np.asarray(groups) if use_groups else None

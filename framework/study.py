@@ -79,6 +79,8 @@ class TrainSpec(_Strict):
     devices: int | str = 1
     num_nodes: int = Field(1, ge=1)
     progress: bool = True
+    threads: int | None = Field(None, ge=1, description="torch CPU threads per process (default: torch's); with "
+                                                         "several workers on one machine, cores / workers")
 
 
 class ProtocolSpec(_Strict):

@@ -95,7 +95,8 @@ def test_streams_have_their_rates_and_ranges(every_class):
         exists = {o["exists"] for r in sym.data for o in r["objects"].values()}
         assert "yes" in exists
         events = ep.meta["sound_events"]
-        assert {e["class"] for e in events} <= {"drop", "ego-noise", "no-sound"} and events
+        assert {e["class"] for e in events} == {"drop", "ego-noise", "no-sound"}
+        assert all(e["start"] < e["end"] <= ep.duration + 0.01 for e in events)
         # every stream on its own clock: no two share their timestamps
         assert not np.array_equal(frames.times[:5], sym.times[:5])
 
@@ -169,3 +170,25 @@ def test_contact_sheet(fw, every_class, tmp_path):
         assert img.size[0] > 800 and img.size[1] > 400
     code, _, err = fw("data", "show", every_class, "nope")
     assert code == 2 and "no episode 'nope'" in err
+
+
+def test_a_tiny_end_to_end_study_on_simulated_episodes(tmp_path, fw):
+    data = generate(tmp_path / "tiny", SimConfig(episodes=4, classes=["LOC", "OTA"], **SMALL), progress=False)
+    study = tmp_path / "s.yaml"
+    study.write_text(f"""
+extends: sim_base.yaml
+name: sim-tiny
+data: {{source: episodes, params: {{path: {data}}}}}
+train: {{epochs: 2, progress: false, val_fraction: 0}}
+protocol: {{seeds: 1, test_size: 0.5, groups: "off"}}
+""")
+    code, out, err = fw("run", study)
+    assert code == 0, err
+    assert "f1_weighted" in out and "LOC" in out and "OTA" in out
+
+
+def test_too_few_episodes_per_class_is_a_clear_error(tmp_path, fw, every_class):
+    study = tmp_path / "s.yaml"
+    study.write_text(f"extends: sim_base.yaml\nname: x\ndata: {{source: episodes, params: {{path: {every_class}}}}}\n")
+    code, _, err = fw("run", study)
+    assert code == 2 and "need at least 2 episodes of every class" in err

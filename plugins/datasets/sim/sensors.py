@@ -253,4 +253,13 @@ def synthesise_audio(rec: Recorder, duration: float, rate: int, rng: np.random.G
     if peak > 0.98:
         audio *= 0.98 / peak
     events.sort(key=lambda e: (e["start"], e["class"]))
+    # the rest of the time: no-sound
+    quiet, covered = [], 0.0
+    for e in events:
+        if e["start"] - covered > 0.05:
+            quiet.append({"start": round(covered, 4), "end": e["start"], "class": "no-sound"})
+        covered = max(covered, e["end"])
+    if duration - covered > 0.05:
+        quiet.append({"start": round(covered, 4), "end": round(duration, 4), "class": "no-sound"})
+    events = sorted(events + quiet, key=lambda e: (e["start"], e["class"]))
     return audio.astype(np.float32), events
