@@ -120,7 +120,8 @@ class Tracker:
 
     def params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
-        items = [Param(k[:250], str(v)[:PARAM_VALUE_LIMIT]) for k, v in params.items()]
+        # MLflow names allow no brackets: streams.vision.encoders[2].gru.hidden -> streams.vision.encoders.2.gru.hidden
+        items = [Param(k.replace("[", ".").replace("]", "")[:250], str(v)[:PARAM_VALUE_LIMIT]) for k, v in params.items()]
         for i in range(0, len(items), BATCH):
             self.client.log_batch(run_id, params=items[i:i + BATCH])
 

@@ -237,3 +237,12 @@ def test_two_workers_share_one_study_on_postgresql(tmp_path, postgres):
     parents = [r for r in runs if r.data.tags.get("fw.kind") == "tune"]
     assert len(parents) == 1
     assert {r.data.tags["mlflow.parentRunId"] for r in trials} == {parents[0].info.run_id}
+
+
+def test_param_names_with_list_indices_are_logged(tmp_path):
+    from fw.framework.tracking import Tracker
+    tracker = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "names")
+    run_id = tracker.start("r")
+    tracker.params(run_id, {"search.params.streams.vision.encoders[2].gru.hidden.type": "categorical"})
+    assert tracker.client.get_run(run_id).data.params == {"search.params.streams.vision.encoders.2.gru.hidden.type":
+                                                          "categorical"}

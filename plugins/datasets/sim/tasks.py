@@ -41,14 +41,17 @@ def spot(rng: np.random.Generator, x=(0.45, 0.6), y=(-0.15, 0.15)) -> np.ndarray
 
 
 class Monitor:
-    """Watches a condition every step; remembers the first time it held (the anomaly onset)."""
+    """Watches a condition at 40 Hz; remembers the first time it held (the anomaly onset, to 25 ms)."""
+
+    EVERY = 6  # physics steps (240 Hz) between checks
 
     def __init__(self, world: World, condition: Callable[[World], bool]):
-        self.condition, self.time = condition, None
+        self.condition, self.time, self.steps = condition, None, 0
         world.hooks.append(self)
 
     def __call__(self, world: World) -> None:
-        if self.time is None and self.condition(world):
+        self.steps += 1
+        if self.time is None and self.steps % self.EVERY == 0 and self.condition(world):
             self.time = world.t
 
 
