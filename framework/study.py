@@ -207,7 +207,10 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]
 
 
 def _is_component(new: dict[str, Any], old: dict[str, Any]) -> bool:
-    """A one-key component mapping naming another component replaces rather than merges."""
+    """A mapping naming another component replaces rather than merges: a one-key ``{name: params}``
+    with another name, or a ``data`` block with another ``source`` (its params belong to the old one)."""
+    if "source" in new and new["source"] != old.get("source"):
+        return True
     return len(new) == 1 and len(old) == 1 and next(iter(new)) != next(iter(old)) and \
         all(isinstance(v, (dict, type(None))) for v in (*new.values(), *old.values()))
 

@@ -96,7 +96,8 @@ def test_streams_have_their_rates_and_ranges(every_class):
         assert "yes" in exists
         events = ep.meta["sound_events"]
         assert {e["class"] for e in events} == {"drop", "ego-noise", "no-sound"}
-        assert all(e["start"] < e["end"] <= ep.duration + 0.01 for e in events)
+        end = max(s.times[-1] for s in ep.streams.values())
+        assert all(e["start"] < e["end"] <= end + 0.01 for e in events)
         # every stream on its own clock: no two share their timestamps
         assert not np.array_equal(frames.times[:5], sym.times[:5])
 

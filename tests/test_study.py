@@ -42,6 +42,10 @@ def test_extends_merges_mappings_and_replaces_lists():
     child = {"train": {"lr": 1e-4}, "head": {"gru": {}}, "l": [3]}
     assert deep_merge(base, child) == {"train": {"lr": 1e-4, "epochs": 5}, "head": {"gru": {}}, "l": [3]}
     assert deep_merge(base, {"head": {"lstm": {"layers": 1}}})["head"] == {"lstm": {"hidden": 8, "layers": 1}}
+    data = {"data": {"source": "sim-tabletop", "params": {"episodes": 70}}}
+    assert deep_merge(data, {"data": {"source": "episodes", "params": {"path": "x"}}})["data"] == \
+        {"source": "episodes", "params": {"path": "x"}}
+    assert deep_merge(data, {"data": {"params": {"seed": 1}}})["data"]["params"] == {"episodes": 70, "seed": 1}
 
 
 def test_uci_studies_extend_one_base():

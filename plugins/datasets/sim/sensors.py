@@ -248,7 +248,8 @@ def synthesise_audio(rec: Recorder, duration: float, rate: int, rng: np.random.G
                     for r in ratios)
         audio[i0:i0 + m] += amp * sound
         if not robot and amp > 0.02 and material != "table":
-            events.append({"start": round(when, 4), "end": round(when + min(0.3, decay * 5), 4), "class": "drop"})
+            events.append({"start": round(when, 4), "end": round(min(duration, when + min(0.3, decay * 5)), 4),
+                           "class": "drop"})
     peak = np.max(np.abs(audio)) if n else 0
     if peak > 0.98:
         audio *= 0.98 / peak
