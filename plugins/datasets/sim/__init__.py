@@ -27,7 +27,7 @@ from fw.framework.hookspecs import hookimpl
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 TABLE_6_1 = {"safe": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18, "SPC": 43, "FCA": 24}  # of 249
-VERSION = 4  # bump when the simulation changes what it writes: cached sets are keyed by it
+VERSION = 5  # bump when the simulation changes what it writes: cached sets are keyed by it
 
 
 class SimConfig(BaseModel):

@@ -25,6 +25,9 @@ MATERIALS = {
 }
 
 
+SETTLE_S = 0.6  # no impact sounds while the task lays out its scene
+
+
 @dataclass
 class Clock:
     """Samples at a nominal rate with per-sample jitter and a start offset, like a real sensor driver."""
@@ -80,7 +83,7 @@ class Recorder:
         self.seg: np.ndarray | None = None
         self.first_pos: dict[str, np.ndarray] = {}
         self.last_pos: dict[str, np.ndarray] = {}
-        self.contacts: set[tuple[int, int]] = set()
+        self.contacts: dict[tuple[int, int], float] = {}
         self.names = {}
         world_start = self.world.t
         self.t0 = world_start
@@ -192,7 +195,11 @@ class Recorder:
             key = (min(a, b), max(a, b))
             now[key] = now.get(key, 0.0) + cp[9]
         for key, force in now.items():
-            if key in self.contacts or force < 0.5:
+            before = self.contacts.get(key)
+            # an impact: a new contact, or a sudden jump of an existing one (a bottle tipping onto the table)
+            if force < 0.5 or (before is not None and force - before < max(2.0, 2.0 * before)):
+                continue
+            if t < SETTLE_S:  # the scene is being laid out: objects settle onto the table unheard
                 continue
             kinds = [self._kind(w, b) for b in key]
             robot = "robot" in kinds
@@ -205,7 +212,7 @@ class Recorder:
                 size = 0.013
             impulse = force * (1.0 / 240.0)
             self.impacts.append((t, impulse, material, size, robot))
-        self.contacts = set(now)
+        self.contacts = now
 
 
 def synthesise_audio(rec: Recorder, duration: float, rate: int, rng: np.random.Generator) -> tuple[np.ndarray, list[dict]]:

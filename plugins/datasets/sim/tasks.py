@@ -279,7 +279,10 @@ def task_stack(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     else:
         d1, d2 = rng.uniform(-0.12, 0.12) * size, rng.uniform(-0.12, 0.12) * size
     direction = np.array([0.0, 1.0]) if rng.random() < 0.5 else np.array([0.0, -1.0])
-    top_z = {}
+    top_z: dict[str, float] = {}
+    # watched from the first placement on: a placed block (not in the gripper) sinks or tips
+    fell = Monitor(w, lambda w: any(n in top_z and w.held != n and (w.pose(n)[0][2] < top_z[n] - 0.02
+                                                                    or w.tilt(n) > 20) for n in names[1:]))
     for level, (name, offset) in enumerate(((names[1], d1), (names[2], d1 + d2)), start=1):
         move_to(w, [*w.pose(name)[0][:2], TABLE_Z + 0.2], "move-towards-object", 0.3)
         if not pick_up(w, name):
@@ -290,7 +293,6 @@ def task_stack(w: World, rng: np.random.Generator, intent: str) -> Outcome:
         z = TABLE_Z + size * (level + 0.5) + 0.004
         top_z[name] = z
         put_down(w, xy, z, "put-down-on")
-    fell = Monitor(w, lambda w: any(w.pose(n)[0][2] < top_z[n] - 0.02 or w.tilt(n) > 20 for n in names[1:]))
     released = w.t
     go_home(w)
     w.wait(0.5)
