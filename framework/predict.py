@@ -10,7 +10,7 @@ import numpy as np
 from .compose import compose
 from .episodes import EPISODE_FILE, MANIFEST, Episode, open_dataset, read_episode
 from .errors import DataError, FwError
-from .pipeline import Pipeline, Prediction
+from .pipeline import Pipeline
 from .study import study_from_dict
 
 
@@ -91,5 +91,3 @@ def predict(model: str, paths: list[str], tracking_uri: str) -> list[dict[str, A
         results.append(row)
     return results
 
-
-__all__ = ["predict", "Prediction"]
