@@ -126,14 +126,10 @@ class Tracker:
             self.client.log_batch(run_id, params=items[i:i + BATCH])
 
     def metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
-        from mlflow.entities import Metric
-        now = int(time.time() * 1000)
-        items = [Metric(k, float(v), now, step) for k, v in metrics.items()]
-        for i in range(0, len(items), 1000):
-            self.client.log_batch(run_id, metrics=items[i:i + 1000])
+        self.history(run_id, [{**metrics, "epoch": step}])
 
     def history(self, run_id: str, rows: list[dict[str, float]]) -> None:
-        """Per-epoch metrics, each at its epoch as the step."""
+        """Per-epoch metrics, each at its epoch as the step (in batches of at most 1000)."""
         from mlflow.entities import Metric
         now = int(time.time() * 1000)
         items = [Metric(k, float(v), now, int(r["epoch"])) for r in rows for k, v in r.items() if k != "epoch"]

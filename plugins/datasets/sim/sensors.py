@@ -85,8 +85,7 @@ class Recorder:
         self.last_pos: dict[str, np.ndarray] = {}
         self.contacts: dict[tuple[int, int], float] = {}
         self.names = {}
-        world_start = self.world.t
-        self.t0 = world_start
+        self.t0 = self.world.t
 
     def __call__(self, w: World) -> None:
         t = w.t - self.t0
@@ -127,11 +126,12 @@ class Recorder:
         # an object counts as seen with enough pixels for this image size
         enough = max(1, int(round(6 * (self.image_size / 224) ** 2)))
         background = {-1, 0, w.table}
+        poses = {name: w.pose(name)[0] for name in w.objects}  # once per update: the on-relations reuse them
         objects = {}
         for name, obj in w.objects.items():
             if obj.kind == "hand":
                 continue
-            pos, _ = w.pose(name)
+            pos = poses[name]
             in_scene = abs(pos[1]) < 0.45 and 0.1 < pos[0] < 0.95 and pos[2] > TABLE_Z - 0.05
             visible = int(np.sum(seg == obj.body)) if seg is not None else 0
             exists = "no"
@@ -160,11 +160,11 @@ class Recorder:
         for a, oa in w.objects.items():
             if objects.get(a, {}).get("exists") != "yes":
                 continue
-            pa, _ = w.pose(a)
+            pa = poses[a]
             for b, ob in w.objects.items():
                 if a == b or objects.get(b, {}).get("exists") != "yes" or ob.kind in ("hand",):
                     continue
-                pb, _ = w.pose(b)
+                pb = poses[b]
                 gap = (pa[2] - oa.height / 2) - (pb[2] + ob.height / 2)
                 if ob.kind in ("container", "cup"):
                     gap = (pa[2] - oa.height / 2) - (pb[2] - ob.height / 2)
