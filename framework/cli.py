@@ -53,9 +53,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run
+    from .runner import run, run_variants
     study = _study(args)
-    run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
+    if study.variants:
+        run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
+    else:
+        run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
     return 0
 
 
@@ -207,6 +210,21 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_explain(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from .explain import explain_episodes
+    from .predict import episodes_at, load_model
+    from .tracking import resolve_uri
+    with tempfile.TemporaryDirectory() as tmp:
+        pipe = load_model(args.model, resolve_uri(args.tracking_uri), Path(tmp))
+    episodes = episodes_at(args.episodes)
+    paths = explain_episodes(pipe, episodes, Path(args.out), frames=args.frames)
+    for path in paths:
+        print(path)
+    return 0
+
+
 def cmd_ui(args: argparse.Namespace) -> int:
     from .tracking import resolve_uri
     study_uri = None
@@ -327,6 +345,14 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--tracking-uri")
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(func=cmd_predict)
+
+    sp = sub.add_parser("explain", help="Grad-CAM overlays and attention plots of episodes, from a saved model")
+    sp.add_argument("model", help="a model folder, or the MLflow run id of a run or split")
+    sp.add_argument("episodes", nargs="+", help="episode folders or data sets")
+    sp.add_argument("--out", default="explain", help="folder for the PNGs (default: ./explain)")
+    sp.add_argument("--frames", type=int, default=4, help="frames per episode")
+    sp.add_argument("--tracking-uri")
+    sp.set_defaults(func=cmd_explain)
 
     sp = sub.add_parser("ui", help="start the MLflow UI on 127.0.0.1 over a study's store")
     sp.add_argument("study", nargs="?", help="study whose tracking.uri to use")

@@ -24,8 +24,14 @@ class Step:
         return self.component.name
 
     @property
+    def tags(self) -> dict[str, Any]:
+        """The component's tags; a factory with ``tags_for(config)`` may set some per config (e.g. frozen or not)."""
+        extra = getattr(self.component.factory, "tags_for", None)
+        return {**self.component.tags, **(extra(self.config) if extra else {})}
+
+    @property
     def trainer(self) -> str:
-        return self.component.tags.get("trainer", "fit")
+        return self.tags.get("trainer", "fit")
 
     def make(self) -> Any:
         return self.component.factory(self.config)
@@ -89,20 +95,21 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
             current = "sequence"
         for i, ref in enumerate(spec.encoders):
             step = _resolve(registry, study, "encoder", ref, f"{where}.encoders[{i}]")
-            tags = step.component.tags
+            tags = step.tags
             accepts = tags.get("modality")
             takes = tags.get("input", "raw" if accepts else "sequence")
             if current == "raw":
                 ok_modality = accepts == "any" or (accepts and spec.modality in accepts)
-                ok_numeric = takes in ("sequence", "any") and storage_of(spec.modality) == "table"
+                ok_numeric = takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
                 if not (ok_modality or ok_numeric):
                     wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"
                     raise _refuse(study, f"{where}.encoders[{i}]",
                                   f"encoder '{ref.name}' takes {wants}, but stream '{sname}' is a "
                                   f"'{spec.modality}' stream; choose an encoder for {spec.modality}")
             elif takes not in (current, "any"):
+                what = "the stream itself (put it first in the chain)" if takes == "raw" else f"{takes} input"
                 raise _refuse(study, f"{where}.encoders[{i}]",
-                              f"encoder '{ref.name}' takes {takes} input, but the encoder before it gives a {current}")
+                              f"encoder '{ref.name}' takes {what}, but the encoder before it gives a {current}")
             if step.trainer == "fit" and plan.neural:
                 raise _refuse(study, f"{where}.encoders[{i}]",
                               f"encoder '{ref.name}' computes fixed features and cannot follow the trainable "
@@ -123,7 +130,7 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         head_input = next(iter(outputs.values()))
     else:
         fusion = _resolve(registry, study, "fusion", study.fusion, "fusion")
-        takes = fusion.component.tags.get("input", "sequence")
+        takes = fusion.tags.get("input", "sequence")
         for n, kind in outputs.items():
             if kind != takes:
                 hint = " (end its chain with a sequence model such as lstm to pool it)" if takes == "vector" else ""
@@ -131,14 +138,14 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         any_neural = any(p.neural for p in streams.values())
         # Fixed features are fused with numpy before training; trainable chains need the fusion's module.
         fusion_side = "lightning" if any_neural else "fit"
-        if any_neural and fusion.component.tags.get("trainer") != "lightning":
+        if any_neural and fusion.tags.get("trainer") != "lightning":
             names = [s.name for p in streams.values() for s in p.neural]
             raise _refuse(study, "fusion", f"'{fusion.name}' fuses fixed features before training, but the chains "
                                            f"end with trainable encoders ({', '.join(names)})")
-        head_input = fusion.component.tags.get("output", "sequence")
+        head_input = fusion.tags.get("output", "sequence")
 
     head = _resolve(registry, study, "head", study.head, "head")
-    htags = head.component.tags
+    htags = head.tags
     if htags.get("input", "sequence") != head_input and htags.get("input") != "any":
         raise _refuse(study, "head", f"head '{head.name}' takes {htags.get('input')}s, but "
                                      f"{'the fusion' if fusion else 'the stream'} gives a {head_input}"

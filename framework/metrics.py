@@ -43,12 +43,34 @@ def evaluate(predictions: list[Any], classes: list[str]) -> dict[str, dict[str, 
 
 
 SUMMARY_KEYS = ("precision_weighted", "recall_weighted", "f1_weighted", "accuracy")
+LEVELS = ("case", "state")
+
+
+def levels(result: dict[str, Any]) -> dict[str, Any]:
+    """The score levels of a split's result (its other keys hold timing and robustness numbers)."""
+    return {k: v for k, v in result.items() if k in LEVELS}
+
+
+def mean_std(values: list[float]) -> dict[str, float]:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values))}
+
+
+def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean and std over splits of the timings (seconds) and of the scores under test-time noise."""
+    out: dict[str, Any] = {}
+    timings = [r["timing"] for r in per_split if "timing" in r]
+    if timings:
+        out["timing"] = {k: mean_std([t[k] for t in timings if k in t]) for k in timings[0]}
+    noisy = [r["noise"] for r in per_split if r.get("noise")]
+    if noisy:
+        out["noise"] = {p: {k: mean_std([n[p][k] for n in noisy if p in n]) for k in SUMMARY_KEYS} for p in noisy[0]}
+    return out
 
 
 def aggregate(per_split: list[dict[str, dict[str, Any]]], classes: list[str]) -> dict[str, Any]:
     """Mean and std over splits of every headline and per-class score; the mean normalised confusion matrix."""
     out: dict[str, Any] = {}
-    for level in per_split[0]:
+    for level in levels(per_split[0]):
         runs = [r[level] for r in per_split]
         summary = {k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
                    for k in SUMMARY_KEYS}

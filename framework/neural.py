@@ -4,6 +4,7 @@ Generic over components: it wires whatever modules the encoders, fusion and head
 """
 from __future__ import annotations
 
+import time
 from typing import Any, Callable
 
 import lightning as L
@@ -142,9 +143,14 @@ class History(L.Callback):
         self.best = float("inf")
         self.best_state: dict[str, torch.Tensor] | None = None
         self.bad_epochs = 0
+        self._started = 0.0
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._started = time.perf_counter()
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+        metrics["epoch_seconds"] = time.perf_counter() - self._started  # training + validation of the epoch
         epoch = trainer.current_epoch
         self.rows.append({"epoch": epoch, **metrics})
         value = metrics.get(self.monitor, float("nan"))

@@ -10,6 +10,7 @@ import json
 import logging
 import signal
 import sys
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,6 +61,8 @@ class Pipeline:
         self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
         self.fusion = plan.fusion.make() if plan.fusion else None
         self.head = plan.head.make()
+        self._preparers: dict[str, Any] = {}
+        self.timing: dict[str, float] = {}  # seconds: feature extraction, training (per epoch), last predict
         self.model: Any = None
         self.history: list[dict[str, float]] = []
         self.world_size = 1  # processes that trained the model (DDP)
@@ -81,7 +84,7 @@ class Pipeline:
         steps = self.plan.streams[name].fit
         encoders = self.fit_encoders[name]
         n = 0
-        while n < len(steps) and steps[n].component.tags.get("frozen"):
+        while n < len(steps) and steps[n].tags.get("frozen"):
             n += 1
         items: list[Any] = self._stream_inputs(episodes, name)
         if n == 0:
@@ -111,11 +114,21 @@ class Pipeline:
                 if fit:
                     enc.fit(items, episodes)
                 items = [enc.transform(x) for x in items]
-            per_stream[name] = [x if isinstance(x, Features) else Features.from_stream(x) for x in items]
+            per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x) for x in items]
         if self.fusion is not None and self.plan.fusion_side == "fit":
             fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
             return {"fused": fused}
         return per_stream
+
+    def _raw_features(self, name: str, stream: Stream) -> Features:
+        """A raw stream entering the neural part: numeric streams as they are; others through the first trainable
+        encoder's ``prepare`` (e.g. a CNN trained end to end gets its resized, normalised pixels)."""
+        neural = self.plan.streams[name].neural
+        if neural and hasattr(neural[0].component.factory, "prepare"):
+            if name not in self._preparers:
+                self._preparers[name] = neural[0].make()
+            return self._preparers[name].prepare(stream)
+        return Features.from_stream(stream)
 
     def _targets(self, episodes: list[Episode], feats: dict[str, list[Features]]) -> tuple[np.ndarray, list[np.ndarray] | None]:
         y = np.array([self.index[e.label] for e in episodes])
@@ -128,16 +141,28 @@ class Pipeline:
 
     # ---- fit / predict -----------------------------------------------------------------
     def fit(self, train: list[Episode], epoch_callbacks: list[EpochCallback] = ()) -> "Pipeline":
+        start = time.perf_counter()
         feats = self.features(train, fit=True)
         y, y_steps = self._targets(train, feats)
+        self.timing["features_s"] = time.perf_counter() - start
+        start = time.perf_counter()
         if self.plan.neural:
             self._fit_neural(train, feats, y, y_steps, list(epoch_callbacks))
         else:
             (X,) = feats.values()
             self.head.fit(X, y, y_steps)
+        self.timing["train_s"] = time.perf_counter() - start
+        epochs = [r["epoch_seconds"] for r in self.history if "epoch_seconds" in r]
+        self.timing["train_epoch_s"] = float(np.mean(epochs)) if epochs else self.timing["train_s"]
         return self
 
     def predict(self, episodes: list[Episode]) -> list[Prediction]:
+        start = time.perf_counter()
+        out = self._predict(episodes)
+        self.timing["test_s"] = time.perf_counter() - start
+        return out
+
+    def _predict(self, episodes: list[Episode]) -> list[Prediction]:
         feats = self.features(episodes)
         y, y_steps = self._targets(episodes, feats) if all(e.label in self.index for e in episodes) else \
             (np.full(len(episodes), -1), None)

@@ -41,6 +41,103 @@ def print_results(console: Console, summary: dict[str, Any], classes: list[str],
         console.print(f"{level}: f1_weighted = {res['f1_weighted']['mean']:.4f} ± {res['f1_weighted']['std']:.4f}")
 
 
+TIMING_TITLE = {"features_s": "features (train split)", "train_epoch_s": "train / epoch", "train_s": "train (total)",
+                "test_s": "test (whole test split)"}
+
+
+def print_extras(console: Console, extras: dict[str, Any]) -> None:
+    """Timings (as in Tables 6.5 and 6.7) and the scores under test-time noise (Fig. 6.17)."""
+    timing = extras.get("timing")
+    if timing:
+        console.print("time (s, mean ± std over splits): " + " · ".join(
+            f"{TIMING_TITLE.get(k, k)} {v['mean']:.2f} ± {v['std']:.2f}" for k, v in timing.items()))
+    noise = extras.get("noise")
+    if noise:
+        t = Table(title="test-time pixel dropout: case-level scores, mean ± std over splits (%)")
+        for col in ("p", "precision", "recall", "F1"):
+            t.add_column(col, justify="right")
+        for p, res in noise.items():
+            t.add_row(p, pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]))
+        console.print(t)
+
+
+def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "case") -> Table:
+    """One row per variant: weighted precision, recall, F-score (mean ± std) and time per epoch / test."""
+    t = Table(title=title)
+    t.add_column("setting")
+    for col in ("Precision (µ±σ)", "Recall (µ±σ)", "F-score (µ±σ)", "Train s/epoch", "Test s"):
+        t.add_column(col, justify="right")
+    for label, row in rows.items():
+        res = row["summary"][level]
+        timing = row.get("timing", {})
+        times = [f"{timing[k]['mean']:.2f} ± {timing[k]['std']:.2f}" if k in timing else "-"
+                 for k in ("train_epoch_s", "test_s")]
+        t.add_row(label, pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]), *times)
+    return t
+
+
+def save_comparison(folder: Path, rows: dict[str, dict[str, Any]], level: str = "case") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "comparison.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["setting", "metric", "mean", "std", "run_id"])
+        for label, row in rows.items():
+            res = row["summary"][level]
+            for metric in ("precision_weighted", "recall_weighted", "f1_weighted", "accuracy"):
+                w.writerow([label, metric, res[metric]["mean"], res[metric]["std"], row.get("run_id", "")])
+            for k, stat in row.get("timing", {}).items():
+                w.writerow([label, f"time_{k}", stat["mean"], stat["std"], row.get("run_id", "")])
+    (folder / "comparison.json").write_text(json.dumps(rows, indent=1))
+    return path
+
+
+def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, level: str = "case") -> Path:
+    """Grouped bars of precision, recall and F-score per setting with std error bars (like Fig. 6.18)."""
+    plt = _plt()
+    metrics = [("precision_weighted", "precision"), ("recall_weighted", "recall"), ("f1_weighted", "F-score")]
+    labels = list(rows)
+    width = 0.8 / max(len(labels), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(labels) + 4), 4.2))
+    for i, label in enumerate(labels):
+        res = rows[label]["summary"][level]
+        means = [100 * res[m]["mean"] for m, _ in metrics]
+        stds = [100 * res[m]["std"] for m, _ in metrics]
+        ax.bar(np.arange(len(metrics)) + (i - (len(labels) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
+               label=label)
+    ax.set_xticks(range(len(metrics)), [name for _, name in metrics])
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_noise_curve(noise: dict[str, dict[str, Any]], title: str, path: Path) -> Path:
+    """F-score (mean ± std over splits) against the pixel dropout probability (Fig. 6.17)."""
+    plt = _plt()
+    ps = [float(p) for p in noise]
+    f1 = [100 * noise[p]["f1_weighted"]["mean"] for p in noise]
+    sd = [100 * noise[p]["f1_weighted"]["std"] for p in noise]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.bar(ps, f1, width=0.07, yerr=sd, capsize=3, color="#4c72b0")
+    ax.plot(ps, f1, "k.-", alpha=0.6)
+    ax.set_xlabel("probability that a pixel is zeroed")
+    ax.set_ylabel("weighted F-score (%)")
+    ax.set_ylim(0, 100)
+    ax.set_xticks(ps)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def save_results(folder: Path, results: dict[str, Any]) -> tuple[Path, Path]:
     """results.json (everything) and results.csv (level, class, metric, mean, std)."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -50,7 +147,7 @@ def save_results(folder: Path, results: dict[str, Any]) -> tuple[Path, Path]:
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["level", "class", "metric", "mean", "std"])
-        for level, res in results["summary"].items():
+        for level, res in results["summary"].items():  # noqa: B007
             for metric in ("precision_weighted", "recall_weighted", "f1_weighted", "accuracy"):
                 w.writerow([level, "(all)", metric, res[metric]["mean"], res[metric]["std"]])
             for c, pc in res["per_class"].items():

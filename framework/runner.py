@@ -22,11 +22,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from . import report
 from .compose import Plan, compose
 from .episodes import EpisodeSet
-from .errors import DataError
-from .metrics import SUMMARY_KEYS, aggregate, evaluate
+from .errors import DataError, FwError
+from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
+from .robustness import pixel_dropout
 from .pipeline import Pipeline
 from .protocol import Split, splits
-from .study import Study, flatten
+from .study import Study, flatten, variant_studies
 from .tracking import Tracker, resolve_uri
 
 # (split index, epoch, that epoch's metrics) for every epoch of every split, e.g. to prune a trial
@@ -44,6 +45,7 @@ class RunResult:
     artifact_uri: str | None = None
     skipped: list[tuple[str, str]] = field(default_factory=list)
     resumed: list[str] = field(default_factory=list)
+    extras: dict[str, Any] = field(default_factory=dict)  # timing and noise curves (mean, std over splits)
 
     def objective(self, metric: str) -> float:
         """A summary metric by name: ``f1_weighted`` (case level) or ``state_f1_weighted``, ``case_accuracy`` ..."""
@@ -87,12 +89,26 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=()) ->
     test = [data.episodes[i] for i in split.test]
     pipe = Pipeline(plan, data.classes, data.safe_class, seed=split.seed, fingerprint=data.fingerprint)
     pipe.fit(train, epoch_callbacks)
-    return pipe, evaluate(pipe.predict(test), data.classes)
+    result: dict[str, Any] = evaluate(pipe.predict(test), data.classes)
+    result["timing"] = dict(pipe.timing)
+    noise = {}
+    for p in plan.study.robustness.pixel_dropout:
+        if p == 0:
+            scores = result["case"]
+        else:
+            noisy = [pixel_dropout(ep, p, split.seed) for ep in test]
+            scores = evaluate(pipe.predict(noisy), data.classes)["case"]
+        noise[f"{p:g}"] = {k: scores[k] for k in SUMMARY_KEYS}
+    if noise:
+        result["noise"] = noise
+    return pipe, result
 
 
 def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, float]:
-    out = {}
-    for level, res in result.items():
+    out = {f"time_{k}": v for k, v in result.get("timing", {}).items()}
+    for p, res in result.get("noise", {}).items():
+        out[f"noise_{p}_f1_weighted"] = res["f1_weighted"]
+    for level, res in levels(result).items():
         for k in SUMMARY_KEYS:
             out[f"{level}_{k}"] = res[k]
         for c in classes:
@@ -191,6 +207,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
             tracker.artifact(run_id, out / "study.yaml")
         progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                             console=console, transient=True)
+        explained: tuple[Pipeline, list[Any]] | None = None  # the first split's model and test episodes
         with progress:
             task = progress.add_task("splits", total=len(all_splits), completed=len(done))
             for index, split in enumerate(all_splits):
@@ -201,6 +218,8 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
                 with tracker.run(split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}) as child:
                     tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test)})
                     pipe, result = run_split(plan, data, split, hooks)
+                    if explained is None:
+                        explained = (pipe, [data.episodes[i] for i in split.test])
                     per_split[split.name] = result
                     histories[split.name] = pipe.history
                     tracker.params(child, {"world_size": pipe.world_size})
@@ -213,19 +232,23 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         order = [s.name for s in all_splits]
         per_split = {name: per_split[name] for name in order}
         summary = aggregate(list(per_split.values()), data.classes)
+        extras = aggregate_extras(list(per_split.values()))
         if main:
-            _run_artifacts(tracker, run_id, out, study, data, per_split, summary, histories, skipped)
+            _run_artifacts(tracker, run_id, out, study, data, per_split, summary, histories, skipped, extras)
+            if study.explain.episodes and explained is not None:
+                _explain(tracker, run_id, out, study, explained, data, console)
         artifact_uri = tracker.artifact_uri(run_id)
     report.print_results(console, summary, data.classes, study.name, len(per_split))
+    report.print_extras(console, extras)
     console.print(f"MLflow run {run_id} in {tracker.uri}\nartifacts: {artifact_uri}")
-    return RunResult(study, data.classes, per_split, summary, run_id, artifact_uri, skipped, sorted(done))
+    return RunResult(study, data.classes, per_split, summary, run_id, artifact_uri, skipped, sorted(done), extras)
 
 
 def _split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, name: str, result: dict[str, Any],
                      classes: list[str], pipe: Pipeline | None) -> None:
     folder.mkdir()
     (folder / "result.json").write_text(json.dumps(result, indent=1))
-    for level, res in result.items():
+    for level, res in levels(result).items():
         report.plot_confusion(res["confusion_normalized"], classes, f"{study.name} {name} ({level})",
                               folder / f"confusion_{level}.png")
     if pipe is not None:
@@ -235,10 +258,13 @@ def _split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, n
 
 def _run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: EpisodeSet,
                    per_split: dict[str, Any], summary: dict[str, Any], histories: dict[str, list[dict[str, float]]],
-                   skipped: list[tuple[str, str]]) -> None:
+                   skipped: list[tuple[str, str]], extras: dict[str, Any]) -> None:
     results = {"study": study.name, "classes": data.classes, "splits": list(per_split), "summary": summary,
-               "per_split": per_split, "skipped": skipped}
+               "per_split": per_split, "skipped": skipped, **extras}
     report.save_results(out, results)
+    if "noise" in extras:
+        report.plot_noise_curve(extras["noise"], f"{study.name}: F1 under test-time pixel dropout",
+                                out / "noise_curve.png")
     for level, res in summary.items():
         report.plot_confusion(res["confusion_normalized"], data.classes,
                               f"{study.name}: mean normalised confusion ({level})", out / f"confusion_{level}.png")
@@ -247,7 +273,81 @@ def _run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data:
     flat = {f"{level}_{k}_{stat}": res[k][stat] for level, res in summary.items() for k in SUMMARY_KEYS
             for stat in ("mean", "std")}
     flat["f1_weighted"] = summary["case"]["f1_weighted"]["mean"]
+    for k, stat in extras.get("timing", {}).items():
+        flat[f"time_{k}_mean"], flat[f"time_{k}_std"] = stat["mean"], stat["std"]
+    for p, res in extras.get("noise", {}).items():
+        flat[f"noise_{p}_f1_weighted_mean"] = res["f1_weighted"]["mean"]
     tracker.metrics(run_id, flat)
-    for name in ("results.json", "results.csv", "confusion_case.png", "confusion_state.png", "learning_curves.png"):
+    for name in ("results.json", "results.csv", "confusion_case.png", "confusion_state.png", "learning_curves.png",
+                 "noise_curve.png"):
         if (out / name).exists():
             tracker.artifact(run_id, out / name)
+
+
+def _explain(tracker: Tracker, run_id: str, out: Path, study: Study, explained: tuple[Pipeline, list[Any]],
+             data: EpisodeSet, console: Console) -> None:
+    """Grad-CAM overlays and attention plots of the first test episodes, logged under explain/."""
+    from .explain import explain_episodes
+    pipe, test = explained
+    folder = out / "explain"
+    try:
+        paths = explain_episodes(pipe, test[:study.explain.episodes], folder, frames=study.explain.frames)
+    except FwError as exc:
+        console.print(f"[yellow]no explanation pictures:[/yellow] {exc}")
+        return
+    if paths:
+        tracker.artifact(run_id, folder, subdir="explain")
+        console.print(f"explanations: {len(paths)} pictures under explain/ of the run")
+
+
+@dataclass
+class ComparisonResult:
+    study: Study
+    rows: dict[str, RunResult]
+    run_id: str | None = None
+
+
+def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
+                 resume: bool = False) -> ComparisonResult:
+    """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run,
+    ending with the table of all rows (mean ± std, time per epoch) and a bar chart."""
+    console = console or Console()
+    variants = variant_studies(study)
+    for _, variant in variants:  # refuse a broken row before any work
+        compose(variant)
+    main = is_main_process()
+    tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name) \
+        if main else _NullTracker()
+    results: dict[str, RunResult] = {}
+    started = time.strftime("%Y-%m-%d %H:%M:%S")
+    tags = {"fw.kind": "comparison", "fw.study": study.name, "fw.config": config_hash(study)}
+    with tracker.run(f"{study.name} {started}", tags=tags) as parent, tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "study.yaml").write_text(study.to_yaml())
+        tracker.artifact(parent, Path(tmp) / "study.yaml")
+        for i, (label, variant) in enumerate(variants):
+            console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}")
+            results[label] = run(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
+                                 parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label)
+        rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id}
+                for label, r in results.items()}
+        level = "case"
+        n = len(next(iter(results.values())).per_split) if results else 0
+        tables = [report.comparison_table(rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std "
+                                                f"over {n} splits (%)", lv)
+                  for lv in ("state", "case") if all(lv in r.summary for r in results.values())]
+        if main:
+            out = Path(tmp)
+            report.save_comparison(out, rows, level)
+            report.plot_comparison(rows, f"{study.name} ({level} level, mean ± std over {n} splits)",
+                                   out / "comparison.png", level)
+            for name in ("comparison.csv", "comparison.json", "comparison.png"):
+                tracker.artifact(parent, out / name)
+            best = max(rows, key=lambda k: rows[k]["summary"][level]["f1_weighted"]["mean"])
+            tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
+            tracker.tags(parent, {"fw.best": best})
+        artifact_uri = tracker.artifact_uri(parent)
+    console.rule(f"[b]{study.name}[/b]: all rows")
+    for table in tables:
+        console.print(table)
+    console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)")
+    return ComparisonResult(study, results, parent)

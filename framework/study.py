@@ -127,6 +127,25 @@ class TrackingSpec(_Strict):
     save_models: bool = True
 
 
+class ExplainSpec(_Strict):
+    episodes: int = Field(0, ge=0, description="test episodes of the first split explained: Grad-CAM overlays of "
+                                               "their frames and the attention over the frame sequence")
+    frames: int = Field(4, ge=1, le=16, description="frames per explained episode")
+
+
+class RobustnessSpec(_Strict):
+    pixel_dropout: list[float] = Field(default_factory=list, description="test-time noise: each pixel of the test "
+                                       "frames is zeroed with probability p, for every p listed (Fig. 6.17)")
+
+    @field_validator("pixel_dropout")
+    @classmethod
+    def _probabilities(cls, value: list[float]) -> list[float]:
+        bad = [p for p in value if not 0 <= p < 1]
+        if bad:
+            raise ValueError(f"a pixel dropout probability must be in [0, 1), got {bad[0]}")
+        return value
+
+
 class Study(_Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
     data: DataSpec
@@ -138,6 +157,11 @@ class Study(_Strict):
     protocol: ProtocolSpec = Field(default_factory=ProtocolSpec)
     search: SearchSpec | None = None
     tracking: TrackingSpec = Field(default_factory=TrackingSpec)
+    explain: ExplainSpec = Field(default_factory=ExplainSpec)
+    robustness: RobustnessSpec = Field(default_factory=RobustnessSpec)
+    variants: dict[str, dict[str, Any]] | None = Field(
+        None, description="rows of a comparison: label -> {field.path: value} overrides of this study, each run "
+                          "on the same splits; the run ends with one table of all rows")
 
     _file: Path | None = PrivateAttr(None)
 
@@ -386,6 +410,39 @@ def study_from_dict(raw: dict[str, Any], file: str | Path | None = None) -> Stud
         raise study_error(file, exc, model=Study) from None
     study._file = Path(file).resolve() if file else None
     return study
+
+
+def _drop_nones(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_nones(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_nones(v) for v in value]
+    return value
+
+
+def variant_studies(study: Study) -> list[tuple[str, Study]]:
+    """Every row of a study's ``variants`` as a study of its own (named ``<study>/<label>``)."""
+    base = study.to_dict()
+    base.pop("variants", None)
+    base.pop("search", None)
+    out = []
+    for label, overrides in (study.variants or {}).items():
+        raw = copy.deepcopy(base)
+        slug = re.sub(r"[^A-Za-z0-9_.\-]+", "-", label).strip("-") or "row"
+        raw["name"] = f"{study.name}.{slug}"
+        for dotted, value in (overrides or {}).items():
+            try:
+                set_path(raw, dotted, copy.deepcopy(value))
+            except StudyError as exc:
+                raise StudyError(study.file, f"variants.{label}.{dotted}", exc.problem) from None
+        raw = _drop_nones(raw)  # `path: null` in a variant removes that field (e.g. a stream)
+        try:
+            variant = Study.model_validate(raw)
+        except ValidationError as exc:
+            raise study_error(study.file, exc, prefix=f"variants.{label}", model=Study) from None
+        variant._file = study.file
+        out.append((label, variant))
+    return out
 
 
 def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -1,7 +1,20 @@
-# The README's main job: a small simulated set (10 episodes per class, 64 x 64 frames), camera
-# frames and gripper readings fused late, 3 seeds. `fw tune` searches the space below.
-extends: sim_base.yaml
+# The README's main job: CLUE-AI on a small simulated set (10 episodes per class, 64 x 64 frames):
+# EfficientNet-Lite0 ImageNet features (frozen, cached), MFCC-CNN audio and gripper CNN, fused
+# late, 3 seeds. `fw tune` searches the space below.
+extends: clue_ai.yaml
 name: quickstart
+data:
+  source: sim-tabletop
+  params: {episodes: 70, seed: 0, proportions: uniform, image_size: 64, workers: 2}
+streams:
+  vision:
+    modality: frames
+    encoders:
+      - {efficientnet-lite0: {fps: 2}}
+      - {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}
+train: {epochs: 60, lr: 1.0e-3, early_stopping: {patience: 15}}
+protocol: {seeds: 3}
+explain: {episodes: 1, frames: 4}
 search:
   metric: f1_weighted
   direction: maximize
@@ -11,4 +24,4 @@ search:
   params:
     train.lr: {type: float, low: 3.0e-4, high: 3.0e-3, log: true}
     head.mlp.dropout: {type: float, low: 0.0, high: 0.5}
-    streams.vision.encoders[2].gru.hidden: {type: categorical, choices: [32, 64, 128]}
+    streams.vision.encoders[1].lstm.hidden: {type: categorical, choices: [64, 128, 256]}

@@ -3,6 +3,11 @@
 - as a **head** after fusion: logits for every step (``decision: majority-vote``) or for the
   episode (from the last valid step);
 - as the last **encoder** of a stream's chain: the sequence becomes one vector.
+
+With ``attention: true`` the recurrent outputs go through scaled dot-product self-attention and a
+dense layer (CLUE-AI's temporal block, thesis §6.1.1): the output is the concatenation of the
+attention output and the recurrent output (2 x 512 = 1024 with the thesis' 512 units).
+``input_dropout`` is the dropout on the incoming features (0.4 after the CNN in CLUE-AI).
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ class RecurrentConfig(BaseModel):
     layers: int = Field(2, ge=1)
     dropout: float = Field(0.0, ge=0, lt=1, description="between recurrent layers and before the output layer")
     bidirectional: bool = False
+    attention: bool = Field(False, description="scaled dot-product self-attention over the outputs, concatenated")
+    input_dropout: float = Field(0.0, ge=0, lt=1, description="dropout on the input features")
 
 
 def _last_valid(out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -37,12 +44,29 @@ class RecurrentModule(nn.Module):
                                dropout=config.dropout if config.layers > 1 else 0.0,
                                bidirectional=config.bidirectional)
         width = config.hidden * (2 if config.bidirectional else 1)
+        self.in_drop = nn.Dropout(config.input_dropout)
+        self.attend = nn.Linear(width, width) if config.attention else None
+        self.last_attention: torch.Tensor | None = None  # B x T: attention each step receives (for plots)
+        if config.attention:
+            width *= 2
         self.drop = nn.Dropout(config.dropout)
         self.steps = steps
         self.out = nn.Linear(width, n_classes) if n_classes else None
         self.out_dim = n_classes or width
 
+    def _attention(self, out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """Scaled dot-product self-attention (queries, keys and values: the recurrent outputs), then dense."""
+        scores = out @ out.transpose(1, 2) / out.shape[-1] ** 0.5
+        if mask is not None:
+            scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
+        weights = torch.softmax(scores, dim=-1)
+        valid = mask.float() if mask is not None else torch.ones(out.shape[:2], device=out.device)
+        # how much attention every step receives, averaged over the valid query steps
+        self.last_attention = ((weights * valid[:, :, None]).sum(1) / valid.sum(1, keepdim=True).clamp(min=1)).detach()
+        return torch.cat([self.attend(weights @ out), out], dim=-1)
+
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        x = self.in_drop(x)
         if mask is not None:
             lengths = mask.long().sum(dim=1).clamp(min=1).cpu()
             packed = nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
@@ -50,6 +74,8 @@ class RecurrentModule(nn.Module):
             out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
         else:
             out, _ = self.rnn(x)
+        if self.attend is not None:
+            out = self._attention(out, mask)
         out = self.drop(out)
         if self.out is None:
             return _last_valid(out, mask)

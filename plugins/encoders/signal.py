@@ -4,10 +4,43 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
+import torch
 from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
 
 from fw.framework.components import Features
+from fw.framework.errors import DataError
 from fw.framework.hookspecs import hookimpl
+
+
+class ChannelsConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    names: list[str] = Field(min_length=1, description="columns of the table stream to keep, in this order")
+
+
+class Channels:
+    """Some named columns of a table stream (e.g. the gripper's opening and force, as in CLUE-AI)."""
+
+    def __init__(self, config: ChannelsConfig):
+        self.config = config
+
+    def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
+        """Nothing to learn."""
+
+    def transform(self, stream: Any) -> Features:
+        columns = list(getattr(stream, "columns", None) or [])
+        missing = [n for n in self.config.names if n not in columns]
+        if missing:
+            raise DataError(f"the '{stream.modality}' stream has no column {missing[0]!r}; it has "
+                            f"{', '.join(columns) or 'no named columns'}")
+        f = Features.from_stream(stream)
+        return Features(f.values[:, [columns.index(n) for n in self.config.names]], f.times, "sequence")
+
+    def state(self) -> dict[str, Any]:
+        return {}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Stateless."""
 
 
 class StandardizeConfig(BaseModel):
@@ -76,8 +109,49 @@ class Pool:
         """Stateless."""
 
 
+class Conv1dConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    channels: list[int] = Field(default_factory=lambda: [32, 64], min_length=1, description="conv layer widths")
+    kernel: int = Field(5, ge=1)
+    out: int = Field(64, ge=1, description="size of the output vector")
+    dropout: float = Field(0.4, ge=0, lt=1)
+
+
+class Conv1dModule(nn.Module):
+    def __init__(self, in_dim: int, config: Conv1dConfig):
+        super().__init__()
+        layers, c_in = [], in_dim
+        for c_out in config.channels:
+            layers += [nn.Conv1d(c_in, c_out, config.kernel, padding=config.kernel // 2), nn.ReLU()]
+            c_in = c_out
+        self.convs = nn.Sequential(*layers)
+        self.dense = nn.Linear(c_in, config.out)
+        self.drop = nn.Dropout(config.dropout)
+        self.out_dim = config.out
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        h = self.convs(x.transpose(1, 2))  # B x C x T
+        if mask is not None:
+            h = h.masked_fill(~mask[:, None, :], float("-inf"))
+        return self.drop(torch.relu(self.dense(h.amax(dim=2))))
+
+
+class Conv1d:
+    """A small 1-D CNN over the channels, max pool over time, dense, dropout (CLUE-AI's gripper stream)."""
+
+    def __init__(self, config: Conv1dConfig):
+        self.config = config
+
+    def build(self, in_dim: int) -> Conv1dModule:
+        return Conv1dModule(in_dim, self.config)
+
+
 @hookimpl
 def fw_register(registry):
+    registry.add("encoder", "channels", Channels, config=ChannelsConfig,
+                 tags={"input": "raw", "output": "sequence", "trainer": "fit"})
+    registry.add("encoder", "gripper-cnn", Conv1d, config=Conv1dConfig,
+                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
     registry.add("encoder", "standardize", Standardize, config=StandardizeConfig,
                  tags={"input": "any", "output": "same", "trainer": "fit"})
     registry.add("encoder", "pool", Pool, config=PoolConfig,

@@ -1,0 +1,169 @@
+"""Why did the model say so: Grad-CAM over the frame CNN and the attention over the frame sequence
+(thesis Figs. 6.10-6.16), for a trained pipeline and any episodes.
+
+Grad-CAM (the ``grad-cam`` package) needs a gradient from the predicted class back to the CNN's
+last convolution block. For one chosen frame, a wrapper module runs the CNN on that frame and puts
+its features into the episode's (otherwise fixed) feature sequence before the rest of the trained
+model; so the map shows where in *that* frame the evidence for the episode's class lies. This works
+for a frozen CNN (its features come from the cache otherwise) and for one trained with the model.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FwError
+
+
+def _cnn_stream(pipe: Any) -> tuple[str, Any, bool]:
+    """(stream name, the CNN encoder, whether it is frozen) of the first stream whose chain holds a frame CNN."""
+    for name, plan in pipe.plan.streams.items():
+        fit = pipe.fit_encoders[name]
+        if fit and hasattr(fit[-1], "target_layer"):
+            return name, fit[-1], True
+        if fit and any(hasattr(e, "target_layer") for e in fit):
+            raise FwError(f"stream '{name}': Grad-CAM needs the frame CNN to be the last fixed encoder of its chain")
+        if plan.neural and hasattr(plan.neural[0].component.factory, "target_layer") and not fit:
+            return name, plan.neural[0].make(), False
+    raise FwError("no stream of this model has a frame CNN encoder (vgg16, alexnet, resnet18, resnet101, "
+                  "efficientnet-lite0): Grad-CAM has nothing to look at")
+
+
+def _single_inputs(pipe: Any, episode: Any) -> dict[str, Any]:
+    from .neural import EpisodeData, collate
+    feats = pipe.features([episode])
+    data = EpisodeData(feats, [0])
+    return collate([data[0]])["inputs"]
+
+
+class _OneFrame:
+    """Factory of the wrapper module: image -> class logits of the whole model, all other frames fixed."""
+
+    @staticmethod
+    def build(model: Any, inputs: dict[str, Any], stream: str, index: int, encode: Any) -> Any:
+        import torch
+        from torch import nn
+
+        class OneFrame(nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.model = model
+
+            def forward(self, image: torch.Tensor) -> torch.Tensor:
+                row = encode(image)  # 1 x D
+                x, mask = inputs[stream]
+                x = torch.cat([x[:, :index], row[:, None].to(x.dtype), x[:, index + 1:]], dim=1)
+                logits = self.model({**inputs, stream: (x, mask)})
+                if logits.ndim == 3:  # a per-step head: the mean over the episode's steps
+                    logits = logits.mean(dim=1)
+                return logits
+
+        return OneFrame()
+
+
+def _attention(pipe: Any, stream: str) -> np.ndarray | None:
+    for module in pipe.model.chains[stream].modules():
+        weights = getattr(module, "last_attention", None)
+        if weights is not None:
+            return weights[0].cpu().numpy()
+    return None
+
+
+def _unnormalise(pixels: np.ndarray, cnn: Any) -> np.ndarray:
+    mean = np.asarray(cnn.mean, np.float32)[:, None, None]
+    std = np.asarray(cnn.std, np.float32)[:, None, None]
+    return np.clip((pixels * std + mean).transpose(1, 2, 0), 0, 1)
+
+
+def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int = 4) -> list[Path]:
+    """Grad-CAM overlays (``gradcam_<episode>.png``) and, where the model has attention, the attention over
+    the frames (``attention_<episode>.png``) of every episode. Returns the written files."""
+    import torch
+    from pytorch_grad_cam import GradCAM
+    from pytorch_grad_cam.utils.image import show_cam_on_image
+    from pytorch_grad_cam.utils.model_targets import ClassifierOutputTarget
+
+    from .report import _plt
+    if pipe.model is None:
+        raise FwError("Grad-CAM needs a neural model; this pipeline's head is fitted without gradients")
+    stream, cnn, frozen = _cnn_stream(pipe)
+    modality = pipe.plan.streams[stream].modality
+    folder.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    pipe.model.eval()
+    if frozen:
+        net = cnn.network()
+        layer = cnn.target_layer()
+        encode = net
+    else:
+        trainable = pipe.model.chains[stream][0]
+        net = trainable.net
+        layer = net.trunk[-1] if not hasattr(net.trunk, "head") else net.trunk.head
+        encode = lambda img: img.reshape(1, -1)  # noqa: E731 - the model's own CNN runs on the pixels
+    for episode in episodes:
+        inputs = _single_inputs(pipe, episode)
+        with torch.no_grad():
+            probs = torch.softmax(pipe.model(inputs), dim=-1)
+            if probs.ndim == 3:
+                probs = probs.mean(dim=1)
+        pred = int(probs[0].argmax())
+        attention = _attention(pipe, stream)
+        raw_frames, times = cnn._sampled(episode.streams[modality])
+        n = len(raw_frames)
+        if n == 0:
+            continue
+        picks = list(np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int)))
+        if attention is not None and len(attention) == n:
+            top = int(np.argmax(attention))
+            if top not in picks:
+                picks[-1 if len(picks) > 1 else 0] = top
+                picks = sorted(set(picks))
+        pixels = cnn.preprocess([raw_frames[i] for i in picks])
+        overlays = []
+        for k, index in enumerate(picks):
+            wrapper = _OneFrame.build(pipe.model, inputs, stream, index, encode)
+            image = torch.from_numpy(pixels[k:k + 1]).requires_grad_(True)
+            with GradCAM(model=wrapper, target_layers=[layer]) as cam:
+                heat = cam(input_tensor=image, targets=[ClassifierOutputTarget(pred)])[0]
+            rgb = _unnormalise(pixels[k], cnn)
+            overlays.append((index, rgb, show_cam_on_image(rgb, heat, use_rgb=True), heat))
+        plt = _plt()
+        fig, axes = plt.subplots(2, len(overlays), figsize=(2.6 * len(overlays), 5.6), squeeze=False)
+        for col, (index, rgb, overlay, _) in enumerate(overlays):
+            axes[0, col].imshow(rgb)
+            att = f", attention {attention[index]:.2f}" if attention is not None and len(attention) == n else ""
+            axes[0, col].set_title(f"t = {times[index]:.1f} s{att}", fontsize=8)
+            axes[1, col].imshow(overlay)
+            for ax in axes[:, col]:
+                ax.axis("off")
+        true = f"true {episode.label}, " if episode.label in pipe.index else ""
+        fig.suptitle(f"Grad-CAM of episode {episode.id} ({true}predicted {pipe.classes[pred]}, "
+                     f"p = {float(probs[0, pred]):.2f})", fontsize=10)
+        fig.tight_layout()
+        path = folder / f"gradcam_{_safe(episode.id)}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+        np.savez(folder / f"gradcam_{_safe(episode.id)}.npz", frames=np.array(picks),
+                 heatmaps=np.stack([h for *_, h in overlays]))
+        if attention is not None and len(attention) == n:
+            fig, ax = plt.subplots(figsize=(7, 3))
+            ax.bar(times, attention, width=0.8 * (np.median(np.diff(times)) if n > 1 else 0.1), color="#4c72b0")
+            if episode.onset is not None:
+                ax.axvline(episode.onset, color="crimson", ls="--", label="anomaly onset")
+                ax.legend(fontsize=8)
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel("attention received")
+            ax.set_title(f"attention over the frames of {episode.id} (predicted {pipe.classes[pred]})", fontsize=10)
+            fig.tight_layout()
+            path = folder / f"attention_{_safe(episode.id)}.png"
+            fig.savefig(path, dpi=100)
+            plt.close(fig)
+            written.append(path)
+    return written
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)

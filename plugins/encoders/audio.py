@@ -1,0 +1,145 @@
+"""Audio encoders: MFCC features (librosa) and CLUE-AI's MFCC-CNN (thesis §6.1.2, Fig. 6.18).
+
+- ``mfcc`` (fixed, cached): the audio at 16 kHz, 32 ms frames, ``n_mfcc`` coefficients per frame,
+  as a sequence on the stream's clock.
+- ``mfcc-cnn`` (trained): the MFCC matrix [time, coefficient] as a one-channel image through four
+  convolution layers with ReLU, a max pool over what is left, and a dense layer to ``out`` (64)
+  values. ``kernel``/``stride`` choose square kernels (3 x 3, stride 1) or the rectangular ones of
+  Fig. 6.18 ((16, 4) or (16, 5) with strides of the same size).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from torch import nn
+
+from fw.framework.components import Features
+from fw.framework.errors import DataError
+from fw.framework.hookspecs import hookimpl
+
+
+class MfccConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    sample_rate: int = Field(16000, ge=4000, description="audio is resampled to this rate first")
+    frame_ms: float = Field(32.0, gt=1, description="analysis window")
+    hop_ms: float | None = Field(None, gt=0, description="hop between frames (default: half a frame)")
+    n_mfcc: int = Field(20, ge=2, le=128)
+    n_mels: int = Field(40, ge=8, le=256)
+
+
+def audio_samples(stream: Any, rate: int) -> np.ndarray:
+    """The stream's samples as float32 mono at ``rate``."""
+    import librosa
+    x = np.asarray(stream.data, dtype=np.float32)
+    if x.ndim > 1:
+        x = x.mean(axis=1)
+    if np.issubdtype(np.asarray(stream.data).dtype, np.integer):
+        x = x / 32768.0
+    src = getattr(stream, "rate", None) or (1.0 / np.median(np.diff(stream.times)) if len(stream.times) > 1 else rate)
+    if int(round(src)) != rate:
+        x = librosa.resample(x, orig_sr=float(src), target_sr=rate)
+    return x
+
+
+def mfcc_frames(samples: np.ndarray, config: MfccConfig) -> tuple[np.ndarray, float]:
+    """MFCC of every frame (frames x n_mfcc) and the hop in seconds."""
+    import librosa
+    n_fft = int(round(config.sample_rate * config.frame_ms / 1000))
+    hop = int(round(config.sample_rate * (config.hop_ms or config.frame_ms / 2) / 1000))
+    if len(samples) < n_fft:
+        samples = np.pad(samples, (0, n_fft - len(samples)))
+    m = librosa.feature.mfcc(y=samples, sr=config.sample_rate, n_mfcc=config.n_mfcc, n_fft=n_fft, hop_length=hop,
+                             n_mels=config.n_mels, center=False)
+    return m.T.astype(np.float32), hop / config.sample_rate
+
+
+class Mfcc:
+    """MFCC (librosa) of the audio: one row of coefficients every hop, on the stream's clock."""
+
+    def __init__(self, config: MfccConfig):
+        self.config = config
+
+    def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
+        """Nothing to learn."""
+
+    def transform(self, stream: Any) -> Features:
+        if len(stream.times) == 0:
+            raise DataError("an audio stream has no samples")
+        samples = audio_samples(stream, self.config.sample_rate)
+        values, hop = mfcc_frames(samples, self.config)
+        frame = self.config.frame_ms / 1000
+        times = float(stream.times[0]) + frame / 2 + hop * np.arange(len(values))
+        return Features(values, times, "sequence")
+
+    def state(self) -> dict[str, Any]:
+        return {}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Stateless."""
+
+
+class MfccCnnConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    channels: list[int] = Field(default_factory=lambda: [16, 32, 32, 64], min_length=1,
+                                description="output channels of the convolution layers (4 in the thesis)")
+    kernel: list[int] = Field(default_factory=lambda: [3, 3], min_length=2, max_length=2,
+                              description="(time, coefficient) kernel, e.g. [3, 3] or [16, 4]")
+    stride: list[int] | None = Field(None, min_length=2, max_length=2,
+                                     description="(time, coefficient) stride; default 1 x 1")
+    out: int = Field(64, ge=1, description="size of the audio vector")
+    dropout: float = Field(0.0, ge=0, lt=1)
+
+    @model_validator(mode="after")
+    def _positive(self) -> "MfccCnnConfig":
+        if min(self.kernel) < 1 or (self.stride and min(self.stride) < 1):
+            raise ValueError("kernel and stride sizes must be >= 1")
+        return self
+
+
+class MfccCnnModule(nn.Module):
+    def __init__(self, in_dim: int, config: MfccCnnConfig):
+        super().__init__()
+        self.kernel = tuple(config.kernel)
+        stride = tuple(config.stride or (1, 1))
+        padding = tuple(k // 2 if s == 1 else 0 for k, s in zip(self.kernel, stride))
+        convs, c_in = [], 1
+        for c_out in config.channels:
+            convs.append(nn.Conv2d(c_in, c_out, self.kernel, stride=stride, padding=padding))
+            c_in = c_out
+        self.convs = nn.ModuleList(convs)
+        self.dense = nn.Linear(c_in, config.out)
+        self.drop = nn.Dropout(config.dropout)
+        self.out_dim = config.out
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        h = x[:, None]  # B x 1 x T x D
+        for conv in self.convs:
+            # a strided kernel larger than what is left would leave nothing: pad up to the kernel
+            short_t, short_f = max(0, self.kernel[0] - h.shape[2]), max(0, self.kernel[1] - h.shape[3])
+            if short_t or short_f:
+                h = F.pad(h, (0, short_f, 0, short_t))
+            h = torch.relu(conv(h))
+        pooled = h.amax(dim=(2, 3))
+        return self.drop(torch.relu(self.dense(pooled)))
+
+
+class MfccCnn:
+    """Four conv layers with ReLU over the MFCC matrix, max pool, dense: a 64-d audio vector (CLUE-AI)."""
+
+    def __init__(self, config: MfccCnnConfig):
+        self.config = config
+
+    def build(self, in_dim: int) -> MfccCnnModule:
+        return MfccCnnModule(in_dim, self.config)
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("encoder", "mfcc", Mfcc, config=MfccConfig,
+                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "frozen": True})
+    registry.add("encoder", "mfcc-cnn", MfccCnn, config=MfccCnnConfig,
+                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})

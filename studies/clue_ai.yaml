@@ -1,0 +1,28 @@
+# CLUE-AI (thesis ch. 6): VGG16 features of the camera frames -> LSTM (512) + self-attention,
+# MFCC -> 4-layer CNN, gripper opening/force -> 1-D CNN, fused late (1024 + 64 + 64 = 1152)
+# -> dense -> dropout 0.4 -> dense. Every other chapter 6 study extends this one.
+# vgg16 `weights: imagenet` needs torchvision's vgg16-397923af.pth in the torch cache (fw says
+# where); without it: --set 'streams.vision.encoders[0]=efficientnet-lite0'.
+name: clue-ai
+data:
+  source: sim-tabletop
+  # the 249 episodes of Table 6.1 (68 safe, 22 LOC, 41 DIS, 33 EUA, 18 OTA, 43 SPC, 24 FCA)
+  params: {episodes: 249, seed: 0, proportions: table-6.1, image_size: 128, workers: 2}
+streams:
+  vision:
+    modality: frames
+    encoders:
+      - {vgg16: {weights: imagenet, fps: 2}}
+      - {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}
+  audio: {modality: audio, encoders: [mfcc, mfcc-cnn]}
+  gripper:
+    modality: gripper
+    encoders: [{channels: {names: [opening, force]}}, standardize, gripper-cnn]
+fusion: late-concat
+head: {mlp: {hidden: [256], dropout: 0.4}}
+decision: episode
+# Table 6.2: Adam, lr 1e-4, cross-entropy with class weights; Table 6.3: 40 epochs for VGG16
+train: {epochs: 40, lr: 1.0e-4, batch_size: 16, class_weights: balanced, val_fraction: 0.15,
+        early_stopping: {patience: 10}}
+protocol: {split: holdout, test_size: 0.2, seeds: 10}
+explain: {episodes: 2, frames: 4}
