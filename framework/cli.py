@@ -56,7 +56,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run, run_variants
     study = _study(args)
     if study.variants:
-        run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
+        run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume, rows=args.rows)
+    elif args.rows:
+        raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
     else:
         run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume)
     return 0
@@ -271,6 +273,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument("--resume", action="store_true",
                     help="finish the newest unfinished run of this same study: only its missing splits run")
+    sp.add_argument("--rows", nargs="+", metavar="TEXT",
+                    help="of a study with variants, run only the rows whose label contains one of these")
     sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("tune", help="Optuna search over the study's search: block; writes the best study file")

@@ -97,3 +97,5 @@ class FitHead(Protocol):
         """Write the fitted model in a safe format (no pickles)."""
 
     def load(self, folder: Path) -> None: ...
+
+    # optional: ``bind(classes, safe_class)`` is called with the data set's classes before ``fit``

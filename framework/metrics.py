@@ -61,6 +61,9 @@ def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
     timings = [r["timing"] for r in per_split if "timing" in r]
     if timings:
         out["timing"] = {k: mean_std([t[k] for t in timings if k in t]) for k in timings[0]}
+    components = [r["components"] for r in per_split if r.get("components")]
+    if components:
+        out["components"] = {k: mean_std([c[k] for c in components if k in c]) for k in components[0]}
     noisy = [r["noise"] for r in per_split if r.get("noise")]
     if noisy:
         out["noise"] = {p: {k: mean_std([n[p][k] for n in noisy if p in n]) for k in SUMMARY_KEYS} for p in noisy[0]}

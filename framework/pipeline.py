@@ -61,6 +61,8 @@ class Pipeline:
         self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
         self.fusion = plan.fusion.make() if plan.fusion else None
         self.head = plan.head.make()
+        if hasattr(self.head, "bind"):  # a fit head may want the class names (e.g. which one is safe)
+            self.head.bind(self.classes, safe_class)
         self._preparers: dict[str, Any] = {}
         self.timing: dict[str, float] = {}  # seconds: feature extraction, training (per epoch), last predict
         self.model: Any = None
@@ -119,6 +121,15 @@ class Pipeline:
             fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
             return {"fused": fused}
         return per_stream
+
+    def component_scores(self, episodes: list[Episode]) -> dict[str, float]:
+        """What fit encoders say about themselves on these episodes (e.g. the sound classifier's accuracy)."""
+        out = {}
+        for name, encoders in self.fit_encoders.items():
+            for step, enc in zip(self.plan.streams[name].fit, encoders):
+                if hasattr(enc, "score"):
+                    out.update({f"{name}.{step.name}.{k}": float(v) for k, v in enc.score(episodes).items()})
+        return out
 
     def _raw_features(self, name: str, stream: Stream) -> Features:
         """A raw stream entering the neural part: numeric streams as they are; others through the first trainable

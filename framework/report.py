@@ -51,6 +51,8 @@ def print_extras(console: Console, extras: dict[str, Any]) -> None:
     if timing:
         console.print("time (s, mean ± std over splits): " + " · ".join(
             f"{TIMING_TITLE.get(k, k)} {v['mean']:.2f} ± {v['std']:.2f}" for k, v in timing.items()))
+    for k, v in extras.get("components", {}).items():
+        console.print(f"{k}: {v['mean']:.4f} ± {v['std']:.4f}")
     noise = extras.get("noise")
     if noise:
         t = Table(title="test-time pixel dropout: case-level scores, mean ± std over splits (%)")

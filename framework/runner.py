@@ -70,6 +70,15 @@ def is_main_process() -> bool:
     return int(os.environ.get("LOCAL_RANK", "0")) == 0 and int(os.environ.get("NODE_RANK", "0")) == 0
 
 
+def preflight(plan: Plan) -> None:
+    """Components that can tell up front that they will fail (missing weights, say) do so before any work."""
+    for stream in plan.streams.values():
+        for step in (*stream.fit, *stream.neural):
+            check = getattr(step.component.factory, "preflight", None)
+            if check is not None:
+                step.make().preflight()
+
+
 def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[EpisodeSet, list[tuple[str, str]]]:
     """The study's data set; bad episodes stop the run unless skipped (and then they are counted)."""
     data = plan.dataset.make().open(plan.study.base_dir)
@@ -91,6 +100,9 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=()) ->
     pipe.fit(train, epoch_callbacks)
     result: dict[str, Any] = evaluate(pipe.predict(test), data.classes)
     result["timing"] = dict(pipe.timing)
+    components = pipe.component_scores(test)
+    if components:
+        result["components"] = components
     noise = {}
     for p in plan.study.robustness.pixel_dropout:
         if p == 0:
@@ -108,6 +120,7 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
     out = {f"time_{k}": v for k, v in result.get("timing", {}).items()}
     for p, res in result.get("noise", {}).items():
         out[f"noise_{p}_f1_weighted"] = res["f1_weighted"]
+    out.update(result.get("components", {}))
     for level, res in levels(result).items():
         for k in SUMMARY_KEYS:
             out[f"{level}_{k}"] = res[k]
@@ -181,6 +194,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     if not main:
         console = Console(quiet=True)
     plan = compose(study)
+    preflight(plan)
     data, skipped = load_episodes(plan, skip_bad, console)
     all_splits = splits(study.protocol, data.labels, data.groups)
     tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name) \
@@ -308,13 +322,18 @@ class ComparisonResult:
 
 
 def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
-                 resume: bool = False) -> ComparisonResult:
+                 resume: bool = False, rows: list[str] | None = None) -> ComparisonResult:
     """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run,
     ending with the table of all rows (mean ± std, time per epoch) and a bar chart."""
     console = console or Console()
     variants = variant_studies(study)
+    if rows:
+        chosen = [(label, v) for label, v in variants if any(r.lower() in label.lower() for r in rows)]
+        if not chosen:
+            raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
+        variants = chosen
     for _, variant in variants:  # refuse a broken row before any work
-        compose(variant)
+        preflight(compose(variant))
     main = is_main_process()
     tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name) \
         if main else _NullTracker()
@@ -347,7 +366,8 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
             tracker.tags(parent, {"fw.best": best})
         artifact_uri = tracker.artifact_uri(parent)
     console.rule(f"[b]{study.name}[/b]: all rows")
+    wide = Console(width=max(console.width, 140), file=console.file) if not console.quiet else console
     for table in tables:
-        console.print(table)
+        wide.print(table)
     console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)")
     return ComparisonResult(study, results, parent)

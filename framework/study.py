@@ -164,6 +164,7 @@ class Study(_Strict):
                           "on the same splits; the run ends with one table of all rows")
 
     _file: Path | None = PrivateAttr(None)
+    _overrides: tuple[str, ...] = PrivateAttr(())  # the --set of the command line (re-applied to every variant)
 
     @field_validator("streams")
     @classmethod
@@ -320,6 +321,16 @@ def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:
         raise StudyError(None, dotted, "an override needs a field path before '='")
     node: Any = raw
     for i, seg in enumerate(path[:-1]):
+        if seg == "*":  # every key of this mapping, e.g. streams.vision.encoders[0].*.weights=none
+            if not isinstance(node, dict):
+                raise StudyError(None, dotted, "'*' stands for every key of a mapping, but here is a "
+                                               f"{type(node).__name__}")
+            rest = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path[i + 1:]).lstrip(".")
+            for key in list(node):
+                if node[key] is None:
+                    node[key] = {}
+                set_path(node[key], rest, value)
+            return
         nxt = path[i + 1]
         if isinstance(node, list):
             if not isinstance(seg, int) or seg >= len(node):
@@ -400,7 +411,9 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
             apply_override(raw, assignment)
         except StudyError as exc:
             raise StudyError(path, f"--set {assignment}", exc.problem) from None
-    return study_from_dict(raw, path)
+    study = study_from_dict(raw, path)
+    study._overrides = tuple(overrides)
+    return study
 
 
 def study_from_dict(raw: dict[str, Any], file: str | Path | None = None) -> Study:
@@ -435,6 +448,11 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
                 set_path(raw, dotted, copy.deepcopy(value))
             except StudyError as exc:
                 raise StudyError(study.file, f"variants.{label}.{dotted}", exc.problem) from None
+        for assignment in study._overrides:  # the command line has the last word in every row
+            try:
+                apply_override(raw, assignment)
+            except StudyError as exc:
+                raise StudyError(study.file, f"variants.{label}: --set {assignment}", exc.problem) from None
         raw = _drop_nones(raw)  # `path: null` in a variant removes that field (e.g. a stream)
         try:
             variant = Study.model_validate(raw)

@@ -137,8 +137,126 @@ class MfccCnn:
         return MfccCnnModule(in_dim, self.config)
 
 
+SOUND_CLASSES = ("drop", "ego-noise", "no-sound")  # in priority order (thesis §5.3.1.1)
+
+
+class SoundClassesConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    mfcc: MfccConfig = Field(default_factory=MfccConfig)
+    window: float = Field(0.3, gt=0.02, description="length of the audio fragments classified at test time (s)")
+    hop: float = Field(0.15, gt=0.01, description="step between fragments (s)")
+    C: float = Field(1.0, gt=0, description="SVM regularisation")
+    events_key: str = Field("sound_events", description="episode meta key of the ground-truth sound events "
+                                                        "[{start, end, class}] used for training")
+
+
+def fragment_features(mfcc: np.ndarray) -> np.ndarray:
+    """A fragment's MFCC frames -> one vector: mean, std, min and max of every coefficient."""
+    if len(mfcc) == 0:
+        mfcc = np.zeros((1, mfcc.shape[1]), np.float32)
+    return np.concatenate([mfcc.mean(0), mfcc.std(0), mfcc.min(0), mfcc.max(0)]).astype(np.float32)
+
+
+class SoundClasses:
+    """A linear SVM on MFCC statistics of audio fragments: drop / ego-noise / no-sound events with their times.
+
+    ``fit`` trains only on the ground-truth sound events (episode meta ``sound_events``) of the episodes it
+    is given — the train split — and measures its own accuracy by 5-fold cross-validation there;
+    ``score`` gives its accuracy on other (test) episodes. ``transform`` slides a ``window`` over the
+    audio and yields, per fragment, the one-hot class (columns drop, ego-noise, no-sound) at its centre.
+    """
+
+    def __init__(self, config: SoundClassesConfig):
+        self.config = config
+        self.classes = list(SOUND_CLASSES)
+        self.mean = self.std = self.coef = self.intercept = None
+        self.trained_on: list[str] = []  # the episodes whose events it learnt from
+        self.cv_accuracy: float | None = None
+
+    def _mfcc(self, stream: Any) -> tuple[np.ndarray, np.ndarray]:
+        samples = audio_samples(stream, self.config.mfcc.sample_rate)
+        values, hop = mfcc_frames(samples, self.config.mfcc)
+        times = float(stream.times[0]) + self.config.mfcc.frame_ms / 2000 + hop * np.arange(len(values))
+        return values, times
+
+    def _labelled(self, episodes: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+        X, y = [], []
+        for ep in episodes:
+            events = ep.meta.get(self.config.events_key) or []
+            if not events or "audio" not in ep.streams:
+                continue
+            values, times = self._mfcc(ep.streams["audio"])
+            for ev in events:
+                if ev.get("class") not in self.classes:
+                    continue
+                inside = (times >= float(ev["start"])) & (times <= max(float(ev["end"]), float(ev["start"]) + 0.05))
+                if inside.any():
+                    X.append(fragment_features(values[inside]))
+                    y.append(self.classes.index(ev["class"]))
+        return (np.stack(X) if X else np.zeros((0, 4 * self.config.mfcc.n_mfcc), np.float32)), np.asarray(y, int)
+
+    def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
+        from sklearn.model_selection import cross_val_score
+        from sklearn.svm import LinearSVC
+        X, y = self._labelled(episodes)
+        if len(np.unique(y)) < 2:
+            raise DataError(f"sound-classes learns from ground-truth sound events (episode meta "
+                            f"'{self.config.events_key}': [{{start, end, class}}]) of at least two classes; the train "
+                            f"split has {len(y)} event(s) of {len(np.unique(y))} class(es)")
+        self.trained_on = [ep.id for ep in episodes]
+        self.mean, self.std = X.mean(0), X.std(0) + 1e-6
+        Z = (X - self.mean) / self.std
+        svm = LinearSVC(C=self.config.C, class_weight="balanced", max_iter=5000)
+        folds = min(5, int(np.bincount(y).min())) if np.bincount(y).min() > 1 else 0
+        self.cv_accuracy = float(cross_val_score(svm, Z, y, cv=folds).mean()) if folds >= 2 else None
+        svm.fit(Z, y)
+        coef = np.zeros((len(self.classes), X.shape[1]), np.float32)
+        intercept = np.full(len(self.classes), -1e9, np.float32)
+        present = svm.classes_
+        if len(present) == 2:  # a binary LinearSVC has one row: +/- for its two classes
+            coef[present[1]], intercept[present[1]] = svm.coef_[0], svm.intercept_[0]
+            coef[present[0]], intercept[present[0]] = -svm.coef_[0], -svm.intercept_[0]
+        else:
+            coef[present], intercept[present] = svm.coef_, svm.intercept_
+        self.coef, self.intercept = coef, intercept
+
+    def classify(self, X: np.ndarray) -> np.ndarray:
+        return np.argmax(((X - self.mean) / self.std) @ self.coef.T + self.intercept, axis=1)
+
+    def events(self, stream: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(centre times, class indices) of the sliding fragments of one audio stream."""
+        values, times = self._mfcc(stream)
+        if len(values) == 0:
+            return np.zeros(0), np.zeros(0, int)
+        starts = np.arange(times[0], max(times[-1] - self.config.window, times[0]) + 1e-9, self.config.hop)
+        feats = [fragment_features(values[(times >= a) & (times < a + self.config.window)]) for a in starts]
+        return starts + self.config.window / 2, self.classify(np.stack(feats))
+
+    def transform(self, stream: Any) -> Features:
+        centres, labels = self.events(stream)
+        return Features(np.eye(len(self.classes), dtype=np.float32)[labels], centres, "sequence")
+
+    def score(self, episodes: list[Any]) -> dict[str, float]:
+        """Accuracy on the ground-truth events of ``episodes`` (e.g. the test split) and the train CV accuracy."""
+        X, y = self._labelled(episodes)
+        out = {"sound_accuracy": float(np.mean(self.classify(X) == y)) if len(y) else float("nan")}
+        if self.cv_accuracy is not None:
+            out["sound_cv_accuracy_train"] = self.cv_accuracy
+        return out
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean, "std": self.std, "coef": self.coef, "intercept": self.intercept,
+                "classes": self.classes, "cv_accuracy": self.cv_accuracy}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.mean, self.std, self.coef, self.intercept = state["mean"], state["std"], state["coef"], state["intercept"]
+        self.classes, self.cv_accuracy = list(state["classes"]), state.get("cv_accuracy")
+
+
 @hookimpl
 def fw_register(registry):
+    registry.add("encoder", "sound-classes", SoundClasses, config=SoundClassesConfig,
+                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "events": True})
     registry.add("encoder", "mfcc", Mfcc, config=MfccConfig,
                  tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "frozen": True})
     registry.add("encoder", "mfcc-cnn", MfccCnn, config=MfccCnnConfig,
