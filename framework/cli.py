@@ -47,6 +47,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(f"  data: {plan.dataset.name}\n  streams: {chains}\n  fusion: {plan.fusion.name if plan.fusion else '-'}"
           f"\n  head: {plan.head.name} ({plan.head.trainer}), decision: {study.decision}"
           f"\n  protocol: {study.protocol.split}, {study.protocol.seeds} seed(s)")
+    if study.variants:
+        from .errors import CompositionError, StudyError
+        from .study import variant_studies
+        for label, variant in variant_studies(study):
+            try:
+                vplan = compose(variant)
+            except (CompositionError, StudyError) as exc:
+                raise CompositionError(f"row '{label}': {exc}") from None
+            print(f"  row '{label}': head {vplan.head.name}, streams {', '.join(vplan.streams)}")
     if args.print:
         print(study.to_yaml())
     return 0
@@ -312,7 +321,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=int)
     sp.add_argument("--seed", type=int)
     sp.add_argument("--classes", nargs="+", help="a subset of safe LOC DIS EUA OTA SPC FCA")
-    sp.add_argument("--proportions", choices=["table-6.1", "uniform"])
+    sp.add_argument("--proportions", choices=["table-6.1", "table-5.1", "uniform"])
     sp.add_argument("--image-size", type=int)
     sp.add_argument("--camera-hz", type=float)
     sp.add_argument("--workers", type=int)

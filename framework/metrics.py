@@ -39,6 +39,9 @@ def evaluate(predictions: list[Any], classes: list[str]) -> dict[str, dict[str, 
     if predictions and predictions[0].step_pred is not None:
         out["state"] = scores(np.concatenate([p.step_true for p in predictions]),
                               np.concatenate([p.step_pred for p in predictions]), classes)
+        for i, c in enumerate(classes):  # Table 5.1's last row: the mean length of the sequences of each class
+            lengths = [len(p.step_pred) for p in predictions if p.true == i]
+            out["state"]["per_class"][c]["mean_steps"] = float(np.mean(lengths)) if lengths else float("nan")
     return out
 
 
@@ -80,6 +83,11 @@ def aggregate(per_split: list[dict[str, dict[str, Any]]], classes: list[str]) ->
         per_class = {c: {m: {"mean": float(np.mean([r["per_class"][c][m] for r in runs])),
                              "std": float(np.std([r["per_class"][c][m] for r in runs]))}
                          for m in ("precision", "recall", "f1")} for c in classes}
+        for c in classes:
+            lengths = [r["per_class"][c]["mean_steps"] for r in runs if "mean_steps" in r["per_class"][c]]
+            lengths = [v for v in lengths if not np.isnan(v)]
+            if lengths:
+                per_class[c]["mean_steps"] = mean_std(lengths)
         out[level] = {**summary, "per_class": per_class,
                       "confusion_normalized": np.mean([r["confusion_normalized"] for r in runs], axis=0).tolist(),
                       "confusion": np.sum([r["confusion"] for r in runs], axis=0).astype(int).tolist()}

@@ -24,9 +24,13 @@ def result_tables(summary: dict[str, Any], classes: list[str], title: str, n_spl
         t.add_column("class")
         for col in ("precision", "recall", "F1"):
             t.add_column(col, justify="right")
+        steps = any("mean_steps" in res["per_class"][c] for c in classes)
+        if steps:
+            t.add_column("steps (mean)", justify="right")
         for c in classes:
             pc = res["per_class"][c]
-            t.add_row(c, pm(pc["precision"]), pm(pc["recall"]), pm(pc["f1"]))
+            extra = [f"{pc['mean_steps']['mean']:.1f}" if "mean_steps" in pc else "-"] if steps else []
+            t.add_row(c, pm(pc["precision"]), pm(pc["recall"]), pm(pc["f1"]), *extra)
         t.add_row("[b]weighted[/b]", pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]),
                   end_section=True)
         t.caption = f"F1 (weighted) {pm(res['f1_weighted'])} · accuracy {pm(res['accuracy'])}"
@@ -76,6 +80,53 @@ def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "
                  for k in ("train_epoch_s", "test_s")]
         t.add_row(label, pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]), *times)
     return t
+
+
+def per_class_comparison(rows: dict[str, dict[str, Any]], classes: list[str], title: str, level: str = "state") -> Table:
+    """Table 5.1's shape: per metric, one row per setting with every class and the overall (weighted) score;
+    a last row with the mean sequence length (steps) of each class."""
+    t = Table(title=title)
+    t.add_column("metric")
+    t.add_column("setting")
+    for c in classes:
+        t.add_column(c, justify="right")
+    t.add_column("overall", justify="right")
+    for metric, key in (("precision", "precision_weighted"), ("recall", "recall_weighted"), ("F-score", "f1_weighted")):
+        short = "f1" if metric == "F-score" else metric
+        for i, (label, row) in enumerate(rows.items()):
+            res = row["summary"][level]
+            t.add_row(metric if i == 0 else "", label, *[pm(res["per_class"][c][short]) for c in classes], pm(res[key]),
+                      end_section=i == len(rows) - 1)
+    first = next(iter(rows.values()))["summary"][level]["per_class"]
+    if any("mean_steps" in first[c] for c in classes):
+        t.add_row("length", "mean steps per sequence",
+                  *[f"{first[c]['mean_steps']['mean']:.1f}" if "mean_steps" in first[c] else "-" for c in classes], "")
+    return t
+
+
+def plot_confusions(rows: dict[str, dict[str, Any]], classes: list[str], title: str, path: Path,
+                    level: str = "case") -> Path:
+    """The mean normalised confusion matrix of every setting side by side (Figs. 5.9 and 5.10)."""
+    plt = _plt()
+    n = len(rows)
+    fig, axes = plt.subplots(1, n, figsize=(3.4 * n + 0.6, 3.8), squeeze=False)
+    for ax, (label, row) in zip(axes[0], rows.items()):
+        m = np.asarray(row["summary"][level]["confusion_normalized"])
+        ax.imshow(m, cmap="Blues", vmin=0, vmax=1)
+        ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(range(len(classes)), classes, fontsize=7)
+        for i in range(m.shape[0]):
+            for j in range(m.shape[1]):
+                ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                        color="white" if m[i, j] > 0.5 else "black")
+        ax.set_title(label, fontsize=8)
+        ax.set_xlabel("predicted", fontsize=7)
+    axes[0][0].set_ylabel("true", fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def save_comparison(folder: Path, rows: dict[str, dict[str, Any]], level: str = "case") -> Path:

@@ -354,12 +354,23 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
         tables = [report.comparison_table(rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std "
                                                 f"over {n} splits (%)", lv)
                   for lv in ("state", "case") if all(lv in r.summary for r in results.values())]
+        classes = next(iter(results.values())).classes if results else []
+        if all("state" in r.summary for r in results.values()) and results:
+            tables.insert(0, report.per_class_comparison(rows, classes, f"{study.name}: state level (every step), "
+                                                                        f"mean ± std over {n} splits (%)"))
         if main:
             out = Path(tmp)
             report.save_comparison(out, rows, level)
             report.plot_comparison(rows, f"{study.name} ({level} level, mean ± std over {n} splits)",
                                    out / "comparison.png", level)
-            for name in ("comparison.csv", "comparison.json", "comparison.png"):
+            for lv in ("case", "state"):
+                if results and all(lv in r.summary for r in results.values()):
+                    report.plot_confusions(rows, classes, f"{study.name}: mean normalised confusion ({lv} level)",
+                                           out / f"confusions_{lv}.png", lv)
+            for name in ("comparison.csv", "comparison.json", "comparison.png", "confusions_case.png",
+                         "confusions_state.png"):
+                if not (out / name).exists():
+                    continue
                 tracker.artifact(parent, out / name)
             best = max(rows, key=lambda k: rows[k]["summary"][level]["f1_weighted"]["mean"])
             tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})

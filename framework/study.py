@@ -433,6 +433,21 @@ def _drop_nones(value: Any) -> Any:
     return value
 
 
+def _removed(raw: dict[str, Any], dotted: str) -> bool:
+    """Whether the path runs through a field set to null (removed)."""
+    node: Any = raw
+    for seg in _segments(dotted)[:-1]:
+        if isinstance(node, dict) and seg in node:
+            node = node[seg]
+        elif isinstance(node, list) and isinstance(seg, int) and seg < len(node):
+            node = node[seg]
+        else:
+            return False
+        if node is None:
+            return True
+    return False
+
+
 def variant_studies(study: Study) -> list[tuple[str, Study]]:
     """Every row of a study's ``variants`` as a study of its own (named ``<study>/<label>``)."""
     base = study.to_dict()
@@ -448,7 +463,9 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
                 set_path(raw, dotted, copy.deepcopy(value))
             except StudyError as exc:
                 raise StudyError(study.file, f"variants.{label}.{dotted}", exc.problem) from None
-        for assignment in study._overrides:  # the command line has the last word in every row
+        for assignment in study._overrides:  # the command line has the last word in every row...
+            if _removed(raw, assignment.split("=", 1)[0].strip()):
+                continue  # ...except in the parts a row removes (e.g. a stream it switches off)
             try:
                 apply_override(raw, assignment)
             except StudyError as exc:

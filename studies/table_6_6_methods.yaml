@@ -1,14 +1,17 @@
 # Table 6.6 (and the times of Table 6.7): the recurrent block of CLUE-AI as an Elman RNN or an LSTM
-# (with attention both), and the IPCA + HMM baseline on the frames (fused with the audio stage).
+# (attention in both), and the HMM baseline: incremental PCA of the frames with the sound classes
+# fused in (early-window), per-class binary HMMs, majority vote.
 # Without torchvision's VGG16 file: --set 'streams.vision.encoders[0]=efficientnet-lite0'
+# (the HMM row has no CNN: it is not touched by that).
 extends: clue_ai.yaml
 name: table-6-6-methods
 variants:
-  HMM (IPCA of the frames):
-    streams.vision.encoders: [{frame-pixels: {size: 32}}]
+  HMM (IPCA of the frames + sound classes):
+    streams.vision.encoders: [{frame-pixels: {size: 24}}]
+    streams.audio.encoders: [sound-classes]
     streams.gripper: null
-    streams.audio.encoders: [{sound-classes: {}}]
-    fusion: ipca-hmm-fusion
-    head: ipca-hmm
+    fusion: {early-window: {ws: 2.0, base: vision, events: [audio]}}
+    head: {ipca-hmm: {components: 20, passthrough: 3}}
+    decision: majority-vote
   CLUE-AI w/ VGG16-RNN: {"streams.vision.encoders[1]": {rnn: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}}
   CLUE-AI w/ VGG16-LSTM: {}

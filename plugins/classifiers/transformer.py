@@ -57,7 +57,7 @@ class TransformerModule(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         h = self.proj(x) + positions(x.shape[1], self.proj.out_features, x.device)
         t = x.shape[1]
-        attn_mask = torch.triu(torch.full((t, t), float("-inf"), device=x.device), 1) if self.causal else None
+        attn_mask = torch.triu(torch.ones(t, t, dtype=torch.bool, device=x.device), 1) if self.causal else None
         pad = ~mask if mask is not None else None
         h = self.encoder(h, mask=attn_mask, src_key_padding_mask=pad)
         if self.out is not None and self.steps:

@@ -116,6 +116,8 @@ class MfccCnnModule(nn.Module):
         self.out_dim = config.out
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        if mask is not None:
+            x = x.masked_fill(~mask[..., None], 0.0)
         h = x[:, None]  # B x 1 x T x D
         for conv in self.convs:
             # a strided kernel larger than what is left would leave nothing: pad up to the kernel

@@ -130,6 +130,8 @@ class Conv1dModule(nn.Module):
         self.out_dim = config.out
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        if mask is not None:  # padding reads as zeros, as at the true end of a sequence
+            x = x.masked_fill(~mask[..., None], 0.0)
         h = self.convs(x.transpose(1, 2))  # B x C x T
         if mask is not None:
             h = h.masked_fill(~mask[:, None, :], float("-inf"))

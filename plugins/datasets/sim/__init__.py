@@ -27,6 +27,9 @@ from fw.framework.hookspecs import hookimpl
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 TABLE_6_1 = {"safe": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18, "SPC": 43, "FCA": 24}  # of 249
+# §5.4.2: 132 anomaly scenarios (23 LOC, 49 DIS, 39 EUA, 21 OTA); safe episodes join at this share when asked for
+TABLE_5_1 = {"safe": 20, "LOC": 23, "DIS": 49, "EUA": 39, "OTA": 21, "SPC": 20, "FCA": 20}
+SHARES = {"table-6.1": TABLE_6_1, "table-5.1": TABLE_5_1}
 VERSION = 5  # bump when the simulation changes what it writes: cached sets are keyed by it
 
 
@@ -35,7 +38,8 @@ class SimConfig(BaseModel):
     episodes: int = Field(70, ge=1)
     seed: int = 0
     classes: list[str] = Field(default_factory=lambda: list(CLASSES))
-    proportions: Literal["table-6.1", "uniform"] = Field("table-6.1", description="class shares of the set")
+    proportions: Literal["table-6.1", "table-5.1", "uniform"] = Field(
+        "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal")
     image_size: int = Field(224, ge=16, le=512)
     camera_hz: float = Field(10.0, gt=0, le=60)
     symbol_hz: float = Field(10.0, gt=0, le=60)
@@ -62,7 +66,8 @@ class SimConfig(BaseModel):
 
 def intents(config: SimConfig) -> list[str]:
     """The intended class of every episode: the class shares by largest remainder, in a seeded order."""
-    shares = {c: (TABLE_6_1[c] if config.proportions == "table-6.1" else 1.0) for c in config.classes}
+    table = SHARES.get(config.proportions)
+    shares = {c: (table[c] if table else 1.0) for c in config.classes}
     total = sum(shares.values())
     exact = {c: config.episodes * s / total for c, s in shares.items()}
     counts = {c: int(np.floor(v)) for c, v in exact.items()}
@@ -178,7 +183,9 @@ def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), prog
                 index, sums, info, label = _write_one(job)
                 results[f"ep{index:05d}"] = (label, sums, info)
                 bar.advance(task)
-    writer = DatasetWriter(out, f"sim-tabletop-{config.content_key()}", list(config.classes), "safe",
+    # the safe class labels the steps before an anomaly's onset even in a set of anomaly episodes only
+    classes = list(config.classes) if "safe" in config.classes else ["safe", *config.classes]
+    writer = DatasetWriter(out, f"sim-tabletop-{config.content_key()}", classes, "safe",
                            info={"sim": {"key": config.content_key(), "version": VERSION,
                                          "params": config.model_dump(exclude={"workers"})},
                                  "shard": list(shard)}, append=False)

@@ -1,0 +1,342 @@
+"""CLUE-AI components: frame CNNs, their cache, the audio and gripper CNNs, attention, the transformer,
+stream switches (variants), test-time noise, Grad-CAM."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fw.framework.cache import FeatureCache
+from fw.framework.compose import compose
+from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
+from fw.framework.errors import FwError
+from fw.framework.pipeline import Pipeline
+from fw.framework.registry import load_registry
+from fw.framework.robustness import pixel_dropout
+from fw.framework.runner import run, run_variants
+from fw.framework.study import load_study, study_from_dict, variant_studies
+
+FINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "fino-net-clips" / "put_in_s.gif"
+
+
+def frames_stream(n: int = 3, size: int = 40, seed: int = 0) -> Stream:
+    rng = np.random.default_rng(seed)
+    return Stream("frames", np.arange(n) * 0.1, [rng.integers(0, 255, (size, size + 8, 3), dtype=np.uint8)
+                                                  for _ in range(n)])
+
+
+@pytest.mark.parametrize("name, pool, dim", [("vgg16", None, 512 * 2 * 2), ("alexnet", None, 256),
+                                             ("resnet18", None, 512), ("resnet18", False, 512 * 2 * 2),
+                                             ("resnet101", None, 2048), ("efficientnet-lite0", None, 1280)])
+def test_frame_cnn_output_shapes(name, pool, dim):
+    params = {"weights": "none", "image_size": 64}
+    if pool is not None:
+        params["pool"] = pool
+    enc = load_registry().build("encoder", name, params)
+    feats = enc.transform(frames_stream())
+    assert feats.values.shape == (3, dim) and feats.kind == "sequence"
+    assert np.allclose(feats.times, [0, 0.1, 0.2])
+    assert np.isfinite(feats.values).all()
+
+
+def test_frame_sampling_rate_keeps_one_frame_per_interval():
+    enc = load_registry().build("encoder", "resnet18", {"weights": "none", "image_size": 32, "fps": 5})
+    feats = enc.transform(frames_stream(n=10))  # 10 Hz frames sampled at 5 Hz
+    assert np.allclose(feats.times, [0.0, 0.2, 0.4, 0.6, 0.8])
+
+
+def test_preprocessing_crops_the_centre_square_and_normalises():
+    enc = load_registry().build("encoder", "resnet18", {"weights": "none", "image_size": 32})
+    frame = np.zeros((40, 80, 3), np.uint8)
+    frame[:, 20:60] = 255  # the centre square is white, the sides black
+    x = enc.preprocess([frame])
+    assert x.shape == (1, 3, 32, 32)
+    white = (1.0 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+    assert np.allclose(x[0].mean(axis=(1, 2)), white, atol=1e-4)
+
+
+def test_efficientnet_lite0_ships_real_imagenet_weights():
+    from sklearn.datasets import load_sample_image
+    from torchvision.models import ResNet18_Weights
+    enc = load_registry().build("encoder", "efficientnet-lite0", {})
+    x = torch.from_numpy(enc.preprocess([load_sample_image("flower.jpg")]))
+    with torch.no_grad():
+        logits = enc.network().trunk.model(x)  # the package's classifier on the same trunk
+    categories = ResNet18_Weights.IMAGENET1K_V1.meta["categories"]
+    top5 = [categories[i] for i in logits[0].topk(5).indices]
+    assert "daisy" in top5
+
+
+def test_weights_from_a_state_dict_file(tmp_path):
+    import torchvision
+    torch.manual_seed(123)
+    model = torchvision.models.resnet18(weights=None)
+    path = tmp_path / "my-resnet18.pth"
+    torch.save(model.state_dict(), path)
+    enc = load_registry().build("encoder", "resnet18", {"weights": str(path), "image_size": 32})
+    stream = frames_stream()
+    got = enc.transform(stream).values
+    trunk = torch.nn.Sequential(*list(model.children())[:-2]).eval()
+    with torch.no_grad():
+        want = trunk(torch.from_numpy(enc.preprocess(stream.data))).mean(dim=(2, 3)).numpy()
+    assert np.allclose(got, want, atol=1e-5)
+    assert "file:" in enc.cache_token()
+    bad = tmp_path / "alexnet.pth"
+    torch.save(torchvision.models.alexnet(weights=None).state_dict(), bad)
+    with pytest.raises(FwError, match="do not fit"):
+        load_registry().build("encoder", "resnet18", {"weights": str(bad)}).network()
+
+
+def test_imagenet_weights_offline_fail_fast_saying_which_file_goes_where(tmp_path, monkeypatch):
+    import time
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    enc = load_registry().build("encoder", "vgg16", {})
+    start = time.monotonic()
+    try:
+        enc.preflight()
+    except FwError as exc:
+        message = str(exc)
+    else:
+        pytest.skip("download.pytorch.org is reachable here: torchvision would download the weights")
+    assert time.monotonic() - start < 20
+    assert "vgg16-397923af.pth" in message and str(tmp_path / "torch" / "hub" / "checkpoints") in message
+    monkeypatch.setenv("FW_OFFLINE", "1")
+    with pytest.raises(FwError, match="vgg16-397923af.pth"):
+        enc.transform(frames_stream())
+
+
+# ---- a tiny multimodal data set ----------------------------------------------------------------
+
+def clue_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
+    """Frames whose colour, audio whose loudness and a gripper whose force tell the class."""
+    k = {"safe": 0, "LOC": 1, "DIS": 2}[label]
+    frames = []
+    for _ in range(4):
+        f = rng.integers(0, 60, (32, 32, 3), dtype=np.uint8)
+        f[8:24, 8:24, k] = 250
+        frames.append(f)
+    audio = rng.normal(0, 0.02 + 0.2 * k, 8000).astype(np.float32)
+    grip = np.stack([np.full(20, 0.08 - 0.03 * k), np.full(20, 10.0 * k) + rng.normal(0, 0.5, 20),
+                     np.full(20, 0.3)], axis=1)
+    streams = {"frames": Stream("frames", np.arange(4) * 0.25, frames),
+               "audio": Stream.audio(audio, 16000),
+               "gripper": Stream("gripper", np.arange(20) * 0.05, grip, columns=["opening", "force", "laser"])}
+    return Episode(f"ep{i:03d}", label, streams, onset=None if label == "safe" else 0.3, meta={})
+
+
+@pytest.fixture
+def clue_data(tmp_path) -> Path:
+    rng = np.random.default_rng(0)
+    root = tmp_path / "clue"
+    with DatasetWriter(root, "clue", ["safe", "LOC", "DIS"], "safe") as w:
+        for i in range(12):
+            w.add(clue_episode(i, ("safe", "LOC", "DIS")[i % 3], rng))
+    return root
+
+
+def clue_study(root: Path, **extra) -> dict:
+    raw = {
+        "name": "tiny-clue",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {
+            "vision": {"modality": "frames", "encoders": [{"resnet18": {"weights": "none", "image_size": 32}},
+                                                          {"lstm": {"hidden": 16, "layers": 1, "attention": True,
+                                                                    "input_dropout": 0.4}}]},
+            "audio": {"modality": "audio", "encoders": ["mfcc", {"mfcc-cnn": {"channels": [4, 4, 8, 8], "out": 8}}]},
+            "gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
+                                                            "standardize", {"gripper-cnn": {"out": 8}}]},
+        },
+        "fusion": "late-concat",
+        "head": {"mlp": {"hidden": [16], "dropout": 0.4}},
+        "train": {"epochs": 40, "lr": 3e-3, "batch_size": 4, "val_fraction": 0.0, "progress": False,
+                  "early_stopping": {"patience": 0}},
+        "protocol": {"seeds": 1, "test_size": 0.5},
+    }
+    raw.update(extra)
+    return raw
+
+
+def test_a_second_run_does_not_call_the_frozen_cnn_again(clue_data, tmp_path, monkeypatch):
+    from fw.plugins.encoders import cnn
+    calls = []
+    original = cnn.FrameCnn.transform
+    monkeypatch.setattr(cnn.FrameCnn, "transform", lambda self, s: calls.append(1) or original(self, s))
+    study = study_from_dict(clue_study(clue_data, train={"epochs": 2, "val_fraction": 0.0, "progress": False}))
+    plan = compose(study)
+    data = open_dataset(clue_data)
+    cache = FeatureCache(tmp_path / "cache")
+    Pipeline(plan, data.classes, data.safe_class, 0, data.fingerprint, cache).fit(data.episodes)
+    assert len(calls) == len(data.episodes)
+    calls.clear()
+    Pipeline(plan, data.classes, data.safe_class, 1, data.fingerprint, FeatureCache(tmp_path / "cache")) \
+        .fit(data.episodes)
+    assert calls == []  # every frame feature came from the cache
+    # another config of the CNN is another cache entry
+    other = clue_study(clue_data)
+    other["streams"]["vision"]["encoders"][0] = {"resnet18": {"weights": "none", "image_size": 32, "pool": False}}
+    other["train"] = {"epochs": 1, "val_fraction": 0.0, "progress": False}
+    Pipeline(compose(study_from_dict(other)), data.classes, data.safe_class, 0, data.fingerprint,
+             FeatureCache(tmp_path / "cache")).fit(data.episodes[:2])
+    assert len(calls) == 2
+
+
+def test_the_three_stream_model_learns_and_reports_times(clue_data):
+    result = run(study_from_dict(clue_study(clue_data)))
+    assert result.summary["case"]["f1_weighted"]["mean"] > 0.8
+    timing = result.extras["timing"]
+    assert timing["train_epoch_s"]["mean"] > 0 and timing["test_s"]["mean"] > 0
+
+
+def test_the_fused_vector_is_1152_wide_in_the_thesis_setting(clue_data):
+    study = study_from_dict(clue_study(clue_data))
+    raw = study.to_dict()
+    raw["streams"]["vision"]["encoders"][1] = {"lstm": {"hidden": 512, "layers": 1, "attention": True}}
+    raw["streams"]["audio"]["encoders"][1] = "mfcc-cnn"
+    raw["streams"]["gripper"]["encoders"][2] = "gripper-cnn"
+    plan = compose(study_from_dict(raw))
+    data = open_dataset(clue_data)
+    pipe = Pipeline(plan, data.classes, data.safe_class, 0)
+    model = pipe._build_model(pipe.features(data.episodes[:2], fit=True))
+    assert model.fusion.out_dim == 1024 + 64 + 64
+
+
+def test_attention_concatenates_and_can_be_switched_off():
+    reg = load_registry()
+    on = reg.build("encoder", "lstm", {"hidden": 8, "layers": 1, "attention": True}).build(5)
+    off = reg.build("encoder", "lstm", {"hidden": 8, "layers": 1, "attention": False}).build(5)
+    x, mask = torch.randn(2, 6, 5), torch.tensor([[True] * 6, [True] * 3 + [False] * 3])
+    assert on(x, mask).shape == (2, 16) and off(x, mask).shape == (2, 8)
+    weights = on.last_attention
+    assert weights.shape == (2, 6) and torch.allclose(weights[1, 3:], torch.zeros(3))
+    assert torch.allclose(weights.sum(1), torch.ones(2), atol=1e-5)
+    for cell in ("gru", "rnn"):
+        assert reg.build("encoder", cell, {"hidden": 8, "layers": 1, "attention": True}).build(5)(x, mask).shape == (2, 16)
+
+
+def test_transformer_encoder_and_step_head():
+    reg = load_registry()
+    enc = reg.build("encoder", "transformer", {"layers": 2, "heads": 2, "d_model": 16}).build(5)
+    x, mask = torch.randn(3, 7, 5), torch.ones(3, 7, dtype=torch.bool)
+    assert enc(x, mask).shape == (3, 16)
+    head = reg.build("head", "transformer", {"layers": 1, "heads": 4, "d_model": 16}).build(5, 4, True)
+    head.eval()
+    out = head(x, mask)
+    assert out.shape == (3, 7, 4)
+    x2 = x.clone()
+    x2[:, 5:] = 100.0  # a causal step head: the future does not change earlier steps
+    assert torch.allclose(head(x2, mask)[:, :5], out[:, :5], atol=1e-5)
+    with pytest.raises(Exception, match="multiple of heads"):
+        reg.build("head", "transformer", {"heads": 3, "d_model": 16})
+
+
+@pytest.mark.parametrize("kernel, stride", [([3, 3], None), ([16, 4], [16, 4]), ([16, 5], [16, 5])])
+def test_mfcc_cnn_kernel_shapes(kernel, stride):
+    params = {"kernel": kernel, **({"stride": stride} if stride else {})}
+    module = load_registry().build("encoder", "mfcc-cnn", params).build(20)
+    convs = list(module.convs)
+    assert len(convs) == 4 and all(c.kernel_size == tuple(kernel) for c in convs)
+    assert all(c.stride == tuple(stride or (1, 1)) for c in convs)
+    for t in (5, 40, 300):  # short sequences still give a vector
+        assert module(torch.randn(2, t, 20), None).shape == (2, 64)
+
+
+def test_mfcc_frames_are_32_ms_at_16_khz():
+    enc = load_registry().build("encoder", "mfcc", {})
+    feats = enc.transform(Stream.audio(np.random.default_rng(0).normal(0, 0.1, 16000).astype(np.float32), 16000,
+                                       start=0.5))
+    assert feats.values.shape[1] == 20
+    assert np.allclose(np.diff(feats.times), 0.016) and feats.times[0] == pytest.approx(0.516)
+    resampled = enc.transform(Stream.audio(np.zeros(8000, np.float32), 8000))
+    assert abs(len(resampled.values) - len(feats.values)) <= 2  # 1 s at 8 kHz is resampled to 16 kHz
+
+
+def test_gripper_cnn_pools_over_valid_steps_only():
+    module = load_registry().build("encoder", "gripper-cnn", {"out": 8, "dropout": 0.0}).build(2)
+    x = torch.randn(1, 10, 2)
+    mask = torch.tensor([[True] * 6 + [False] * 4])
+    padded = x.clone()
+    padded[:, 6:] = 1000.0
+    assert torch.allclose(module(x, mask), module(padded, mask))
+
+
+def test_stream_switches_and_attention_rows_of_table_6_8():
+    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "table_6_8_modalities.yaml",
+                       ["streams.vision.encoders[0]=efficientnet-lite0"])
+    rows = dict(variant_studies(study))
+    assert set(rows["sp"].streams) == {"gripper"}
+    assert set(rows["sa"].streams) == {"audio"}
+    assert set(rows["sv+sa (attention)"].streams) == {"vision", "audio"}
+    assert rows["sv+sa+sp (no attention)"].streams["vision"].encoders[1].params["attention"] is False
+    assert all(r.streams["vision"].encoders[0].name == "efficientnet-lite0" for r in rows.values() if "vision" in r.streams)
+    for variant in rows.values():
+        compose(variant)
+
+
+def test_set_with_a_wildcard_reaches_every_row(tmp_path):
+    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "table_6_4_feature_extractors.yaml",
+                       ["streams.vision.encoders[0].*.weights=none", "protocol.seeds=1"])
+    rows = variant_studies(study)
+    assert len(rows) == 7
+    assert all(v.streams["vision"].encoders[0].params["weights"] == "none" for _, v in rows)
+    assert {v.streams["vision"].encoders[0].params.get("pool") for label, v in rows if "ResNet" in label} == {True, False}
+
+
+def test_a_comparison_study_runs_every_row_and_prints_one_table(clue_data, capsys):
+    raw = clue_study(clue_data, variants={"sv+sa+sp": {}, "sp only": {"streams.vision": None, "streams.audio": None}})
+    raw["train"]["epochs"] = 3
+    result = run_variants(study_from_dict(raw))
+    assert list(result.rows) == ["sv+sa+sp", "sp only"]
+    assert set(result.rows["sp only"].study.streams) == {"gripper"}
+    out = capsys.readouterr().out
+    assert "sp only" in out and "F-score" in out and "Train s/epoch" in out
+
+
+def test_pixel_dropout_zeroes_that_share_of_pixels():
+    ep = clue_episode(0, "LOC", np.random.default_rng(1))
+    for f in ep.streams["frames"].data:
+        f[:] = np.maximum(f, 1)
+    noisy = pixel_dropout(ep, 0.3, seed=4)
+    assert noisy.id != ep.id and noisy.streams["audio"] is ep.streams["audio"]
+    zero = np.mean([np.all(np.asarray(f) == 0, axis=2).mean() for f in noisy.streams["frames"].data])
+    assert 0.25 < zero < 0.35
+    again = pixel_dropout(ep, 0.3, seed=4)
+    assert np.array_equal(again.streams["frames"].data[2], noisy.streams["frames"].data[2])
+    assert pixel_dropout(ep, 0.0, seed=4) is ep
+
+
+def test_noise_curve_and_explanations_are_logged(clue_data, tmp_path):
+    raw = clue_study(clue_data, robustness={"pixel_dropout": [0.0, 0.5, 0.9]}, explain={"episodes": 2, "frames": 2})
+    raw["streams"]["vision"]["encoders"][0] = {"resnet18": {"weights": "none", "image_size": 96}}  # a 3 x 3 map
+    result = run(study_from_dict(raw))
+    noise = result.extras["noise"]
+    assert list(noise) == ["0", "0.5", "0.9"]
+    assert noise["0"]["f1_weighted"]["mean"] == pytest.approx(result.summary["case"]["f1_weighted"]["mean"])
+    art = Path(result.artifact_uri.removeprefix("file://"))
+    assert (art / "noise_curve.png").stat().st_size > 1000
+    pngs = sorted(p.name for p in (art / "explain").glob("*.png"))
+    assert len([p for p in pngs if p.startswith("gradcam_")]) == 2
+    assert len([p for p in pngs if p.startswith("attention_")]) == 2
+    heat = np.load(next((art / "explain").glob("gradcam_*.npz")))["heatmaps"]
+    assert heat.shape[1:] == (96, 96) and heat.max() > heat.min()
+
+
+def test_grad_cam_on_the_real_fino_net_clip(clue_data, tmp_path, fw):
+    if not FINO.exists():
+        pytest.skip("the fino-net clip is not beside the project")
+    raw = clue_study(clue_data)
+    raw["streams"] = {"vision": raw["streams"]["vision"]}
+    raw["streams"]["vision"]["encoders"][0] = {"efficientnet-lite0": {"image_size": 224}}
+    raw["train"]["epochs"] = 3
+    result = run(study_from_dict(raw))
+    code, out, err = fw("data", "import", "files", "--out", str(tmp_path / "fino"), str(FINO), "--label", "safe")
+    assert code == 0, err
+    code, out, err = fw("explain", result.run_id, str(tmp_path / "fino"), "--out", str(tmp_path / "cam"),
+                        "--frames", "3")
+    assert code == 0, err
+    pictures = sorted((tmp_path / "cam").glob("*.png"))
+    assert [p.name.split("_")[0] for p in pictures] == ["attention", "gradcam"]
+    heat = np.load(next((tmp_path / "cam").glob("*.npz")))["heatmaps"]
+    assert heat.shape == (3, 224, 224) and np.ptp(heat) > 0.1
