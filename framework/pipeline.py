@@ -191,7 +191,8 @@ class Pipeline:
             p = np.asarray(probs_list[i])
             if self.plan.steps:
                 step_pred = p.argmax(axis=-1)
-                pred, votes = majority_vote(step_pred, len(self.classes))
+                safe = self.index.get(self.safe_class) if self.plan.study.vote == "anomalies" else None
+                pred, votes = majority_vote(step_pred, len(self.classes), safe)
                 (seq,) = feats.values()
                 out.append(Prediction(ep.id, int(y[i]), pred, votes, y_steps[i] if y_steps else None, step_pred,
                                       seq[i].times))

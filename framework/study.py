@@ -153,6 +153,9 @@ class Study(_Strict):
     fusion: ComponentRef | None = None
     head: ComponentRef
     decision: Literal["majority-vote", "episode"] = "episode"
+    vote: Literal["anomalies", "all"] = Field(
+        "anomalies", description="majority-vote: over the anomaly classes (Algorithm 3: safe only when no step is an "
+                                 "anomaly), or over all classes")
     train: TrainSpec = Field(default_factory=TrainSpec)
     protocol: ProtocolSpec = Field(default_factory=ProtocolSpec)
     search: SearchSpec | None = None

@@ -8,6 +8,8 @@ streams:
   wrench: {modality: wrench, encoders: [standardize]}
 head: {lstm: {hidden: 128, layers: 2}}
 decision: episode
+# with decision: majority-vote (HMM, CRF rows), every class votes: a UCI recording has one class throughout
+vote: all
 train: {epochs: 150, lr: 1.0e-3, batch_size: 16, class_weights: balanced, val_fraction: 0.15,
         early_stopping: {patience: 20}}
 # the thesis protocol: stratified 80/20 holdout repeated over 10 seeds; repeated recordings

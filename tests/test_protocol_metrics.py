@@ -53,6 +53,14 @@ def test_majority_vote_counts_and_breaks_ties_to_the_first_class():
     assert cls == 0 and np.allclose(share, [0.5, 0.5, 0])
 
 
+def test_algorithm_3_votes_over_the_anomaly_classes():
+    # five safe steps before the onset, then the anomaly: the anomaly set decides
+    cls, share = majority_vote(np.array([0, 0, 0, 0, 0, 2, 2, 1]), 3, safe=0)
+    assert cls == 2 and np.allclose(share, [5 / 8, 1 / 8, 2 / 8])
+    assert majority_vote(np.array([0, 0, 0]), 3, safe=0)[0] == 0  # no anomaly step: safe
+    assert majority_vote(np.array([0, 1, 2, 0]), 3, safe=0)[0] == 1  # a tie among anomalies: the first
+
+
 def test_scores_weighted_and_per_class():
     s = scores(np.array([0, 0, 1, 1]), np.array([0, 1, 1, 1]), ["x", "y"])
     assert s["per_class"]["x"] == {"precision": 1.0, "recall": 0.5, "f1": 2 / 3, "support": 2}

@@ -1,4 +1,4 @@
-# expect: fusion: 2 streams (wrench, gripper) need a fusion; choices: late-concat
+# expect: fusion: 2 streams (wrench, gripper) need a fusion; choices: early-window, late-concat
 extends: base.yaml
 streams:
   wrench: {modality: wrench, encoders: [standardize]}
