@@ -34,7 +34,7 @@ def test_unknown_name_lists_choices_and_suggests():
     with pytest.raises(RegistryError) as info:
         load_registry().get("head", "lstn")
     message = str(info.value)
-    assert "did you mean 'lstm'?" in message and "Choices: gru, lstm, mlp, rnn" in message
+    assert "did you mean 'lstm'?" in message and "Choices: crf, gru, hmm, ipca-hmm, logreg, lstm, minirocket, mlp, rnn, transformer" in message
 
 
 def test_duplicate_name_names_both_sources():
