@@ -115,19 +115,23 @@ class LitModule(L.LightningModule):
         acc = (flat_logits.argmax(-1)[keep] == flat_y[keep]).float().mean()
         return loss, acc
 
+    @property
+    def _sync(self) -> bool:
+        # under DDP every process must see the same epoch metrics, so early stopping agrees; alone, no need
+        return self.trainer.world_size > 1
+
     def training_step(self, batch: dict[str, Any], _: int) -> torch.Tensor:
         loss, acc = self._step(batch)
         n = len(batch["y"])
-        # sync_dist: under DDP every process sees the same epoch metrics, so early stopping agrees
-        self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
-        self.log("train_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
+        self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
+        self.log("train_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
         return loss
 
     def validation_step(self, batch: dict[str, Any], _: int) -> None:
         loss, acc = self._step(batch)
         n = len(batch["y"])
-        self.log("val_loss", loss, on_step=False, on_epoch=True, batch_size=n, prog_bar=True, sync_dist=True)
-        self.log("val_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
+        self.log("val_loss", loss, on_step=False, on_epoch=True, batch_size=n, prog_bar=True, sync_dist=self._sync)
+        self.log("val_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
