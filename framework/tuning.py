@@ -69,6 +69,9 @@ def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
         set_path(raw, path, value)
     if cheap and study.search and study.search.protocol:
         raw["protocol"] = {**raw.get("protocol", {}), **study.search.protocol}
+    if cheap:  # a trial is judged by its score: no pictures, no noise curves
+        raw["explain"] = {"episodes": 0}
+        raw["robustness"] = {"pixel_dropout": []}
     try:
         return study_from_dict(raw, study.file)
     except StudyError as exc:

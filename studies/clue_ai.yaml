@@ -14,7 +14,10 @@ streams:
     encoders:
       - {vgg16: {weights: imagenet, fps: 2}}
       - {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}
-  audio: {modality: audio, encoders: [mfcc, mfcc-cnn]}
+  # MFCC of 32 ms frames (16 kHz) -> 4 conv layers (3 x 3, stride 2 along time) -> max pool -> dense 64
+  audio:
+    modality: audio
+    encoders: [{mfcc: {hop_ms: 32}}, {mfcc-cnn: {channels: [8, 16, 16, 32], kernel: [3, 3], stride: [2, 1]}}]
   gripper:
     modality: gripper
     encoders: [{channels: {names: [opening, force]}}, standardize, gripper-cnn]

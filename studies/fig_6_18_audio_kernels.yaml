@@ -4,6 +4,6 @@
 extends: clue_ai.yaml
 name: fig-6-18-audio-kernels
 variants:
-  rectangular (16, 4): {"streams.audio.encoders[1]": {mfcc-cnn: {kernel: [16, 4], stride: [16, 4]}}}
-  rectangular (16, 5): {"streams.audio.encoders[1]": {mfcc-cnn: {kernel: [16, 5], stride: [16, 5]}}}
-  square (3, 3): {"streams.audio.encoders[1]": {mfcc-cnn: {kernel: [3, 3]}}}
+  rectangular (16, 4): {"streams.audio.encoders[1].mfcc-cnn.kernel": [16, 4], "streams.audio.encoders[1].mfcc-cnn.stride": [16, 4]}
+  rectangular (16, 5): {"streams.audio.encoders[1].mfcc-cnn.kernel": [16, 5], "streams.audio.encoders[1].mfcc-cnn.stride": [16, 5]}
+  square (3, 3): {}
