@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from torch import nn
 
 from .errors import FwError
 
@@ -38,29 +40,19 @@ def _single_inputs(pipe: Any, episode: Any) -> dict[str, Any]:
     return collate([data[0]])["inputs"]
 
 
-class _OneFrame:
-    """Factory of the wrapper module: image -> class logits of the whole model, all other frames fixed."""
+class OneFrame(nn.Module):
+    """Image -> class logits of the whole trained model, with every other frame's features held fixed."""
 
-    @staticmethod
-    def build(model: Any, inputs: dict[str, Any], stream: str, index: int, encode: Any) -> Any:
-        import torch
-        from torch import nn
+    def __init__(self, model: nn.Module, inputs: dict[str, Any], stream: str, index: int, encode: Any):
+        super().__init__()
+        self.model, self.inputs, self.stream, self.index, self.encode = model, inputs, stream, index, encode
 
-        class OneFrame(nn.Module):
-            def __init__(self):
-                super().__init__()
-                self.model = model
-
-            def forward(self, image: torch.Tensor) -> torch.Tensor:
-                row = encode(image)  # 1 x D
-                x, mask = inputs[stream]
-                x = torch.cat([x[:, :index], row[:, None].to(x.dtype), x[:, index + 1:]], dim=1)
-                logits = self.model({**inputs, stream: (x, mask)})
-                if logits.ndim == 3:  # a per-step head: the mean over the episode's steps
-                    logits = logits.mean(dim=1)
-                return logits
-
-        return OneFrame()
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        row = self.encode(image)  # 1 x D
+        x, mask = self.inputs[self.stream]
+        x = torch.cat([x[:, :self.index], row[:, None].to(x.dtype), x[:, self.index + 1:]], dim=1)
+        logits = self.model({**self.inputs, self.stream: (x, mask)})
+        return logits.mean(dim=1) if logits.ndim == 3 else logits  # a per-step head: the mean over the steps
 
 
 def _attention(pipe: Any, stream: str) -> np.ndarray | None:
@@ -80,7 +72,6 @@ def _unnormalise(pixels: np.ndarray, cnn: Any) -> np.ndarray:
 def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int = 4) -> list[Path]:
     """Grad-CAM overlays (``gradcam_<episode>.png``) and, where the model has attention, the attention over
     the frames (``attention_<episode>.png``) of every episode. Returns the written files."""
-    import torch
     from pytorch_grad_cam import GradCAM
     from pytorch_grad_cam.utils.image import show_cam_on_image
     from pytorch_grad_cam.utils.model_targets import ClassifierOutputTarget
@@ -123,7 +114,7 @@ def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int =
         pixels = cnn.preprocess([raw_frames[i] for i in picks])
         overlays = []
         for k, index in enumerate(picks):
-            wrapper = _OneFrame.build(pipe.model, inputs, stream, index, encode)
+            wrapper = OneFrame(pipe.model, inputs, stream, index, encode)
             image = torch.from_numpy(pixels[k:k + 1]).requires_grad_(True)
             with GradCAM(model=wrapper, target_layers=[layer]) as cam:
                 heat = cam(input_tensor=image, targets=[ClassifierOutputTarget(pred)])[0]
