@@ -55,13 +55,23 @@ def sample_indices(times: np.ndarray, fps: float | None) -> np.ndarray:
 
 
 def _network_reachable(host: str, timeout: float = 3.0) -> bool:
+    """Whether ``host`` answers on 443 within ``timeout`` s (name lookup included: it runs in a thread)."""
     if os.environ.get("FW_OFFLINE") == "1":
         return False
-    try:
-        with socket.create_connection((host, 443), timeout=timeout):
-            return True
-    except OSError:
-        return False
+    import threading
+    result: list[bool] = []
+
+    def probe() -> None:
+        try:
+            with socket.create_connection((host, 443), timeout=timeout):
+                result.append(True)
+        except OSError:
+            result.append(False)
+
+    thread = threading.Thread(target=probe, daemon=True)
+    thread.start()
+    thread.join(timeout + 0.5)
+    return bool(result and result[0])
 
 
 _DIGESTS: dict[str, str] = {}
