@@ -68,3 +68,8 @@ def write_dataset(root: Path, n: int = 6, classes=("safe", "LOC", "DIS"), seed: 
 @pytest.fixture
 def tiny_dataset(tmp_path) -> Path:
     return write_dataset(tmp_path / "tiny")
+
+
+def scores_only(per_split: dict) -> dict:
+    """A run's per-split results without the wall-clock timings (which differ from run to run)."""
+    return {name: {k: v for k, v in result.items() if k != "timing"} for name, result in per_split.items()}

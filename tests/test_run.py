@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, UCI
+from conftest import ROOT, UCI, scores_only
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
 from fw.framework.runner import run
@@ -61,8 +61,7 @@ def test_results_json_holds_mean_std_per_class_and_confusion(tmp_path):
 def test_the_same_study_twice_gives_identical_metrics():
     a = run(uci_study(), console=None)
     b = run(uci_study(), console=None)
-    strip = lambda per_split: {k: {lv: v for lv, v in r.items() if lv != "timing"} for k, r in per_split.items()}  # noqa: E731
-    assert strip(a.per_split) == strip(b.per_split)  # everything but the wall-clock times
+    assert scores_only(a.per_split) == scores_only(b.per_split)  # everything but the wall-clock times
 
 
 def test_group_aware_splits_never_share_a_recording():

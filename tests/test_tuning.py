@@ -15,7 +15,7 @@ import optuna
 import pytest
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, fw_subprocess
+from conftest import ROOT, fw_subprocess, scores_only
 from fw.framework import runner as runner_module
 from fw.framework.runner import run
 from fw.framework.study import load_study
@@ -164,7 +164,7 @@ def test_run_resume_finishes_only_the_missing_splits(tmp_path, monkeypatch):
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
     assert parents[0].info.run_id == resumed.run_id
     fresh = run(study, console=None)
-    assert fresh.per_split == resumed.per_split  # resuming changes nothing in the numbers
+    assert scores_only(fresh.per_split) == scores_only(resumed.per_split)  # resuming changes nothing in the numbers
 
 
 def test_ddp_with_two_cpu_processes(tmp_path):
