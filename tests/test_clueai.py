@@ -340,3 +340,24 @@ def test_grad_cam_on_the_real_fino_net_clip(clue_data, tmp_path, fw):
     assert [p.name.split("_")[0] for p in pictures] == ["attention", "gradcam"]
     heat = np.load(next((tmp_path / "cam").glob("*.npz")))["heatmaps"]
     assert heat.shape == (3, 224, 224) and np.ptp(heat) > 0.1
+
+
+def test_a_cnn_with_frozen_false_is_trained_with_the_model(clue_data, tmp_path):
+    raw = clue_study(clue_data)
+    raw["streams"] = {"vision": raw["streams"]["vision"]}
+    raw["streams"]["vision"]["encoders"][0] = {"resnet18": {"weights": "none", "image_size": 32, "frozen": False}}
+    raw["train"]["epochs"] = 2
+    plan = compose(study_from_dict(raw))
+    assert [s.name for s in plan.streams["vision"].fit] == []  # no cached features: the CNN is trained
+    assert [s.name for s in plan.streams["vision"].neural] == ["resnet18", "lstm"]
+    data = open_dataset(clue_data)
+    pipe = Pipeline(plan, data.classes, data.safe_class, 0)
+    start = {k: v.clone() for k, v in pipe._build_model(pipe.features(data.episodes[:1])).state_dict().items()}
+    pipe.fit(data.episodes)
+    trained = pipe.model.state_dict()
+    conv = next(k for k in trained if k.startswith("chains.vision.0.") and k.endswith("conv1.weight"))
+    assert not torch.allclose(trained[conv], start[conv])  # the CNN's own weights moved
+    before = [p.probs for p in pipe.predict(data.episodes[:3])]
+    pipe.save(tmp_path / "model")
+    loaded = Pipeline.load(tmp_path / "model", lambda doc: compose(study_from_dict(doc)))
+    assert np.allclose(before, [p.probs for p in loaded.predict(data.episodes[:3])], atol=1e-5)
