@@ -57,6 +57,12 @@ def mfcc_frames(samples: np.ndarray, config: MfccConfig) -> tuple[np.ndarray, fl
     return m.T.astype(np.float32), hop / config.sample_rate
 
 
+def mfcc_sequence(stream: Any, config: MfccConfig) -> tuple[np.ndarray, np.ndarray]:
+    """MFCC of an audio stream and the time of every row (the centre of its frame, on the stream's clock)."""
+    values, hop = mfcc_frames(audio_samples(stream, config.sample_rate), config)
+    return values, float(stream.times[0]) + config.frame_ms / 2000 + hop * np.arange(len(values))
+
+
 class Mfcc:
     """MFCC (librosa) of the audio: one row of coefficients every hop, on the stream's clock."""
 
@@ -69,11 +75,7 @@ class Mfcc:
     def transform(self, stream: Any) -> Features:
         if len(stream.times) == 0:
             raise DataError("an audio stream has no samples")
-        samples = audio_samples(stream, self.config.sample_rate)
-        values, hop = mfcc_frames(samples, self.config)
-        frame = self.config.frame_ms / 1000
-        times = float(stream.times[0]) + frame / 2 + hop * np.arange(len(values))
-        return Features(values, times, "sequence")
+        return Features(*mfcc_sequence(stream, self.config), "sequence")
 
     def state(self) -> dict[str, Any]:
         return {}
@@ -175,19 +177,13 @@ class SoundClasses:
         self.trained_on: list[str] = []  # the episodes whose events it learnt from
         self.cv_accuracy: float | None = None
 
-    def _mfcc(self, stream: Any) -> tuple[np.ndarray, np.ndarray]:
-        samples = audio_samples(stream, self.config.mfcc.sample_rate)
-        values, hop = mfcc_frames(samples, self.config.mfcc)
-        times = float(stream.times[0]) + self.config.mfcc.frame_ms / 2000 + hop * np.arange(len(values))
-        return values, times
-
     def _labelled(self, episodes: list[Any]) -> tuple[np.ndarray, np.ndarray]:
         X, y = [], []
         for ep in episodes:
             events = ep.meta.get(self.config.events_key) or []
             if not events or "audio" not in ep.streams:
                 continue
-            values, times = self._mfcc(ep.streams["audio"])
+            values, times = mfcc_sequence(ep.streams["audio"], self.config.mfcc)
             for ev in events:
                 if ev.get("class") not in self.classes:
                     continue
@@ -227,7 +223,7 @@ class SoundClasses:
 
     def events(self, stream: Any) -> tuple[np.ndarray, np.ndarray]:
         """(centre times, class indices) of the sliding fragments of one audio stream."""
-        values, times = self._mfcc(stream)
+        values, times = mfcc_sequence(stream, self.config.mfcc)
         if len(values) == 0:
             return np.zeros(0), np.zeros(0, int)
         starts = np.arange(times[0], max(times[-1] - self.config.window, times[0]) + 1e-9, self.config.hop)
