@@ -11,10 +11,11 @@ plain code, and prints the wall-time ratio fw / plain measured in this run:
    (the same statistics with numpy, StandardScaler + LogisticRegression).
 
 The plain loops are what one writes by hand at best: the sequences stacked once into one tensor, a seeded
-``randperm`` per epoch split into batches, Adam, no data loader, no per-step bookkeeping. Both sides run with
+``randperm`` per epoch split into batches, Adam, no data loader, no per-step bookkeeping, and the environment of a
+process without Lightning (``as_plain_process``). Both sides run with
 the same torch threads (``--threads``, 1 by default: the machine is shared) and are interleaved, fw first in
 even rounds and plain first in odd ones; each figure is the median over ``--repeat`` rounds after a warm-up.
-Usage: python bench/pipeline_overhead.py [--epochs 30] [--repeat 5] [--threads 1]
+Usage: python bench/pipeline_overhead.py [--epochs 30] [--repeat 9] [--threads 1]
 """
 from __future__ import annotations
 
@@ -86,10 +87,22 @@ def plain_logreg(raw: np.ndarray, y: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
+def as_plain_process(call: Callable[[], float]) -> float:
+    """``call()`` in the environment of a process that never imported Lightning: fw's import of it set
+    PYTORCH_NVML_BASED_CUDA_CHECK=1, which makes every ``Optimizer.step`` load NVML (fw's own loop undoes that where
+    there is no GPU; a hand-written loop never had it)."""
+    saved = os.environ.pop("PYTORCH_NVML_BASED_CUDA_CHECK", None)
+    try:
+        return call()
+    finally:
+        if saved is not None:
+            os.environ["PYTORCH_NVML_BASED_CUDA_CHECK"] = saved
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -132,7 +145,7 @@ def main() -> None:
         for name in plans:
             k = inner.get(name, 1)
             sides = [("fw", lambda: sum(fw_fit(name, r + 1 + i) for i in range(k))),
-                     ("plain", lambda: sum(plain[name](r + 1 + i) for i in range(k)))]
+                     ("plain", lambda: as_plain_process(lambda: sum(plain[name](r + 1 + i) for i in range(k))))]
             for side, call in (sides if r % 2 == 0 else sides[::-1]):
                 t = call()
                 if r >= 0:
@@ -142,7 +155,8 @@ def main() -> None:
     # rounds is the figure (the ratio of the median times is printed beside it)
     paired = {k: float(np.median(np.array(v["fw"]) / np.array(v["plain"]))) for k, v in times.items()}
     head = "LSTM 2x128, episode head"
-    print(f"ratio fw / plain, {head}: {paired[head]:.3f}   (goal <= 1.05; the first 'ratio' line is the headline)")
+    # the headline's figure is the last number on the first 'ratio' line (what ../shared/acceptance/speed reads)
+    print(f"ratio fw / plain (the headline; goal <= 1.05), {head}: {paired[head]:.3f}")
     print(f"UCI LP1, {len(episodes)} episodes, {args.epochs} epochs, batch {batch}, torch and BLAS threads "
           f"{args.threads}, {args.repeat} interleaved rounds; 1-min load average {load:.1f} on {os.cpu_count()} cores")
     for name, t in times.items():

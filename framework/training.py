@@ -9,22 +9,30 @@ per-step hooks, which on small data sets cost more than the training itself (``b
 The weights and metrics are the same as through a ``Trainer`` (``tests/test_training.py``). Every other set-up
 (GPUs, DDP, several nodes) goes through Lightning.
 
+What the lean loop saves per step, measured against a hand-written loop (``bench/pipeline_overhead.py``): a set
+whose episodes share one length is stacked once and a batch is rows of it (``EpisodeData``), taken without the
+DataLoader iterator (``_batches``, the same order and random numbers); the training accuracy is one comparison
+per epoch (``LitModule.epoch_accuracy``); the best weights are copied into the same tensors; and where there is
+no GPU the optimizer's per-step CUDA check does not load NVML (``runtime_cuda_check``).
+
 Generic over components: it wires whatever modules the encoders, fusion and head build.
 """
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 import time
 import warnings
-from typing import Any, Callable, Protocol
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator, Protocol
 
 import lightning as L
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 
 from .contract import Features
 from .protocol import validation_split
@@ -71,9 +79,18 @@ class ComposedModel(nn.Module):
         return x, mask
 
 
+STACK_LIMIT = 256 * 2 ** 20  # bytes: a set up to this size is stacked once; a larger one is collated per batch
+
+
 class EpisodeData(Dataset):
+    """Episodes' features and targets. The DataLoader takes whole batches from ``__getitems__``: when every
+    stream's episodes have one length (and the set fits ``STACK_LIMIT``) the streams and targets are stacked once,
+    at the first batch, and a batch is rows of those tensors; otherwise ``collate`` builds it from the episodes.
+    Either way the batch holds the same tensors (a boolean mask, True everywhere, for sequences)."""
+
     def __init__(self, feats: dict[str, list[Features]], targets: list[Any]):
         self.feats, self.targets = feats, targets
+        self._stacked: dict[str, Any] | None = None
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -81,8 +98,59 @@ class EpisodeData(Dataset):
     def __getitem__(self, i: int) -> tuple[dict[str, Features], Any]:
         return {n: f[i] for n, f in self.feats.items()}, self.targets[i]
 
+    def __getitems__(self, index: list[int]) -> dict[str, Any]:
+        if not self.stacked():
+            return collate([self[i] for i in index])
+        return self.rows(torch.as_tensor(index, dtype=torch.long))
+
+    def stacked(self) -> bool:
+        """Whether batches are rows of tensors stacked once (see the class)."""
+        if self._stacked is None:
+            self._stacked = _stack(self.feats, self.targets)
+        return bool(self._stacked)
+
+    def rows(self, rows: torch.Tensor) -> dict[str, Any]:
+        """The batch of episodes ``rows`` (a 1-D index tensor) of a stacked set."""
+        n = len(rows)
+        inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]] = {}
+        lengths = None
+        for name, x, vector in self._stacked["inputs"]:
+            if vector:
+                inputs[name] = (x.index_select(0, rows), None)
+                continue
+            inputs[name] = (x.index_select(0, rows), torch.ones(n, x.shape[1], dtype=torch.bool))
+            lengths = lengths if lengths is not None else torch.full((n,), x.shape[1], dtype=torch.long)
+        return {"inputs": inputs, "y": self._stacked["y"].index_select(0, rows), "lengths": lengths}
+
     def subset(self, index: np.ndarray) -> "EpisodeData":
         return EpisodeData({n: [f[i] for i in index] for n, f in self.feats.items()}, [self.targets[i] for i in index])
+
+
+def _stack(feats: dict[str, list[Features]], targets: list[Any]) -> dict[str, Any]:
+    """Every stream as one float32 tensor (N x D, or N x T x D when its episodes share T; with its name and whether it
+    is a vector) and the targets as one,
+    as ``collate`` converts them; empty when some stream or the per-step targets vary in length, or the set is
+    larger than ``STACK_LIMIT``."""
+    if not targets:
+        return {}
+    size = 0
+    for items in feats.values():
+        if len({np.shape(f.values) for f in items}) != 1:
+            return {}
+        size += len(items) * int(np.prod(np.shape(items[0].values))) * 4
+    if size > STACK_LIMIT:
+        return {}
+    if np.ndim(targets[0]) == 1 and np.asarray(targets[0]).dtype.kind == "f":  # class sets
+        y = torch.as_tensor(np.stack(targets), dtype=torch.float32)
+    elif np.ndim(targets[0]) == 0:
+        y = torch.tensor(np.array(targets), dtype=torch.long)
+    elif len({len(t) for t in targets}) == 1:  # per-step targets of one length: nothing to pad
+        y = torch.as_tensor(np.stack(targets), dtype=torch.long)
+    else:
+        return {}
+    inputs = [(name, torch.as_tensor(np.stack([f.values for f in items]), dtype=torch.float32),
+               items[0].kind == "vector") for name, items in feats.items()]
+    return {"inputs": inputs, "y": y}
 
 
 def collate(items: list[tuple[dict[str, Features], Any]]) -> dict[str, Any]:
@@ -117,8 +185,13 @@ def collate(items: list[tuple[dict[str, Features], Any]]) -> dict[str, Any]:
 
 def make_loader(data: EpisodeData, batch_size: int, shuffle: bool = False, seed: int = 0) -> DataLoader:
     generator = torch.Generator().manual_seed(seed) if shuffle else None
-    return DataLoader(data, batch_size=batch_size, shuffle=shuffle, collate_fn=collate, generator=generator,
+    return DataLoader(data, batch_size=batch_size, shuffle=shuffle, collate_fn=_batch, generator=generator,
                       num_workers=0)
+
+
+def _batch(batch: dict[str, Any]) -> dict[str, Any]:
+    """The loader's collate: EpisodeData.__getitems__ already made the batch."""
+    return batch
 
 
 class LitModule(L.LightningModule):
@@ -133,21 +206,45 @@ class LitModule(L.LightningModule):
         self.loss = nn.BCEWithLogitsLoss() if multi_label == "sigmoid" else \
             nn.CrossEntropyLoss(weight=class_weights, ignore_index=IGNORE)
 
-    def _step(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+    def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(loss, logits, targets) of a batch."""
         logits = self.model(batch["inputs"])
         y = batch["y"]
-        if y.dtype == torch.float32:  # class sets; accuracy: the whole set right (sigmoid) / the top class (scores)
-            loss = self.loss(logits, y)
+        if y.dtype == torch.float32 or y.ndim == 1:  # class sets, or one class per episode (nothing ignored)
+            return self.loss(logits, y), logits, y
+        return self.loss(logits.reshape(-1, logits.shape[-1]), y.reshape(-1)), logits, y
+
+    def _accuracy(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Class sets: the whole set right (sigmoid) / the top class (scores); else the share of (unignored)
+        episodes or steps whose top class is right."""
+        if y.dtype == torch.float32:
             if self.multi_label == "sigmoid":
-                acc = ((logits > 0) == (y > 0.5)).all(dim=1).float().mean()
-            else:
-                acc = (logits.argmax(-1) == y.argmax(-1)).float().mean()
-            return loss, acc
+                return ((logits > 0) == (y > 0.5)).all(dim=1).float().mean()
+            return (logits.argmax(-1) == y.argmax(-1)).float().mean()
+        if y.ndim == 1:
+            return (logits.argmax(-1) == y).float().mean()
         flat_logits, flat_y = logits.reshape(-1, logits.shape[-1]), y.reshape(-1)
-        loss = self.loss(flat_logits, flat_y)
         keep = flat_y != IGNORE
-        acc = (flat_logits.argmax(-1)[keep] == flat_y[keep]).float().mean()
-        return loss, acc
+        return (flat_logits.argmax(-1)[keep] == flat_y[keep]).float().mean()
+
+    def _step(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        loss, logits, y = self._loss(batch)
+        return loss, self._accuracy(logits, y)
+
+    def epoch_accuracy(self, kept: list[tuple[torch.Tensor, torch.Tensor]]) -> "_EpochMean":
+        """The epoch mean of the batches' accuracies (``kept``: each batch's detached logits and targets), as
+        Lightning reduces one logged per batch. One class per episode: every batch's share of hits from one
+        comparison over the epoch (the float32 of hits / n, what ``_accuracy``'s mean gives); else batch by batch."""
+        mean = _EpochMean()
+        if kept and all(y.dtype == torch.long and y.ndim == 1 for _, y in kept):
+            hits = (torch.cat([lg for lg, _ in kept]).argmax(-1) == torch.cat([y for _, y in kept])).numpy()
+            sizes = [len(y) for _, y in kept]
+            for c, n in zip(np.add.reduceat(hits.astype(np.int64), np.cumsum([0, *sizes[:-1]])), sizes):
+                mean.add(np.float32(int(c) / n), n)
+            return mean
+        for logits, y in kept:
+            mean.add(self._accuracy(logits, y), len(y))
+        return mean
 
     @property
     def _sync(self) -> bool:
@@ -172,11 +269,13 @@ class LitModule(L.LightningModule):
 
 
 class History(L.Callback):
-    """Per-epoch metrics, early stopping on ``monitor`` and the best weights (restored after fit)."""
+    """Per-epoch metrics, early stopping on ``monitor`` and, with ``keep_best``, the best weights (restored after
+    fit)."""
 
     def __init__(self, monitor: str, patience: int, min_delta: float,
-                 callbacks: list[Callable[[int, dict[str, float]], None]]):
+                 callbacks: list[Callable[[int, dict[str, float]], None]], keep_best: bool = True):
         self.monitor, self.patience, self.min_delta, self.callbacks = monitor, patience, min_delta, callbacks
+        self.keep_best = keep_best
         self.rows: list[dict[str, float]] = []
         self.best = float("inf")
         self.best_state: dict[str, torch.Tensor] | None = None
@@ -194,7 +293,13 @@ class History(L.Callback):
         value = metrics.get(self.monitor, float("nan"))
         if value < self.best - self.min_delta:
             self.best, self.bad_epochs = value, 0
-            self.best_state = {k: v.detach().clone() for k, v in pl_module.model.state_dict().items()}
+            if self.keep_best:  # copied into the same tensors each time (a fresh clone per epoch costs more)
+                state = pl_module.model.state_dict()
+                if self.best_state is None or self.best_state.keys() != state.keys():
+                    self.best_state = {k: v.detach().clone() for k, v in state.items()}
+                else:
+                    for k, v in state.items():
+                        self.best_state[k].copy_(v)
         else:
             self.bad_epochs += 1
             if self.patience and self.bad_epochs >= self.patience:
@@ -252,12 +357,56 @@ class _EpochMean:
         self.total = np.float32(0.0)
         self.count = 0
 
-    def add(self, value: torch.Tensor, n: int) -> None:
-        self.total = self.total + np.float32(value.item()) * np.float32(n)
+    def add(self, value: torch.Tensor | np.float32, n: int) -> None:
+        self.total = self.total + np.float32(value.item() if isinstance(value, torch.Tensor) else value) * np.float32(n)
         self.count += n
 
     def value(self) -> float:
         return float(self.total / np.float32(self.count))
+
+
+def _batches(loader: DataLoader) -> Iterator[dict[str, Any]]:
+    """One epoch of the loader's batches, without the DataLoader iterator's per-batch machinery: a stacked
+    EpisodeData's straight from its tensors, in the order the loader's sampler gives. The random numbers are
+    drawn as iterating the loader draws them (torch 2.x: the iterator's base seed, then RandomSampler's
+    permutation and its second, empty-remainder one), so every epoch's order and every later random number are
+    the same as through the loader; ``tests/test_training.py`` checks it against the loader, epoch by epoch."""
+    data, sampler = loader.dataset, getattr(loader.batch_sampler, "sampler", None)
+    plain = (isinstance(data, EpisodeData) and not loader.num_workers and data.stacked()
+             and type(loader.batch_sampler) is BatchSampler and not loader.batch_sampler.drop_last)
+    shuffled = type(sampler) is RandomSampler and not sampler.replacement and sampler.num_samples == len(data) \
+        and sampler.generator is not None
+    if not plain or not (shuffled or type(sampler) is SequentialSampler):
+        yield from loader
+        return
+    torch.empty((), dtype=torch.int64).random_(generator=loader.generator)  # the iterator's base seed
+    if shuffled:
+        order = torch.randperm(len(data), generator=sampler.generator)
+        torch.randperm(len(data), generator=sampler.generator)  # the sampler's remainder permutation (of 0 kept)
+    else:
+        order = torch.arange(len(data))
+    for rows in order.split(loader.batch_sampler.batch_size):
+        yield data.rows(rows)
+
+
+NVML_CHECK = "PYTORCH_NVML_BASED_CUDA_CHECK"
+
+
+@contextmanager
+def runtime_cuda_check() -> Iterator[None]:
+    """Lightning sets PYTORCH_NVML_BASED_CUDA_CHECK=1 when imported, so that asking whether CUDA is there does not
+    initialise it (and forks stay usable). torch's ``Optimizer.step`` asks at every step, and through NVML that is a
+    library load each time: 0.07-0.18 ms a step on this machine, up to a seventh of a small LSTM's step. Where there
+    is no GPU (torch counts none) there is nothing to keep uninitialised: inside this block the check is the CUDA
+    runtime's (counted once, then cached by torch); the setting is restored after."""
+    if os.environ.get(NVML_CHECK) != "1" or torch.cuda.device_count() > 0:
+        yield
+        return
+    del os.environ[NVML_CHECK]
+    try:
+        yield
+    finally:
+        os.environ[NVML_CHECK] = "1"
 
 
 def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_loader: DataLoader | None,
@@ -271,29 +420,29 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
     if spec.progress and sys.stderr.isatty():
         from tqdm.auto import tqdm
         bar = tqdm(total=epochs, desc="epochs", leave=False, dynamic_ncols=True)
+    lit.train()  # (and again after each validation)
     try:
         for epoch in range(epochs):
             trainer.current_epoch = epoch
             history.on_train_epoch_start(trainer, lit)  # type: ignore[arg-type]
-            lit.train()
-            loss_mean, acc_mean = _EpochMean(), _EpochMean()
-            for batch in train_loader:
+            loss_mean, kept = _EpochMean(), []
+            for batch in _batches(train_loader):
                 def closure(batch: dict[str, Any] = batch) -> torch.Tensor:
-                    loss, acc = lit._step(batch)
-                    loss_mean.add(loss, len(batch["y"]))
-                    acc_mean.add(acc, len(batch["y"]))
+                    loss, logits, y = lit._loss(batch)
+                    loss_mean.add(loss, y.shape[0])
+                    kept.append((logits.detach(), y))  # the accuracies: once, at the epoch's end
                     optimizer.zero_grad()
                     loss.backward()
                     if spec.gradient_clip:
                         torch.nn.utils.clip_grad_norm_(params, spec.gradient_clip)
                     return loss
                 optimizer.step(closure)
-            metrics = {"train_loss": loss_mean.value(), "train_acc": acc_mean.value()}
+            metrics = {"train_loss": loss_mean.value(), "train_acc": lit.epoch_accuracy(kept).value()}
             if val_loader is not None:
                 lit.eval()
                 val_loss, val_acc = _EpochMean(), _EpochMean()
                 with torch.inference_mode():
-                    for batch in val_loader:
+                    for batch in _batches(val_loader):
                         loss, acc = lit._step(batch)
                         val_loss.add(loss, len(batch["y"]))
                         val_acc.add(acc, len(batch["y"]))
@@ -325,9 +474,10 @@ def train_once(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict
     val_loader = make_loader(data.subset(va), spec.batch_size) if len(va) else None
     lit = LitModule(model, spec.lr, spec.weight_decay, weights, multi_label)
     history = History(monitor="val_loss" if val_loader else "train_loss", patience=patience,
-                      min_delta=spec.early_stopping.min_delta, callbacks=callbacks)
+                      min_delta=spec.early_stopping.min_delta, callbacks=callbacks, keep_best=keep_best)
     if lean(spec):
-        _lean_fit(lit, history, train_loader, val_loader, epochs, spec)
+        with runtime_cuda_check():
+            _lean_fit(lit, history, train_loader, val_loader, epochs, spec)
         if keep_best and history.best_state is not None:
             model.load_state_dict(history.best_state)
         return model, history.rows, 1
@@ -355,8 +505,10 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
               targets: list[np.ndarray] | None = None, multi_label: str | None = None,
               ) -> tuple[nn.Module, list[dict[str, float]], int, dict[str, Any]]:
     """Train with the study's ``train`` spec: early stopping on the validation part when it is large enough to
-    decide; otherwise the epoch budget comes from inner cross-validation (or is train.epochs) and the model trains
-    on the whole train split. Returns (model, per-epoch history, processes that trained, notes on the rule).
+    decide (the weights of its best epoch are kept); otherwise the epoch budget comes from inner cross-validation (or
+    is train.epochs) and the model trains on the whole train split, keeping its last weights (with no held-out part
+    there is nothing to choose an epoch on: early stopping may still stop on the training loss).
+    Returns (model, per-epoch history, processes that trained, notes on the rule).
 
     ``callbacks`` see one curve per split (with inner cross-validation, the folds' mean, once they are done);
     ``lines`` hears every phase as it happens: each inner fold's epochs and best epoch, then the final training."""
@@ -377,7 +529,7 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
 
     if not small:
         model, history, world = train_once(build, spec, seed, feats, y, y_steps, tr, va, spec.epochs, stop.patience,
-                                           weights, [*callbacks, *shown("training")], keep_best=True, sets=targets,
+                                           weights, [*callbacks, *shown("training")], keep_best=len(va) > 0, sets=targets,
                                            multi_label=multi_label)
         notes = {"epochs_rule": f"early stopping on {len(va)} validation episodes" if len(va) else
                  "no validation part", "epochs_trained": len(history)}

@@ -17,6 +17,9 @@ CASES = {
     # per-step head with majority vote, a small validation part (inner-cv), gradient clipping, class weights
     "gru-steps-inner-cv": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
                            {"val_fraction": 0.15, "gradient_clip": 0.5, "early_stopping": {"patience": 2}}),
+    # no validation part: early stopping on the training loss, the last weights kept
+    "lstm-no-validation": ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
+                           {"val_fraction": 0, "early_stopping": {"patience": 2}}),
 }
 
 
@@ -71,3 +74,89 @@ def test_full_length_batches_skip_packing_with_the_same_numbers(cell):
     out, _ = module.rnn(packed)
     out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=15)
     assert torch.equal(fast, module.out(out[:, -1]))
+
+
+def _equal_batches(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys() == {"inputs", "y", "lengths"}
+    assert a["inputs"].keys() == b["inputs"].keys()
+    for name in a["inputs"]:
+        (xa, ma), (xb, mb) = a["inputs"][name], b["inputs"][name]
+        assert xa.dtype == xb.dtype and torch.equal(xa, xb), name
+        assert (ma is None) == (mb is None) and (ma is None or (ma.dtype == mb.dtype and torch.equal(ma, mb))), name
+    assert a["y"].dtype == b["y"].dtype and torch.equal(a["y"], b["y"])
+    assert (a["lengths"] is None) == (b["lengths"] is None)
+    assert a["lengths"] is None or torch.equal(a["lengths"], b["lengths"])
+
+
+def _episodes(lengths: list[int], targets: str):
+    import numpy as np
+    from fw.framework.contract import Features
+    rng = np.random.default_rng(0)
+    feats = {"seq": [Features(rng.normal(size=(t, 3)).astype(np.float64)) for t in lengths],
+             "vec": [Features.vector(rng.normal(size=4)) for _ in lengths]}
+    ys = {"episode": [int(i % 3) for i in range(len(lengths))],
+          "steps": [rng.integers(0, 3, t) for t in lengths],
+          "sets": [rng.integers(0, 2, 3).astype(np.float64) for _ in lengths]}[targets]
+    return training.EpisodeData(feats, ys)
+
+
+@pytest.mark.parametrize("targets", ["episode", "steps", "sets"])
+@pytest.mark.parametrize("lengths", [[7] * 9, [7, 5, 7, 3, 7, 7, 6, 7, 7]])
+def test_a_batch_is_the_same_stacked_or_collated(lengths, targets):
+    data = _episodes(lengths, targets)
+    assert data.stacked() == (len(set(lengths)) == 1)
+    for index in ([0, 1, 2], [8, 3, 5, 0], [4]):
+        _equal_batches(data.__getitems__(index), training.collate([data[i] for i in index]))
+
+
+@pytest.mark.parametrize("shuffle", [True, False])
+def test_the_lean_loops_batches_are_the_loaders_with_the_same_random_numbers(shuffle):
+    data = _episodes([7] * 11, "episode")
+    assert data.stacked()
+    a, b = training.make_loader(data, 4, shuffle=shuffle, seed=5), training.make_loader(data, 4, shuffle=shuffle, seed=5)
+    torch.manual_seed(1)
+    through_loader = [list(a) for _ in range(3)]
+    after_loader = torch.rand(3), a.generator.get_state() if shuffle else None
+    torch.manual_seed(1)
+    lean = [list(training._batches(b)) for _ in range(3)]
+    after_lean = torch.rand(3), b.generator.get_state() if shuffle else None
+    for epoch_a, epoch_b in zip(through_loader, lean):
+        assert len(epoch_a) == len(epoch_b) == 3
+        for x, y in zip(epoch_a, epoch_b):
+            _equal_batches(x, y)
+    assert torch.equal(after_loader[0], after_lean[0])  # the global random numbers drawn alike
+    assert not shuffle or torch.equal(after_loader[1], after_lean[1])
+
+
+def test_epoch_accuracy_is_the_mean_of_the_batches_accuracies():
+    import numpy as np
+    lit = training.LitModule(torch.nn.Identity(), 1e-3, 0.0, None)
+    gen = torch.Generator().manual_seed(0)
+    for sizes in ([16, 16, 16, 16, 16, 8], [3, 7, 1, 13], [64] * 3 + [5]):
+        kept = [(torch.randn(n, 4, generator=gen), torch.randint(0, 4, (n,), generator=gen)) for n in sizes]
+        batchwise = training._EpochMean()
+        for logits, y in kept:
+            batchwise.add(lit._accuracy(logits, y), len(y))
+        assert lit.epoch_accuracy(kept).value() == batchwise.value()
+    hits = torch.ones(97)  # every share c / n a batch can have: float32(c / n) is torch's float32 mean
+    for n in range(1, 97):
+        for c in range(n + 1):
+            assert np.float32(c / n) == hits[:n].index_fill(0, torch.arange(n - c), 0).mean().item()
+
+
+def test_the_optimizer_step_does_not_load_nvml_where_there_is_no_gpu(monkeypatch):
+    import os
+    if torch.cuda.device_count():
+        pytest.skip("a GPU is here: the NVML-based check stays")
+    monkeypatch.setenv(training.NVML_CHECK, "1")
+    with training.runtime_cuda_check():
+        assert training.NVML_CHECK not in os.environ
+    assert os.environ[training.NVML_CHECK] == "1"
+    with pytest.raises(KeyboardInterrupt):
+        with training.runtime_cuda_check():
+            raise KeyboardInterrupt
+    assert os.environ[training.NVML_CHECK] == "1"
+    monkeypatch.delenv(training.NVML_CHECK)
+    with training.runtime_cuda_check():  # not set: left alone
+        assert training.NVML_CHECK not in os.environ
+    assert training.NVML_CHECK not in os.environ

@@ -20,6 +20,7 @@ from conftest import ROOT, fw_subprocess, scores_only
 from fw.framework import runner as runner_module
 from fw.framework.runner import run
 from fw.framework.study import load_study
+from fw.framework.tracking import store_lock
 from fw.framework.tuning import sample, tune
 
 STUDY = ROOT / "studies" / "uci_lp1_lstm.yaml"
@@ -27,7 +28,11 @@ FAST = ["train.epochs=3", "train.progress=false", "search.protocol.seeds=1", "pr
 
 
 def client(tmp_path) -> MlflowClient:
-    return MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    """A client of the store an fw process in ``tmp_path`` writes; opened under fw's store lock, as fw opens it
+    (a first open creates the schema, and two at once race on it: "table ... already exists")."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with store_lock(uri):
+        return MlflowClient(tracking_uri=uri)
 
 
 def runs_of(c: MlflowClient, experiment: str = "uci-lp1-lstm"):

@@ -74,21 +74,24 @@ class RecurrentModule(nn.Module):
         return RecurrentStepper(self)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        out = self._features(x, mask)
+        out, mask = self._features(x, mask)
         if self.out is None:
             return _last_valid(out, mask)
         return self.out(out) if self.steps else self.out(_last_valid(out, mask))
 
     def embed(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """B x width: what the output layer reads (the last valid step; with per-step logits their mean)."""
-        out = self._features(x, mask)
+        out, mask = self._features(x, mask)
         if not self.steps or self.out is None:
             return _last_valid(out, mask)
         m = mask.to(out.dtype)[:, :, None] if mask is not None else torch.ones_like(out[:, :, :1])
         return (out * m).sum(1) / m.sum(1).clamp(min=1)
 
-    def _features(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        x = self.in_drop(x)
+    def _features(self, x: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The (attended, dropped-out) recurrent outputs B x T x width, and the mask: None when every step is
+        valid (the last valid step is then the last step, no gather)."""
+        if self.in_drop.p:  # (dropout of 0 is the identity)
+            x = self.in_drop(x)
         if mask is not None and bool(mask.all()):
             mask = None  # every sequence fills the batch: the same numbers without packing and masking, faster
         if mask is not None:
@@ -100,7 +103,7 @@ class RecurrentModule(nn.Module):
             out, _ = self.rnn(x)
         if self.attend is not None:
             out = self._attention(out, mask)
-        return self.drop(out)
+        return (self.drop(out) if self.drop.p else out), mask
 
 
 class RecurrentStepper:
