@@ -148,8 +148,12 @@ def _stack(feats: dict[str, list[Features]], targets: list[Any]) -> dict[str, An
         y = torch.as_tensor(np.stack(targets), dtype=torch.long)
     else:
         return {}
-    inputs = [(name, torch.as_tensor(np.stack([f.values for f in items]), dtype=torch.float32),
-               items[0].kind == "vector") for name, items in feats.items()]
+    inputs = []
+    for name, items in feats.items():
+        x = np.empty((len(items), *np.shape(items[0].values)), dtype=np.float32)  # no float64 copy on the way
+        for i, f in enumerate(items):
+            x[i] = f.values
+        inputs.append((name, torch.from_numpy(x), items[0].kind == "vector"))
     return {"inputs": inputs, "y": y}
 
 
@@ -295,7 +299,8 @@ class History(L.Callback):
             self.best, self.bad_epochs = value, 0
             if self.keep_best:  # copied into the same tensors each time (a fresh clone per epoch costs more)
                 state = pl_module.model.state_dict()
-                if self.best_state is None or self.best_state.keys() != state.keys():
+                if self.best_state is None or self.best_state.keys() != state.keys() or \
+                        any(self.best_state[k].shape != v.shape for k, v in state.items()):
                     self.best_state = {k: v.detach().clone() for k, v in state.items()}
                 else:
                     for k, v in state.items():
@@ -402,7 +407,7 @@ def runtime_cuda_check() -> Iterator[None]:
     if os.environ.get(NVML_CHECK) != "1" or torch.cuda.device_count() > 0:
         yield
         return
-    del os.environ[NVML_CHECK]
+    os.environ.pop(NVML_CHECK, None)  # (pop: another block may have taken it already)
     try:
         yield
     finally:
