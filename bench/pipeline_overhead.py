@@ -36,6 +36,7 @@ from torch import nn
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
 from fw.framework.study import load_study
+from fw.framework.training import NVML_CHECK
 
 ROOT = Path(__file__).resolve().parents[1]
 POOL = ["mean", "std", "min", "max", "first", "last", "slope"]
@@ -91,12 +92,12 @@ def as_plain_process(call: Callable[[], float]) -> float:
     """``call()`` in the environment of a process that never imported Lightning: fw's import of it set
     PYTORCH_NVML_BASED_CUDA_CHECK=1, which makes every ``Optimizer.step`` load NVML (fw's own loop undoes that where
     there is no GPU; a hand-written loop never had it)."""
-    saved = os.environ.pop("PYTORCH_NVML_BASED_CUDA_CHECK", None)
+    saved = os.environ.pop(NVML_CHECK, None)
     try:
         return call()
     finally:
         if saved is not None:
-            os.environ["PYTORCH_NVML_BASED_CUDA_CHECK"] = saved
+            os.environ[NVML_CHECK] = saved
 
 
 def main() -> None:

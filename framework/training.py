@@ -140,14 +140,9 @@ def _stack(feats: dict[str, list[Features]], targets: list[Any]) -> dict[str, An
         size += len(items) * int(np.prod(np.shape(items[0].values))) * 4
     if size > STACK_LIMIT:
         return {}
-    if np.ndim(targets[0]) == 1 and np.asarray(targets[0]).dtype.kind == "f":  # class sets
-        y = torch.as_tensor(np.stack(targets), dtype=torch.float32)
-    elif np.ndim(targets[0]) == 0:
-        y = torch.tensor(np.array(targets), dtype=torch.long)
-    elif len({len(t) for t in targets}) == 1:  # per-step targets of one length: nothing to pad
-        y = torch.as_tensor(np.stack(targets), dtype=torch.long)
-    else:
-        return {}
+    if np.ndim(targets[0]) == 1 and not _class_sets(targets) and len({len(t) for t in targets}) != 1:
+        return {}  # per-step targets of several lengths: padded per batch, by collate
+    y = target_tensor(targets)
     inputs = []
     for name, items in feats.items():
         x = np.empty((len(items), *np.shape(items[0].values)), dtype=np.float32)  # no float64 copy on the way
@@ -175,16 +170,24 @@ def collate(items: list[tuple[dict[str, Features], Any]]) -> dict[str, Any]:
         mask = torch.arange(max(lens))[None, :] < torch.tensor(lens)[:, None]
         inputs[name] = (x, mask)
         lengths = lengths if lengths is not None else torch.tensor(lens)
-    targets = [it[1] for it in items]
-    if np.ndim(targets[0]) == 1 and np.asarray(targets[0]).dtype.kind == "f":  # class sets: one row per episode
-        return {"inputs": inputs, "y": torch.as_tensor(np.stack(targets), dtype=torch.float32), "lengths": lengths}
+    return {"inputs": inputs, "y": target_tensor([it[1] for it in items]), "lengths": lengths}
+
+
+def _class_sets(targets: list[Any]) -> bool:
+    return np.ndim(targets[0]) == 1 and np.asarray(targets[0]).dtype.kind == "f"
+
+
+def target_tensor(targets: list[Any]) -> torch.Tensor:
+    """Episodes' targets as one tensor: class sets (float rows) as float32, one class per episode as long, per-step
+    classes as long rows padded with IGNORE to the longest."""
+    if _class_sets(targets):
+        return torch.as_tensor(np.stack(targets), dtype=torch.float32)
     if np.ndim(targets[0]) == 0:
-        y = torch.tensor(np.array(targets), dtype=torch.long)
-    else:
-        y = torch.full((len(targets), max(len(t) for t in targets)), IGNORE, dtype=torch.long)
-        for i, t in enumerate(targets):
-            y[i, :len(t)] = torch.as_tensor(t, dtype=torch.long)
-    return {"inputs": inputs, "y": y, "lengths": lengths}
+        return torch.tensor(np.array(targets), dtype=torch.long)
+    y = torch.full((len(targets), max(len(t) for t in targets)), IGNORE, dtype=torch.long)
+    for i, t in enumerate(targets):
+        y[i, :len(t)] = torch.as_tensor(t, dtype=torch.long)
+    return y
 
 
 def make_loader(data: EpisodeData, batch_size: int, shuffle: bool = False, seed: int = 0) -> DataLoader:
