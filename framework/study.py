@@ -527,6 +527,23 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if _segments(dotted.strip())[:2] == ["data", "params"]:
         value = _anchor(value, Path.cwd())
     set_path(raw, dotted.strip(), value)
+    if value is None:  # `path=null` removes the field, as `null` does in `extends` and in a variant (e.g. a stream)
+        _drop_path(raw, _segments(dotted.strip()))
+
+
+def _drop_path(raw: dict[str, Any], path: list[str | int]) -> None:
+    """Remove the (null) mapping entries at ``path``; ``*`` reaches every key of its mapping."""
+    if not path or not isinstance(raw, (dict, list)):
+        return
+    seg, rest = path[0], path[1:]
+    if seg == "*" and isinstance(raw, dict):
+        for key in list(raw):
+            _drop_path(raw[key], rest) if rest else raw.pop(key)
+    elif not rest:
+        if isinstance(raw, dict) and raw.get(seg, 0) is None:
+            raw.pop(seg)
+    elif isinstance(raw, dict) and seg in raw or isinstance(raw, list) and isinstance(seg, int) and seg < len(raw):
+        _drop_path(raw[seg], rest)
 
 
 def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:

@@ -432,3 +432,19 @@ def test_delta_after_s_takes_its_reference_once_the_scene_is_set():
     short = enc.online()
     assert short.push(Features(f.values[:1], f.times[:1], "sequence")) is None
     assert np.allclose(short.finish().values, [[0.0]])  # a stream shorter than after_s: its last step is the reference
+
+
+def test_stream_dropout_zeroes_whole_streams_while_training_only():
+    fusion = load_registry().build("fusion", "late-concat", {"stream_dropout": 0.5}).build({"a": 3, "b": 2, "c": 4})
+    vectors = {"a": torch.ones(400, 3), "b": torch.ones(400, 2), "c": torch.ones(400, 4)}
+    torch.manual_seed(0)
+    out = fusion(vectors)
+    kept = torch.stack([out[:, :3].amax(1), out[:, 3:5].amax(1), out[:, 5:].amax(1)], dim=1)
+    # a stream of an episode is all there or all zero, never every stream of one episode gone
+    assert torch.equal(out[:, :3].amin(1), kept[:, 0]) and torch.equal(out[:, 5:].amin(1), kept[:, 2])
+    assert kept.sum(1).min() >= 1
+    assert 0.4 < 1 - kept.float().mean() < 0.6 and not kept.all()
+    fusion.eval()
+    assert torch.equal(fusion(vectors), torch.ones(400, 9))
+    plain = load_registry().build("fusion", "late-concat", {}).build({"a": 3, "b": 2, "c": 4})
+    assert torch.equal(plain(vectors), torch.ones(400, 9))

@@ -9,7 +9,7 @@ import yaml
 
 from conftest import ROOT, TESTS
 from fw.framework.errors import EXIT_ERROR, StudyError
-from fw.framework.study import apply_override, deep_merge, load_study
+from fw.framework.study import apply_override, deep_merge, load_study, variant_studies
 
 BROKEN = sorted(p for p in (TESTS / "broken_studies").glob("*.yaml") if p.name != "base.yaml")
 
@@ -65,6 +65,17 @@ def test_set_overrides_any_field():
     assert study.train.lr == 3e-4 and study.protocol.seeds == 3 and study.head.params["hidden"] == 32
     assert study.streams["wrench"].encoders[0].params == {"eps": 0.01}
     assert study.data.params["problems"] == ["lp4"]
+
+
+def test_set_null_removes_a_field_as_in_a_variant():
+    study = load_study(ROOT / "studies" / "clue_ai.yaml", ["streams.vision=null", "streams.audio=null",
+                                                           "explain=null"])
+    assert list(study.streams) == ["gripper"] and study.explain.episodes == 0 and not study.explain.per_class
+    row = dict(variant_studies(load_study(ROOT / "studies" / "table_6_8_modalities.yaml")))["sp"]
+    assert study.streams == row.streams
+    raw = {"a": {"x": {"k": 1}, "y": {"k": 2}}}
+    apply_override(raw, "a.*.k=null")
+    assert raw == {"a": {"x": {}, "y": {}}}
 
 
 def test_set_errors_name_the_file_and_the_override():

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from fw.framework.contract import Features, hookimpl
@@ -11,16 +11,31 @@ from fw.framework.contract import Features, hookimpl
 
 class LateConcatConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
+    stream_dropout: float = Field(
+        0.0, ge=0.0, lt=1.0,
+        description="ModDrop (Neverova et al., TPAMI 2016): while training, each stream's vector of an episode is "
+                    "zeroed with this probability (never all of an episode's streams), so the head cannot lean on "
+                    "one stream alone; 0 = the thesis' plain concatenation")
 
 
 class _ConcatModule(nn.Module):
-    def __init__(self, in_dims: dict[str, int]):
+    def __init__(self, in_dims: dict[str, int], stream_dropout: float = 0.0):
         super().__init__()
         self.order = list(in_dims)
         self.out_dim = sum(in_dims.values())
+        self.stream_dropout = stream_dropout
 
     def forward(self, vectors: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([vectors[n] for n in self.order], dim=-1)
+        parts = [vectors[n] for n in self.order]
+        if self.training and self.stream_dropout > 0 and len(parts) > 1:
+            n = parts[0].shape[0]
+            keep = torch.rand(n, len(parts)) >= self.stream_dropout
+            # an episode whose every stream was dropped keeps one of them, drawn uniformly
+            none = ~keep.any(dim=1)
+            if none.any():
+                keep[none, torch.randint(len(parts), (int(none.sum()),))] = True
+            parts = [p * keep[:, i:i + 1].to(p.dtype) for i, p in enumerate(parts)]
+        return torch.cat(parts, dim=-1)
 
 
 class LateConcat:
@@ -33,7 +48,7 @@ class LateConcat:
         return Features.vector(np.concatenate([features[n].values for n in features]))
 
     def build(self, in_dims: dict[str, int]) -> nn.Module:
-        return _ConcatModule(in_dims)
+        return _ConcatModule(in_dims, self.config.stream_dropout)
 
 
 @hookimpl
