@@ -9,7 +9,9 @@
 #   (0.5 s in: the simulated camera's first frames show the table before the objects are placed), z-scored;
 #   audio and gripper cannot tell them apart (both are a silent failed grasp);
 # - where things are: 2 x 2 cells of the last feature map instead of its global average;
-# - the hand that moves or takes the object is in view for about a second: 5 frames/s instead of 2.
+# - the hand that moves or takes the object is in view for about a second: 5 frames/s instead of 2;
+# - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
+#   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # No row has been measured on the 249 set yet (fw run studies/clue_ai_steps.yaml simulates it on first use).
 extends: clue_ai.yaml
 name: clue-ai-steps
@@ -28,7 +30,10 @@ variants:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 2, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
-  + 5 frames/s:
+  + 5 frames/s: &fps5
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
+  + stream dropout 0.3 (ModDrop):
+    <<: *fps5
+    fusion: {late-concat: {stream_dropout: 0.3}}
