@@ -12,7 +12,8 @@
 # - the hand that moves or takes the object is in view for about a second: 5 frames/s instead of 2;
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
-# No row has been measured on the 249 set yet (fw run studies/clue_ai_steps.yaml simulates it on first use).
+# Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, all steps (+ 5 frames/s)
+# 85.17 +- 2.95 %; the middle rows not yet one by one. fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
 variants:
