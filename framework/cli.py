@@ -608,7 +608,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true",
                     help="finish the newest unfinished run of this same study: only its missing splits run")
     sp.add_argument("--rows", nargs="+", metavar="TEXT",
-                    help="of a study with variants, run only the rows whose label contains one of these")
+                    help="of a study with variants, run only these rows: a row's whole label, or text its label contains")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_run)
 
@@ -618,7 +618,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument("--no-attention", action="store_true", help="vary only the streams")
-    sp.add_argument("--rows", nargs="+", metavar="TEXT", help="run only the rows whose label contains one of these")
+    sp.add_argument("--rows", nargs="+", metavar="TEXT", help="run only these rows: a row's whole label, or text its label contains")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_ablate)
 

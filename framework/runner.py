@@ -586,6 +586,15 @@ class ComparisonResult:
     tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> paired test against the best row
 
 
+def _row_matches(text: str, label: str, variants: list[tuple[str, Any]]) -> bool:
+    """``--rows`` text picks the row of exactly that label if there is one (`sp` is not `sv+sp`), else every row
+    whose label contains it."""
+    text = text.lower()
+    if any(text == other.lower() for other, _ in variants):
+        return text == label.lower()
+    return text in label.lower()
+
+
 def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
                  resume: bool = False, rows: list[str] | None = None, verbosity: int = 0,
                  experiment: str | None = None, kind: str = "comparison") -> ComparisonResult:
@@ -595,7 +604,7 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
     console = console or Console()
     variants = variant_studies(study)
     if rows:
-        chosen = [(label, v) for label, v in variants if any(r.lower() in label.lower() for r in rows)]
+        chosen = [(label, v) for label, v in variants if any(_row_matches(r, label, variants) for r in rows)]
         if not chosen:
             raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
         variants = chosen
