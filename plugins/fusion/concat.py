@@ -29,11 +29,11 @@ class _ConcatModule(nn.Module):
         parts = [vectors[n] for n in self.order]
         if self.training and self.stream_dropout > 0 and len(parts) > 1:
             n = parts[0].shape[0]
-            keep = torch.rand(n, len(parts)) >= self.stream_dropout
+            keep = torch.rand(n, len(parts), device=parts[0].device) >= self.stream_dropout
             # an episode whose every stream was dropped keeps one of them, drawn uniformly
             none = ~keep.any(dim=1)
             if none.any():
-                keep[none, torch.randint(len(parts), (int(none.sum()),))] = True
+                keep[none, torch.randint(len(parts), (int(none.sum()),), device=keep.device)] = True
             parts = [p * keep[:, i:i + 1].to(p.dtype) for i, p in enumerate(parts)]
         return torch.cat(parts, dim=-1)
 
