@@ -13,8 +13,8 @@
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
-# + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 5 frames/s 85.17 +- 2.95; ModDrop (seed 0) 74.35 (87.64 without);
-# 2 x 2 cells at 2 frames/s not run. fw run studies/clue_ai_steps.yaml simulates the set on first use.
+# + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
+# ModDrop (seed 0 only) 74.35 (87.64 without). fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
 variants:
