@@ -586,13 +586,14 @@ class ComparisonResult:
     tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> paired test against the best row
 
 
-def _row_matches(text: str, label: str, variants: list[tuple[str, Any]]) -> bool:
-    """``--rows`` text picks the row of exactly that label if there is one (`sp` is not `sv+sp`), else every row
-    whose label contains it."""
-    text = text.lower()
-    if any(text == other.lower() for other, _ in variants):
-        return text == label.lower()
-    return text in label.lower()
+def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
+    """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
+    `sv+sp`), any other text every row whose label contains it."""
+    chosen: set[str] = set()
+    for text in (r.lower() for r in rows):
+        exact = [label for label in labels if label.lower() == text]
+        chosen.update(exact or [label for label in labels if text in label.lower()])
+    return [label for label in labels if label in chosen]
 
 
 def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
@@ -604,7 +605,8 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
     console = console or Console()
     variants = variant_studies(study)
     if rows:
-        chosen = [(label, v) for label, v in variants if any(_row_matches(r, label, variants) for r in rows)]
+        picked = picked_rows(rows, [label for label, _ in variants])
+        chosen = [(label, v) for label, v in variants if label in picked]
         if not chosen:
             raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
         variants = chosen

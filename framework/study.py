@@ -531,19 +531,22 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
         _drop_path(raw, _segments(dotted.strip()))
 
 
-def _drop_path(raw: dict[str, Any], path: list[str | int]) -> None:
-    """Remove the (null) mapping entries at ``path``; ``*`` reaches every key of its mapping."""
-    if not path or not isinstance(raw, (dict, list)):
-        return
+def _drop_path(node: Any, path: list[str | int]) -> None:
+    """Remove the null ``set_path`` wrote at ``path`` (a ``*`` before the last part reaches every key, as there)."""
     seg, rest = path[0], path[1:]
-    if seg == "*" and isinstance(raw, dict):
-        for key in list(raw):
-            _drop_path(raw[key], rest) if rest else raw.pop(key)
-    elif not rest:
-        if isinstance(raw, dict) and raw.get(seg, 0) is None:
-            raw.pop(seg)
-    elif isinstance(raw, dict) and seg in raw or isinstance(raw, list) and isinstance(seg, int) and seg < len(raw):
-        _drop_path(raw[seg], rest)
+    if not rest:
+        if isinstance(node, dict) and seg in node and node[seg] is None:
+            node.pop(seg)
+        return
+    if seg == "*" and isinstance(node, dict):
+        children = list(node.values())
+    elif isinstance(node, dict) and seg in node or isinstance(node, list) and isinstance(seg, int) and seg < len(node):
+        children = [node[seg]]
+    else:
+        children = []
+    for child in children:
+        if isinstance(child, (dict, list)):
+            _drop_path(child, rest)
 
 
 def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:

@@ -125,8 +125,8 @@ def test_fw_study_path_is_searched(tmp_path, monkeypatch):
 
 
 def test_rows_pick_a_whole_label_exactly_else_by_text():
-    from fw.framework.runner import _row_matches
-    labels = [(label, None) for label in ("sp", "sa", "sv+sp (attention)", "sv+sa+sp (attention)")]
-    picked = lambda text: [label for label, _ in labels if _row_matches(text, label, labels)]  # noqa: E731
+    from fw.framework.runner import picked_rows
+    labels = ["sp", "sa", "sv+sp (attention)", "sv+sa+sp (attention)"]
+    picked = lambda text: picked_rows([text], labels)  # noqa: E731
     assert picked("sp") == ["sp"] and picked("SA") == ["sa"]
     assert picked("attention") == ["sv+sp (attention)", "sv+sa+sp (attention)"] and picked("sv+sa") == ["sv+sa+sp (attention)"]
