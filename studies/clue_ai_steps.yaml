@@ -36,6 +36,11 @@ variants:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
-  + stream dropout 0.3 (ModDrop):
+  + 256 principal components of each step: &pca
+    <<: *mfcc
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
+                              {pca: {components: 256}},
+                              {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
+  + stream dropout 0.3 (ModDrop), on the 5 frames/s row:
     <<: *fps5
     fusion: {late-concat: {stream_dropout: 0.3}}

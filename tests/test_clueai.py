@@ -448,3 +448,39 @@ def test_stream_dropout_zeroes_whole_streams_while_training_only():
     assert torch.equal(fusion(vectors), torch.ones(400, 9))
     plain = load_registry().build("fusion", "late-concat", {}).build({"a": 3, "b": 2, "c": 4})
     assert torch.equal(plain(vectors), torch.ones(400, 9))
+
+
+def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_saved():
+    from fw.framework.contract import Features
+    rng = np.random.default_rng(0)
+    # rows that vary along two directions only, plus a little noise, in 40 dimensions
+    basis = rng.normal(size=(2, 40))
+    def episode(n):
+        return Features((rng.normal(size=(n, 2)) * [5.0, 2.0] @ basis + 0.01 * rng.normal(size=(n, 40))).astype(
+            np.float32), np.arange(n) * 0.5, "sequence")
+    train = [episode(n) for n in (7, 9, 11)]
+    enc = load_registry().build("encoder", "pca", {"components": 2})
+    enc.fit(train, [None] * 3)
+    test = episode(5)
+    out = enc.transform(test)
+    assert out.values.shape == (5, 2) and np.allclose(out.times, test.times)
+    # two components keep what the rows hold: projecting back gives them again
+    back = out.values @ enc.components + enc.mean
+    assert np.abs(back - test.values).max() < 0.1
+    assert out.values[:, 0].std() > out.values[:, 1].std()  # the first component is the wider one
+    online = enc.online()
+    rows = [online.push(Features(test.values[i:i + 1], test.times[i:i + 1], "sequence")).values for i in range(5)]
+    assert np.allclose(np.concatenate(rows), out.values, atol=1e-5)
+    again = load_registry().build("encoder", "pca", {"components": 2})
+    again.load_state(enc.state())
+    assert np.allclose(again.transform(test).values, out.values)
+    white = load_registry().build("encoder", "pca", {"components": 2, "whiten": True})
+    white.fit(train, [None] * 3)
+    stacked = np.concatenate([white.transform(f).values for f in train])
+    assert np.allclose(stacked.std(0), 1.0, atol=0.05)
+    # more components than the train split's rows can give: as many as they can
+    few = load_registry().build("encoder", "pca", {"components": 50})
+    few.fit([episode(4)], [None])
+    assert few.transform(test).values.shape == (5, 3)
+    with pytest.raises(FwError, match="fit on 40 features per row; this stream gives 3"):
+        enc.transform(Features(np.zeros((2, 3), np.float32), np.arange(2.0), "sequence"))

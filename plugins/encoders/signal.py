@@ -74,6 +74,64 @@ class Standardize:
         self.mean, self.std = state["mean"], state["std"]
 
 
+class PcaConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    components: int = Field(256, ge=1, description="principal components kept (at most the train split's rows and "
+                            "the input's features)")
+    whiten: bool = Field(False, description="scale every component to unit variance on the train split")
+
+
+class Pca:
+    """Each row projected on the principal components of the train split's rows: a wide per-step vector (frame
+    CNN cells and their change: 10 240 numbers at 2 x 2 cells) becomes a short one, so the model after it learns
+    from ~200 episodes with a few thousand weights per input instead of millions."""
+
+    def __init__(self, config: PcaConfig):
+        self.config = config
+        self.mean: np.ndarray | None = None
+        self.components: np.ndarray | None = None
+        self.scale: np.ndarray | None = None
+
+    @classmethod
+    def example_params(cls) -> dict[str, Any]:
+        return {"components": 2}
+
+    @staticmethod
+    def _rows(item: Any) -> tuple[Features, np.ndarray]:
+        """The features and their rows: one per step of a sequence, the one row of a vector."""
+        f = item if isinstance(item, Features) else Features.from_stream(item)
+        return f, np.asarray(f.values, np.float32).reshape(1 if f.kind == "vector" else len(f.values), -1)
+
+    def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
+        from sklearn.decomposition import PCA
+        rows = np.concatenate([self._rows(x)[1] for x in inputs])
+        if len(rows) < 2:
+            raise DataError(f"pca needs at least 2 rows in the train split to find components; it has {len(rows)}")
+        k = min(self.config.components, len(rows) - 1, rows.shape[1])
+        solver = "randomized" if k < 0.8 * min(rows.shape) else "full"
+        pca = PCA(n_components=k, svd_solver=solver, random_state=0).fit(rows)
+        self.mean = pca.mean_.astype(np.float32)
+        self.components = pca.components_.astype(np.float32)
+        self.scale = (np.sqrt(pca.explained_variance_) + 1e-6).astype(np.float32) if self.config.whiten \
+            else np.ones(k, np.float32)
+
+    def transform(self, item: Any) -> Features:
+        f, v = self._rows(item)
+        if v.shape[1] != len(self.mean):
+            raise DataError(f"pca was fit on {len(self.mean)} features per row; this stream gives {v.shape[1]}")
+        out = ((v - self.mean) @ self.components.T / self.scale).astype(np.float32)
+        return Features(out[0] if f.kind == "vector" else out, f.times, f.kind)
+
+    def online(self) -> RowwiseEncoder:
+        return RowwiseEncoder(self)
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean, "components": self.components, "scale": self.scale}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.mean, self.components, self.scale = state["mean"], state["components"], state["scale"]
+
+
 class PoolConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
@@ -295,6 +353,8 @@ def fw_register(registry):
     registry.add("encoder", "gripper-cnn", Conv1d, config=Conv1dConfig,
                  tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
     registry.add("encoder", "standardize", Standardize, config=StandardizeConfig,
+                 tags={"input": "any", "output": "same", "trainer": "fit"})
+    registry.add("encoder", "pca", Pca, config=PcaConfig,
                  tags={"input": "any", "output": "same", "trainer": "fit"})
     registry.add("encoder", "delta", Delta, config=DeltaConfig,
                  tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
