@@ -482,5 +482,15 @@ def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_sav
     few = load_registry().build("encoder", "pca", {"components": 50})
     few.fit([episode(4)], [None])
     assert few.transform(test).values.shape == (5, 3)
+    # whitened components without spread (flat rows) stay as they are instead of being blown up
+    flat = load_registry().build("encoder", "pca", {"components": 3, "whiten": True})
+    line = np.zeros((6, 4), np.float32)
+    line[:, 0] = np.arange(6)
+    flat.fit([Features(line, np.arange(6.0), "sequence")], [None])
+    assert np.abs(flat.transform(Features(line, np.arange(6.0), "sequence")).values).max() < 2
+    # one vector per episode: one row each
+    vec = load_registry().build("encoder", "pca", {"components": 2})
+    vec.fit([Features.vector(rng.normal(size=40)) for _ in range(4)], [None] * 4)
+    assert vec.transform(Features.vector(rng.normal(size=40))).values.shape == (2,)
     with pytest.raises(FwError, match="fit on 40 features per row; this stream gives 3"):
         enc.transform(Features(np.zeros((2, 3), np.float32), np.arange(2.0), "sequence"))

@@ -112,8 +112,10 @@ class Pca:
         pca = PCA(n_components=k, svd_solver=solver, random_state=0).fit(rows)
         self.mean = pca.mean_.astype(np.float32)
         self.components = pca.components_.astype(np.float32)
-        self.scale = (np.sqrt(pca.explained_variance_) + 1e-6).astype(np.float32) if self.config.whiten \
-            else np.ones(k, np.float32)
+        spread = np.sqrt(np.maximum(pca.explained_variance_, 0.0))
+        # a component without spread on the train split (rows fewer or flatter than asked for) is not blown up
+        self.scale = np.where(spread > 1e-6 * max(spread.max(initial=0.0), 1e-12), spread, 1.0).astype(np.float32) \
+            if self.config.whiten else np.ones(k, np.float32)
 
     def transform(self, item: Any) -> Features:
         f, v = self._rows(item)
