@@ -754,6 +754,9 @@ def main(argv: list[str] | None = None) -> int:
         text = str(exc).encode("utf-8", "replace").decode("utf-8")  # a message may quote undecodable input
         err_console.print(f"[red]error:[/red] {escape(text)}", highlight=False, soft_wrap=True)
         return EXIT_ERROR
+    except BrokenPipeError:  # the reader of the output has gone (`fw ... | head`): nothing to say, nowhere to say it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's exit flushes stdout once more
+        return EXIT_ERROR
     except OSError as exc:  # the machine, not fw: a full disk, a folder without write permission, ...
         if exc.errno is None:
             raise

@@ -12,13 +12,14 @@
 # - the hand that moves or takes the object is in view for about a second: 5 frames/s instead of 2;
 # - the rows after it are each on top of the 5 frames/s row: the thesis' lr 1e-4 (lr 1e-3 did worse than 1e-4 on the
 #   thesis' features, and with it the folds' best epochs are the 2nd or 3rd: the LSTM learns the train split by heart),
-#   lr 3e-4, and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
+#   and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
 #   components on the train split (an LSTM epoch costs ~35 s here with 10 240 inputs, ~8 s with 256);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
-# ModDrop (seed 0 only) 74.35 (87.64 without); 256 principal components (seed 0 only) 80.04 (safe F1 63, LOC 53). fw run studies/clue_ai_steps.yaml simulates the set on first use.
+# on seed 0 only (the 5 frames/s row there: 87.64): lr 1e-4 87.78 (LOC F1 75, EUA 77; training took 45 min,
+# 2681 s), 256 principal components 80.04 (safe F1 63, LOC 53), ModDrop 74.35. fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
 variants:
@@ -45,14 +46,11 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
-  the same at lr 3e-4, up to 60 epochs:
-    <<: *fps5
-    train.lr: 3.0e-4
-  + 256 principal components of each step: &pca
+  + 256 principal components of each step:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
                               {pca: {components: 256}},
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
-  + stream dropout 0.3 (ModDrop), on the 5 frames/s row:
+  + stream dropout 0.3 (ModDrop):
     <<: *fps5
     fusion: {late-concat: {stream_dropout: 0.3}}

@@ -755,3 +755,17 @@ def test_a_validation_share_the_groups_cannot_give_is_said_with_its_share(fw, tm
     assert code == 0, err
     flat = " ".join(out.split())
     assert "note: train.val_fraction 0.15: the group-aware validation split" in flat and "holds out 50%" in flat
+
+
+def test_output_read_by_a_pipe_that_closes_early_ends_quietly(tmp_path):
+    """`fw validate study.yaml | head -1`: the reader goes away; fw stops without a traceback or a hint about
+    disk space (before, it said "cannot read or write: Broken pipe (free some space ...)")."""
+    import subprocess
+    import sys
+    study = Path(__file__).resolve().parents[1] / "studies" / "clue_ai_steps.yaml"
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "validate", str(study)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc.stdout.close()  # before fw has written anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) != 0
+    assert "Traceback" not in err and "free some space" not in err, err
