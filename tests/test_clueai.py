@@ -492,5 +492,7 @@ def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_sav
     vec = load_registry().build("encoder", "pca", {"components": 2})
     vec.fit([Features.vector(rng.normal(size=40)) for _ in range(4)], [None] * 4)
     assert vec.transform(Features.vector(rng.normal(size=40))).values.shape == (2,)
+    with pytest.raises(FwError, match="NaN or infinite"):
+        load_registry().build("encoder", "pca", {}).fit([Features(np.full((3, 2), np.nan, np.float32), None)], [None])
     with pytest.raises(FwError, match="fit on 40 features per row; this stream gives 3"):
         enc.transform(Features(np.zeros((2, 3), np.float32), np.arange(2.0), "sequence"))
