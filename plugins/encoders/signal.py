@@ -38,6 +38,11 @@ class Channels(StatelessRowwise):
         return Features(f.values[:, [columns.index(n) for n in self.config.names]], f.times, "sequence")
 
 
+def _features(item: Any) -> Features:
+    """What an encoder here takes: Features from the encoder before it, or a numeric stream as it is."""
+    return item if isinstance(item, Features) else Features.from_stream(item)
+
+
 class StandardizeConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     eps: float = Field(1e-6, gt=0)
@@ -51,17 +56,14 @@ class Standardize:
         self.mean: np.ndarray | None = None
         self.std: np.ndarray | None = None
 
-    def _values(self, item: Any) -> Features:
-        return item if isinstance(item, Features) else Features.from_stream(item)
-
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
-        feats = [self._values(x) for x in inputs]
+        feats = [_features(x) for x in inputs]
         stacked = np.concatenate([f.values.reshape(-1, f.dim) for f in feats])
         self.mean = stacked.mean(axis=0)
         self.std = stacked.std(axis=0) + self.config.eps
 
     def transform(self, item: Any) -> Features:
-        f = self._values(item)
+        f = _features(item)
         return Features(((f.values - self.mean) / self.std).astype(np.float32), f.times, f.kind)
 
     def online(self) -> RowwiseEncoder:
@@ -99,7 +101,7 @@ class Pca:
     @staticmethod
     def _rows(item: Any) -> tuple[Features, np.ndarray]:
         """The features and their rows: one per step of a sequence, the one row of a vector."""
-        f = item if isinstance(item, Features) else Features.from_stream(item)
+        f = _features(item)
         return f, np.asarray(f.values, np.float32).reshape(1 if f.kind == "vector" else len(f.values), -1)
 
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
@@ -116,10 +118,10 @@ class Pca:
         pca = PCA(n_components=k, svd_solver=solver, random_state=0).fit(rows)
         self.mean = pca.mean_.astype(np.float32)
         self.components = pca.components_.astype(np.float32)
-        spread = np.sqrt(np.maximum(pca.explained_variance_, 0.0))
+        spread = np.sqrt(pca.explained_variance_)
         # a component without spread on the train split (rows fewer or flatter than asked for) is not blown up
-        self.scale = np.where(spread > 1e-6 * max(spread.max(initial=0.0), 1e-12), spread, 1.0).astype(np.float32) \
-            if self.config.whiten else np.ones(k, np.float32)
+        self.scale = np.where(spread > 1e-6 * spread.max(), spread, 1.0).astype(np.float32) if self.config.whiten \
+            else np.ones(k, np.float32)
 
     def transform(self, item: Any) -> Features:
         f, v = self._rows(item)
@@ -154,7 +156,7 @@ class Pool:
         """Nothing to learn: the statistics are fixed."""
 
     def transform(self, item: Any) -> Features:
-        f = item if isinstance(item, Features) else Features.from_stream(item)
+        f = _features(item)
         v = f.values.reshape(len(f.values), -1)
         t = np.arange(len(v)) if f.times is None else f.times - f.times[0]
         parts = {
@@ -184,7 +186,7 @@ class RunningPool:
         self.sums: dict[str, np.ndarray] = {}
 
     def push(self, item: Any) -> Features | None:
-        f = item if isinstance(item, Features) else Features.from_stream(item)
+        f = _features(item)
         v = np.asarray(f.values, np.float64).reshape(len(f.values), -1)
         if len(v) == 0:
             return None
@@ -245,7 +247,7 @@ class Delta:
         return int(later[0]) if len(later) else len(times) - 1
 
     def transform(self, item: Any) -> Features:
-        f = item if isinstance(item, Features) else Features.from_stream(item)
+        f = _features(item)
         v = f.values.reshape(len(f.values), -1)
         if not len(v):
             return Features(np.zeros((0, v.shape[1] * (2 if self.config.keep else 1)), np.float32), f.times, "sequence")
@@ -271,7 +273,7 @@ class RunningDelta:
         self.waiting: list[tuple[np.ndarray, np.ndarray]] = []
 
     def push(self, item: Any) -> Features | None:
-        f = item if isinstance(item, Features) else Features.from_stream(item)
+        f = _features(item)
         v = f.values.reshape(len(f.values), -1)
         if not len(v):
             return None
