@@ -57,6 +57,15 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  + a learned projection to 256 before the LSTM: &proj
+    <<: *mfcc
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
+                              {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4, project: 256}}]
+  + a learned projection at lr 1e-4, 40 epochs:
+    <<: *proj
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10
   + stream dropout 0.3 (ModDrop):
     <<: *fps5
     fusion: {late-concat: {stream_dropout: 0.3}}

@@ -496,3 +496,24 @@ def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_sav
         load_registry().build("encoder", "pca", {}).fit([Features(np.full((3, 2), np.nan, np.float32), None)], [None])
     with pytest.raises(FwError, match="fit on 40 features per row; this stream gives 3"):
         enc.transform(Features(np.zeros((2, 3), np.float32), np.arange(2.0), "sequence"))
+
+
+def test_a_learned_projection_before_the_cell_shrinks_its_input_weights_offline_and_online():
+    from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+    torch.manual_seed(0)
+    full = RecurrentModule("lstm", 600, RecurrentConfig(hidden=16, layers=1, attention=True), None, steps=False)
+    thin = RecurrentModule("lstm", 600, RecurrentConfig(hidden=16, layers=1, attention=True, project=8), None,
+                           steps=False)
+    assert thin.rnn.input_size == 8 and thin.project.weight.shape == (8, 600)
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert count(thin) < count(full) / 4
+    thin.eval()
+    x, mask = torch.randn(2, 7, 600), torch.tensor([[True] * 7, [True] * 4 + [False] * 3])
+    offline = thin(x, mask)
+    assert offline.shape == (2, 32)
+    stepper = thin.online()
+    for t in range(4):
+        online = stepper.push(x[1, t:t + 1])
+    assert torch.allclose(online, offline[1], atol=1e-5)
+    with pytest.raises(ValueError):
+        RecurrentConfig(project=0)

@@ -7,7 +7,10 @@
 With ``attention: true`` the recurrent outputs go through scaled dot-product self-attention and a
 dense layer (CLUE-AI's temporal block, thesis §6.1.1): the output is the concatenation of the
 attention output and the recurrent output (2 x 512 = 1024 with the thesis' 512 units).
-``input_dropout`` is the dropout on the incoming features (0.4 after the CNN in CLUE-AI).
+``input_dropout`` is the dropout on the incoming features (0.4 after the CNN in CLUE-AI). ``project: N``
+puts a learned linear layer of N outputs between them and the recurrent cell (a low-rank factorisation of the
+cell's input weights, trained with the rest): with CLUE-AI's 10 240 inputs a step (2 x 2 cells of 1280
+features and their change) the LSTM's input weights are 21 M parameters, with ``project: 256`` 2.6 M + 0.5 M.
 """
 from __future__ import annotations
 
@@ -28,6 +31,8 @@ class RecurrentConfig(BaseModel):
     bidirectional: bool = False
     attention: bool = Field(False, description="scaled dot-product self-attention over the outputs, concatenated")
     input_dropout: float = Field(0.0, ge=0, lt=1, description="dropout on the input features")
+    project: int | None = Field(None, ge=1, description="a learned linear layer of this many outputs before the "
+                                                        "recurrent cell (none: the features enter it directly)")
 
 
 def _last_valid(out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -40,7 +45,8 @@ def _last_valid(out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
 class RecurrentModule(nn.Module):
     def __init__(self, cell: str, in_dim: int, config: RecurrentConfig, n_classes: int | None, steps: bool):
         super().__init__()
-        self.rnn = CELLS[cell](in_dim, config.hidden, num_layers=config.layers, batch_first=True,
+        self.project = nn.Linear(in_dim, config.project) if config.project else None
+        self.rnn = CELLS[cell](config.project or in_dim, config.hidden, num_layers=config.layers, batch_first=True,
                                dropout=config.dropout if config.layers > 1 else 0.0,
                                bidirectional=config.bidirectional)
         width = config.hidden * (2 if config.bidirectional else 1)
@@ -64,6 +70,12 @@ class RecurrentModule(nn.Module):
         # how much attention every step receives, averaged over the valid query steps
         self.last_attention = ((weights * valid[:, :, None]).sum(1) / valid.sum(1, keepdim=True).clamp(min=1)).detach()
         return torch.cat([self.attend(weights @ out), out], dim=-1)
+
+    def enter(self, x: torch.Tensor) -> torch.Tensor:
+        """The features as the recurrent cell receives them: dropped out, then projected where asked."""
+        if self.in_drop.p:  # (dropout of 0 is the identity)
+            x = self.in_drop(x)
+        return self.project(x) if self.project is not None else x
 
     def online(self) -> "RecurrentStepper":
         """Tick by tick: the hidden state carried from one push to the next (a bidirectional network runs on
@@ -90,8 +102,7 @@ class RecurrentModule(nn.Module):
     def _features(self, x: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The (attended, dropped-out) recurrent outputs B x T x width, and the mask: None when every step is
         valid (the last valid step is then the last step, no gather)."""
-        if self.in_drop.p:  # (dropout of 0 is the identity)
-            x = self.in_drop(x)
+        x = self.enter(x)
         if mask is not None and bool(mask.all()):
             mask = None  # every sequence fills the batch: the same numbers without packing and masking, faster
         if mask is not None:
@@ -129,7 +140,7 @@ class RecurrentStepper:
 
     def push(self, x: torch.Tensor) -> torch.Tensor:
         m = self.m
-        out, self.h = m.rnn(m.in_drop(x)[None], self.h)
+        out, self.h = m.rnn(m.enter(x)[None], self.h)
         out = out[0]
         if m.attend is not None:
             if m.out is None or not m.steps:
