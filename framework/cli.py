@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -763,6 +764,15 @@ def main(argv: list[str] | None = None) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         err_console.print(f"[red]error:[/red] {escape(f'cannot read or write{where}: {exc.strerror}')} "
                           "(free some space or choose another folder, then run again)", highlight=False, soft_wrap=True)
+        return EXIT_ERROR
+    except (MemoryError, RuntimeError) as exc:  # torch's CPU allocator raises a RuntimeError that says so
+        if isinstance(exc, RuntimeError) and "allocate memory" not in str(exc):
+            raise
+        asked = re.search(r"allocate (\d+) bytes", str(exc))
+        size = f" ({int(asked.group(1)) / 2**30:,.1f} GiB asked for at once)" if asked else ""
+        err_console.print(f"[red]error:[/red] out of memory{size}: make a size in the study smaller (a layer's "
+                          "hidden or project, batch_size, image_size, fps, episodes) and run again",
+                          highlight=False, soft_wrap=True)
         return EXIT_ERROR
     except KeyboardInterrupt:
         err_console.print("interrupted")

@@ -124,6 +124,13 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
         if len(set(groups)) < need:
             raise FwError(f"a group-aware {spec.split} split needs at least {need} recording groups; the data has "
                           f"{len(set(groups))}. Set protocol.groups: off, or add recordings")
+        largest = int(np.unique(y, return_counts=True)[1].max())
+        if largest < need:  # scikit-learn's StratifiedGroupKFold refuses when every class is smaller than its folds
+            how = f"protocol.folds to {largest}" if spec.split == "kfold" else \
+                f"protocol.test_size to {1 / max(largest, 2):.2f} ({max(largest, 2)} group folds)"
+            raise FwError(f"a group-aware {spec.split} split uses {need} folds of recording groups and needs a class "
+                          f"with at least {need} episodes; the largest has {largest}. Set {how}, or "
+                          "protocol.groups: off, or add episodes")
     out: list[Split] = []
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*least populated class.*")
@@ -168,7 +175,9 @@ def inner_folds(y: np.ndarray, groups: list[str] | None, k: int, seed: int) -> l
     idx = np.arange(len(y))
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*least populated class.*")
-        if groups is not None and len(set(groups)) >= k:
+        k = min(k, len(y))
+        # scikit-learn's group folds refuse when every class has fewer members than folds: stratify without groups
+        if groups is not None and len(set(groups)) >= k and np.unique(y, return_counts=True)[1].max() >= k:
             folds = _group_folds(k, seed).split(idx, y, np.asarray(groups))
         else:
             try:

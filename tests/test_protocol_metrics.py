@@ -5,7 +5,7 @@ import numpy as np
 
 from fw.framework.decision import majority_vote
 from fw.framework.metrics import aggregate, scores
-from fw.framework.protocol import splits, validation_split
+from fw.framework.protocol import inner_folds, splits, validation_split
 from fw.framework.study import ProtocolSpec
 
 LABELS = ["a"] * 20 + ["b"] * 10 + ["c"] * 10
@@ -75,3 +75,11 @@ def test_aggregate_gives_mean_and_std():
     agg = aggregate([a, b], ["x", "y"])["case"]
     assert agg["f1_weighted"] == {"mean": 0.5, "std": 0.5}
     assert agg["confusion_normalized"] == [[0.5, 0.5], [0.5, 0.5]]
+
+
+def test_inner_folds_of_classes_smaller_than_the_folds_cover_every_episode_once():
+    y = np.array([0, 0, 1, 1, 2])  # 5 groups, no class with 3 members: group folds cannot be stratified
+    folds = inner_folds(y, ["a", "b", "c", "d", "e"], 3, seed=0)
+    assert len(folds) == 3
+    assert sorted(np.concatenate([val for _, val in folds]).tolist()) == [0, 1, 2, 3, 4]
+    assert all(set(tr).isdisjoint(val) for tr, val in folds)

@@ -769,3 +769,23 @@ def test_output_read_by_a_pipe_that_closes_early_ends_quietly(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) != 0
     assert "Traceback" not in err and "free some space" not in err, err
+
+
+def test_a_layer_larger_than_the_memory_is_one_clear_line_and_the_run_failed(fw, tmp_path):
+    data = write_dataset(tmp_path / "ds", n=9, frames=False)
+    study = tmp_path / "huge.yaml"
+    study.write_text(f"name: tiny\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+                     "streams: {gripper: {modality: gripper, encoders: [standardize]}}\n"
+                     "head: {gru: {hidden: 4, project: 1000000000000}}\n"  # a 1e12-wide projection: terabytes
+                     "protocol: {seeds: 1, test_size: 0.34, groups: off}\ntrain: {epochs: 1, progress: false}\n")
+    err = refused(fw, "run", study, phrase="out of memory")
+    assert "GiB asked for at once" in err and "project" in err and "Traceback" not in err
+    assert set(statuses(tmp_path, "tiny").values()) == {"FAILED"}
+
+
+def test_a_group_aware_holdout_with_more_folds_than_any_class_has_episodes_says_what_to_set(fw, tmp_path):
+    data = write_dataset(tmp_path / "ds", n=9, frames=False)  # 3 episodes of each class, in recording groups
+    study = episodes_study(tmp_path, data).read_text().replace("test_size: 0.34, groups: off", "test_size: 0.2")
+    (tmp_path / "study.yaml").write_text(study)
+    for verb in ("validate", "run"):
+        refused(fw, verb, tmp_path / "study.yaml", phrase="the largest has 3. Set protocol.test_size to 0.33")
