@@ -13,6 +13,7 @@ import signal
 import socket
 import tempfile
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -109,6 +110,9 @@ class TuneResult:
     parent_run: str
 
 
+_PARENT_SETTLE_S = 2.0
+
+
 def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
     """One MLflow parent run per Optuna study, shared by every worker: the oldest one tagged with it wins."""
     query = f"tags.`fw.optuna_study` = '{name}' and tags.`fw.kind` = 'tune'"
@@ -116,6 +120,10 @@ def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
     if found:
         return found[0].info.run_id
     mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": storage})
+    # MLflow stamps a run's start time on the client before the run is stored: a worker that started at the same
+    # moment may hold an older stamp and not be visible yet. Every run created before ours is stored by the time
+    # ours is _PARENT_SETTLE_S old, so both workers then see both runs and keep the same one.
+    time.sleep(_PARENT_SETTLE_S)
     found = tracker.search(query, order_by=["attributes.start_time ASC"])
     oldest = min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id
     if oldest != mine:
