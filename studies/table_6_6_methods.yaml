@@ -3,6 +3,8 @@
 # fused in (early-window), per-class binary HMMs, majority vote; and the symbol-based framework of ch. 5.
 # With torchvision's VGG16 file (the thesis' CNN): --set 'streams.vision.encoders[0]={vgg16: {weights: imagenet, fps: 2}}'
 # (the HMM row has no CNN: it is not touched by that).
+# Measured on the 249 set at sim v7, seed 0 only (README; thesis in brackets): HMM 30.82 (70.75), symbol-based
+# framework 87.49 (92.05), CLUE-AI w/ RNN 81.69 (92.34), w/ LSTM 83.87 (94.34).
 extends: clue_ai.yaml
 name: table-6-6-methods
 variants:
