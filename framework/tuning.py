@@ -116,19 +116,22 @@ _PARENT_SETTLE_S = 2.0
 def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
     """One MLflow parent run per Optuna study, shared by every worker: the oldest one tagged with it wins."""
     query = f"tags.`fw.optuna_study` = '{name}' and tags.`fw.kind` = 'tune'"
-    found = tracker.search(query, order_by=["attributes.start_time ASC"])
-    if found:
-        return found[0].info.run_id
+
+    def oldest() -> str | None:  # the same choice, ties and all, for a worker that finds parents and one that made one
+        found = tracker.search(query)
+        return min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id if found else None
+
+    if (existing := oldest()) is not None:
+        return existing
     mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": storage})
     # MLflow stamps a run's start time on the client before the run is stored: a worker that started at the same
-    # moment may hold an older stamp and not be visible yet. Every run created before ours is stored by the time
+    # moment may hold an older stamp and not be visible yet. Every run created before ours is taken to be stored by the time
     # ours is _PARENT_SETTLE_S old, so both workers then see both runs and keep the same one.
     time.sleep(_PARENT_SETTLE_S)
-    found = tracker.search(query, order_by=["attributes.start_time ASC"])
-    oldest = min(found, key=lambda r: (r.info.start_time, r.info.run_id)).info.run_id
-    if oldest != mine:
+    winner = oldest() or mine
+    if winner != mine:
         tracker.delete(mine)
-    return oldest
+    return winner
 
 
 def _mark_failed(tracker: Tracker):
