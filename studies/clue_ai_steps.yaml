@@ -70,3 +70,8 @@ variants:
   + stream dropout 0.3 (ModDrop):
     <<: *fps5
     fusion: {late-concat: {stream_dropout: 0.3}}
+  + 4 x 4 cells through a projection shared by the cells: &cells4
+    <<: *mfcc
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5}}, standardize,
+                              {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4, project: 32,
+                                      cells: 16}}]

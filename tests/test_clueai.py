@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from fw.framework.cache import FeatureCache
 from fw.framework.compose import compose
+from fw.framework.contract import Features
 from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
 from fw.framework.errors import FwError
 from fw.framework.pipeline import Pipeline
@@ -517,3 +519,36 @@ def test_a_learned_projection_before_the_cell_shrinks_its_input_weights_offline_
     assert torch.allclose(online, offline[1], atol=1e-5)
     with pytest.raises(ValueError):
         RecurrentConfig(project=0)
+
+
+def test_a_projection_shared_by_the_grid_cells_reads_each_cells_channels_and_its_change():
+    """``cells`` with ``project``: one layer for every cell of the CNN's grid, applied to that cell's features and
+    their change (the layout the grid pooling and delta give), offline and online."""
+    from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+    from fw.plugins.encoders.cnn import _FeatureNet
+    torch.manual_seed(0)
+    channels, grid = 6, 2
+    net = _FeatureNet(nn.Identity(), pool=True, grid=grid)
+    maps = torch.randn(5, channels, 4, 4)  # five steps of a C x 4 x 4 feature map
+    rows = net(maps).numpy()
+    stepped = load_registry().build("encoder", "delta", {}).transform(Features(rows, np.arange(5.0), "sequence"))
+    x = torch.from_numpy(stepped.values)[None]  # 1 x 5 x (2 * C * cells)
+    m = RecurrentModule("lstm", x.shape[-1], RecurrentConfig(hidden=4, layers=1, project=3, cells=grid * grid),
+                        None, steps=False)
+    assert m.rnn.input_size == 3 * grid * grid and m.project.linear.weight.shape == (3, 2 * channels)
+    m.eval()
+    entered = m.enter(x)[0]  # 5 x (cells * 3)
+    pooled = nn.functional.adaptive_avg_pool2d(maps, grid)  # 5 x C x g x g
+    for cell in range(grid * grid):
+        own = pooled[:, :, cell // grid, cell % grid]  # this cell's channels at every step
+        expect = m.project.linear(torch.cat([own, own - own[0]], dim=1))
+        assert torch.allclose(entered[:, cell * 3:(cell + 1) * 3], expect, atol=1e-5)
+    offline = m(x, None)
+    stepper = m.online()
+    for t in range(5):
+        online = stepper.push(x[0, t:t + 1])
+    assert torch.allclose(online, offline[0], atol=1e-5)
+    with pytest.raises(ValueError, match="cells needs project"):
+        RecurrentConfig(cells=4)
+    with pytest.raises(FwError, match="not a whole number of channels"):
+        RecurrentModule("lstm", 10, RecurrentConfig(project=2, cells=4), None, steps=False)

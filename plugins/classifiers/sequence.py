@@ -11,14 +11,19 @@ attention output and the recurrent output (2 x 512 = 1024 with the thesis' 512 u
 puts a learned linear layer of N outputs between them and the recurrent cell (a low-rank factorisation of the
 cell's input weights, trained with the rest): with CLUE-AI's 10 240 inputs a step (2 x 2 cells of 1280
 features and their change) the LSTM's input weights are 21 M parameters, with ``project: 256`` 2.6 M + 0.5 M.
+``cells: N`` with ``project`` reads the step as the N cells of a frame grid (the CNN encoder's ``grid``, cells
+fastest within each channel, as ``grid`` then ``delta`` lay them out) and projects every cell's channels with one
+layer shared by all cells: a finer grid for few weights (4 x 4 cells of 1280 features and their change with
+``project: 32``: 82 k weights, 512 inputs a step), and a change seen in one cell is read as it would be in another.
 """
 from __future__ import annotations
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from fw.framework.contract import hookimpl
+from fw.framework.errors import FwError
 
 CELLS = {"lstm": nn.LSTM, "gru": nn.GRU, "rnn": nn.RNN}
 
@@ -33,6 +38,32 @@ class RecurrentConfig(BaseModel):
     input_dropout: float = Field(0.0, ge=0, lt=1, description="dropout on the input features")
     project: int | None = Field(None, ge=1, description="a learned linear layer of this many outputs before the "
                                                         "recurrent cell (none: the features enter it directly)")
+    cells: int | None = Field(None, ge=1, le=4096, description="with project: the step is this many grid cells "
+                              "(cells fastest within each channel, as a CNN encoder's grid gives them); one layer "
+                              "shared by the cells projects each cell's channels, cells x project enter the cell")
+
+    @model_validator(mode="after")
+    def _cells_need_project(self) -> "RecurrentConfig":
+        if self.cells and not self.project:
+            raise ValueError("cells needs project: the number of outputs of the layer shared by the cells")
+        return self
+
+
+class CellProjection(nn.Module):
+    """One linear layer applied to every cell of a grid: B x T x (channels * cells), cells fastest, becomes
+    B x T x (cells * out)."""
+
+    def __init__(self, in_dim: int, cells: int, out: int):
+        super().__init__()
+        if in_dim % cells:
+            raise FwError(f"cells: {cells}: the step's {in_dim} features are not a whole number of channels for each "
+                          f"of {cells} cells; set cells to the grid's cells (grid g gives g x g)")
+        self.cells = cells
+        self.linear = nn.Linear(in_dim // cells, out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        per_cell = x.reshape(*x.shape[:-1], -1, self.cells).transpose(-1, -2)  # ... x cells x channels
+        return self.linear(per_cell).flatten(-2)
 
 
 def _last_valid(out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -45,8 +76,12 @@ def _last_valid(out: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
 class RecurrentModule(nn.Module):
     def __init__(self, cell: str, in_dim: int, config: RecurrentConfig, n_classes: int | None, steps: bool):
         super().__init__()
-        self.project = nn.Linear(in_dim, config.project) if config.project else None
-        self.rnn = CELLS[cell](config.project or in_dim, config.hidden, num_layers=config.layers, batch_first=True,
+        if config.project and config.cells:
+            self.project: nn.Module | None = CellProjection(in_dim, config.cells, config.project)
+        else:
+            self.project = nn.Linear(in_dim, config.project) if config.project else None
+        width_in = config.project * (config.cells or 1) if config.project else in_dim
+        self.rnn = CELLS[cell](width_in, config.hidden, num_layers=config.layers, batch_first=True,
                                dropout=config.dropout if config.layers > 1 else 0.0,
                                bidirectional=config.bidirectional)
         width = config.hidden * (2 if config.bidirectional else 1)
