@@ -75,3 +75,8 @@ variants:
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4, project: 32,
                                       cells: 16}}]
+  + 4 x 4 cells through a shared projection at lr 1e-4, 40 epochs:
+    <<: *cells4
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10
