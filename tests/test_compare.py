@@ -137,7 +137,7 @@ def test_validate_print_is_the_resolved_study_as_pure_yaml(tmp_path):
     doc = yaml.safe_load(done.stdout)
     assert doc["train"]["weight_decay"] == 0.0 and doc["train"]["lr"] == 0.002
     assert doc["head"] == {"gru": {"hidden": 128, "layers": 2, "dropout": 0.0, "bidirectional": False,
-                                   "attention": False, "input_dropout": 0.0, "project": None}}
+                                   "attention": False, "input_dropout": 0.0, "project": None, "cells": None}}
     assert "valid study" in done.stderr and "valid study" not in done.stdout
     again = tmp_path / "resolved.yaml"
     again.write_text(done.stdout)
