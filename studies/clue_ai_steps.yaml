@@ -20,8 +20,8 @@
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights).
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
-# on seed 0 only (the 5 frames/s row there: 87.64): lr 1e-4 87.78 (LOC F1 75, EUA 77; training took 45 min,
-# 2681 s), 256 principal components 80.04 (safe F1 63, LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned
+# at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of training
+# a split); on seed 0 only (the 5 frames/s row there: 87.64): 256 principal components 80.04 (safe F1 63, LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned
 # projection to 256 83.75 (321 s), the same at lr 1e-4 78.88 (292 s), ModDrop 74.35; 4 x 4 cells, each cell's features
 # and their change through one layer to 32 shared by the cells (82 k weights instead of 21 M), 55.86 at lr 1e-3 (782 s)
 # and 61.86 at lr 1e-4 (957 s): finer cells for fewer weights lose on every class.
