@@ -13,7 +13,7 @@
 # - the rows after it are each on top of the 5 frames/s row: the thesis' lr 1e-4 (lr 1e-3 did worse than 1e-4 on the
 #   thesis' features, and with it the folds' best epochs are the 2nd or 3rd: the LSTM learns the train split by heart),
 #   and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
-#   components on the train split (an LSTM epoch costs ~35 s here with 10 240 inputs, ~8 s with 256);
+#   components on the train split (an LSTM epoch costs 15-16.5 s on an idle machine here with 10 240 inputs, ~8 s with 256);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
