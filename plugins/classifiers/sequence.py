@@ -15,6 +15,9 @@ features and their change) the LSTM's input weights are 21 M parameters, with ``
 fastest within each channel, as ``grid`` then ``delta`` lay them out) and projects every cell's channels with one
 layer shared by all cells: a finer grid for few weights (4 x 4 cells of 1280 features and their change with
 ``project: 32``: 82 k weights, 512 inputs a step), and a change seen in one cell is read as it would be in another.
+It assumes the step comes from ``grid`` through ``delta`` and ``standardize`` with nothing that mixes the features
+between (after ``pca``, or over several streams' fused features, the cells are gone and only the width is checked,
+when the model is built).
 """
 from __future__ import annotations
 
