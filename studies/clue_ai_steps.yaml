@@ -13,18 +13,20 @@
 # - the rows after it are each on top of the 5 frames/s row: the thesis' lr 1e-4 (lr 1e-3 did worse than 1e-4 on the
 #   thesis' features, and with it the folds' best epochs are the 2nd or 3rd: the LSTM learns the train split by heart),
 #   and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
-#   components on the train split (an LSTM epoch costs 15-16.5 s on an idle machine here with 10 240 inputs, ~8 s with 256);
+#   components on the train split (an LSTM epoch costs 15-16.5 s on an idle machine here with 10 240 inputs,
+#   ~8 s with 256);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights).
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
-# at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of training
-# a split); on seed 0 only (the 5 frames/s row there: 87.64): 256 principal components 80.04 (safe F1 63, LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned
-# projection to 256 83.75 (321 s), the same at lr 1e-4 78.88 (292 s), ModDrop 74.35; 4 x 4 cells, each cell's features
-# and their change through one layer to 32 shared by the cells (82 k weights instead of 21 M), 55.86 at lr 1e-3 (782 s)
-# and 61.86 at lr 1e-4 (957 s): finer cells for fewer weights lose on every class.
+# at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of
+# training a split); on seed 0 only (the 5 frames/s row there: 87.64): 256 principal components 80.04 (safe F1 63,
+# LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned projection to 256 83.75 (321 s), the same at lr 1e-4
+# 78.88 (292 s), ModDrop 74.35; 4 x 4 cells, each cell's features and their change through one layer to 32 shared by
+# the cells (82 k weights instead of 21 M), 55.86 at lr 1e-3 (782 s) and 61.86 at lr 1e-4 (957 s): finer cells for
+# fewer weights lose on every class.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
