@@ -86,3 +86,7 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  + what appeared and what vanished anywhere (4 x 4 cells, each channel's largest rise and fall): &extremes
+    <<: *mfcc
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5, cells: 16}}, standardize,
+                              {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]

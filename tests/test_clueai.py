@@ -552,3 +552,32 @@ def test_a_projection_shared_by_the_grid_cells_reads_each_cells_channels_and_its
         RecurrentConfig(cells=4)
     with pytest.raises(FwError, match="not a whole number of channels"):
         RecurrentModule("lstm", 10, RecurrentConfig(project=2, cells=4), None, steps=False)
+
+
+def test_delta_over_cells_gives_what_appeared_and_what_vanished_anywhere():
+    """``delta: {cells: N}`` on a grid's layout: per channel, the cells' mean, the largest rise and the largest fall
+    since the reference; a slid object (down in one cell, up in another) and a removed one (only down) differ."""
+    from fw.plugins.encoders.cnn import _FeatureNet
+    channels, grid = 3, 2
+    net = _FeatureNet(nn.Identity(), pool=True, grid=grid)
+    before = torch.zeros(1, channels, 4, 4)
+    before[0, 1, 0:2, 0:2] = 4.0  # an object's feature (channel 1) in the top-left cell
+    slid, removed = torch.zeros_like(before), torch.zeros_like(before)
+    slid[0, 1, 2:4, 2:4] = 4.0  # the same object, bottom-right
+    rows = {name: net(torch.cat([before, after])).numpy() for name, after in (("slid", slid), ("removed", removed))}
+    enc = load_registry().build("encoder", "delta", {"cells": grid * grid})
+    out = {name: enc.transform(Features(r, np.arange(2.0), "sequence")).values for name, r in rows.items()}
+    assert out["slid"].shape == (2, 3 * channels)
+    mean, rise, fall = np.split(out["slid"][1], 3)
+    assert np.allclose(mean, [0, 1, 0]) and np.allclose(rise, [0, 4, 0]) and np.allclose(fall, [0, -4, 0])
+    mean, rise, fall = np.split(out["removed"][1], 3)
+    assert np.allclose(mean, [0, 0, 0]) and np.allclose(rise, [0, 0, 0]) and np.allclose(fall, [0, -4, 0])
+    assert np.allclose(out["slid"][0], [0, 1, 0, 0, 0, 0, 0, 0, 0])  # the reference step: no change
+    online = enc.online()
+    pushed = [online.push(Features(rows["slid"][i:i + 1], np.arange(2.0)[i:i + 1], "sequence")).values
+              for i in range(2)]
+    assert np.allclose(np.concatenate(pushed), out["slid"])
+    only_change = load_registry().build("encoder", "delta", {"cells": 4, "keep": False})
+    assert only_change.transform(Features(rows["slid"], np.arange(2.0), "sequence")).values.shape == (2, 2 * channels)
+    with pytest.raises(FwError, match="not a multiple of 4"):
+        enc.transform(Features(np.zeros((2, 10), np.float32), np.arange(2.0), "sequence"))

@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from fw.framework.contract import Features, hookimpl
-from fw.framework.errors import DataError
+from fw.framework.errors import CompositionError, DataError
 from fw.framework.online import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
 
 
@@ -225,11 +225,20 @@ class DeltaConfig(BaseModel):
     after_s: float = Field(0.0, ge=0, description="the reference is the first step this many seconds into the stream "
                            "(a camera's first frames may come before the scene is set or its exposure has settled); "
                            "earlier steps are compared with it too")
+    cells: int | None = Field(None, ge=2, le=4096, description=(
+        "read each step as the N cells of a frame CNN's grid (cells fastest within each channel, the layout `grid` "
+        "gives) and give, per channel, its largest rise and its largest fall over the cells since the reference "
+        "(what appeared anywhere, what vanished anywhere), beside the cells' mean if keep: 3 x channels a step "
+        "instead of 2 x N x channels"))
 
 
 class Delta:
     """Each step's features and their change since the episode's first step: what moved, appeared or vanished
-    in the scene since the task began (a moved object and a removed one differ there, not in one frame)."""
+    in the scene since the task began (a moved object and a removed one differ there, not in one frame).
+
+    With ``cells: N`` the change is taken cell by cell and summarised over the cells by its extremes per channel:
+    an object slid to another place raises its features in one cell and lowers them in another, a removed one only
+    lowers them, and a 5-9 px object is not averaged away with the rest of its cell."""
 
     def __init__(self, config: DeltaConfig):
         self.config = config
@@ -237,9 +246,25 @@ class Delta:
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
         """Nothing to learn."""
 
+    def _width(self, width: int) -> int:
+        n = self.config.cells
+        if n is None:
+            return width * (2 if self.config.keep else 1)
+        if width % n:
+            raise CompositionError(f"delta: cells: {n} needs steps of N cells x channels, but a step has {width} values "
+                            f"(not a multiple of {n}); set the frame CNN's grid to sqrt(cells) or drop cells")
+        return width // n * (3 if self.config.keep else 2)
+
     def _rows(self, v: np.ndarray, first: np.ndarray) -> np.ndarray:
-        change = v - first[None]
-        return np.concatenate([v, change], axis=1) if self.config.keep else change
+        n = self.config.cells
+        if n is None:
+            change = v - first[None]
+            return np.concatenate([v, change], axis=1) if self.config.keep else change
+        self._width(v.shape[1])
+        cells = v.reshape(len(v), -1, n)
+        change = cells - first.reshape(1, -1, n)
+        parts = [cells.mean(axis=2)] if self.config.keep else []
+        return np.concatenate(parts + [change.max(axis=2), change.min(axis=2)], axis=1)
 
     def reference(self, times: np.ndarray) -> int:
         """The index of the reference step: the first at least ``after_s`` after the first (else the last)."""
@@ -250,7 +275,7 @@ class Delta:
         f = _features(item)
         v = f.values.reshape(len(f.values), -1)
         if not len(v):
-            return Features(np.zeros((0, v.shape[1] * (2 if self.config.keep else 1)), np.float32), f.times, "sequence")
+            return Features(np.zeros((0, self._width(v.shape[1])), np.float32), f.times, "sequence")
         return Features(self._rows(v, v[self.reference(f.times)]).astype(np.float32), f.times, "sequence")
 
     def online(self) -> "RunningDelta":
