@@ -44,6 +44,7 @@ class StreamPlan:
     fit: list[Step] = field(default_factory=list)
     neural: list[Step] = field(default_factory=list)
     output: str = "sequence"
+    grid_cells: int | None = None  # the frame CNN's grid cells the chain's output still holds in their layout
 
 
 @dataclass
@@ -79,6 +80,26 @@ def _refuse(study: Study, where: str, why: str) -> CompositionError:
     return CompositionError(f"{study.file or study.name}: {where}: {why}")
 
 
+def _check_cells(study: Study, where: str, step: Step, grid_cells: int | None) -> int | None:
+    """A component that reads a step as the cells of a frame CNN's grid (``cells: N``) needs the N = g x g cells of
+    a CNN's ``grid: g`` before it, with only layout-keeping encoders (tag ``cells: keep``) between; returns the cells
+    the next component gets."""
+    grid = getattr(step.config, "grid", None)
+    if grid:
+        return int(grid) ** 2
+    cells = getattr(step.config, "cells", None)
+    if cells:
+        if grid_cells is None:
+            raise _refuse(study, where, f"cells: {cells} reads each step as the cells of a frame CNN's grid, but no "
+                                        "encoder before it gives grid cells in their layout (put a CNN with grid: g "
+                                        "first, with only standardize or delta between) or drop cells")
+        if cells != grid_cells:
+            raise _refuse(study, where, f"cells: {cells}, but the frame CNN before it gives {grid_cells} grid cells "
+                                        f"(grid: {round(grid_cells ** 0.5)}); set cells: {grid_cells}")
+        return None  # the cells are read here: what comes out has their layout no more
+    return grid_cells if step.tags.get("cells") == "keep" else None
+
+
 def compose(study: Study, registry: Registry | None = None) -> Plan:
     registry = registry or load_registry()
     dataset = _resolve(registry, study, "dataset", ComponentRef(name=study.data.source, params=study.data.params),
@@ -94,8 +115,10 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
                                         f"(see `fw plugins` for encoders that accept {spec.modality})")
         if not spec.encoders:
             current = "sequence"
+        grid_cells: int | None = None  # the cells of a frame CNN's grid, while the chain keeps their layout
         for i, ref in enumerate(spec.encoders):
             step = _resolve(registry, study, "encoder", ref, f"{where}.encoders[{i}]")
+            grid_cells = _check_cells(study, f"{where}.encoders[{i}].{ref.name}", step, grid_cells)
             tags = step.tags
             accepts = tags.get("modality")
             takes = tags.get("input", "raw" if accepts else "sequence")
@@ -119,6 +142,7 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
             output = tags.get("output", "sequence")
             current = "sequence" if current == "raw" and output == "same" else (current if output == "same" else output)
         plan.output = current
+        plan.grid_cells = grid_cells
         streams[sname] = plan
 
     fusion = None
@@ -150,6 +174,8 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         head_input = fusion.tags.get("output", "sequence")
 
     head = _resolve(registry, study, "head", study.head, "head")
+    _check_cells(study, f"head.{head.name}", head,
+                 next(iter(streams.values())).grid_cells if fusion is None and len(streams) == 1 else None)
     htags = head.tags
     if htags.get("input", "sequence") != head_input and htags.get("input") != "any":
         raise _refuse(study, "head", f"head '{head.name}' takes {htags.get('input')}s, but "

@@ -410,6 +410,8 @@ TAGS: dict[str, tuple[tuple[Any, ...] | None, str]] = {
     "output": (("sequence", "vector", "same"), "what it gives (same: as its input)"),
     "frozen": ((True, False), "a fit encoder whose output does not depend on the train split: cached on disk"),
     "steps": ((True, False), "a head that labels every step (for decision: majority-vote)"),
+    "cells": (("keep",), "an encoder whose output keeps a frame CNN's grid cells in their layout (channels, cells "
+                         "fastest), so a later `cells: N` can still read them"),
 }
 
 

@@ -90,3 +90,8 @@ variants:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5, cells: 16}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
+  + what appeared and what vanished anywhere at lr 1e-4, 40 epochs:
+    <<: *extremes
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10

@@ -581,3 +581,29 @@ def test_delta_over_cells_gives_what_appeared_and_what_vanished_anywhere():
     assert only_change.transform(Features(rows["slid"], np.arange(2.0), "sequence")).values.shape == (2, 2 * channels)
     with pytest.raises(FwError, match="not a multiple of 4"):
         enc.transform(Features(np.zeros((2, 10), np.float32), np.arange(2.0), "sequence"))
+
+
+def test_cells_must_match_the_frame_cnns_grid_at_validation():
+    """``cells: N`` (delta, or a recurrent encoder's projection) needs the g x g cells of a CNN's ``grid: g`` before
+    it, through layout-keeping encoders only: a wrong N or a missing grid is one error at composition."""
+    def study(vision):
+        return study_from_dict({"name": "c", "data": {"source": "sim-tabletop", "params": {"episodes": 14}},
+                                "streams": {"vision": {"modality": "frames", "encoders": vision}},
+                                "head": {"mlp": {}}})
+    lstm = {"lstm": {"hidden": 8}}
+    compose(study([{"efficientnet-lite0": {"grid": 4}}, {"delta": {"cells": 16}}, "standardize", lstm]))
+    compose(study([{"efficientnet-lite0": {"grid": 2}}, "delta", "standardize",
+                   {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+    with pytest.raises(FwError, match="cells: 16, but the frame CNN before it gives 4 grid cells .* set cells: 4"):
+        compose(study([{"efficientnet-lite0": {"grid": 2}}, {"delta": {"cells": 16}}, lstm]))
+    with pytest.raises(FwError, match="no encoder before it gives grid cells"):
+        compose(study([{"efficientnet-lite0": {}}, {"delta": {"cells": 16}}, lstm]))
+    with pytest.raises(FwError, match="no encoder before it gives grid cells"):  # pca mixes the cells
+        compose(study([{"efficientnet-lite0": {"grid": 2}}, {"pca": {"components": 8}},
+                       {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+    with pytest.raises(FwError, match="no encoder before it gives grid cells"):  # delta's cells summary drops them
+        compose(study([{"efficientnet-lite0": {"grid": 2}}, {"delta": {"cells": 4}},
+                       {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+    empty = Features(np.zeros((0, 8), np.float32), np.zeros(0), "sequence")
+    assert load_registry().build("encoder", "delta", {"cells": 4}).transform(empty).values.shape == (0, 6)
+    assert load_registry().build("encoder", "delta", {}).online().push(empty) is None

@@ -38,6 +38,11 @@ class Channels(StatelessRowwise):
         return Features(f.values[:, [columns.index(n) for n in self.config.names]], f.times, "sequence")
 
 
+def _flat(values: np.ndarray) -> np.ndarray:
+    """Steps x (everything else flattened), for 0 steps too."""
+    return values.reshape(len(values), int(np.prod(values.shape[1:], dtype=np.int64)))
+
+
 def _features(item: Any) -> Features:
     """What an encoder here takes: Features from the encoder before it, or a numeric stream as it is."""
     return item if isinstance(item, Features) else Features.from_stream(item)
@@ -157,7 +162,9 @@ class Pool:
 
     def transform(self, item: Any) -> Features:
         f = _features(item)
-        v = f.values.reshape(len(f.values), -1)
+        v = _flat(f.values)
+        if not len(v):
+            raise DataError("pool: a sequence of no steps has no statistics (an empty stream in this episode?)")
         t = np.arange(len(v)) if f.times is None else f.times - f.times[0]
         parts = {
             "mean": lambda: v.mean(0), "std": lambda: v.std(0), "min": lambda: v.min(0), "max": lambda: v.max(0),
@@ -187,7 +194,7 @@ class RunningPool:
 
     def push(self, item: Any) -> Features | None:
         f = _features(item)
-        v = np.asarray(f.values, np.float64).reshape(len(f.values), -1)
+        v = _flat(np.asarray(f.values, np.float64))
         if len(v) == 0:
             return None
         t = np.arange(self.n, self.n + len(v), dtype=np.float64) if f.times is None else np.asarray(f.times, np.float64)
@@ -225,20 +232,22 @@ class DeltaConfig(BaseModel):
     after_s: float = Field(0.0, ge=0, description="the reference is the first step this many seconds into the stream "
                            "(a camera's first frames may come before the scene is set or its exposure has settled); "
                            "earlier steps are compared with it too")
-    cells: int | None = Field(None, ge=2, le=4096, description=(
-        "read each step as the N cells of a frame CNN's grid (cells fastest within each channel, the layout `grid` "
-        "gives) and give, per channel, its largest rise and its largest fall over the cells since the reference "
-        "(what appeared anywhere, what vanished anywhere), beside the cells' mean if keep: 3 x channels a step "
-        "instead of 2 x N x channels"))
+    cells: int | None = Field(None, ge=4, le=49, description=(
+        "read each step as the N = g x g cells of a frame CNN's grid: g (channels, cells fastest within each, the "
+        "layout `grid` gives) and give per channel the largest and the smallest change over the cells since the "
+        "reference (what appeared anywhere, what vanished anywhere), after the cells' mean if keep: 3 x channels a "
+        "step instead of 2 x N x channels (2 x channels instead of N x channels without keep)"))
 
 
 class Delta:
-    """Each step's features and their change since the episode's first step: what moved, appeared or vanished
-    in the scene since the task began (a moved object and a removed one differ there, not in one frame).
+    """Each step's features and their change since the reference step (the first, or the first ``after_s`` into
+    the stream): what moved, appeared or vanished in the scene since the task began (a moved object and a removed one
+    differ there, not in one frame).
 
-    With ``cells: N`` the change is taken cell by cell and summarised over the cells by its extremes per channel:
-    an object slid to another place raises its features in one cell and lowers them in another, a removed one only
-    lowers them, and a 5-9 px object is not averaged away with the rest of its cell."""
+    With ``cells: N`` the change is taken cell by cell and summarised per channel by its largest and smallest value
+    over the cells (where it happened is dropped): an object slid to another place raises its features in one cell
+    and lowers them in another, a removed one only lowers them; the step gets 3 x channels values instead of the
+    2 x N x channels of the cells and their change."""
 
     def __init__(self, config: DeltaConfig):
         self.config = config
@@ -251,8 +260,8 @@ class Delta:
         if n is None:
             return width * (2 if self.config.keep else 1)
         if width % n:
-            raise CompositionError(f"delta: cells: {n} needs steps of N cells x channels, but a step has {width} values "
-                            f"(not a multiple of {n}); set the frame CNN's grid to sqrt(cells) or drop cells")
+            raise CompositionError(f"delta: cells: {n} needs steps of channels x {n} cells, but a step has {width} "
+                                   f"values (not a multiple of {n}); set cells to the frame CNN's grid squared")
         return width // n * (3 if self.config.keep else 2)
 
     def _rows(self, v: np.ndarray, first: np.ndarray) -> np.ndarray:
@@ -273,7 +282,7 @@ class Delta:
 
     def transform(self, item: Any) -> Features:
         f = _features(item)
-        v = f.values.reshape(len(f.values), -1)
+        v = _flat(f.values)
         if not len(v):
             return Features(np.zeros((0, self._width(v.shape[1])), np.float32), f.times, "sequence")
         return Features(self._rows(v, v[self.reference(f.times)]).astype(np.float32), f.times, "sequence")
@@ -299,7 +308,7 @@ class RunningDelta:
 
     def push(self, item: Any) -> Features | None:
         f = _features(item)
-        v = f.values.reshape(len(f.values), -1)
+        v = _flat(f.values)
         if not len(v):
             return None
         times = np.asarray(f.times, dtype=np.float64)
@@ -386,10 +395,10 @@ def fw_register(registry):
     registry.add("encoder", "gripper-cnn", Conv1d, config=Conv1dConfig,
                  tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
     registry.add("encoder", "standardize", Standardize, config=StandardizeConfig,
-                 tags={"input": "any", "output": "same", "trainer": "fit"})
+                 tags={"input": "any", "output": "same", "trainer": "fit", "cells": "keep"})
     registry.add("encoder", "pca", Pca, config=PcaConfig,
                  tags={"input": "any", "output": "same", "trainer": "fit"})
     registry.add("encoder", "delta", Delta, config=DeltaConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
+                 tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"})
     registry.add("encoder", "pool", Pool, config=PoolConfig,
                  tags={"input": "sequence", "output": "vector", "trainer": "fit", "frozen": True})
