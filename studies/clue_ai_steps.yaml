@@ -18,7 +18,11 @@
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
-#   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights).
+#   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights);
+# - a slid object lowers its features in one cell and raises them in another, a removed one only lowers them: per
+#   channel the largest and the smallest change over the 4 x 4 cells since the scene was set, beside the cells' mean
+#   (`delta: {cells: 16}`, 3 840 inputs a step), instead of the 2 x 2 cells; and the same change as a fourth stream
+#   beside the 5 frames/s row's vision stream (its own LSTM of 128).
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
 # at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of
@@ -26,7 +30,8 @@
 # LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned projection to 256 83.75 (321 s), the same at lr 1e-4
 # 78.88 (292 s), ModDrop 74.35; 4 x 4 cells, each cell's features and their change through one layer to 32 shared by
 # the cells (82 k weights instead of 21 M), 55.86 at lr 1e-3 (782 s) and 61.86 at lr 1e-4 (957 s): finer cells for
-# fewer weights lose on every class.
+# fewer weights lose on every class; the largest and smallest change over 4 x 4 cells instead of the 2 x 2 cells,
+# seed 0: 78.12 at lr 1e-3 (789 s; LOC recall 100 %, but safe F1 64, SPC 77) and 76.40 at lr 1e-4 (1311 s).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
@@ -95,3 +100,12 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  + what appeared and what vanished anywhere, a fourth stream beside the 5 frames/s row's, lr 1e-4, 40 epochs:
+    <<: *fps5
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10
+    streams.changes:
+      modality: frames
+      encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5, cells: 16, keep: false}}, standardize,
+                 {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}]
