@@ -31,7 +31,9 @@
 # 78.88 (292 s), ModDrop 74.35; 4 x 4 cells, each cell's features and their change through one layer to 32 shared by
 # the cells (82 k weights instead of 21 M), 55.86 at lr 1e-3 (782 s) and 61.86 at lr 1e-4 (957 s): finer cells for
 # fewer weights lose on every class; the largest and smallest change over 4 x 4 cells instead of the 2 x 2 cells,
-# seed 0: 78.12 at lr 1e-3 (789 s; LOC recall 100 %, but safe F1 64, SPC 77) and 76.40 at lr 1e-4 (1311 s).
+# seed 0: 78.12 at lr 1e-3 (789 s; LOC recall 100 %, but safe F1 64, SPC 77) and 76.40 at lr 1e-4 (1311 s); as a
+# fourth stream beside the 5 frames/s row's at lr 1e-4, seed 1 (the split whose four LOC episodes that row misses):
+# 84.73 (2121 s), LOC still 0 of 4 (three taken for DIS, one for EUA), against 87.46 without it.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
