@@ -107,7 +107,8 @@ class Pca:
     def _rows(item: Any) -> tuple[Features, np.ndarray]:
         """The features and their rows: one per step of a sequence, the one row of a vector."""
         f = _features(item)
-        return f, np.asarray(f.values, np.float32).reshape(1 if f.kind == "vector" else len(f.values), -1)
+        v = np.asarray(f.values, np.float32)
+        return f, v.reshape(1, -1) if f.kind == "vector" else _flat(v)
 
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
         from sklearn.decomposition import PCA
