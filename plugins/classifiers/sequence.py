@@ -16,8 +16,8 @@ fastest within each channel, as ``grid`` then ``delta`` lay them out) and projec
 layer shared by all cells: a finer grid for few weights (4 x 4 cells of 1280 features and their change with
 ``project: 32``: 82 k weights, 512 inputs a step), and a change seen in one cell is read as it would be in another.
 It assumes the step comes from ``grid`` through ``delta`` and ``standardize`` with nothing that mixes the features
-between (after ``pca``, or over several streams' fused features, the cells are gone and only the width is checked,
-when the model is built).
+between: composing a study checks that (framework/compose.py ``_check_cells``: a CNN's ``grid: g`` with g x g = N
+before it, only encoders tagged ``cells: keep`` between); the module checks the width when it is built.
 """
 from __future__ import annotations
 
