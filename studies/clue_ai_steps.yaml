@@ -111,3 +111,12 @@ variants:
       modality: frames
       encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5, cells: 16, keep: false}}, standardize,
                  {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}]
+  + a camera that frames the whole table (160 px): &workspace
+    <<: *fps5
+    data.params.camera: workspace
+    data.params.image_size: 160
+  + a camera that frames the whole table at lr 1e-4, 40 epochs:
+    <<: *workspace
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10

@@ -3,6 +3,7 @@ generation is deterministic (any number of workers, shards, interrupted runs), s
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -382,3 +383,53 @@ def test_live_audio_is_the_data_sets_microphone():
     mic = Microphone(16000, np.random.default_rng(1))
     parts = [mic.chunk(rec, t)[0] for t in (0.25, 0.5, 1.0)]  # chunk by chunk, the impact's tail carried over
     assert sum(len(x) for x in parts) == 16000 and np.max(np.abs(parts[1])) > 4 * np.max(np.abs(parts[0]))
+
+
+def test_the_workspace_camera_frames_the_whole_table_the_head_camera_does_not():
+    """An object the hand slides 15-24 cm sideways (LOC) can end at |y| 0.32 m: in the workspace camera's view, at
+    the side of (or beyond) the head camera's."""
+    from fw.plugins.datasets.sim.sensors import Recorder
+    from fw.plugins.datasets.sim.world import TABLE_Z, World
+    corners = [(x, y, TABLE_Z + z) for x in (0.38, 0.68) for y in (-0.32, 0.32) for z in (0.0, 0.1)]
+    inside = {}
+    for placement in ("head", "workspace"):
+        worst = []
+        for seed in range(6):  # the placement's jitter: eye +-3 cm, look +-2 cm, field of view 6 deg
+            world = World.create(np.random.default_rng(seed))
+            try:
+                rec = Recorder(world, np.random.default_rng([seed, 1]), image_size=128, placement=placement)
+                pixels = [rec._pixel(np.array(c)) for c in corners]
+            finally:
+                world.close()
+            worst.append(min(min(r, c, 127 - r, 127 - c) for r, c in pixels))  # the margin to the frame's side
+        inside[placement] = min(worst)
+    assert inside["workspace"] >= 2
+    assert inside["head"] < 0
+
+
+def test_a_placed_cameras_detections_do_not_shift_the_rest_of_the_run(monkeypatch):
+    """The perfect interpreter's misses draw from their own generator for a placed camera: how many objects are
+    detected leaves the run, the gripper and the audio as they were. The head camera keeps sim v7's shared draws."""
+    from fw.plugins.datasets.sim import sensors, simulate_episode
+    runs = {}
+    for camera in ("head", "workspace"):
+        for miss in (0.0, 0.5):
+            class Missing(sensors.Recorder):
+                miss_rate: float = miss
+            monkeypatch.setattr(sensors, "Recorder", dataclass(Missing))
+            ep, _ = simulate_episode(SimConfig(image_size=16, camera=camera, seed=3, attempts=1), 0, "DIS")
+            runs[camera, miss] = ep
+    same = {camera: np.array_equal(runs[camera, 0.0].streams["audio"].data, runs[camera, 0.5].streams["audio"].data)
+            and np.array_equal(runs[camera, 0.0].streams["gripper"].data, runs[camera, 0.5].streams["gripper"].data)
+            for camera in ("head", "workspace")}
+    assert same == {"head": False, "workspace": True}
+    assert runs["workspace", 0.0].streams["symbols"].data != runs["workspace", 0.5].streams["symbols"].data
+
+
+def test_the_head_camera_keeps_the_sets_made_before_the_camera_could_be_placed(fw, tmp_path):
+    assert SimConfig(camera="head").content_key() == SimConfig().content_key()
+    assert SimConfig(camera="workspace").content_key() != SimConfig().content_key()
+    study = tmp_path / "s.yaml"
+    study.write_text("extends: saif.yaml\nname: x\n")
+    code, out, err = fw("validate", study, "--set", "data.params.camera=ceiling")
+    assert code == EXIT_ERROR and "head" in err + out and "workspace" in err + out

@@ -41,7 +41,8 @@ def shrink(raw: dict) -> dict:
     raw = copy.deepcopy(raw)
     data = raw["data"]
     if data["source"] == "sim-tabletop":
-        data["params"] = dict(TINY_SIM)
+        placed = {k: v for k, v in data.get("params", {}).items() if k == "camera"}  # a sensor the row is about
+        data["params"] = {**TINY_SIM, **placed}
         raw["protocol"] = {**raw.get("protocol", {}), "test_size": 0.34}
     raw["protocol"] = {**raw.get("protocol", {}), "seeds": 1, "first_seed": 0}
     if raw["protocol"].get("split") == "kfold":

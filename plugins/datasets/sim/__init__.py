@@ -48,6 +48,11 @@ class SimConfig(BaseModel):
         "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal")
     image_size: int = Field(224, ge=16, le=512)
     camera_hz: float = Field(10.0, gt=0, le=60)
+    camera: Literal["head", "workspace"] = Field(
+        "head", description="where the camera stands: head (sim v7: off to the robot's left; an object slid to the "
+        "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
+        "objects ~20 % smaller). A placed camera's detections draw from their own generator, so the runs, audio and "
+        "gripper of a workspace set do not depend on what it sees (the head camera's do, as in sim v7)")
     symbol_hz: float = Field(10.0, gt=0, le=60)
     gripper_hz: float = Field(50.0, gt=0, le=500)
     audio_rate: int = Field(16000, ge=8000, le=48000)
@@ -102,6 +107,8 @@ class SimConfig(BaseModel):
             doc.pop("combined"), doc.pop("combined_episodes")
         if self.interpreter == "perfect":  # the sets made before the interpreter had a noise model keep their key
             doc.pop("interpreter"), doc.pop("interpreter_noise")
+        if self.camera == "head":  # and those made before the camera could be placed
+            doc.pop("camera")
         return hashlib.sha256(json.dumps([VERSION, doc], sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -123,6 +130,12 @@ def intents(config: SimConfig) -> list[str]:
     return order
 
 
+def perception_rng(config: SimConfig, index: int, attempt: int) -> np.random.Generator | None:
+    """The perfect interpreter's own draws for a placed camera; None for the head camera: sim v7 drew them from
+    the run's rng, so that what the camera sees shifted the rest of the run, and its sets stay what they were."""
+    return None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23])
+
+
 def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episode, dict[str, Any]]:
     """One episode: attempts with fresh seeds until the physics gives the intended class, else relabel."""
     from .sensors import Recorder, synthesise_audio
@@ -142,7 +155,8 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
             noisy = config.interpreter == "realistic"
             rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz,
                            interpreter=config.interpreter_noise if noisy else None,
-                           noise_rng=np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None)
+                           noise_rng=np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
+                           placement=config.camera, perception_rng=perception_rng(config, index, attempt))
             world.hooks.append(rec)
             world.wait(0.3)
             bystander = None
@@ -357,7 +371,7 @@ def _simulate_command(args: Any) -> int:
     from fw.framework.study import study_error
     params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
                                 "image_size": args.image_size, "workers": args.workers,
-                                "proportions": args.proportions, "camera_hz": args.camera_hz,
+                                "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,
                                 "interpreter": args.interpreter, "combined": args.combined,
                                 "combined_episodes": args.combined_episodes}.items() if v is not None}
     try:
@@ -392,6 +406,8 @@ def fw_data_commands(commands, registry):
     sp.add_argument("--proportions", choices=["table-6.1", "table-5.1", "uniform"])
     sp.add_argument("--image-size", type=int)
     sp.add_argument("--camera-hz", type=float)
+    sp.add_argument("--camera", choices=["head", "workspace"],
+                    help="where the camera stands: head (default) or workspace (the whole table in view)")
     sp.add_argument("--interpreter", choices=["perfect", "realistic"],
                     help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
                          "misses, arm occlusion, pose noise, spurious unknowns, latency)")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import queue
 import threading
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -39,6 +39,8 @@ class LiveSimConfig(BaseModel):
     symbol_hz: float | None = Field(None, gt=0, le=60)
     gripper_hz: float | None = Field(None, gt=0, le=500)
     audio_rate: int | None = Field(None, ge=8000, le=48000)
+    camera: Literal["head", "workspace"] | None = Field(None, description="where the camera stands (default: the "
+                                                          "model's training set's, else head)")
     audio_chunk_s: float = Field(0.05, gt=0, le=1.0)
     episode: int = Field(0, ge=0, description="the episode of `fw data simulate --seed SEED` whose scene to act out")
     attempt: int | None = Field(None, ge=0, lt=20, description="the attempt seed (default: the first attempt whose "
@@ -144,9 +146,9 @@ class LiveSim:
         c = self.config
         trained = _defaults(hints)
         params = {k: v for k, v in trained.items() if k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz",
-                                                             "audio_rate", "interpreter", "interpreter_noise")}
-        params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate")
-                       if getattr(c, k) is not None})
+                                                             "audio_rate", "interpreter", "interpreter_noise", "camera")}
+        params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate",
+                                                        "camera") if getattr(c, k) is not None})
         params.setdefault("image_size", 64)
         classes = [k for k in hints.get("classes") or CLASSES if k in CLASSES] or list(CLASSES)
         try:
@@ -161,6 +163,7 @@ class LiveSim:
         return info["attempts"] - 1, list(info["outcomes"])
 
     def open(self, hints: dict[str, Any]) -> LiveEpisode:
+        from . import perception_rng
         from .tasks import SAFE_TASKS, TASK_OF, TASKS
         from .world import World
         c = self.config
@@ -192,7 +195,8 @@ class LiveSim:
                 noisy = sim.interpreter == "realistic"
                 rec = live_recorder(world, rng, image_size, camera_hz, symbol_hz, gripper_hz,
                                     interpreter=sim.interpreter_noise if noisy else None,
-                                    noise_rng=np.random.default_rng([c.seed, index, attempt, 17]) if noisy else None)
+                                    noise_rng=np.random.default_rng([c.seed, index, attempt, 17]) if noisy else None,
+                                    placement=sim.camera, perception_rng=perception_rng(sim, index, attempt))
                 rec.attach(out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s)
                 world.hooks.append(rec)
                 world.wait(0.3)

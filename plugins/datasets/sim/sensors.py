@@ -104,6 +104,16 @@ class Clock:
         return True
 
 
+# Where the camera stands (eye and the point it looks at, m, each jittered per episode by +-3 / +-2 cm) and what
+# is added to its field of view (drawn from 50-56 deg). "head": sim v7's, off to the robot's left (y = +0.2 m):
+# it frames y from about -0.3 to +0.3 m at the table's centre line, so an object slid 15-24 cm sideways (LOC) to
+# |y| > 0.3 m leaves the 128 px view or ends at its side. "workspace": centred and higher, framing all of the
+# table the tasks use (x 0.36-0.70 m, y +-0.34 m, up to 12 cm above it) with a margin — objects are ~20 % smaller
+# in it (a 4.4 cm fruit at the centre: 6.3 px instead of 7.7 at 128 px), the price of the wider view.
+CAMERAS = {"head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04), "fov": 0.0},
+           "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0}}
+
+
 @dataclass
 class Recorder:
     world: World
@@ -115,6 +125,10 @@ class Recorder:
     miss_rate: float = 0.03
     position_noise: float = 0.004
     interpreter: InterpreterNoise | None = None  # None: the interpreter of sim version <= 5 ("perfect")
+    placement: str = "head"  # where the camera stands (CAMERAS)
+    # the perfect interpreter's misses and pose noise; None: the run's own rng, as in sim v7, so that what the
+    # camera sees (how many objects are detected) shifts the draws of the rest of the run (the tasks', the audio's)
+    perception_rng: np.random.Generator | None = None
     noise_rng: np.random.Generator | None = None  # the interpreter's own draws (the other streams stay the same)
     frames: list[np.ndarray] = field(default_factory=list)
     frame_times: list[float] = field(default_factory=list)
@@ -133,12 +147,16 @@ class Recorder:
         self.symbol_clock = Clock(self.symbol_hz, r, 0.1)
         self.gripper_clock = Clock(self.gripper_hz, r, 0.05)
         self.speed_clock = Clock(200.0, r, 0.0)
-        # a camera facing the robot across the table, above it, as a head camera sees its workspace
-        eye = np.array([0.98, 0.2, 1.08]) + r.uniform(-0.03, 0.03, 3)
-        look = np.array([0.47, 0.0, TABLE_Z + 0.04]) + r.uniform(-0.02, 0.02, 3)
+        # a camera facing the robot across the table, above it, as a head camera sees its workspace; the same
+        # draws for every placement, so the camera changes the frames (and what the interpreter sees), not the run
+        if self.placement not in CAMERAS:
+            raise ValueError(f"unknown camera {self.placement!r}; choose from {', '.join(CAMERAS)}")
+        place = CAMERAS[self.placement]
+        eye = np.array(place["eye"]) + r.uniform(-0.03, 0.03, 3)
+        look = np.array(place["look"]) + r.uniform(-0.02, 0.02, 3)
         self.eye = eye
         self.view = p.computeViewMatrix(eye.tolist(), look.tolist(), [0, 0, 1])
-        self.proj = p.computeProjectionMatrixFOV(float(r.uniform(50, 56)), 1.0, 0.1, 3.0)
+        self.proj = p.computeProjectionMatrixFOV(float(r.uniform(50, 56)) + place["fov"], 1.0, 0.1, 3.0)
         self.light = {"lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
                       "lightColor": r.uniform(0.85, 1.0, 3).tolist(), "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
                       "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)), "lightSpecularCoeff": float(r.uniform(0.1, 0.4))}
@@ -193,6 +211,7 @@ class Recorder:
 
     def _symbols(self, w: World, t: float) -> None:
         seg = self.seg
+        seen_rng = self.rng if self.perception_rng is None else self.perception_rng
         # an object counts as seen with enough pixels for this image size
         enough = max(1, int(round(6 * (self.image_size / 224) ** 2)))
         background = {-1, 0, w.table}
@@ -214,15 +233,15 @@ class Recorder:
                     patch = seg[max(0, r - 1):r + 2, max(0, c - 1):c + 2]
                     if patch.size and any(int(v) not in background for v in np.unique(patch)):
                         exists = "unknown"  # something (the arm, the hand, another object) hides it
-            if exists == "yes" and self.rng.random() < self.miss_rate:
-                exists = "no" if self.rng.random() < 0.5 else "unknown"  # a missed detection
+            if exists == "yes" and seen_rng.random() < self.miss_rate:
+                exists = "no" if seen_rng.random() < 0.5 else "unknown"  # a missed detection
             record = {"kind": obj.kind, "role": obj.role, "exists": exists}
             if exists == "yes":
-                seen = pos + self.rng.normal(0, self.position_noise, 3)
+                seen = pos + seen_rng.normal(0, self.position_noise, 3)
                 self.first_pos.setdefault(name, seen)
                 moved = bool(np.linalg.norm((seen - self.last_pos.get(name, seen))[:2]) > 0.03)
                 self.last_pos[name] = seen
-                tilt = w.tilt(name) + self.rng.normal(0, 2.0)
+                tilt = w.tilt(name) + seen_rng.normal(0, 2.0)
                 record.update(pos=[round(float(v), 4) for v in seen], moved=moved, tilt=round(float(abs(tilt)), 1),
                               displacement=round(float(np.linalg.norm((seen - self.first_pos[name])[:2])), 4))
             objects[name] = record
