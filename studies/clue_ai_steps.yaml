@@ -22,7 +22,11 @@
 # - a slid object lowers its features in one cell and raises them in another, a removed one only lowers them: per
 #   channel the largest and the smallest change over the 4 x 4 cells since the scene was set, beside the cells' mean
 #   (`delta: {cells: 16}`, 3 840 inputs a step), instead of the 2 x 2 cells; and the same change as a fourth stream
-#   beside the 5 frames/s row's vision stream (its own LSTM of 128).
+#   beside the 5 frames/s row's vision stream (its own LSTM of 128);
+# - the hand slides a LOC object up to 32 cm sideways, to the side of the head camera's view or out of it: a
+#   camera that frames the table the tasks use (`camera: workspace`, centred and higher) at 160 px, where an object
+#   at the table's centre is as large as at 128 px of the head camera (the same scenes, labels and splits; the runs
+#   are other draws from the first detection on), on the 5 frames/s row and at lr 1e-4.
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
 # at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of

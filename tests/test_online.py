@@ -335,9 +335,10 @@ def test_a_rosbag_source_gives_the_bags_messages_in_time_order_to_fw_monitor(fw,
     assert len(rows) >= 5 and all("probs" in r for r in rows)
 
 
-@pytest.mark.parametrize("seed,label,first_fails", [(4, "DIS", False), (1, "OTA", True)])
+@pytest.mark.parametrize("seed,label,first_fails,camera", [(4, "DIS", False, None), (1, "OTA", True, None),
+                                                            (4, "DIS", False, "workspace")])
 def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_and_class(seed, label, first_fails,
-                                                                                        monkeypatch):
+                                                                                        camera, monkeypatch):
     from dataclasses import replace
 
     from fw.framework.registry import load_registry
@@ -345,7 +346,8 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
     from fw.plugins.datasets.sim import tasks
     made = []  # the rehearsal is the simulator's own attempt loop: what it made is the offline episode
     real = sim.simulate_episode
-    monkeypatch.setattr(sim, "simulate_episode", lambda *a: made.append(real(*a)) or made[-1])
+    configs = []
+    monkeypatch.setattr(sim, "simulate_episode", lambda *a: configs.append(a[0]) or made.append(real(*a)) or made[-1])
     if first_fails:  # the physics of the first attempt ends otherwise: the simulator tries a second attempt seed
         task, calls = tasks.TASK_OF[label], []
         act = tasks.TASKS[task]
@@ -355,10 +357,11 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
             outcome = act(world, rng, intent)
             return replace(outcome, label="safe", onset=None) if len(calls) == 1 else outcome
         monkeypatch.setitem(tasks.TASKS, task, once_wrong)
-    source = load_registry().build("source", "sim", {"seed": seed, "label": label, "image_size": 32})
-    live = source.open({"classes": ["safe", "DIS", "OTA"]})
+    params = {"seed": seed, "label": label, "image_size": 32, **({"camera": camera} if camera else {})}
+    live = load_registry().build("source", "sim", params).open({"classes": ["safe", "DIS", "OTA"]})
     msgs = list(live.messages)
     ((offline, info),) = made
+    assert [c.camera for c in configs] == [camera or "head"]
     assert info["attempts"] == (2 if first_fails else 1) and live.meta["rehearsed"] == info["outcomes"]
     assert live.meta["attempt"] == info["attempts"] - 1
     assert live.label == offline.label == label and live.onset == pytest.approx(offline.onset)

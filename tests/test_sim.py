@@ -390,11 +390,11 @@ def test_the_workspace_camera_frames_the_whole_table_the_head_camera_does_not():
     the side of (or beyond) the head camera's."""
     from fw.plugins.datasets.sim.sensors import Recorder
     from fw.plugins.datasets.sim.world import TABLE_Z, World
-    corners = [(x, y, TABLE_Z + z) for x in (0.38, 0.68) for y in (-0.32, 0.32) for z in (0.0, 0.1)]
+    corners = [(x, y, TABLE_Z) for x in (0.36, 0.70) for y in (-0.34, 0.34)]
     inside = {}
     for placement in ("head", "workspace"):
         worst = []
-        for seed in range(6):  # the placement's jitter: eye +-3 cm, look +-2 cm, field of view 6 deg
+        for seed in range(12):  # the placement's jitter: eye +-3 cm, look +-2 cm, field of view 6 deg
             world = World.create(np.random.default_rng(seed))
             try:
                 rec = Recorder(world, np.random.default_rng([seed, 1]), image_size=128, placement=placement)
@@ -403,7 +403,7 @@ def test_the_workspace_camera_frames_the_whole_table_the_head_camera_does_not():
                 world.close()
             worst.append(min(min(r, c, 127 - r, 127 - c) for r, c in pixels))  # the margin to the frame's side
         inside[placement] = min(worst)
-    assert inside["workspace"] >= 2
+    assert inside["workspace"] >= 1
     assert inside["head"] < 0
 
 
@@ -411,14 +411,19 @@ def test_a_placed_cameras_detections_do_not_shift_the_rest_of_the_run(monkeypatc
     """The perfect interpreter's misses draw from their own generator for a placed camera: how many objects are
     detected leaves the run, the gripper and the audio as they were. The head camera keeps sim v7's shared draws."""
     from fw.plugins.datasets.sim import sensors, simulate_episode
-    runs = {}
+    runs, placed, recorder = {}, [], sensors.Recorder
     for camera in ("head", "workspace"):
         for miss in (0.0, 0.5):
-            class Missing(sensors.Recorder):
+            class Missing(recorder):
                 miss_rate: float = miss
+
+                def __post_init__(self):
+                    placed.append(self.placement)
+                    super().__post_init__()
             monkeypatch.setattr(sensors, "Recorder", dataclass(Missing))
             ep, _ = simulate_episode(SimConfig(image_size=16, camera=camera, seed=3, attempts=1), 0, "DIS")
             runs[camera, miss] = ep
+    assert placed == ["head", "head", "workspace", "workspace"]  # the set's camera is the recorder's
     same = {camera: np.array_equal(runs[camera, 0.0].streams["audio"].data, runs[camera, 0.5].streams["audio"].data)
             and np.array_equal(runs[camera, 0.0].streams["gripper"].data, runs[camera, 0.5].streams["gripper"].data)
             for camera in ("head", "workspace")}
@@ -433,3 +438,7 @@ def test_the_head_camera_keeps_the_sets_made_before_the_camera_could_be_placed(f
     study.write_text("extends: saif.yaml\nname: x\n")
     code, out, err = fw("validate", study, "--set", "data.params.camera=ceiling")
     assert code == EXIT_ERROR and "head" in err + out and "workspace" in err + out
+    code, out, err = fw("data", "simulate", "--out", tmp_path / "ws", "--episodes", "1", "--classes", "safe",
+                        "--image-size", "16", "--camera", "workspace")
+    assert code == 0, err
+    assert read_manifest(tmp_path / "ws")["sim"]["params"]["camera"] == "workspace"

@@ -1,8 +1,8 @@
 """Every study shipped in studies/ runs end to end at a tiny size (the smoke tests CI runs).
 
 Each study is run as a user runs it (`run`, or `run_variants` for comparison studies, every row), with
-only its size shrunk: a tiny simulated set (9 episodes of 3 classes, 32 x 32 frames) shared by all
-studies through one session cache, one seed, 2 epochs, one thread, frame CNNs at 32 px and 1 frame/s
+only its size shrunk: a tiny simulated set (9 episodes of 3 classes, 32 x 32 frames; seen by the row's
+camera, so two sets) shared by all studies through one session cache, one seed, 2 epochs, one thread, frame CNNs at 32 px and 1 frame/s
 with weights that exist offline (torchvision's ImageNet files are not on every machine: those CNNs
 get `weights: none`; EfficientNet-Lite0 keeps the ImageNet weights its wheel ships)."""
 from __future__ import annotations

@@ -107,9 +107,10 @@ class Clock:
 # Where the camera stands (eye and the point it looks at, m, each jittered per episode by +-3 / +-2 cm) and what
 # is added to its field of view (drawn from 50-56 deg). "head": sim v7's, off to the robot's left (y = +0.2 m):
 # it frames y from about -0.3 to +0.3 m at the table's centre line, so an object slid 15-24 cm sideways (LOC) to
-# |y| > 0.3 m leaves the 128 px view or ends at its side. "workspace": centred and higher, framing all of the
-# table the tasks use (x 0.36-0.70 m, y +-0.34 m, up to 12 cm above it) with a margin — objects are ~20 % smaller
-# in it (a 4.4 cm fruit at the centre: 6.3 px instead of 7.7 at 128 px), the price of the wider view.
+# |y| > 0.3 m leaves the 128 px view or ends at its side. "workspace": centred and higher, framing the table's
+# surface the tasks use (x 0.36-0.70 m, y +-0.34 m) for every draw of the jitter (12 cm above its near corners
+# can leave the frame by a few pixels) — objects are ~20 % smaller in it (a 4.4 cm fruit at the centre: 6.3 px
+# instead of 7.7 at 128 px), the price of the wider view.
 CAMERAS = {"head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04), "fov": 0.0},
            "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0}}
 
@@ -147,8 +148,10 @@ class Recorder:
         self.symbol_clock = Clock(self.symbol_hz, r, 0.1)
         self.gripper_clock = Clock(self.gripper_hz, r, 0.05)
         self.speed_clock = Clock(200.0, r, 0.0)
-        # a camera facing the robot across the table, above it, as a head camera sees its workspace; the same
-        # draws for every placement, so the camera changes the frames (and what the interpreter sees), not the run
+        # a camera facing the robot across the table, above it, as a head camera sees its workspace; every
+        # placement takes the same draws here. What the interpreter then sees changes the number of draws the
+        # perfect interpreter takes from the run's rng (the head camera, sim v7) unless perception_rng is given:
+        # a head set and a workspace set hold the same scenes, intents and labels, not the same runs
         if self.placement not in CAMERAS:
             raise ValueError(f"unknown camera {self.placement!r}; choose from {', '.join(CAMERAS)}")
         place = CAMERAS[self.placement]
