@@ -37,7 +37,9 @@
 # fewer weights lose on every class; the largest and smallest change over 4 x 4 cells instead of the 2 x 2 cells,
 # seed 0: 78.12 at lr 1e-3 (789 s; LOC recall 100 %, but safe F1 64, SPC 77) and 76.40 at lr 1e-4 (1311 s); as a
 # fourth stream beside the 5 frames/s row's at lr 1e-4, seed 1 (the split whose four LOC episodes that row misses):
-# 84.73 (2121 s), LOC still 0 of 4 (three taken for DIS, one for EUA), against 87.46 without it.
+# 84.73 (2121 s), LOC still 0 of 4 (three taken for DIS, one for EUA), against 87.46 without it; the 5 frames/s row at
+# lr 1e-4 seen by the workspace camera at 160 px, seeds 1 and 2: 78.03 and 82.95 (the head camera's: 87.46, 78.82),
+# LOC 2 and 3 of 4 found (the head camera's: 0 and 1), DIS, safe and EUA episodes lost instead.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
