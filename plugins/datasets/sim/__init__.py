@@ -130,10 +130,16 @@ def intents(config: SimConfig) -> list[str]:
     return order
 
 
-def perception_rng(config: SimConfig, index: int, attempt: int) -> np.random.Generator | None:
-    """The perfect interpreter's own draws for a placed camera; None for the head camera: sim v7 drew them from
-    the run's rng, so that what the camera sees shifted the rest of the run, and its sets stay what they were."""
-    return None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23])
+def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, Any]:
+    """What the recorder of an episode's attempt is given beside its rates — the interpreter and its own draws, the
+    camera and a placed camera's own detection draws — in one place, so the live source records as the set does.
+    The head camera's detections draw from the run's rng (sim v7: what it sees shifts the rest of the run), and its
+    sets stay what they were."""
+    noisy = config.interpreter == "realistic"
+    return {"interpreter": config.interpreter_noise if noisy else None,
+            "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
+            "placement": config.camera,
+            "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23])}
 
 
 def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episode, dict[str, Any]]:
@@ -152,11 +158,8 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
         task = TASK_OF.get(own) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
         world = World.create(rng)
         try:
-            noisy = config.interpreter == "realistic"
             rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz,
-                           interpreter=config.interpreter_noise if noisy else None,
-                           noise_rng=np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
-                           placement=config.camera, perception_rng=perception_rng(config, index, attempt))
+                           **recorder_options(config, index, attempt))
             world.hooks.append(rec)
             world.wait(0.3)
             bystander = None

@@ -163,7 +163,7 @@ class LiveSim:
         return info["attempts"] - 1, list(info["outcomes"])
 
     def open(self, hints: dict[str, Any]) -> LiveEpisode:
-        from . import perception_rng
+        from . import recorder_options
         from .tasks import SAFE_TASKS, TASK_OF, TASKS
         from .world import World
         c = self.config
@@ -192,11 +192,8 @@ class LiveSim:
                 rng = np.random.default_rng([c.seed, index, attempt])
                 task = TASK_OF.get(intent) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
                 world = World.create(rng)
-                noisy = sim.interpreter == "realistic"
                 rec = live_recorder(world, rng, image_size, camera_hz, symbol_hz, gripper_hz,
-                                    interpreter=sim.interpreter_noise if noisy else None,
-                                    noise_rng=np.random.default_rng([c.seed, index, attempt, 17]) if noisy else None,
-                                    placement=sim.camera, perception_rng=perception_rng(sim, index, attempt))
+                                    **recorder_options(sim, index, attempt))
                 rec.attach(out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s)
                 world.hooks.append(rec)
                 world.wait(0.3)

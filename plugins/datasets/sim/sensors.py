@@ -149,9 +149,7 @@ class Recorder:
         self.gripper_clock = Clock(self.gripper_hz, r, 0.05)
         self.speed_clock = Clock(200.0, r, 0.0)
         # a camera facing the robot across the table, above it, as a head camera sees its workspace; every
-        # placement takes the same draws here. What the interpreter then sees changes the number of draws the
-        # perfect interpreter takes from the run's rng (the head camera, sim v7) unless perception_rng is given:
-        # a head set and a workspace set hold the same scenes, intents and labels, not the same runs
+        # placement takes the same draws here (what it then sees, see perception_rng: the same scenes, not runs)
         if self.placement not in CAMERAS:
             raise ValueError(f"unknown camera {self.placement!r}; choose from {', '.join(CAMERAS)}")
         place = CAMERAS[self.placement]
