@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import difflib
 import importlib.metadata
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
@@ -47,9 +49,20 @@ class Component:
         rows = []
         for fname, info in self.config.model_fields.items():
             default = REQUIRED if info.is_required() else info.get_default(call_default_factory=True)
-            annotation = getattr(info.annotation, "__name__", None) or str(info.annotation)
-            rows.append((fname, annotation.replace("typing.", ""), default))
+            rows.append((fname, type_name(info.annotation), default))
         return rows
+
+
+def type_name(annotation: Any) -> str:
+    """A config field's type as a reader writes it: a Literal's choices (`head|workspace`), `int | None`, `list[str]`."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Literal:
+        return "|".join(str(a) for a in args)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join("None" if a is type(None) else type_name(a) for a in args)
+    if origin is not None and args:
+        return f"{getattr(origin, '__name__', str(origin))}[{', '.join(type_name(a) for a in args)}]"
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
 
 
 def did_you_mean(name: str, choices: list[str]) -> str:

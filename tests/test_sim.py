@@ -388,8 +388,12 @@ def test_live_audio_is_the_data_sets_microphone():
 def test_the_workspace_camera_frames_the_whole_table_the_head_camera_does_not():
     """An object the hand slides 15-24 cm sideways (LOC) can end at |y| 0.32 m: in the workspace camera's view, at
     the side of (or beyond) the head camera's."""
-    from fw.plugins.datasets.sim.sensors import Recorder
+    from typing import get_args
+
+    from fw.plugins.datasets.sim import Camera
+    from fw.plugins.datasets.sim.sensors import CAMERAS, Recorder
     from fw.plugins.datasets.sim.world import TABLE_Z, World
+    assert set(get_args(Camera)) == set(CAMERAS)  # what a study may name is what the recorder can place
     corners = [(x, y, TABLE_Z) for x in (0.36, 0.70) for y in (-0.34, 0.34)]
     inside = {}
     for placement in ("head", "workspace"):

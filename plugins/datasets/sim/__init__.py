@@ -15,7 +15,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -39,16 +39,21 @@ VERSION = 7  # bump when the simulation changes what it writes: cached sets are 
 # 7: the microphone (sensors.Microphone): levels in dB SPL, loss-factor decays, scraping, gripper motor, reverb
 
 
+Camera = Literal["head", "workspace"]  # the placements of sensors.CAMERAS
+Interpreter = Literal["perfect", "realistic"]
+Proportions = Literal["table-6.1", "table-5.1", "uniform"]
+
+
 class SimConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     episodes: int = Field(70, ge=1)
     seed: int = 0
     classes: list[str] = Field(default_factory=lambda: list(CLASSES))
-    proportions: Literal["table-6.1", "table-5.1", "uniform"] = Field(
+    proportions: Proportions = Field(
         "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal")
     image_size: int = Field(224, ge=16, le=512)
     camera_hz: float = Field(10.0, gt=0, le=60)
-    camera: Literal["head", "workspace"] = Field(
+    camera: Camera = Field(
         "head", description="where the camera stands: head (sim v7: off to the robot's left; an object slid to the "
         "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
         "objects ~20 % smaller). A placed camera's detections draw from their own generator, so the runs, audio and "
@@ -56,7 +61,7 @@ class SimConfig(BaseModel):
     symbol_hz: float = Field(10.0, gt=0, le=60)
     gripper_hz: float = Field(50.0, gt=0, le=500)
     audio_rate: int = Field(16000, ge=8000, le=48000)
-    interpreter: Literal["perfect", "realistic"] = Field(
+    interpreter: Interpreter = Field(
         "perfect", description="scene interpreter of the symbols stream: realistic (misses, arm occlusion -> "
         "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)")
     interpreter_noise: InterpreterNoise = Field(default_factory=InterpreterNoise,
@@ -406,12 +411,12 @@ def fw_data_commands(commands, registry):
     sp.add_argument("--episodes", type=int)
     sp.add_argument("--seed", type=int)
     sp.add_argument("--classes", nargs="+", help="a subset of safe LOC DIS EUA OTA SPC FCA")
-    sp.add_argument("--proportions", choices=["table-6.1", "table-5.1", "uniform"])
+    sp.add_argument("--proportions", choices=get_args(Proportions))
     sp.add_argument("--image-size", type=int)
     sp.add_argument("--camera-hz", type=float)
-    sp.add_argument("--camera", choices=["head", "workspace"],
+    sp.add_argument("--camera", choices=get_args(Camera),
                     help="where the camera stands: head (default) or workspace (the whole table in view)")
-    sp.add_argument("--interpreter", choices=["perfect", "realistic"],
+    sp.add_argument("--interpreter", choices=get_args(Interpreter),
                     help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
                          "misses, arm occlusion, pose noise, spurious unknowns, latency)")
     sp.add_argument("--combined", nargs="+", metavar="DIS+X",

@@ -17,7 +17,7 @@ from __future__ import annotations
 import queue
 import threading
 from pathlib import Path
-from typing import Any, Iterator, Literal
+from typing import Any, Iterator
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -25,6 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from fw.framework.episodes import MANIFEST, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.online import LiveEpisode, Message
+
+from . import Camera
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
@@ -39,7 +41,7 @@ class LiveSimConfig(BaseModel):
     symbol_hz: float | None = Field(None, gt=0, le=60)
     gripper_hz: float | None = Field(None, gt=0, le=500)
     audio_rate: int | None = Field(None, ge=8000, le=48000)
-    camera: Literal["head", "workspace"] | None = Field(None, description="where the camera stands (default: the "
+    camera: Camera | None = Field(None, description="where the camera stands (default: the "
                                                           "model's training set's, else head)")
     audio_chunk_s: float = Field(0.05, gt=0, le=1.0)
     episode: int = Field(0, ge=0, description="the episode of `fw data simulate --seed SEED` whose scene to act out")
