@@ -354,6 +354,8 @@ def _source_options(sp: argparse.ArgumentParser, argv: list[str] | None) -> None
             kwargs.update(nargs="+")
         elif base in (int, float, str):
             kwargs["type"] = base
+        elif typing.get_origin(base) is typing.Literal:
+            kwargs["choices"] = typing.get_args(base)
         group.add_argument(flag, **kwargs)
 
 

@@ -121,8 +121,11 @@ variants:
     <<: *fps5
     data.params.camera: workspace
     data.params.image_size: 160
-  + a camera that frames the whole table at lr 1e-4, 40 epochs:
+  + a camera that frames the whole table at lr 1e-4, 40 epochs: &workspace_lr4
     <<: *workspace
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  + a camera that frames the whole table at 224 px, lr 1e-4, 40 epochs:
+    <<: *workspace_lr4
+    data.params.image_size: 224

@@ -210,7 +210,7 @@ def test_a_per_step_model_detects_the_anomaly_after_its_onset_and_names_its_star
     assert not _online(pipe, safe)["summary"]["detected"]
 
 
-def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_set, tmp_path, fw):
+def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_set, tmp_path, fw, capsys):
     raw = saif_study(saif_set, {"gru": {"hidden": 16, "layers": 1}})
     raw["train"].update(epochs=40, threads=1)
     pipe, test = _trained(raw, saif_set)
@@ -231,6 +231,9 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
     assert code == 3 and "neither an episode folder" in err
     code, _, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "x", "--tick", "0")
     assert code == 3 and "tick" in err
+    with pytest.raises(SystemExit):  # a source's choice is checked by its flag, with the choices named
+        fw("monitor", model, "--source", "sim", "--camera", "ceiling", "--out", tmp_path / "x")
+    assert "invalid choice: 'ceiling' (choose from 'head', 'workspace')" in capsys.readouterr().err
     # the live view in rerun: a recording file (rerun-sdk is optional: without it, one clear line)
     rrd = tmp_path / "view" / "watch.rrd"
     code, out, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "mon2", "--speed", "max",
