@@ -36,7 +36,7 @@ def cmd_plugins(args: argparse.Namespace) -> int:
             continue
         tags = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) else v}" for k, v in c.tags.items())
         params = "\n".join(f"{n}: {t} = {d!r}" for n, t, d in c.parameters()) or "-"
-        table.add_row(c.kind, c.name, c.source, tags, params)
+        table.add_row(*map(escape, (c.kind, c.name, c.source, tags, params)))  # list[str] is text, not markup
     Console(width=max(120, Console().width)).print(table)
     return 0
 
@@ -330,11 +330,13 @@ def _source_options(sp: argparse.ArgumentParser, argv: list[str] | None) -> None
     """The options of the source named after --source, from its config's fields (e.g. --seed for sim)."""
     import typing
     argv = sys.argv[1:] if argv is None else argv
-    if "--source" not in argv or argv.index("--source") + 1 >= len(argv):
+    named = [a.split("=", 1)[1] for a in argv if a.startswith("--source=")]  # --source=sim as well as --source sim
+    named += [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--source"]
+    if not named:
         return
     from .registry import load_registry
     registry = load_registry()
-    name = argv[argv.index("--source") + 1]
+    name = named[-1]
     if name not in registry.names("source"):
         return  # cmd_monitor names the choices
     taken = {o for a in sp._actions for o in a.option_strings}

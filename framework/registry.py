@@ -56,10 +56,17 @@ class Component:
 def type_name(annotation: Any) -> str:
     """A config field's type as a reader writes it: a Literal's choices (`head|workspace`), `int | None`, `list[str]`."""
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:  # pydantic strips it at the top level only: list[PositiveInt]
+        return type_name(args[0])
     if origin is typing.Literal:
-        return "|".join(str(a) for a in args)
+        plain = all(isinstance(a, str) and a and "|" not in a and " " not in a for a in args)
+        return "|".join(a if plain else repr(a) for a in args)
     if origin in (typing.Union, types.UnionType):
         return " | ".join("None" if a is type(None) else type_name(a) for a in args)
+    if annotation is Ellipsis:
+        return "..."
+    if isinstance(annotation, list):  # Callable's argument list
+        return f"[{', '.join(type_name(a) for a in annotation)}]"
     if origin is not None and args:
         return f"{getattr(origin, '__name__', str(origin))}[{', '.join(type_name(a) for a in args)}]"
     return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")

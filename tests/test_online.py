@@ -231,9 +231,10 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
     assert code == 3 and "neither an episode folder" in err
     code, _, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "x", "--tick", "0")
     assert code == 3 and "tick" in err
-    with pytest.raises(SystemExit):  # a source's choice is checked by its flag, with the choices named
-        fw("monitor", model, "--source", "sim", "--camera", "ceiling", "--out", tmp_path / "x")
-    assert "invalid choice: 'ceiling' (choose from 'head', 'workspace')" in capsys.readouterr().err
+    for source in (["--source", "sim"], ["--source=sim"]):  # a source's choice is a flag with its choices named
+        with pytest.raises(SystemExit):
+            fw("monitor", model, *source, "--camera", "ceiling", "--out", tmp_path / "x")
+        assert "invalid choice: 'ceiling' (choose from 'head', 'workspace')" in capsys.readouterr().err
     # the live view in rerun: a recording file (rerun-sdk is optional: without it, one clear line)
     rrd = tmp_path / "view" / "watch.rrd"
     code, out, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "mon2", "--speed", "max",

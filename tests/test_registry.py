@@ -59,7 +59,7 @@ def test_fw_plugins_prints_kind_name_source_and_defaults(fw):
     assert "hidden: int = 128" in flat and "dropout: float = 0.4" in flat and "path: str = (required)" in flat
     # a choice's field names its choices, an optional one its None
     assert "algorithm: lbfgs|arow = 'lbfgs'" in flat and "camera: head|workspace = 'head'" in flat
-    assert "grid: int | None = None" in flat
+    assert "grid: int | None = None" in flat and "classes: list[str] = ['safe'," in flat  # brackets are not markup
 
 
 def test_an_out_of_tree_plugin_is_listed_and_usable_from_a_study(tmp_path):
