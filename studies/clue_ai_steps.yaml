@@ -40,8 +40,8 @@
 # 84.73 (2121 s), LOC still 0 of 4 (three taken for DIS, one for EUA), against 87.46 without it; the 5 frames/s row at
 # lr 1e-4 seen by the workspace camera at 160 px, seeds 1 and 2: 78.03 and 82.95 (the head camera's: 87.46, 78.82),
 # LOC 2 and 3 of 4 found (the head camera's: 0 and 1), DIS, safe and EUA episodes lost instead; the same camera
-# rendered at 224 px (the EfficientNet's input size; smaller frames are scaled up to it), seeds 1 and 2: 84.10 and
-# 79.57, LOC 2 and 1 of 4.
+# rendered at 224 px (the EfficientNet's input size; smaller frames are scaled up to it), seeds 0-2: 84.04, 84.10,
+# 79.57 = 82.57 +- 2.12 (the head camera's 84.69 +- 4.15), LOC 3 of 5, 2 and 1 of 4.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
