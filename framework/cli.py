@@ -214,8 +214,9 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     try:
         dataset = registry.build("dataset", spec, values)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise DataError(f"{spec}: --param {'.'.join(map(str, first['loc']))}: {first['msg']}") from None
+        from .study import validation_problems
+        where, msg, _, _ = validation_problems(exc)[0]
+        raise DataError(f"{spec}: --param {where + ': ' if where else ''}{msg}") from None
     return dataset.open(Path.cwd())
 
 

@@ -7,7 +7,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from .contract import optional
-from .episodes import storage_of
+from .episodes import kind_of, storage_of
 from .errors import CompositionError, RegistryError, StudyError
 from .registry import Component, Registry, load_registry
 from .study import ComponentRef, Study, input_problems, study_error
@@ -123,7 +123,7 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
             accepts = tags.get("modality")
             takes = tags.get("input", "raw" if accepts else "sequence")
             if current == "raw":
-                ok_modality = accepts == "any" or (accepts and spec.modality in accepts)
+                ok_modality = accepts == "any" or (accepts and kind_of(spec.modality) in accepts)
                 ok_numeric = takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
                 if not (ok_modality or ok_numeric):
                     wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"

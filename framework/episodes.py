@@ -36,7 +36,8 @@ FORMAT_VERSION = 1
 MANIFEST = "dataset.json"
 EPISODE_FILE = "episode.json"
 
-# How each modality is stored; a modality not named here is a numeric table.
+# How each modality is stored; a modality not named here is a numeric table. A second sensor of a kind is named
+# KIND.QUALIFIER (``frames.workspace``: a second camera's frames) and is stored, read and encoded as its kind.
 STORAGE = {"frames": "images", "audio": "wav", "symbols": "records", "gripper": "table", "wrench": "table"}
 MODALITIES = tuple(STORAGE)
 MAX_IMAGE_PIXELS = 4096 * 4096  # a frame beyond this is refused (a decompression bomb, or not a camera frame)
@@ -44,8 +45,13 @@ ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,199}")  # an episode id is one f
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\- ]{0,99}")  # a class name (it becomes part of MLflow metric names)
 
 
+def kind_of(modality: str) -> str:
+    """The kind of sensor a modality is: ``frames.workspace`` (a second camera) is ``frames``."""
+    return modality.split(".", 1)[0]
+
+
 def storage_of(modality: str) -> str:
-    return STORAGE.get(modality, "table")
+    return STORAGE.get(kind_of(modality), "table")
 
 
 class FrameSequence(Sequence[np.ndarray]):
@@ -92,9 +98,9 @@ class Stream:
     columns: list[str] | None = None
 
     @staticmethod
-    def audio(samples: np.ndarray, rate: float, start: float = 0.0) -> "Stream":
+    def audio(samples: np.ndarray, rate: float, start: float = 0.0, modality: str = "audio") -> "Stream":
         samples = np.asarray(samples, dtype=np.float32)
-        return Stream("audio", start + np.arange(len(samples)) / float(rate), samples, rate=float(rate))
+        return Stream(modality, start + np.arange(len(samples)) / float(rate), samples, rate=float(rate))
 
     def __len__(self) -> int:
         return len(self.times)
@@ -165,7 +171,8 @@ class Episode:
             n = max(1, int(np.searchsorted(times, until, side="right")))
             kind = storage_of(s.modality)
             if kind == "wav":
-                streams[name] = Stream.audio(np.asarray(s.data)[:n], s.rate or 16000, float(times[0]) if len(times) else 0.0)
+                streams[name] = Stream.audio(np.asarray(s.data)[:n], s.rate or 16000, float(times[0]) if len(times) else 0.0,
+                                             s.modality)
             else:
                 data = s.data[:n] if kind != "table" else np.asarray(s.data)[:n]
                 streams[name] = Stream(s.modality, times[:n], data, s.rate, s.columns)
@@ -450,7 +457,7 @@ def read_stream(folder: Path, entry: dict[str, Any]) -> Stream:
         start = entry.get("start", 0.0)
         if isinstance(start, bool) or not isinstance(start, (int, float)) or not math.isfinite(start):
             raise DataError(f"stream '{modality}': start must be a finite number of seconds, got {shown(start, 40)}")
-        return Stream.audio(samples, rate, start)
+        return Stream.audio(samples, rate, start, modality)
     if kind == "records":
         path = inside(folder, entry.get("file"), f"stream '{modality}' file")
         records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -116,7 +116,8 @@ def chunk_stream(modality: str, messages: list[Message]) -> Stream:
     if kind == "wav":
         rate = messages[0].rate or 16000.0
         samples = np.concatenate([np.asarray(m.data, dtype=np.float32) for m in messages])
-        return Stream.audio(samples, rate, start=messages[0].start if messages[0].start is not None else 0.0)
+        return Stream.audio(samples, rate, start=messages[0].start if messages[0].start is not None else 0.0,
+                            modality=modality)
     times = np.array([m.t for m in messages], dtype=np.float64)
     if kind == "table":
         return Stream(modality, times, np.stack([np.asarray(m.data, dtype=np.float64).reshape(-1) for m in messages]),
@@ -231,7 +232,7 @@ def join_streams(chunks: list[Stream]) -> Stream:
     kind = storage_of(first.modality)
     if kind == "wav":
         return Stream.audio(np.concatenate([np.asarray(c.data, np.float32) for c in chunks]), first.rate or 16000,
-                            start=float(first.times[0]) if len(first.times) else 0.0)
+                            start=float(first.times[0]) if len(first.times) else 0.0, modality=first.modality)
     times = np.concatenate([np.asarray(c.times, np.float64) for c in chunks])
     if kind == "table":
         return Stream(first.modality, times, np.concatenate([np.asarray(c.data).reshape(len(c.times), -1)

@@ -379,7 +379,9 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
     panels = [m for m in known if m in ep.streams] + sorted(
         n for n, s in ep.streams.items() if n not in known and n != "frames" and storage_of(s.modality) == "table")
     panels += ["belief", "state"] if beliefs is not None else []
-    top = 1 if "frames" in ep.streams else 0  # the row of frames, when there are frames
+    cameras = sorted((n for n, s in ep.streams.items() if storage_of(s.modality) == "images"),
+                     key=lambda n: (n != "frames", n))  # a row of frames for every camera, the first one first
+    top = len(cameras)
     fig = plt.figure(figsize=(16, max(4.0, 3.2 * top + 1.0 + 2.0 * len(panels))))
     grid = fig.add_gridspec(top + len(panels), n_frames, height_ratios=[1.6] * top + [1.0] * len(panels))
     t_end = ep.duration + min(s.times[0] for s in ep.streams.values())
@@ -387,13 +389,15 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
     if ep.meta.get("task"):
         title += f" — task {ep.meta['task']}" + (f" ({ep.meta['note']})" if ep.meta.get("note") else "")
     fig.suptitle(title, fontsize=12)
-    if "frames" in ep.streams:
-        frames = ep.streams["frames"]
+    for r, name in enumerate(cameras):
+        frames = ep.streams[name]
+        if not len(frames):
+            continue
         picks = np.linspace(0, len(frames) - 1, n_frames).astype(int)
         for k, i in enumerate(picks):
-            ax = fig.add_subplot(grid[0, k])
+            ax = fig.add_subplot(grid[r, k])
             ax.imshow(frames.data[i])
-            ax.set_title(f"{frames.times[i]:.2f} s", fontsize=8,
+            ax.set_title((f"{name}  " if k == 0 and len(cameras) > 1 else "") + f"{frames.times[i]:.2f} s", fontsize=8,
                          color="red" if ep.onset is not None and frames.times[i] >= ep.onset else "black")
             ax.axis("off")
     row = top

@@ -595,6 +595,8 @@ def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:
 def _loc(loc: tuple[Any, ...]) -> str:
     out = ""
     for part in loc:
+        if part == "[key]":  # pydantic's mark of a mapping's key (the key itself is the part before it)
+            continue
         if isinstance(part, int):
             out += f"[{part}]"
         else:

@@ -131,3 +131,13 @@ variants:
   + a camera that frames the whole table at 224 px, lr 1e-4, 40 epochs:
     <<: *workspace_lr4
     data.params.image_size: 224
+  + a second camera that frames the whole table (160 px) beside the head camera, lr 1e-4, 40 epochs:
+    <<: *fps5
+    train.lr: 1.0e-4
+    train.epochs: 40
+    train.early_stopping.patience: 10
+    data.params.extra_cameras: {workspace: 160}
+    streams.workspace:
+      modality: frames.workspace
+      encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
+                 {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]

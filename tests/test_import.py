@@ -129,6 +129,25 @@ def test_rosbag_streams_round_trip_exactly(fw, tmp_path, ros):
     np.testing.assert_array_equal(wrench.times, [(ns - t0) / 1e9 for ns, _ in rec["wrench"]])
 
 
+def test_a_second_sensor_of_a_kind_imports_as_that_kind(fw, tmp_path):
+    """KIND.QUALIFIER names a second camera or microphone: its topic types, storage and reading are its kind's."""
+    rec = recording(np.random.default_rng(0))
+    bag = write_bag(tmp_path / "run01.bag", 1, rec)
+    streams = {"frames.left": {"topic": "/camera/image_raw"},
+               "audio.mic2": {"topic": "/audio/audio", "sample_rate": 16000}}
+    code, out, err = fw("data", "import", "rosbag", bag, "--out", tmp_path / "ds", "--map",
+                        write_map(tmp_path, streams=streams))
+    assert code == 0, err
+    ep = read_episode(tmp_path / "ds" / "episodes" / "run01", lazy=False)
+    assert set(ep.streams) == {"frames.left", "audio.mic2"}
+    assert ep.streams["audio.mic2"].modality == "audio.mic2" and ep.streams["audio.mic2"].rate == 16000
+    for got, (_, want) in zip(ep.streams["frames.left"].data, rec["frames"]):
+        np.testing.assert_array_equal(got, want)
+    code, out, err = fw("data", "import", "rosbag", bag, "--out", tmp_path / "ds2", "--map",
+                        write_map(tmp_path, streams={"frames.left": {"topic": "/ft"}}))
+    assert code != 0 and "'frames.left' needs one of" in err and "Traceback" not in err
+
+
 def test_labels_from_an_annotations_csv(fw, tmp_path):
     rec = recording(np.random.default_rng(0))
     bags = [write_bag(tmp_path / f"run{i}.bag", 1, rec) for i in (1, 2)]

@@ -339,10 +339,11 @@ def test_a_rosbag_source_gives_the_bags_messages_in_time_order_to_fw_monitor(fw,
     assert len(rows) >= 5 and all("probs" in r for r in rows)
 
 
-@pytest.mark.parametrize("seed,label,first_fails,camera", [(4, "DIS", False, None), (1, "OTA", True, None),
-                                                            (4, "DIS", False, "workspace")])
+@pytest.mark.parametrize("seed,label,first_fails,camera,extra", [
+    (4, "DIS", False, None, {}), (1, "OTA", True, None, {}), (4, "DIS", False, "workspace", {}),
+    (4, "DIS", False, None, {"workspace": 24})])  # a second camera, as the model's training set had
 def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_and_class(seed, label, first_fails,
-                                                                                        camera, monkeypatch):
+                                                                                        camera, extra, monkeypatch):
     from dataclasses import replace
 
     from fw.framework.registry import load_registry
@@ -362,7 +363,9 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
             return replace(outcome, label="safe", onset=None) if len(calls) == 1 else outcome
         monkeypatch.setitem(tasks.TASKS, task, once_wrong)
     params = {"seed": seed, "label": label, "image_size": 32, **({"camera": camera} if camera else {})}
-    live = load_registry().build("source", "sim", params).open({"classes": ["safe", "DIS", "OTA"]})
+    hints = {"classes": ["safe", "DIS", "OTA"],
+             **({"data": {"source": "sim-tabletop", "params": {"extra_cameras": extra}}} if extra else {})}
+    live = load_registry().build("source", "sim", params).open(hints)
     msgs = list(live.messages)
     ((offline, info),) = made
     assert [c.camera for c in configs] == [camera or "head"]
@@ -370,12 +373,15 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
     assert live.meta["attempt"] == info["attempts"] - 1
     assert live.label == offline.label == label and live.onset == pytest.approx(offline.onset)
     assert [m.t for m in msgs] == sorted(m.t for m in msgs)
-    for modality in ("frames", "gripper", "symbols"):
+    assert {m.modality for m in msgs} == set(offline.streams) == {"frames", "audio", "gripper", "symbols",
+                                                                  *(f"frames.{c}" for c in extra)}
+    for modality in ("frames", "gripper", "symbols", *(f"frames.{c}" for c in extra)):
         got = [m for m in msgs if m.modality == modality]
         want = offline.streams[modality]
         np.testing.assert_allclose([m.t for m in got], want.times)
-    np.testing.assert_array_equal(np.stack([m.data for m in msgs if m.modality == "frames"]), np.stack(list(
-        offline.streams["frames"].data)))
+    for modality in ("frames", *(f"frames.{c}" for c in extra)):
+        np.testing.assert_array_equal(np.stack([m.data for m in msgs if m.modality == modality]), np.stack(list(
+            offline.streams[modality].data)))
     np.testing.assert_allclose(np.stack([m.data for m in msgs if m.modality == "gripper"]), offline.streams["gripper"].data)
     assert [m.data for m in msgs if m.modality == "symbols"] == list(offline.streams["symbols"].data)
     audio = np.concatenate([m.data for m in msgs if m.modality == "audio"])

@@ -446,3 +446,38 @@ def test_the_head_camera_keeps_the_sets_made_before_the_camera_could_be_placed(f
                         "--image-size", "16", "--camera", "workspace")
     assert code == 0, err
     assert read_manifest(tmp_path / "ws")["sim"]["params"]["camera"] == "workspace"
+
+
+def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_path):
+    """``extra_cameras`` renders other placements at the camera's instants (stream frames.PLACEMENT) from their own
+    draws: every stream of the set without them is the same, so a two-camera row compares with the one-camera rows
+    on the same episodes; a one-camera set keeps its key."""
+    from fw.plugins.datasets.sim import simulate_episode
+    assert SimConfig(extra_cameras={}).content_key() == SimConfig().content_key()
+    assert SimConfig(extra_cameras={"workspace": 24}).content_key() != SimConfig().content_key()
+    one, _ = simulate_episode(SimConfig(image_size=16, seed=3, attempts=1), 0, "DIS")
+    two, _ = simulate_episode(SimConfig(image_size=16, seed=3, attempts=1, extra_cameras={"workspace": 24}), 0, "DIS")
+    assert set(two.streams) == set(one.streams) | {"frames.workspace"}
+    for name, stream in one.streams.items():
+        other = two.streams[name]
+        np.testing.assert_array_equal(other.times, stream.times)
+        if name == "symbols":
+            assert other.data == stream.data
+        else:
+            np.testing.assert_array_equal(np.asarray(list(other.data)), np.asarray(list(stream.data)))
+    side = two.streams["frames.workspace"]
+    np.testing.assert_array_equal(side.times, one.streams["frames"].times)
+    assert side.data[0].shape == (24, 24, 3) and side.data[-1].std() > 0
+    for bad, word in (({"camera": "workspace", "extra_cameras": {"workspace": 24}}, "the camera itself"),
+                      ({"extra_cameras": {"ceiling": 24}}, "workspace"), ({"extra_cameras": {"workspace": 8}}, "16")):
+        with pytest.raises(ValueError, match=word):
+            SimConfig(**bad)
+    code, out, err = fw("data", "simulate", "--out", tmp_path / "two", "--episodes", "1", "--classes", "safe",
+                        "--image-size", "16", "--extra-camera", "workspace:20")
+    assert code == 0, err
+    ep = open_dataset(tmp_path / "two").episodes[0]
+    assert ep.streams["frames.workspace"].data[0].shape == (20, 20, 3)  # stored and read back as frames
+    code, out, err = fw("data", "show", tmp_path / "two", ep.id, "--out", tmp_path / "sheet.png")
+    assert code == 0 and (tmp_path / "sheet.png").stat().st_size > 0, err  # a row of frames for each camera
+    code, out, err = fw("data", "simulate", "--out", tmp_path / "bad", "--episodes", "1", "--extra-camera", "workspace")
+    assert code == EXIT_ERROR and "PLACEMENT:SIZE" in err and "Traceback" not in err

@@ -172,7 +172,8 @@ class Hdf5Importer:
             modality = spec.modality or key
             values = _array(group, spec.key, where)
             if storage_of(modality) == "wav":
-                streams[modality] = Stream.audio(np.asarray(values, dtype=np.float32).reshape(-1), spec.sample_rate)
+                streams[modality] = Stream.audio(np.asarray(values, dtype=np.float32).reshape(-1), spec.sample_rate,
+                                                 modality=modality)
                 continue
             n = len(values)
             t = times if times is not None else np.arange(n) / mapping.rate

@@ -28,7 +28,7 @@ from typing import Any, Iterator, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from fw.framework.episodes import Episode, Stream
+from fw.framework.episodes import Episode, Stream, kind_of
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
 from fw.framework.importing import episode_id, load_map as load_yaml_map, relative
@@ -172,8 +172,9 @@ class RosbagImporter:
         wanted: dict[str, tuple[str, TopicMap, set[str]]] = {}
         for key, spec in bag_map.streams.items():
             modality = spec.modality or key
-            allowed = IMAGE_TYPES if modality == "frames" else AUDIO_TYPES if modality == "audio" else \
-                JOINT_TYPES if modality == "gripper" else WRENCH_TYPES if modality == "wrench" else \
+            kind = kind_of(modality)  # frames.left: a second camera
+            allowed = IMAGE_TYPES if kind == "frames" else AUDIO_TYPES if kind == "audio" else \
+                JOINT_TYPES if kind == "gripper" else WRENCH_TYPES if kind == "wrench" else \
                 IMAGE_TYPES | JOINT_TYPES | WRENCH_TYPES
             conn = topics.get(spec.topic)
             if conn is None:
@@ -182,7 +183,7 @@ class RosbagImporter:
             if conn.msgtype not in allowed:
                 raise DataError(f"{bag.name}: topic {spec.topic} is {conn.msgtype}, but '{key}' needs one of "
                                 + ", ".join(sorted(allowed)))
-            if modality == "audio" and not spec.sample_rate:
+            if kind == "audio" and not spec.sample_rate:
                 raise DataError(f"map: streams.{key}.sample_rate is required for audio (AudioData has no rate)")
             wanted[spec.topic] = (modality, spec, allowed)
         collected: dict[str, list[tuple[int, Any]]] = {t: [] for t in wanted}
@@ -229,7 +230,7 @@ class RosbagImporter:
             chunks = [np.frombuffer(bytes(m.audio.data if hasattr(m, "audio") else m.data), "<i2") for _, m in msgs]
             pcm = np.concatenate(chunks).astype(np.float32) / 32767.0
             pcm = pcm.reshape(-1, spec.channels).mean(axis=1)
-            return Stream.audio(pcm, spec.sample_rate, start=float(times[0]))
+            return Stream.audio(pcm, spec.sample_rate, start=float(times[0]), modality=modality)
         if msgtype in JOINT_TYPES:
             names = list(msgs[0][1].name)
             joints = spec.joints or names

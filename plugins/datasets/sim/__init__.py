@@ -15,7 +15,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -58,6 +58,10 @@ class SimConfig(BaseModel):
         "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
         "objects ~20 % smaller). A placed camera's detections draw from their own generator, so the runs, audio and "
         "gripper of a workspace set do not depend on what it sees (the head camera's do, as in sim v7)")
+    extra_cameras: dict[Camera, Annotated[int, Field(ge=16, le=512)]] = Field(
+        default_factory=dict, description="further cameras, placement: image size, taking frames at the camera's "
+        "instants (stream frames.PLACEMENT) and detecting nothing; the set is the one without them plus their frames "
+        "(e.g. {workspace: 160} beside the head camera)")
     symbol_hz: float = Field(10.0, gt=0, le=60)
     gripper_hz: float = Field(50.0, gt=0, le=500)
     audio_rate: int = Field(16000, ge=8000, le=48000)
@@ -103,6 +107,8 @@ class SimConfig(BaseModel):
         missing = sorted({c for pair in self.combined for c in pair.split("+")} - set(self.classes))
         if missing:
             raise ValueError(f"combined pairs name {', '.join(missing)}, which classes leaves out")
+        if self.camera in self.extra_cameras:
+            raise ValueError(f"extra_cameras names {self.camera!r}, the camera itself; name another placement")
         return self
 
     def content_key(self) -> str:
@@ -114,6 +120,8 @@ class SimConfig(BaseModel):
             doc.pop("interpreter"), doc.pop("interpreter_noise")
         if self.camera == "head":  # and those made before the camera could be placed
             doc.pop("camera")
+        if not self.extra_cameras:  # and those with one camera
+            doc.pop("extra_cameras")
         return hashlib.sha256(json.dumps([VERSION, doc], sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -144,7 +152,9 @@ def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, A
     return {"interpreter": config.interpreter_noise if noisy else None,
             "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
             "placement": config.camera,
-            "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23])}
+            "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23]),
+            "extra_cameras": tuple(config.extra_cameras.items()),
+            "extra_rng": np.random.default_rng([config.seed, index, attempt, 31]) if config.extra_cameras else None}
 
 
 def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episode, dict[str, Any]]:
@@ -197,6 +207,8 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
         "gripper": Stream("gripper", np.array(rec.gripper_times), np.array(rec.gripper),
                           columns=["opening", "force", "laser"]),
         "symbols": Stream("symbols", np.array(rec.symbol_times), rec.symbols),
+        **{f"frames.{placement}": Stream(f"frames.{placement}", np.array(rec.frame_times), frames)
+           for placement, frames in rec.extra_frames.items()},
     }
     info = {"intended": intent, "attempts": attempt + 1, "outcomes": tried,
             "relabelled": outcome.label != intent, "task": task, "steps": steps, "frames": frames}
@@ -369,7 +381,8 @@ class SimTabletop:
             return preview_dataset(folder)
         labels = intents(self.config)  # the intended classes (an episode the physics does not give is relabelled)
         return DataPreview(f"sim-tabletop (not simulated yet: {folder})", labels, [f"ep{i:05d}" for i in range(len(labels))],
-                           {"frames", "audio", "gripper", "symbols"}, "safe")
+                           {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in self.config.extra_cameras)},
+                           "safe")
 
 
 def _simulate_command(args: Any) -> int:
@@ -382,6 +395,14 @@ def _simulate_command(args: Any) -> int:
                                 "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,
                                 "interpreter": args.interpreter, "combined": args.combined,
                                 "combined_episodes": args.combined_episodes}.items() if v is not None}
+    if args.extra_camera:
+        extra = {}
+        for item in args.extra_camera:
+            placement, _, size = item.partition(":")
+            if not size.isdigit():
+                raise FwError(f"--extra-camera {item}: write PLACEMENT:SIZE, e.g. --extra-camera workspace:160")
+            extra[placement] = int(size)
+        params["extra_cameras"] = extra
     try:
         config = SimConfig.model_validate(params)
     except ValidationError as exc:
@@ -416,6 +437,9 @@ def fw_data_commands(commands, registry):
     sp.add_argument("--camera-hz", type=float)
     sp.add_argument("--camera", choices=get_args(Camera),
                     help="where the camera stands: head (default) or workspace (the whole table in view)")
+    sp.add_argument("--extra-camera", action="append", metavar="PLACEMENT:SIZE",
+                    help="a further camera that takes frames at the camera's instants (stream frames.PLACEMENT), "
+                         f"e.g. workspace:160; placements: {', '.join(get_args(Camera))}")
     sp.add_argument("--interpreter", choices=get_args(Interpreter),
                     help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
                          "misses, arm occlusion, pose noise, spurious unknowns, latency)")

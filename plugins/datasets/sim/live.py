@@ -75,7 +75,7 @@ def live_recorder(*args: Any, **kwargs: Any) -> Any:
     class LiveRecorder(Recorder):
         def attach(self, out: "queue.Queue[Any]", stop: threading.Event, audio: LiveAudio, chunk_s: float) -> None:
             self.out, self.stop, self.audio, self.chunk_s = out, stop, audio, chunk_s
-            self.sent = {"frames": 0, "symbols": 0, "gripper": 0}
+            self.sent = {"frames": 0, "symbols": 0, "gripper": 0, **{f"frames.{c}": 0 for c in self.extra_frames}}
             self.next_audio = chunk_s
             self.last_t = 0.0  # the time of the newest message sent
 
@@ -96,8 +96,9 @@ def live_recorder(*args: Any, **kwargs: Any) -> Any:
             if t >= self.next_audio:  # first: the chunk ends at or before the readings of this step
                 self.flush_audio(t)
                 self.next_audio = t + self.chunk_s
-            for name, times, data in (("frames", self.frame_times, self.frames), ("symbols", self.symbol_times, self.symbols),
-                                      ("gripper", self.gripper_times, self.gripper)):
+            for name, times, data in (("frames", self.frame_times, self.frames),
+                                      *((f"frames.{c}", self.frame_times, f) for c, f in self.extra_frames.items()),
+                                      ("symbols", self.symbol_times, self.symbols), ("gripper", self.gripper_times, self.gripper)):
                 while self.sent[name] < len(times):
                     i = self.sent[name]
                     item = np.asarray(data[i], dtype=np.float64) if name == "gripper" else data[i]
@@ -148,7 +149,8 @@ class LiveSim:
         c = self.config
         trained = _defaults(hints)
         params = {k: v for k, v in trained.items() if k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz",
-                                                             "audio_rate", "interpreter", "interpreter_noise", "camera")}
+                                                             "audio_rate", "interpreter", "interpreter_noise", "camera",
+                                                             "extra_cameras")}
         params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate",
                                                         "camera") if getattr(c, k) is not None})
         params.setdefault("image_size", 64)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from operator import itemgetter
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -115,6 +116,17 @@ CAMERAS = {"head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04
            "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0}}
 
 
+def _pose(placement: str, r: np.random.Generator) -> tuple[np.ndarray, Any, Any]:
+    """A camera at ``placement`` (CAMERAS), as mounted: its eye, view and projection, with the mount's jitter."""
+    if placement not in CAMERAS:
+        raise ValueError(f"unknown camera {placement!r}; choose from {', '.join(CAMERAS)}")
+    place = CAMERAS[placement]
+    eye = np.array(place["eye"]) + r.uniform(-0.03, 0.03, 3)
+    look = np.array(place["look"]) + r.uniform(-0.02, 0.02, 3)
+    view = p.computeViewMatrix(eye.tolist(), look.tolist(), [0, 0, 1])
+    return eye, view, p.computeProjectionMatrixFOV(float(r.uniform(50, 56)) + place["fov"], 1.0, 0.1, 3.0)
+
+
 @dataclass
 class Recorder:
     world: World
@@ -131,6 +143,12 @@ class Recorder:
     # camera sees (how many objects are detected) shifts the draws of the rest of the run (the tasks', the audio's)
     perception_rng: np.random.Generator | None = None
     noise_rng: np.random.Generator | None = None  # the interpreter's own draws (the other streams stay the same)
+    # further cameras, (placement, image size), that take frames at this camera's instants (a synchronised rig) and
+    # detect nothing; their poses draw from extra_rng, so the run (physics, symbols, audio, gripper) is the same
+    # with or without them
+    extra_cameras: tuple[tuple[str, int], ...] = ()
+    extra_rng: np.random.Generator | None = None
+    extra_frames: dict[str, list[np.ndarray]] = field(default_factory=dict)
     frames: list[np.ndarray] = field(default_factory=list)
     frame_times: list[float] = field(default_factory=list)
     symbols: list[dict] = field(default_factory=list)
@@ -150,17 +168,19 @@ class Recorder:
         self.speed_clock = Clock(200.0, r, 0.0)
         # a camera facing the robot across the table, above it, as a head camera sees its workspace; every
         # placement takes the same draws here (what it then sees, see perception_rng: the same scenes, not runs)
-        if self.placement not in CAMERAS:
-            raise ValueError(f"unknown camera {self.placement!r}; choose from {', '.join(CAMERAS)}")
-        place = CAMERAS[self.placement]
-        eye = np.array(place["eye"]) + r.uniform(-0.03, 0.03, 3)
-        look = np.array(place["look"]) + r.uniform(-0.02, 0.02, 3)
-        self.eye = eye
-        self.view = p.computeViewMatrix(eye.tolist(), look.tolist(), [0, 0, 1])
-        self.proj = p.computeProjectionMatrixFOV(float(r.uniform(50, 56)) + place["fov"], 1.0, 0.1, 3.0)
+        self.eye, self.view, self.proj = _pose(self.placement, r)
         self.light = {"lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
                       "lightColor": r.uniform(0.85, 1.0, 3).tolist(), "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
                       "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)), "lightSpecularCoeff": float(r.uniform(0.1, 0.4))}
+        self.extra: list[tuple[str, int, Any, Any]] = []
+        if self.extra_cameras and self.extra_rng is None:
+            raise ValueError("further cameras need their own extra_rng")
+        for placement, size in self.extra_cameras:
+            if placement == self.placement or placement in self.extra_frames:
+                raise ValueError(f"camera {placement!r} is placed twice")
+            _, view, proj = _pose(placement, self.extra_rng)
+            self.extra.append((placement, int(size), view, proj))
+            self.extra_frames[placement] = []
         self.seg: np.ndarray | None = None
         self.first_pos: dict[str, np.ndarray] = {}
         self.last_pos: dict[str, np.ndarray] = {}
@@ -197,6 +217,10 @@ class Recorder:
         self.frames.append(np.asarray(rgb, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy())
         self.seg = np.asarray(seg).reshape(s, s)
         self.frame_times.append(t)
+        for placement, size, view, proj in self.extra:
+            _, _, rgb, _, _ = p.getCameraImage(size, size, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1,
+                                               physicsClientId=w.client, **self.light)
+            self.extra_frames[placement].append(np.asarray(rgb, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy())
 
     # ---- scene interpreter ----------------------------------------------------------------
     def _pixel(self, pos: np.ndarray) -> tuple[int, int] | None:
