@@ -124,7 +124,8 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
             takes = tags.get("input", "raw" if accepts else "sequence")
             if current == "raw":
                 ok_modality = accepts == "any" or (accepts and kind_of(spec.modality) in accepts)
-                ok_numeric = takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
+                # an encoder that names the modalities it reads takes only those; one that names none, any table
+                ok_numeric = not accepts and takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
                 if not (ok_modality or ok_numeric):
                     wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"
                     raise _refuse(study, f"{where}.encoders[{i}]",

@@ -45,6 +45,21 @@ ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,199}")  # an episode id is one f
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\- ]{0,99}")  # a class name (it becomes part of MLflow metric names)
 
 
+# a modality: KIND, or KIND.QUALIFIER for a second sensor of a kind; both one folder name each (a stream is stored
+# as KIND.QUALIFIER/ or KIND.QUALIFIER.csv inside its episode's folder)
+MODALITY = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]{0,49}(\.[A-Za-z0-9_][A-Za-z0-9_\-]{0,49})?")
+
+
+def modality_problem(modality: Any) -> str | None:
+    """Why ``modality`` cannot name a stream, or None."""
+    if not isinstance(modality, str) or not MODALITY.fullmatch(modality):
+        return (f"modality {shown(modality, 60)} is not KIND or KIND.QUALIFIER (letters, digits, _ and -, e.g. frames, "
+                "wrench, frames.workspace)")
+    if kind_of(modality) != kind_of(modality).lower() and kind_of(modality).lower() in STORAGE:
+        return f"modality {modality!r}: write its kind in lower case ({kind_of(modality).lower()})"
+    return None
+
+
 def kind_of(modality: str) -> str:
     """The kind of sensor a modality is: ``frames.workspace`` (a second camera) is ``frames``."""
     return modality.split(".", 1)[0]
@@ -260,6 +275,9 @@ def _write_times_csv(path: Path, times: np.ndarray, rows: np.ndarray | None = No
 
 
 def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
+    problem = modality_problem(stream.modality)
+    if problem:
+        raise DataError(problem)
     kind = storage_of(stream.modality)
     times = np.asarray(stream.times, dtype=np.float64)
     entry: dict[str, Any] = {"modality": stream.modality, "storage": kind}
@@ -287,7 +305,11 @@ def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
                 f.write(json.dumps({"t": float(t), **record}, sort_keys=True) + "\n")
         entry.update(file=f"{stream.modality}.jsonl")
     else:
-        values = np.asarray(stream.data, dtype=np.float64).reshape(len(times), -1)
+        values = np.asarray(stream.data, dtype=np.float64)
+        if values.ndim > 2:
+            raise DataError(f"stream '{stream.modality}': rows of shape {values.shape[1:]} are not a table of channels "
+                            "(frames? name a camera's stream frames or frames.QUALIFIER)")
+        values = values.reshape(len(times), -1)
         columns = stream.columns or [f"c{i}" for i in range(values.shape[1])]
         _write_times_csv(folder / f"{stream.modality}.csv", times, values, columns)
         entry.update(file=f"{stream.modality}.csv", columns=columns)
@@ -443,7 +465,13 @@ def read_stream(folder: Path, entry: dict[str, Any]) -> Stream:
     if not isinstance(entry, dict) or not isinstance(entry.get("modality"), str):
         raise DataError(f"a stream entry of {EPISODE_FILE} is not a mapping with a 'modality'")
     modality = entry["modality"]
+    problem = modality_problem(modality)
+    if problem:
+        raise DataError(f"a stream of {EPISODE_FILE}: {problem}")
     kind = entry.get("storage", storage_of(modality))
+    if kind != storage_of(modality):
+        raise DataError(f"stream '{modality}' says storage {shown(kind, 30)}, but a '{modality}' stream is stored as "
+                        f"{storage_of(modality)}")
     if kind == "images":
         times, _, _ = _read_times_csv(inside(folder, entry.get("times"), f"stream '{modality}' times"))
         paths = sorted(inside(folder, entry.get("dir"), f"stream '{modality}' dir").glob("*.png"))
@@ -496,6 +524,9 @@ def read_episode_doc(folder: Path) -> dict[str, Any]:
     for name, entry in doc["streams"].items():
         if not isinstance(entry, dict) or not isinstance(entry.get("modality"), str):
             raise DataError(f"{path}: stream {shown(name, 40)} must be an object with a text 'modality'")
+        problem = modality_problem(entry["modality"])
+        if problem:
+            raise DataError(f"{path}: stream {shown(name, 40)}: {problem}")
     onset = doc.get("onset")
     if onset is not None and not math.isfinite(onset):
         raise DataError(f"{path}: onset must be a finite number of seconds, got {onset}")

@@ -73,6 +73,15 @@ class StreamSpec(_Strict):
     modality: str
     encoders: list[ComponentRef] = Field(default_factory=list)
 
+    @field_validator("modality")
+    @classmethod
+    def _modality_name(cls, value: str) -> str:
+        from .episodes import modality_problem
+        problem = modality_problem(value)
+        if problem:
+            raise ValueError(problem)
+        return value
+
 
 class EarlyStopping(_Strict):
     patience: int = Field(10, ge=0, description="epochs without improvement of val_loss; 0 turns it off")

@@ -37,6 +37,30 @@ def test_round_trip_keeps_every_stream_exactly(tmp_path):
     np.testing.assert_array_equal(back.streams["symbols"].times, ep.streams["symbols"].times)
 
 
+def test_a_second_camera_is_a_frames_stream_and_odd_modality_names_are_refused(tmp_path):
+    """KIND.QUALIFIER is a second sensor of the kind, stored and read as it; a name that is not one folder name of
+    that form, or images under a table's name, is refused on writing and on reading, never stored as something else."""
+    frames = [np.full((4, 4, 3), i, np.uint8) for i in range(3)]
+    side = Episode("e0", "safe", {"frames.left": Stream("frames.left", np.arange(3.0), frames)})
+    with DatasetWriter(tmp_path / "ds", "two", ["safe"], "safe") as w:
+        w.add(side)
+    back = read_episode(tmp_path / "ds" / "episodes" / "e0", lazy=False).streams["frames.left"]
+    assert isinstance(back.data, FrameSequence) and back.data[2].tolist() == frames[2].tolist()
+    for name, word in (("frames.a/b", "KIND.QUALIFIER"), (".frames", "KIND.QUALIFIER"), ("frames.", "KIND.QUALIFIER"),
+                       ("frames/../x", "KIND.QUALIFIER"), ("Frames.x", "lower case"), ("images", "not a table")):
+        w = DatasetWriter(tmp_path / f"bad{len(word)}{name.count('.')}", "x", ["safe"], "safe")
+        with pytest.raises(DataError, match=word):
+            w.add(Episode("e0", "safe", {name: Stream(name, np.arange(3.0), frames)}))
+    doc_path = tmp_path / "ds" / "episodes" / "e0" / "episode.json"
+    doc = json.loads(doc_path.read_text())
+    entry = doc["streams"]["frames.left"]
+    for name, storage, word in ((".frames", "images", "KIND.QUALIFIER"), ("wrench.left", "images", "stored as table")):
+        doc["streams"] = {name: {**entry, "modality": name, "storage": storage}}
+        doc_path.write_text(json.dumps(doc))
+        with pytest.raises(DataError, match=word):
+            read_episode(tmp_path / "ds" / "episodes" / "e0", lazy=False).streams[name].data
+
+
 def test_reader_is_lazy_and_frames_are_read_one_at_a_time(tiny_dataset):
     data = open_dataset(tiny_dataset)
     ep = data.episodes[0]

@@ -391,6 +391,18 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
     assert 0.5 < rms(audio) / rms(want) < 2.0  # the same sources of sound, other noise draws
 
 
+def test_the_live_sim_refuses_a_model_that_reads_what_it_does_not_record():
+    from fw.framework.errors import DataError
+    from fw.framework.registry import load_registry
+    two = {"data": {"source": "sim-tabletop", "params": {"extra_cameras": {"workspace": 24}}}}
+    sim = load_registry().build("source", "sim", {"seed": 4, "image_size": 16})
+    assert sim.sim_config({**two, "modalities": ["frames", "frames.workspace"]}).extra_cameras == {"workspace": 24}
+    with pytest.raises(DataError, match="reads frames.workspace, which the simulator does not record"):
+        sim.sim_config({"modalities": ["frames", "frames.workspace"]})  # a model of a hand-made two-camera set
+    with pytest.raises(DataError, match="leave --camera out"):
+        load_registry().build("source", "sim", {"camera": "workspace"}).sim_config({**two, "modalities": ["frames"]})
+
+
 def test_the_live_sim_with_a_named_attempt_needs_no_rehearsal(monkeypatch):
     from fw.framework.registry import load_registry
     from fw.plugins.datasets import sim

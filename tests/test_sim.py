@@ -472,12 +472,21 @@ def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_p
                       ({"extra_cameras": {"ceiling": 24}}, "workspace"), ({"extra_cameras": {"workspace": 8}}, "16")):
         with pytest.raises(ValueError, match=word):
             SimConfig(**bad)
-    code, out, err = fw("data", "simulate", "--out", tmp_path / "two", "--episodes", "1", "--classes", "safe",
-                        "--image-size", "16", "--extra-camera", "workspace:20")
+    code, out, err = fw("data", "simulate", "--out", tmp_path / "two", "--episodes", "2", "--classes", "safe", "DIS",
+                        "--proportions", "uniform", "--image-size", "16", "--extra-camera", "workspace:20")
     assert code == 0, err
+    assert "frames.workspace" in read_manifest(tmp_path / "two")["modalities"]  # what every episode has
     ep = open_dataset(tmp_path / "two").episodes[0]
+    study = tmp_path / "two.yaml"
+    study.write_text(f"extends: saif.yaml\nname: two\ndata: {{source: episodes, params: {{path: {tmp_path / 'two'}}}}}\n"
+                     "streams:\n  side: {modality: frames.workspace, encoders: [frame-pixels, standardize]}\n")
+    code, out, err = fw("validate", study)  # a study reads the second camera: refused for its two episodes only
+    assert "stratified holdout splits need at least 2 episodes" in err and "frames.workspace" not in err, err
     assert ep.streams["frames.workspace"].data[0].shape == (20, 20, 3)  # stored and read back as frames
     code, out, err = fw("data", "show", tmp_path / "two", ep.id, "--out", tmp_path / "sheet.png")
     assert code == 0 and (tmp_path / "sheet.png").stat().st_size > 0, err  # a row of frames for each camera
     code, out, err = fw("data", "simulate", "--out", tmp_path / "bad", "--episodes", "1", "--extra-camera", "workspace")
     assert code == EXIT_ERROR and "PLACEMENT:SIZE" in err and "Traceback" not in err
+    code, out, err = fw("data", "simulate", "--out", tmp_path / "bad", "--episodes", "1", "--extra-camera",
+                        "workspace:20", "--extra-camera", "workspace:30")
+    assert code == EXIT_ERROR and "given twice" in err and not (tmp_path / "bad").exists()

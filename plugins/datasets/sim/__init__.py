@@ -58,7 +58,7 @@ class SimConfig(BaseModel):
         "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
         "objects ~20 % smaller). A placed camera's detections draw from their own generator, so the runs, audio and "
         "gripper of a workspace set do not depend on what it sees (the head camera's do, as in sim v7)")
-    extra_cameras: dict[Camera, Annotated[int, Field(ge=16, le=512)]] = Field(
+    extra_cameras: dict[Camera, Annotated[int, Field(strict=True, ge=16, le=512)]] = Field(
         default_factory=dict, description="further cameras, placement: image size, taking frames at the camera's "
         "instants (stream frames.PLACEMENT) and detecting nothing; the set is the one without them plus their frames "
         "(e.g. {workspace: 160} beside the head camera)")
@@ -328,7 +328,7 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
         label, sums, info = results[eid]
         labels = {"labels": info["labels"]} if info.get("labels") else {}
         writer.entries.append({"id": eid, "label": label, "group": eid, "files": sums, "sim": info, **labels})
-    writer.modalities = {"frames", "audio", "gripper", "symbols"}
+    writer.modalities = {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in config.extra_cameras)}
     writer.close()
     return out
 
@@ -400,7 +400,10 @@ def _simulate_command(args: Any) -> int:
         for item in args.extra_camera:
             placement, _, size = item.partition(":")
             if not size.isdigit():
-                raise FwError(f"--extra-camera {item}: write PLACEMENT:SIZE, e.g. --extra-camera workspace:160")
+                raise FwError(f"--extra-camera {item}: write PLACEMENT:SIZE with SIZE the frames' side in pixels, "
+                              "e.g. --extra-camera workspace:160")
+            if placement in extra:
+                raise FwError(f"--extra-camera {item}: {placement} is given twice; give each placement once")
             extra[placement] = int(size)
         params["extra_cameras"] = extra
     try:

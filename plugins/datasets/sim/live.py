@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from fw.framework.episodes import MANIFEST, read_manifest
 from fw.framework.errors import DataError
@@ -154,11 +154,24 @@ class LiveSim:
         params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate",
                                                         "camera") if getattr(c, k) is not None})
         params.setdefault("image_size", 64)
+        if c.camera is not None and c.camera in (params.get("extra_cameras") or {}):
+            raise DataError(f"sim source: --camera {c.camera}: the model's training set has its second camera there "
+                            f"(extra_cameras); leave --camera out, or name the camera it had ({trained.get('camera', 'head')})")
         classes = [k for k in hints.get("classes") or CLASSES if k in CLASSES] or list(CLASSES)
         try:
-            return SimConfig.model_validate({**params, "seed": c.seed, "classes": classes, "attempts": c.attempts})
-        except ValueError as exc:
-            raise DataError(f"sim source: the training set's simulator parameters do not fit: {exc}") from None
+            sim = SimConfig.model_validate({**params, "seed": c.seed, "classes": classes, "attempts": c.attempts})
+        except ValidationError as exc:
+            from fw.framework.study import validation_problems
+            where, msg, _, _ = validation_problems(exc)[0]
+            raise DataError(f"sim source: the training set's simulator parameters do not fit: "
+                            f"{where + ': ' if where else ''}{msg}") from None
+        sends = {"frames", "audio", "gripper", "symbols", *(f"frames.{k}" for k in sim.extra_cameras)}
+        lacking = [m for m in hints.get("modalities") or () if m not in sends]
+        if lacking:
+            raise DataError(f"sim source: the model reads {', '.join(lacking)}, which the simulator does not record "
+                            f"here (it sends {', '.join(sorted(sends))}); a second camera's frames come from a model "
+                            "trained on a simulated set with extra_cameras")
+        return sim
 
     def rehearse(self, config: Any, intent: str) -> tuple[int, list[str]]:
         """The attempt `fw data simulate` keeps for this episode and class, and the outcomes of those it tried."""
