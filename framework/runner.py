@@ -23,7 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from . import report
 from .compose import Plan, compose, resolved
 from .contract import optional
-from .episodes import DataPreview, EpisodeSet
+from .episodes import DataPreview, EpisodeSet, kind_of
 from .errors import DataError, FwError
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, holm, levels, paired_test
 from .robustness import pixel_dropout
@@ -95,9 +95,12 @@ def check_data(plan: Plan, preview: DataPreview) -> list[str]:
                         "needs at least two classes")
     for name, stream in plan.streams.items():
         if stream.modality not in preview.modalities:
+            kind = kind_of(stream.modality)
+            second = (f" (a second {kind} sensor is a stream {kind}.QUALIFIER that the data set must record)"
+                      if kind != stream.modality else "")
             raise DataError(f"stream '{name}' reads '{stream.modality}', which the episodes of {preview.where} do not "
                             f"all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'}); remove the "
-                            "stream or choose another modality")
+                            f"stream or choose another modality{second}")
     return check_protocol(study.protocol, preview.labels, preview.groups,
                           study.train.val_fraction if plan.neural else None, preview.where, preview.safe_class)
 
