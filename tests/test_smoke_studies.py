@@ -41,7 +41,10 @@ def shrink(raw: dict) -> dict:
     raw = copy.deepcopy(raw)
     data = raw["data"]
     if data["source"] == "sim-tabletop":
-        placed = {k: v for k, v in data.get("params", {}).items() if k == "camera"}  # a sensor the row is about
+        params = data.get("params", {})
+        placed = {k: v for k, v in params.items() if k == "camera"}  # a sensor the row is about
+        if params.get("extra_cameras"):  # further cameras, at the tiny size
+            placed["extra_cameras"] = {c: TINY_SIM["image_size"] for c in params["extra_cameras"]}
         data["params"] = {**TINY_SIM, **placed}
         raw["protocol"] = {**raw.get("protocol", {}), "test_size": 0.34}
     raw["protocol"] = {**raw.get("protocol", {}), "seeds": 1, "first_seed": 0}
