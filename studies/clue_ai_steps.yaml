@@ -26,7 +26,8 @@
 # - the hand slides a LOC object up to 32 cm sideways, to the side of the head camera's view or out of it: a
 #   camera that frames the table the tasks use (`camera: workspace`, centred and higher) at 160 px, where an object
 #   at the table's centre is as large as at 128 px of the head camera (the same scenes, labels and splits; the runs
-#   are other draws from the first detection on), on the 5 frames/s row and at lr 1e-4, and rendered at 224 px.
+#   are other draws from the first detection on), on the 5 frames/s row and at lr 1e-4, and rendered at 224 px; and
+#   both cameras at once: the workspace camera's frames as a fourth stream beside the head camera's (the same runs).
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
 # at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of
@@ -41,7 +42,9 @@
 # lr 1e-4 seen by the workspace camera at 160 px, seeds 1 and 2: 78.03 and 82.95 (the head camera's: 87.46, 78.82),
 # LOC 2 and 3 of 4 found (the head camera's: 0 and 1), DIS, safe and EUA episodes lost instead; the same camera
 # rendered at 224 px (the EfficientNet's input size; smaller frames are scaled up to it), seeds 0-2: 84.04, 84.10,
-# 79.57 = 82.57 +- 2.12 (the head camera's 84.69 +- 4.15), LOC 3 of 5, 2 and 1 of 4.
+# 79.57 = 82.57 +- 2.12 (the head camera's 84.69 +- 4.15), LOC 3 of 5, 2 and 1 of 4; both cameras at once (the head
+# camera and, as a fourth stream, the workspace camera at 160 px: `extra_cameras`, the head set plus those frames),
+# seed 1: 80.86 (head alone 87.46, workspace alone 78.03), LOC 0 of 4, two DIS called LOC.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
