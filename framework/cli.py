@@ -214,9 +214,8 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     try:
         dataset = registry.build("dataset", spec, values)
     except ValidationError as exc:
-        from .study import validation_problems
-        where, msg, _, _ = validation_problems(exc)[0]
-        raise DataError(f"{spec}: --param {where + ': ' if where else ''}{msg}") from None
+        from .study import first_problem
+        raise DataError(f"{spec}: --param {first_problem(exc)}") from None
     return dataset.open(Path.cwd())
 
 

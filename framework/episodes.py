@@ -55,8 +55,9 @@ def modality_problem(modality: Any) -> str | None:
     if not isinstance(modality, str) or not MODALITY.fullmatch(modality):
         return (f"modality {shown(modality, 60)} is not KIND or KIND.QUALIFIER (letters, digits, _ and -, e.g. frames, "
                 "wrench, frames.workspace)")
-    if kind_of(modality) != kind_of(modality).lower() and kind_of(modality).lower() in STORAGE:
-        return f"modality {modality!r}: write its kind in lower case ({kind_of(modality).lower()})"
+    kind = kind_of(modality)
+    if kind != kind.lower() and kind.lower() in STORAGE:
+        return f"modality {modality!r}: write its kind in lower case ({kind.lower()})"
     return None
 
 
@@ -464,10 +465,7 @@ def inside(base: Path, rel: Any, what: str) -> Path:
 def read_stream(folder: Path, entry: dict[str, Any]) -> Stream:
     if not isinstance(entry, dict) or not isinstance(entry.get("modality"), str):
         raise DataError(f"a stream entry of {EPISODE_FILE} is not a mapping with a 'modality'")
-    modality = entry["modality"]
-    problem = modality_problem(modality)
-    if problem:
-        raise DataError(f"a stream of {EPISODE_FILE}: {problem}")
+    modality = entry["modality"]  # a modality name, checked by read_episode_doc
     kind = entry.get("storage", storage_of(modality))
     if kind != storage_of(modality):
         raise DataError(f"stream '{modality}' says storage {shown(kind, 30)}, but a '{modality}' stream is stored as "

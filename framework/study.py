@@ -613,6 +613,12 @@ def _loc(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def first_problem(exc: ValidationError) -> str:
+    """The first pydantic error as one line: ``field.path: message`` (for a flag or parameter, not a study file)."""
+    where, msg, _, _ = validation_problems(exc)[0]
+    return f"{where}: {msg}" if where else msg
+
+
 def validation_problems(exc: ValidationError) -> list[tuple[str, str, Any, str | None]]:
     """(field path, message, bad value, allowed) of every pydantic error."""
     rows = []

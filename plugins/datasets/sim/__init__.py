@@ -143,6 +143,11 @@ def intents(config: SimConfig) -> list[str]:
     return order
 
 
+def recorded(config: SimConfig) -> set[str]:
+    """The modalities of every episode of the set (and of the live source): the sensors and their further cameras."""
+    return {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in config.extra_cameras)}
+
+
 def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, Any]:
     """What the recorder of an episode's attempt is given beside its rates — the interpreter and its own draws, the
     camera and a placed camera's own detection draws — in one place, so the live source records as the set does.
@@ -328,7 +333,7 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
         label, sums, info = results[eid]
         labels = {"labels": info["labels"]} if info.get("labels") else {}
         writer.entries.append({"id": eid, "label": label, "group": eid, "files": sums, "sim": info, **labels})
-    writer.modalities = {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in config.extra_cameras)}
+    writer.modalities = recorded(config)
     writer.close()
     return out
 
@@ -381,8 +386,7 @@ class SimTabletop:
             return preview_dataset(folder)
         labels = intents(self.config)  # the intended classes (an episode the physics does not give is relabelled)
         return DataPreview(f"sim-tabletop (not simulated yet: {folder})", labels, [f"ep{i:05d}" for i in range(len(labels))],
-                           {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in self.config.extra_cameras)},
-                           "safe")
+                           recorded(self.config), "safe")
 
 
 def _simulate_command(args: Any) -> int:

@@ -26,7 +26,7 @@ from fw.framework.episodes import MANIFEST, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.online import LiveEpisode, Message
 
-from . import Camera
+from . import Camera, recorded
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
@@ -161,11 +161,9 @@ class LiveSim:
         try:
             sim = SimConfig.model_validate({**params, "seed": c.seed, "classes": classes, "attempts": c.attempts})
         except ValidationError as exc:
-            from fw.framework.study import validation_problems
-            where, msg, _, _ = validation_problems(exc)[0]
-            raise DataError(f"sim source: the training set's simulator parameters do not fit: "
-                            f"{where + ': ' if where else ''}{msg}") from None
-        sends = {"frames", "audio", "gripper", "symbols", *(f"frames.{k}" for k in sim.extra_cameras)}
+            from fw.framework.study import first_problem
+            raise DataError(f"sim source: the training set's simulator parameters do not fit: {first_problem(exc)}") from None
+        sends = recorded(sim)
         lacking = [m for m in hints.get("modalities") or () if m not in sends]
         if lacking:
             raise DataError(f"sim source: the model reads {', '.join(lacking)}, which the simulator does not record "

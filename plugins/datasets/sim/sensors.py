@@ -210,17 +210,18 @@ class Recorder:
             self._symbols(w, t)
 
     # ---- camera ---------------------------------------------------------------------------
-    def _render(self, w: World, t: float) -> None:
-        s = self.image_size
-        _, _, rgb, _, seg = p.getCameraImage(s, s, self.view, self.proj, renderer=p.ER_TINY_RENDERER,
+    def _shot(self, w: World, size: int, view: Any, proj: Any) -> tuple[np.ndarray, np.ndarray]:
+        """One frame (size x size RGB) of the camera at ``view``, ``proj`` in this scene's light, and its segmentation."""
+        _, _, rgb, _, seg = p.getCameraImage(size, size, view, proj, renderer=p.ER_TINY_RENDERER,
                                              shadow=1, physicsClientId=w.client, **self.light)
-        self.frames.append(np.asarray(rgb, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy())
-        self.seg = np.asarray(seg).reshape(s, s)
+        return np.asarray(rgb, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy(), np.asarray(seg).reshape(size, size)
+
+    def _render(self, w: World, t: float) -> None:
+        frame, self.seg = self._shot(w, self.image_size, self.view, self.proj)
+        self.frames.append(frame)
         self.frame_times.append(t)
         for placement, size, view, proj in self.extra:
-            _, _, rgb, _, _ = p.getCameraImage(size, size, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1,
-                                               physicsClientId=w.client, **self.light)
-            self.extra_frames[placement].append(np.asarray(rgb, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy())
+            self.extra_frames[placement].append(self._shot(w, size, view, proj)[0])
 
     # ---- scene interpreter ----------------------------------------------------------------
     def _pixel(self, pos: np.ndarray) -> tuple[int, int] | None:
