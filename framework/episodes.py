@@ -325,6 +325,10 @@ def write_episode(root: Path, episode: Episode) -> dict[str, str]:
     final = root / "episodes" / episode.id
     if final.exists():
         raise DataError(f"episode '{episode.id}' already exists in {root}")
+    for name, s in episode.streams.items():
+        if name != s.modality:  # the folder is the stream's modality: two names for one folder would collide
+            raise DataError(f"episode '{episode.id}': the stream under the name '{name}' has the modality "
+                            f"'{s.modality}'; a stream is stored under its modality's name")
     tmp = root / "episodes" / f".tmp-{episode.id}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

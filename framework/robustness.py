@@ -9,21 +9,21 @@ import dataclasses
 
 import numpy as np
 
-from .episodes import Episode, Stream
+from .episodes import Episode, Stream, kind_of
 
 
 class _DroppedFrames:
     """The frames of a stream with each pixel zeroed with probability p (computed when read)."""
 
-    def __init__(self, frames, p: float, seed: int):
-        self.frames, self.p, self.seed = frames, p, seed
+    def __init__(self, frames, p: float, seed: int, camera: int = 0):
+        self.frames, self.p, self.seed, self.camera = frames, p, seed, camera
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def __getitem__(self, i: int) -> np.ndarray:
         frame = np.asarray(self.frames[i])
-        rng = np.random.default_rng([self.seed, i])
+        rng = np.random.default_rng([self.seed, i, self.camera] if self.camera else [self.seed, i])
         keep = rng.random(frame.shape[:2]) >= self.p  # a pixel is zeroed in all its channels
         return frame * (keep[..., None] if frame.ndim == 3 else keep).astype(frame.dtype)
 
@@ -31,11 +31,14 @@ class _DroppedFrames:
         return (self[i] for i in range(len(self)))
 
 
-def pixel_dropout(episode: Episode, p: float, seed: int, modality: str = "frames") -> Episode:
-    """A copy of ``episode`` whose ``modality`` frames have each pixel zeroed with probability ``p``."""
-    if p <= 0 or modality not in episode.streams:
+def pixel_dropout(episode: Episode, p: float, seed: int) -> Episode:
+    """A copy of ``episode`` whose camera frames (``frames`` and every further camera, ``frames.NAME``) have each
+    pixel zeroed with probability ``p``, each camera with its own draw."""
+    cameras = sorted((n for n in episode.streams if kind_of(n) == "frames"), key=lambda n: (n != "frames", n))
+    if p <= 0 or not cameras:
         return episode
-    stream = episode.streams[modality]
-    dropped = Stream(stream.modality, stream.times, _DroppedFrames(stream.data, p, seed), stream.rate, stream.columns)
-    streams = {**episode.streams, modality: dropped}
+    streams = dict(episode.streams)
+    for k, name in enumerate(cameras):
+        s = streams[name]
+        streams[name] = Stream(s.modality, s.times, _DroppedFrames(s.data, p, seed, k), s.rate, s.columns)
     return dataclasses.replace(episode, id=f"{episode.id}~pixel-dropout-{p:g}-{seed}", streams=streams)

@@ -252,7 +252,8 @@ class EvaluateSpec(_Strict):
 
 class RobustnessSpec(_Strict):
     pixel_dropout: list[float] = Field(default_factory=list, description="test-time noise: each pixel of the test "
-                                       "frames is zeroed with probability p, for every p listed (Fig. 6.17)")
+                                       "frames (of every camera) is zeroed with probability p, for every p listed "
+                                       "(Fig. 6.17)")
 
     @field_validator("pixel_dropout")
     @classmethod

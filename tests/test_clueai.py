@@ -2,6 +2,7 @@
 stream switches (variants), test-time noise, Grad-CAM."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -310,6 +311,15 @@ def test_pixel_dropout_zeroes_that_share_of_pixels():
     again = pixel_dropout(ep, 0.3, seed=4)
     assert np.array_equal(again.streams["frames"].data[2], noisy.streams["frames"].data[2])
     assert pixel_dropout(ep, 0.0, seed=4) is ep
+    # a second camera is noised as much, with its own draw; the head camera's noise stays what it was
+    frames = ep.streams["frames"]
+    two = dataclasses.replace(ep, streams={**ep.streams, "frames.wrist": Stream("frames.wrist", frames.times,
+                                                                                 [f.copy() for f in frames.data])})
+    both = pixel_dropout(two, 0.3, seed=4)
+    assert np.array_equal(both.streams["frames"].data[2], noisy.streams["frames"].data[2])
+    wrist = [np.all(np.asarray(f) == 0, axis=2) for f in both.streams["frames.wrist"].data]
+    assert 0.25 < np.mean(wrist) < 0.35
+    assert not np.array_equal(wrist[2], np.all(np.asarray(noisy.streams["frames"].data[2]) == 0, axis=2))
 
 
 def test_noise_curve_and_explanations_are_logged(clue_data, tmp_path):

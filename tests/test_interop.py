@@ -75,9 +75,10 @@ def test_bad_audio_is_one_line_and_leaves_out_alone(fw, tmp_path):
 
 # ---- LeRobot ----------------------------------------------------------------------------------
 
-def robot_set(root: Path, n: int = 3, size: int = 32) -> Path:
+def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False) -> Path:
     """Episodes as a robot records them: a 10 Hz camera, 16 kHz audio, gripper at 50 Hz, wrench at 100 Hz,
-    symbols; anomalies with an onset."""
+    symbols; anomalies with an onset; with ``wrist`` a second camera (``frames.wrist``, 24 px, the camera's
+    frames mirrored and darker)."""
     rng = np.random.default_rng(3)
     classes = ["safe", "DIS", "LOC"]
     with DatasetWriter(root, "robot", classes, "safe") as w:
@@ -95,6 +96,9 @@ def robot_set(root: Path, n: int = 3, size: int = 32) -> Path:
                                  columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]),
                 "symbols": Stream("symbols", t0 + np.arange(3) * 0.4, [{"phase": "pick"}] * 3),
             }
+            if wrist:
+                streams["frames.wrist"] = Stream("frames.wrist", streams["frames"].times,
+                                                 [np.ascontiguousarray(f[:24, ::-1][:, :24] // 2) for f in frames])
             label = classes[i % 3]
             w.add(Episode(f"run{i}", label, streams, onset=None if label == "safe" else 0.55, group=f"g{i}",
                           meta={"task": "pick the cube"}))
@@ -129,6 +133,41 @@ def test_lerobot_round_trip_keeps_episodes_labels_frames_state_and_audio(fw, tmp
         lag = 2048  # AAC's priming: compare the middle of the episode
         assert np.corrcoef(sa[lag:8000], sb[lag:8000])[0, 1] > 0.9
         assert eb.meta["task"] == "pick the cube" and "symbols" not in eb.streams
+
+
+def test_a_second_camera_goes_to_lerobot_and_back_and_a_foreign_one_imports_when_asked(fw, tmp_path):
+    src = robot_set(tmp_path / "ds", n=2, wrist=True)
+    code, out, err = fw("data", "export", "lerobot", src, "--out", tmp_path / "lr")
+    assert code == 0, err
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert info["features"]["observation.images.wrist"]["shape"] == [24, 24, 3]
+    assert info["fw"]["cameras"] == {"observation.images.wrist": "frames.wrist"}
+    assert fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "back")[0] == 0
+    a, b = open_dataset(src), open_dataset(tmp_path / "back")
+    for ea, eb in zip(a.episodes, b.episodes):
+        wa, wb = ea.streams["frames.wrist"], eb.streams["frames.wrist"]
+        assert len(wa) == len(wb) and np.allclose(wa.times, wb.times, atol=1e-6)
+        diff = np.stack(list(wa.data)).astype(float) - np.stack(list(wb.data)).astype(float)
+        assert np.abs(diff).mean() < 8 and wb.data[0].shape == (24, 24, 3)
+    # a set another tool wrote: its second camera stays out unless asked for, and is named after its key
+    foreign = tmp_path / "foreign"
+    shutil.copytree(tmp_path / "lr", foreign)
+    doc = json.loads((foreign / "meta" / "info.json").read_text())
+    del doc["fw"]["cameras"]
+    (foreign / "meta" / "info.json").write_text(json.dumps(doc))
+    code, out, err = fw("data", "import", "lerobot", foreign, "--out", tmp_path / "one")
+    assert code == 0, err
+    assert "observation.images.wrist left out" in err and "--extra-camera" in err
+    assert "frames.wrist" not in open_dataset(tmp_path / "one").episodes[0].streams
+    for asked in ("all", "observation.images.wrist"):
+        code, out, err = fw("data", "import", "lerobot", foreign, "--out", tmp_path / asked, "--extra-camera", asked)
+        assert code == 0, err
+        assert open_dataset(tmp_path / asked).episodes[0].streams["frames.wrist"].data[0].shape == (24, 24, 3)
+    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera", "observation.images.top",
+            phrase="not a video feature")
+    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera",
+            "observation.images.camera", phrase="imported as frames already")
+    assert not (tmp_path / "x").exists()
 
 
 def test_lerobot_labels_from_a_column_a_task_or_a_csv(fw, tmp_path):

@@ -11,14 +11,17 @@ The v3 layout, read and written here with pyarrow and PyAV (no ``lerobot`` packa
     videos/<camera key>/chunk-CCC/file-FFF.mp4  the camera frames; an episode spans [from_timestamp, to_timestamp)
 
 Import: the camera (``--camera``, default the first video feature) becomes the ``frames`` stream, an audio
-track in its video file the ``audio`` stream, and every numeric feature a table stream: ``observation.state``
+track in its video file the ``audio`` stream, each ``--extra-camera KEY`` (or ``all``) a further camera stream
+``frames.NAME`` (NAME the key's last part: ``observation.images.wrist`` -> ``frames.wrist``; a set fw exported
+brings back its cameras by itself), and every numeric feature a table stream: ``observation.state``
 -> ``state``, ``observation.X`` -> ``X``, ``action`` -> ``action`` (``--stream KEY=MODALITY`` renames, e.g.
 ``--stream observation.state=gripper``). The label comes from ``--labels CSV`` (episode_index,label,onset),
 ``--label-column COL`` (a per-frame column; the first frame that is not the safe class is the onset),
 ``--label-from-task`` (the task string), ``--label L``; a set fw exported carries its labels and onsets.
 
 Export: all on the camera clock at ``fps`` (the frames' rate): frames -> ``observation.images.camera``
-(H.264), audio -> an AAC track of that video, each numeric stream -> ``observation.<modality>`` (resampled
+(H.264), a further camera ``frames.NAME`` -> ``observation.images.NAME`` (its frame nearest each tick), audio ->
+an AAC track of the camera's video, each numeric stream -> ``observation.<modality>`` (resampled
 onto the camera clock), the per-frame class -> ``annotation.label`` (its index into ``info.json``'s
 ``fw.classes``); every conversion that loses something is told as a note.
 """
@@ -29,6 +32,7 @@ import csv
 import json
 import math
 import os
+import re
 import shutil
 from fractions import Fraction
 from pathlib import Path
@@ -37,7 +41,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from fw.framework.contract import hookimpl
-from fw.framework.episodes import Episode, EpisodeSet, Stream, storage_of
+from fw.framework.episodes import Episode, EpisodeSet, Stream, kind_of, storage_of
 from fw.framework.errors import DataError
 from fw.framework.importing import episode_id
 
@@ -198,6 +202,9 @@ class LeRobotImporter:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("root", type=Path, help="the LeRobot dataset folder (with meta/info.json)")
         parser.add_argument("--camera", help="the video feature that becomes the frames stream (default: the first)")
+        parser.add_argument("--extra-camera", action="append", default=[], metavar="KEY",
+                            help="a further video feature, imported as the stream frames.NAME (NAME: the key's last "
+                                 "part); repeat it, or give 'all' for every other camera")
         parser.add_argument("--stream", action="append", default=[], metavar="KEY=MODALITY",
                             help="a numeric feature as the stream MODALITY, e.g. observation.state=gripper")
         parser.add_argument("--episodes", help="episode indices to import, e.g. 0,3,5-9 (default: all)")
@@ -222,6 +229,7 @@ class LeRobotImporter:
             raise DataError(f"--camera {args.camera}: not a video feature of {root.name} "
                             f"(it has {', '.join(videos + images) or 'none'})")
         camera = args.camera or (videos + images or [None])[0]
+        extra = _extra_cameras(args.extra_camera, videos + images, camera, fwinfo, root.name)
         renames = {}
         for item in args.stream:
             key, _, modality = item.partition("=")
@@ -241,13 +249,14 @@ class LeRobotImporter:
         if args.audio_rate < 0 or 0 < args.audio_rate < 1000:
             raise DataError(f"--audio-rate {args.audio_rate}: give at least 1000 Hz, or 0 to keep the file's rate")
         notes = []
-        if len(videos + images) > 1:
-            notes.append(f"{root.name}: camera {camera} imported; {', '.join(v for v in videos + images if v != camera)} "
-                         "left out (an fw episode has one frames stream; choose with --camera)")
+        left = [v for v in videos + images if v != camera and v not in extra]
+        if left:
+            notes.append(f"{root.name}: camera {camera} imported as frames; {', '.join(left)} left out (import them "
+                         "as further cameras with --extra-camera KEY or --extra-camera all)")
         if not (args.labels or label_column or args.label_from_task or args.label or "fw/label" in rows[0]):
             notes.append(f"{root.name}: no labels given, every episode is 'unlabeled' (use --label-column, "
                          "--label-from-task, --labels CSV or --label)")
-        context = dict(root=root, info=info, camera=camera, renames=renames, tasks=_tasks(root),
+        context = dict(root=root, info=info, camera=camera, extra=extra, renames=renames, tasks=_tasks(root),
                        label_column=label_column, annotations=annotations, args=args, fwinfo=fwinfo,
                        notes=notes, tables={})
         return (self._episode(row, context) for row in rows)
@@ -303,33 +312,21 @@ class LeRobotImporter:
             streams[modality] = Stream(modality, times + offset, values,
                                        columns=_names(info["features"][key], key, values.shape[1]))
         camera = c["camera"]
-        if camera and info["features"][camera]["dtype"] == "image":  # frames stored in the parquet rows
-            streams["frames"] = Stream("frames", times + offset, [_image(v, root, camera, index)
-                                                                  for v in part[camera].to_pylist()])
-        elif camera:
-            rel = str(info.get("video_path") or VIDEO_PATH).format(
-                video_key=camera, chunk_index=row.get(f"videos/{camera}/chunk_index", 0),
-                file_index=row.get(f"videos/{camera}/file_index", 0))
-            path = root / rel
-            if not path.is_file():
-                raise DataError(f"{root.name}: video {rel} of episode {index} is missing")
-            start = float(row.get(f"videos/{camera}/from_timestamp") or 0.0)
-            end = float(row.get(f"videos/{camera}/to_timestamp") or (start + part.num_rows / fps))
-            frames, ftimes, sound = decode_video(path, start, end, fps, audio=True)
-            if len(frames) != part.num_rows:
-                raise DataError(f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data "
-                                f"table {part.num_rows} rows")
-            streams["frames"] = Stream("frames", ftimes + offset, frames)
-            if sound is not None and len(sound[0]):
-                samples, rate = sound
-                target = args.audio_rate or rate
-                if target != rate:
-                    import librosa
-                    samples = librosa.resample(samples, orig_sr=rate, target_sr=target).astype(np.float32)
-                    if index == int(row["episode_index"]) and f"audio{rate}" not in c:
-                        c[f"audio{rate}"] = True
-                        c["notes"].append(f"{root.name}: audio resampled from {rate} Hz to {target} Hz")
-                streams["audio"] = Stream.audio(np.clip(samples, -1, 1), target, start=offset)
+        sound = None
+        if camera:
+            streams["frames"], sound = _camera(root, info, row, part, camera, "frames", times, offset, audio=True)
+        for key, modality in c["extra"].items():
+            streams[modality] = _camera(root, info, row, part, key, modality, times, offset, audio=False)[0]
+        if sound is not None and len(sound[0]):
+            samples, rate = sound
+            target = args.audio_rate or rate
+            if target != rate:
+                import librosa
+                samples = librosa.resample(samples, orig_sr=rate, target_sr=target).astype(np.float32)
+                if index == int(row["episode_index"]) and f"audio{rate}" not in c:
+                    c[f"audio{rate}"] = True
+                    c["notes"].append(f"{root.name}: audio resampled from {rate} Hz to {target} Hz")
+            streams["audio"] = Stream.audio(np.clip(samples, -1, 1), target, start=offset)
         if not streams:
             raise DataError(f"{root.name}: episode {index} has no camera and no numeric feature to import")
         label, onset = self._label(row, part, times + offset, c)
@@ -369,6 +366,53 @@ class LeRobotImporter:
             onset = row.get("fw/onset")
             return str(row["fw/label"]), None if onset is None or math.isnan(onset) else float(onset)
         return "unlabeled", None
+
+
+def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, fwinfo: dict[str, Any],
+                   name: str) -> dict[str, str]:
+    """The further cameras to import: video key -> stream name (``frames.NAME``). ``asked`` from --extra-camera
+    (keys, or 'all'); a set fw exported names its own (fw.cameras in info.json)."""
+    from fw.framework.episodes import modality_problem
+    own = {k: v for k, v in (fwinfo.get("cameras") if isinstance(fwinfo.get("cameras"), dict) else {}).items()
+           if k in cameras and k != camera and isinstance(v, str) and v.startswith("frames.") and not modality_problem(v)}
+    if not asked:
+        return own
+    keys = [k for k in cameras if k != camera] if "all" in asked else list(dict.fromkeys(asked))
+    out: dict[str, str] = {}
+    for key in keys:
+        if key not in cameras:
+            raise DataError(f"--extra-camera {key}: not a video feature of {name} (it has {', '.join(cameras) or 'none'})")
+        if key == camera:
+            raise DataError(f"--extra-camera {key}: it is the camera imported as frames already; give another one")
+        modality = own.get(key) or \
+            "frames." + (re.sub(r"[^A-Za-z0-9_]+", "_", key.rsplit(".", 1)[-1]).strip("_") or "camera")[:50]
+        if modality in out.values():
+            raise DataError(f"--extra-camera: {key} and {next(k for k, v in out.items() if v == modality)} both "
+                            f"become the stream {modality}; import one of them")
+        out[key] = modality
+    return out
+
+
+def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: str, modality: str,
+            times: np.ndarray, offset: float, audio: bool) -> tuple[Stream, tuple[np.ndarray, int] | None]:
+    """One camera's frames of an episode as the stream ``modality`` (its times from the data table's ``times``,
+    or the video's, shifted by ``offset``) and, with ``audio``, the sound track of its video (None if it has none)."""
+    index, fps = int(row["episode_index"]), float(info["fps"])
+    if info["features"][key]["dtype"] == "image":  # frames stored in the parquet rows
+        return Stream(modality, times + offset, [_image(v, root, key, index) for v in part[key].to_pylist()]), None
+    rel = str(info.get("video_path") or VIDEO_PATH).format(
+        video_key=key, chunk_index=row.get(f"videos/{key}/chunk_index", 0),
+        file_index=row.get(f"videos/{key}/file_index", 0))
+    path = root / rel
+    if not path.is_file():
+        raise DataError(f"{root.name}: video {rel} of episode {index} is missing")
+    start = float(row.get(f"videos/{key}/from_timestamp") or 0.0)
+    end = float(row.get(f"videos/{key}/to_timestamp") or (start + part.num_rows / fps))
+    frames, ftimes, sound = decode_video(path, start, end, fps, audio=audio)
+    if len(frames) != part.num_rows:
+        raise DataError(f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data "
+                        f"table {part.num_rows} rows")
+    return Stream(modality, ftimes + offset, frames), sound
 
 
 def _image(value: Any, root: Path, key: str, index: int) -> np.ndarray:
@@ -515,6 +559,26 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _nearest(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The index of the entry of ``times`` (sorted) nearest each tick of ``grid``."""
+    if len(times) < 2:
+        return np.zeros(len(grid), dtype=np.int64)
+    after = np.clip(np.searchsorted(times, grid), 1, len(times) - 1)
+    return np.where(np.abs(times[after] - grid) < np.abs(grid - times[after - 1]), after, after - 1)
+
+
+def _video_keys(names: list[str]) -> dict[str, str]:
+    """The LeRobot video feature of each frames stream: ``frames`` -> observation.images.camera, ``frames.NAME`` ->
+    observation.images.NAME (one that would take the camera's key gets a suffix)."""
+    out: dict[str, str] = {}
+    for name in names:
+        key = CAMERA_KEY if name == "frames" else f"observation.images.{name.split('.', 1)[1]}"
+        while key in out.values():
+            key += "_2"
+        out[name] = key
+    return out
+
+
 def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: str | None = None,
                    robot_type: str | None = None) -> list[str]:
     """Write ``data`` as a LeRobot v3 dataset at ``out`` (a new or empty folder; written beside it and moved in
@@ -529,6 +593,7 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     notes: list[str] = []
     first = data.episodes[0]
     clock = "frames" if "frames" in first.streams else next(
+        (n for n, s in first.streams.items() if kind_of(s.modality) == "frames"), None) or next(
         (n for n, s in first.streams.items() if storage_of(s.modality) == "table"), None)
     if clock is None:
         raise DataError(f"{data.name}: episode '{first.id}' has neither frames nor a numeric stream to put on a clock")
@@ -541,6 +606,8 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     if fps <= 0:
         raise DataError(f"--fps {fps}: give a positive whole number of frames per second")
     tables = sorted({n for e in data.episodes for n, s in e.streams.items() if storage_of(s.modality) == "table"})
+    cameras = _video_keys(sorted({n for e in data.episodes for n, s in e.streams.items() if kind_of(s.modality) == "frames"},
+                                 key=lambda n: (n != "frames", n)))
     skipped = sorted({f"{n} ({storage_of(s.modality)})" for e in data.episodes for n, s in e.streams.items()
                       if storage_of(s.modality) == "records"})
     if skipped:
@@ -567,13 +634,12 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
             ref = ep.streams[clock]
             ref_times = np.asarray(ref.times, dtype=np.float64)
             t0 = float(ref_times[0])
-            if clock == "frames" and _uniform(ref_times - t0, fps):
+            if kind_of(clock) == "frames" and _uniform(ref_times - t0, fps):
                 picks = np.arange(len(ref_times))
             else:
                 n = int(round((ref_times[-1] - t0) * fps)) + 1
                 grid = t0 + np.arange(n) / fps
-                after = np.clip(np.searchsorted(ref_times, grid), 1, len(ref_times) - 1)
-                picks = np.where(np.abs(ref_times[after] - grid) < np.abs(grid - ref_times[after - 1]), after, after - 1)
+                picks = _nearest(ref_times, grid)
                 notes.append(f"the {clock} rows are not evenly spaced at {fps} fps: the nearest row to each tick is "
                              "exported (some rows may repeat or drop)")
             n = len(picks)
@@ -617,10 +683,22 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                                    "fw/id": ep.id, "fw/label": ep.label,
                                    "fw/onset": float("nan") if ep.onset is None else float(ep.onset),
                                    "fw/time_offset": t0, "fw/group": ep.group}
-            if "frames" in ep.streams:
-                frames = [np.asarray(ep.streams["frames"].data[int(i)]) for i in picks]
+            for name, key in cameras.items():
+                if name not in ep.streams:
+                    raise DataError(f"episode '{ep.id}' has no '{name}' stream; every episode of a LeRobot set has "
+                                    "the same features")
+                s = ep.streams[name]
+                if name == clock:
+                    mine = picks
+                else:  # a further camera: its frame nearest each tick of the clock
+                    st = np.asarray(s.times, dtype=np.float64)
+                    mine = _nearest(st, grid)
+                    if not np.allclose(st[mine], grid, atol=0.5 / fps):
+                        notes.append(f"stream '{name}' is not on the {fps} fps {clock} clock: its frame nearest each "
+                                     "tick is exported")
+                frames = [np.asarray(s.data[int(i)]) for i in mine]
                 audio = None
-                if "audio" in ep.streams:
+                if name == "frames" and "audio" in ep.streams:
                     a = ep.streams["audio"]
                     rate = int(a.rate or AUDIO_RATE)
                     samples = np.asarray(a.data, dtype=np.float32)
@@ -633,19 +711,18 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                 if frames[0].shape[0] % 2 or frames[0].shape[1] % 2:
                     if index == 0:
                         notes.append("odd frame size: the last row/column is cut for H.264")
-                rel = VIDEO_PATH.format(video_key=CAMERA_KEY, chunk_index=chunk, file_index=file)
+                rel = VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file)
                 _encode_video(tmp / rel, frames, fps, audio)
                 info = _video_info(frames, fps, audio)
                 shape = [info["video.height"], info["video.width"], 3]
-                if CAMERA_KEY in features and features[CAMERA_KEY]["shape"] != shape:
-                    raise DataError(f"episode '{ep.id}': frames of {frames[0].shape[1]} x {frames[0].shape[0]} "
-                                    f"pixels, the episodes before {features[CAMERA_KEY]['shape'][1]} x "
-                                    f"{features[CAMERA_KEY]['shape'][0]}; a LeRobot feature has one shape")
-                features[CAMERA_KEY] = {"dtype": "video", "shape": shape,
-                                        "names": ["height", "width", "channels"], "info": info}
-                row.update({f"videos/{CAMERA_KEY}/chunk_index": chunk, f"videos/{CAMERA_KEY}/file_index": file,
-                            f"videos/{CAMERA_KEY}/from_timestamp": 0.0, f"videos/{CAMERA_KEY}/to_timestamp": n / fps})
-                stats.add(CAMERA_KEY, np.stack([f[..., :3].reshape(-1, 3).mean(axis=0) / 255.0 for f in frames]))
+                if key in features and features[key]["shape"] != shape:
+                    raise DataError(f"episode '{ep.id}': {name} of {frames[0].shape[1]} x {frames[0].shape[0]} "
+                                    f"pixels, the episodes before {features[key]['shape'][1]} x "
+                                    f"{features[key]['shape'][0]}; a LeRobot feature has one shape")
+                features[key] = {"dtype": "video", "shape": shape, "names": ["height", "width", "channels"], "info": info}
+                row.update({f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
+                            f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": n / fps})
+                stats.add(key, np.stack([f[..., :3].reshape(-1, 3).mean(axis=0) / 255.0 for f in frames]))
             path = tmp / DATA_PATH.format(chunk_index=chunk, file_index=file)
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(pa.table(cols), path)
@@ -664,12 +741,12 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                 "total_frames": total, "total_tasks": len(task_index), "chunks_size": CHUNKS_SIZE,
                 "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": fps,
                 "splits": {"train": f"0:{len(episodes_meta)}"}, "data_path": DATA_PATH,
-                "video_path": VIDEO_PATH if CAMERA_KEY in features else None, "features": features,
+                "video_path": VIDEO_PATH if cameras else None, "features": features,
                 "fw": {"classes": classes, "safe_class": data.safe_class, "label_feature": LABEL_KEY,
-                       "source": data.name}}
+                       "source": data.name, "cameras": {k: n for n, k in cameras.items() if n != "frames"}}}
         (tmp / "meta").mkdir(exist_ok=True)
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-        (tmp / "meta" / "stats.json").write_text(json.dumps(stats.doc({CAMERA_KEY}), indent=4))
+        (tmp / "meta" / "stats.json").write_text(json.dumps(stats.doc(set(cameras.values())), indent=4))
         pd.DataFrame({"task_index": list(task_index.values())}, index=pd.Index(list(task_index), name="task")) \
             .to_parquet(tmp / "meta" / "tasks.parquet")
         path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
