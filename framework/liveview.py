@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .episodes import kind_of
 from .errors import FwError
 
 
@@ -52,13 +53,15 @@ class RerunView:
         self.detected = False
 
     def message(self, msg: Any) -> None:
-        """Camera frames as they arrive (other messages reach the view through the ticks' probabilities)."""
-        if msg.modality != "frames":
+        """Camera frames as they arrive, each camera its own image (``camera``; a further camera ``frames.NAME`` as
+        ``camera_NAME``); other messages reach the view through the ticks' probabilities."""
+        if kind_of(msg.modality) != "frames":
             return
         frame = np.asarray(msg.data)
         if frame.ndim == 3 and frame.shape[2] in (3, 4):
             self.rec.set_time("episode", duration=float(msg.t))
-            self.rec.log("camera", self.rr.Image(frame[:, :, :3]))
+            entity = "camera" if msg.modality == "frames" else "camera_" + msg.modality.split(".", 1)[1]
+            self.rec.log(entity, self.rr.Image(frame[:, :, :3]))
 
     def tick(self, row: dict[str, Any]) -> None:
         rr = self.rr

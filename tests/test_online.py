@@ -252,6 +252,26 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
         assert "/probability/DIS" in shown.stdout and "/events" in shown.stdout
 
 
+@pytest.mark.skipif(importlib.util.find_spec("rerun") is None, reason="rerun-sdk is optional")
+def test_the_live_view_shows_each_camera_as_its_own_image(tmp_path):
+    import subprocess
+    import sys
+
+    from fw.framework.liveview import RerunView
+    from fw.framework.online import Message
+    rrd = tmp_path / "two.rrd"
+    view = RerunView(str(rrd), "ep", ["safe", "DIS"], 0.5)
+    for k in range(3):
+        view.message(Message(0.1 * k, "frames", np.full((8, 8, 3), 40 * k, np.uint8)))
+        view.message(Message(0.1 * k, "frames.wrist", np.full((6, 6, 3), 50 * k, np.uint8)))
+        view.message(Message(0.1 * k, "gripper", np.zeros(2)))
+    view.close({"detected_at": None})
+    shown = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "print", "--verbose", str(rrd)],
+                           capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0, shown.stderr
+    assert "/camera_wrist" in shown.stdout and "/camera" in shown.stdout.replace("/camera_wrist", "")
+
+
 def test_a_study_reports_delay_false_alarms_onset_error_and_earliness(saif_set, tmp_path):
     from fw.framework.runner import run
     raw = saif_study(saif_set, {"gru": {"hidden": 16, "layers": 1}})
