@@ -284,9 +284,18 @@ def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
     entry: dict[str, Any] = {"modality": stream.modality, "storage": kind}
     if kind == "images":
         from PIL import Image
+        if len(stream.data) != len(times):
+            raise DataError(f"stream '{stream.modality}': {len(stream.data)} frames and {len(times)} times; give "
+                            "each frame its time")
         sub = folder / stream.modality
         sub.mkdir()
         for i, frame in enumerate(stream.data):
+            frame = np.asarray(frame)
+            if frame.dtype != np.uint8 and (frame.dtype.kind not in "iub" or frame.size and (
+                    frame.min() < 0 or frame.max() > 255)):
+                raise DataError(f"stream '{stream.modality}': frame {i} has {frame.dtype} pixels"
+                                f"{' from %g to %g' % (frame.min(), frame.max()) if frame.size else ''}; "
+                                "frames are stored as 8-bit pixels 0-255 (scale 0-1 images by 255 and make them uint8)")
             # level 3: files as small as level 6's (61 vs 60 KB a 224 px sim frame), encoded 2.8x faster
             Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(sub / f"{i:06d}.png", compress_level=3)
         _write_times_csv(folder / f"{stream.modality}.csv", times)

@@ -51,13 +51,22 @@ def import_episodes(out: Path, episodes: Iterable[Episode], safe_class: str, sou
     out = Path(out)
     check_out_folder(out)
     existed = (out / MANIFEST).exists()
-    taken = {e["id"] for e in read_manifest(out)["episodes"]} if existed else set()
+    manifest = read_manifest(out) if existed else None
+    taken = {e["id"] for e in manifest["episodes"]} if manifest else set()
+    streams = set(manifest.get("modalities") or []) if manifest and manifest["episodes"] else None
+    where = f"the set at {out} has"
     made = next((p for p in (out, *out.parents)[::-1] if not p.exists()), None)  # the first folder this import makes
     had_episodes = (out / "episodes").exists()
     written: list[str] = []
     try:
         writer = DatasetWriter(out, out.name, None, safe_class, info={"source": source}, append=True)
         for ep in episodes:
+            if streams is None:
+                streams, where = set(ep.streams), f"episode '{ep.id}', imported before it, has"
+            elif set(ep.streams) != streams:  # fw data check would call the episodes without a stream bad
+                raise DataError(f"episode '{ep.id}' has the streams {', '.join(sorted(ep.streams))}; {where} "
+                                f"{', '.join(sorted(streams))}: every episode of a set has the same streams (import "
+                                "into another folder, or choose the same cameras and streams)")
             if ep.id in taken or ep.id in written:
                 raise DataError(f"episode '{ep.id}' is already in {out}; give it another id")
             writer.add(ep)

@@ -21,7 +21,14 @@ class _DroppedFrames:
     def __len__(self) -> int:
         return len(self.frames)
 
-    def __getitem__(self, i: int) -> np.ndarray:
+    def __getitem__(self, i):
+        if isinstance(i, slice):  # as a list of frames slices (Episode.prefix)
+            return [self[k] for k in range(*i.indices(len(self)))]
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of {len(self)}")
         frame = np.asarray(self.frames[i])
         rng = np.random.default_rng([self.seed, i, self.camera] if self.camera else [self.seed, i])
         keep = rng.random(frame.shape[:2]) >= self.p  # a pixel is zeroed in all its channels

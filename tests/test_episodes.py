@@ -83,11 +83,25 @@ def test_a_failing_write_leaves_no_partial_episode(tmp_path):
         def __iter__(self):
             yield np.zeros((4, 4, 3), np.uint8)
             raise OSError("disk full")
-    ep = Episode("bad", "safe", {"frames": Stream("frames", np.arange(2.0), Exploding())})
+    ep = Episode("bad", "safe", {"frames": Stream("frames", np.arange(2.0), Exploding([None, None]))})
     writer = DatasetWriter(tmp_path / "ds", "x", ["safe"], "safe")
     with pytest.raises(OSError):
         writer.add(ep)
     assert list((tmp_path / "ds" / "episodes").iterdir()) == []
+
+
+def test_the_writer_refuses_frames_it_would_store_wrong(tmp_path):
+    writer = DatasetWriter(tmp_path / "ds", "x", ["safe"], "safe")
+    frames = [np.zeros((4, 4, 3), np.uint8)] * 3
+    for data, times, phrase in ((frames, np.arange(2.0), "3 frames and 2 times"),
+                                ([np.full((4, 4, 3), 0.5)] * 2, np.arange(2.0), "float64 pixels"),
+                                ([np.full((4, 4, 3), 300, np.int32)] * 2, np.arange(2.0), "from 300 to 300")):
+        with pytest.raises(DataError, match=phrase):
+            writer.add(Episode("e", "safe", {"frames": Stream("frames", times, data)}))
+    with pytest.raises(DataError, match="stored under its modality's name"):
+        writer.add(Episode("e", "safe", {"frames.top": Stream("frames", np.arange(3.0), frames)}))
+    writer.add(Episode("e", "safe", {"frames": Stream("frames", np.arange(2.0), [np.ones((4, 4, 3), np.int64)] * 2)}))
+    assert [p.name for p in (tmp_path / "ds" / "episodes").iterdir()] == ["e"]
 
 
 def test_writer_refuses_an_unknown_label(tmp_path):

@@ -75,7 +75,7 @@ def test_bad_audio_is_one_line_and_leaves_out_alone(fw, tmp_path):
 
 # ---- LeRobot ----------------------------------------------------------------------------------
 
-def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False) -> Path:
+def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False, prefix: str = "run") -> Path:
     """Episodes as a robot records them: a 10 Hz camera, 16 kHz audio, gripper at 50 Hz, wrench at 100 Hz,
     symbols; anomalies with an onset; with ``wrist`` a second camera (``frames.wrist``, 24 px, the camera's
     frames mirrored and darker)."""
@@ -100,7 +100,7 @@ def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False) -> Pa
                 streams["frames.wrist"] = Stream("frames.wrist", streams["frames"].times,
                                                  [np.ascontiguousarray(f[:24, ::-1][:, :24] // 2) for f in frames])
             label = classes[i % 3]
-            w.add(Episode(f"run{i}", label, streams, onset=None if label == "safe" else 0.55, group=f"g{i}",
+            w.add(Episode(f"{prefix}{i}", label, streams, onset=None if label == "safe" else 0.55, group=f"g{i}",
                           meta={"task": "pick the cube"}))
     return root
 
@@ -167,7 +167,63 @@ def test_a_second_camera_goes_to_lerobot_and_back_and_a_foreign_one_imports_when
             phrase="not a video feature")
     refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera",
             "observation.images.camera", phrase="imported as frames already")
+    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera", "all",
+            "--extra-camera", "observation.images.top", phrase="not a video feature")  # 'all' hides no mistake
     assert not (tmp_path / "x").exists()
+    # the one set is added to only by episodes with its streams (else fw data check calls the old ones bad)
+    refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "one", phrase="the same streams")
+
+    def damaged(name: str, info=None, episodes=None) -> Path:
+        import pyarrow.parquet as pq
+        copy = tmp_path / name
+        shutil.copytree(tmp_path / "lr", copy)
+        if info:
+            doc = json.loads((copy / "meta" / "info.json").read_text())
+            info(doc)
+            (copy / "meta" / "info.json").write_text(json.dumps(doc))
+        if episodes:
+            path = copy / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+            pq.write_table(episodes(pq.read_table(path)), path)
+        return copy
+
+    def rename(doc):
+        doc["features"]["observation.images.a/../../../../outside"] = doc["features"].pop("observation.images.wrist")
+        doc["fw"]["cameras"] = {}
+
+    def two_names(doc):
+        doc["features"]["observation.images.b"] = doc["features"]["observation.images.wrist"]
+        doc["fw"]["cameras"] = {"observation.images.wrist": "frames.z", "observation.images.b": "frames.z"}
+    nulled = lambda t: t.set_column(t.column_names.index("videos/observation.images.wrist/chunk_index"),
+                                    "videos/observation.images.wrist/chunk_index", pa_nulls(len(t)))
+    dropped = lambda t: t.drop_columns([c for c in t.column_names if c.startswith("videos/observation.images.wrist/")])
+    for root, phrase in ((damaged("dup", info=two_names), "the one stream frames.z"),
+                         (damaged("null", episodes=nulled), "no videos/observation.images.wrist/chunk_index"),
+                         (damaged("nocols", episodes=dropped), "no videos/observation.images.wrist/chunk_index")):
+        refused(fw, "data", "import", "lerobot", root, "--out", tmp_path / "x", phrase=phrase)
+    refused(fw, "data", "import", "lerobot", damaged("trav", info=rename), "--out", tmp_path / "x", "--extra-camera",
+            "all", phrase="outside the dataset")
+    assert not (tmp_path / "x").exists()
+
+
+def pa_nulls(n: int):
+    import pyarrow as pa
+    return pa.nulls(n, pa.int64())
+
+
+def test_a_set_whose_only_camera_is_a_further_one_keeps_its_name_and_its_sound_in_lerobot(fw, tmp_path):
+    with DatasetWriter(tmp_path / "ds", "top", ["safe"], "safe") as w:
+        for i in range(2):
+            frames = [np.full((16, 16, 3), 30 * k, np.uint8) for k in range(6)]
+            w.add(Episode(f"e{i}", "safe", {
+                "frames.top": Stream("frames.top", np.arange(6) / 10, frames),
+                "audio": Stream.audio(0.2 * np.sin(np.arange(9600) / 5.0).astype(np.float32), 16000)}))
+    code, out, err = fw("data", "export", "lerobot", tmp_path / "ds", "--out", tmp_path / "lr")
+    assert code == 0, err
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert info["features"]["observation.images.top"]["info"]["has_audio"] is True
+    assert fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "back")[0] == 0
+    (ep, _) = open_dataset(tmp_path / "back").episodes
+    assert set(ep.streams) == {"frames.top", "audio"}
 
 
 def test_lerobot_labels_from_a_column_a_task_or_a_csv(fw, tmp_path):
@@ -236,7 +292,11 @@ def test_a_killed_export_leaves_nothing_in_the_way(fw, tmp_path):
 def test_hostile_lerobot_sets_fail_in_one_line_and_never_touch_out(fw, tmp_path):
     src = robot_set(tmp_path / "ds", n=2)
     assert fw("data", "export", "lerobot", src, "--out", tmp_path / "lr")[0] == 0
-    out = write_dataset(tmp_path / "out", n=2)
+    # a set the user has, with the streams an import of these adds (and other ids)
+    assert fw("data", "export", "lerobot", robot_set(tmp_path / "ds2", n=2, prefix="other"), "--out",
+              tmp_path / "lr2")[0] == 0
+    out = tmp_path / "out"
+    assert fw("data", "import", "lerobot", tmp_path / "lr2", "--out", out)[0] == 0
     before = snapshot(out)
 
     def broken(name: str, damage) -> Path:

@@ -106,6 +106,18 @@ def read_info(root: Path) -> dict[str, Any]:
     for key, ft in info["features"].items():
         if not isinstance(ft, dict) or "dtype" not in ft or "shape" not in ft:
             raise DataError(f"{path}: feature '{key}' needs a 'dtype' and a 'shape'")
+    for name, fields in (("data_path", ("chunk_index", "file_index")), ("video_path", ("video_key", "chunk_index",
+                                                                                         "file_index"))):
+        pattern = info.get(name)
+        if pattern is None:
+            continue
+        try:
+            probe = str(pattern).format(**{f: "x" if f == "video_key" else 0 for f in fields})
+        except (KeyError, IndexError, AttributeError, ValueError):
+            probe = None
+        if not isinstance(pattern, str) or probe is None or "{" in probe:
+            raise DataError(f"{path}: '{name}' {str(pattern)[:80]!r} is not a path pattern of "
+                            f"{', '.join('{' + f + '}' for f in fields)}")
     return info
 
 
@@ -229,7 +241,10 @@ class LeRobotImporter:
             raise DataError(f"--camera {args.camera}: not a video feature of {root.name} "
                             f"(it has {', '.join(videos + images) or 'none'})")
         camera = args.camera or (videos + images or [None])[0]
-        extra = _extra_cameras(args.extra_camera, videos + images, camera, fwinfo, root.name)
+        notes = []
+        own = _own_cameras(fwinfo, videos + images, root.name, notes)
+        extra = _extra_cameras(args.extra_camera, videos + images, camera, own, root.name)
+        main = own.get(camera, "frames") if camera and not args.camera else "frames"
         renames = {}
         for item in args.stream:
             key, _, modality = item.partition("=")
@@ -248,7 +263,6 @@ class LeRobotImporter:
             args.labels or args.label_from_task or args.label) else None)
         if args.audio_rate < 0 or 0 < args.audio_rate < 1000:
             raise DataError(f"--audio-rate {args.audio_rate}: give at least 1000 Hz, or 0 to keep the file's rate")
-        notes = []
         left = [v for v in videos + images if v != camera and v not in extra]
         if left:
             notes.append(f"{root.name}: camera {camera} imported as frames; {', '.join(left)} left out (import them "
@@ -256,7 +270,7 @@ class LeRobotImporter:
         if not (args.labels or label_column or args.label_from_task or args.label or "fw/label" in rows[0]):
             notes.append(f"{root.name}: no labels given, every episode is 'unlabeled' (use --label-column, "
                          "--label-from-task, --labels CSV or --label)")
-        context = dict(root=root, info=info, camera=camera, extra=extra, renames=renames, tasks=_tasks(root),
+        context = dict(root=root, info=info, camera=camera, main=main, extra=extra, renames=renames, tasks=_tasks(root),
                        label_column=label_column, annotations=annotations, args=args, fwinfo=fwinfo,
                        notes=notes, tables={})
         return (self._episode(row, context) for row in rows)
@@ -314,7 +328,7 @@ class LeRobotImporter:
         camera = c["camera"]
         sound = None
         if camera:
-            streams["frames"], sound = _camera(root, info, row, part, camera, "frames", times, offset, audio=True)
+            streams[c["main"]], sound = _camera(root, info, row, part, camera, c["main"], times, offset, audio=True)
         for key, modality in c["extra"].items():
             streams[modality] = _camera(root, info, row, part, key, modality, times, offset, audio=False)[0]
         if sound is not None and len(sound[0]):
@@ -368,22 +382,46 @@ class LeRobotImporter:
         return "unlabeled", None
 
 
-def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, fwinfo: dict[str, Any],
+def _own_cameras(fwinfo: dict[str, Any], cameras: list[str], name: str, notes: list[str]) -> dict[str, str]:
+    """The stream names a set fw exported gives its cameras (info.json's fw.cameras: video key -> frames.NAME);
+    entries that are not that are left out with a note, two keys under one name are refused."""
+    from fw.framework.episodes import modality_problem
+    given = fwinfo.get("cameras")
+    if given is None:
+        return {}
+    if not isinstance(given, dict):
+        notes.append(f"{name}: info.json's fw.cameras is not a mapping of video keys to frames.NAME streams; ignored")
+        return {}
+    own: dict[str, str] = {}
+    for key, modality in given.items():
+        if key not in cameras or not isinstance(modality, str) or not modality.startswith("frames.") or \
+                modality_problem(modality):
+            notes.append(f"{name}: info.json's fw.cameras entry {key}: {modality!r} is not a video feature and a "
+                         "frames.NAME stream; ignored")
+            continue
+        if modality in own.values():
+            raise DataError(f"{name}: info.json's fw.cameras gives {next(k for k, v in own.items() if v == modality)} "
+                            f"and {key} the one stream {modality}; give each camera its own name there")
+        own[key] = modality
+    return own
+
+
+def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, own: dict[str, str],
                    name: str) -> dict[str, str]:
     """The further cameras to import: video key -> stream name (``frames.NAME``). ``asked`` from --extra-camera
-    (keys, or 'all'); a set fw exported names its own (fw.cameras in info.json)."""
-    from fw.framework.episodes import modality_problem
-    own = {k: v for k, v in (fwinfo.get("cameras") if isinstance(fwinfo.get("cameras"), dict) else {}).items()
-           if k in cameras and k != camera and isinstance(v, str) and v.startswith("frames.") and not modality_problem(v)}
+    (keys, and/or 'all'); without it the cameras the set's fw.cameras names (``own``)."""
     if not asked:
-        return own
-    keys = [k for k in cameras if k != camera] if "all" in asked else list(dict.fromkeys(asked))
-    out: dict[str, str] = {}
-    for key in keys:
+        return {k: v for k, v in own.items() if k != camera}
+    for key in asked:
+        if key == "all":
+            continue
         if key not in cameras:
             raise DataError(f"--extra-camera {key}: not a video feature of {name} (it has {', '.join(cameras) or 'none'})")
         if key == camera:
             raise DataError(f"--extra-camera {key}: it is the camera imported as frames already; give another one")
+    keys = [k for k in cameras if k != camera] if "all" in asked else list(dict.fromkeys(asked))
+    out: dict[str, str] = {}
+    for key in keys:
         modality = own.get(key) or \
             "frames." + (re.sub(r"[^A-Za-z0-9_]+", "_", key.rsplit(".", 1)[-1]).strip("_") or "camera")[:50]
         if modality in out.values():
@@ -399,16 +437,36 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
     or the video's, shifted by ``offset``) and, with ``audio``, the sound track of its video (None if it has none)."""
     index, fps = int(row["episode_index"]), float(info["fps"])
     if info["features"][key]["dtype"] == "image":  # frames stored in the parquet rows
-        return Stream(modality, times + offset, [_image(v, root, key, index) for v in part[key].to_pylist()]), None
-    rel = str(info.get("video_path") or VIDEO_PATH).format(
-        video_key=key, chunk_index=row.get(f"videos/{key}/chunk_index", 0),
-        file_index=row.get(f"videos/{key}/file_index", 0))
+        frames = [_image(v, root, key, index) for v in part[key].to_pylist()]
+        sizes = sorted({f.shape[:2] for f in frames})
+        if len(sizes) > 1:
+            raise DataError(f"{root.name}: the {key} images of episode {index} have {len(sizes)} sizes "
+                            f"({', '.join(f'{w} x {h}' for h, w in sizes[:3])}); a camera's frames have one size")
+        return Stream(modality, times + offset, frames), None
+    pattern = str(info.get("video_path") or VIDEO_PATH)
+    if not (root / pattern.format(video_key=key, chunk_index=0, file_index=0)).resolve().is_relative_to(root.resolve()):
+        raise DataError(f"{root.name}: the videos of {key} would be outside the dataset; a video feature's key and "
+                        "video_path must stay inside it")
+    where = {}
+    for field in ("chunk_index", "file_index"):
+        value = row.get(f"videos/{key}/{field}")
+        if not isinstance(value, (int, np.integer)) or value < 0:
+            raise DataError(f"{root.name}: meta/episodes gives episode {index} no videos/{key}/{field} (it has "
+                            f"{value!r}); the episodes table says where each camera's video of an episode is")
+        where[field] = int(value)
+    rel = pattern.format(video_key=key, **where)
     path = root / rel
+    if not path.resolve().is_relative_to(root.resolve()):
+        raise DataError(f"{root.name}: the video of {key} would be {rel}, outside the dataset; a video feature's key "
+                        "and video_path must stay inside it")
     if not path.is_file():
         raise DataError(f"{root.name}: video {rel} of episode {index} is missing")
     start = float(row.get(f"videos/{key}/from_timestamp") or 0.0)
     end = float(row.get(f"videos/{key}/to_timestamp") or (start + part.num_rows / fps))
-    frames, ftimes, sound = decode_video(path, start, end, fps, audio=audio)
+    try:
+        frames, ftimes, sound = decode_video(path, start, end, fps, audio=audio)
+    except DataError as exc:
+        raise DataError(f"{root.name}: {rel}: {str(exc).split(': ', 1)[-1]}") from None
     if len(frames) != part.num_rows:
         raise DataError(f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data "
                         f"table {part.num_rows} rows")
@@ -608,6 +666,9 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     tables = sorted({n for e in data.episodes for n, s in e.streams.items() if storage_of(s.modality) == "table"})
     cameras = _video_keys(sorted({n for e in data.episodes for n, s in e.streams.items() if kind_of(s.modality) == "frames"},
                                  key=lambda n: (n != "frames", n)))
+    cameras_audio = clock if clock in cameras else None  # the audio rides in the clock camera's video
+    if not cameras and any("audio" in e.streams for e in data.episodes):
+        notes.append("not exported: audio (LeRobot keeps sound in a camera's video, and this set has no camera)")
     skipped = sorted({f"{n} ({storage_of(s.modality)})" for e in data.episodes for n, s in e.streams.items()
                       if storage_of(s.modality) == "records"})
     if skipped:
@@ -696,9 +757,16 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                     if not np.allclose(st[mine], grid, atol=0.5 / fps):
                         notes.append(f"stream '{name}' is not on the {fps} fps {clock} clock: its frame nearest each "
                                      "tick is exported")
+                    if len(st) and (grid[0] < st[0] - 0.5 / fps or grid[-1] > st[-1] + 0.5 / fps):
+                        notes.append(f"stream '{name}' starts later or ends earlier than the {clock} clock: the ticks "
+                                     "before its first frame or after its last repeat that frame")
                 frames = [np.asarray(s.data[int(i)]) for i in mine]
+                sizes = sorted({f.shape[:2] for f in frames})
+                if len(sizes) > 1:
+                    raise DataError(f"episode '{ep.id}': the {name} frames have {len(sizes)} sizes "
+                                    f"({', '.join(f'{w} x {h}' for h, w in sizes[:3])}); a LeRobot video has one")
                 audio = None
-                if name == "frames" and "audio" in ep.streams:
+                if name == cameras_audio and "audio" in ep.streams:
                     a = ep.streams["audio"]
                     rate = int(a.rate or AUDIO_RATE)
                     samples = np.asarray(a.data, dtype=np.float32)
@@ -706,7 +774,7 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                     samples = np.concatenate([np.zeros(max(lead, 0), np.float32), samples[max(-lead, 0):]])
                     audio = (samples[:int(round(n / fps * rate))], rate)
                     if index == 0:
-                        notes.append(f"audio exported as an AAC track of {CAMERA_KEY}'s video (lossy), "
+                        notes.append(f"audio exported as an AAC track of {key}'s video (lossy), "
                                      "aligned to the camera clock")
                 if frames[0].shape[0] % 2 or frames[0].shape[1] % 2:
                     if index == 0:
