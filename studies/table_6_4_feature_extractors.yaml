@@ -5,7 +5,8 @@
 # thesis' frozen pretrained rows: --set 'streams.vision.encoders[0].*.weights=imagenet' \
 #   --set 'streams.vision.encoders[0].*.frozen=true' --set 'streams.vision.encoders[0].*.image_size=224'
 # Measured on the 249 set at sim v7, seed 0 only (README): EfficientNet-Lite0 83.87 %, AlexNet from scratch 81.69 %
-# (13 min of training), ResNet18 w/ AP from scratch 61.19 % (21 min); the other rows were not run on the 2-core machine.
+# (13 min of training), ResNet18 w/ AP from scratch 61.19 % (21 min), ResNet18 w/o AP from scratch 60.43 % (39 min);
+# the ResNet101 and VGG16 rows were not run on the 2-core machine.
 extends: clue_ai.yaml
 name: table-6-4-feature-extractors
 variants:
