@@ -30,6 +30,7 @@
 #   both cameras at once: the workspace camera's frames as a fourth stream beside the head camera's (the same runs).
 # Measured on the 249 set at sim v7, seeds 0-2 (README): thesis settings 75.59 +- 6.27 %, lr 1e-3 67.92 +- 2.94,
 # + z-scored MFCC 70.78 +- 3.82, + change 78.67 +- 9.80, + 2 x 2 cells 80.86 +- 10.23, + 5 frames/s 85.17 +- 2.95;
+# + 5 frames/s over 10 seeds (0-9): 82.32 +- 4.86 (seeds 3-9: 72.93, 87.06, 87.44, 84.27, 79.99, 76.95, 79.09 = 81.10 +- 5.00);
 # at lr 1e-4 on top of 5 frames/s, seeds 0-2: 87.78, 87.46, 78.82 = 84.69 +- 4.15 (LOC F1 75, 0, 40; 22-23 min of
 # training a split); on seed 0 only (the 5 frames/s row there: 87.64): 256 principal components 80.04 (safe F1 63,
 # LOC 53), the same at lr 1e-4 85.90 (1342 s), a learned projection to 256 83.75 (321 s), the same at lr 1e-4
