@@ -66,6 +66,21 @@ def kind_of(modality: str) -> str:
     return modality.split(".", 1)[0]
 
 
+def closest(base_times: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Index of the reading of ``times`` (sorted) closest in time to every base observation (the earlier on a tie)."""
+    if len(times) == 0:
+        raise ValueError("a stream without readings cannot complement the base stream")
+    right = np.clip(np.searchsorted(times, base_times), 0, len(times) - 1)
+    left = np.clip(right - 1, 0, len(times) - 1)
+    return np.where(np.abs(times[left] - base_times) <= np.abs(times[right] - base_times), left, right)
+
+
+def camera_streams(names: Iterable[str]) -> list[str]:
+    """The camera streams among ``names`` (kind ``frames``): the camera ``frames`` first, then the further ones
+    (``frames.NAME``) by name."""
+    return sorted({n for n in names if kind_of(n) == "frames"}, key=lambda n: (n != "frames", n))
+
+
 def storage_of(modality: str) -> str:
     return STORAGE.get(kind_of(modality), "table")
 

@@ -9,7 +9,7 @@ import dataclasses
 
 import numpy as np
 
-from .episodes import Episode, Stream, kind_of
+from .episodes import Episode, Stream, camera_streams
 
 
 class _DroppedFrames:
@@ -41,7 +41,7 @@ class _DroppedFrames:
 def pixel_dropout(episode: Episode, p: float, seed: int) -> Episode:
     """A copy of ``episode`` whose camera frames (``frames`` and every further camera, ``frames.NAME``) have each
     pixel zeroed with probability ``p``, each camera with its own draw."""
-    cameras = sorted((n for n in episode.streams if kind_of(n) == "frames"), key=lambda n: (n != "frames", n))
+    cameras = camera_streams(episode.streams)
     if p <= 0 or not cameras:
         return episode
     streams = dict(episode.streams)

@@ -41,7 +41,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from fw.framework.contract import hookimpl
-from fw.framework.episodes import Episode, EpisodeSet, Stream, kind_of, storage_of
+from fw.framework.episodes import Episode, EpisodeSet, Stream, camera_streams, closest, kind_of, storage_of
 from fw.framework.errors import DataError
 from fw.framework.importing import episode_id
 
@@ -245,6 +245,9 @@ class LeRobotImporter:
         own = _own_cameras(fwinfo, videos + images, root.name, notes)
         extra = _extra_cameras(args.extra_camera, videos + images, camera, own, root.name)
         main = own.get(camera, "frames") if camera and not args.camera else "frames"
+        for key in [camera, *extra] if camera else []:
+            if features[key]["dtype"] == "video":
+                _videos_inside(root, info, key)
         renames = {}
         for item in args.stream:
             key, _, modality = item.partition("=")
@@ -431,6 +434,15 @@ def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, own
     return out
 
 
+def _videos_inside(root: Path, info: dict[str, Any], key: str) -> None:
+    """Refuse a video feature whose files the path pattern puts outside the dataset (a key with ``../``): its
+    chunk and file indices are whole numbers, so the pattern at 0, 0 tells where every one of its files is."""
+    pattern = str(info.get("video_path") or VIDEO_PATH)
+    if not (root / pattern.format(video_key=key, chunk_index=0, file_index=0)).resolve().is_relative_to(root.resolve()):
+        raise DataError(f"{root.name}: the videos of {key} would be outside the dataset; a video feature's key and "
+                        "video_path must stay inside it")
+
+
 def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: str, modality: str,
             times: np.ndarray, offset: float, audio: bool) -> tuple[Stream, tuple[np.ndarray, int] | None]:
     """One camera's frames of an episode as the stream ``modality`` (its times from the data table's ``times``,
@@ -438,15 +450,12 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
     index, fps = int(row["episode_index"]), float(info["fps"])
     if info["features"][key]["dtype"] == "image":  # frames stored in the parquet rows
         frames = [_image(v, root, key, index) for v in part[key].to_pylist()]
-        sizes = sorted({f.shape[:2] for f in frames})
-        if len(sizes) > 1:
-            raise DataError(f"{root.name}: the {key} images of episode {index} have {len(sizes)} sizes "
-                            f"({', '.join(f'{w} x {h}' for h, w in sizes[:3])}); a camera's frames have one size")
+        sizes = _sizes(frames)
+        if sizes:
+            raise DataError(f"{root.name}: the {key} images of episode {index} have {sizes}; a camera's frames have "
+                            "one size")
         return Stream(modality, times + offset, frames), None
     pattern = str(info.get("video_path") or VIDEO_PATH)
-    if not (root / pattern.format(video_key=key, chunk_index=0, file_index=0)).resolve().is_relative_to(root.resolve()):
-        raise DataError(f"{root.name}: the videos of {key} would be outside the dataset; a video feature's key and "
-                        "video_path must stay inside it")
     where = {}
     for field in ("chunk_index", "file_index"):
         value = row.get(f"videos/{key}/{field}")
@@ -456,9 +465,6 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
         where[field] = int(value)
     rel = pattern.format(video_key=key, **where)
     path = root / rel
-    if not path.resolve().is_relative_to(root.resolve()):
-        raise DataError(f"{root.name}: the video of {key} would be {rel}, outside the dataset; a video feature's key "
-                        "and video_path must stay inside it")
     if not path.is_file():
         raise DataError(f"{root.name}: video {rel} of episode {index} is missing")
     start = float(row.get(f"videos/{key}/from_timestamp") or 0.0)
@@ -471,6 +477,12 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
         raise DataError(f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data "
                         f"table {part.num_rows} rows")
     return Stream(modality, ftimes + offset, frames), sound
+
+
+def _sizes(frames: list[np.ndarray]) -> str | None:
+    """None when every frame has one size, else the sizes said in words (``2 sizes (16 x 16, 20 x 20)``)."""
+    sizes = sorted({f.shape[:2] for f in frames})
+    return f"{len(sizes)} sizes ({', '.join(f'{w} x {h}' for h, w in sizes[:3])})" if len(sizes) > 1 else None
 
 
 def _image(value: Any, root: Path, key: str, index: int) -> np.ndarray:
@@ -617,14 +629,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _nearest(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """The index of the entry of ``times`` (sorted) nearest each tick of ``grid``."""
-    if len(times) < 2:
-        return np.zeros(len(grid), dtype=np.int64)
-    after = np.clip(np.searchsorted(times, grid), 1, len(times) - 1)
-    return np.where(np.abs(times[after] - grid) < np.abs(grid - times[after - 1]), after, after - 1)
-
-
 def _video_keys(names: list[str]) -> dict[str, str]:
     """The LeRobot video feature of each frames stream: ``frames`` -> observation.images.camera, ``frames.NAME`` ->
     observation.images.NAME (one that would take the camera's key gets a suffix)."""
@@ -664,8 +668,7 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     if fps <= 0:
         raise DataError(f"--fps {fps}: give a positive whole number of frames per second")
     tables = sorted({n for e in data.episodes for n, s in e.streams.items() if storage_of(s.modality) == "table"})
-    cameras = _video_keys(sorted({n for e in data.episodes for n, s in e.streams.items() if kind_of(s.modality) == "frames"},
-                                 key=lambda n: (n != "frames", n)))
+    cameras = _video_keys(camera_streams(n for e in data.episodes for n in e.streams))
     cameras_audio = clock if clock in cameras else None  # the audio rides in the clock camera's video
     if not cameras and any("audio" in e.streams for e in data.episodes):
         notes.append("not exported: audio (LeRobot keeps sound in a camera's video, and this set has no camera)")
@@ -700,7 +703,7 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
             else:
                 n = int(round((ref_times[-1] - t0) * fps)) + 1
                 grid = t0 + np.arange(n) / fps
-                picks = _nearest(ref_times, grid)
+                picks = closest(grid, ref_times)
                 notes.append(f"the {clock} rows are not evenly spaced at {fps} fps: the nearest row to each tick is "
                              "exported (some rows may repeat or drop)")
             n = len(picks)
@@ -753,18 +756,19 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                     mine = picks
                 else:  # a further camera: its frame nearest each tick of the clock
                     st = np.asarray(s.times, dtype=np.float64)
-                    mine = _nearest(st, grid)
+                    if not len(st):
+                        raise DataError(f"episode '{ep.id}': stream '{name}' has no frames")
+                    mine = closest(grid, st)
                     if not np.allclose(st[mine], grid, atol=0.5 / fps):
                         notes.append(f"stream '{name}' is not on the {fps} fps {clock} clock: its frame nearest each "
                                      "tick is exported")
-                    if len(st) and (grid[0] < st[0] - 0.5 / fps or grid[-1] > st[-1] + 0.5 / fps):
+                    if (grid[0] < st[0] - 0.5 / fps or grid[-1] > st[-1] + 0.5 / fps):
                         notes.append(f"stream '{name}' starts later or ends earlier than the {clock} clock: the ticks "
                                      "before its first frame or after its last repeat that frame")
                 frames = [np.asarray(s.data[int(i)]) for i in mine]
-                sizes = sorted({f.shape[:2] for f in frames})
-                if len(sizes) > 1:
-                    raise DataError(f"episode '{ep.id}': the {name} frames have {len(sizes)} sizes "
-                                    f"({', '.join(f'{w} x {h}' for h, w in sizes[:3])}); a LeRobot video has one")
+                sizes = _sizes(frames)
+                if sizes:
+                    raise DataError(f"episode '{ep.id}': the {name} frames have {sizes}; a LeRobot video has one")
                 audio = None
                 if name == cameras_audio and "audio" in ep.streams:
                     a = ep.streams["audio"]

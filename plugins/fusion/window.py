@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from fw.framework.contract import Features, hookimpl
+from fw.framework.episodes import closest
 from fw.framework.errors import CompositionError
 
 
@@ -40,15 +41,6 @@ def spread_events(base_times: np.ndarray, event_times: np.ndarray, event_classes
         matched[better] = c
     matched[matched < 0] = n_classes - 1
     return matched
-
-
-def closest(base_times: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Index of the reading closest in time to every base observation."""
-    if len(times) == 0:
-        raise ValueError("a stream without readings cannot complement the base stream")
-    right = np.clip(np.searchsorted(times, base_times), 0, len(times) - 1)
-    left = np.clip(right - 1, 0, len(times) - 1)
-    return np.where(np.abs(times[left] - base_times) <= np.abs(times[right] - base_times), left, right)
 
 
 class EarlyWindow:
