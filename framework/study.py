@@ -84,7 +84,10 @@ class StreamSpec(_Strict):
 
 
 class EarlyStopping(_Strict):
-    patience: int = Field(10, ge=0, description="epochs without improvement of val_loss; 0 turns it off")
+    monitor: Literal["val_loss", "val_acc"] = Field(
+        "val_loss", description="what the validation part decides by: its loss (least is best) or its accuracy "
+                                "(most is best; ties go to the earlier epoch)")
+    patience: int = Field(10, ge=0, description="epochs without improvement of the monitored value; 0 turns it off")
     min_delta: float = 0.0
     min_val_episodes: int = Field(
         30, ge=0, description="a validation part with fewer episodes does not decide when to stop: its loss moves "

@@ -276,13 +276,14 @@ class LitModule(L.LightningModule):
 
 
 class History(L.Callback):
-    """Per-epoch metrics, early stopping on ``monitor`` and, with ``keep_best``, the best weights (restored after
-    fit)."""
+    """Per-epoch metrics, early stopping on ``monitor`` (a loss: least is best; an accuracy: most is best) and, with
+    ``keep_best``, the best weights (restored after fit)."""
 
     def __init__(self, monitor: str, patience: int, min_delta: float,
                  callbacks: list[Callable[[int, dict[str, float]], None]], keep_best: bool = True):
         self.monitor, self.patience, self.min_delta, self.callbacks = monitor, patience, min_delta, callbacks
         self.keep_best = keep_best
+        self.sign = -1.0 if monitor.endswith("_acc") else 1.0  # compared as sign * value: least is best
         self.rows: list[dict[str, float]] = []
         self.best = float("inf")
         self.best_state: dict[str, torch.Tensor] | None = None
@@ -297,7 +298,7 @@ class History(L.Callback):
         metrics["epoch_seconds"] = time.perf_counter() - self._started  # training + validation of the epoch
         epoch = trainer.current_epoch
         self.rows.append({"epoch": epoch, **metrics})
-        value = metrics.get(self.monitor, float("nan"))
+        value = self.sign * metrics.get(self.monitor, float("nan"))
         if value < self.best - self.min_delta:
             self.best, self.bad_epochs = value, 0
             if self.keep_best:  # copied into the same tensors each time (a fresh clone per epoch costs more)
@@ -481,7 +482,7 @@ def train_once(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict
     train_loader = make_loader(data.subset(tr), spec.batch_size, shuffle=True, seed=seed)
     val_loader = make_loader(data.subset(va), spec.batch_size) if len(va) else None
     lit = LitModule(model, spec.lr, spec.weight_decay, weights, multi_label)
-    history = History(monitor="val_loss" if val_loader else "train_loss", patience=patience,
+    history = History(monitor=spec.early_stopping.monitor if val_loader else "train_loss", patience=patience,
                       min_delta=spec.early_stopping.min_delta, callbacks=callbacks, keep_best=keep_best)
     if lean(spec):
         with runtime_cuda_check():
@@ -505,6 +506,13 @@ def train_once(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict
     if keep_best and history.best_state is not None:
         model.load_state_dict(history.best_state)
     return model, history.rows, trainer.world_size
+
+
+def best_epoch(rows: list[dict[str, float]], monitor: str) -> int:
+    """The 1-based epoch ``History`` keeps for ``monitor``: the first of the least loss or of the most accuracy."""
+    sign = -1.0 if monitor.endswith("_acc") else 1.0
+    values = [sign * r[monitor] if np.isfinite(r.get(monitor, np.nan)) else np.inf for r in rows]
+    return int(np.argmin(values)) + 1
 
 
 def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[str, list[Features]], y: np.ndarray,
@@ -539,7 +547,8 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
         model, history, world = train_once(build, spec, seed, feats, y, y_steps, tr, va, spec.epochs, stop.patience,
                                            weights, [*callbacks, *shown("training")], keep_best=len(va) > 0, sets=targets,
                                            multi_label=multi_label)
-        notes = {"epochs_rule": f"early stopping on {len(va)} validation episodes" if len(va) else
+        by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"
+        notes = {"epochs_rule": f"early stopping on {len(va)} validation episodes{by}" if len(va) else
                  "no validation part", "epochs_trained": len(history)}
         return model, history, world, notes
     everything = np.arange(len(y))
@@ -555,11 +564,11 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
                 lines.phase(f"{phase}: training on {len(a)} episodes, watching {len(b)} ({why})")
             rows = train_once(build, spec, seed, feats, y, y_steps, a, b, spec.epochs, stop.patience, weights,
                               shown(phase), keep_best=False, sets=targets, multi_label=multi_label)[1]
-            losses = [r.get("val_loss", np.inf) for r in rows]
             runs.append(rows)
-            best.append(int(np.argmin(losses)) + 1)
+            best.append(best_epoch(rows, stop.monitor))
             if lines:
-                lines.phase(f"{phase}: best epoch {best[-1]} of {len(rows)} (val_loss {min(losses):.4f})")
+                lines.phase(f"{phase}: best epoch {best[-1]} of {len(rows)} "
+                            f"({stop.monitor} {rows[best[-1] - 1].get(stop.monitor, np.nan):.4f})")
         epochs = int(np.median(best))
         for epoch in range(max(len(r) for r in runs)):
             row: dict[str, float] = {"epoch": epoch}
@@ -568,8 +577,9 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
                 if values:
                     row[key] = float(np.mean(values))
             curve.append(row)
+        by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"
         rule = (f"inner-cv: {len(folds)} folds of the {len(y)} train episodes chose {epochs} epochs (the median "
-                f"of the folds' best epochs {', '.join(map(str, best))}); {why}")
+                f"of the folds' best epochs{by} {', '.join(map(str, best))}); {why}")
         for row in curve:  # the pruner and progress lines see the inner folds' mean validation curve
             for callback in callbacks:
                 callback(int(row["epoch"]), {k: v for k, v in row.items() if k != "epoch"})

@@ -15,6 +15,9 @@
 #   and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
 #   components on the train split (an LSTM epoch costs 15-16.5 s on an idle machine here with 10 240 inputs,
 #   ~8 s with 256);
+# - with lr 1e-3 the inner folds' validation loss is least at the 2nd-6th epoch while their validation accuracy
+#   still rises for many epochs after it (the model grows over-confident on the episodes it gets wrong): the epochs
+#   chosen by the inner folds' validation accuracy instead of their loss (`train.early_stopping.monitor: val_acc`);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
@@ -73,6 +76,9 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  the epochs chosen by validation accuracy:
+    <<: *fps5
+    train.early_stopping.monitor: val_acc
   + 256 principal components of each step: &pca
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,

@@ -17,6 +17,12 @@ CASES = {
     # per-step head with majority vote, a small validation part (inner-cv), gradient clipping, class weights
     "gru-steps-inner-cv": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
                            {"val_fraction": 0.15, "gradient_clip": 0.5, "early_stopping": {"patience": 2}}),
+    # the same deciding by validation accuracy (most is best)
+    "gru-steps-inner-cv-by-accuracy": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
+                                       {"val_fraction": 0.15, "early_stopping": {"patience": 2, "monitor": "val_acc"}}),
+    "lstm-early-stopping-by-accuracy": ({"lstm": {"hidden": 16, "layers": 1}}, "episode",
+                                        {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0,
+                                                                                 "monitor": "val_acc"}}),
     # no validation part: early stopping on the training loss, the last weights kept
     "lstm-no-validation": ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
                            {"val_fraction": 0, "early_stopping": {"patience": 2}}),
@@ -52,6 +58,31 @@ def test_lean_loop_gives_lightnings_weights_and_history(case, monkeypatch):
         assert keys == set(y) - {"epoch_seconds"}
         assert {k: x[k] for k in keys} == {k: y[k] for k in keys}
     assert lean.notes == through_lightning.notes
+
+
+def test_early_stopping_by_accuracy_keeps_the_first_most_accurate_epoch_and_waits_patience_after_it():
+    class Trainer:
+        current_epoch, should_stop, callback_metrics = 0, False, {}
+
+    class Module:
+        model = torch.nn.Linear(1, 1)
+
+    accuracies = [0.5, 0.7, 0.6, 0.7, 0.65, 0.6, 0.9]  # the loss keeps falling: by it, every epoch would be best
+    by = {monitor: training.History(monitor, patience=3, min_delta=0.0, callbacks=[]) for monitor in ("val_acc", "val_loss")}
+    trainer, module = Trainer(), Module()
+    for history in by.values():
+        trainer.should_stop = False
+        for epoch, acc in enumerate(accuracies):
+            trainer.current_epoch, trainer.callback_metrics = epoch, {"val_acc": acc, "val_loss": 1.0 / (epoch + 1)}
+            module.model.weight.data.fill_(epoch)
+            history.on_train_epoch_end(trainer, module)
+            if trainer.should_stop:
+                break
+    assert len(by["val_acc"].rows) == 5  # best at the 2nd epoch (0.7; the 4th ties, not better), stopped 3 after it
+    assert by["val_acc"].best_state["weight"].item() == 1
+    assert training.best_epoch(by["val_acc"].rows, "val_acc") == 2
+    assert len(by["val_loss"].rows) == 7 and by["val_loss"].best_state["weight"].item() == 6
+    assert training.best_epoch(by["val_loss"].rows, "val_loss") == 7
 
 
 def test_only_one_cpu_process_takes_the_lean_loop():
