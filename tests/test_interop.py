@@ -226,6 +226,22 @@ def test_a_set_whose_only_camera_is_a_further_one_keeps_its_name_and_its_sound_i
     assert set(ep.streams) == {"frames.top", "audio"}
 
 
+def test_without_a_main_camera_the_export_clock_is_the_first_camera_by_name_in_whatever_order_they_come(tmp_path):
+    from fw.framework.episodes import EpisodeSet
+    from fw.plugins.datasets.lerobot import export_lerobot
+
+    rate = {"frames.top": 10, "frames.side": 5}
+    for order in (("frames.top", "frames.side"), ("frames.side", "frames.top")):  # an in-memory set keeps its order
+        streams = {n: Stream(n, np.arange(6) / rate[n], [np.full((16, 16, 3), 30 * k, np.uint8) for k in range(6)])
+                   for n in order}
+        streams["audio"] = Stream.audio(0.2 * np.sin(np.arange(9600) / 5.0).astype(np.float32), 16000)
+        out = tmp_path / "-".join(order)
+        export_lerobot(EpisodeSet("two", ["safe"], "safe", [Episode("e0", "safe", streams)], "f"), out)
+        info = json.loads((out / "meta" / "info.json").read_text())
+        assert info["fps"] == 5, order  # frames.side's rate: its name sorts first
+        assert info["features"]["observation.images.side"]["info"]["has_audio"] is True
+
+
 def test_lerobot_labels_from_a_column_a_task_or_a_csv(fw, tmp_path):
     src = robot_set(tmp_path / "ds")
     assert fw("data", "export", "lerobot", src, "--out", tmp_path / "lr", "--task", "stack")[0] == 0

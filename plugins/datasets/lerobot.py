@@ -654,8 +654,7 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
         raise DataError(f"{data.name}: no episodes to export")
     notes: list[str] = []
     first = data.episodes[0]
-    clock = "frames" if "frames" in first.streams else next(
-        (n for n, s in first.streams.items() if kind_of(s.modality) == "frames"), None) or next(
+    clock = next(iter(camera_streams(first.streams)), None) or next(  # the main camera, else the first by name
         (n for n, s in first.streams.items() if storage_of(s.modality) == "table"), None)
     if clock is None:
         raise DataError(f"{data.name}: episode '{first.id}' has neither frames nor a numeric stream to put on a clock")
