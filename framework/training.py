@@ -275,17 +275,35 @@ class LitModule(L.LightningModule):
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
 
+def improves(row: dict[str, float], best: dict[str, float] | None, monitor: str, min_delta: float) -> bool:
+    """Whether an epoch's ``row`` beats the best so far on ``monitor``: a loss by falling more than ``min_delta``; an
+    accuracy by rising more than ``min_delta``, or by staying the same with less validation loss (accuracy on a few
+    dozen episodes ties often: an epoch that learned nothing must not win a tie). A value that is not finite never
+    improves."""
+    value = row.get(monitor, float("nan"))
+    if not np.isfinite(value):
+        return False
+    if best is None:
+        return True
+    if not monitor.endswith("_acc"):
+        return value < best[monitor] - min_delta
+    if value > best[monitor] + min_delta:
+        return True
+    loss, best_loss = row.get("val_loss", float("nan")), best.get("val_loss", float("nan"))
+    return bool(np.isclose(value, best[monitor], rtol=1e-6, atol=1e-9)) and np.isfinite(loss) and \
+        (not np.isfinite(best_loss) or loss < best_loss)
+
+
 class History(L.Callback):
-    """Per-epoch metrics, early stopping on ``monitor`` (a loss: least is best; an accuracy: most is best) and, with
-    ``keep_best``, the best weights (restored after fit)."""
+    """Per-epoch metrics, early stopping on ``monitor`` (a loss: least is best; an accuracy: most is best, a tie to
+    the less validation loss; see ``improves``) and, with ``keep_best``, the best weights (restored after fit)."""
 
     def __init__(self, monitor: str, patience: int, min_delta: float,
                  callbacks: list[Callable[[int, dict[str, float]], None]], keep_best: bool = True):
         self.monitor, self.patience, self.min_delta, self.callbacks = monitor, patience, min_delta, callbacks
         self.keep_best = keep_best
-        self.sign = -1.0 if monitor.endswith("_acc") else 1.0  # compared as sign * value: least is best
         self.rows: list[dict[str, float]] = []
-        self.best = float("inf")
+        self.best: dict[str, float] | None = None  # the best epoch's metrics
         self.best_state: dict[str, torch.Tensor] | None = None
         self.bad_epochs = 0
         self._started = 0.0
@@ -298,9 +316,8 @@ class History(L.Callback):
         metrics["epoch_seconds"] = time.perf_counter() - self._started  # training + validation of the epoch
         epoch = trainer.current_epoch
         self.rows.append({"epoch": epoch, **metrics})
-        value = self.sign * metrics.get(self.monitor, float("nan"))
-        if value < self.best - self.min_delta:
-            self.best, self.bad_epochs = value, 0
+        if improves(metrics, self.best, self.monitor, self.min_delta):
+            self.best, self.bad_epochs = metrics, 0
             if self.keep_best:  # copied into the same tensors each time (a fresh clone per epoch costs more)
                 state = pl_module.model.state_dict()
                 if self.best_state is None or self.best_state.keys() != state.keys() or \
@@ -508,11 +525,13 @@ def train_once(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict
     return model, history.rows, trainer.world_size
 
 
-def best_epoch(rows: list[dict[str, float]], monitor: str) -> int:
-    """The 1-based epoch ``History`` keeps for ``monitor``: the first of the least loss or of the most accuracy."""
-    sign = -1.0 if monitor.endswith("_acc") else 1.0
-    values = [sign * r[monitor] if np.isfinite(r.get(monitor, np.nan)) else np.inf for r in rows]
-    return int(np.argmin(values)) + 1
+def best_epoch(rows: list[dict[str, float]], monitor: str, min_delta: float = 0.0) -> int:
+    """The 1-based epoch ``History`` keeps for ``monitor`` (1 when none has a finite value)."""
+    best, at = None, 1
+    for k, row in enumerate(rows, 1):
+        if improves(row, best, monitor, min_delta):
+            best, at = row, k
+    return at
 
 
 def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[str, list[Features]], y: np.ndarray,
@@ -544,13 +563,16 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
         return [lambda e, m: lines.epoch(phase, e, spec.epochs, m)] if lines else []
 
     if not small:
+        deciding = len(va) > 0 and stop.patience > 0  # patience 0: no stopping, the last weights
         model, history, world = train_once(build, spec, seed, feats, y, y_steps, tr, va, spec.epochs, stop.patience,
-                                           weights, [*callbacks, *shown("training")], keep_best=len(va) > 0, sets=targets,
+                                           weights, [*callbacks, *shown("training")], keep_best=deciding, sets=targets,
                                            multi_label=multi_label)
         by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"
-        notes = {"epochs_rule": f"early stopping on {len(va)} validation episodes{by}" if len(va) else
-                 "no validation part", "epochs_trained": len(history)}
-        return model, history, world, notes
+        rule = (f"early stopping on {len(va)} validation episodes{by}" if deciding else
+                f"early stopping off (patience 0): {len(history)} epochs, the last weights" if stop.patience == 0 else
+                "no validation part" + (f" (train.early_stopping.monitor {stop.monitor} unused: the training loss "
+                                        "decides when to stop)" if stop.monitor != "val_loss" else ""))
+        return model, history, world, {"epochs_rule": rule, "epochs_trained": len(history)}
     everything = np.arange(len(y))
     why = f"validation part of {len(va)} < {stop.min_val_episodes} episodes"
     curve: list[dict[str, float]] = []
@@ -565,7 +587,7 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
             rows = train_once(build, spec, seed, feats, y, y_steps, a, b, spec.epochs, stop.patience, weights,
                               shown(phase), keep_best=False, sets=targets, multi_label=multi_label)[1]
             runs.append(rows)
-            best.append(best_epoch(rows, stop.monitor))
+            best.append(best_epoch(rows, stop.monitor, stop.min_delta))
             if lines:
                 lines.phase(f"{phase}: best epoch {best[-1]} of {len(rows)} "
                             f"({stop.monitor} {rows[best[-1] - 1].get(stop.monitor, np.nan):.4f})")

@@ -60,29 +60,59 @@ def test_lean_loop_gives_lightnings_weights_and_history(case, monkeypatch):
     assert lean.notes == through_lightning.notes
 
 
-def test_early_stopping_by_accuracy_keeps_the_first_most_accurate_epoch_and_waits_patience_after_it():
+def _watch(monitor: str, accuracies: list[float], losses: list[float], patience: int = 3) -> training.History:
+    """A History fed these epochs (the weight holds the epoch's index), stopped where it says."""
     class Trainer:
         current_epoch, should_stop, callback_metrics = 0, False, {}
 
     class Module:
         model = torch.nn.Linear(1, 1)
 
-    accuracies = [0.5, 0.7, 0.6, 0.7, 0.65, 0.6, 0.9]  # the loss keeps falling: by it, every epoch would be best
-    by = {monitor: training.History(monitor, patience=3, min_delta=0.0, callbacks=[]) for monitor in ("val_acc", "val_loss")}
-    trainer, module = Trainer(), Module()
-    for history in by.values():
-        trainer.should_stop = False
-        for epoch, acc in enumerate(accuracies):
-            trainer.current_epoch, trainer.callback_metrics = epoch, {"val_acc": acc, "val_loss": 1.0 / (epoch + 1)}
-            module.model.weight.data.fill_(epoch)
-            history.on_train_epoch_end(trainer, module)
-            if trainer.should_stop:
-                break
-    assert len(by["val_acc"].rows) == 5  # best at the 2nd epoch (0.7; the 4th ties, not better), stopped 3 after it
-    assert by["val_acc"].best_state["weight"].item() == 1
-    assert training.best_epoch(by["val_acc"].rows, "val_acc") == 2
-    assert len(by["val_loss"].rows) == 7 and by["val_loss"].best_state["weight"].item() == 6
-    assert training.best_epoch(by["val_loss"].rows, "val_loss") == 7
+    history, trainer, module = training.History(monitor, patience=patience, min_delta=0.0, callbacks=[]), Trainer(), Module()
+    for epoch, (acc, loss) in enumerate(zip(accuracies, losses)):
+        trainer.current_epoch, trainer.callback_metrics = epoch, {"val_acc": acc, "val_loss": loss}
+        module.model.weight.data.fill_(epoch)
+        history.on_train_epoch_end(trainer, module)
+        if trainer.should_stop:
+            break
+    return history
+
+
+def test_early_stopping_by_accuracy_keeps_the_most_accurate_epoch_and_waits_patience_after_it():
+    accuracies = [0.5, 0.7, 0.6, 0.7, 0.65, 0.6, 0.9]
+    # the 4th epoch ties the 2nd on accuracy with more loss: not better; stopped 3 epochs after the 2nd
+    by_acc = _watch("val_acc", accuracies, [1.0, 0.6, 0.7, 0.8, 0.9, 1.0, 0.5])
+    assert len(by_acc.rows) == 5 and by_acc.best_state["weight"].item() == 1
+    assert training.best_epoch(by_acc.rows, "val_acc") == 2
+    # with less loss the tie goes to the 4th epoch, and patience counts from there
+    falling = [1.0 / (epoch + 1) for epoch in range(8)]
+    tie = _watch("val_acc", [0.5, 0.7, 0.6, 0.7, 0.65, 0.6, 0.6, 0.9], falling)
+    assert len(tie.rows) == 7 and tie.best_state["weight"].item() == 3
+    assert training.best_epoch(tie.rows, "val_acc") == 4
+    # by the loss every epoch of a falling loss is best
+    by_loss = _watch("val_loss", accuracies, falling)
+    assert len(by_loss.rows) == 7 and by_loss.best_state["weight"].item() == 6
+    assert training.best_epoch(by_loss.rows, "val_loss") == 7
+
+
+def test_an_accuracy_that_never_moves_leaves_the_choice_to_the_loss_not_to_the_first_epoch():
+    flat = _watch("val_acc", [0.0] * 6, [1.0, 0.8, 0.7, 0.75, 0.72, 0.9])
+    assert flat.best_state["weight"].item() == 2 and training.best_epoch(flat.rows, "val_acc") == 3
+    assert training.best_epoch(flat.rows, "val_loss") == 3
+    assert training.best_epoch([{"val_acc": float("nan")}, {"val_acc": 0.5, "val_loss": 1.0}], "val_acc") == 2
+
+
+def test_patience_0_trains_every_epoch_and_keeps_the_last_weights(monkeypatch):
+    CASES["patience-0"] = ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
+                           {"val_fraction": 0.4, "early_stopping": {"patience": 0, "monitor": "val_acc"}})
+    kept, train_once = [], training.train_once
+    monkeypatch.setattr(training, "train_once", lambda *a, **k: kept.append(k["keep_best"]) or train_once(*a, **k))
+    try:
+        pipe = _fit("patience-0", True, monkeypatch)
+    finally:
+        del CASES["patience-0"]
+    assert kept == [False] and len(pipe.history) == 6  # the 24 validation episodes pick no epoch's weights
+    assert pipe.notes["epochs_rule"] == "early stopping off (patience 0): 6 epochs, the last weights"
 
 
 def test_only_one_cpu_process_takes_the_lean_loop():
