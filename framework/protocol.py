@@ -3,6 +3,7 @@ k-fold, and their group-aware versions that keep every recording group on one si
 of training as unknown anomalies (``protocol.unknown``), also one class at a time (leave-one-class-out)."""
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -113,6 +114,20 @@ def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None,
     return out
 
 
+def _check_holdout_sizes(n: int, classes: int, test_size: float) -> None:
+    """A stratified holdout puts an episode of every class on each side: refuse sizes that cannot (the parts'
+    sizes as scikit-learn's StratifiedShuffleSplit computes them)."""
+    n_test = math.ceil(test_size * n)
+    n_train = math.floor((1 - test_size) * n)
+    for part, size, share in (("test", n_test, test_size), ("train", n_train, 1 - test_size)):
+        if size < classes:
+            fix = f"protocol.test_size to at least {math.ceil(100 * classes / n) / 100:.2f}" if part == "test" else \
+                f"protocol.test_size to at most {math.floor(100 * (1 - classes / n)) / 100:.2f}"
+            raise FwError(f"a stratified holdout of {n} episodes puts {size} in its {part} part (a share of "
+                          f"{share:.2f}), fewer than the {classes} classes, which each need one there. Set {fix}, "
+                          "or add episodes")
+
+
 def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> list[Split]:
     y = np.asarray(labels)
     _check_counts(y, spec)
@@ -131,6 +146,8 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
             raise FwError(f"a group-aware {spec.split} split uses {need} folds of recording groups and needs a class "
                           f"with at least {need} episodes; the largest has {largest}. Set {how}, or "
                           "protocol.groups: off, or add episodes")
+    if spec.split == "holdout" and not use_groups:
+        _check_holdout_sizes(len(y), len(set(labels)), spec.test_size)
     out: list[Split] = []
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*least populated class.*")

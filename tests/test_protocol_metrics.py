@@ -22,6 +22,19 @@ def test_holdout_is_stratified_80_20_and_seeded():
     assert np.array_equal(out[0].test, splits(ProtocolSpec(seeds=1), LABELS, None)[0].test)
 
 
+def test_a_holdout_too_small_for_a_test_episode_of_every_class_is_refused_with_the_share_that_works():
+    import pytest
+    from fw.framework.errors import FwError
+    labels = [c for c in "abcdefg" for _ in range(2)] + ["a"]  # 15 episodes of 7 classes: 3 test at 0.2
+    with pytest.raises(FwError, match="puts 3 in its test part.*at least 0.47"):
+        splits(ProtocolSpec(seeds=1, test_size=0.2), labels, None)
+    with pytest.raises(FwError, match="puts 6 in its train part.*at most 0.53"):
+        splits(ProtocolSpec(seeds=1, test_size=0.6), labels, None)
+    for share in (0.47, 0.53):  # the shares it names work
+        (s,) = splits(ProtocolSpec(seeds=1, test_size=share), labels, None)
+        assert len(set(np.array(labels)[s.test])) == 7 == len(set(np.array(labels)[s.train]))
+
+
 def test_kfold_covers_every_episode_once_per_seed():
     out = splits(ProtocolSpec(split="kfold", folds=4, seeds=2), LABELS, None)
     assert len(out) == 8
