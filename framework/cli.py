@@ -74,6 +74,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         note(f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}")
     for text in notes:
         note(f"  note: {text}")
+    if study.search:
+        from .tuning import check_space
+        note(f"  search: {len(study.search.params)} parameter(s), {check_space(study)} choices and bounds checked")
     if study.variants:
         from .errors import CompositionError, DataError, StudyError
         from .study import variant_studies

@@ -675,6 +675,8 @@ def study_error(file: Path | str | None, exc: ValidationError, prefix: str = "",
         full = ".".join(p for p in (prefix, path) if p).replace(".[", "[")
         if allowed is None and msg == "unknown field" and model is not None:
             allowed = ", ".join(_model_at(model, path).model_fields)
+        if allowed and allowed in msg:  # pydantic's "Input should be 'a' or 'b'" already says it
+            allowed = None
         lines.append(str(StudyError(file, full, msg, value, allowed)))
     err = StudyError(file, "", "")
     err.args = ("\n".join(lines),)

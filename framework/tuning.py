@@ -68,6 +68,13 @@ _MISSING = object()
 def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
     """A new study: a fresh copy of ``study`` with the sampled values at their config paths (and the search's
     cheaper protocol). ``study`` itself is never changed, so no value of one trial reaches another."""
+    try:
+        return study_from_dict(_configured(study, values, cheap), study.file)
+    except StudyError as exc:
+        raise StudyError(study.file, "search.params", f"a sampled configuration is not a valid study: {exc}") from None
+
+
+def _configured(study: Study, values: dict[str, Any], cheap: bool) -> dict[str, Any]:
     raw = copy.deepcopy(study.to_dict())
     for path, value in values.items():
         set_path(raw, path, value)
@@ -79,10 +86,31 @@ def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
         raw["explain"] = {"episodes": 0}
         raw["robustness"] = {"pixel_dropout": []}
         raw["tracking"] = {**raw.get("tracking", {}), "plots": False, "save_models": False}
-    try:
-        return study_from_dict(raw, study.file)
-    except StudyError as exc:
-        raise StudyError(study.file, "search.params", f"a sampled configuration is not a valid study: {exc}") from None
+    return raw
+
+
+def check_space(study: Study) -> int:
+    """Every choice and both bounds of every search parameter (with its ``when`` values) make a study that
+    composes, so a bad value stops the search before any trial rather than in the trial that draws it. Returns how
+    many configurations were checked."""
+    from .compose import compose
+    from .errors import CompositionError
+    checked = 0
+    for path, dist in (study.search.params if study.search else {}).items():
+        values = dist.choices if dist.type == "categorical" else [dist.low, dist.high]
+        for value in values:
+            if dist.type == "int":
+                value = int(value)
+            try:
+                compose(study_from_dict(_configured(study, {**(dist.when or {}), path: value}, cheap=True), study.file))
+            except StudyError as exc:
+                said = "; ".join(line.removeprefix(f"{study.file}: ") for line in str(exc).splitlines())
+                raise StudyError(study.file, f"search.params.{path}", f"{value!r} does not make a valid study: "
+                                 f"{said}") from None
+            except CompositionError as exc:
+                raise StudyError(study.file, f"search.params.{path}", f"{value!r} does not compose: {exc}") from None
+            checked += 1
+    return checked
 
 
 def _sampler(search: SearchSpec, worker: int):
@@ -155,6 +183,7 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
                                               "{type: float, low: 1e-4, high: 1e-2, log: true}}}` to tune it")
     optuna = _optuna()
     search = study.search
+    check_space(study)
     console = console or Console()
     storage = storage or default_storage()
     name = study_name or study.name

@@ -54,6 +54,25 @@ def test_conditional_parameters_are_sampled_only_when_their_condition_holds():
     assert two["head.lstm.dropout"] == 0.3
 
 
+def test_a_search_choice_or_bound_that_makes_no_valid_study_stops_fw_validate_and_fw_tune_before_any_trial(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
+                   "    train.lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}\n"
+                   "    train.early_stopping.monitor: {type: categorical, choices: [val_loss, val_f1]}\n")
+    for command in (["validate", str(bad)], ["tune", str(bad), "--tracking-uri", f"sqlite:///{tmp_path / 'm.db'}",
+                                             "--storage", f"sqlite:///{tmp_path / 'o.db'}"]):
+        result = fw_subprocess(*command, cwd=tmp_path)
+        assert result.returncode == EXIT_ERROR, result.stderr
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert lines[-1] == (f"error: {bad}: search.params.train.early_stopping.monitor: 'val_f1' does not make a "
+                             "valid study: train.early_stopping.monitor: Input should be 'val_loss' or 'val_acc' "
+                             "(got 'val_f1')"), result.stderr
+        assert "Traceback" not in result.stderr
+    assert not (tmp_path / "o.db").exists()  # stopped before the Optuna storage was opened: no trial ran
+    ok = fw_subprocess("validate", str(STUDY), cwd=tmp_path)
+    assert ok.returncode == 0 and "choices and bounds checked" in ok.stdout
+
+
 def test_configure_gives_each_trial_a_fresh_copy_and_never_changes_the_study():
     from fw.framework.tuning import configure
     study = load_study(STUDY)

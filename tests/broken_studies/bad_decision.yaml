@@ -1,3 +1,3 @@
-# expect: decision: Input should be 'majority-vote' or 'episode' (got 'vote'); allowed: 'majority-vote' or 'episode'
+# expect: decision: Input should be 'majority-vote' or 'episode' (got 'vote')
 extends: base.yaml
 decision: vote
