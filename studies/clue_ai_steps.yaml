@@ -49,6 +49,9 @@
 # 79.57 = 82.57 +- 2.12 (the head camera's 84.69 +- 4.15), LOC 3 of 5, 2 and 1 of 4; both cameras at once (the head
 # camera and, as a fourth stream, the workspace camera at 160 px: `extra_cameras`, the head set plus those frames),
 # seed 1: 80.86 (head alone 87.46, workspace alone 78.03), LOC 0 of 4, two DIS called LOC.
+# The epochs chosen by the inner folds' validation accuracy (a tie to the less validation loss), seeds 0-2: 87.97,
+# 83.41, 70.87 = 80.75 +- 7.23 (the 5 frames/s row by the loss: 85.17 +- 2.95); folds' best epochs 8,3,4; 7,5,9;
+# 16,7,6; 44-61 min of training a split with tests beside it.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
