@@ -51,7 +51,7 @@
 # seed 1: 80.86 (head alone 87.46, workspace alone 78.03), LOC 0 of 4, two DIS called LOC.
 # The epochs chosen by the inner folds' validation accuracy (a tie to the less validation loss), seeds 0-2: 87.97,
 # 83.41, 70.87 = 80.75 +- 7.23 (the 5 frames/s row by the loss: 85.17 +- 2.95); folds' best epochs 8,3,4; 7,5,9;
-# 16,7,6; 44-61 min of training a split with tests beside it.
+# 16,7,6; 1254, 2657, 1492 s of training (seeds 1, 2 with tests beside them).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
