@@ -86,7 +86,7 @@ class StreamSpec(_Strict):
 class EarlyStopping(_Strict):
     monitor: Literal["val_loss", "val_acc"] = Field(
         "val_loss", description="what the validation part decides by: its loss (least is best) or its accuracy "
-                                "(most is best; ties go to the earlier epoch)")
+                                "(most is best; a tie goes to the epoch of less validation loss)")
     patience: int = Field(10, ge=0, description="epochs without improvement of the monitored value; 0 turns it off")
     min_delta: float = 0.0
     min_val_episodes: int = Field(

@@ -559,6 +559,7 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
                                dtype=torch.float32)
     tr, va = validation_split(y, groups, spec.val_fraction, seed)
     small = 0 < len(va) < stop.min_val_episodes and stop.patience > 0
+    by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"  # said in the epochs rule
     def shown(phase: str) -> list[EpochCallback]:
         return [lambda e, m: lines.epoch(phase, e, spec.epochs, m)] if lines else []
 
@@ -567,7 +568,6 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
         model, history, world = train_once(build, spec, seed, feats, y, y_steps, tr, va, spec.epochs, stop.patience,
                                            weights, [*callbacks, *shown("training")], keep_best=deciding, sets=targets,
                                            multi_label=multi_label)
-        by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"
         rule = (f"early stopping on {len(va)} validation episodes{by}" if deciding else
                 f"early stopping off (patience 0): {len(history)} epochs, the last weights" if stop.patience == 0 else
                 "no validation part" + (f" (train.early_stopping.monitor {stop.monitor} unused: the training loss "
@@ -599,7 +599,6 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
                 if values:
                     row[key] = float(np.mean(values))
             curve.append(row)
-        by = "" if stop.monitor == "val_loss" else f" by {stop.monitor}"
         rule = (f"inner-cv: {len(folds)} folds of the {len(y)} train episodes chose {epochs} epochs (the median "
                 f"of the folds' best epochs{by} {', '.join(map(str, best))}); {why}")
         for row in curve:  # the pruner and progress lines see the inner folds' mean validation curve

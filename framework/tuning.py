@@ -22,7 +22,7 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from .errors import FwError, StudyError
+from .errors import CompositionError, FwError, StudyError
 from .runner import RunResult, run
 from .study import Distribution, SearchSpec, Study, set_path, study_from_dict
 from .tracking import Tracker, owner_tags, resolve_uri, retry_concurrent, store_lock
@@ -94,7 +94,6 @@ def check_space(study: Study) -> int:
     composes, so a bad value stops the search before any trial rather than in the trial that draws it. Returns how
     many configurations were checked."""
     from .compose import compose
-    from .errors import CompositionError
     checked = 0
     for path, dist in (study.search.params if study.search else {}).items():
         values = dist.choices if dist.type == "categorical" else [dist.low, dist.high]
