@@ -10,6 +10,7 @@ for a frozen CNN (its features come from the cache otherwise) and for one traine
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +33,11 @@ def _cam_stream(pipe: Any) -> tuple[str, GradCam]:
         if any(c is not None for c in cams):
             raise FwError(f"stream '{name}': Grad-CAM needs the frame encoder to be the last fixed encoder of its chain")
         if plan.neural and not fit:
-            cam = optional(plan.neural[0].make(), "gradcam")(pipe.model.chains[name][0])
-            if cam is not None:
-                return name, cam
+            from .training import members
+            make = optional(plan.neural[0].make(), "gradcam")
+            cams = [make(m.chains[name][0]) for m in members(pipe.model)]
+            if cams[0] is not None:  # an ensemble's CNNs: Grad-CAM averages the maps of every member's layer
+                return name, cams[0] if len(cams) == 1 else dataclasses.replace(cams[0], layer=[c.layer for c in cams])
     raise FwError("no stream of this model has an encoder that supports Grad-CAM (a frame CNN such as resnet18): "
                   "Grad-CAM has nothing to look at")
 
@@ -62,11 +65,16 @@ class OneFrame(nn.Module):
 
 
 def _attention(pipe: Any, stream: str) -> np.ndarray | None:
-    for module in pipe.model.chains[stream].modules():
-        weights = getattr(module, "last_attention", None)
-        if weights is not None:
-            return weights[0].cpu().numpy()
-    return None
+    """The attention over the frames of the last episode the model read (an ensemble's: its members' mean)."""
+    from .training import members
+    found = []
+    for model in members(pipe.model):
+        for module in model.chains[stream].modules():
+            weights = getattr(module, "last_attention", None)
+            if weights is not None:
+                found.append(weights[0].cpu().numpy())
+                break
+    return np.mean(found, axis=0) if found else None
 
 
 def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int = 4) -> list[Path]:
@@ -109,7 +117,8 @@ def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int =
         for k, index in enumerate(picks):
             wrapper = OneFrame(pipe.model, inputs, stream, index, encode)
             image = torch.from_numpy(pixels[k:k + 1]).requires_grad_(True)
-            with GradCAM(model=wrapper, target_layers=[cam_spec.layer]) as cam:
+            layers = cam_spec.layer if isinstance(cam_spec.layer, list) else [cam_spec.layer]
+            with GradCAM(model=wrapper, target_layers=layers) as cam:
                 heat = cam(input_tensor=image, targets=[ClassifierOutputTarget(pred)])[0]
             rgb = cam_spec.to_rgb(pixels[k])
             overlays.append((index, rgb, show_cam_on_image(rgb, heat, use_rgb=True), heat))

@@ -462,6 +462,30 @@ class ModelOnline:
             return torch.softmax(self.model(batch["inputs"]), dim=-1)[0].numpy()
 
 
+class EnsembleOnline:
+    """An ensemble (``train.early_stopping.final: ensemble``) stepped tick by tick: every member's ModelOnline, their
+    probabilities averaged, as the ensemble does offline."""
+
+    def __init__(self, model: Any, window: int | None = None):
+        self.parts = [ModelOnline(m, window) for m in model.members]
+        self.exact = all(part.exact for part in self.parts)
+
+    def push(self, new: dict[str, Features | None]) -> tuple[np.ndarray | None, np.ndarray | None]:
+        outs = [part.push(new) for part in self.parts]
+        if any(probs is None for probs, _ in outs):
+            return None, None
+        return np.mean([probs for probs, _ in outs], axis=0), outs[0][1]
+
+    def whole(self) -> np.ndarray | None:
+        outs = [part.whole() for part in self.parts]
+        return None if any(o is None for o in outs) else np.mean(outs, axis=0)
+
+
+def model_online(model: Any, window: int | None = None) -> "ModelOnline | EnsembleOnline":
+    from .training import Ensemble
+    return EnsembleOnline(model, window) if isinstance(model, Ensemble) else ModelOnline(model, window)
+
+
 # ---- the online pipeline ------------------------------------------------------------------------------
 
 
@@ -534,7 +558,7 @@ class OnlineSession:
         self.encoders = {n: [_online_of(e, PrefixEncoder) for e in encs] for n, encs in pipe.fit_encoders.items()}
         self.fusion = _online_of(pipe.fusion, PrefixFusion) if pipe.fusion is not None and plan.fusion_side == "fit" \
             else None
-        self.model = ModelOnline(pipe.model, window) if plan.neural else None
+        self.model = model_online(pipe.model, window) if plan.neural else None
         self.head = None if plan.neural else _online_of(pipe.head, lambda h: PrefixHead(h, self.steps, len(self.classes),
                                                                                           window))
         self.window = window

@@ -32,7 +32,10 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
            "seed": pipe.seed, "encoder_states": states}
     if pipe.plan.neural:
         import torch
+        from .training import Ensemble
         doc["input_dims"] = pipe.input_dims
+        if isinstance(pipe.model, Ensemble):
+            doc["ensemble"] = {"members": len(pipe.model.members), "sigmoid": pipe.model.sigmoid}
         torch.save(pipe.model.state_dict(), folder / "model.pt")
     else:
         pipe.head.save(folder)
@@ -59,6 +62,10 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
                   for n, (d, k) in doc["input_dims"].items()}
         pipe.model = pipe.build_model(shapes)
+        if doc.get("ensemble"):
+            from .training import Ensemble
+            pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(doc["ensemble"]["members"] - 1))],
+                                  sigmoid=doc["ensemble"]["sigmoid"])
         pipe.model.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
     else:
         pipe.head.load(folder)

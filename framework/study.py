@@ -95,9 +95,20 @@ class EarlyStopping(_Strict):
     small: Literal["inner-cv", "fixed"] = Field(
         "inner-cv", description="what is done instead: inner-cv trains on `inner_folds` folds of the train split, "
                                 "each stopping with the usual patience on its held-out part, takes the median of their "
-                                "best epochs as the budget and trains on all of the train split for that many epochs; "
-                                "fixed trains on all of it for train.epochs")
+                                "best epochs as the budget and trains on all of the train split for that many epochs (with "
+                                "final: ensemble, the folds' models answer instead); fixed trains on all of it for "
+                                "train.epochs")
     inner_folds: int = Field(3, ge=2, description="folds of the train split for inner-cv")
+    final: Literal["refit", "ensemble"] = Field(
+        "refit", description="what inner-cv gives: refit trains one model on all of the train split for the folds' "
+                             "median best epoch; ensemble keeps the folds' models, each at its best epoch, and "
+                             "averages their probabilities (no refit; each saw 1 - 1/inner_folds of the train split)")
+
+    @model_validator(mode="after")
+    def _ensemble_needs_folds(self) -> "EarlyStopping":
+        if self.final == "ensemble" and self.small != "inner-cv":
+            raise ValueError("final: ensemble averages the inner folds' models: it needs small: inner-cv")
+        return self
 
 
 class TrainSpec(_Strict):

@@ -79,6 +79,28 @@ class ComposedModel(nn.Module):
         return x, mask
 
 
+class Ensemble(nn.Module):
+    """Several trained models of one composition answering as one (``train.early_stopping.final: ensemble``): the
+    mean of their probabilities, returned as logits (the log of the mean softmax; with ``sigmoid`` the logit of each
+    class' mean probability), so that everything reading a model's logits reads the ensemble's."""
+
+    def __init__(self, members: list[nn.Module], sigmoid: bool = False):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.sigmoid = sigmoid
+
+    def forward(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> torch.Tensor:
+        outs = torch.stack([m(inputs) for m in self.members])
+        if self.sigmoid:
+            return torch.logit(torch.sigmoid(outs).mean(0), eps=1e-6)
+        return torch.log(torch.softmax(outs, dim=-1).mean(0).clamp_min(1e-12))
+
+
+def members(model: nn.Module) -> list[nn.Module]:
+    """The ComposedModels a trained model is: an ensemble's members, else the model itself."""
+    return list(model.members) if isinstance(model, Ensemble) else [model]
+
+
 STACK_LIMIT = 256 * 2 ** 20  # bytes: a set up to this size is stacked once; a larger one is collated per batch
 
 
@@ -579,14 +601,18 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
     if stop.small == "inner-cv":
         folds = inner_folds(y, groups, stop.inner_folds, seed)
         # each fold trains on the rest and stops `patience` epochs after its best epoch on its held-out part
-        runs, best = [], []
+        ensemble = stop.final == "ensemble"
+        runs, best, models = [], [], []
         for k, (a, b) in enumerate(folds, 1):
             phase = f"inner fold {k}/{len(folds)}"
             if lines:
                 lines.phase(f"{phase}: training on {len(a)} episodes, watching {len(b)} ({why})")
-            rows = train_once(build, spec, seed, feats, y, y_steps, a, b, spec.epochs, stop.patience, weights,
-                              shown(phase), keep_best=False, sets=targets, multi_label=multi_label)[1]
+            fold_model, rows, world = train_once(build, spec, seed, feats, y, y_steps, a, b, spec.epochs,
+                                                 stop.patience, weights, shown(phase), keep_best=ensemble,
+                                                 sets=targets, multi_label=multi_label)
             runs.append(rows)
+            if ensemble:
+                models.append(fold_model)
             best.append(best_epoch(rows, stop.monitor, stop.min_delta))
             if lines:
                 lines.phase(f"{phase}: best epoch {best[-1]} of {len(rows)} "
@@ -594,7 +620,7 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
         epochs = int(np.median(best))
         for epoch in range(max(len(r) for r in runs)):
             row: dict[str, float] = {"epoch": epoch}
-            for key in ("train_loss", "val_loss", "train_acc", "val_acc"):
+            for key in ("train_loss", "val_loss", "train_acc", "val_acc", *(("epoch_seconds",) if ensemble else ())):
                 values = [r[epoch][key] for r in runs if len(r) > epoch and key in r[epoch]]
                 if values:
                     row[key] = float(np.mean(values))
@@ -603,7 +629,14 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
                 f"of the folds' best epochs{by} {', '.join(map(str, best))}); {why}")
         for row in curve:  # the pruner and progress lines see the inner folds' mean validation curve
             for callback in callbacks:
-                callback(int(row["epoch"]), {k: v for k, v in row.items() if k != "epoch"})
+                callback(int(row["epoch"]), {k: v for k, v in row.items() if k not in ("epoch", "epoch_seconds")})
+        if ensemble:  # the folds' models at their best epochs answer together; nothing is trained again
+            rule = (f"inner-cv ensemble: the {len(folds)} folds' models of the {len(y)} train episodes, each at its "
+                    f"best epoch{by} ({', '.join(map(str, best))}), average their probabilities; {why}")
+            if lines:
+                lines.phase(rule)
+            return (Ensemble(models, sigmoid=multi_label == "sigmoid"), curve, world,
+                    {"epochs_rule": rule, "epochs_trained": int(np.median(best))})
     else:
         epochs = spec.epochs
         rule = f"fixed: {epochs} epochs on all {len(y)} train episodes; {why}"
@@ -643,6 +676,12 @@ def model_outputs(model: nn.Module, feats: dict[str, list[Features]], steps: boo
                   embedding: Callable[[Any, torch.Tensor, torch.Tensor | None], torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
     """Every episode's logits (N x C; a per-step head's averaged over its valid steps) and its embedding (N x D, from
     the head component's ``embedding``): what the unknown-anomaly scores read."""
+    if isinstance(model, Ensemble):  # the ensemble's logits; the members' embeddings side by side
+        parts = [model_outputs(m, feats, steps, embedding) for m in model.members]
+        stacked = torch.as_tensor(np.stack([lg for lg, _ in parts]))
+        mean = (torch.sigmoid(stacked).mean(0).clamp(1e-6, 1 - 1e-6).logit() if model.sigmoid else
+                torch.softmax(stacked, dim=-1).mean(0).clamp_min(1e-12).log())
+        return mean.numpy().astype(np.float64), np.concatenate([e for _, e in parts], axis=1)
     n = len(next(iter(feats.values())))
     data = EpisodeData(feats, [0] * n)
     model.eval()

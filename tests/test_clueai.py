@@ -132,8 +132,12 @@ def clue_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
 
 @pytest.fixture
 def clue_data(tmp_path) -> Path:
+    return write_clue_set(tmp_path / "clue")
+
+
+def write_clue_set(root: Path) -> Path:
+    """12 episodes, 4 of each of safe, LOC and DIS, with frames, audio and gripper readings."""
     rng = np.random.default_rng(0)
-    root = tmp_path / "clue"
     with DatasetWriter(root, "clue", ["safe", "LOC", "DIS"], "safe") as w:
         for i in range(12):
             w.add(clue_episode(i, ("safe", "LOC", "DIS")[i % 3], rng))

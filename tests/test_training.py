@@ -20,6 +20,9 @@ CASES = {
     # the same deciding by validation accuracy (most is best)
     "gru-steps-inner-cv-by-accuracy": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
                                        {"val_fraction": 0.15, "early_stopping": {"patience": 2, "monitor": "val_acc"}}),
+    # the inner folds' models at their best epochs as an ensemble, no refit
+    "gru-steps-inner-cv-ensemble": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
+                                    {"val_fraction": 0.15, "early_stopping": {"patience": 2, "final": "ensemble"}}),
     "lstm-early-stopping-by-accuracy": ({"lstm": {"hidden": 16, "layers": 1}}, "episode",
                                         {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0,
                                                                                  "monitor": "val_acc"}}),

@@ -1,0 +1,125 @@
+"""train.early_stopping.final: ensemble — the inner folds' models, each at its best epoch, answer together
+(their probabilities averaged) instead of one model refitted on the whole train split."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from test_clueai import clue_study, write_clue_set
+from test_online import _online
+
+from fw.framework import training
+from fw.framework.compose import compose
+from fw.framework.contract import optional
+from fw.framework.episodes import open_dataset
+from fw.framework.errors import StudyError
+from fw.framework.explain import explain_episodes
+from fw.framework.pipeline import Pipeline
+from fw.framework.study import study_from_dict
+
+
+@pytest.fixture
+def clue_data(tmp_path):
+    return write_clue_set(tmp_path / "clue")
+
+
+def _study(root, vision=None, final="ensemble") -> dict:
+    raw = clue_study(root)
+    if vision is not None:
+        raw["streams"]["vision"]["encoders"] = vision
+    # 12 episodes: a validation part of 2 is too small to decide, so the epochs come from 3 inner folds
+    raw["train"].update(epochs=5, val_fraction=0.15, threads=1,
+                        early_stopping={"patience": 2, "final": final})
+    return raw
+
+
+PIXELS = [{"frame-pixels": {"size": 6}}, "standardize", {"lstm": {"hidden": 8, "layers": 1, "attention": True}}]
+
+
+def _fit(raw: dict, root) -> tuple[Pipeline, list]:
+    data = open_dataset(root)
+    pipe = Pipeline(compose(study_from_dict(raw)), data.classes, data.safe_class, seed=0)
+    return pipe.fit(data.episodes), data.episodes
+
+
+def test_the_folds_models_at_their_best_epochs_answer_with_their_mean_probability(clue_data, monkeypatch):
+    calls = []
+    original = training.train_once
+
+    def watched(*args, **kw):
+        model, rows, world = original(*args, **kw)
+        calls.append({"keep_best": kw["keep_best"], "watched": len(args[7]), "rows": rows,
+                      "state": {k: v.clone() for k, v in model.state_dict().items()}})
+        return model, rows, world
+
+    monkeypatch.setattr(training, "train_once", watched)
+    pipe, episodes = _fit(_study(clue_data, PIXELS), clue_data)
+    # three folds, each keeping its best epoch, and no training on the whole split after them
+    assert [(c["keep_best"], c["watched"]) for c in calls] == [(True, 4)] * 3
+    assert isinstance(pipe.model, training.Ensemble) and len(pipe.model.members) == 3
+    for call, member in zip(calls, pipe.model.members):
+        state = member.state_dict()
+        assert all(torch.equal(state[k], v) for k, v in call["state"].items())
+    best = [training.best_epoch(c["rows"], "val_loss") for c in calls]
+    assert pipe.notes["epochs_rule"].startswith("inner-cv ensemble: the 3 folds' models")
+    assert f"({', '.join(map(str, best))})" in pipe.notes["epochs_rule"]
+    # the ensemble's probabilities are the mean of its members'
+    feats = pipe.features(episodes)
+    each = [training.predict_model(m, feats, steps=False) for m in pipe.model.members]
+    assert not np.allclose(each[0], each[1])  # the folds trained on different episodes
+    np.testing.assert_allclose([p.probs for p in pipe.predict(episodes)], np.mean(each, axis=0), atol=1e-6)
+    # what the unknown-anomaly scores read: the ensemble's logits, the members' embeddings side by side
+    logits, embeddings = pipe.logits_embeddings(feats)
+    one = training.model_outputs(pipe.model.members[0], feats, False, optional(pipe.head, "embedding"))[1]
+    assert embeddings.shape == (len(episodes), 3 * one.shape[1])
+    np.testing.assert_allclose(np.exp(logits), np.mean(each, axis=0), atol=1e-5)
+
+
+def test_a_saved_ensemble_loads_and_predicts_the_same(clue_data, tmp_path):
+    pipe, episodes = _fit(_study(clue_data, PIXELS), clue_data)
+    before = [p.probs for p in pipe.predict(episodes)]
+    pipe.save(tmp_path / "model")
+    loaded = Pipeline.load(tmp_path / "model", lambda doc: compose(study_from_dict(doc)))
+    assert isinstance(loaded.model, training.Ensemble) and len(loaded.model.members) == 3
+    np.testing.assert_allclose([p.probs for p in loaded.predict(episodes)], before, atol=1e-6)
+
+
+def test_an_ensemble_online_agrees_with_offline_at_the_end(clue_data):
+    pipe, episodes = _fit(_study(clue_data, PIXELS), clue_data)
+    for ep in episodes[:3]:
+        (offline,) = pipe.predict([ep])
+        result = _online(pipe, ep)
+        np.testing.assert_allclose(result["decision"]["probs"], offline.probs, rtol=1e-4, atol=1e-5)
+
+
+def test_grad_cam_of_an_ensemble_weighs_every_members_cnn(clue_data, tmp_path, monkeypatch):
+    vision = [{"resnet18": {"weights": "none", "image_size": 32, "frozen": False}},
+              {"lstm": {"hidden": 8, "layers": 1, "attention": True}}]
+    raw = _study(clue_data, vision)
+    raw["streams"] = {"vision": raw["streams"]["vision"]}
+    raw["train"]["epochs"] = 2
+    pipe, episodes = _fit(raw, clue_data)
+    import pytorch_grad_cam
+    layers = []
+    original = pytorch_grad_cam.GradCAM.__init__
+
+    def init(self, model, target_layers, *args, **kw):
+        layers.append(list(target_layers))
+        original(self, model, target_layers, *args, **kw)
+
+    monkeypatch.setattr(pytorch_grad_cam.GradCAM, "__init__", init)
+    written = explain_episodes(pipe, episodes[:1], tmp_path / "cam", frames=2)
+    assert [p.name.split("_")[0] for p in written] == ["gradcam", "attention"]
+    trunks = [m.chains["vision"][0].net.trunk[-1] for m in pipe.model.members]
+    assert all(len(found) == 3 and all(a is b for a, b in zip(found, trunks)) for found in layers)
+    heat = np.load(next((tmp_path / "cam").glob("*.npz")))["heatmaps"]
+    assert heat.shape[1:] == (32, 32) and np.isfinite(heat).all()
+
+
+def test_an_ensemble_needs_inner_folds():
+    with pytest.raises(StudyError, match="final: ensemble averages the inner folds' models: it needs small: inner-cv"):
+        study_from_dict({"name": "x", "data": {"source": "episodes", "params": {"path": "."}},
+                         "streams": {"g": {"modality": "gripper", "encoders": ["standardize"]}},
+                         "head": {"lstm": {"hidden": 4}},
+                         "train": {"early_stopping": {"small": "fixed", "final": "ensemble"}}})
