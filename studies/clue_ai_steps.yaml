@@ -82,6 +82,9 @@ variants:
   the epochs chosen by validation accuracy:
     <<: *fps5
     train.early_stopping.monitor: val_acc
+  the inner folds' models as an ensemble instead of a refit:
+    <<: *fps5
+    train.early_stopping.final: ensemble
   + 256 principal components of each step: &pca
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
