@@ -194,6 +194,10 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         if neural:
             raise _refuse(study, "head", f"head '{head.name}' is fitted on fixed features, but the chains hold trainable "
                                          f"encoders ({', '.join(neural)}); use a neural head or fit encoders")
+    if study.train.early_stopping.final == "ensemble" and head.trainer != "lightning":
+        raise _refuse(study, "train.early_stopping.final", f"an ensemble of the inner folds' models needs a neural "
+                                                           f"head; '{head.name}' is fitted once, without epochs: use "
+                                                           "final: refit")
     if study.multi_label is not None and (head.trainer != "lightning" or steps):
         raise _refuse(study, "multi_label", f"a set of classes per episode is decided from a neural head's episode "
                                             f"scores; '{head.name}' is {'fitted' if head.trainer != 'lightning' else ''}"

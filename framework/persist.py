@@ -34,8 +34,8 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
         import torch
         from .training import Ensemble
         doc["input_dims"] = pipe.input_dims
-        if isinstance(pipe.model, Ensemble):
-            doc["ensemble"] = {"members": len(pipe.model.members), "sigmoid": pipe.model.sigmoid}
+        if isinstance(pipe.model, Ensemble):  # for the reader; loading counts the members in model.pt
+            doc["ensemble"] = {"members": len(pipe.model.members)}
         torch.save(pipe.model.state_dict(), folder / "model.pt")
     else:
         pipe.head.save(folder)
@@ -61,12 +61,16 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
         import torch
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
                   for n, (d, k) in doc["input_dims"].items()}
+        state = torch.load(folder / "model.pt", weights_only=True)
         pipe.model = pipe.build_model(shapes)
-        if doc.get("ensemble"):
+        # an ensemble: as many members as model.pt holds; sigmoid or softmax as the study's head decides
+        count = len({k.split(".")[1] for k in state if k.startswith("members.")})
+        if count:
             from .training import Ensemble
-            pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(doc["ensemble"]["members"] - 1))],
-                                  sigmoid=doc["ensemble"]["sigmoid"])
-        pipe.model.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
+            multi = pipe.plan.study.multi_label
+            pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
+                                  sigmoid=multi is not None and multi.mode == "sigmoid")
+        pipe.model.load_state_dict(state)
     else:
         pipe.head.load(folder)
     from .openset import UnknownDetector

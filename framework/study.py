@@ -108,6 +108,9 @@ class EarlyStopping(_Strict):
     def _ensemble_needs_folds(self) -> "EarlyStopping":
         if self.final == "ensemble" and self.small != "inner-cv":
             raise ValueError("final: ensemble averages the inner folds' models: it needs small: inner-cv")
+        if self.final == "ensemble" and (self.patience == 0 or self.min_val_episodes == 0):
+            raise ValueError("final: ensemble averages the inner folds' models, which only run when a validation "
+                             "part too small to decide stops early: it needs patience >= 1 and min_val_episodes >= 1")
         return self
 
 
@@ -139,6 +142,13 @@ class TrainSpec(_Strict):
         if isinstance(value, str) and re.fullmatch(r"auto|-1|\d{1,4}(,\d{1,4})*,?", value.strip()):
             return value.strip()
         raise ValueError("devices is a count from 1, -1 (all), 'auto', or device indices such as '0,1'")
+
+    @model_validator(mode="after")
+    def _ensemble_has_folds(self) -> "TrainSpec":
+        if self.early_stopping.final == "ensemble" and self.val_fraction == 0:
+            raise ValueError("early_stopping.final: ensemble averages the inner folds' models, which only run when "
+                             "the validation part is too small to decide: it needs val_fraction > 0")
+        return self
 
     @model_validator(mode="after")
     def _machine_has_it(self) -> "TrainSpec":

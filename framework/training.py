@@ -81,8 +81,8 @@ class ComposedModel(nn.Module):
 
 class Ensemble(nn.Module):
     """Several trained models of one composition answering as one (``train.early_stopping.final: ensemble``): the
-    mean of their probabilities, returned as logits (the log of the mean softmax; with ``sigmoid`` the logit of each
-    class' mean probability), so that everything reading a model's logits reads the ensemble's."""
+    mean of their probabilities, returned as logits (``combine``), so that everything reading a model's logits reads
+    the ensemble's."""
 
     def __init__(self, members: list[nn.Module], sigmoid: bool = False):
         super().__init__()
@@ -90,10 +90,17 @@ class Ensemble(nn.Module):
         self.sigmoid = sigmoid
 
     def forward(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> torch.Tensor:
-        outs = torch.stack([m(inputs) for m in self.members])
-        if self.sigmoid:
-            return torch.logit(torch.sigmoid(outs).mean(0), eps=1e-6)
-        return torch.log(torch.softmax(outs, dim=-1).mean(0).clamp_min(1e-12))
+        return combine(torch.stack([m(inputs) for m in self.members]), self.sigmoid)
+
+
+def combine(outs: torch.Tensor, sigmoid: bool) -> torch.Tensor:
+    """Members' logits (M x ...) -> the ensemble's: the log of the mean softmax plus the members' mean logsumexp (the
+    same probabilities; an energy score reads the members' mean energy), or with ``sigmoid`` the logit of each
+    class' mean probability."""
+    if sigmoid:
+        return torch.logit(torch.sigmoid(outs).mean(0), eps=1e-6)
+    return torch.log(torch.softmax(outs, dim=-1).mean(0).clamp_min(1e-12)) + \
+        torch.logsumexp(outs, dim=-1, keepdim=True).mean(0)
 
 
 def members(model: nn.Module) -> list[nn.Module]:
@@ -590,7 +597,9 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
         model, history, world = train_once(build, spec, seed, feats, y, y_steps, tr, va, spec.epochs, stop.patience,
                                            weights, [*callbacks, *shown("training")], keep_best=deciding, sets=targets,
                                            multi_label=multi_label)
-        rule = (f"early stopping on {len(va)} validation episodes{by}" if deciding else
+        unused = (f" (train.early_stopping.final ensemble unused: the validation part of {len(va)} >= "
+                  f"{stop.min_val_episodes} episodes decides)" if stop.final == "ensemble" and deciding else "")
+        rule = (f"early stopping on {len(va)} validation episodes{by}{unused}" if deciding else
                 f"early stopping off (patience 0): {len(history)} epochs, the last weights" if stop.patience == 0 else
                 "no validation part" + (f" (train.early_stopping.monitor {stop.monitor} unused: the training loss "
                                         "decides when to stop)" if stop.monitor != "val_loss" else ""))
@@ -599,6 +608,11 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
     why = f"validation part of {len(va)} < {stop.min_val_episodes} episodes"
     curve: list[dict[str, float]] = []
     if stop.small == "inner-cv":
+        if spec.strategy.startswith(("ddp_spawn", "ddp_fork", "ddp_notebook")):
+            from .errors import FwError
+            raise FwError(f"inner cross-validation ({why}) reads each fold's epochs, which processes started by "
+                          f"train.strategy {spec.strategy} do not hand back: use strategy ddp or auto, a larger "
+                          "val_fraction, or early_stopping.small: fixed")
         folds = inner_folds(y, groups, stop.inner_folds, seed)
         # each fold trains on the rest and stops `patience` epochs after its best epoch on its held-out part
         ensemble = stop.final == "ensemble"
@@ -636,7 +650,7 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
             if lines:
                 lines.phase(rule)
             return (Ensemble(models, sigmoid=multi_label == "sigmoid"), curve, world,
-                    {"epochs_rule": rule, "epochs_trained": int(np.median(best))})
+                    {"epochs_rule": rule, "epochs_trained": ", ".join(map(str, best))})
     else:
         epochs = spec.epochs
         rule = f"fixed: {epochs} epochs on all {len(y)} train episodes; {why}"
@@ -678,9 +692,7 @@ def model_outputs(model: nn.Module, feats: dict[str, list[Features]], steps: boo
     the head component's ``embedding``): what the unknown-anomaly scores read."""
     if isinstance(model, Ensemble):  # the ensemble's logits; the members' embeddings side by side
         parts = [model_outputs(m, feats, steps, embedding) for m in model.members]
-        stacked = torch.as_tensor(np.stack([lg for lg, _ in parts]))
-        mean = (torch.sigmoid(stacked).mean(0).clamp(1e-6, 1 - 1e-6).logit() if model.sigmoid else
-                torch.softmax(stacked, dim=-1).mean(0).clamp_min(1e-12).log())
+        mean = combine(torch.as_tensor(np.stack([lg for lg, _ in parts])), model.sigmoid)
         return mean.numpy().astype(np.float64), np.concatenate([e for _, e in parts], axis=1)
     n = len(next(iter(feats.values())))
     data = EpisodeData(feats, [0] * n)

@@ -208,7 +208,13 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
 
     def objective(trial: Any) -> float:
         values = sample(trial, search.params)
-        trial_study = configure(study, values, cheap=True)
+        try:
+            trial_study = configure(study, values, cheap=True)
+        except (StudyError, CompositionError) as exc:  # each value is valid alone (check_space), not this mix
+            console.print(f"trial {trial.number}: " + ", ".join(f"{k}={v}" for k, v in values.items()) +
+                          f": no valid study, the trial fails ({exc})", highlight=False, soft_wrap=True)
+            optuna.logging.set_verbosity(optuna.logging.ERROR)  # said above; Optuna's "nan" lines would repeat it
+            return float("nan")
         epochs = trial_study.train.epochs
 
         def report(split: int, epoch: int, metrics: dict[str, float]) -> None:
@@ -251,7 +257,8 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
     tracker.tags(parent, owner_tags())  # this worker runs the shared parent now (a dead owner's run is reaped)
     tracker.reopen(parent)
     try:
-        ostudy.optimize(objective, n_trials=n, catch=())
+        ostudy.optimize(objective, n_trials=n, catch=(),
+                        callbacks=[lambda *_: optuna.logging.set_verbosity(optuna.logging.WARNING)])
         result = _finish(ostudy, study, tracker, parent, name, out or Path.cwd(), console)
     except (KeyboardInterrupt, SystemExit):
         tracker.end(parent, "KILLED")

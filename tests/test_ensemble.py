@@ -13,7 +13,7 @@ from fw.framework import training
 from fw.framework.compose import compose
 from fw.framework.contract import optional
 from fw.framework.episodes import open_dataset
-from fw.framework.errors import StudyError
+from fw.framework.errors import FwError, StudyError
 from fw.framework.explain import explain_episodes
 from fw.framework.pipeline import Pipeline
 from fw.framework.study import study_from_dict
@@ -73,7 +73,10 @@ def test_the_folds_models_at_their_best_epochs_answer_with_their_mean_probabilit
     logits, embeddings = pipe.logits_embeddings(feats)
     one = training.model_outputs(pipe.model.members[0], feats, False, optional(pipe.head, "embedding"))[1]
     assert embeddings.shape == (len(episodes), 3 * one.shape[1])
-    np.testing.assert_allclose(np.exp(logits), np.mean(each, axis=0), atol=1e-5)
+    np.testing.assert_allclose(torch.softmax(torch.as_tensor(logits), -1).numpy(), np.mean(each, axis=0), atol=1e-5)
+    members = [training.model_outputs(m, feats, False, optional(pipe.head, "embedding"))[0] for m in pipe.model.members]
+    energy = -torch.logsumexp(torch.as_tensor(np.stack(members)), -1).mean(0).numpy()  # the members' mean energy
+    np.testing.assert_allclose(-torch.logsumexp(torch.as_tensor(logits), -1).numpy(), energy, atol=1e-5)
 
 
 def test_a_saved_ensemble_loads_and_predicts_the_same(clue_data, tmp_path):
@@ -117,9 +120,38 @@ def test_grad_cam_of_an_ensemble_weighs_every_members_cnn(clue_data, tmp_path, m
     assert heat.shape[1:] == (32, 32) and np.isfinite(heat).all()
 
 
-def test_an_ensemble_needs_inner_folds():
-    with pytest.raises(StudyError, match="final: ensemble averages the inner folds' models: it needs small: inner-cv"):
+@pytest.mark.parametrize("train, says", [
+    ({"early_stopping": {"small": "fixed", "final": "ensemble"}}, "it needs small: inner-cv"),
+    ({"early_stopping": {"patience": 0, "final": "ensemble"}}, "it needs patience >= 1 and min_val_episodes >= 1"),
+    ({"early_stopping": {"min_val_episodes": 0, "final": "ensemble"}}, "it needs patience >= 1 and min_val_episodes"),
+    ({"val_fraction": 0, "early_stopping": {"final": "ensemble"}}, "it needs val_fraction > 0"),
+], ids=["fixed", "patience-0", "min-val-0", "no-validation-part"])
+def test_an_ensemble_that_could_never_be_built_is_refused(train, says):
+    with pytest.raises(StudyError, match=says):
         study_from_dict({"name": "x", "data": {"source": "episodes", "params": {"path": "."}},
                          "streams": {"g": {"modality": "gripper", "encoders": ["standardize"]}},
-                         "head": {"lstm": {"hidden": 4}},
-                         "train": {"early_stopping": {"small": "fixed", "final": "ensemble"}}})
+                         "head": {"lstm": {"hidden": 4}}, "train": train})
+
+
+def test_a_fitted_head_cannot_be_an_ensemble(clue_data):
+    raw = _study(clue_data)
+    raw["streams"] = {"gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
+                                                                      "standardize"]}}
+    raw["head"], raw["fusion"] = "hmm", None
+    with pytest.raises(FwError, match="an ensemble of the inner folds' models needs a neural head; 'hmm'"):
+        compose(study_from_dict(raw))
+
+
+def test_a_validation_part_large_enough_to_decide_says_the_ensemble_went_unused(clue_data):
+    raw = _study(clue_data, PIXELS)
+    raw["train"]["early_stopping"]["min_val_episodes"] = 1
+    pipe, _ = _fit(raw, clue_data)
+    assert isinstance(pipe.model, training.ComposedModel)
+    assert "final ensemble unused: the validation part of 2 >= 1 episodes decides" in pipe.notes["epochs_rule"]
+
+
+def test_inner_folds_under_a_spawning_strategy_stop_in_one_line_before_training(clue_data):
+    raw = _study(clue_data, PIXELS)
+    raw["train"]["strategy"] = "ddp_spawn"
+    with pytest.raises(FwError, match="processes started by train.strategy ddp_spawn do not hand back"):
+        _fit(raw, clue_data)

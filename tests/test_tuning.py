@@ -73,6 +73,30 @@ def test_a_search_choice_or_bound_that_makes_no_valid_study_stops_fw_validate_an
     assert ok.returncode == 0 and "choices and bounds checked" in ok.stdout
 
 
+def test_a_mix_of_valid_values_that_makes_no_valid_study_fails_its_trial_in_one_line_and_the_search_goes_on(
+        tmp_path, monkeypatch, capfd):
+    from rich.console import Console
+    from fw.framework import tuning
+    drawn = tuning.sample
+
+    def sample(trial, params):  # each value alone passes check_space; together they make no study
+        values = drawn(trial, params)
+        if trial.number == 0:
+            values.update({"train.early_stopping.small": "fixed", "train.early_stopping.final": "ensemble"})
+        return values
+
+    monkeypatch.setattr(tuning, "sample", sample)
+    monkeypatch.setattr(tuning, "importance_min_trials", lambda search: 3)
+    console = Console(record=True, width=300)
+    result = tune(load_study(STUDY, FAST), trials=3, out=tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
+                  console=console)
+    assert result.n_complete == 2
+    said = [line for line in console.export_text().splitlines() if line.startswith("trial 0:")]
+    assert len(said) == 1 and "small=fixed, train.early_stopping.final=ensemble: no valid study, the trial fails (" in \
+        said[0] and said[0].endswith("final: ensemble averages the inner folds' models: it needs small: inner-cv)"), said
+    assert "nan" not in capfd.readouterr().err  # Optuna's own lines about the failed trial are not added
+
+
 def test_configure_gives_each_trial_a_fresh_copy_and_never_changes_the_study():
     from fw.framework.tuning import configure
     study = load_study(STUDY)
