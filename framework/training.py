@@ -35,6 +35,7 @@ from torch import nn
 from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 
 from .contract import Features
+from .errors import FwError
 from .protocol import validation_split
 
 IGNORE = -100
@@ -609,7 +610,6 @@ def fit_model(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict[
     curve: list[dict[str, float]] = []
     if stop.small == "inner-cv":
         if spec.strategy.startswith(("ddp_spawn", "ddp_fork", "ddp_notebook")):
-            from .errors import FwError
             raise FwError(f"inner cross-validation ({why}) reads each fold's epochs, which processes started by "
                           f"train.strategy {spec.strategy} do not hand back: use strategy ddp or auto, a larger "
                           "val_fraction, or early_stopping.small: fixed")
