@@ -18,6 +18,8 @@
 # - with lr 1e-3 the inner folds' validation loss is least at the 2nd-6th epoch while their validation accuracy
 #   still rises for many epochs after it (the model grows over-confident on the episodes it gets wrong): the epochs
 #   chosen by the inner folds' validation accuracy instead of their loss (`train.early_stopping.monitor: val_acc`);
+# - the final fit's epoch count moves a split's score by points: the inner folds' models, each at its best epoch,
+#   averaged instead of one refit (`train.early_stopping.final: ensemble`);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
 #   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
@@ -52,6 +54,9 @@
 # The epochs chosen by the inner folds' validation accuracy (a tie to the less validation loss), seeds 0-2: 87.97,
 # 83.41, 70.87 = 80.75 +- 7.23 (the 5 frames/s row by the loss: 85.17 +- 2.95); folds' best epochs 8,3,4; 7,5,9;
 # 16,7,6; 1254, 2657, 1492 s of training (seeds 1, 2 with tests beside them).
+# The inner folds' three models, each at its best epoch, averaged instead of a refit (`final: ensemble`), seeds 0-2:
+# 87.17, 77.04, 83.99 = 82.73 +- 4.23 (the 5 frames/s row's refit: 85.17 +- 2.95); folds' best epochs 3,3,3; 2,4,2;
+# 2,7,2; LOC 3 of 13; 1741 (tests beside it), 1065, 1037 s of training.
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
