@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -202,7 +203,7 @@ def plot_confusions(rows: dict[str, dict[str, Any]], classes: list[str], title: 
         ax.set_title(label, fontsize=8)
         ax.set_xlabel("predicted", fontsize=7)
     axes[0][0].set_ylabel("true", fontsize=7)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(_fitted(title, fig), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -246,7 +247,7 @@ def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, lev
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)  # beside, never on a bar
-    ax.set_title(title, fontsize=10)
+    ax.set_title(_fitted(title, fig), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -267,7 +268,7 @@ def plot_noise_curve(noise: dict[str, dict[str, Any]], title: str, path: Path) -
     ax.set_ylim(0, 100)
     ax.set_xticks(ps)
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(_fitted(title, fig), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -299,6 +300,11 @@ def _plt():
     return plt
 
 
+def _fitted(title: str, fig: Any) -> str:
+    """A title broken into lines that fit the figure's width (a study's row names run long)."""
+    return textwrap.fill(title, max(30, int(fig.get_figwidth() * 12)), break_long_words=False, break_on_hyphens=True)
+
+
 def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, path: Path) -> Path:
     plt = _plt()
     m = np.asarray(matrix, dtype=float)
@@ -313,7 +319,7 @@ def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, pa
         for j in range(m.shape[1]):
             ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", color="white" if m[i, j] > 0.5 else "black",
                     fontsize=9)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(_fitted(title, fig), fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -341,7 +347,7 @@ def plot_learning_curves(histories: dict[str, list[dict[str, float]]], title: st
         ax.grid(alpha=0.3)
     if len(histories) <= 4:
         axes[1].legend(fontsize=7)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(_fitted(title, fig), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
