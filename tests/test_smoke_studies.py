@@ -50,8 +50,11 @@ def shrink(raw: dict) -> dict:
     raw["protocol"] = {**raw.get("protocol", {}), "seeds": 1, "first_seed": 0}
     if raw["protocol"].get("split") == "kfold":
         raw["protocol"]["folds"] = 2  # 3 episodes per class
-    # no validation part: a train split of 6 episodes cannot spare one per fold
-    raw["train"] = {**raw.get("train", {}), "epochs": 2, "threads": 1, "progress": False, "val_fraction": 0.0}
+    # no validation part: a train split of 6 episodes cannot spare one per fold; but a row of the inner folds' ensemble
+    # keeps a validation part too small to decide, so that its folds run (3 folds of the 6 episodes)
+    ensemble = raw.get("train", {}).get("early_stopping", {}).get("final") == "ensemble"
+    raw["train"] = {**raw.get("train", {}), "epochs": 2, "threads": 1, "progress": False,
+                    "val_fraction": 0.34 if ensemble else 0.0}
     for stream in (raw.get("streams") or {}).values():
         if stream:
             stream["encoders"] = [_shrink_encoder(e) for e in stream.get("encoders", [])]
