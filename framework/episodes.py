@@ -75,6 +75,14 @@ def closest(base_times: np.ndarray, times: np.ndarray) -> np.ndarray:
     return np.where(np.abs(times[left] - base_times) <= np.abs(times[right] - base_times), left, right)
 
 
+def settled_index(times: Any, after_s: float) -> int:
+    """The index of a stream's reference step: the first at least ``after_s`` seconds after its first (a camera's
+    first frames may come before the scene is set), else the last."""
+    times = np.asarray(times, np.float64)
+    later = np.flatnonzero(times >= times[0] + after_s - 1e-9)
+    return int(later[0]) if len(later) else len(times) - 1
+
+
 def camera_streams(names: Iterable[str]) -> list[str]:
     """The camera streams among ``names`` (kind ``frames``): the camera ``frames`` first, then the further ones
     (``frames.NAME``) by name."""

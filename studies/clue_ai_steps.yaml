@@ -15,6 +15,10 @@
 #   and the LSTM's 10 240 inputs per step (2 x 2 cells of 1280 and their change) cut to their 256 principal
 #   components on the train split (an LSTM epoch costs 15-16.5 s on an idle machine here with 10 240 inputs,
 #   ~8 s with 256);
+# - the change since the scene was set is taken after the CNN, between pooled features of whole cells, where a
+#   5-9 px object is a small part of a cell's average: the CNN sees the change instead, each frame's absolute
+#   difference from the frame 0.5 s in (`difference_after_s`; the unchanged scene is black, a slid object leaves two
+#   patches, a removed one one), at 2 x 2 cells and 5 frames/s (5 120 inputs a step instead of 10 240);
 # - with lr 1e-3 the inner folds' validation loss is least at the 2nd-6th epoch while their validation accuracy
 #   still rises for many epochs after it (the model grows over-confident on the episodes it gets wrong): the epochs
 #   chosen by the inner folds' validation accuracy instead of their loss (`train.early_stopping.monitor: val_acc`);
@@ -84,6 +88,10 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
+  the frames' change since the scene was set instead of the frames: &difference
+    <<: *mfcc
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2, difference_after_s: 0.5}}, standardize,
+                              {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
   the epochs chosen by validation accuracy:
     <<: *fps5
     train.early_stopping.monitor: val_acc

@@ -450,6 +450,46 @@ def test_delta_after_s_takes_its_reference_once_the_scene_is_set():
     assert np.allclose(short.finish().values, [[0.0]])  # a stream shorter than after_s: its last step is the reference
 
 
+def _scene(spots: list[tuple[int, int]], size: int = 64) -> np.ndarray:
+    """A grey table with a red 8 px square at each (row, column)."""
+    img = np.full((size, size, 3), 120, np.uint8)
+    for r, c in spots:
+        img[r:r + 8, c:c + 8] = (200, 30, 30)
+    return img
+
+
+def test_difference_frames_show_what_changed_since_the_scene_was_set_offline_and_online():
+    from fw.plugins.encoders.cnn import changed
+    # 0.0 s: before the scene is set (the block still in the air), 0.5 s: the reference, later: slid (two patches:
+    # where it was, where it is), then taken away (one patch)
+    frames = [_scene([(4, 4)]), _scene([(30, 10)]), _scene([(30, 10)]), _scene([(30, 40)]), _scene([])]
+    stream = Stream("frames", np.array([0.0, 0.5, 1.0, 1.5, 2.0]), frames)
+    reg = load_registry()
+    enc = reg.build("encoder", "resnet18", {"weights": "none", "image_size": 64, "difference_after_s": 0.5})
+    seen, times = enc._sampled(stream)
+    patches = [int((f.max(axis=2) > 0).sum()) // 64 for f in seen]
+    assert patches == [2, 0, 0, 2, 1]  # 8 x 8 px patches changed: first frame and the slide two, the removal one
+    assert not seen[1].any() and seen[3][30:38, 10:18].min() > 0 and seen[3][30:38, 40:48].min() > 0
+    assert np.array_equal(changed(frames[0], frames[1]), changed(frames[1], frames[0]))  # where it was = where it is
+    offline = enc.transform(stream)
+    plain = reg.build("encoder", "resnet18", {"weights": "none", "image_size": 64}).transform(stream)
+    assert not np.allclose(offline.values, plain.values)
+    online = enc.online()
+    assert online.push(Stream("frames", stream.times[:1], frames[:1])) is None  # waits for its reference frame
+    rows = [online.push(Stream("frames", stream.times[i:i + 1], frames[i:i + 1])) for i in range(1, 5)]
+    assert np.allclose(np.concatenate([r.values for r in rows]), offline.values, atol=1e-5)
+    assert np.allclose(np.concatenate([r.times for r in rows]), stream.times)
+    short = enc.online()  # a stream that ends before the reference: its last frame is it, as offline
+    assert short.push(Stream("frames", stream.times[:1], frames[:1])) is None
+    one = Stream("frames", stream.times[:1], frames[:1])
+    assert np.allclose(short.finish().values, enc.transform(one).values, atol=1e-5)
+    with pytest.raises(FwError, match="one size"):
+        enc._sampled(Stream("frames", np.array([0.0, 1.0]), [_scene([]), _scene([], 32)]))
+    # unset, the field leaves the config's dump (and so the feature cache's keys) as before it existed
+    assert "difference_after_s" not in reg.build("encoder", "resnet18", {"weights": "none"}).config.model_dump()
+    assert enc.config.model_dump(mode="json")["difference_after_s"] == 0.5
+
+
 def test_stream_dropout_zeroes_whole_streams_while_training_only():
     fusion = load_registry().build("fusion", "late-concat", {"stream_dropout": 0.5}).build({"a": 3, "b": 2, "c": 4})
     vectors = {"a": torch.ones(400, 3), "b": torch.ones(400, 2), "c": torch.ones(400, 4)}

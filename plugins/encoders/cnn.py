@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 from torch import nn
 
 from fw.framework.contract import Features, GradCam, hookimpl
+from fw.framework.episodes import settled_index
 from fw.framework.errors import FwError
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
@@ -46,6 +47,19 @@ class CnnConfig(BaseModel):
                              "(spatial features: where in the image; 1 is the global pool; overrides pool)")
     batch_size: int = Field(4, ge=1, description="frames per forward pass (small batches were fastest on a 2-core CPU: "
                             "their activations stay in cache and below glibc's mmap threshold; bench/clueai.py)")
+    difference_after_s: float | None = Field(None, ge=0, description=(
+        "see what changed since the scene was set: each frame's absolute difference from the reference frame, the "
+        "first this many seconds into the stream (earlier frames are compared with it too). The unchanged scene is "
+        "black; an object slid elsewhere leaves two patches (where it was, where it is), one taken away leaves one. "
+        "None: the frames themselves"))
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        # unset, the field is left out: the feature cache's keys of the configs that came before it stay as they were
+        out = handler(self)
+        if self.difference_after_s is None:
+            out.pop("difference_after_s", None)
+        return out
 
 
 def sample_indices(times: np.ndarray, fps: float | None) -> np.ndarray:
@@ -54,6 +68,15 @@ def sample_indices(times: np.ndarray, fps: float | None) -> np.ndarray:
         return np.arange(len(times))
     slots = np.floor((np.asarray(times) - times[0]) * fps + 1e-9).astype(int)
     return np.flatnonzero(np.r_[True, np.diff(slots) > 0])
+
+
+def changed(frame: Any, reference: Any) -> np.ndarray:
+    """|frame - reference| per pixel and channel, uint8: what changed since the reference frame."""
+    a, b = np.asarray(frame, np.uint8), np.asarray(reference, np.uint8)
+    if a.shape != b.shape:
+        raise FwError(f"difference_after_s: a frame of {'x'.join(map(str, a.shape))} pixels and a reference frame of "
+                      f"{'x'.join(map(str, b.shape))} in one stream; every frame of an episode's camera must have one size")
+    return np.abs(a.astype(np.int16) - b.astype(np.int16)).astype(np.uint8)
 
 
 def _network_reachable(host: str, timeout: float = 3.0) -> bool:
@@ -259,9 +282,15 @@ class FrameCnn:
         return out
 
     def _sampled(self, stream: Any) -> tuple[Any, np.ndarray]:
+        """The frames this CNN sees (at ``fps``; with ``difference_after_s``, their change since the reference)."""
         times = np.asarray(stream.times, dtype=np.float64)
         keep = sample_indices(times, self.config.fps)
-        return [stream.data[i] for i in keep], times[keep]
+        frames = [stream.data[i] for i in keep]
+        after = self.config.difference_after_s
+        if after is not None and len(times):
+            reference = stream.data[settled_index(times, after)]
+            frames = [changed(f, reference) for f in frames]
+        return frames, times[keep]
 
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
         """Nothing to learn: the weights are fixed."""
@@ -311,6 +340,10 @@ class OnlineFrameCnn:
         self.encoder = encoder
         self.t0: float | None = None
         self.slot = -1
+        # difference_after_s: the reference frame once it has come; the sampled frames before it wait for it
+        self.reference: np.ndarray | None = None
+        self.waiting: list[tuple[np.ndarray, float]] = []
+        self.last: np.ndarray | None = None
 
     def push(self, stream: Any) -> Features | None:
         times = np.asarray(stream.times, dtype=np.float64)
@@ -319,21 +352,39 @@ class OnlineFrameCnn:
         if self.t0 is None:
             self.t0 = float(times[0])
         fps = self.encoder.config.fps
-        keep = []
+        after = self.encoder.config.difference_after_s
+        kept: list[tuple[np.ndarray, float]] = []
         for i, t in enumerate(times):
             slot = int(np.floor((t - self.t0) * fps + 1e-9)) if fps else self.slot + 1
+            if after is not None and self.reference is None and t >= self.t0 + after - 1e-9:
+                self.reference = np.asarray(stream.data[i])
             if slot > self.slot:
-                keep.append(i)
+                kept.append((np.asarray(stream.data[i]), float(t)))
                 self.slot = slot
-        if not keep:
+        if after is None:
+            return self._encode(kept)
+        self.last = np.asarray(stream.data[len(times) - 1])
+        if self.reference is None:
+            self.waiting += kept
+            return None
+        kept, self.waiting = self.waiting + kept, []
+        return self._encode([(changed(f, self.reference), t) for f, t in kept])
+
+    def _encode(self, kept: list[tuple[np.ndarray, float]]) -> Features | None:
+        if not kept:
             return None
         net = self.encoder.network()
         with torch.inference_mode():
-            pixels = torch.from_numpy(self.encoder.preprocess([stream.data[i] for i in keep]))
+            pixels = torch.from_numpy(self.encoder.preprocess([f for f, _ in kept]))
             values = net(pixels.contiguous(memory_format=torch.channels_last)).numpy()
-        return Features(values.astype(np.float32), times[keep], "sequence")
+        return Features(values.astype(np.float32), np.array([t for _, t in kept]), "sequence")
 
     def finish(self) -> Features | None:
+        """The stream ended before the reference frame came: its last frame is the reference (as offline)."""
+        if self.reference is None and self.waiting and self.last is not None:
+            self.reference = self.last
+            kept, self.waiting = self.waiting, []
+            return self._encode([(changed(f, self.reference), t) for f, t in kept])
         return None
 
 

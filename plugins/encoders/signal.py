@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from fw.framework.contract import Features, hookimpl
+from fw.framework.episodes import settled_index
 from fw.framework.errors import CompositionError, DataError
 from fw.framework.online import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
 
@@ -278,8 +279,7 @@ class Delta:
 
     def reference(self, times: np.ndarray) -> int:
         """The index of the reference step: the first at least ``after_s`` after the first (else the last)."""
-        later = np.flatnonzero(np.asarray(times) >= times[0] + self.config.after_s - 1e-9)
-        return int(later[0]) if len(later) else len(times) - 1
+        return settled_index(times, self.config.after_s)
 
     def transform(self, item: Any) -> Features:
         f = _features(item)
