@@ -92,6 +92,12 @@ variants:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2, difference_after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]
+  the frames' change since the scene was set as a fourth stream beside the frames:
+    <<: *fps5
+    streams.changes:
+      modality: frames
+      encoders: [{efficientnet-lite0: {fps: 5, grid: 2, difference_after_s: 0.5}}, standardize,
+                 {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}]
   the epochs chosen by validation accuracy:
     <<: *fps5
     train.early_stopping.monitor: val_acc
