@@ -18,7 +18,8 @@
 # - the change since the scene was set is taken after the CNN, between pooled features of whole cells, where a
 #   5-9 px object is a small part of a cell's average: the CNN sees the change instead, each frame's absolute
 #   difference from the frame 0.5 s in (`difference_after_s`; the unchanged scene is black, a slid object leaves two
-#   patches, a removed one one), at 2 x 2 cells and 5 frames/s (5 120 inputs a step instead of 10 240);
+#   patches, a removed one one), at 2 x 2 cells and 5 frames/s (5 120 inputs a step instead of 10 240), and the same
+#   as a fourth stream beside the 5 frames/s row's (its own LSTM of 128);
 # - with lr 1e-3 the inner folds' validation loss is least at the 2nd-6th epoch while their validation accuracy
 #   still rises for many epochs after it (the model grows over-confident on the episodes it gets wrong): the epochs
 #   chosen by the inner folds' validation accuracy instead of their loss (`train.early_stopping.monitor: val_acc`);
@@ -61,6 +62,9 @@
 # The inner folds' three models, each at its best epoch, averaged instead of a refit (`final: ensemble`), seeds 0-2:
 # 87.17, 77.04, 83.99 = 82.73 +- 4.23 (the 5 frames/s row's refit: 85.17 +- 2.95); folds' best epochs 3,3,3; 2,4,2;
 # 2,7,2; LOC 3 of 13; 1741 (tests beside it), 1065, 1037 s of training.
+# The CNN seeing each frame's difference from the frame 0.5 s in instead of the frame, seed 0: 65.59 (LOC 2 of 5,
+# 9 of 13 safe episodes lost: a task done right changes the scene as a LOC does); as a fourth stream
+# beside the 5 frames/s row's, seeds 0-2: 87.61, 84.55, 72.06 = 81.41 +- 6.73 (LOC 3 of 5, 0 of 4, 2 of 4).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps

@@ -485,6 +485,12 @@ def test_difference_frames_show_what_changed_since_the_scene_was_set_offline_and
     assert np.allclose(short.finish().values, enc.transform(one).values, atol=1e-5)
     with pytest.raises(FwError, match="one size"):
         enc._sampled(Stream("frames", np.array([0.0, 1.0]), [_scene([]), _scene([], 32)]))
+    with pytest.raises(FwError, match="one number of channels"):
+        enc._sampled(Stream("frames", np.array([0.0, 1.0]), [_scene([]), _scene([])[..., 0]]))
+    with pytest.raises(FwError, match="needs frozen: true"):  # online, a trained CNN's ticks lack the reference
+        reg.build("encoder", "resnet18", {"weights": "none", "frozen": False, "difference_after_s": 0.5})
+    with pytest.raises(Exception, match="finite"):
+        reg.build("encoder", "resnet18", {"weights": "none", "difference_after_s": float("inf")})
     # unset, the field leaves the config's dump (and so the feature cache's keys) as before it existed
     assert "difference_after_s" not in reg.build("encoder", "resnet18", {"weights": "none"}).config.model_dump()
     assert enc.config.model_dump(mode="json")["difference_after_s"] == 0.5

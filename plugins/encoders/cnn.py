@@ -47,11 +47,12 @@ class CnnConfig(BaseModel):
                              "(spatial features: where in the image; 1 is the global pool; overrides pool)")
     batch_size: int = Field(4, ge=1, description="frames per forward pass (small batches were fastest on a 2-core CPU: "
                             "their activations stay in cache and below glibc's mmap threshold; bench/clueai.py)")
-    difference_after_s: float | None = Field(None, ge=0, description=(
+    difference_after_s: float | None = Field(None, ge=0, allow_inf_nan=False, description=(
         "see what changed since the scene was set: each frame's absolute difference from the reference frame, the "
         "first this many seconds into the stream (earlier frames are compared with it too). The unchanged scene is "
         "black; an object slid elsewhere leaves two patches (where it was, where it is), one taken away leaves one. "
-        "None: the frames themselves"))
+        "Grad-CAM draws its heat map over these difference frames, what the CNN saw. Needs frozen: true. None: the "
+        "frames themselves"))
 
     @model_serializer(mode="wrap")
     def _dump(self, handler: Any) -> dict[str, Any]:
@@ -74,8 +75,9 @@ def changed(frame: Any, reference: Any) -> np.ndarray:
     """|frame - reference| per pixel and channel, uint8: what changed since the reference frame."""
     a, b = np.asarray(frame, np.uint8), np.asarray(reference, np.uint8)
     if a.shape != b.shape:
-        raise FwError(f"difference_after_s: a frame of {'x'.join(map(str, a.shape))} pixels and a reference frame of "
-                      f"{'x'.join(map(str, b.shape))} in one stream; every frame of an episode's camera must have one size")
+        raise FwError(f"difference_after_s: a frame of {'x'.join(map(str, a.shape))} and a reference frame of "
+                      f"{'x'.join(map(str, b.shape))} (height x width x channels) in one stream; every frame of an "
+                      "episode's camera must have one size and one number of channels")
     return np.abs(a.astype(np.int16) - b.astype(np.int16)).astype(np.uint8)
 
 
@@ -126,6 +128,10 @@ class FrameCnn:
         if config.image_size < self.min_size:
             raise FwError(f"{self.arch}: image_size {config.image_size} is too small for its pooling layers; "
                           f"use image_size >= {self.min_size}")
+        if config.difference_after_s is not None and not config.frozen:
+            # a CNN trained with the model gets each tick's frames alone online (prepare), without the reference
+            raise FwError(f"{self.arch}: difference_after_s needs frozen: true (online, a CNN trained with the model "
+                          "reads each tick's frames without the reference frame); drop one of the two")
         self.config = config
         self._net: Any = None
 
