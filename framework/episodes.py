@@ -75,11 +75,16 @@ def closest(base_times: np.ndarray, times: np.ndarray) -> np.ndarray:
     return np.where(np.abs(times[left] - base_times) <= np.abs(times[right] - base_times), left, right)
 
 
+def settled(times: Any, t0: float, after_s: float) -> np.ndarray:
+    """Which of ``times`` lie at least ``after_s`` seconds after ``t0``, a stream's first time: the scene is set by
+    then (a camera's first frames may come before it), and the first of them is the stream's reference step."""
+    return np.asarray(times, np.float64) >= t0 + after_s - 1e-9
+
+
 def settled_index(times: Any, after_s: float) -> int:
-    """The index of a stream's reference step: the first at least ``after_s`` seconds after its first (a camera's
-    first frames may come before the scene is set), else the last."""
+    """The index of a stream's reference step: the first :func:`settled` one, else the last."""
     times = np.asarray(times, np.float64)
-    later = np.flatnonzero(times >= times[0] + after_s - 1e-9)
+    later = np.flatnonzero(settled(times, times[0], after_s))
     return int(later[0]) if len(later) else len(times) - 1
 
 

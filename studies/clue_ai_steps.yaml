@@ -92,7 +92,7 @@ variants:
     train.lr: 1.0e-4
     train.epochs: 40
     train.early_stopping.patience: 10
-  the frames' change since the scene was set instead of the frames: &difference
+  the frames' change since the scene was set instead of the frames:
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2, difference_after_s: 0.5}}, standardize,
                               {lstm: {hidden: 512, layers: 1, attention: true, input_dropout: 0.4}}]

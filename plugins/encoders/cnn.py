@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer
 from torch import nn
 
 from fw.framework.contract import Features, GradCam, hookimpl
-from fw.framework.episodes import settled_index
+from fw.framework.episodes import settled, settled_index
 from fw.framework.errors import FwError
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
@@ -359,11 +359,13 @@ class OnlineFrameCnn:
             self.t0 = float(times[0])
         fps = self.encoder.config.fps
         after = self.encoder.config.difference_after_s
+        if after is not None and self.reference is None:
+            ready = np.flatnonzero(settled(times, self.t0, after))
+            if len(ready):
+                self.reference = np.asarray(stream.data[int(ready[0])])
         kept: list[tuple[np.ndarray, float]] = []
         for i, t in enumerate(times):
             slot = int(np.floor((t - self.t0) * fps + 1e-9)) if fps else self.slot + 1
-            if after is not None and self.reference is None and t >= self.t0 + after - 1e-9:
-                self.reference = np.asarray(stream.data[i])
             if slot > self.slot:
                 kept.append((np.asarray(stream.data[i]), float(t)))
                 self.slot = slot

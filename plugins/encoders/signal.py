@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from fw.framework.contract import Features, hookimpl
-from fw.framework.episodes import settled_index
+from fw.framework.episodes import settled, settled_index
 from fw.framework.errors import CompositionError, DataError
 from fw.framework.online import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
 
@@ -316,7 +316,7 @@ class RunningDelta:
         if self.t0 is None:
             self.t0 = float(times[0])
         if self.first is None:
-            ready = np.flatnonzero(times >= self.t0 + self.encoder.config.after_s - 1e-9)
+            ready = np.flatnonzero(settled(times, self.t0, self.encoder.config.after_s))
             if not len(ready):
                 self.waiting.append((v, times))
                 return None
