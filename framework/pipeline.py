@@ -233,7 +233,8 @@ class Pipeline:
         kinds = {n: k for n, (_, k) in self.input_dims.items()}
         neural = {} if "fused" in feats else {n: [s.make() for s in p.neural] for n, p in self.plan.streams.items()}
         fusion = self.fusion if self.plan.fusion_side == "lightning" else None
-        return ComposedModel(dims, kinds, neural, fusion, self.head, len(self.classes), self.plan.steps)
+        return ComposedModel(dims, kinds, neural, fusion, self.head, len(self.classes), self.plan.steps,
+                             stream_heads=self.plan.study.train.stream_loss > 0)
 
     def label_sets(self, episodes: list[Episode]) -> np.ndarray:
         """N x C: 1 for every class an episode is labelled with (several for simultaneous anomalies)."""

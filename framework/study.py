@@ -131,6 +131,13 @@ class TrainSpec(_Strict):
     progress: bool = True
     threads: int | None = Field(None, ge=1, le=1024, description="torch CPU threads per process (default: torch's); "
                                                                  "with several workers on one machine, cores / workers")
+    stream_loss: float = Field(
+        0.0, ge=0, le=100, allow_inf_nan=False,
+        description="deep supervision of late fusion (Wang et al., CVPR 2020, 'What makes training multi-modal "
+                    "classification networks hard?'): each stream's vector also feeds a linear classifier of its own, "
+                    "and the training loss is the fused head's plus this times the mean of the streams' losses, so "
+                    "every stream learns what it can tell on its own before the head leans on the one that learns the "
+                    "training split fastest; the fused head alone answers and alone decides early stopping. 0 = off")
     prefixes: int = Field(0, ge=0, le=20, description="random prefixes of every training episode added to the training "
                           "set (for online use), each labelled with what had happened by its end")
 

@@ -45,7 +45,7 @@ class ComposedModel(nn.Module):
     """Per-stream trainable encoders -> (module fusion) -> head, like TorchMultimodal's LateFusion."""
 
     def __init__(self, dims: dict[str, int], kinds: dict[str, str], neural: dict[str, list[Any]],
-                 fusion: Any, head: Any, n_classes: int, steps: bool):
+                 fusion: Any, head: Any, n_classes: int, steps: bool, stream_heads: bool = False):
         super().__init__()
         self.chains = nn.ModuleDict()
         out_dims = {}
@@ -60,12 +60,35 @@ class ComposedModel(nn.Module):
         self.fusion = fusion.build(out_dims) if fusion is not None else None
         head_in = self.fusion.out_dim if self.fusion is not None else next(iter(out_dims.values()))
         self.head = head.build(head_in, n_classes, steps)
+        # train.stream_loss: a linear classifier on each stream's vector, trained beside the head, never answering
+        self.stream_heads = nn.ModuleDict({n: nn.Linear(d, n_classes) for n, d in out_dims.items()}) \
+            if stream_heads else None
 
     def forward(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> torch.Tensor:
         return self.head(*self.head_input(inputs))
 
+    def forward_streams(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+                        ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The head's logits and, with stream heads, each stream's own classifier's logits (one pass)."""
+        outs = self.stream_outputs(inputs)
+        logits = self.head(*self.fused(outs))
+        if self.stream_heads is None:
+            return logits, {}
+        return logits, {n: self.stream_heads[n](x) for n, (x, _) in outs.items()}
+
     def head_input(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the head reads: the fused features (x, mask)."""
+        return self.fused(self.stream_outputs(inputs))
+
+    def fused(self, outs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if self.fusion is not None:
+            return self.fusion({n: x for n, (x, _) in outs.items()}), None
+        ((x, mask),) = outs.values()
+        return x, mask
+
+    def stream_outputs(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+                       ) -> dict[str, tuple[torch.Tensor, torch.Tensor | None]]:
+        """Each stream's chain's output (x, mask)."""
         outs = {}
         for name, chain in self.chains.items():
             x, mask = inputs[name]
@@ -74,10 +97,7 @@ class ComposedModel(nn.Module):
                 if x.ndim == 2:
                     mask = None
             outs[name] = (x, mask)
-        if self.fusion is not None:
-            return self.fusion({n: x for n, (x, _) in outs.items()}), None
-        ((x, mask),) = outs.values()
-        return x, mask
+        return outs
 
 
 class Ensemble(nn.Module):
@@ -235,18 +255,24 @@ class LitModule(L.LightningModule):
     """Class-weighted cross-entropy over episodes or (masked) steps, Adam."""
 
     def __init__(self, model: nn.Module, lr: float, weight_decay: float, class_weights: torch.Tensor | None,
-                 multi_label: str | None = None):
+                 multi_label: str | None = None, stream_loss: float = 0.0):
         super().__init__()
         self.model, self.lr, self.weight_decay = model, lr, weight_decay
+        self.stream_loss = stream_loss
         self.multi_label = multi_label
         # class sets (multi_label): one sigmoid per class (binary cross-entropy), or soft targets of one softmax
         self.loss = nn.BCEWithLogitsLoss() if multi_label == "sigmoid" else \
             nn.CrossEntropyLoss(weight=class_weights, ignore_index=IGNORE)
 
     def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(loss, logits, targets) of a batch."""
-        logits = self.model(batch["inputs"])
+        """(loss, logits, targets) of a batch; while training with ``stream_loss``, the loss adds that times the mean
+        of the stream heads' losses (the logits and the validation loss are the fused head's alone)."""
         y = batch["y"]
+        if self.stream_loss > 0 and self.model.training:
+            logits, streams = self.model.forward_streams(batch["inputs"])
+            extra = torch.stack([self.loss(s, y) for s in streams.values()]).mean()
+            return self.loss(logits, y) + self.stream_loss * extra, logits, y
+        logits = self.model(batch["inputs"])
         if y.dtype == torch.float32 or y.ndim == 1:  # class sets, or one class per episode (nothing ignored)
             return self.loss(logits, y), logits, y
         return self.loss(logits.reshape(-1, logits.shape[-1]), y.reshape(-1)), logits, y
@@ -528,7 +554,7 @@ def train_once(build: Callable[[], nn.Module], spec: Any, seed: int, feats: dict
     data = EpisodeData(feats, targets)
     train_loader = make_loader(data.subset(tr), spec.batch_size, shuffle=True, seed=seed)
     val_loader = make_loader(data.subset(va), spec.batch_size) if len(va) else None
-    lit = LitModule(model, spec.lr, spec.weight_decay, weights, multi_label)
+    lit = LitModule(model, spec.lr, spec.weight_decay, weights, multi_label, spec.stream_loss)
     history = History(monitor=spec.early_stopping.monitor if val_loader else "train_loss", patience=patience,
                       min_delta=spec.early_stopping.min_delta, callbacks=callbacks, keep_best=keep_best)
     if lean(spec):

@@ -102,6 +102,9 @@ variants:
       modality: frames
       encoders: [{efficientnet-lite0: {fps: 5, grid: 2, difference_after_s: 0.5}}, standardize,
                  {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}]
+  a classifier per stream beside the fused head (deep supervision):
+    <<: *fps5
+    train.stream_loss: 1.0
   the epochs chosen by validation accuracy:
     <<: *fps5
     train.early_stopping.monitor: val_acc
