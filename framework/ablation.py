@@ -59,6 +59,8 @@ def ablation_study(study: Study, attention: bool = True) -> Study:
             overrides: dict[str, Any] = {f"streams.{s}": None for s in removed}
             if removed and doc.get("fusion") is not None:
                 overrides["fusion"] = _fusion_for(doc["fusion"], list(kept), removed)
+            if size == 1 and (doc.get("train") or {}).get("stream_loss"):
+                overrides["train.stream_loss"] = 0.0  # one stream: its head is its only classifier
             label = " + ".join(kept)
             mine = [p for p in paths if not p.startswith("streams.") or p.split(".")[1] in kept]
             if not mine:

@@ -198,11 +198,12 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         raise _refuse(study, "train.early_stopping.final", f"an ensemble of the inner folds' models needs a neural "
                                                            f"head; '{head.name}' is fitted once, without epochs: use "
                                                            "final: refit")
-    if study.train.stream_loss > 0 and (fusion_side != "lightning" or head_input != "vector" or len(streams) < 2
-                                        or head.trainer != "lightning"):
+    if study.train.stream_loss > 0 and (fusion_side != "lightning" or len(streams) < 2 or head.trainer != "lightning"
+                                        or any(p.output != "vector" or not p.neural for p in streams.values())):
         raise _refuse(study, "train.stream_loss", "a classifier per stream needs two or more streams, each ending in a "
-                                                  "vector, fused inside the model (late-concat after trainable "
-                                                  "encoders) before a neural head: set it to 0 for this composition")
+                                                  "trainable encoder that gives a vector, fused inside the model "
+                                                  "(late-concat) before a neural head: set it to 0 for this "
+                                                  "composition")
     if study.multi_label is not None and (head.trainer != "lightning" or steps):
         raise _refuse(study, "multi_label", f"a set of classes per episode is decided from a neural head's episode "
                                             f"scores; '{head.name}' is {'fitted' if head.trainer != 'lightning' else ''}"

@@ -137,7 +137,8 @@ class TrainSpec(_Strict):
                     "classification networks hard?'): each stream's vector also feeds a linear classifier of its own, "
                     "and the training loss is the fused head's plus this times the mean of the streams' losses, so "
                     "every stream learns what it can tell on its own before the head leans on the one that learns the "
-                    "training split fastest; the fused head alone answers and alone decides early stopping. 0 = off")
+                    "training split fastest; the fused head alone answers, and its loss alone is logged (train_loss, val_loss) and decides "
+                    "early stopping. 0 = off")
     prefixes: int = Field(0, ge=0, le=20, description="random prefixes of every training episode added to the training "
                           "set (for online use), each labelled with what had happened by its end")
 

@@ -264,18 +264,26 @@ class LitModule(L.LightningModule):
         self.loss = nn.BCEWithLogitsLoss() if multi_label == "sigmoid" else \
             nn.CrossEntropyLoss(weight=class_weights, ignore_index=IGNORE)
 
-    def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(loss, logits, targets) of a batch; while training with ``stream_loss``, the loss adds that times the mean
-        of the stream heads' losses (the logits and the validation loss are the fused head's alone)."""
-        y = batch["y"]
-        if self.stream_loss > 0 and self.model.training:
-            logits, streams = self.model.forward_streams(batch["inputs"])
-            extra = torch.stack([self.loss(s, y) for s in streams.values()]).mean()
-            return self.loss(logits, y) + self.stream_loss * extra, logits, y
-        logits = self.model(batch["inputs"])
+    def _of(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         if y.dtype == torch.float32 or y.ndim == 1:  # class sets, or one class per episode (nothing ignored)
-            return self.loss(logits, y), logits, y
-        return self.loss(logits.reshape(-1, logits.shape[-1]), y.reshape(-1)), logits, y
+            return self.loss(logits, y)
+        return self.loss(logits.reshape(-1, logits.shape[-1]), y.reshape(-1))
+
+    def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(loss, logits, targets) of a batch: the fused head's (what is logged, validated and early-stopped on)."""
+        logits, y = self.model(batch["inputs"]), batch["y"]
+        return self._of(logits, y), logits, y
+
+    def _objective(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(what training minimises, the fused loss, logits, targets): with ``stream_loss`` the fused loss plus that
+        times the mean of the stream heads' losses, else the fused loss."""
+        if self.stream_loss <= 0:
+            loss, logits, y = self._loss(batch)
+            return loss, loss, logits, y
+        (logits, streams), y = self.model.forward_streams(batch["inputs"]), batch["y"]
+        loss = self._of(logits, y)
+        extra = torch.stack([self._of(s, y) for s in streams.values()]).mean()
+        return loss + self.stream_loss * extra, loss, logits, y
 
     def _accuracy(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Class sets: the whole set right (sigmoid) / the top class (scores); else the share of (unignored)
@@ -315,11 +323,12 @@ class LitModule(L.LightningModule):
         return self.trainer.world_size > 1
 
     def training_step(self, batch: dict[str, Any], _: int) -> torch.Tensor:
-        loss, acc = self._step(batch)
+        objective, loss, logits, y = self._objective(batch)
         n = len(batch["y"])
         self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
-        self.log("train_acc", acc, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
-        return loss
+        self.log("train_acc", self._accuracy(logits, y), on_step=False, on_epoch=True, batch_size=n,
+                 sync_dist=self._sync)
+        return objective
 
     def validation_step(self, batch: dict[str, Any], _: int) -> None:
         loss, acc = self._step(batch)
@@ -510,14 +519,14 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
             loss_mean, kept = _EpochMean(), []
             for batch in _batches(train_loader):
                 def closure(batch: dict[str, Any] = batch) -> torch.Tensor:
-                    loss, logits, y = lit._loss(batch)
+                    objective, loss, logits, y = lit._objective(batch)
                     loss_mean.add(loss, y.shape[0])
                     kept.append((logits.detach(), y))  # the accuracies: once, at the epoch's end
                     optimizer.zero_grad()
-                    loss.backward()
+                    objective.backward()
                     if spec.gradient_clip:
                         torch.nn.utils.clip_grad_norm_(params, spec.gradient_clip)
-                    return loss
+                    return objective
                 optimizer.step(closure)
             metrics = {"train_loss": loss_mean.value(), "train_acc": lit.epoch_accuracy(kept).value()}
             if val_loader is not None:

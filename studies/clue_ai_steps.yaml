@@ -26,7 +26,11 @@
 # - the final fit's epoch count moves a split's score by points: the inner folds' models, each at its best epoch,
 #   averaged instead of one refit (`train.early_stopping.final: ensemble`);
 # - the fused head may lean on the vision vector alone (1024 of 1152 inputs) and leave the audio and gripper
-#   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training.
+#   branches untrained: ModDrop (Neverova et al., TPAMI 2016) zeroes a whole stream of an episode while training;
+#   and a safe pick-and-place is often called LOC though the gripper tells them apart (it closes on the object, at
+#   60-80 N, or on nothing): a linear classifier per stream beside the fused head, its loss added while training
+#   (`train.stream_loss: 1.0`, deep supervision; Wang et al., CVPR 2020), so that each stream learns what it can tell
+#   on its own before the head learns the train split by heart from the vision vector.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights);
 # - a slid object lowers its features in one cell and raises them in another, a removed one only lowers them: per

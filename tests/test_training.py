@@ -224,3 +224,106 @@ def test_the_optimizer_step_does_not_load_nvml_where_there_is_no_gpu(monkeypatch
     with training.runtime_cuda_check():  # not set: left alone
         assert training.NVML_CHECK not in os.environ
     assert training.NVML_CHECK not in os.environ
+
+
+def _two_streams(stream_loss: float, streams: int = 2) -> dict:
+    both = {"a": {"modality": "wrench", "encoders": ["standardize", {"lstm": {"hidden": 8, "layers": 1}}]},
+            "b": {"modality": "wrench", "encoders": ["standardize", {"gru": {"hidden": 4, "layers": 1}}]}}
+    return {"name": "stream-heads",
+            "data": {"source": "uci-robot-failures", "params": {"root": str(UCI), "problems": ["lp1"]}},
+            "streams": dict(list(both.items())[:streams]), "fusion": "late-concat" if streams > 1 else None,
+            "head": {"mlp": {"hidden": [8]}}, "decision": "episode", "vote": "all",
+            "train": {"epochs": 3, "batch_size": 16, "lr": 3e-3, "val_fraction": 0, "progress": False, "threads": 1,
+                      "stream_loss": stream_loss}}
+
+
+def test_stream_loss_trains_a_classifier_per_stream_beside_the_head_that_never_answers(tmp_path, monkeypatch):
+    import numpy as np
+    from fw.framework.ablation import ablation_study
+    from fw.framework.errors import CompositionError
+    study = study_from_dict(_two_streams(0.5))
+    plan = compose(study)
+    data = plan.dataset.make().open(study.base_dir)
+    weights = []  # what fit hands the training module
+    made = training.LitModule.__init__
+    monkeypatch.setattr(training.LitModule, "__init__",
+                        lambda self, *a, **k: (weights.append(a[5] if len(a) > 5 else k.get("stream_loss")),
+                                               made(self, *a, **k))[1])
+    pipe = Pipeline(plan, data.classes, data.safe_class, seed=3).fit(data.episodes[:40])
+    assert weights == [0.5]
+    model = pipe.model
+    assert set(model.stream_heads) == {"a", "b"}
+    assert [h.out_features for h in model.stream_heads.values()] == [len(data.classes)] * 2
+    feats = pipe.features(data.episodes[40:56])
+    y = [pipe.index[e.label] for e in data.episodes[40:56]]
+    batch = training._batch(next(iter(training.make_loader(training.EpisodeData(feats, y), 16))))
+    lit = training.LitModule(model, 1e-3, 0.0, None, stream_loss=0.5)
+    for m in model.modules():  # no dropout here, so that every pass sees the same network
+        if isinstance(m, torch.nn.Dropout):
+            m.p = 0.0
+    # what training minimises: the fused loss plus 0.5 x the mean of the two streams' losses; what is logged,
+    # validated and early-stopped on (and what answers): the fused head's loss and logits alone
+    model.train()
+    objective, loss, logits, target = lit._objective(batch)
+    fused, per_stream = model.forward_streams(batch["inputs"])
+    assert torch.allclose(logits, fused) and torch.allclose(logits, model(batch["inputs"]))
+    assert torch.allclose(loss, lit.loss(fused, target)) and torch.allclose(loss, lit._loss(batch)[0])
+    streams = (lit.loss(per_stream["a"], target) + lit.loss(per_stream["b"], target)) / 2
+    assert torch.allclose(objective, loss + 0.5 * streams) and objective > loss
+    # the streams' losses reach the stream heads and, through them, each stream's own encoders
+    model.zero_grad()
+    streams.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.stream_heads.parameters())
+    for name in ("a", "b"):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.chains[name].parameters()), name
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in model.head.parameters())
+    # the history logs the fused loss: a model trained with the weight logs what the same weights log without it
+    assert all(np.isfinite(row["train_loss"]) for row in pipe.history)
+    # saved and loaded with its stream heads, answering the same
+    model.eval()
+    pipe.save(tmp_path / "model")
+    loaded = Pipeline.load(tmp_path / "model", lambda doc: compose(study_from_dict(doc)))
+    assert set(loaded.model.stream_heads) == {"a", "b"}
+    assert np.allclose([p.probs for p in loaded.predict(data.episodes[40:50])],
+                       [p.probs for p in pipe.predict(data.episodes[40:50])])
+    # off (the default): no stream heads, the model as before
+    off = compose(study_from_dict(_two_streams(0.0)))
+    assert Pipeline(off, data.classes, data.safe_class).build_model(feats).stream_heads is None
+    # one stream, streams fused before training, a fixed-feature stream beside a trained one: refused in one line
+    with pytest.raises(CompositionError, match=r"train\.stream_loss: .*set it to 0"):
+        compose(study_from_dict(_two_streams(0.5, streams=1)))
+    fixed = _two_streams(0.5)
+    fixed["streams"] = {n: {"modality": "wrench", "encoders": ["standardize", {"pool": {}}]} for n in ("a", "b")}
+    with pytest.raises(CompositionError, match=r"train\.stream_loss"):
+        compose(study_from_dict(fixed))
+    fixed["streams"]["b"] = _two_streams(0.5)["streams"]["b"]
+    with pytest.raises(CompositionError, match=r"train\.stream_loss"):
+        compose(study_from_dict(fixed))
+    # the ablation's one-stream rows train without it (their head is their one classifier), the two-stream row with it
+    rows = ablation_study(study).variants
+    assert rows["a + b"].get("train.stream_loss") is None
+    assert rows["a"]["train.stream_loss"] == rows["b"]["train.stream_loss"] == 0.0
+
+
+@pytest.mark.parametrize("lean", [True, False])
+def test_the_logged_training_loss_is_the_fused_heads_not_what_the_stream_heads_add(lean, monkeypatch):
+    """One epoch at a learning rate too small to move the weights: the logged train_loss is the fused head's loss of
+    the training episodes, not the larger objective (through the lean loop and through Lightning's Trainer)."""
+    import numpy as np
+    raw = _two_streams(2.0)
+    raw["head"] = {"mlp": {"hidden": [8], "dropout": 0.0}}
+    raw["train"].update(epochs=1, lr=1e-12, early_stopping={"patience": 0})
+    study = study_from_dict(raw)
+    plan = compose(study)
+    data = plan.dataset.make().open(study.base_dir)
+    monkeypatch.setattr(training, "lean", lambda spec: lean)
+    pipe = Pipeline(plan, data.classes, data.safe_class, seed=3).fit(data.episodes[:40])
+    feats = pipe.features(data.episodes[:40])
+    y = [pipe.index[e.label] for e in data.episodes[:40]]
+    batch = training._batch(next(iter(training.make_loader(training.EpisodeData(feats, y), 40))))
+    lit = training.LitModule(pipe.model, 1e-12, 0.0, None, stream_loss=2.0)
+    pipe.model.train()
+    with torch.no_grad():
+        objective, loss, _, _ = lit._objective(batch)
+    assert np.isclose(pipe.history[0]["train_loss"], float(loss), rtol=1e-4)
+    assert float(objective) > float(loss) * 1.5
