@@ -220,6 +220,11 @@ class Distribution(_Strict):
             raise ValueError("a categorical distribution needs 'choices'")
         if self.type != "categorical" and (self.low is None or self.high is None or self.low > self.high):
             raise ValueError(f"a {self.type} distribution needs 'low' <= 'high'")
+        if self.log and self.type != "categorical" and self.low <= 0:
+            raise ValueError(f"a log {self.type} distribution needs 'low' > 0 (got {self.low:g}; a value of 0 that "
+                             "means 'off' cannot be sampled on a log scale: start at the smallest value worth trying)")
+        if self.log and self.step is not None and not (self.type == "int" and self.step == 1):
+            raise ValueError(f"a log {self.type} distribution takes no 'step' (Optuna samples log scales without one)")
         return self
 
 

@@ -335,3 +335,20 @@ def test_param_names_with_list_indices_are_logged(tmp_path):
     tracker.params(run_id, {"search.params.streams.vision.encoders[2].gru.hidden.type": "categorical"})
     assert tracker.client.get_run(run_id).data.params == {"search.params.streams.vision.encoders.2.gru.hidden.type":
                                                           "categorical"}
+
+
+@pytest.mark.parametrize("dist, says", [
+    ("{type: float, low: 0, high: 2, log: true}", "a log float distribution needs 'low' > 0 (got 0"),
+    ("{type: int, low: -1, high: 8, log: true}", "a log int distribution needs 'low' > 0 (got -1"),
+    ("{type: float, low: 0.1, high: 2, log: true, step: 0.1}", "a log float distribution takes no 'step'"),
+    ("{type: int, low: 1, high: 8, log: true, step: 2}", "a log int distribution takes no 'step'")])
+def test_a_log_scale_optuna_cannot_sample_is_refused_by_fw_validate_in_one_line(fw, tmp_path, dist, says):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n    train.lr: {dist}\n")
+    code, out, err = fw("validate", str(bad))
+    assert code == EXIT_ERROR and says in err and "Traceback" not in err, err
+    assert len([line for line in err.splitlines() if line.strip()]) == 1, err
+    good = tmp_path / "good.yaml"  # a log int with step 1 is what Optuna takes
+    good.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
+                    "    train.batch_size: {type: int, low: 4, high: 32, log: true, step: 1}\n")
+    assert fw("validate", str(good))[0] == 0
