@@ -165,6 +165,9 @@ variants:
       modality: frames
       encoders: [{efficientnet-lite0: {fps: 5, grid: 4}}, {delta: {after_s: 0.5, cells: 16, keep: false}}, standardize,
                  {lstm: {hidden: 128, layers: 1, attention: true, input_dropout: 0.4}}]
+  + the head camera rendered at 224 px (the EfficientNet's input size):
+    <<: *fps5
+    data.params.image_size: 224
   + a camera that frames the whole table (160 px): &workspace
     <<: *fps5
     data.params.camera: workspace
