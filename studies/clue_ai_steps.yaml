@@ -69,6 +69,8 @@
 # The CNN seeing each frame's difference from the frame 0.5 s in instead of the frame, seed 0: 65.59 (LOC 2 of 5,
 # 9 of 13 safe episodes lost: a task done right changes the scene as a LOC does); as a fourth stream
 # beside the 5 frames/s row's, seeds 0-2: 87.61, 84.55, 72.06 = 81.41 +- 6.73 (LOC 3 of 5, 0 of 4, 2 of 4).
+# A linear classifier per stream beside the fused head (`train.stream_loss: 1.0`), seed 0: 85.15 (folds' best epochs
+# 2, 2, 2; the three safe stacks still called EUA, LOC 2 of 5; 952 s of training).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
