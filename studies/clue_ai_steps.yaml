@@ -31,6 +31,9 @@
 #   60-80 N, or on nothing): a linear classifier per stream beside the fused head, its loss added while training
 #   (`train.stream_loss: 1.0`, deep supervision; Wang et al., CVPR 2020), so that each stream learns what it can tell
 #   on its own before the head learns the train split by heart from the vision vector.
+# - the thesis weights the loss so that rarer classes count more (ch. 6.2, `class_weights: balanced`): a safe episode
+#   (68 of 249) costs a third of a LOC one (22), while the weighted F weighs each class by its share, safe's the most,
+#   and most of the errors are safe episodes called an anomaly: the cross-entropy without class weights;
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights);
 # - a slid object lowers its features in one cell and raises them in another, a removed one only lowers them: per
@@ -111,6 +114,9 @@ variants:
   a classifier per stream beside the fused head (deep supervision):
     <<: *fps5
     train.stream_loss: 1.0
+  the cross-entropy without class weights:
+    <<: *fps5
+    train.class_weights: none
   the epochs chosen by validation accuracy:
     <<: *fps5
     train.early_stopping.monitor: val_acc
