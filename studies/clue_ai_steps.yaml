@@ -74,6 +74,9 @@
 # beside the 5 frames/s row's, seeds 0-2: 87.61, 84.55, 72.06 = 81.41 +- 6.73 (LOC 3 of 5, 0 of 4, 2 of 4).
 # A linear classifier per stream beside the fused head (`train.stream_loss: 1.0`), seed 0: 85.15 (folds' best epochs
 # 2, 2, 2; the three safe stacks still called EUA, LOC 2 of 5; 952 s of training).
+# The cross-entropy without class weights, seed 0: 84.20 (10 of 13 safe kept, LOC 3 of 5; folds' best epochs 6, 3,
+# 4; 746 s of training). The head camera rendered at 224 px, seeds 0, 1: 81.98, 80.65 (LOC 4 of 5 on seed 0, seed 1's
+# four still called DIS; 6 of 13 safe lost on seed 0).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
