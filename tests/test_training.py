@@ -277,7 +277,7 @@ def test_stream_loss_trains_a_classifier_per_stream_beside_the_head_that_never_a
     for name in ("a", "b"):
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.chains[name].parameters()), name
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in model.head.parameters())
-    # the history logs the fused loss: a model trained with the weight logs what the same weights log without it
+    # a finite training loss every epoch (that it is the fused head's loss, not the objective: the next test)
     assert all(np.isfinite(row["train_loss"]) for row in pipe.history)
     # saved and loaded with its stream heads, answering the same
     model.eval()
