@@ -261,6 +261,22 @@ class Fusion(Interface):
         """Called by ``fw validate`` with the study's stream names, in order: raise ``ValueError`` saying what to
         change when this fusion cannot fuse them (a role naming a missing stream). Default: any streams."""
 
+    def bind(self, classes: list[str], safe_class: str) -> None:
+        """Called once with the classes ``fit``'s ``y`` indexes (a fusion that learns from labels). Default: nothing."""
+
+    def fit(self, features: dict[str, list[Features]], y: np.ndarray) -> list[Features] | None:
+        """Learn from the train split (only ``trainer: fit``; ``features``: every stream's Features of its
+        episodes, ``y``: their class indices). Return the train episodes' fused Features where they must differ
+        from ``combine`` of each (a stacking fusion's out-of-fold outputs), or None. Default: nothing to learn."""
+        return None
+
+    def state(self) -> dict[str, Any]:
+        """What ``fit`` learnt, as numpy arrays and JSON values (saved with the pipeline, no pickles). Default: {}."""
+        return {}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore what ``state`` returned. Default: nothing."""
+
     def online(self) -> Any:
         """A stepper for ``fw monitor`` (see fw.framework.online). Default: None (fw fuses the whole prefix)."""
         return None

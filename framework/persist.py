@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from .contract import Features
+from .contract import Features, optional
 
 if TYPE_CHECKING:
     from .compose import Plan
@@ -27,6 +27,10 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
             state = enc.state()
             states[key] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
             arrays.update({f"{key}.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
+    state = optional(pipe.fusion, "state")() if pipe.fusion is not None else {}
+    if state:  # a fusion that learnt from the train split (late-stack's classifiers)
+        states["@fusion"] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
+        arrays.update({f"@fusion.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
     np.savez(folder / "encoders.npz", **arrays)
     doc = {"study": pipe.plan.study.to_dict(), "classes": pipe.classes, "safe_class": pipe.safe_class,
            "seed": pipe.seed, "encoder_states": states}
@@ -57,6 +61,10 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
                 state = dict(doc["encoder_states"].get(key, {}))
                 state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
                 enc.load_state(state)
+        if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
+            state = dict(doc["encoder_states"]["@fusion"])
+            state.update({k[len("@fusion."):]: arrays[k] for k in arrays.files if k.startswith("@fusion.")})
+            optional(pipe.fusion, "load_state")(state)
     if pipe.plan.neural:
         import torch
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]

@@ -39,6 +39,8 @@ class Pipeline:
         self.index = {c: i for i, c in enumerate(self.classes)}
         self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
         self.fusion = plan.fusion.make() if plan.fusion else None
+        if self.fusion is not None and plan.fusion_side == "fit":
+            optional(self.fusion, "bind")(self.classes, safe_class)
         self.head = plan.head.make()
         if plan.head.trainer == "fit":
             optional(self.head, "bind")(self.classes, safe_class)
@@ -98,8 +100,17 @@ class Pipeline:
                 items = [enc.transform(x) for x in items]
             per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x) for x in items]
         if self.fusion is not None and self.plan.fusion_side == "fit":
-            fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
-            return {"fused": fused}
+            start = time.perf_counter()
+            fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes])) \
+                if fit else None
+            if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
+                self.timing["fusion_fit_s"] = time.perf_counter() - start
+            if fused is None:
+                fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
+            elif len(fused) != len(episodes):
+                raise DataError(f"fusion '{self.plan.fusion.name}': fit gave {len(fused)} fused episodes for "
+                                f"{len(episodes)}")
+            return {"fused": list(fused)}
         return per_stream
 
     def component_scores(self, episodes: list[Episode]) -> dict[str, float]:
@@ -155,10 +166,11 @@ class Pipeline:
         train = self.with_prefixes(train)
         feats = self.features(train, fit=True)
         y, y_steps = self._targets(train, feats)
-        self.timing["features_s"] = time.perf_counter() - start
+        fusion_s = self.timing.pop("fusion_fit_s", 0.0)
+        self.timing["features_s"] = time.perf_counter() - start - fusion_s
         if lines:
             lines.phase(f"features of {len(train)} train episodes in {self.timing['features_s']:.1f} s")
-        start = time.perf_counter()
+        start = time.perf_counter() - fusion_s
         if self.plan.neural:
             self._fit_neural(train, feats, y, y_steps, list(epoch_callbacks), lines)
         else:

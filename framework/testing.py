@@ -21,7 +21,9 @@ classes, every modality, episodes of different lengths). What is checked, by kin
 - trainable encoders, neural heads, module fusions: the module has ``out_dim`` and gives B x T x D or B x D,
   padded steps (mask False) do not change the output, a state dict loads into a freshly built module and
   gives the same output, the same seed builds the same module;
-- fusions: ``combine`` gives Features of the kind its tags say, twice the same;
+- fusions: ``combine`` gives Features of the kind its tags say, twice the same; one that learns (``fit``) is
+  fitted first, gives one fused Features per train episode, and a fresh instance given its ``state()`` combines
+  alike;
 - fit heads: ``predict_proba`` gives N x C probabilities, ``predict_steps`` (steps heads) a valid class per
   step, ``save``/``load`` into a fresh instance predicts alike, the same seed fits the same model;
 - datasets: ``open(base_dir)`` gives episodes of its classes with the modalities it names, the same each
@@ -474,11 +476,20 @@ class _Suite:
     def _combine_check(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         streams = self._fusion_inputs()
         expected = self.tags.get("output", "sequence")
+        y = np.array([i % 2 for i in range(4)])
+        learns = callable(getattr(self.make(), "fit", None))  # a fusion that learns from the train split
+
+        def made() -> Any:
+            fusion = self.make()
+            if learns:
+                optional(fusion, "bind")(CLASSES, SAFE)
+                fusion.fit(streams, y)
+            return fusion
 
         def combines() -> str:
-            fusion = self.make()
+            fusion = made()
             outs = [fusion.combine({n: f[i] for n, f in streams.items()}) for i in range(4)]
-            again = [self.make().combine({n: f[i] for n, f in streams.items()}) for i in range(4)]
+            again = [made().combine({n: f[i] for n, f in streams.items()}) for i in range(4)]
             for f in outs:
                 _expect(isinstance(f, Features) and f.kind == expected,
                         f"combine gave {getattr(f, 'kind', type(f).__name__)}; its tags say {expected}")
@@ -487,6 +498,42 @@ class _Suite:
             _expect(all(np.array_equal(a.values, b.values) for a, b in zip(outs, again)), "combine is not repeatable")
             return f"D = {outs[0].dim}"
         yield "combine gives Features of the kind its tags say, the same each time", combines
+        if not learns:
+            return
+
+        def fits() -> str:
+            fused = self.make()
+            optional(fused, "bind")(CLASSES, SAFE)
+            out = fused.fit(streams, y)
+            if out is None:
+                return "fit gives None: the train episodes are combined"
+            _expect(len(out) == len(y), f"fit gave {len(out)} fused train episodes for {len(y)}")
+            dims = {f.dim for f in out}
+            _expect(all(isinstance(f, Features) and f.kind == expected for f in out),
+                    f"fit gave other than {expected} Features")
+            _expect(dims == {made().combine({n: f[0] for n, f in streams.items()}).dim},
+                    f"fit gave width {sorted(dims)}, combine another")
+            return f"{len(out)} train episodes"
+
+        def state() -> None:
+            fusion = made()
+            st = optional(fusion, "state")()
+            _expect(isinstance(st, dict), "state() must return a dict")
+            arrays = {k: v for k, v in st.items() if isinstance(v, np.ndarray)}
+            doc = json.loads(json.dumps({k: v for k, v in st.items() if k not in arrays}))  # JSON values only
+            with tempfile.TemporaryDirectory() as tmp:
+                np.savez(Path(tmp) / "s.npz", **arrays)
+                with np.load(Path(tmp) / "s.npz", allow_pickle=False) as z:
+                    restored = {k: z[k] for k in z.files}
+            fresh = self.make()
+            optional(fresh, "bind")(CLASSES, SAFE)
+            optional(fresh, "load_state")(doc | restored)
+            for i in range(4):
+                one = {n: f[i] for n, f in streams.items()}
+                _expect(np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
+                        "a fresh instance given state() combines otherwise")
+        yield "fit gives one fused Features of the same width per train episode (or None)", fits
+        yield "state() is arrays and JSON only; a fresh instance given it combines alike", state
 
     def _fusion_fit(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         yield from self._combine_check()

@@ -126,6 +126,14 @@ variants:
   the inner folds' models as an ensemble instead of a refit:
     <<: *fps5
     train.early_stopping.final: ensemble
+  each stream summed up over the episode, a classifier per stream, their probabilities stacked: &stack
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5, keep: false}},
+                              {pool: {stats: [mean, max, min, last]}}]
+    streams.audio.encoders: [{mfcc: {hop_ms: 32}}, {pool: {stats: [mean, std, max, min]}}]
+    streams.gripper.encoders: [{channels: {names: [opening, force]}},
+                               {pool: {stats: [mean, std, min, max, first, last, slope]}}]
+    fusion: late-stack
+    head: logreg
   + 256 principal components of each step: &pca
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,

@@ -1,0 +1,171 @@
+"""Decision-level late fusion (stacking): a classifier per stream, their class probabilities side by side.
+
+Each stream's vector gets its own multinomial logistic regression (standardised on the train split, class weights
+balanced, its ``C`` the one of ``C`` with the least out-of-fold log-loss there). The fused vector of an episode is
+every stream's class log-probabilities (floored at 1e-4), stream after stream: S x C numbers that the head — a
+logistic regression, say — learns to weigh. On the train split they are out of fold (each episode's from the
+classifiers fitted without it, ``folds``-fold stratified), so that the head learns how far each stream can be
+trusted on episodes it has not seen, not how well it remembers the ones it has (Wolpert 1992, "Stacked
+generalization"; the late fusion by classifier scores of multimodal event detection).
+
+Where late-concat puts 20 000 vision numbers beside 80 audio and 14 gripper ones before one classifier, which then
+leans on the widest stream, this gives each stream the same say: its own seven probabilities.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from fw.framework.contract import Features, hookimpl
+from fw.framework.errors import DataError, FwError
+
+FLOOR = 1e-4
+
+
+class LateStackConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    C: list[float] = Field([0.01, 0.1, 1.0], min_length=1, max_length=20,
+                           description="inverse regularisation strengths tried for each stream's logistic regression; "
+                                       "each stream keeps the one with the least out-of-fold log-loss on the train split")
+    folds: int = Field(5, ge=2, le=20, description="stratified folds of the train split for the out-of-fold "
+                                                   "probabilities (fewer when the train split has fewer episodes)")
+    class_weight: bool = Field(True, description="balanced class weights in each stream's classifier")
+    max_iter: int = Field(3000, ge=10, le=100_000)
+
+    @field_validator("C")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        bad = [c for c in v if not (math.isfinite(c) and c > 0)]
+        if bad:
+            raise ValueError(f"every C must be a finite number > 0 (got {bad[0]})")
+        return v
+
+
+class LateStack:
+    """One logistic regression per stream; the fused vector is their class log-probabilities (out of fold on the
+    train split)."""
+
+    def __init__(self, config: LateStackConfig):
+        self.config = config
+        self.n_classes = 0
+        self.order: list[str] = []
+        self.models: dict[str, dict[str, np.ndarray]] = {}  # per stream: mean, std, coef, intercept
+        self.chosen: dict[str, float] = {}  # per stream: the C it kept
+
+    def bind(self, classes: list[str], safe_class: str) -> None:
+        self.n_classes = len(classes)
+
+    # ---- one stream's classifier
+    def _fit_one(self, Z: np.ndarray, y: np.ndarray, C: float) -> tuple[np.ndarray, np.ndarray]:
+        from sklearn.linear_model import LogisticRegression
+        coef = np.zeros((self.n_classes, Z.shape[1]))
+        intercept = np.full(self.n_classes, -1e9)  # a class the fit never saw is never predicted
+        present = np.unique(y)
+        if len(present) == 1:
+            intercept[present[0]] = 0.0
+            return coef, intercept
+        model = LogisticRegression(C=C, max_iter=self.config.max_iter,
+                                   class_weight="balanced" if self.config.class_weight else None)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # lbfgs' ConvergenceWarning: max_iter is the user's to raise
+            model.fit(Z, y)
+        if model.coef_.shape[0] == 1:  # two classes: sklearn keeps one row, the second class's score
+            coef[model.classes_[1]], intercept[model.classes_[1]] = model.coef_[0], model.intercept_[0]
+            intercept[model.classes_[0]] = 0.0
+        else:
+            coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
+        return coef, intercept
+
+    @staticmethod
+    def _log_proba(Z: np.ndarray, coef: np.ndarray, intercept: np.ndarray) -> np.ndarray:
+        logits = Z @ coef.T + intercept
+        logits -= logits.max(axis=1, keepdims=True)
+        p = np.exp(logits)
+        p /= p.sum(axis=1, keepdims=True)
+        return np.log(np.maximum(p, FLOOR))
+
+    @staticmethod
+    def _matrix(name: str, feats: list[Features]) -> np.ndarray:
+        if any(f.kind != "vector" for f in feats):
+            raise FwError(f"late-stack: stream '{name}' gives sequences; end its chain with an encoder that gives one "
+                          f"vector per episode (pool, lstm, ...)")
+        dims = {f.dim for f in feats}
+        if len(dims) != 1:
+            raise DataError(f"late-stack: stream '{name}' gave vectors of different widths {sorted(dims)}")
+        V = np.stack([np.asarray(f.values, np.float64) for f in feats])
+        if not np.all(np.isfinite(V)):
+            raise DataError(f"late-stack: stream '{name}' holds NaN or inf in {int((~np.isfinite(V)).any(1).sum())} "
+                            f"episode(s)")
+        return V
+
+    def fit(self, features: dict[str, list[Features]], y: np.ndarray) -> list[Features]:
+        """Fit every stream's classifier on the train split; return its episodes' out-of-fold log-probabilities."""
+        from sklearn.model_selection import StratifiedKFold
+        y = np.asarray(y, int)
+        n = len(y)
+        if n < 2:
+            raise DataError(f"late-stack: out-of-fold probabilities need at least 2 train episodes (got {n})")
+        self.n_classes = self.n_classes or int(y.max()) + 1
+        self.order = list(features)
+        k = int(min(self.config.folds, n, max(2, np.bincount(y).max())))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a class with fewer episodes than folds: StratifiedKFold says so
+            folds = list(StratifiedKFold(k, shuffle=True, random_state=0).split(np.zeros(n), y))
+        out = []
+        for name in self.order:
+            V = self._matrix(name, features[name])
+            mean, std = V.mean(0), V.std(0) + 1e-9
+            Z = (V - mean) / std
+            best: tuple[float, float, np.ndarray] | None = None
+            for C in self.config.C:
+                oof = np.zeros((n, self.n_classes))
+                for train, held in folds:
+                    oof[held] = self._log_proba(Z[held], *self._fit_one(Z[train], y[train], C))
+                loss = float(-oof[np.arange(n), y].mean())
+                if best is None or loss < best[0] - 1e-12:
+                    best = (loss, C, oof)
+            _, C, oof = best
+            coef, intercept = self._fit_one(Z, y, C)
+            self.models[name] = {"mean": mean, "std": std, "coef": coef, "intercept": intercept}
+            self.chosen[name] = C
+            out.append(oof)
+        fused = np.concatenate(out, axis=1)
+        return [Features.vector(row) for row in fused]
+
+    def combine(self, features: dict[str, Features]) -> Features:
+        if not self.models:
+            raise FwError("late-stack: combine before fit (it learns a classifier per stream on the train split)")
+        missing = [n for n in self.order if n not in features]
+        if missing:
+            raise DataError(f"late-stack: no stream '{missing[0]}' (it was fitted on {', '.join(self.order)})")
+        parts = []
+        for name in self.order:
+            m = self.models[name]
+            v = self._matrix(name, [features[name]])
+            if v.shape[1] != len(m["mean"]):
+                raise DataError(f"late-stack: stream '{name}' gives {v.shape[1]} numbers; it was fitted on "
+                                f"{len(m['mean'])}")
+            parts.append(self._log_proba((v - m["mean"]) / m["std"], m["coef"], m["intercept"])[0])
+        return Features.vector(np.concatenate(parts))
+
+    def state(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"order": self.order, "n_classes": self.n_classes, "chosen": self.chosen}
+        for name, m in self.models.items():
+            out.update({f"{name}.{k}": v for k, v in m.items()})
+        return out
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.order, self.n_classes = list(state["order"]), int(state["n_classes"])
+        self.chosen = dict(state.get("chosen", {}))
+        self.models = {n: {k: np.asarray(state[f"{n}.{k}"]) for k in ("mean", "std", "coef", "intercept")}
+                       for n in self.order}
+
+
+@hookimpl
+def fw_register(registry):
+    registry.add("fusion", "late-stack", LateStack, config=LateStackConfig,
+                 tags={"input": "vector", "output": "vector", "trainer": "fit"})
