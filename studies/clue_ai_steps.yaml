@@ -134,6 +134,13 @@ variants:
                                {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     fusion: late-stack
     head: logreg
+  + the change at the end apart from the change along the episode (four classifiers stacked):
+    <<: *stack
+    streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5, keep: false}},
+                              {pool: {stats: [mean, max, min]}}]
+    streams.end:
+      modality: frames
+      encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5, keep: false}}, {pool: {stats: [last]}}]
   + 256 principal components of each step: &pca
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,
