@@ -264,10 +264,13 @@ class Fusion(Interface):
     def bind(self, classes: list[str], safe_class: str) -> None:
         """Called once with the classes ``fit``'s ``y`` indexes (a fusion that learns from labels). Default: nothing."""
 
-    def fit(self, features: dict[str, list[Features]], y: np.ndarray) -> list[Features] | None:
+    def fit(self, features: dict[str, list[Features]], y: np.ndarray,
+            groups: list[str] | None = None) -> list[Features] | None:
         """Learn from the train split (only ``trainer: fit``; ``features``: every stream's Features of its
-        episodes, ``y``: their class indices). Return the train episodes' fused Features where they must differ
-        from ``combine`` of each (a stacking fusion's out-of-fold outputs), or None. Default: nothing to learn."""
+        episodes, ``y``: their class indices, ``groups``: what must stay together in any fold — an episode's
+        recording group, or the episode a prefix cut was cut from). Return the train episodes' fused Features where
+        they must differ from ``combine`` of each (a stacking fusion's out-of-fold outputs), or None. Default:
+        nothing to learn."""
         return None
 
     def state(self) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from .contract import Features, optional
+from .errors import DataError
 
 if TYPE_CHECKING:
     from .compose import Plan
@@ -61,6 +62,10 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
                 state = dict(doc["encoder_states"].get(key, {}))
                 state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
                 enc.load_state(state)
+        if pipe.fusion is not None and callable(getattr(pipe.fusion, "fit", None)) \
+                and "@fusion" not in doc["encoder_states"]:
+            raise DataError(f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
+                            f"from the train split (a damaged file?): train the model again with fw run")
         if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
             state = dict(doc["encoder_states"]["@fusion"])
             state.update({k[len("@fusion."):]: arrays[k] for k in arrays.files if k.startswith("@fusion.")})

@@ -101,8 +101,10 @@ class Pipeline:
             per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x) for x in items]
         if self.fusion is not None and self.plan.fusion_side == "fit":
             start = time.perf_counter()
-            fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes])) \
-                if fit else None
+            # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
+            groups = [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
+            fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes]),
+                                                 groups) if fit else None
             if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
             if fused is None:

@@ -483,7 +483,7 @@ class _Suite:
             fusion = self.make()
             if learns:
                 optional(fusion, "bind")(CLASSES, SAFE)
-                fusion.fit(streams, y)
+                fusion.fit(streams, y, [str(i) for i in range(len(y))])
             return fusion
 
         def combines() -> str:
@@ -504,7 +504,7 @@ class _Suite:
         def fits() -> str:
             fused = self.make()
             optional(fused, "bind")(CLASSES, SAFE)
-            out = fused.fit(streams, y)
+            out = fused.fit(streams, y, [str(i) for i in range(len(y))])
             if out is None:
                 return "fit gives None: the train episodes are combined"
             _expect(len(out) == len(y), f"fit gave {len(out)} fused train episodes for {len(y)}")

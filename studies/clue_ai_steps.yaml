@@ -34,6 +34,16 @@
 # - the thesis weights the loss so that rarer classes count more (ch. 6.2, `class_weights: balanced`): a safe episode
 #   (68 of 249) costs a third of a LOC one (22), while the weighted F weighs each class by its share, safe's the most,
 #   and most of the errors are safe episodes called an anomaly: the cross-entropy without class weights;
+# - every row above learns ~200 train episodes by heart in 2-4 epochs, from the widest stream (1024 of the head's 1152
+#   inputs): decision-level late fusion instead, nothing trained by gradient — each stream summed up over the episode
+#   (the camera: the mean, largest, smallest and last change since the scene was set of the 2 x 2 cells' features at
+#   5 frames/s; the microphone: each MFCC's mean, std, largest and smallest; the gripper: opening's and force's mean,
+#   std, smallest, largest, first, last and slope), a logistic regression per stream, their out-of-fold class
+#   log-probabilities weighed by a logistic regression (`fusion: late-stack`, `head: logreg`); and the same with the
+#   change at the end (a safe tower stands at the end, an EUA's blocks lie side by side; a DIS object is gone, a LOC
+#   one elsewhere) as a classifier of its own beside the change along the episode: four classifiers over the three
+#   sensors; and its streams alone. Both were chosen on seeds 10-14 (not the seeds 0-9 every row reports), scored
+#   there by a numpy script over the same features: 91.24 +- 3.37 and 93.24 +- 2.05.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights);
 # - a slid object lowers its features in one cell and raises them in another, a removed one only lowers them: per
@@ -134,13 +144,16 @@ variants:
                                {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     fusion: late-stack
     head: logreg
-  + the change at the end apart from the change along the episode (four classifiers stacked):
+  + the change at the end apart from the change along the episode (four classifiers stacked): &stack4
     <<: *stack
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5, keep: false}},
                               {pool: {stats: [mean, max, min]}}]
     streams.end:
       modality: frames
       encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5, keep: false}}, {pool: {stats: [last]}}]
+  the four stacked classifiers' camera alone (its two): {<<: *stack4, streams.audio: null, streams.gripper: null}
+  the four stacked classifiers' microphone alone: {<<: *stack4, streams.vision: null, streams.end: null, streams.gripper: null}
+  the four stacked classifiers' gripper alone: {<<: *stack4, streams.vision: null, streams.end: null, streams.audio: null}
   + 256 principal components of each step: &pca
     <<: *mfcc
     streams.vision.encoders: [{efficientnet-lite0: {fps: 5, grid: 2}}, {delta: {after_s: 0.5}}, standardize,

@@ -69,6 +69,36 @@ def test_the_train_episodes_fused_vectors_are_out_of_fold_not_what_the_fit_remem
     assert oof.shape == (len(y), 2) and stack.chosen == {"noise": 1.0}
 
 
+def test_out_of_fold_keeps_a_group_and_an_episodes_prefix_cuts_in_one_fold():
+    """Noise with a fingerprint per recording: folds that split a recording let a stream seem to know the class."""
+    from fw.plugins.fusion.stack import LateStack, LateStackConfig
+    rng = np.random.default_rng(0)
+    recordings = rng.normal(0, 1, (20, 50))  # 20 recordings, nothing in them tells the class
+    labels = rng.integers(0, 2, 20)
+    y = np.repeat(labels, 3)  # each recording three times (three cuts of it, or three takes of one group)
+    feats = [Features.vector(recordings[i // 3] + rng.normal(0, 0.01, 50)) for i in range(60)]
+    groups = [f"rec{i // 3}" for i in range(60)]
+    accuracy = {}
+    for name, g in (("split", None), ("kept", groups)):
+        stack = LateStack(LateStackConfig(C=[1.0]))
+        stack.bind(["safe", "A"], "safe")
+        oof = np.stack([f.values for f in stack.fit({"noise": feats}, y, g)])
+        accuracy[name] = float((oof.argmax(1) == y).mean())
+    assert accuracy["split"] > 0.9 and accuracy["kept"] < 0.75, accuracy
+
+
+def test_a_tiny_train_split_still_fits_or_says_why():
+    from fw.framework.errors import DataError
+    from fw.plugins.fusion.stack import LateStack, LateStackConfig
+    one_each = [Features.vector(np.array([float(k), 1.0])) for k in range(3)]
+    stack = LateStack(LateStackConfig())
+    stack.bind(CLASSES, "safe")
+    out = stack.fit({"s": one_each}, np.array([0, 1, 2]))  # every class once: folds that cannot be stratified
+    assert len(out) == 3 and all(np.all(np.isfinite(f.values)) for f in out)
+    with pytest.raises(DataError, match="at least 2 train episodes in 2 groups"):
+        LateStack(LateStackConfig()).fit({"s": one_each[:1]}, np.array([0]))
+
+
 def test_each_stream_keeps_the_C_of_least_out_of_fold_loss():
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
     rng = np.random.default_rng(0)
@@ -102,9 +132,29 @@ def test_a_saved_pipeline_reloads_its_stream_classifiers_and_predicts_and_monito
     assert summary["final_class"] == CLASSES[whole.pred]  # the last tick sees the whole episode
 
 
+def test_a_damaged_saved_state_is_refused_in_one_line_not_used(tmp_path, fw):
+    folder = _write(tmp_path / "toy", n=6)
+    train, _ = _halves(folder)
+    Pipeline(compose(_study(folder)), CLASSES, "safe").fit(train).save(tmp_path / "model")
+    doc = json.loads((tmp_path / "model" / "pipeline.json").read_text())
+
+    def predict_with(edit) -> str:
+        broken = json.loads(json.dumps(doc))
+        edit(broken["encoder_states"])
+        (tmp_path / "model" / "pipeline.json").write_text(json.dumps(broken))
+        code, out, err = fw("predict", tmp_path / "model", folder)
+        assert code != 0 and "Traceback" not in err, err
+        return err
+    assert "fitted on the streams narrow, wide in that order, given wide, narrow" in predict_with(
+        lambda st: st["@fusion"].update(order=["narrow", "wide"]))
+    assert "saved state is damaged" in predict_with(lambda st: st["@fusion"].update(order=["narrow"]) or
+                                                   st["@fusion"].update(n_classes=5))
+    assert "no state of the fusion 'late-stack'" in predict_with(lambda st: st.pop("@fusion"))
+
+
 def test_what_late_stack_cannot_fuse_is_refused_in_one_line(tmp_path):
     folder = _write(tmp_path / "toy", n=4)
-    with pytest.raises(FwError, match="late-stack.*fuses vectors, but stream 'wide' gives a sequence"):
+    with pytest.raises(FwError, match="late-stack.*fuses vectors, but stream 'wide' gives a sequence.*pool"):
         compose(_study(folder, wide_encoders=["standardize"]))
     with pytest.raises(FwError, match="every C must be a finite number > 0"):
         compose(_study(folder, fusion={"late-stack": {"C": [0.1, 0]}}))

@@ -41,7 +41,7 @@ class LateStackConfig(BaseModel):
     def _positive(cls, v: list[float]) -> list[float]:
         bad = [c for c in v if not (math.isfinite(c) and c > 0)]
         if bad:
-            raise ValueError(f"every C must be a finite number > 0 (got {bad[0]})")
+            raise ValueError(f"every C must be a finite number > 0 ({bad[0]} is not)")
         return v
 
 
@@ -92,7 +92,7 @@ class LateStack:
     def _matrix(name: str, feats: list[Features]) -> np.ndarray:
         if any(f.kind != "vector" for f in feats):
             raise FwError(f"late-stack: stream '{name}' gives sequences; end its chain with an encoder that gives one "
-                          f"vector per episode (pool, lstm, ...)")
+                          f"vector per episode from fixed features (pool)")
         dims = {f.dim for f in feats}
         if len(dims) != 1:
             raise DataError(f"late-stack: stream '{name}' gave vectors of different widths {sorted(dims)}")
@@ -102,34 +102,58 @@ class LateStack:
                             f"episode(s)")
         return V
 
-    def fit(self, features: dict[str, list[Features]], y: np.ndarray) -> list[Features]:
-        """Fit every stream's classifier on the train split; return its episodes' out-of-fold log-probabilities."""
-        from sklearn.model_selection import StratifiedKFold
+    def _folds(self, y: np.ndarray, groups: list[str] | None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Stratified folds that keep a group (a recording, or an episode with its prefix cuts) in one fold."""
+        from sklearn.model_selection import GroupKFold, StratifiedGroupKFold
+        n = len(y)
+        g = np.asarray(groups if groups is not None else [str(i) for i in range(n)])
+        n_groups = len(np.unique(g))
+        if n_groups < 2:
+            raise DataError(f"late-stack: out-of-fold probabilities need at least 2 train episodes in 2 groups (got "
+                            f"{n} episode(s) in {n_groups} group(s))")
+        k = int(min(self.config.folds, n_groups))
+        stratified = np.bincount(y).max() >= k  # else no class can be spread over the folds
+        splitter = StratifiedGroupKFold(k, shuffle=True, random_state=0) if stratified else GroupKFold(k)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a class with fewer episodes than folds: sklearn says so
+            return list(splitter.split(np.zeros(n), y, g))
+
+    def _loss(self, oof: np.ndarray, y: np.ndarray) -> float:
+        """The out-of-fold log-loss, each class weighted as the classifiers weigh it (balanced, or by its count)."""
+        per = -oof[np.arange(len(y)), y]
+        if not self.config.class_weight:
+            return float(per.mean())
+        return float(np.mean([per[y == c].mean() for c in np.unique(y)]))
+
+    @staticmethod
+    def _scale(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return V.mean(0), V.std(0) + 1e-9
+
+    def fit(self, features: dict[str, list[Features]], y: np.ndarray,
+            groups: list[str] | None = None) -> list[Features]:
+        """Fit every stream's classifier on the train split; return its episodes' out-of-fold log-probabilities
+        (each fold's classifier standardised and fitted without the fold; ``groups`` kept whole in a fold)."""
         y = np.asarray(y, int)
         n = len(y)
-        if n < 2:
-            raise DataError(f"late-stack: out-of-fold probabilities need at least 2 train episodes (got {n})")
         self.n_classes = self.n_classes or int(y.max()) + 1
         self.order = list(features)
-        k = int(min(self.config.folds, n, max(2, np.bincount(y).max())))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # a class with fewer episodes than folds: StratifiedKFold says so
-            folds = list(StratifiedKFold(k, shuffle=True, random_state=0).split(np.zeros(n), y))
+        folds = self._folds(y, groups)
         out = []
         for name in self.order:
             V = self._matrix(name, features[name])
-            mean, std = V.mean(0), V.std(0) + 1e-9
-            Z = (V - mean) / std
             best: tuple[float, float, np.ndarray] | None = None
             for C in self.config.C:
                 oof = np.zeros((n, self.n_classes))
                 for train, held in folds:
-                    oof[held] = self._log_proba(Z[held], *self._fit_one(Z[train], y[train], C))
-                loss = float(-oof[np.arange(n), y].mean())
+                    mean, std = self._scale(V[train])
+                    oof[held] = self._log_proba((V[held] - mean) / std,
+                                                *self._fit_one((V[train] - mean) / std, y[train], C))
+                loss = self._loss(oof, y)
                 if best is None or loss < best[0] - 1e-12:
                     best = (loss, C, oof)
             _, C, oof = best
-            coef, intercept = self._fit_one(Z, y, C)
+            mean, std = self._scale(V)
+            coef, intercept = self._fit_one((V - mean) / std, y, C)
             self.models[name] = {"mean": mean, "std": std, "coef": coef, "intercept": intercept}
             self.chosen[name] = C
             out.append(oof)
@@ -139,9 +163,9 @@ class LateStack:
     def combine(self, features: dict[str, Features]) -> Features:
         if not self.models:
             raise FwError("late-stack: combine before fit (it learns a classifier per stream on the train split)")
-        missing = [n for n in self.order if n not in features]
-        if missing:
-            raise DataError(f"late-stack: no stream '{missing[0]}' (it was fitted on {', '.join(self.order)})")
+        if list(features) != self.order:
+            raise DataError(f"late-stack: fitted on the streams {', '.join(self.order)} in that order, given "
+                            f"{', '.join(features) or 'none'} (a saved model of another study, or a damaged one?)")
         parts = []
         for name in self.order:
             m = self.models[name]
@@ -159,10 +183,26 @@ class LateStack:
         return out
 
     def load_state(self, state: dict[str, Any]) -> None:
-        self.order, self.n_classes = list(state["order"]), int(state["n_classes"])
+        """Restore what ``state`` gave; a state whose arrays do not fit together is refused (a damaged file)."""
+        def damaged(why: str) -> DataError:
+            return DataError(f"late-stack: the saved state is damaged ({why}); train the model again with fw run")
+        try:
+            order, n_classes = [str(n) for n in state["order"]], int(state["n_classes"])
+            models = {n: {k: np.asarray(state[f"{n}.{k}"], np.float64) for k in ("mean", "std", "coef", "intercept")}
+                      for n in order}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise damaged(f"{type(exc).__name__}: {exc}") from None
+        if not order or n_classes < 1:
+            raise damaged("no streams or no classes")
+        for n, m in models.items():
+            d = m["mean"].shape
+            if len(d) != 1 or m["std"].shape != d or m["coef"].shape != (n_classes, d[0]) \
+                    or m["intercept"].shape != (n_classes,):
+                raise damaged(f"stream '{n}': arrays of shapes {[m[k].shape for k in m]} do not fit together")
+            if not all(np.all(np.isfinite(v)) for v in m.values()) or np.any(m["std"] <= 0):
+                raise damaged(f"stream '{n}': NaN, inf or a scale <= 0")
+        self.order, self.n_classes, self.models = order, n_classes, models
         self.chosen = dict(state.get("chosen", {}))
-        self.models = {n: {k: np.asarray(state[f"{n}.{k}"]) for k in ("mean", "std", "coef", "intercept")}
-                       for n in self.order}
 
 
 @hookimpl
