@@ -87,6 +87,9 @@
 # The cross-entropy without class weights, seed 0: 84.20 (10 of 13 safe kept, LOC 3 of 5; folds' best epochs 6, 3,
 # 4; 746 s of training). The head camera rendered at 224 px, seeds 0, 1: 81.98, 80.65 (LOC 4 of 5 on seed 0, seed 1's
 # four still called DIS; 6 of 13 safe lost on seed 0).
+# Stacked classifiers per stream (`late-stack`), seeds 0-9: the three streams' summaries 87.12 +- 5.66 (safe stacks
+# still EUA: 20 of 24); the change at the end as a classifier of its own (four over the three sensors) 90.30 +- 3.39
+# (LOC F1 57, DIS 79, safe 95, EUA 93; 30-45 s a split).
 # fw run studies/clue_ai_steps.yaml simulates the set on first use.
 extends: clue_ai.yaml
 name: clue-ai-steps
