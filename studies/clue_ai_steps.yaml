@@ -42,7 +42,7 @@
 #   log-probabilities weighed by a logistic regression (`fusion: late-stack`, `head: logreg`); and the same with the
 #   change at the end (a safe tower stands at the end, an EUA's blocks lie side by side; a DIS object is gone, a LOC
 #   one elsewhere) as a classifier of its own beside the change along the episode: four classifiers over the three
-#   sensors; and its streams alone. Both were chosen on seeds 10-14 (not the seeds 0-9 every row reports), scored
+#   sensors; and its streams alone. Both were chosen on seeds 10-14 (not the seeds 0-9 these rows report), scored
 #   there by a numpy script over the same features: 91.24 +- 3.37 and 93.24 +- 2.05.
 # - a moved object of 5-9 px fills little of a 2 x 2 cell: 4 x 4 cells, each cell's 1280 features and their change
 #   read by one layer to 32 shared by the 16 cells (`cells: 16, project: 32`: finer places for few weights);

@@ -1,12 +1,13 @@
 """Decision-level late fusion (stacking): a classifier per stream, their class probabilities side by side.
 
-Each stream's vector gets its own multinomial logistic regression (standardised on the train split, class weights
-balanced, its ``C`` the one of ``C`` with the least out-of-fold log-loss there). The fused vector of an episode is
-every stream's class log-probabilities (floored at 1e-4), stream after stream: S x C numbers that the head — a
-logistic regression, say — learns to weigh. On the train split they are out of fold (each episode's from the
-classifiers fitted without it, ``folds``-fold stratified), so that the head learns how far each stream can be
-trusted on episodes it has not seen, not how well it remembers the ones it has (Wolpert 1992, "Stacked
-generalization"; the late fusion by classifier scores of multimodal event detection).
+Each stream's vector gets its own multinomial logistic regression (standardised, class weights balanced, its ``C``
+the one of ``C`` with the least class-weighted out-of-fold log-loss on the train split). The fused vector of an
+episode is every stream's class log-probabilities (floored at 1e-4), stream after stream: S x C numbers that the
+head — a logistic regression, say — learns to weigh. On the train split they are out of fold (each episode's from
+the classifiers fitted and standardised without its fold; ``folds`` folds, stratified where a class can be spread
+over them, a group — a recording, or an episode with its prefix cuts — kept in one fold), so that the head learns how
+far each stream can be trusted on episodes it has not seen, not how well it remembers the ones it has (Wolpert 1992,
+"Stacked generalization"; the late fusion by classifier scores of multimodal event detection).
 
 Where late-concat puts 20 000 vision numbers beside 80 audio and 14 gripper ones before one classifier, which then
 leans on the widest stream, this gives each stream the same say: its own seven probabilities.
@@ -31,8 +32,8 @@ class LateStackConfig(BaseModel):
     C: list[float] = Field([0.01, 0.1, 1.0], min_length=1, max_length=20,
                            description="inverse regularisation strengths tried for each stream's logistic regression; "
                                        "each stream keeps the one with the least out-of-fold log-loss on the train split")
-    folds: int = Field(5, ge=2, le=20, description="stratified folds of the train split for the out-of-fold "
-                                                   "probabilities (fewer when the train split has fewer episodes)")
+    folds: int = Field(5, ge=2, le=20, description="folds of the train split for the out-of-fold probabilities "
+                                                   "(stratified, groups kept whole; fewer when it has fewer groups)")
     class_weight: bool = Field(True, description="balanced class weights in each stream's classifier")
     max_iter: int = Field(3000, ge=10, le=100_000)
 
