@@ -163,9 +163,10 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
         takes = fusion.tags.get("input", "sequence")
         for n, kind in outputs.items():
             if kind != takes:
-                hint = "" if takes != "vector" else \
-                    " (end its chain with an encoder that pools it into one vector: pool)" \
-                    if fusion.tags.get("trainer") == "fit" else " (end its chain with a sequence model such as lstm to pool it)"
+                hint = ""
+                if takes == "vector":  # a fusion of fixed features pools with `pool`; one inside the model, an lstm
+                    hint = " (end its chain with an encoder that pools it into one vector: pool)" \
+                        if fusion.tags.get("trainer") == "fit" else " (end its chain with a sequence model such as lstm to pool it)"
                 raise _refuse(study, "fusion", f"'{fusion.name}' fuses {takes}s, but stream '{n}' gives a {kind}{hint}")
         any_neural = any(p.neural for p in streams.values())
         # Fixed features are fused with numpy before training; trainable chains need the fusion's module.

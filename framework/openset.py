@@ -28,7 +28,8 @@ UNKNOWN = "unknown anomaly"
 FILE = "unknown.npz"
 
 
-def _softmax(logits: np.ndarray) -> np.ndarray:
+def softmax(logits: np.ndarray) -> np.ndarray:
+    """Row-wise softmax of N x C logits (shifted by each row's largest)."""
     z = logits - logits.max(axis=1, keepdims=True)
     e = np.exp(z)
     return e / e.sum(axis=1, keepdims=True)
@@ -76,7 +77,7 @@ class UnknownDetector:
         k = min(self.k, len(self.bank) - (1 if leave_out_self else 0))
         # on the training episodes themselves, each one's own point (distance 0) is not a neighbour
         knn = np.sort(dist, axis=1)[:, k - 1 + (1 if leave_out_self else 0)] if k >= 1 else np.zeros(len(e))
-        return {"msp": 1 - _softmax(logits).max(axis=1), "energy": -_logsumexp(logits), "mahalanobis": maha,
+        return {"msp": 1 - softmax(logits).max(axis=1), "energy": -_logsumexp(logits), "mahalanobis": maha,
                 "knn": knn}
 
     def decide(self, scores: dict[str, np.ndarray]) -> np.ndarray:

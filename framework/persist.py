@@ -17,6 +17,19 @@ if TYPE_CHECKING:
     from .pipeline import Pipeline
 
 
+def _put(key: str, state: dict[str, Any], states: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """A component's state under ``key``: its JSON values in ``states``, its arrays in ``arrays`` as ``key.name``."""
+    states[key] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
+    arrays.update({f"{key}.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
+
+
+def _got(key: str, states: dict[str, Any], arrays: Any) -> dict[str, Any]:
+    """What ``_put`` stored under ``key``."""
+    state = dict(states.get(key, {}))
+    state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
+    return state
+
+
 def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -24,14 +37,10 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
     states: dict[str, Any] = {}
     for name, encoders in pipe.fit_encoders.items():
         for i, enc in enumerate(encoders):
-            key = f"{name}.{i}"
-            state = enc.state()
-            states[key] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
-            arrays.update({f"{key}.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
+            _put(f"{name}.{i}", enc.state(), states, arrays)
     state = optional(pipe.fusion, "state")() if pipe.fusion is not None else {}
     if state:  # a fusion that learnt from the train split (late-stack's classifiers)
-        states["@fusion"] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
-        arrays.update({f"@fusion.{k}": v for k, v in state.items() if isinstance(v, np.ndarray)})
+        _put("@fusion", state, states, arrays)
     np.savez(folder / "encoders.npz", **arrays)
     doc = {"study": pipe.plan.study.to_dict(), "classes": pipe.classes, "safe_class": pipe.safe_class,
            "seed": pipe.seed, "encoder_states": states}
@@ -58,18 +67,13 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
     with np.load(folder / "encoders.npz", allow_pickle=False) as arrays:
         for name, encoders in pipe.fit_encoders.items():
             for i, enc in enumerate(encoders):
-                key = f"{name}.{i}"
-                state = dict(doc["encoder_states"].get(key, {}))
-                state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
-                enc.load_state(state)
+                enc.load_state(_got(f"{name}.{i}", doc["encoder_states"], arrays))
         if pipe.fusion is not None and callable(getattr(pipe.fusion, "fit", None)) \
                 and "@fusion" not in doc["encoder_states"]:
             raise DataError(f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
                             f"from the train split (a damaged file?): train the model again with fw run")
         if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
-            state = dict(doc["encoder_states"]["@fusion"])
-            state.update({k[len("@fusion."):]: arrays[k] for k in arrays.files if k.startswith("@fusion.")})
-            optional(pipe.fusion, "load_state")(state)
+            optional(pipe.fusion, "load_state")(_got("@fusion", doc["encoder_states"], arrays))
     if pipe.plan.neural:
         import torch
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]

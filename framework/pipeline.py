@@ -100,12 +100,13 @@ class Pipeline:
                 items = [enc.transform(x) for x in items]
             per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x) for x in items]
         if self.fusion is not None and self.plan.fusion_side == "fit":
-            start = time.perf_counter()
-            # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
-            groups = [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
-            fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes]),
-                                                 groups) if fit else None
+            fused = None
             if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
+                start = time.perf_counter()
+                # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
+                groups = [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
+                fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes]),
+                                                     groups)
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
             if fused is None:
                 fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]

@@ -152,6 +152,18 @@ def _features(kind: str, n: int = 6, dim: int = 5) -> list[Features]:
     return _vectors(n, dim) if kind == "vector" else _sequences(n, dim)
 
 
+def _through_disk(state: Any) -> dict[str, Any]:
+    """A component's ``state()`` as fw saves and reloads it: JSON values through JSON (no pickles), arrays through an
+    npz file read without pickles."""
+    _expect(isinstance(state, dict), "state() must return a dict")
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    values = json.loads(json.dumps({k: v for k, v in state.items() if k not in arrays}))  # JSON values only
+    with tempfile.TemporaryDirectory() as tmp:
+        np.savez(Path(tmp) / "s.npz", **arrays)
+        with np.load(Path(tmp) / "s.npz", allow_pickle=False) as z:
+            return values | {k: z[k] for k in z.files}
+
+
 # ---- the checks ------------------------------------------------------------------------------------
 class _Suite:
     """The checks of one component; ``run`` yields one Check per check."""
@@ -362,17 +374,8 @@ class _Suite:
 
         def state() -> None:
             enc, outs = fitted()
-            st = enc.state()
-            _expect(isinstance(st, dict), "state() must return a dict")
-            arrays = {k: v for k, v in st.items() if isinstance(v, np.ndarray)}
-            json.dumps({k: v for k, v in st.items() if k not in arrays})  # JSON values only (no pickles)
-            with tempfile.TemporaryDirectory() as tmp:
-                np.savez(Path(tmp) / "s.npz", **arrays)
-                with np.load(Path(tmp) / "s.npz", allow_pickle=False) as z:
-                    restored = {**{k: v for k, v in st.items() if k not in arrays}, **{k: z[k] for k in z.files}}
             fresh = self.make()
-            fresh.load_state(json.loads(json.dumps({k: v for k, v in restored.items() if k not in arrays}))
-                             | {k: restored[k] for k in arrays})
+            fresh.load_state(_through_disk(enc.state()))
             for a, x in zip(outs, inputs):
                 b = fresh.transform(x)
                 _expect(np.allclose(a.values, b.values, atol=1e-5), "a fresh instance given state() transforms otherwise")
@@ -517,17 +520,9 @@ class _Suite:
 
         def state() -> None:
             fusion = made()
-            st = optional(fusion, "state")()
-            _expect(isinstance(st, dict), "state() must return a dict")
-            arrays = {k: v for k, v in st.items() if isinstance(v, np.ndarray)}
-            doc = json.loads(json.dumps({k: v for k, v in st.items() if k not in arrays}))  # JSON values only
-            with tempfile.TemporaryDirectory() as tmp:
-                np.savez(Path(tmp) / "s.npz", **arrays)
-                with np.load(Path(tmp) / "s.npz", allow_pickle=False) as z:
-                    restored = {k: z[k] for k in z.files}
             fresh = self.make()
             optional(fresh, "bind")(CLASSES, SAFE)
-            optional(fresh, "load_state")(doc | restored)
+            optional(fresh, "load_state")(_through_disk(optional(fusion, "state")()))
             for i in range(4):
                 one = {n: f[i] for n, f in streams.items()}
                 _expect(np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),

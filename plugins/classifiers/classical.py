@@ -21,6 +21,22 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from fw.framework.contract import Features, hookimpl
 from fw.framework.errors import FwError
+from fw.framework.openset import softmax
+
+
+def linear_arrays(model: Any, n_classes: int, n_features: int) -> tuple[np.ndarray, np.ndarray]:
+    """A fitted scikit-learn linear classifier's weights as C x D and C arrays over every class index: a class the fit
+    never saw gets an intercept of -1e9 (never predicted); a binary fit's one row is the second class's score."""
+    n = n_classes or int(max(model.classes_)) + 1
+    coef = np.zeros((n, n_features))
+    intercept = np.full(n, -1e9)
+    if coef.shape[0] and model.coef_.shape[0] == 1 and len(model.classes_) == 2:
+        a, b = model.classes_
+        coef[b], intercept[b] = model.coef_[0], model.intercept_[0]
+        coef[a], intercept[a] = 0.0, 0.0
+    else:
+        coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
+    return coef, intercept
 
 
 class LogregConfig(BaseModel):
@@ -43,25 +59,13 @@ class _Linear:
         self.n_classes = len(classes)
 
     def _store(self, model: Any, n_features: int) -> None:
-        n = self.n_classes or int(max(model.classes_)) + 1
-        coef = np.zeros((n, n_features))
-        intercept = np.full(n, -1e9)
-        if coef.shape[0] and model.coef_.shape[0] == 1 and len(model.classes_) == 2:
-            a, b = model.classes_
-            coef[b], intercept[b] = model.coef_[0], model.intercept_[0]
-            coef[a], intercept[a] = 0.0, 0.0
-        else:
-            coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
-        self.coef, self.intercept = coef, intercept
+        self.coef, self.intercept = linear_arrays(model, self.n_classes, n_features)
 
     def _logits(self, Z: np.ndarray) -> np.ndarray:
         return ((Z - self.mean) / self.std) @ self.coef.T + self.intercept
 
     def _proba(self, Z: np.ndarray) -> np.ndarray:
-        logits = self._logits(Z)
-        logits -= logits.max(axis=1, keepdims=True)
-        p = np.exp(logits)
-        return p / p.sum(axis=1, keepdims=True)
+        return softmax(self._logits(Z))
 
     def _save_arrays(self, folder: Path, name: str, **extra: np.ndarray) -> None:
         np.savez(folder / f"{name}.npz", mean=self.mean, std=self.std, coef=self.coef, intercept=self.intercept,

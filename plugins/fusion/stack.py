@@ -23,6 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from fw.framework.contract import Features, hookimpl
 from fw.framework.errors import DataError, FwError
+from fw.framework.openset import softmax
+from fw.plugins.classifiers.classical import linear_arrays
 
 FLOOR = 1e-4
 
@@ -63,31 +65,21 @@ class LateStack:
     # ---- one stream's classifier
     def _fit_one(self, Z: np.ndarray, y: np.ndarray, C: float) -> tuple[np.ndarray, np.ndarray]:
         from sklearn.linear_model import LogisticRegression
-        coef = np.zeros((self.n_classes, Z.shape[1]))
-        intercept = np.full(self.n_classes, -1e9)  # a class the fit never saw is never predicted
         present = np.unique(y)
-        if len(present) == 1:
+        if len(present) == 1:  # nothing to fit: that class always (scikit-learn refuses one class)
+            intercept = np.full(self.n_classes, -1e9)
             intercept[present[0]] = 0.0
-            return coef, intercept
+            return np.zeros((self.n_classes, Z.shape[1])), intercept
         model = LogisticRegression(C=C, max_iter=self.config.max_iter,
                                    class_weight="balanced" if self.config.class_weight else None)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # lbfgs' ConvergenceWarning: max_iter is the user's to raise
             model.fit(Z, y)
-        if model.coef_.shape[0] == 1:  # two classes: sklearn keeps one row, the second class's score
-            coef[model.classes_[1]], intercept[model.classes_[1]] = model.coef_[0], model.intercept_[0]
-            intercept[model.classes_[0]] = 0.0
-        else:
-            coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
-        return coef, intercept
+        return linear_arrays(model, self.n_classes, Z.shape[1])
 
     @staticmethod
     def _log_proba(Z: np.ndarray, coef: np.ndarray, intercept: np.ndarray) -> np.ndarray:
-        logits = Z @ coef.T + intercept
-        logits -= logits.max(axis=1, keepdims=True)
-        p = np.exp(logits)
-        p /= p.sum(axis=1, keepdims=True)
-        return np.log(np.maximum(p, FLOOR))
+        return np.log(np.maximum(softmax(Z @ coef.T + intercept), FLOOR))
 
     @staticmethod
     def _matrix(name: str, feats: list[Features]) -> np.ndarray:
