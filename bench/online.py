@@ -36,7 +36,8 @@ import numpy as np
 from fw.framework.cache import cache_root
 from fw.framework.compose import compose
 from fw.framework.episodes import Episode, Stream, open_dataset, storage_of
-from fw.framework.online import LiveEpisode, OnlineSettings, episode_messages, run_online
+from fw.framework.messages import LiveEpisode, episode_messages
+from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.pipeline import Pipeline
 from fw.framework.study import load_study
 

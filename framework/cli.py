@@ -369,7 +369,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
     from pydantic import ValidationError
 
-    from .online import OnlineSettings, run_online, timeline_png, write_log
+    from .monitor import OnlineSettings, run_online, timeline_png, write_log
     from .predict import load_model
     from .registry import load_registry
     from .study import OnlineSpec, study_error

@@ -45,6 +45,21 @@ class StreamPlan:
     neural: list[Step] = field(default_factory=list)
     output: str = "sequence"
     grid_cells: int | None = None  # the frame CNN's grid cells the chain's output still holds in their layout
+    outputs: list[str] = field(default_factory=list)  # what the chain gives after each of its steps
+
+
+@dataclass
+class DetectPlan:
+    """The detector of Algorithm 1, its streams (fit encoders only, each giving a sequence) and its settings."""
+
+    detector: Step
+    streams: dict[str, StreamPlan]
+    spec: Any  # the study's DetectSpec
+
+    @property
+    def reads(self) -> str:
+        """``streams`` (a row of the encoded streams per tick) or ``probabilities`` (the identifier's)."""
+        return self.detector.tags.get("input", "streams")
 
 
 @dataclass
@@ -56,6 +71,7 @@ class Plan:
     fusion_side: str | None  # "fit" (numpy, before training) or "lightning" (a module) or None
     head: Step
     steps: bool  # the head labels every step (decision: majority-vote)
+    detect: DetectPlan | None = None
 
     @property
     def neural(self) -> bool:
@@ -100,51 +116,55 @@ def _check_cells(study: Study, where: str, step: Step, grid_cells: int | None) -
     return grid_cells if step.tags.get("cells") == "keep" else None
 
 
+def _stream_plan(registry: Registry, study: Study, sname: str, spec: Any, where: str) -> StreamPlan:
+    """One stream's chain resolved and checked link by link."""
+    plan = StreamPlan(sname, spec.modality)
+    current = "raw"
+    if not spec.encoders and storage_of(spec.modality) != "table":
+        raise _refuse(study, where, f"a '{spec.modality}' stream is not numeric and needs at least one encoder "
+                                    f"(see `fw plugins` for encoders that accept {spec.modality})")
+    if not spec.encoders:
+        current = "sequence"
+    grid_cells: int | None = None  # the cells of a frame CNN's grid, while the chain keeps their layout
+    for i, ref in enumerate(spec.encoders):
+        step = _resolve(registry, study, "encoder", ref, f"{where}.encoders[{i}]")
+        grid_cells = _check_cells(study, f"{where}.encoders[{i}].{ref.name}", step, grid_cells)
+        tags = step.tags
+        accepts = tags.get("modality")
+        takes = tags.get("input", "raw" if accepts else "sequence")
+        if current == "raw":
+            ok_modality = accepts == "any" or (accepts and kind_of(spec.modality) in accepts)
+            # an encoder that names the modalities it reads takes only those; one that names none, any table
+            ok_numeric = not accepts and takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
+            if not (ok_modality or ok_numeric):
+                wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"
+                raise _refuse(study, f"{where}.encoders[{i}]",
+                              f"encoder '{ref.name}' takes {wants}, but stream '{sname}' is a "
+                              f"'{spec.modality}' stream; choose an encoder for {spec.modality}")
+        elif takes not in (current, "any"):
+            what = "the stream itself (put it first in the chain)" if takes == "raw" else f"{takes} input"
+            raise _refuse(study, f"{where}.encoders[{i}]",
+                          f"encoder '{ref.name}' takes {what}, but the encoder before it gives a {current}")
+        if step.trainer == "fit" and plan.neural:
+            raise _refuse(study, f"{where}.encoders[{i}]",
+                          f"encoder '{ref.name}' computes fixed features and cannot follow the trainable "
+                          f"'{plan.neural[-1].name}'; put fit encoders first in the chain")
+        (plan.fit if step.trainer == "fit" else plan.neural).append(step)
+        output = tags.get("output", "sequence")
+        current = "sequence" if current == "raw" and output == "same" else (current if output == "same" else output)
+        plan.outputs.append(current)
+    plan.output = current
+    plan.grid_cells = grid_cells
+    return plan
+
+
 def compose(study: Study, registry: Registry | None = None) -> Plan:
     registry = registry or load_registry()
     dataset = _resolve(registry, study, "dataset", ComponentRef(name=study.data.source, params=study.data.params),
                        "data.source", params_where="data.params")
 
-    streams: dict[str, StreamPlan] = {}
-    for sname, spec in study.streams.items():
-        plan = StreamPlan(sname, spec.modality)
-        where = f"streams.{sname}"
-        current = "raw"
-        if not spec.encoders and storage_of(spec.modality) != "table":
-            raise _refuse(study, where, f"a '{spec.modality}' stream is not numeric and needs at least one encoder "
-                                        f"(see `fw plugins` for encoders that accept {spec.modality})")
-        if not spec.encoders:
-            current = "sequence"
-        grid_cells: int | None = None  # the cells of a frame CNN's grid, while the chain keeps their layout
-        for i, ref in enumerate(spec.encoders):
-            step = _resolve(registry, study, "encoder", ref, f"{where}.encoders[{i}]")
-            grid_cells = _check_cells(study, f"{where}.encoders[{i}].{ref.name}", step, grid_cells)
-            tags = step.tags
-            accepts = tags.get("modality")
-            takes = tags.get("input", "raw" if accepts else "sequence")
-            if current == "raw":
-                ok_modality = accepts == "any" or (accepts and kind_of(spec.modality) in accepts)
-                # an encoder that names the modalities it reads takes only those; one that names none, any table
-                ok_numeric = not accepts and takes in ("sequence", "any", "raw") and storage_of(spec.modality) == "table"
-                if not (ok_modality or ok_numeric):
-                    wants = f"{', '.join(accepts)} streams" if accepts and accepts != "any" else "numeric features"
-                    raise _refuse(study, f"{where}.encoders[{i}]",
-                                  f"encoder '{ref.name}' takes {wants}, but stream '{sname}' is a "
-                                  f"'{spec.modality}' stream; choose an encoder for {spec.modality}")
-            elif takes not in (current, "any"):
-                what = "the stream itself (put it first in the chain)" if takes == "raw" else f"{takes} input"
-                raise _refuse(study, f"{where}.encoders[{i}]",
-                              f"encoder '{ref.name}' takes {what}, but the encoder before it gives a {current}")
-            if step.trainer == "fit" and plan.neural:
-                raise _refuse(study, f"{where}.encoders[{i}]",
-                              f"encoder '{ref.name}' computes fixed features and cannot follow the trainable "
-                              f"'{plan.neural[-1].name}'; put fit encoders first in the chain")
-            (plan.fit if step.trainer == "fit" else plan.neural).append(step)
-            output = tags.get("output", "sequence")
-            current = "sequence" if current == "raw" and output == "same" else (current if output == "same" else output)
-        plan.output = current
-        plan.grid_cells = grid_cells
-        streams[sname] = plan
+    streams = {sname: _stream_plan(registry, study, sname, spec, f"streams.{sname}")
+               for sname, spec in study.streams.items()}
 
     fusion = None
     fusion_side = None
@@ -213,7 +233,39 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
                                             f"{' with ' if head.trainer != 'lightning' and steps else ''}"
                                             f"{'decision: majority-vote' if steps else ''}: use a neural head with "
                                             "decision: episode")
-    return Plan(study, dataset, streams, fusion, fusion_side, head, steps)
+    return Plan(study, dataset, streams, fusion, fusion_side, head, steps, _detect_plan(registry, study, streams))
+
+
+def _detect_plan(registry: Registry, study: Study, streams: dict[str, StreamPlan]) -> DetectPlan | None:
+    """The study's ``detect:``: the detector resolved, and the streams it reads (its own, or the study's streams up to
+    their first vector or trained encoder), each a chain of fit encoders that gives a sequence."""
+    spec = study.detect
+    if spec is None:
+        return None
+    detector = _resolve(registry, study, "detector", spec.detector, "detect.detector")
+    if detector.tags.get("input") == "probabilities":
+        return DetectPlan(detector, {}, spec)
+    if spec.streams:
+        own = {n: _stream_plan(registry, study, n, s, f"detect.streams.{n}") for n, s in spec.streams.items()}
+        for name, p in own.items():
+            if p.neural or p.output != "sequence":
+                raise _refuse(study, f"detect.streams.{name}", "a detector reads a row per tick: give the stream fit "
+                                                                "encoders that keep a sequence (no pool, no trained "
+                                                                "encoder)")
+        return DetectPlan(detector, own, spec)
+    read: dict[str, StreamPlan] = {}
+    for name, p in streams.items():
+        n = 0
+        while n < len(p.fit) and p.outputs[n] == "sequence":
+            n += 1
+        if n == 0 and storage_of(p.modality) != "table":
+            continue  # a frame or audio stream whose first encoder pools or trains: nothing per tick to read
+        read[name] = StreamPlan(name, p.modality, fit=p.fit[:n], outputs=p.outputs[:n])
+    if not read:
+        raise _refuse(study, "detect", f"detector '{detector.name}' reads the streams tick by tick, but no stream of the "
+                                       "study gives a sequence before it is pooled or trained: give it streams of its "
+                                       "own (detect: {detector: ..., streams: {...}})")
+    return DetectPlan(detector, read, spec)
 
 
 def resolved(study: Study, plan: Plan | None = None) -> dict[str, Any]:
@@ -231,7 +283,11 @@ def resolved(study: Study, plan: Plan | None = None) -> dict[str, Any]:
     out["head"] = ref(plan.head)
     if plan.fusion is not None:
         out["fusion"] = ref(plan.fusion)
-    for key in ("fusion", "search", "variants"):  # absent, not a default
+    if plan.detect is not None:
+        out["detect"]["detector"] = ref(plan.detect.detector)
+        out["detect"]["streams"] = {n: {"modality": p.modality, "encoders": [ref(s) for s in p.fit]}
+                                    for n, p in plan.detect.streams.items()}
+    for key in ("fusion", "detect", "search", "variants"):  # absent, not a default
         if out.get(key) is None:
             out.pop(key, None)
     return out

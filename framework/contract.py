@@ -177,7 +177,7 @@ class Source(Interface):
     required = ("open",)
 
     def open(self, hints: dict[str, Any]) -> Any:
-        """A ``fw.framework.online.LiveEpisode``: the messages in time order. ``hints`` says what the model
+        """A ``fw.framework.messages.LiveEpisode``: the messages in time order. ``hints`` says what the model
         reads (``modalities``) and may carry what it was trained on."""
         raise NotImplementedError
 
@@ -187,7 +187,7 @@ class _Encoder(Interface):
         """Fail now, before any work, if the run would fail later (e.g. missing weights). Default: nothing."""
 
     def online(self) -> Any:
-        """A stepper for ``fw monitor`` that takes each new piece of a stream once (see fw.framework.online).
+        """A stepper for ``fw monitor`` that takes each new piece of a stream once (see fw.framework.steppers).
         Default: None (fw transforms the whole prefix at every tick)."""
         return None
 
@@ -240,7 +240,7 @@ class TrainableEncoder(_Encoder):
     def build(self, in_dim: int) -> Any:
         """A torch module with attribute ``out_dim``: (x, mask) -> B x T x out_dim, or B x out_dim for
         ``output: vector``. Modules may set ``last_attention`` (B x T) for the attention plots, and give
-        ``online()`` -> a stepper for ``fw monitor`` (see fw.framework.online)."""
+        ``online()`` -> a stepper for ``fw monitor`` (see fw.framework.steppers)."""
         raise NotImplementedError
 
     def prepare(self, stream: Stream) -> Features:
@@ -281,7 +281,7 @@ class Fusion(Interface):
         """Restore what ``state`` returned. Default: nothing."""
 
     def online(self) -> Any:
-        """A stepper for ``fw monitor`` (see fw.framework.online). Default: None (fw fuses the whole prefix)."""
+        """A stepper for ``fw monitor`` (see fw.framework.steppers). Default: None (fw fuses the whole prefix)."""
         return None
 
 
@@ -321,7 +321,7 @@ class FitHead(Interface):
         """Called with the data set's classes before ``fit``. Default: nothing."""
 
     def online(self) -> Any:
-        """A stepper for ``fw monitor`` (see fw.framework.online). Default: None (fw labels the whole prefix)."""
+        """A stepper for ``fw monitor`` (see fw.framework.steppers). Default: None (fw labels the whole prefix)."""
         return None
 
     def logits(self, X: list[Features]) -> np.ndarray:
@@ -358,7 +358,7 @@ class NeuralHead(Interface):
 
 class Stepper(Interface):
     """What an ``online()`` returns (of an encoder, a fusion, a fit head, or a torch module an encoder or head
-    built): it takes each new piece of a stream once, for ``fw monitor`` (see fw.framework.online). Not a kind:
+    built): it takes each new piece of a stream once, for ``fw monitor`` (see fw.framework.steppers). Not a kind:
     steppers are not registered. The attributes below are optional, with these defaults."""
 
     required = ("push",)
@@ -384,6 +384,50 @@ class Decision(Interface):
     def decide(self, step_pred: np.ndarray, n_classes: int, safe: int | None) -> tuple[int, np.ndarray]:
         """(the episode's class index, the vote share of every class)."""
         raise NotImplementedError
+
+
+class Detector(Interface):
+    """Kind ``detector``, Algorithm 1's first stage: watches the episode tick by tick and says *that* something went
+    wrong (the identifier then says what). fw feeds it one row per tick (``tick`` s apart): with tag ``input: streams``
+    the streams it reads (the study's ``detect.streams``, by default each of the study's streams up to its first
+    vector or trained encoder) after their fit encoders, each stream as the mean and the maximum of its rows in the
+    tick (its last row held when none arrived); with ``input: probabilities`` the identifier's class probabilities.
+    Tag ``fit_on``: ``safe`` (fitted on safe executions only) or ``all`` (every training episode, with its class and
+    onset). A score above the threshold is an alarm. The threshold is the detector's own where it gives one
+    (:meth:`threshold`), else fw calibrates it on safe training episodes held out from the fit, for the false-alarm
+    budget the study states (``detect.false_alarms``); threshold and calibration are saved with the model."""
+
+    required = ("fit", "online", "state", "load_state")
+
+    def bind(self, classes: list[str], safe_class: str) -> None:
+        """Called with the data set's classes before ``fit`` (a detector on the identifier's probabilities needs
+        the safe class). Default: nothing."""
+
+    def fit(self, X: list[np.ndarray], y: np.ndarray, onsets: list[int | None]) -> None:
+        """``X``: each training episode's rows (T x D, one per tick); ``y``: their class indices; ``onsets``: the
+        index of the first tick at or after the true onset (None: safe, or not known)."""
+
+    def online(self) -> Any:
+        """A stepper whose ``push(row)`` takes one tick's row (D) and gives that tick's score (higher: more
+        anomalous; nan: nothing to say yet), at a cost that does not grow with the episode."""
+        raise NotImplementedError
+
+    def scores(self, X: np.ndarray) -> np.ndarray:
+        """The T scores of one episode's rows, as ``online()`` gives them tick by tick. Default: the stepper over
+        the rows (define it where a whole-sequence computation is faster; it must equal the stepper's)."""
+        stepper = self.online()
+        return np.array([stepper.push(row) for row in np.asarray(X, dtype=np.float64)], dtype=np.float64)
+
+    def threshold(self) -> float | None:
+        """A threshold of the detector's own (a rule's fixed probability); None: fw calibrates one. Default: None."""
+        return None
+
+    def state(self) -> dict[str, Any]:
+        """What ``fit`` learnt, as numpy arrays and JSON values (saved with the pipeline, no pickles)."""
+        return {}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore what ``state`` returned."""
 
 
 # ---- kinds and tags ---------------------------------------------------------------------------------
@@ -416,6 +460,8 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("importer", "imports recordings with `fw data import`", {None: Importer}, {}),
     Kind("exporter", "writes a data set in another format with `fw data export`", {None: Exporter}, {}),
     Kind("source", "gives one episode as it happens, for `fw monitor`", {None: Source}, {}),
+    Kind("detector", "watches the stream tick by tick and says that something went wrong (Algorithm 1)",
+         {None: Detector}, {"input": "streams", "fit_on": "safe"}),
 )}
 
 # The tag vocabulary: every tag a component may give, with the values it may take (None: any value).
@@ -424,11 +470,13 @@ TAGS: dict[str, tuple[tuple[Any, ...] | None, str]] = {
                                       "lightning: builds a torch module trained end to end"),
     "modality": (None, "encoders: the stream modalities accepted as raw input (a tuple, or 'any'); "
                        "datasets: the modalities they give"),
-    "input": (("raw", "sequence", "vector", "any"), "what it takes; an encoder with `modality` takes raw "
-                                                    "streams unless it says otherwise"),
+    "input": (("raw", "sequence", "vector", "any", "streams", "probabilities"),
+              "what it takes; an encoder with `modality` takes raw streams unless it says otherwise; a detector: "
+              "streams (the encoded streams, a row per tick) or probabilities (the identifier's, each tick)"),
     "output": (("sequence", "vector", "same"), "what it gives (same: as its input)"),
     "frozen": ((True, False), "a fit encoder whose output does not depend on the train split: cached on disk"),
     "steps": ((True, False), "a head that labels every step (for decision: majority-vote)"),
+    "fit_on": (("safe", "all"), "a detector fitted on safe executions only, or on every training episode"),
     "cells": (("keep",), "an encoder whose output keeps a frame CNN's grid cells in their layout (channels, cells "
                          "fastest), so a later `cells: N` can still read them"),
 }

@@ -81,3 +81,13 @@ def decide_set(scores: np.ndarray, threshold: float, safe: int | None) -> np.nda
     if safe is not None and chosen[safe] and chosen.sum() > 1:
         chosen[safe] = False
     return chosen.astype(np.int8)
+
+
+def onset_of(times: np.ndarray, step_pred: np.ndarray, cls: int, persistence: int = 1) -> float | None:
+    """The time the anomaly ``cls`` started: the first step of the first run of ``persistence`` steps labelled so."""
+    run = 0
+    for i, label in enumerate(np.asarray(step_pred)):
+        run = run + 1 if int(label) == cls else 0
+        if run >= persistence:
+            return float(times[i - run + 1])
+    return None

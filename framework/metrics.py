@@ -64,7 +64,6 @@ def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
         out["components"] = {k: mean_std([c[k] for c in components if k in c]) for k in components[0]}
     online = [r["online"] for r in per_split if r.get("online")]
     if online:
-        from .online import online_metrics
         flat = [online_metrics(o) for o in online]
         keys = list(dict.fromkeys(k for f in flat for k in f))
         out["online"] = {k: mean_std([f[k] for f in flat if k in f]) for k in keys}
@@ -133,6 +132,28 @@ def holm(pvalues: dict[str, float], alpha: float = 0.05) -> dict[str, bool]:
         still = still and pvalues[key] <= alpha / (len(order) - i)
         out[key] = still
     return out
+
+
+def online_metrics(online: dict[str, Any]) -> dict[str, float]:
+    """The numbers of :func:`evaluate_online` as flat MLflow metric names."""
+    out: dict[str, float] = {}
+
+    def put(prefix: str, b: dict[str, Any]) -> None:
+        out[f"{prefix}detection_rate"] = b["detection_rate"]
+        out[f"{prefix}accuracy_at_detection"] = b["accuracy_at_detection"]
+        out[f"{prefix}delay_mean_s"] = b["delay_s"]["mean"]
+        out[f"{prefix}delay_median_s"] = b["delay_s"]["median"]
+        out[f"{prefix}onset_error_mean_s"] = b["onset_error_s"]["mean"]
+
+    put("online_", online["overall"])
+    for c, b in online["per_class"].items():
+        put(f"online_{c}_", b)
+    out["online_false_alarm_rate"] = online["false_alarms"]["rate"]
+    for point in online["earliness"]:
+        out[f"online_f1_at_{point['after_onset_s']:g}s"] = point["f1_weighted"]
+    out["online_latency_p50_ms"] = online["latency_ms"]["p50"]
+    out["online_latency_p99_ms"] = online["latency_ms"]["p99"]
+    return {k: float(v) for k, v in out.items() if v is not None and np.isfinite(v)}
 
 
 def online_table(online: list[dict[str, Any]]) -> dict[str, dict[str, float]]:

@@ -11,7 +11,7 @@ import numpy as np
 from .compose import compose
 from .episodes import EPISODE_FILE, MANIFEST, Episode, Stream, check_episode_folder, open_dataset, read_episode
 from .errors import DataError, FwError, cut
-from .online import onset_of
+from .decision import onset_of
 from .pipeline import Pipeline
 from .study import study_from_dict
 from .tracking import model_of_run

@@ -203,7 +203,7 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
                 result["multi_label"][part] = multilabel_scores(truth[keep], decided[keep], known)
     result["predictions"] = prediction_rows(predictions, data.classes, split)
     if plan.study.evaluate.online is not None:
-        from .online import evaluate_online
+        from .online_eval import evaluate_online
         result["online"] = evaluate_online(pipe, test, plan.study.evaluate.online)
     return pipe, result
 
@@ -267,7 +267,7 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
         out[f"noise_{p}_f1_weighted"] = res["f1_weighted"]
     out.update(result.get("components", {}))
     if "online" in result:
-        from .online import online_metrics
+        from .metrics import online_metrics
         out.update(online_metrics(result["online"]))
     for level, res in levels(result).items():
         for k in SUMMARY_KEYS:
@@ -538,7 +538,7 @@ def _run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data:
                 flat[f"unknown_auroc_{score}_{re.sub(r'[^A-Za-z0-9_.-]', '_', held)}_mean"] = res["auroc"]["mean"]
     online = {n: r["online"]["earliness"] for n, r in per_split.items() if "online" in r}
     if online and study.tracking.plots:
-        from .online import earliness_png
+        from .online_eval import earliness_png
         earliness_png({study.name: list(online.values())}, f"{study.name}: earliness (mean ± std over splits)",
                       out / "earliness.png")
     tracker.metrics(run_id, flat)
@@ -655,7 +655,7 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
             curves = {label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
                       for label, r in results.items()}
             if results and all(curves.values()):
-                from .online import earliness_png
+                from .online_eval import earliness_png
                 earliness_png(curves, f"{study.name}: earliness per row (mean ± std over {n} splits)",
                               out / "earliness.png")
             for name in ("comparison.csv", "comparison.json", "comparison.png", "confusions_case.png",

@@ -287,6 +287,46 @@ class EvaluateSpec(_Strict):
                                                         "false alarms, onset error, earliness curve")
 
 
+class DetectSpec(_Strict):
+    """The anomaly detector of Algorithm 1 (``detect:``): in YAML a detector (``hmm-monitor`` or
+    ``{hmm-monitor: {states: 8}}``), or a mapping with ``detector:`` and the settings below."""
+
+    detector: ComponentRef
+    streams: dict[str, StreamSpec] | None = Field(
+        None, description="what the detector reads, each stream through fit encoders that keep a sequence (default: "
+                          "each of the study's streams up to its first vector or trained encoder)")
+    false_alarms: float = Field(0.02, gt=0, lt=1, description="the false-alarm budget: the share of safe episodes "
+                                "on which the calibrated threshold may alarm")
+    held_out: float = Field(0.3, gt=0, lt=1, description="share of the train split's safe episodes held out from the "
+                            "detector's fit to calibrate its threshold")
+    tick: float | None = Field(None, gt=0, le=10, description="seconds between the detector's rows (default: "
+                               "evaluate.online.tick, else 0.1)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_yaml(cls, value: Any) -> Any:
+        fields = {"detector", "streams", "false_alarms", "held_out", "tick"}
+        if isinstance(value, str) or (isinstance(value, dict) and len(value) == 1 and not set(value) & fields):
+            return {"detector": value}
+        return value
+
+    @field_validator("streams")
+    @classmethod
+    def _stream_names(cls, streams: dict[str, StreamSpec] | None) -> dict[str, StreamSpec] | None:
+        for name in streams or {}:
+            if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name):
+                raise ValueError(f"stream name {name!r} must be an identifier (letters, digits, _)")
+        return streams
+
+    def to_yaml(self) -> Any:
+        out = self.model_dump(mode="json", exclude_none=True)
+        out["detector"] = self.detector.to_yaml()
+        if self.streams:
+            out["streams"] = {k: {"modality": s.modality, "encoders": [e.to_yaml() for e in s.encoders]}
+                              for k, s in self.streams.items()}
+        return out
+
+
 class RobustnessSpec(_Strict):
     pixel_dropout: list[float] = Field(default_factory=list, description="test-time noise: each pixel of the test "
                                        "frames (of every camera) is zeroed with probability p, for every p listed "
@@ -307,6 +347,8 @@ class Study(_Strict):
     streams: dict[str, StreamSpec] = Field(min_length=1)
     fusion: ComponentRef | None = None
     head: ComponentRef
+    detect: DetectSpec | None = Field(None, description="a detector that says *that* something went wrong, tick by "
+                                      "tick (Algorithm 1); the head then says what, on the history up to the detection")
     decision: Literal["majority-vote", "episode"] = "episode"
     vote: Literal["anomalies", "all"] = Field(
         "anomalies", description="majority-vote: over the anomaly classes (Algorithm 3: safe only when no step is an "
@@ -356,6 +398,8 @@ class Study(_Strict):
         out["head"] = self.head.to_yaml()
         if self.fusion:
             out["fusion"] = self.fusion.to_yaml()
+        if self.detect:
+            out["detect"] = self.detect.to_yaml()
         return out
 
     def to_yaml(self) -> str:

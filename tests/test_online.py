@@ -14,8 +14,10 @@ from test_saif import CLASSES, saif_episode, saif_study
 
 from fw.framework.compose import compose
 from fw.framework.episodes import DatasetWriter, open_dataset
-from fw.framework.online import (ConvMaxStepper, Detector, LiveEpisode, OnlineSettings, episode_messages, onset_of,
-                                 run_online)
+from fw.framework.decision import onset_of
+from fw.framework.messages import LiveEpisode, episode_messages
+from fw.framework.monitor import Detector, OnlineSettings, run_online
+from fw.framework.steppers import ConvMaxStepper
 from fw.framework.pipeline import Pipeline
 from fw.framework.study import study_from_dict
 
@@ -258,7 +260,7 @@ def test_the_live_view_shows_each_camera_as_its_own_image(tmp_path):
     import sys
 
     from fw.framework.liveview import RerunView
-    from fw.framework.online import Message
+    from fw.framework.messages import Message
     rrd = tmp_path / "two.rrd"
     view = RerunView(str(rrd), "ep", ["safe", "DIS"], 0.5)
     for k in range(3):

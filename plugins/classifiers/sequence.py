@@ -119,7 +119,7 @@ class RecurrentModule(nn.Module):
         """Tick by tick: the hidden state carried from one push to the next (a bidirectional network runs on
         the prefix instead)."""
         if self.rnn.bidirectional:
-            from fw.framework.online import PrefixStepper
+            from fw.framework.steppers import PrefixStepper
             return PrefixStepper(self)  # type: ignore[return-value]
         return RecurrentStepper(self)
 

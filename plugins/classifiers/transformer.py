@@ -92,7 +92,7 @@ class TransformerModule(nn.Module):
     def online(self) -> object:
         """A causal head labelling steps: the keys and values cached (:class:`CausalStepper`); otherwise (pooled
         over the episode, or attending both ways) the transformer runs on the prefix every tick."""
-        from fw.framework.online import PrefixStepper
+        from fw.framework.steppers import PrefixStepper
         norm_first = any(layer.norm_first for layer in self.encoder.layers)
         if self.causal and self.steps and self.out is not None and not norm_first:
             return CausalStepper(self)

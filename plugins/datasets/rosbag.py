@@ -289,7 +289,7 @@ class RosbagSource:
         return None  # it replays the user's bag
 
     def open(self, hints: dict[str, Any]) -> Any:
-        from fw.framework.online import LiveEpisode, episode_messages
+        from fw.framework.messages import LiveEpisode, episode_messages
         map_path, bag = Path(self.config.map).expanduser(), Path(self.config.path).expanduser()
         bag_map = load_map(map_path)
         reader = _Unlabelled()

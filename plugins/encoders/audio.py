@@ -19,7 +19,7 @@ from torch import nn
 
 from fw.framework.contract import Features, hookimpl
 from fw.framework.errors import DataError
-from fw.framework.online import ConvMaxStepper
+from fw.framework.steppers import ConvMaxStepper
 
 
 class MfccConfig(BaseModel):

@@ -338,7 +338,7 @@ class FrameCnn:
 
 class OnlineFrameCnn:
     """A frame CNN online: each new frame (at ``fps``) through the network once. Its forward takes longer than a
-    decision tick may, so fw runs it in a worker thread (``background``; see fw.framework.online)."""
+    decision tick may, so fw runs it in a worker thread (``background``; see fw.framework.steppers)."""
 
     background = True
 

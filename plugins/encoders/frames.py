@@ -7,7 +7,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from fw.framework.contract import Features, hookimpl
-from fw.framework.online import StatelessRowwise
+from fw.framework.steppers import StatelessRowwise
 
 
 class FramePixelsConfig(BaseModel):

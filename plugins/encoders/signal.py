@@ -11,7 +11,7 @@ from torch import nn
 from fw.framework.contract import Features, hookimpl
 from fw.framework.episodes import settled, settled_index
 from fw.framework.errors import CompositionError, DataError
-from fw.framework.online import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
+from fw.framework.steppers import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
 
 
 class ChannelsConfig(BaseModel):

@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from fw.framework.contract import Features, hookimpl
 from fw.framework.errors import DataError
-from fw.framework.online import RowwiseEncoder, StatelessRowwise
+from fw.framework.steppers import RowwiseEncoder, StatelessRowwise
 
 EXISTS = ("yes", "no", "unknown")
 SLOT_FEATURES = ("present", "exists_yes", "exists_no", "exists_unknown", "moved", "displacement", "tilt", "on_top",

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from fw.framework.episodes import EPISODE_FILE, MANIFEST, read_episode, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
-from fw.framework.online import LiveEpisode, episode_messages
+from fw.framework.messages import LiveEpisode, episode_messages
 
 
 class ReplayConfig(BaseModel):

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from fw.framework.episodes import MANIFEST, read_manifest
 from fw.framework.errors import DataError
-from fw.framework.online import LiveEpisode, Message
+from fw.framework.messages import LiveEpisode, Message
 
 from . import Camera, recorded
 

@@ -1,0 +1,105 @@
+"""A study's ``evaluate: {online: ...}``: every test episode replayed through the monitor, and the figures a robot
+user picks a method by (detection rate, delay, false alarms, identification at the detection, earliness)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .episodes import Episode
+from .messages import LiveEpisode, episode_messages
+from .monitor import OnlineSettings, run_online
+
+def _prediction_at(row: dict[str, Any], at: float, classes: list[str], safe: int | None) -> int:
+    """What the monitor said by time ``at``: the detected class once detected, the end-of-task decision after
+    the end, else the safe class."""
+    if row["detected_at"] is not None and row["detected_at"] <= at + 1e-9:
+        return classes.index(row["detected"])
+    if at >= row["end"]:
+        return classes.index(row["final"])
+    return safe if safe is not None else classes.index(row["final"])
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    if len(v) == 0:
+        return {"mean": float("nan"), "median": float("nan"), "n": 0}
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "n": int(len(v))}
+
+
+def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, Any]:
+    """Algorithm 1 over every episode (as fast as possible, to the end of each): per class and overall the delay
+    from the true onset to the detection, identification accuracy at detection, detection rate, false alarms on
+    safe episodes, onset error (per-step heads) and the earliness curve (weighted F at seconds after the onset)."""
+    from .metrics import scores
+    settings = OnlineSettings(spec.tick, spec.threshold, spec.persistence, spec.background_lag)
+    classes, safe = pipe.classes, pipe.index.get(pipe.safe_class)
+    rows = []
+    latencies: list[float] = []
+    modalities = sorted({p.modality for p in pipe.plan.streams.values()})
+    for ep in episodes:
+        live = LiveEpisode(ep.id, episode_messages(ep, modalities), label=ep.label, onset=ep.onset)
+        result = run_online(pipe, live, settings, stop_at_detection=False, window=spec.window)
+        s = result["summary"]
+        latencies.extend(r["latency_ms"] for r in result["ticks"][1:])  # the first tick pays one-time set-up
+        rows.append({"episode": ep.id, "true": ep.label, "onset": ep.onset, "detected_at": s["detected_at"],
+                     "detected": s["class"] if s["detected"] else None, "estimated_onset": s["onset"],
+                     "final": s["final_class"], "end": result["ticks"][-1]["t"] if result["ticks"] else 0.0})
+    anomalies = [r for r in rows if r["true"] != pipe.safe_class]
+
+    def block(subset: list[dict[str, Any]]) -> dict[str, Any]:
+        det = [r for r in subset if r["detected"] is not None]
+        tim = [r for r in det if r["onset"] is not None]
+        est = [r for r in tim if r["estimated_onset"] is not None]
+        return {"episodes": len(subset), "detection_rate": len(det) / len(subset) if subset else float("nan"),
+                "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else float("nan"),
+                "delay_s": _stats([r["detected_at"] - r["onset"] for r in tim]),
+                "early_alarms": sum(r["detected_at"] < r["onset"] for r in tim),
+                "onset_error_s": _stats([abs(r["estimated_onset"] - r["onset"]) for r in est])}
+
+    safe_rows = [r for r in rows if r["true"] == pipe.safe_class]
+    out: dict[str, Any] = {"overall": block(anomalies), "per_class": {
+        c: block([r for r in anomalies if r["true"] == c]) for c in classes if c != pipe.safe_class}}
+    out["false_alarms"] = {"safe_episodes": len(safe_rows), "alarms": sum(r["detected"] is not None for r in safe_rows),
+                           "rate": float(np.mean([r["detected"] is not None for r in safe_rows])) if safe_rows
+                           else float("nan")}
+    reference = float(np.median([r["onset"] for r in anomalies if r["onset"] is not None])) \
+        if any(r["onset"] is not None for r in anomalies) else 0.0
+    curve = []
+    y_true = np.array([classes.index(r["true"]) for r in rows])
+    for after in spec.after_onset:
+        y_pred = np.array([_prediction_at(r, (r["onset"] if r["onset"] is not None else reference) + after, classes, safe)
+                           for r in rows])
+        curve.append({"after_onset_s": float(after), "f1_weighted": scores(y_true, y_pred, classes)["f1_weighted"]})
+    out["earliness"] = curve
+    lat = np.asarray(latencies or [0.0])
+    out["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+    out["episodes"] = rows
+    return out
+
+
+def earliness_png(curves: dict[str, list[list[dict[str, float]]]], title: str, path: Path) -> Path:
+    """Weighted F against seconds after the onset: one line per row (mean over splits, band: ± std)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
+    for label, per_split in curves.items():
+        x = np.array([p["after_onset_s"] for p in per_split[0]])
+        f = np.array([[p["f1_weighted"] for p in c] for c in per_split])
+        mean, std = f.mean(0), f.std(0)
+        ax.plot(x, mean * 100, marker="o", label=label)
+        ax.fill_between(x, (mean - std) * 100, (mean + std) * 100, alpha=0.15)
+    ax.set_xlabel("seconds after the anomaly's onset")
+    ax.set_ylabel("weighted F-score (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    if len(curves) > 1:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
