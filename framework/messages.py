@@ -108,3 +108,20 @@ def history(episode_id: str, messages: dict[str, list[Message]]) -> Episode:
     detection (Algorithm 1)."""
     streams = {m: chunk_stream(m, msgs) for m, msgs in messages.items() if msgs}
     return Episode(episode_id, "", streams)
+
+
+def tick_batches(messages: Iterator[Message], tick: float) -> Iterator[tuple[float, list[Message], bool]]:
+    """The messages grouped by decision tick: ``(t, the messages that arrived after the previous tick and by t,
+    last)`` for t = tick, 2 tick, ...; the last batch (``last`` True) closes the episode at its last message (or at
+    the tick due then). ``fw monitor`` and the offline replay of a detector's rows tick the same way."""
+    next_tick, last_t = tick, 0.0
+    batch: list[Message] = []
+    for msg in messages:
+        while msg.t > next_tick + 1e-9:
+            yield next_tick, batch, False
+            batch = []
+            last_t = next_tick
+            next_tick = round(next_tick + tick, 9)
+        batch.append(msg)
+        last_t = max(last_t, msg.t)
+    yield max(last_t, next_tick if next_tick <= last_t + tick else last_t), batch, True

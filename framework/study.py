@@ -297,15 +297,16 @@ class DetectSpec(_Strict):
                           "each of the study's streams up to its first vector or trained encoder)")
     false_alarms: float = Field(0.02, gt=0, lt=1, description="the false-alarm budget: the share of safe episodes "
                                 "on which the calibrated threshold may alarm")
-    held_out: float = Field(0.3, gt=0, lt=1, description="share of the train split's safe episodes held out from the "
-                            "detector's fit to calibrate its threshold")
+    folds: int = Field(4, ge=2, le=50, description="the safe training episodes are cut into this many folds; each "
+                       "fold is scored by the detector fitted without it, and the threshold is calibrated on those "
+                       "held-out scores")
     tick: float | None = Field(None, gt=0, le=10, description="seconds between the detector's rows (default: "
                                "evaluate.online.tick, else 0.1)")
 
     @model_validator(mode="before")
     @classmethod
     def _from_yaml(cls, value: Any) -> Any:
-        fields = {"detector", "streams", "false_alarms", "held_out", "tick"}
+        fields = {"detector", "streams", "false_alarms", "folds", "tick"}
         if isinstance(value, str) or (isinstance(value, dict) and len(value) == 1 and not set(value) & fields):
             return {"detector": value}
         return value

@@ -611,6 +611,81 @@ class _Suite:
                                        steps and sequence)
 
 
+    # ---- detectors
+    def _detector_data(self) -> tuple[list[np.ndarray], np.ndarray, list[int | None]]:
+        """Toy executions, one row per tick: a smooth path with noise; the anomalous ones leave it at their onset
+        (rows for ``input: streams``), or the identifier's probabilities turning to the anomaly (``probabilities``)."""
+        rng = np.random.default_rng(3)
+        X, y, onsets = [], [], []
+        for i in range(12):
+            n = 40 + i % 3
+            t = np.linspace(0, 1, n)[:, None]
+            anomalous = i % 3 == 2
+            onset = 25 if anomalous else None
+            if self.tags.get("input") == "probabilities":
+                p = np.tile([0.9, 0.1], (n, 1))
+                if anomalous:
+                    p[onset:] = [0.05, 0.95]
+                rows = p
+            else:
+                rows = np.hstack([np.sin(3 * t), np.cos(2 * t), t]) + rng.normal(0, 0.05, (n, 3))
+                if anomalous:
+                    rows[onset:, 0] += 3.0
+            X.append(rows)
+            y.append(1 if anomalous else 0)
+            onsets.append(onset)
+        return X, np.array(y), onsets
+
+    def _detector(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
+        X, y, onsets = self._detector_data()
+        fit_idx = [i for i in range(len(X)) if i < 8]
+
+        def fitted() -> Any:
+            det = self.make()
+            optional(det, "bind")(CLASSES, SAFE)
+            det.fit([X[i] for i in fit_idx], y[fit_idx], [onsets[i] for i in fit_idx])
+            return det
+
+        def online_scores(det: Any, rows: np.ndarray) -> np.ndarray:
+            stepper = det.online()
+            return np.array([float(stepper.push(r)) for r in rows])
+
+        def stepwise() -> str:
+            det = fitted()
+            for rows in X[8:]:
+                s = online_scores(det, rows)
+                _expect(s.shape == (len(rows),), f"the stepper gave {s.shape} scores for {len(rows)} ticks")
+                whole = np.asarray(optional(det, "scores")(rows), dtype=np.float64)
+                _expect(whole.shape == s.shape and bool(np.allclose(whole, s, atol=1e-5, equal_nan=True)),
+                        "scores(X) differs from the stepper's scores tick by tick")
+            return f"{len(X) - 8} episodes"
+
+        def higher_when_anomalous() -> str:
+            det = fitted()
+            safe = [np.nanmax(online_scores(det, X[i])) for i in range(8, 12) if y[i] == 0]
+            bad = [np.nanmax(online_scores(det, X[i])) for i in range(8, 12) if y[i] == 1]
+            _expect(min(bad) > max(safe), f"an anomalous episode's highest score ({min(bad):.3g}) is not above every "
+                                          f"safe one's ({max(safe):.3g}): higher scores must mean more anomalous")
+            return f"{min(bad):.3g} > {max(safe):.3g}"
+
+        def state() -> None:
+            det = fitted()
+            fresh = self.make()
+            optional(fresh, "bind")(CLASSES, SAFE)
+            fresh.load_state(_through_disk(det.state()))
+            _expect(bool(np.allclose(online_scores(det, X[9]), online_scores(fresh, X[9]), atol=1e-6, equal_nan=True)),
+                    "a fresh instance given state() scores otherwise")
+
+        def seeded() -> None:
+            _expect(bool(np.allclose(online_scores(fitted(), X[10]), online_scores(fitted(), X[10]), equal_nan=True)),
+                    "the same data fitted another detector")
+
+        yield "the stepper gives one score per tick, as scores(X) does", stepwise
+        yield "an anomalous execution scores higher than safe ones", higher_when_anomalous
+        yield "state/load_state into a fresh instance scores alike (no pickles)", state
+        yield "the same data fits the same detector", seeded
+
+
 def check_component(registry: Registry, kind: str, name: str, params: dict[str, Any] | None = None) -> list[Check]:
     """Every check of one component (built from ``params``, default its ``example_params()``)."""
     return list(_Suite(registry, registry.get(kind, name), params).run())

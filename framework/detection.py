@@ -1,0 +1,285 @@
+"""Algorithm 1's first stage: a study's ``detect:`` fitted, calibrated and run tick by tick.
+
+A **detector** (kind ``detector``, see the contract) scores one row per tick. For a detector with ``input: streams``
+the rows come from a :class:`Feed`: the streams it reads (``DetectPlan.streams``) through their fit encoders, each
+stream's new rows of the tick summed up as their mean and their maximum (its last summary held when a tick brought
+none, zeros before its first row). The feed runs the encoders' steppers on the messages of each tick, online in
+``fw monitor`` and offline alike (:func:`replay`: an episode replayed as messages), so the rows a detector is fitted
+and calibrated on are the rows it sees on the robot. A detector with ``input: probabilities`` reads the identifier's
+class probabilities each tick and gives its own threshold.
+
+**Calibration** (:func:`fit_detection`): the safe training episodes are cut into ``detect.folds`` folds; each fold's
+episodes are scored by the detector fitted without them, and the highest score of each (its *maximum*: the score
+that decides whether the episode would have raised an alarm) is kept. The threshold is the value those held-out
+maxima exceed in at most a share ``detect.false_alarms`` of safe episodes: their empirical quantile (the
+``ceil((n + 1)(1 - budget))``-th smallest of n, as split-conformal prediction takes it) when there are enough of
+them, else the quantile of a Gumbel law fitted to them by moments (extreme-value theory: a maximum's law), never
+below the largest one seen. The detector that runs is fitted on every fit episode. The threshold, the held-out
+maxima and how the threshold was found are saved with the model and logged.
+
+The **onset** at a detection: the first tick of the run of ticks, ending at the detection, whose scores all exceed
+the calibration's ``onset_level`` (the 95th percentile of the held-out safe ticks' scores).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from .contract import Features, optional
+from .episodes import Episode
+from .errors import FwError
+from .messages import Message, chunk_stream, episode_messages, tick_batches
+from .steppers import RowwiseEncoder, concat_features, online_of
+
+EULER = 0.5772156649015329
+
+
+class Feed:
+    """The rows a stream-reading detector sees: one per tick, each stream's new rows summed up (mean, max)."""
+
+    def __init__(self, streams: dict[str, Any], encoders: dict[str, list[Any]], dims: dict[str, int]):
+        self.names = sorted(streams)
+        self.modality = {n: streams[n].modality for n in self.names}
+        self.dims = dims
+        self.steppers = {n: [online_of(e, RowwiseEncoder) for e in encoders[n]] for n in self.names}
+        self.encoders = encoders
+        self.pending: dict[str, list[Message]] = {n: [] for n in self.names}
+        self.held = {n: np.zeros(2 * dims[n]) for n in self.names}
+        self._by_modality: dict[str, list[str]] = {}
+        for n in self.names:
+            self._by_modality.setdefault(self.modality[n], []).append(n)
+
+    @property
+    def modalities(self) -> list[str]:
+        return sorted(set(self.modality.values()))
+
+    def push(self, msg: Message) -> None:
+        for name in self._by_modality.get(msg.modality, ()):
+            self.pending[name].append(msg)
+
+    def _rows(self, name: str, final: bool) -> np.ndarray | None:
+        msgs, self.pending[name] = self.pending[name], []
+        item: Any = chunk_stream(self.modality[name], msgs) if msgs else None
+        for stepper in self.steppers[name]:
+            out = stepper.push(item) if item is not None else None
+            if final:
+                out = concat_features(out, optional(stepper, "finish")())
+            item = out
+            if item is None and not final:
+                return None
+        if item is None:
+            return None
+        if not isinstance(item, Features):
+            item = Features.from_stream(item)
+        values = np.asarray(item.values, dtype=np.float64).reshape(-1, self.dims[name])
+        return values if len(values) else None
+
+    def tick(self, final: bool = False) -> np.ndarray:
+        parts = []
+        for name in self.names:
+            rows = self._rows(name, final)
+            if rows is not None:
+                self.held[name] = np.concatenate([rows.mean(axis=0), rows.max(axis=0)])
+            parts.append(self.held[name])
+        return np.concatenate(parts)
+
+
+def replay(episode: Episode, make_feed: Any, tick: float) -> tuple[np.ndarray, np.ndarray]:
+    """An episode's tick times and rows (T x D), as the feed gives them online."""
+    feed = make_feed()
+    times, rows = [], []
+    for t, batch, last in tick_batches(episode_messages(episode, feed.modalities), tick):
+        for msg in batch:
+            feed.push(msg)
+        times.append(t)
+        rows.append(feed.tick(final=last))
+    return np.asarray(times), np.stack(rows) if rows else np.zeros((0, sum(2 * d for d in feed.dims.values())))
+
+
+def threshold_for(maxima: np.ndarray, budget: float) -> tuple[float, str]:
+    """The threshold that the held-out safe maxima exceed in at most ``budget`` of the episodes, and the method."""
+    m = np.sort(np.asarray([x for x in maxima if np.isfinite(x)], dtype=np.float64))
+    if len(m) == 0:
+        raise FwError("the detector gave no score on any held-out safe episode: nothing to calibrate a threshold on")
+    rank = math.ceil((len(m) + 1) * (1 - budget))
+    above = float(np.nextafter(m[-1], np.inf))  # an alarm needs score >= threshold: strictly above every maximum
+    if rank <= len(m):
+        value = float(m[rank - 1])
+        return (above if value >= m[-1] else float(np.nextafter(value, np.inf))), "empirical"
+    beta = float(np.std(m, ddof=1)) * math.sqrt(6) / math.pi if len(m) > 1 else 0.0
+    mu = float(np.mean(m)) - EULER * beta
+    gumbel = mu - beta * math.log(-math.log(1 - budget))
+    return max(gumbel, above), "gumbel"
+
+
+@dataclass
+class FittedDetection:
+    """A study's detector after :func:`fit_detection`: what runs, its feed, its threshold and its calibration."""
+
+    name: str
+    detector: Any
+    reads: str  # "streams" or "probabilities"
+    tick: float
+    threshold: float
+    calibration: dict[str, Any] = field(default_factory=dict)
+    streams: dict[str, Any] = field(default_factory=dict)  # name -> StreamPlan (its fit steps)
+    encoders: dict[str, list[Any]] = field(default_factory=dict)
+    dims: dict[str, int] = field(default_factory=dict)
+
+    def feed(self) -> Feed:
+        return Feed(self.streams, self.encoders, self.dims)
+
+    @property
+    def modalities(self) -> list[str]:
+        return sorted({p.modality for p in self.streams.values()})
+
+    def rows(self, episode: Episode) -> tuple[np.ndarray, np.ndarray]:
+        return replay(episode, self.feed, self.tick)
+
+    def watch(self) -> "Watch":
+        return Watch(self)
+
+    def summary(self) -> dict[str, Any]:
+        """What is logged: the detector, its threshold and how it was calibrated (no per-episode arrays)."""
+        cal = {k: v for k, v in self.calibration.items() if k != "maxima"}
+        return {"detector": self.name, "reads": self.reads, "tick": self.tick, "threshold": self.threshold, **cal}
+
+
+class Watch:
+    """The detector over one live episode: ``push`` every message, ``tick`` every tick -> (score, alarm)."""
+
+    def __init__(self, fitted: FittedDetection):
+        self.fitted = fitted
+        self.feed = fitted.feed() if fitted.reads == "streams" else None
+        self.stepper = fitted.detector.online()
+        self.threshold = fitted.threshold
+        self.onset_level = fitted.calibration.get("onset_level", fitted.threshold)
+        self.times: list[float] = []
+        self.scores: list[float] = []
+
+    def push(self, msg: Message) -> None:
+        if self.feed is not None:
+            self.feed.push(msg)
+
+    def tick(self, t: float, probs: np.ndarray | None = None, final: bool = False) -> tuple[float, bool]:
+        if self.feed is not None:
+            row = self.feed.tick(final)
+        elif probs is None:
+            row = None
+        else:
+            row = np.asarray(probs, dtype=np.float64)
+        score = float(self.stepper.push(row)) if row is not None else float("nan")
+        self.times.append(t)
+        self.scores.append(score)
+        return score, bool(np.isfinite(score) and score >= self.threshold)
+
+    def onset(self) -> float | None:
+        """The first tick of the run of ticks, ending now, whose scores exceed the onset level."""
+        i = len(self.scores) - 1
+        if i < 0 or not self.scores[i] > self.onset_level:
+            return None
+        while i > 0 and self.scores[i - 1] > self.onset_level:
+            i -= 1
+        return float(self.times[i])
+
+
+def _fit_encoders(streams: dict[str, Any], episodes: list[Episode]) -> tuple[dict[str, list[Any]], dict[str, int]]:
+    """The detector's streams' fit encoders, fitted on ``episodes``; the dimension of each stream's rows."""
+    encoders, dims = {}, {}
+    for name, plan in streams.items():
+        encs = [s.make() for s in plan.fit]
+        items: list[Any] = []
+        for ep in episodes:
+            stream = ep.streams.get(plan.modality)
+            if stream is None:
+                raise FwError(f"detect: episode '{ep.id}' has no '{plan.modality}' stream for the detector's stream "
+                              f"'{name}' (it has {', '.join(ep.streams)})")
+            items.append(stream)
+        for enc in encs:
+            enc.fit(items, episodes)
+            items = [enc.transform(x) for x in items]
+        first = items[0] if isinstance(items[0], Features) else Features.from_stream(items[0])
+        encoders[name], dims[name] = encs, int(first.dim)
+    return encoders, dims
+
+
+def _onset_index(times: np.ndarray, onset: float | None) -> int | None:
+    if onset is None:
+        return None
+    return int(min(np.searchsorted(times, onset, side="left"), max(len(times) - 1, 0)))
+
+
+def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Episode], seed: int = 0,
+                  tick: float = 0.1, lines: Any = None) -> FittedDetection:
+    """The study's detector fitted on the training episodes and calibrated on held-out safe ones (module docstring)."""
+    spec = plan.spec
+    step = plan.detector
+    reads = plan.reads
+    index = {c: i for i, c in enumerate(classes)}
+
+    def make() -> Any:
+        det = step.make()
+        optional(det, "bind")(list(classes), safe_class)
+        return det
+
+    if reads == "probabilities":
+        det = make()
+        own = optional(det, "threshold")()
+        if own is None:
+            raise FwError(f"detect: detector '{step.name}' reads the identifier's probabilities and gives no threshold "
+                          "of its own; fw calibrates only detectors that read the streams")
+        det.fit([], np.zeros(0, dtype=int), [])
+        return FittedDetection(step.name, det, reads, tick, float(own), {"method": "own", "false_alarms": None})
+    fit_on = step.tags.get("fit_on", "safe")
+    safe = [e for e in train if e.label == safe_class]
+    if len(safe) < 2:
+        raise FwError(f"detect: the train split has {len(safe)} safe episode(s); a detector is fitted and calibrated "
+                      "on safe executions: give the data set more safe episodes")
+    fit_eps = safe if fit_on == "safe" else list(train)
+    encoders, dims = _fit_encoders(plan.streams, fit_eps)
+    fitted = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=encoders,
+                             dims=dims)
+    rows = {e.id: fitted.rows(e) for e in fit_eps}
+    rng = np.random.default_rng([seed, 23])
+    order = rng.permutation(len(safe))
+    k = max(2, min(spec.folds, len(safe)))
+    folds = [set(safe[i].id for i in order[f::k]) for f in range(k)]
+
+    def fit_on_eps(eps: list[Episode]) -> Any:
+        det = make()
+        det.fit([rows[e.id][1] for e in eps], np.array([index[e.label] for e in eps]),
+                [_onset_index(rows[e.id][0], e.onset if e.label != safe_class else None) for e in eps])
+        return det
+
+    maxima, tick_scores = [], []
+    for f, held in enumerate(folds):
+        if lines:
+            lines.phase(f"detector '{step.name}': calibration fold {f + 1} of {k}")
+        det = fit_on_eps([e for e in fit_eps if e.id not in held])
+        for e in safe:
+            if e.id in held:
+                s = np.asarray(optional(det, "scores")(rows[e.id][1]), dtype=np.float64)
+                finite = s[np.isfinite(s)]
+                maxima.append(float(finite.max()) if len(finite) else float("-inf"))
+                tick_scores.extend(finite.tolist())
+    threshold, method = threshold_for(np.asarray(maxima), spec.false_alarms)
+    fitted.detector = fit_on_eps(fit_eps)
+    onset_level = float(np.percentile(tick_scores, 95)) if tick_scores else threshold
+    fitted.threshold = threshold
+    fitted.calibration = {"method": method, "false_alarms": spec.false_alarms, "folds": k,
+                          "held_out_episodes": len(maxima), "onset_level": min(onset_level, threshold),
+                          "maxima": [round(m, 6) for m in maxima],
+                          "held_out_alarm_share": float(np.mean(np.asarray(maxima) >= threshold))}
+    return fitted
+
+
+def scores_of(fitted: FittedDetection, episodes: Iterable[Episode]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each episode's tick times and scores, offline (what the monitor's ticks would give)."""
+    out = []
+    for ep in episodes:
+        times, rows = fitted.rows(ep)
+        out.append((times, np.asarray(optional(fitted.detector, "scores")(rows), dtype=np.float64)))
+    return out
