@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any, Callable
 
 from rich.console import Console
 from rich.markup import escape
@@ -415,7 +416,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
     def show(row: dict) -> None:
         probs = row["probs"]
-        if probs is None:
+        if row.get("score") is not None and probs is None:  # a detector on the streams: its score
+            state = f"[red]DETECTED {row['class']}[/red]" if row["detected"] else "watching"
+            text = (f"t {row['t']:7.2f} s  score {row['score']:8.3f} / {detection_threshold:.3g}  {state}  "
+                    f"({row['latency_ms']:.1f} ms)")
+        elif probs is None:
             text = f"t {row['t']:7.2f} s  waiting for the first features"
         else:
             top = sorted(probs.items(), key=lambda kv: -kv[1])[:3]
@@ -428,9 +433,22 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             console.print(text, highlight=False)
             last_print[0] = row["t"]
 
-    console.print(f"monitoring '{live.id}' with {args.model} (source {name}; tick {settings.tick:g} s, threshold "
-                  f"{settings.threshold:g}, persistence {settings.persistence}; speed "
-                  f"{'as fast as possible' if speed is None else f'{speed:g}x'})", highlight=False)
+    if pipe.detection is not None:
+        det = pipe.detection
+        detection_threshold = det.threshold
+        how = "its own" if det.calibration.get("method") == "own" else (
+            f"calibrated for {det.calibration['false_alarms'] * 100:g} % false alarms on "
+            f"{det.calibration['held_out_episodes']} held-out safe episodes")
+        console.print(f"monitoring '{live.id}' with {args.model} (source {name}; detector {det.name} on "
+                      f"{', '.join(det.modalities) or 'the identifier'}, threshold {det.threshold:.4g} ({how}); tick "
+                      f"{det.tick:g} s; speed {'as fast as possible' if speed is None else f'{speed:g}x'})",
+                      highlight=False)
+    else:
+        detection_threshold = settings.threshold
+        console.print(f"monitoring '{live.id}' with {args.model} (source {name}; detector probability-rule: tick "
+                      f"{settings.tick:g} s, threshold {settings.threshold:g}, persistence {settings.persistence}; "
+                      f"speed {'as fast as possible' if speed is None else f'{speed:g}x'})", highlight=False)
+    on_detect = _detect_command(args.on_detect, console) if args.on_detect else None
     view = None
     if args.rerun:
         from .liveview import RerunView
@@ -446,7 +464,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             view.tick(row)
 
     result = run_online(pipe, live, settings, stop_at_detection=not args.no_stop, speed=speed, window=args.window,
-                        on_tick=on_tick, on_message=view.message if view is not None else None)
+                        on_tick=on_tick, on_message=view.message if view is not None else None, on_detect=on_detect)
     if view is not None:
         view.close(result["summary"])
     if tty:
@@ -463,8 +481,13 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     if summary["detected"]:
         onset = f", anomaly started at {summary['onset']:.2f} s" if summary.get("onset") is not None else ""
         delay = f", {summary['delay_s']:.2f} s after the true onset" if "delay_s" in summary else ""
-        console.print(f"[b]{summary['episode']}[/b]: detected [b]{summary['class']}[/b] at "
-                      f"{summary['detected_at']:.2f} s{onset}{delay}", highlight=False)
+        console.print(f"[b]{summary['episode']}[/b]: detector {summary['detector']['detector']} detected an anomaly "
+                      f"at {summary['detected_at']:.2f} s{onset}{delay}; identified [b]{summary['class']}[/b]",
+                      highlight=False)
+        halted = summary.get("halted")
+        if halted and halted.get("halted_at") is not None:
+            console.print(f"  the source halted the arm at {halted['halted_at']:.2f} s (its joint speed "
+                          f"{halted['joint_speed_after']:.3f} rad/s {halted['held_s']:g} s later)", highlight=False)
     else:
         console.print(f"[b]{summary['episode']}[/b]: end of task, no anomaly detected; decision "
                       f"[b]{summary['final_class']}[/b]", highlight=False)
@@ -483,6 +506,36 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                   f"tick, with one-time set-up: {lat['first_tick']:.0f} ms); "
                   f"log {log}, summary {doc}, timeline {png}", highlight=False)
     return 0
+
+
+def _detect_command(command: str, console: Any) -> Callable[[dict[str, Any]], None]:
+    """``--on-detect COMMAND``: run at the detection (no shell), with FW_DETECTED_CLASS, FW_DETECTED_AT and
+    FW_EPISODE in its environment; a command that fails or cannot start is reported in one line."""
+    import shlex
+    try:
+        argv = shlex.split(command)
+    except ValueError as exc:
+        raise FwError(f"fw monitor --on-detect {command!r}: {exc}") from None
+    if not argv:
+        raise FwError("fw monitor --on-detect: give a command to run at the detection")
+
+    def run(found: dict[str, Any]) -> None:
+        env = {**os.environ, "FW_DETECTED_CLASS": found["class"], "FW_DETECTED_AT": f"{found['t']:.4f}",
+               "FW_EPISODE": str(found["episode"])}
+        try:
+            done = subprocess.run(argv, env=env, timeout=30, capture_output=True, text=True)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            console.print(f"--on-detect: {argv[0]} could not run: {exc}", highlight=False)
+            return
+        if done.returncode != 0:
+            last = (done.stderr or done.stdout).strip().splitlines()
+            console.print(f"--on-detect: {argv[0]} exited with status {done.returncode}"
+                          + (f": {last[-1]}" if last else ""), highlight=False)
+        else:
+            console.print(f"--on-detect: ran {argv[0]} (class {found['class']} at {found['t']:.2f} s)",
+                          highlight=False)
+
+    return run
 
 
 def cmd_explain(args: argparse.Namespace) -> int:
@@ -727,6 +780,9 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                     help="seconds a frame CNN in its worker thread may take before the decision needs its features "
                          "(default: the study's, else 0.2; 0: on the tick)")
     sp.add_argument("--no-stop", action="store_true", help="keep watching after a detection, to the end of the task")
+    sp.add_argument("--on-detect", metavar="COMMAND", help="run COMMAND at the detection (to stop a robot), with "
+                    "FW_DETECTED_CLASS, FW_DETECTED_AT and FW_EPISODE in its environment; the sim source also halts "
+                    "its arm")
     sp.add_argument("--no-wait", action="store_true", help="a tick never waits for the frame CNN's worker: a late "
                     "worker delays the frames' features instead (a robot's loop; the trajectory then depends on the load)")
     sp.add_argument("--rerun", metavar="FILE.rrd|spawn", help="also a live view in rerun (pip install -e '.[rerun]'): "

@@ -250,8 +250,14 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
 
     def fit_on_eps(eps: list[Episode]) -> Any:
         det = make()
-        det.fit([rows[e.id][1] for e in eps], np.array([index[e.label] for e in eps]),
-                [_onset_index(rows[e.id][0], e.onset if e.label != safe_class else None) for e in eps])
+        try:
+            det.fit([rows[e.id][1] for e in eps], np.array([index[e.label] for e in eps]),
+                    [_onset_index(rows[e.id][0], e.onset if e.label != safe_class else None) for e in eps])
+        except FwError:
+            raise
+        except Exception as exc:  # the plugin failed: say which, in one line
+            raise FwError(f"detect: detector '{step.name}' failed while fitting on {len(eps)} episodes: "
+                          f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
         return det
 
     maxima, tick_scores = [], []

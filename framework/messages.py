@@ -35,7 +35,8 @@ class LiveEpisode:
     """What a source opens: the messages of one episode in time order, and what is known about it.
 
     ``label`` and ``onset`` may be None (unknown), or be filled in only once the messages are exhausted
-    (a live simulation knows its outcome at the end). ``close()`` stops a source early."""
+    (a live simulation knows its outcome at the end). ``close()`` stops a source early; ``halt(t)``, where the
+    source can, stops the robot at a detection at ``t`` and says how (a dict: ``halted_at``, the robot's time)."""
 
     id: str
     messages: Iterator[Message]
@@ -43,6 +44,7 @@ class LiveEpisode:
     onset: float | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     close: Callable[[], None] = lambda: None
+    halt: Callable[[float], dict[str, Any]] | None = None
 
 
 def episode_messages(episode: Episode, modalities: list[str] | None = None, audio_chunk_s: float = 0.05,

@@ -143,12 +143,16 @@ def online_metrics(online: dict[str, Any]) -> dict[str, float]:
         out[f"{prefix}accuracy_at_detection"] = b["accuracy_at_detection"]
         out[f"{prefix}delay_mean_s"] = b["delay_s"]["mean"]
         out[f"{prefix}delay_median_s"] = b["delay_s"]["median"]
+        out[f"{prefix}delay_p90_s"] = b["delay_s"].get("p90", float("nan"))
+        out[f"{prefix}early_alarms"] = b.get("early_alarms", float("nan"))
         out[f"{prefix}onset_error_mean_s"] = b["onset_error_s"]["mean"]
 
     put("online_", online["overall"])
     for c, b in online["per_class"].items():
         put(f"online_{c}_", b)
     out["online_false_alarm_rate"] = online["false_alarms"]["rate"]
+    out["online_auroc"] = online.get("auroc", float("nan"))
+    out["online_identification_f1"] = online.get("identification", float("nan"))
     for point in online["earliness"]:
         out[f"online_f1_at_{point['after_onset_s']:g}s"] = point["f1_weighted"]
     out["online_latency_p50_ms"] = online["latency_ms"]["p50"]
@@ -164,14 +168,16 @@ def online_table(online: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     anomaly_classes = list(dict.fromkeys(c for o in online for c in o["per_class"]))
 
     def line(subset: list[dict[str, Any]]) -> dict[str, float]:
-        det = [r for r in subset if r["detected"] is not None]
+        alarmed = [r for r in subset if r["detected"] is not None]
+        early = [r for r in alarmed if r["onset"] is not None and r["detected_at"] < r["onset"] - 1e-9]
+        det = [r for r in alarmed if r not in early]
         timed = [r["detected_at"] - r["onset"] for r in det if r["onset"] is not None]
         err = [abs(r["estimated_onset"] - r["onset"]) for r in det if r["onset"] is not None and
                r["estimated_onset"] is not None]
         nan = float("nan")
-        return {"episodes": len(subset), "detected": len(det), "early": sum(d < 0 for d in timed),
-                "delay_mean_s": float(np.mean(timed)) if timed else nan,
+        return {"episodes": len(subset), "detected": len(det), "early": len(early),
                 "delay_median_s": float(np.median(timed)) if timed else nan,
+                "delay_p90_s": float(np.percentile(timed, 90)) if timed else nan,
                 "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else nan,
                 "onset_error_s": float(np.mean(err)) if err else nan}
 

@@ -1,8 +1,11 @@
 """``fw monitor``'s loop: Algorithm 1 over one live episode, tick by tick, and what it writes.
 
-:func:`run_online` feeds a source's messages to an :class:`~fw.framework.session.OnlineSession` (the identifier),
-checks for a detection at every tick and stops there; :func:`timeline_png` draws the tick rows, :func:`write_log`
-stores them (JSONL) with the summary.
+:func:`run_online` routes a source's messages to the study's detector (a :class:`~fw.framework.detection.Watch`) and,
+where the detector reads the identifier's probabilities (``probability-rule``, also what runs for a study without
+``detect:``), to an :class:`~fw.framework.session.OnlineSession`. Every tick the detector scores; at its alarm the
+identifier labels the history up to that tick (the most probable anomaly class), the onset is estimated, the source
+is asked to stop the robot (``halt``, where it has one) and the monitor stops. :func:`timeline_png` draws the tick
+rows, :func:`write_log` stores them (JSONL) with the summary.
 """
 from __future__ import annotations
 
@@ -15,28 +18,8 @@ from typing import Any, Callable
 import numpy as np
 
 from .decision import onset_of
-from .messages import LiveEpisode, Message
+from .messages import LiveEpisode, Message, history, tick_batches
 from .session import OnlineSession
-
-class Detector:
-    """An anomaly class is detected once it is the most probable with probability >= ``threshold`` on
-    ``persistence`` consecutive ticks."""
-
-    def __init__(self, safe: int | None, threshold: float, persistence: int):
-        self.safe, self.threshold, self.persistence = safe, threshold, persistence
-        self.candidate: int | None = None
-        self.run = 0
-
-    def update(self, probs: np.ndarray | None) -> int | None:
-        if probs is None:
-            return None
-        c = int(np.argmax(probs))
-        if c != self.safe and probs[c] >= self.threshold:
-            self.run = self.run + 1 if c == self.candidate else 1
-            self.candidate = c
-        else:
-            self.candidate, self.run = None, 0
-        return self.candidate if self.run >= self.persistence else None
 
 
 @dataclass
@@ -48,75 +31,145 @@ class OnlineSettings:
     background_wait: bool = True  # a tick waits for the background features due (False: takes what is ready, never waits)
 
 
+def rule_detection(pipe: Any, settings: OnlineSettings) -> Any:
+    """A study without ``detect:``: the ``probability-rule`` detector with the settings' threshold and persistence."""
+    from .detection import FittedDetection
+    from .registry import load_registry
+    registry = load_registry()
+    rule = registry.build("detector", "probability-rule", {"threshold": settings.threshold,
+                                                           "persistence": settings.persistence})
+    rule.bind(pipe.classes, pipe.safe_class)
+    return FittedDetection("probability-rule", rule, "probabilities", settings.tick, settings.threshold,
+                           {"method": "own", "false_alarms": None})
+
+
+def _anomaly_class(probs: np.ndarray, safe: int | None) -> int:
+    """The most probable anomaly class (a detection says something went wrong; the identifier says what)."""
+    p = np.asarray(probs, dtype=np.float64).copy()
+    if safe is not None and len(p) > 1:
+        p[safe] = -np.inf
+    return int(np.argmax(p))
+
+
+def identify(pipe: Any, episode: Any) -> tuple[np.ndarray, float | None]:
+    """The identifier on the history so far: its class probabilities and, for a per-step head, the onset of the
+    most probable anomaly class (the first step of its first run)."""
+    pred = pipe.predict([episode])[0]
+    probs = np.asarray(pred.probs, dtype=np.float64)
+    onset = None
+    if pred.step_pred is not None and pred.step_times is not None:
+        onset = onset_of(np.asarray(pred.step_times), np.asarray(pred.step_pred), _anomaly_class(probs, pipe.index.get(
+            pipe.safe_class)))
+    return probs, onset
+
+
 def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_detection: bool = True,
                speed: float | None = None, window: int | None = None,
                on_tick: Callable[[dict[str, Any]], None] | None = None,
-               on_message: Callable[[Message], None] | None = None) -> dict[str, Any]:
+               on_message: Callable[[Message], None] | None = None,
+               on_detect: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Algorithm 1 over one live episode. Returns the tick rows and the summary (``ticks``, ``summary``).
-    ``on_tick`` sees every tick's row, ``on_message`` every message as it arrives (a live view)."""
-    session = OnlineSession(pipe, window, settings.background_lag, settings.background_wait)
-    detector = Detector(session.safe, settings.threshold, settings.persistence)
+    ``on_tick`` sees every tick's row, ``on_message`` every message as it arrives (a live view), ``on_detect`` the
+    detection (class, time, episode) the moment it happens (``fw monitor --on-detect``)."""
+    fitted = pipe.detection if pipe.detection is not None else rule_detection(pipe, settings)
+    watch = fitted.watch()
+    per_tick = fitted.reads == "probabilities"  # the identifier steps every tick (else: once, at the detection)
+    session = OnlineSession(pipe, window, settings.background_lag, settings.background_wait) if per_tick else None
+    tick_s = settings.tick if pipe.detection is None else fitted.tick
     classes = pipe.classes
+    safe = pipe.index.get(pipe.safe_class)
+    modalities = sorted({p.modality for p in pipe.plan.streams.values()})
+    seen: dict[str, list[Message]] = {m: [] for m in modalities}  # the history the identifier labels at a detection
     rows: list[dict[str, Any]] = []
     detection: dict[str, Any] | None = None
     started = time.perf_counter()
-    next_tick = settings.tick
-    last_t = 0.0
+    current: np.ndarray | None = None
 
-    def tick(t: float, final: bool = False) -> dict[str, Any] | None:
-        nonlocal detection
+    def tick(t: float, final: bool) -> dict[str, Any] | None:
+        nonlocal detection, current
         if speed:
             wait = started + t / speed - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
         t0, c0 = time.perf_counter(), time.thread_time()
-        if final:
-            result, decision = session.finish(t)
+        decision = None
+        probs = None
+        if session is not None:
+            result, decision = session.finish(t) if final else (session.tick(t), None)
+            probs = current = result.probs
+            steps = result.new_steps
         else:
-            result, decision = session.tick(t), None
+            steps = 0
+        score, alarm = watch.tick(t, probs, final)  # after a detection too (--no-stop; the ticks' AUROC)
+        found = None
+        if alarm and detection is None:
+            if session is not None:
+                at_probs = probs
+                onset = session.onset(_anomaly_class(at_probs, safe)) if session.steps else None
+            else:
+                t_id = time.perf_counter()
+                at_probs, onset = identify(pipe, history(live.id, seen))
+                current = at_probs
+            found = _anomaly_class(at_probs, safe)
+            est = watch.onset() if onset is None and session is None else onset
+            detection = {"t": t, "class": classes[found], "onset": est, "score": score,
+                         "probs": {c: round(float(p), 5) for c, p in zip(classes, at_probs)}}
+            if session is None:
+                detection["identify_ms"] = round((time.perf_counter() - t_id) * 1000, 3)
         latency, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        found = detector.update(result.probs) if detection is None else None
-        row: dict[str, Any] = {"t": round(t, 4), "probs": None if result.probs is None else
-                               {c: round(float(p), 5) for c, p in zip(classes, result.probs)},
-                               "detected": detection is not None or found is not None,
-                               "class": classes[int(np.argmax(result.probs))] if result.probs is not None else None,
-                               "steps": result.new_steps, "latency_ms": round(latency * 1000, 3),
+        row: dict[str, Any] = {"t": round(t, 4), "probs": None if probs is None else
+                               {c: round(float(p), 5) for c, p in zip(classes, probs)},
+                               "score": None if not np.isfinite(score) else round(score, 6),
+                               "detected": detection is not None,
+                               "class": classes[int(np.argmax(probs))] if probs is not None else None,
+                               "steps": steps, "latency_ms": round(latency * 1000, 3),
                                "cpu_ms": round(cpu * 1000, 3)}
-        if session.background:  # the workers' CPU for the features this tick took back, and the tick's wait for them
+        if session is not None and session.background:  # the workers' CPU for the features taken back, the wait
             cpu_ms, wait_ms = session.take_background_ms()
             row["background_cpu_ms"], row["wait_ms"] = round(cpu_ms, 3), round(wait_ms, 3)
             row["background_behind"] = sum(b.behind for b in session.background.values())
         if found is not None:
-            detection = {"t": t, "class": classes[found], "onset": session.onset(found) if session.steps else None}
             row["class"] = classes[found]
             row["onset"] = detection["onset"]
+            if detection.get("identify_ms") is not None:
+                row["identify_ms"] = detection["identify_ms"]
+            if on_detect:
+                on_detect({"class": classes[found], "t": t, "episode": live.id})
         rows.append(row)
         if on_tick:
             on_tick(row)
         return decision
 
     decision = None
+    halted: dict[str, Any] | None = None
     try:
-        for msg in live.messages:
-            while msg.t > next_tick + 1e-9:
-                tick(next_tick)
-                last_t = next_tick
-                next_tick = round(next_tick + settings.tick, 9)
-                if detection is not None and stop_at_detection:
-                    break
+        for t, batch, last in tick_batches(live.messages, tick_s):
+            for msg in batch:
+                watch.push(msg)
+                if session is not None:
+                    session.push(msg)
+                elif msg.modality in seen:
+                    seen[msg.modality].append(msg)
+                if on_message:
+                    on_message(msg)
+            decision = tick(t, last)
             if detection is not None and stop_at_detection:
+                halt = getattr(live, "halt", None)
+                if halt is not None:  # the source stops the robot (the sim source halts the arm)
+                    halted = halt(detection["t"])
+                decision = None
                 break
-            session.push(msg)
-            if on_message:
-                on_message(msg)
-            last_t = max(last_t, msg.t)
-        if detection is None or not stop_at_detection:
-            decision = tick(max(last_t, next_tick if next_tick <= last_t + settings.tick else last_t), final=True)
+        if decision is None and (detection is None or not stop_at_detection) and session is None:
+            probs, _ = identify(pipe, history(live.id, seen)) if any(seen.values()) else (None, None)
+            if probs is not None:
+                decision = {"pred": int(np.argmax(probs)), "probs": probs}
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         live.close()
     if decision is None:  # stopped at the detection: the decision is the detection
-        decision = {"pred": classes.index(detection["class"]), "probs": session.current}
+        decision = {"pred": classes.index(detection["class"]) if detection else (safe or 0),
+                    "probs": current if current is not None else None}
     truth = live.label
     summary: dict[str, Any] = {
         "episode": live.id, "detected": detection is not None,
@@ -124,29 +177,39 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
         "class": detection["class"] if detection else classes[decision["pred"]],
         "final_class": classes[decision["pred"]],
         "onset": None if detection is None or detection["onset"] is None else round(detection["onset"], 4),
-        "true": truth, "true_onset": live.onset, "source": dict(live.meta), "ticks": len(rows), "lag_s": session.lag_s,
-        "lags_s": session.lags, "background": sorted(session.background),
-        "settings": {"tick": settings.tick, "threshold": settings.threshold, "persistence": settings.persistence,
+        "true": truth, "true_onset": live.onset, "source": dict(live.meta), "ticks": len(rows),
+        "lag_s": session.lag_s if session is not None else 0.0,
+        "lags_s": session.lags if session is not None else {},
+        "background": sorted(session.background) if session is not None else [],
+        "detector": fitted.summary(),
+        "settings": {"tick": tick_s, "threshold": fitted.threshold, "persistence": settings.persistence,
                      "window": window, "background_lag": settings.background_lag,
                      "background_wait": settings.background_wait},
     }
+    if detection is not None:
+        summary["score_at_detection"] = detection["score"]
+        summary["identified"] = detection["probs"]
+        if "identify_ms" in detection:
+            summary["identify_ms"] = detection["identify_ms"]
+    if halted is not None:
+        summary["halted"] = halted
     if getattr(pipe, "detector", None) is not None:  # unknown anomalies: the decided tick's probabilities (msp)
         from .openset import unknown_from_probs
-        at = next((list(r["probs"].values()) for r in rows if r["detected"] and r["probs"]), None)
-        at = at if at is not None else decision["probs"]
+        at = list(detection["probs"].values()) if detection is not None else decision["probs"]
         if at is not None:
             summary["unknown"] = unknown_from_probs(pipe.detector, np.asarray(at, dtype=float))
     if detection is not None and live.onset is not None:
         summary["delay_s"] = round(detection["t"] - live.onset, 4)
     if detection is not None and detection["onset"] is not None and live.onset is not None:
         summary["onset_error_s"] = round(detection["onset"] - live.onset, 4)
-    if session.steps and "step_pred" in decision and truth is not None:
+    if session is not None and session.steps and "step_pred" in decision and truth is not None:
         pred_cls = decision["pred"]
         if pred_cls != session.safe:
             onset = onset_of(decision["step_times"], decision["step_pred"], pred_cls)
             summary["final_onset"] = None if onset is None else round(onset, 4)
     # the first tick also pays one-time set-up (lazy imports, JIT compilation, weights): reported on its own
-    latencies = np.array([r["latency_ms"] for r in rows[1:]]) if len(rows) > 1 else np.zeros(1)
+    latencies = np.array([r["latency_ms"] for r in rows[1:] if "identify_ms" not in r]) if len(rows) > 1 else np.zeros(1)
+    latencies = latencies if len(latencies) else np.zeros(1)
     summary["latency_ms"] = {"p50": float(np.percentile(latencies, 50)), "p99": float(np.percentile(latencies, 99)),
                              "max": float(latencies.max()), "first_tick": rows[0]["latency_ms"] if rows else 0.0}
     return {"ticks": rows, "summary": summary, "decision": decision}
@@ -156,18 +219,34 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
 
 
 def timeline_png(rows: list[dict[str, Any]], summary: dict[str, Any], classes: list[str], path: Path) -> Path:
-    """Class probabilities over time, the detection, the estimated and the true onset."""
+    """The detector's score against its threshold (a detector that reads the streams) or the identifier's class
+    probabilities over time (one that reads them), the detection, the estimated and the true onset, the arm's halt."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    det = summary.get("detector") or {}
+    scored = det.get("reads") == "streams"
     fig, ax = plt.subplots(figsize=(9, 3.6), dpi=110)
-    t = np.array([r["t"] for r in rows if r["probs"] is not None])
-    for c in classes:
-        p = np.array([r["probs"][c] for r in rows if r["probs"] is not None])
-        if len(p):
-            ax.plot(t, p, label=c, lw=1.6 if p.max() > 0.3 else 0.9)
     threshold = summary["settings"]["threshold"]
-    ax.axhline(threshold, color="grey", lw=0.8, ls=":", label=f"threshold {threshold:g}")
+    if scored:
+        t = np.array([r["t"] for r in rows if r.get("score") is not None])
+        v = np.array([r["score"] for r in rows if r.get("score") is not None])
+        ax.plot(t, v, color="tab:blue", lw=1.4, label=f"{det.get('detector')} score")
+        ax.axhline(threshold, color="red", lw=1.0, ls=":", label=f"threshold {threshold:.3g} (calibrated for "
+                   f"{det.get('false_alarms', 0) * 100:g} % false alarms)")
+        ax.set_ylabel("anomaly score")
+        top = max([threshold] + v.tolist()) if len(v) else threshold
+        low = min([0.0] + v.tolist()) if len(v) else 0.0
+        ax.set_ylim(low - 0.05 * (top - low + 1e-9), top + 0.1 * (top - low + 1e-9))
+    else:
+        t = np.array([r["t"] for r in rows if r["probs"] is not None])
+        for c in classes:
+            p = np.array([r["probs"][c] for r in rows if r["probs"] is not None])
+            if len(p):
+                ax.plot(t, p, label=c, lw=1.6 if p.max() > 0.3 else 0.9)
+        ax.axhline(threshold, color="grey", lw=0.8, ls=":", label=f"threshold {threshold:g}")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("probability")
     if summary.get("true_onset") is not None:
         ax.axvline(summary["true_onset"], color="black", ls="--", lw=1.2, label=f"true onset {summary['true_onset']:.2f} s")
     if summary.get("detected"):
@@ -175,10 +254,12 @@ def timeline_png(rows: list[dict[str, Any]], summary: dict[str, Any], classes: l
                    label=f"detected {summary['class']} at {summary['detected_at']:.2f} s")
     if summary.get("onset") is not None:
         ax.axvline(summary["onset"], color="magenta", ls=":", lw=1.6, label=f"estimated onset {summary['onset']:.2f} s")
-    ax.set_ylim(-0.02, 1.02)
+    halted = summary.get("halted")
+    if halted and halted.get("halted_at") is not None:
+        ax.axvline(halted["halted_at"], color="tab:orange", lw=2.4, alpha=0.8,
+                   label=f"arm halted at {halted['halted_at']:.2f} s")
     ax.set_xlim(left=0.0)
     ax.set_xlabel("time in the episode (s)")
-    ax.set_ylabel("probability")
     truth = f", labelled {summary['true']}" if summary.get("true") else ""
     ax.set_title(f"{summary['episode']}{truth}: {'detected ' + summary['class'] if summary['detected'] else 'no anomaly detected'}"
                  f" (final decision {summary['final_class']})", fontsize=10)

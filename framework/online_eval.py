@@ -24,50 +24,85 @@ def _prediction_at(row: dict[str, Any], at: float, classes: list[str], safe: int
 def _stats(values: list[float]) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
     if len(v) == 0:
-        return {"mean": float("nan"), "median": float("nan"), "n": 0}
-    return {"mean": float(v.mean()), "median": float(np.median(v)), "n": int(len(v))}
+        return {"mean": float("nan"), "median": float("nan"), "p90": float("nan"), "n": 0}
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
+            "n": int(len(v))}
+
+
+def tick_auroc(rows: list[dict[str, Any]]) -> float:
+    """The detector's scores as a tick classifier: ticks at or after the true onset of an anomalous episode against
+    every tick of the safe episodes and the ticks before the onset (a tick without a score ranks lowest)."""
+    pos, neg = [], []
+    for r in rows:
+        for t, s in zip(r["tick_times"], r["scores"]):
+            s = -np.inf if s is None or not np.isfinite(s) else s
+            (pos if r["onset"] is not None and r["anomalous"] and t >= r["onset"] else neg).append(s)
+    if not pos or not neg:
+        return float("nan")
+    from sklearn.metrics import roc_auc_score
+    y = np.r_[np.ones(len(pos)), np.zeros(len(neg))]
+    v = np.r_[pos, neg]
+    finite = np.isfinite(v)
+    low = v[finite].min() - 1.0 if finite.any() else 0.0
+    return float(roc_auc_score(y, np.where(finite, v, low)))
 
 
 def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, Any]:
-    """Algorithm 1 over every episode (as fast as possible, to the end of each): per class and overall the delay
-    from the true onset to the detection, identification accuracy at detection, detection rate, false alarms on
-    safe episodes, onset error (per-step heads) and the earliness curve (weighted F at seconds after the onset)."""
+    """Algorithm 1 over every episode (as fast as possible, to the end of each; the first alarm is the detection):
+    per class and overall the detection rate (an alarm at or after the true onset), the delay from the true onset
+    (median, 90th percentile), alarms before the onset, identification at the detection, the onset error; false
+    alarms on safe episodes; the detector's AUROC over ticks; the identification F1 at the detection (an episode
+    without a detection counts as safe) and the earliness curve (weighted F at seconds after the onset)."""
     from .metrics import scores
     settings = OnlineSettings(spec.tick, spec.threshold, spec.persistence, spec.background_lag)
     classes, safe = pipe.classes, pipe.index.get(pipe.safe_class)
     rows = []
     latencies: list[float] = []
-    modalities = sorted({p.modality for p in pipe.plan.streams.values()})
+    identify_ms: list[float] = []
+    modalities = sorted({p.modality for p in pipe.plan.streams.values()}
+                        | set(pipe.detection.modalities if pipe.detection is not None else ()))
     for ep in episodes:
         live = LiveEpisode(ep.id, episode_messages(ep, modalities), label=ep.label, onset=ep.onset)
         result = run_online(pipe, live, settings, stop_at_detection=False, window=spec.window)
         s = result["summary"]
-        latencies.extend(r["latency_ms"] for r in result["ticks"][1:])  # the first tick pays one-time set-up
+        ticks = result["ticks"]
+        latencies.extend(r["latency_ms"] for r in ticks[1:] if "identify_ms" not in r)  # the first: one-time set-up
+        if "identify_ms" in s:
+            identify_ms.append(s["identify_ms"])
         rows.append({"episode": ep.id, "true": ep.label, "onset": ep.onset, "detected_at": s["detected_at"],
+                     "anomalous": ep.label != pipe.safe_class,
                      "detected": s["class"] if s["detected"] else None, "estimated_onset": s["onset"],
-                     "final": s["final_class"], "end": result["ticks"][-1]["t"] if result["ticks"] else 0.0})
-    anomalies = [r for r in rows if r["true"] != pipe.safe_class]
+                     "final": s["final_class"], "end": ticks[-1]["t"] if ticks else 0.0,
+                     "tick_times": [r["t"] for r in ticks], "scores": [r.get("score") for r in ticks]})
+    anomalies = [r for r in rows if r["anomalous"]]
 
     def block(subset: list[dict[str, Any]]) -> dict[str, Any]:
-        det = [r for r in subset if r["detected"] is not None]
+        alarmed = [r for r in subset if r["detected"] is not None]
+        early = [r for r in alarmed if r["onset"] is not None and r["detected_at"] < r["onset"] - 1e-9]
+        det = [r for r in alarmed if r not in early]
         tim = [r for r in det if r["onset"] is not None]
         est = [r for r in tim if r["estimated_onset"] is not None]
         return {"episodes": len(subset), "detection_rate": len(det) / len(subset) if subset else float("nan"),
                 "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else float("nan"),
                 "delay_s": _stats([r["detected_at"] - r["onset"] for r in tim]),
-                "early_alarms": sum(r["detected_at"] < r["onset"] for r in tim),
+                "early_alarms": len(early),
                 "onset_error_s": _stats([abs(r["estimated_onset"] - r["onset"]) for r in est])}
 
-    safe_rows = [r for r in rows if r["true"] == pipe.safe_class]
+    safe_rows = [r for r in rows if not r["anomalous"]]
     out: dict[str, Any] = {"overall": block(anomalies), "per_class": {
         c: block([r for r in anomalies if r["true"] == c]) for c in classes if c != pipe.safe_class}}
     out["false_alarms"] = {"safe_episodes": len(safe_rows), "alarms": sum(r["detected"] is not None for r in safe_rows),
                            "rate": float(np.mean([r["detected"] is not None for r in safe_rows])) if safe_rows
                            else float("nan")}
+    out["auroc"] = tick_auroc(rows)
+    y_true = np.array([classes.index(r["true"]) for r in rows])
+    # what the monitor said when it stopped the robot (the detected class), or safe when it never alarmed
+    at_detection = np.array([classes.index(r["detected"]) if r["detected"] is not None else
+                             (safe if safe is not None else classes.index(r["final"])) for r in rows])
+    out["identification"] = scores(y_true, at_detection, classes)["f1_weighted"]
     reference = float(np.median([r["onset"] for r in anomalies if r["onset"] is not None])) \
         if any(r["onset"] is not None for r in anomalies) else 0.0
     curve = []
-    y_true = np.array([classes.index(r["true"]) for r in rows])
     for after in spec.after_onset:
         y_pred = np.array([_prediction_at(r, (r["onset"] if r["onset"] is not None else reference) + after, classes, safe)
                            for r in rows])
@@ -75,7 +110,12 @@ def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, 
     out["earliness"] = curve
     lat = np.asarray(latencies or [0.0])
     out["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
-    out["episodes"] = rows
+    if identify_ms:
+        out["identify_ms"] = {"p50": float(np.percentile(identify_ms, 50)), "max": float(np.max(identify_ms))}
+    out["detector"] = (pipe.detection.summary() if pipe.detection is not None else
+                       {"detector": "probability-rule", "reads": "probabilities", "threshold": spec.threshold,
+                        "persistence": spec.persistence, "method": "own"})
+    out["episodes"] = [{k: v for k, v in r.items() if k not in ("tick_times", "scores")} for r in rows]
     return out
 
 

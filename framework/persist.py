@@ -55,6 +55,8 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
         pipe.head.save(folder)
     if pipe.detector is not None:
         pipe.detector.save(folder)
+    if pipe.detection is not None:
+        save_detection(pipe.detection, folder)
     (folder / "pipeline.json").write_text(json.dumps(doc, indent=1))
     return folder
 
@@ -92,4 +94,39 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
         pipe.head.load(folder)
     from .openset import UnknownDetector
     pipe.detector = UnknownDetector.load(folder)
+    if pipe.plan.detect is not None:
+        pipe.detection = load_detection(folder, pipe.plan.detect)
     return pipe
+
+
+def save_detection(fitted: Any, folder: Path) -> None:
+    """``detector.json`` (threshold, calibration, the detector's and its streams' encoders' JSON state) and
+    ``detector.npz`` (their arrays)."""
+    arrays: dict[str, np.ndarray] = {}
+    states: dict[str, Any] = {}
+    _put("@detector", fitted.detector.state(), states, arrays)
+    for name, encoders in fitted.encoders.items():
+        for i, enc in enumerate(encoders):
+            _put(f"{name}.{i}", enc.state(), states, arrays)
+    np.savez(folder / "detector.npz", **arrays)
+    doc = {"detector": fitted.name, "reads": fitted.reads, "tick": fitted.tick, "threshold": fitted.threshold,
+           "calibration": fitted.calibration, "dims": fitted.dims, "states": states}
+    (folder / "detector.json").write_text(json.dumps(doc, indent=1))
+
+
+def load_detection(folder: Path, plan: Any) -> Any:
+    from .detection import FittedDetection
+    doc_path = folder / "detector.json"
+    if not doc_path.is_file() or not (folder / "detector.npz").is_file():
+        raise DataError(f"{folder}: the study has a detector but the model folder has no detector.json/detector.npz "
+                        "(a damaged or older model?): train the model again with fw run")
+    doc = json.loads(doc_path.read_text())
+    detector = plan.detector.make()
+    encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
+    with np.load(folder / "detector.npz", allow_pickle=False) as arrays:
+        detector.load_state(_got("@detector", doc["states"], arrays))
+        for name, encs in encoders.items():
+            for i, enc in enumerate(encs):
+                enc.load_state(_got(f"{name}.{i}", doc["states"], arrays))
+    return FittedDetection(doc["detector"], detector, doc["reads"], float(doc["tick"]), float(doc["threshold"]),
+                           doc["calibration"], plan.streams, encoders, {k: int(v) for k, v in doc["dims"].items()})

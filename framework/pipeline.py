@@ -51,6 +51,7 @@ class Pipeline:
         self.world_size = 1  # processes that trained the model (DDP)
         self.notes: dict[str, Any] = {}  # how training went, logged with the split (e.g. how epochs were chosen)
         self.detector: Any = None  # the unknown-anomaly scores and thresholds (framework/openset.py), when asked for
+        self.detection: Any = None  # the study's detect: fitted and calibrated (framework/detection.py)
 
     # ---- features ----------------------------------------------------------------------
     def _stream_inputs(self, episodes: list[Episode], name: str) -> list[Any]:
@@ -165,6 +166,15 @@ class Pipeline:
     def fit(self, train: list[Episode], epoch_callbacks: list[EpochCallback] = (),
             lines: TrainingLines | None = None) -> "Pipeline":
         """``lines``: where each phase (features, inner folds, training) says it started and ended."""
+        if self.plan.detect is not None:  # on the recorded episodes (not train.prefixes' cuts)
+            from .detection import fit_detection
+            start = time.perf_counter()
+            self.detection = fit_detection(self.plan.detect, self.classes, self.safe_class, train, self.seed,
+                                           self.detect_tick, lines)
+            self.timing["detector_fit_s"] = time.perf_counter() - start
+            if lines:
+                lines.phase(f"detector '{self.detection.name}' fitted, threshold {self.detection.threshold:.4g} "
+                            f"({self.detection.calibration.get('method')}) in {self.timing['detector_fit_s']:.1f} s")
         start = time.perf_counter()
         train = self.with_prefixes(train)
         feats = self.features(train, fit=True)
@@ -189,6 +199,15 @@ class Pipeline:
         epochs = [r["epoch_seconds"] for r in self.history if "epoch_seconds" in r]
         self.timing["train_epoch_s"] = float(np.mean(epochs)) if epochs else self.timing["train_s"]
         return self
+
+    @property
+    def detect_tick(self) -> float:
+        """Seconds between the detector's rows: ``detect.tick``, else ``evaluate.online.tick``, else 0.1."""
+        study = self.plan.study
+        if study.detect is not None and study.detect.tick is not None:
+            return float(study.detect.tick)
+        online = study.evaluate.online if study.evaluate is not None else None
+        return float(online.tick) if online is not None else 0.1
 
     def parameters(self) -> dict[str, int]:
         """How many parameters the pipeline has (Table 6.3): in fixed networks its encoders run (a frozen CNN) and

@@ -56,18 +56,23 @@ def print_extras(console: Console, extras: dict[str, Any]) -> None:
     table = extras.get("online_table")
     if table:
         t = Table(title="online (Algorithm 1 over the test episodes of every split)")
-        for col in ("class", "n", "found", "early", "delay s", "med. s", "right", "onset±s"):
+        for col in ("class", "n", "found", "early", "delay s", "p90 s", "right", "onset±s"):
             t.add_column(col, justify="left" if col == "class" else "right", no_wrap=True)
         fmt = lambda v, pct=False: "-" if v != v else (f"{v * 100:.1f} %" if pct else f"{v:.2f}")
         for name, row in table.items():
             if name == "false alarms":
                 continue
-            t.add_row(name, str(row["episodes"]), str(row["detected"]), str(row["early"]), fmt(row["delay_mean_s"]),
-                      fmt(row["delay_median_s"]), fmt(row["accuracy_at_detection"], True), fmt(row["onset_error_s"]))
+            t.add_row(name, str(row["episodes"]), str(row["detected"]), str(row["early"]), fmt(row["delay_median_s"]),
+                      fmt(row["delay_p90_s"]), fmt(row["accuracy_at_detection"], True), fmt(row["onset_error_s"]))
         fa = table["false alarms"]
-        t.caption = (f"false alarms: {fa['detected']} of {fa['episodes']} safe episodes; n anomaly episodes, found: "
-                     f"detected, early: before the true onset; delay: true onset to detection (negative: early); "
-                     f"right: the class at detection; onset±: error of the estimated onset")
+        stat = extras.get("online", {})
+        mean = lambda k: stat.get(k, {}).get("mean", float("nan"))
+        t.caption = (f"false alarms: {fa['detected']} of {fa['episodes']} safe episodes; detector AUROC over ticks "
+                     f"{fmt(mean('online_auroc'))}; identification at the detection: weighted F1 "
+                     f"{fmt(mean('online_identification_f1'), True)}; tick latency p99 "
+                     f"{mean('online_latency_p99_ms'):.1f} ms. found: an alarm at or after the true onset; early: "
+                     f"an alarm before it; delay: true onset to detection (median, 90th percentile); right: the class named at the "
+                     f"detection; onset±: error of the estimated onset")
         console.print(t)
         curve = {k: v for k, v in extras.get("online", {}).items() if k.startswith("online_f1_at_")}
         if curve:

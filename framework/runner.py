@@ -180,6 +180,8 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
         predictions = both
     result["timing"] = dict(pipe.timing)
     result["parameters"] = pipe.parameters()
+    if pipe.detection is not None:  # the detector's threshold and how it was calibrated (saved with the model too)
+        result["detection"] = {**pipe.detection.summary(), "maxima": pipe.detection.calibration.get("maxima")}
     components = pipe.component_scores(test)
     if components:
         result["components"] = components
@@ -266,6 +268,11 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
     for p, res in result.get("noise", {}).items():
         out[f"noise_{p}_f1_weighted"] = res["f1_weighted"]
     out.update(result.get("components", {}))
+    if "detection" in result:
+        out["detector_threshold"] = float(result["detection"]["threshold"])
+        share = result["detection"].get("held_out_alarm_share")
+        if share is not None:
+            out["detector_held_out_alarm_share"] = float(share)
     if "online" in result:
         from .metrics import online_metrics
         out.update(online_metrics(result["online"]))
@@ -682,10 +689,12 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
             get = lambda k: online.get(k, {}).get("mean", float("nan"))
             curve = " ".join(f"{k[len('online_f1_at_'):]}:{v['mean'] * 100:.0f}" for k, v in online.items()
                              if k.startswith("online_f1_at_"))
-            console.print(f"online {label}: delay {get('online_delay_mean_s'):.2f} s (median "
-                          f"{get('online_delay_median_s'):.2f}), right class at detection "
-                          f"{get('online_accuracy_at_detection') * 100:.0f} %, false alarms "
-                          f"{get('online_false_alarm_rate') * 100:.0f} %, F1 after onset {curve}", highlight=False)
+            console.print(f"online {label}: detected {get('online_detection_rate') * 100:.0f} %, delay median "
+                          f"{get('online_delay_median_s'):.2f} s (p90 {get('online_delay_p90_s'):.2f}), false alarms "
+                          f"{get('online_false_alarm_rate') * 100:.0f} % of safe episodes, AUROC "
+                          f"{get('online_auroc'):.3f}, identification F1 at detection "
+                          f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
+                          f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
     if tests:
         console.print(report.significance_note(n, tests), soft_wrap=True)
     console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",

@@ -13,6 +13,7 @@ constant c) is calibrated on held-out safe episodes for the study's false-alarm 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder)."""
 from __future__ import annotations
 
+import logging
 import warnings
 from typing import Any
 
@@ -100,12 +101,27 @@ class HmmMonitor:
         hmm = GaussianHMM(k, covariance_type="diag", n_iter=self.config.em_iter, min_covar=self.config.min_covar,
                           init_params="mc", params="tmc", random_state=self.config.seed)
         hmm.startprob_, hmm.transmat_ = start, trans
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            hmm.fit(np.concatenate(z), [len(r) for r in z])
+        quiet = logging.getLogger("hmmlearn.base")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)  # "no transition from the state was ever observed": repaired below
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                hmm.fit(np.concatenate(z), [len(r) for r in z])
+        finally:
+            quiet.setLevel(level)
+        # a state no fit execution reached keeps the left-right start (EM leaves its row empty)
+        fitted = np.asarray(hmm.transmat_, dtype=np.float64)
+        sums = fitted.sum(axis=1)
+        bad = ~np.isfinite(sums) | (sums <= 0) | ~np.isfinite(fitted).all(axis=1)
+        fitted[bad] = trans[bad]
+        fitted = fitted / fitted.sum(axis=1, keepdims=True)
+        means = np.asarray(hmm.means_, dtype=np.float64)
         var = np.asarray(hmm.covars_, dtype=np.float64)
         var = np.stack([np.diag(v) if v.ndim == 2 else v for v in var])
-        self.model = _Model(np.asarray(hmm.startprob_), np.asarray(hmm.transmat_), np.asarray(hmm.means_), var)
+        broken = ~np.isfinite(means).all(axis=1) | ~np.isfinite(var).all(axis=1)
+        means[broken], var[broken] = 0.0, 1.0
+        self.model = _Model(start, fitted, means, np.maximum(var, self.config.min_covar))
         # the expected cumulative log-likelihood per progress bin, over the fit executions
         bins = k * self.config.bins
         per_bin: list[list[float]] = [[] for _ in range(bins)]
@@ -127,7 +143,10 @@ class HmmMonitor:
         self.mu, self.sd = mu, np.maximum(np.nan_to_num(sd, nan=spread), max(spread * 0.1, 1e-3))
 
     def _bin(self, log_alpha: np.ndarray) -> int:
-        post = np.exp(log_alpha - _logsumexp(log_alpha))
+        total = _logsumexp(log_alpha)
+        if not np.isfinite(total):  # nothing the model allows: the last phase
+            return len(log_alpha) * self.config.bins - 1
+        post = np.exp(log_alpha - total)
         progress = float(np.dot(post, np.arange(len(post))))  # 0 .. k-1
         bins = len(post) * self.config.bins
         return int(min(bins - 1, max(0, round(progress * self.config.bins))))

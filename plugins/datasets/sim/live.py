@@ -61,6 +61,13 @@ class _Stopped(Exception):
     """The monitor stopped listening: end the simulation."""
 
 
+class _Halted(Exception):
+    """The monitor detected an anomaly: the arm stops where it is."""
+
+
+HOLD_S = 0.5  # simulated seconds the halted arm is watched (its joint speed at the end is reported)
+
+
 def LiveAudio(rate: int, rng: np.random.Generator) -> Any:
     """The microphone of the data sets (sensors.Microphone), chunk by chunk: the same sources and levels, its
     own noise draws; impact tails are carried into the next chunks."""
@@ -78,12 +85,15 @@ def live_recorder(*args: Any, **kwargs: Any) -> Any:
             self.sent = {"frames": 0, "symbols": 0, "gripper": 0, **{f"frames.{c}": 0 for c in self.extra_frames}}
             self.next_audio = chunk_s
             self.last_t = 0.0  # the time of the newest message sent
+            self.halted = False
 
         def _put(self, msg: Message) -> None:
             self.last_t = max(self.last_t, msg.t)
             while True:
                 if self.stop.is_set():
                     raise _Stopped
+                if self.halted:  # the monitor stopped listening at its detection
+                    return
                 try:
                     self.out.put(msg, timeout=0.2)
                     return
@@ -180,7 +190,7 @@ class LiveSim:
     def open(self, hints: dict[str, Any]) -> LiveEpisode:
         from . import recorder_options
         from .tasks import SAFE_TASKS, TASK_OF, TASKS
-        from .world import World
+        from .world import DT, World
         c = self.config
         sim = self.sim_config(hints)
         image_size, camera_hz, symbol_hz, gripper_hz = sim.image_size, sim.camera_hz, sim.symbol_hz, sim.gripper_hz
@@ -189,6 +199,8 @@ class LiveSim:
         intent = c.label or classes[int(np.random.default_rng([c.seed, 7]).integers(len(classes)))]
         out: queue.Queue[Any] = queue.Queue(maxsize=256)
         stop = threading.Event()
+        halt_asked, halt_done = threading.Event(), threading.Event()
+        halt_info: dict[str, Any] = {}
         name = f"sim-seed{c.seed}" + (f"-ep{c.episode}" if c.episode else "") + f"-{intent}"
         live = LiveEpisode(name, iter(()), meta={"source": "sim", "intended": intent, "seed": c.seed,
                                                  "episode": c.episode})
@@ -211,9 +223,30 @@ class LiveSim:
                                     **recorder_options(sim, index, attempt))
                 rec.attach(out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s)
                 world.hooks.append(rec)
-                world.wait(0.3)
-                outcome = TASKS[task](world, rng, intent)
-                world.wait(0.3)
+
+                def halt_hook(w: Any) -> None:
+                    if halt_asked.is_set():
+                        raise _Halted
+
+                world.hooks.append(halt_hook)
+                try:
+                    world.wait(0.3)
+                    outcome = TASKS[task](world, rng, intent)
+                    world.wait(0.3)
+                except _Halted:  # the arm holds where its gripper is; the task is not carried on
+                    world.hooks.remove(halt_hook)
+                    rec.halted = True
+                    halt_info["halted_at"] = round(world.t - rec.t0, 4)
+                    halt_info["skill"] = world.skill
+                    world.target = world.ee_pos()
+                    speeds = []
+                    for _ in range(int(round(HOLD_S / DT))):
+                        world.step()
+                        speeds.append(world.joint_speed())
+                    halt_info["joint_speed_after"] = round(float(np.mean(speeds[-max(1, len(speeds) // 5):])), 4)
+                    halt_info["held_s"] = HOLD_S
+                    halt_done.set()
+                    return
                 rec.flush_audio(world.t - rec.t0)
                 onset = None if outcome.label == "safe" else round(float(outcome.onset or 0.0), 4)
                 out.put(("end", outcome.label, onset, {"task": task, "note": outcome.note}))
@@ -245,5 +278,24 @@ class LiveSim:
             if thread.is_alive():
                 thread.join(timeout=10)
 
-        live.messages, live.close = messages(), close
+        def halt(t: float) -> dict[str, Any]:
+            """Stop the arm (asked at the monitor's detection at ``t``): it holds where its gripper is."""
+            if not thread.is_alive():
+                return {"halted_at": None, "note": "the task had already ended"}
+            halt_asked.set()
+            while not halt_done.wait(0.1):  # the simulation may be blocked on a full queue: keep draining it
+                if not thread.is_alive():
+                    break
+                try:
+                    while True:
+                        out.get_nowait()
+                except queue.Empty:
+                    pass
+            info = dict(halt_info)
+            info["detected_at"] = t
+            if info.get("halted_at") is not None:
+                info["after_detection_s"] = round(info["halted_at"] - t, 4)
+            return info
+
+        live.messages, live.close, live.halt = messages(), close, halt
         return live
