@@ -393,7 +393,8 @@ class Detector(Interface):
     vector or trained encoder) after their fit encoders, each stream as the mean and the maximum of its rows in the
     tick (its last row held when none arrived); with ``input: probabilities`` the identifier's class probabilities.
     Tag ``fit_on``: ``safe`` (fitted on safe executions only) or ``all`` (every training episode, with its class and
-    onset). A score above the threshold is an alarm. The threshold is the detector's own where it gives one
+    onset). Tag ``refit`` (default True) says whether its scores keep their scale when it is fitted again (see
+    framework/detection.py). A score at or above the threshold is an alarm. The threshold is the detector's own where it gives one
     (:meth:`threshold`), else fw calibrates it on safe training episodes held out from the fit, for the false-alarm
     budget the study states (``detect.false_alarms``); threshold and calibration are saved with the model."""
 
@@ -461,7 +462,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("exporter", "writes a data set in another format with `fw data export`", {None: Exporter}, {}),
     Kind("source", "gives one episode as it happens, for `fw monitor`", {None: Source}, {}),
     Kind("detector", "watches the stream tick by tick and says that something went wrong (Algorithm 1)",
-         {None: Detector}, {"input": "streams", "fit_on": "safe"}),
+         {None: Detector}, {"input": "streams", "fit_on": "safe", "refit": True}),
 )}
 
 # The tag vocabulary: every tag a component may give, with the values it may take (None: any value).
@@ -477,6 +478,9 @@ TAGS: dict[str, tuple[tuple[Any, ...] | None, str]] = {
     "frozen": ((True, False), "a fit encoder whose output does not depend on the train split: cached on disk"),
     "steps": ((True, False), "a head that labels every step (for decision: majority-vote)"),
     "fit_on": (("safe", "all"), "a detector fitted on safe executions only, or on every training episode"),
+    "refit": ((True, False), "a detector whose scores keep their scale from one fit to the next (True: refitted on "
+                             "every fit episode after calibration) or not (False: the detector fitted without the "
+                             "first calibration fold runs, with the threshold of that fold's held-out episodes)"),
     "cells": (("keep",), "an encoder whose output keeps a frame CNN's grid cells in their layout (channels, cells "
                          "fastest), so a later `cells: N` can still read them"),
 }

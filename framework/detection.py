@@ -10,11 +10,13 @@ class probabilities each tick and gives its own threshold.
 
 **Calibration** (:func:`fit_detection`): the safe training episodes are cut into ``detect.folds`` folds; each fold's
 episodes are scored by the detector fitted without them, and the highest score of each (its *maximum*: the score
-that decides whether the episode would have raised an alarm) is kept. The threshold is the value those held-out
+that decides whether the episode would have raised an alarm) is kept. A detector whose scores keep their scale from
+one fit to the next (tag ``refit``, the default) is then fitted on every fit episode; one whose scale moves (a
+network trained from a random start) runs as fitted without the first fold, calibrated on that fold alone. The threshold is the value those held-out
 maxima exceed in at most a share ``detect.false_alarms`` of safe episodes: their empirical quantile (the
 ``ceil((n + 1)(1 - budget))``-th smallest of n, as split-conformal prediction takes it) when there are enough of
 them, else the quantile of a Gumbel law fitted to them by moments (extreme-value theory: a maximum's law), never
-below the largest one seen. The detector that runs is fitted on every fit episode. The threshold, the held-out
+below the largest one seen. The threshold, the held-out
 maxima and how the threshold was found are saved with the model and logged.
 
 The **onset** at a detection: the first tick of the run of ticks, ending at the detection, whose scores all exceed
@@ -261,21 +263,34 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
         return det
 
     maxima, tick_scores = [], []
+    first: tuple[Any, list[float]] | None = None
     for f, held in enumerate(folds):
         if lines:
             lines.phase(f"detector '{step.name}': calibration fold {f + 1} of {k}")
         det = fit_on_eps([e for e in fit_eps if e.id not in held])
+        fold_maxima = []
         for e in safe:
             if e.id in held:
                 s = np.asarray(optional(det, "scores")(rows[e.id][1]), dtype=np.float64)
                 finite = s[np.isfinite(s)]
-                maxima.append(float(finite.max()) if len(finite) else float("-inf"))
+                fold_maxima.append(float(finite.max()) if len(finite) else float("-inf"))
                 tick_scores.extend(finite.tolist())
+        maxima.extend(fold_maxima)
+        if f == 0:
+            first = (det, fold_maxima)
+        if not step.tags.get("refit", True):  # one split: the detector fitted without fold 0, calibrated on it
+            break
+    assert first is not None
+    if step.tags.get("refit", True):
+        fitted.detector = fit_on_eps(fit_eps)
+        how = "refit"
+    else:
+        fitted.detector, maxima = first[0], first[1]
+        how = "fitted without the held-out fold"
     threshold, method = threshold_for(np.asarray(maxima), spec.false_alarms)
-    fitted.detector = fit_on_eps(fit_eps)
     onset_level = float(np.percentile(tick_scores, 95)) if tick_scores else threshold
     fitted.threshold = threshold
-    fitted.calibration = {"method": method, "false_alarms": spec.false_alarms, "folds": k,
+    fitted.calibration = {"method": method, "false_alarms": spec.false_alarms, "folds": k, "detector_fit": how,
                           "held_out_episodes": len(maxima), "onset_level": min(onset_level, threshold),
                           "maxima": [round(m, 6) for m in maxima],
                           "held_out_alarm_share": float(np.mean(np.asarray(maxima) >= threshold))}

@@ -16,7 +16,7 @@ from fw.framework.compose import compose
 from fw.framework.episodes import DatasetWriter, open_dataset
 from fw.framework.decision import onset_of
 from fw.framework.messages import LiveEpisode, episode_messages
-from fw.framework.monitor import Detector, OnlineSettings, run_online
+from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.steppers import ConvMaxStepper
 from fw.framework.pipeline import Pipeline
 from fw.framework.study import study_from_dict
@@ -185,10 +185,13 @@ def test_fit_episode_heads_online_agree_with_offline(tmp_path, head, encoders):
 
 
 def test_detection_needs_the_threshold_on_consecutive_ticks():
-    d = Detector(safe=0, threshold=0.8, persistence=3)
+    from fw.plugins.detectors.rule import ProbabilityRule, RuleConfig
+    rule = ProbabilityRule(RuleConfig(threshold=0.8, persistence=3))
+    rule.bind(["safe", "DIS"], "safe")
+    stepper = rule.online()
     seq = [[0.9, 0.1], [0.1, 0.9], [0.1, 0.9], [0.5, 0.5], [0.1, 0.9], [0.1, 0.9], [0.15, 0.85]]
-    found = [d.update(np.array(p)) for p in seq]
-    assert found == [None, None, None, None, None, None, 1]
+    alarms = [stepper.push(np.array(p)) >= rule.threshold() for p in seq]
+    assert alarms == [False, False, False, False, False, False, True]
 
 
 def test_onset_is_the_first_step_of_the_run():

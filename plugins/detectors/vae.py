@@ -7,7 +7,8 @@ feature). It is trained on windows of normal executions (safe episodes, and anom
 the evidence lower bound. A tick's score is the negative log-likelihood of its row (the window's newest) under the
 reconstruction from the latent mean, per feature; the threshold is calibrated on held-out safe episodes (Park et
 al. make it depend on the latent state through a support vector regression; fw calibrates one level for the
-false-alarm budget). One forward over a fixed window per tick: the cost does not grow with the episode.
+false-alarm budget). A network trained again from another start scores on another scale: the detector that runs is
+the one fitted without the calibration fold (tag ``refit: False``). One forward over a fixed window per tick: the cost does not grow with the episode.
 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder)."""
 from __future__ import annotations
@@ -168,4 +169,4 @@ class LstmVae:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("detector", "lstm-vae", LstmVae, config=LstmVaeConfig, tags={"input": "streams", "fit_on": "all"})
+    registry.add("detector", "lstm-vae", LstmVae, config=LstmVaeConfig, tags={"input": "streams", "fit_on": "all", "refit": False})
