@@ -9,6 +9,10 @@ long episode — the set's longest episode played again and again, over 25 s —
 tick (``background_lag`` 0.2 s: the decision sees a frame's features 0.2 s after it). Printed, per model, from
 this run's own measurements (a first, warm-up run of the episode is not counted):
 
+A third model is a study with a detector (``detect:``, the hmm-monitor of studies/online_detect.yaml over the
+interpreter's predicates, the gripper and the MFCC): its ticks run the detector only (the identifier labels the
+history once, at a detection; the threshold is set out of reach here so that every tick is measured).
+
 - per-tick latency p50 and p99 (wall clock: what the decision waits) against the 100 ms frame period (goal:
   p99 / period <= 0.5); the tick's own CPU time p99; for a background encoder its CPU per frame and the share
   of one core it needs (it keeps up when that share is below 1 and a frame takes less than the lag);
@@ -21,7 +25,7 @@ this run's own measurements (a first, warm-up run of the episode is not counted)
 With ``--no-wait`` the ticks never wait for the frame CNN's worker (``fw monitor --no-wait``): on a loaded
 machine the frames' features come late instead.
 
-Usage: python bench/online.py [--data DATASET] [--repeats 3] [--speed 1] [--threads 1] [--no-wait]
+Usage: python bench/online.py [--data DATASET] [--repeats 3] [--speed 1] [--threads 1] [--no-wait] [--models ...]
 (without --data, a 6-episode simulated set at 64 x 64 is made once in the feature cache)
 """
 from __future__ import annotations
@@ -87,10 +91,23 @@ def chained(episodes: list[Episode], at_least_s: float) -> Episode:
     return Episode("chained", episodes[0].label, streams)
 
 
-def trained(study_file: str, data: Path) -> Pipeline:
+def detect_set() -> Path:
+    """Enough safe executions for a detector's calibration folds: 8 episodes, half of them safe."""
+    from fw.plugins.datasets.sim import SimConfig, generate
+    config = SimConfig(episodes=8, seed=22, classes=["safe", "DIS"], proportions="uniform", image_size=64, workers=2)
+    return generate(cache_root() / "bench-online" / config.content_key(), config)
+
+
+# the detector of studies/online_detect.yaml over its streams, beside the quickstart identifier
+DETECT = ("detect={detector: hmm-monitor, folds: 2, streams: {symbols: {modality: symbols, encoders: [symbolic]}, "
+          "gripper: {modality: gripper, encoders: [{channels: {names: [opening, force]}}, standardize]}, "
+          "audio: {modality: audio, encoders: [{mfcc: {hop_ms: 32}}, standardize]}}}")
+
+
+def trained(study_file: str, data: Path, more: list[str] = ()) -> Pipeline:
     study = load_study(ROOT / "studies" / study_file, [
         "data.source=episodes", f"data.params={{path: {data}}}", "train.epochs=2", "train.threads=1",
-        "train.val_fraction=0.0", "train.progress=false", "protocol.seeds=1", "train.prefixes=0"])
+        "train.val_fraction=0.0", "train.progress=false", "protocol.seeds=1", "train.prefixes=0", *more])
     plan = compose(study)
     episodes = open_dataset(data)
     pipe = Pipeline(plan, episodes.classes, episodes.safe_class, seed=0, fingerprint=episodes.fingerprint)
@@ -100,8 +117,10 @@ def trained(study_file: str, data: Path) -> Pipeline:
 
 def _run(pipe: Pipeline, episode: Episode, speed: float | None, wait: bool = True) -> list[dict[str, Any]]:
     modalities = sorted({p.modality for p in pipe.plan.streams.values()})
-    # never stops: every tick is measured
+    # never stops: every tick is measured (a detector's threshold out of reach, the rule's above 1)
     settings = OnlineSettings(tick=PERIOD_S, threshold=1.01, persistence=1, background_wait=wait)
+    if pipe.detection is not None:
+        pipe.detection.threshold = float("inf")
     live = LiveEpisode(episode.id, episode_messages(episode, modalities))
     return run_online(pipe, live, settings, stop_at_detection=False, speed=speed)["ticks"][:-1]  # the end-of-task flush aside
 
@@ -124,7 +143,7 @@ def measure(pipe: Pipeline, episode: Episode, repeats: int, speed: float | None,
         behind.extend(r.get("background_behind", 0) for r in ticks)
         cpu.extend(own[t > 0.5])
         background.extend(bg[bg > 0])
-        first = next(r["t"] for r in ticks if r["probs"] is not None)
+        first = next(r["t"] for r in ticks if r["probs"] is not None or r.get("score") is not None)
         k = max(1, round(18.0 / period))
         for name, early in (("at 2 s", 2.0), ("2 s after the first output", first + 2.0)):
             late = early + k * period
@@ -155,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs of the episode measured (after one warm-up run)")
     ap.add_argument("--speed", default="1", help="pace of the messages: 1 the recorded pace (default), max")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--models", nargs="+", default=["quickstart", "saif"], choices=["quickstart", "saif"])
+    ap.add_argument("--models", nargs="+", default=["quickstart", "saif", "detect"], choices=["quickstart", "saif", "detect"])
     ap.add_argument("--no-wait", action="store_true", help="ticks never wait for the frame CNN's worker (fw monitor "
                     "--no-wait): a late worker delays the frames' features instead")
     args = ap.parse_args(argv)
@@ -175,10 +194,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.threads} torch thread(s), {args.repeats} runs after a warm-up; load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     ok = True
-    names = {"quickstart": ("quickstart (CLUE-AI)", "quickstart.yaml"), "saif": ("symbol-based LSTM (saif)", "saif.yaml")}
+    names = {"quickstart": ("quickstart (CLUE-AI)", "quickstart.yaml", []),
+             "saif": ("symbol-based LSTM (saif)", "saif.yaml", []),
+             "detect": ("hmm-monitor detector (online_detect.yaml's streams; the identifier runs once, at the "
+                        "detection)", "quickstart.yaml", [DETECT])}
     for key in args.models:
-        label, study = names[key]
-        pipe = trained(study, data)
+        label, study, more = names[key]
+        pipe = trained(study, detect_set() if key == "detect" else data, more)
         torch.set_num_threads(args.threads)  # training set its own
         m = measure(pipe, long, args.repeats, speed, period, wait=not args.no_wait)
         ratio_p99 = m["p99"] / (PERIOD_S * 1000)

@@ -405,11 +405,20 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         speed = None if args.speed in ("max", "0", "0.0") else float(args.speed)
     except ValueError:
         speed = -1.0
-    if speed is not None and not speed > 0:
-        raise FwError(f"fw monitor --speed {args.speed}: give a positive factor (1: the recorded pace) or max")
+    if speed is not None and not 1e-3 <= speed <= 1e3:
+        raise FwError(f"fw monitor --speed {args.speed}: give a factor from 0.001 to 1000 (1: the recorded pace) or max")
+    if args.window is not None and args.window < 1:
+        raise FwError(f"fw monitor --window {args.window}: give a number of steps, 1 or more (or leave it out: the "
+                      "whole prefix)")
     hints = {"classes": pipe.classes, "modalities": sorted({p.modality for p in pipe.plan.streams.values()}),
              "data": study.data.model_dump()}
     live = component.factory(config).open(hints)
+    out = Path(args.out)
+    taken = [p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()]
+    if taken:
+        live.close()
+        raise FwError(f"fw monitor --out {out}: it already holds {taken[0].name} of episode '{live.id}'; choose another "
+                      "folder, or remove the old log")
     console = Console()
     tty = sys.stdout.isatty()
     last_print = [-1.0]
@@ -469,7 +478,6 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         view.close(result["summary"])
     if tty:
         console.print()
-    out = Path(args.out)
     summary = result["summary"]
     log, doc = write_log(result["ticks"], summary, out)
     png = timeline_png(result["ticks"], summary, pipe.classes, out / f"{summary['episode']}.png")

@@ -127,3 +127,31 @@ def tick_batches(messages: Iterator[Message], tick: float) -> Iterator[tuple[flo
         batch.append(msg)
         last_t = max(last_t, msg.t)
     yield max(last_t, next_tick if next_tick <= last_t + tick else last_t), batch, True
+
+
+def check_message(msg: Message, last_t: float) -> str | None:
+    """What is wrong with a message a source delivered (None: nothing): a time that is not a number or goes back,
+    a reading with a non-finite value, a frame that is not an image."""
+    if not isinstance(msg, Message):
+        return f"the source gave a {type(msg).__name__}, not a Message"
+    if not np.isfinite(msg.t) or msg.t < last_t - 1e-9:
+        return (f"a '{msg.modality}' message at t = {msg.t} s after one at {last_t:.4f} s: messages must come in time "
+                "order, at finite times")
+    kind = storage_of(msg.modality)
+    if kind in ("table", "wav"):
+        try:
+            values = np.asarray(msg.data, dtype=np.float64)
+        except (TypeError, ValueError):
+            return f"the '{msg.modality}' reading at {msg.t:.4f} s is not numeric"
+        if values.size == 0:
+            return f"the '{msg.modality}' reading at {msg.t:.4f} s is empty"
+        if not np.isfinite(values).all():
+            bad = values[~np.isfinite(values)].ravel()[0]
+            return f"the '{msg.modality}' reading at {msg.t:.4f} s holds {bad} (a non-finite value)"
+    elif kind == "images":
+        frame = msg.data
+        if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or frame.size == 0 or \
+                (frame.ndim == 3 and frame.shape[2] not in (1, 3, 4)):
+            shape = getattr(frame, "shape", None)
+            return f"the '{msg.modality}' frame at {msg.t:.4f} s is not an image (got {type(frame).__name__} {shape})"
+    return None

@@ -18,7 +18,8 @@ from typing import Any, Callable
 import numpy as np
 
 from .decision import onset_of
-from .messages import LiveEpisode, Message, history, tick_batches
+from .errors import DataError, FwError
+from .messages import LiveEpisode, Message, check_message, history, tick_batches
 from .session import OnlineSession
 
 
@@ -142,8 +143,32 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
 
     decision = None
     halted: dict[str, Any] | None = None
+    wanted = set(modalities) | set(fitted.modalities)
+    arrived: set[str] = set()
+
+    def checked() -> Any:
+        """The source's messages, each checked before anything reads it; a source that fails says so in one line."""
+        last_t = 0.0
+        stream = iter(live.messages)
+        while True:
+            try:
+                msg = next(stream)
+            except StopIteration:
+                return
+            except FwError:
+                raise
+            except Exception as exc:
+                raise DataError(f"{live.id}: the source failed after {last_t:.2f} s: {type(exc).__name__}: "
+                                f"{exc}".splitlines()[0]) from None
+            problem = check_message(msg, last_t)
+            if problem:
+                raise DataError(f"{live.id}: {problem}; the monitor stops (fix the source or the recording)")
+            last_t = msg.t
+            arrived.add(msg.modality)
+            yield msg
+
     try:
-        for t, batch, last in tick_batches(live.messages, tick_s):
+        for t, batch, last in tick_batches(checked(), tick_s):
             for msg in batch:
                 watch.push(msg)
                 if session is not None:
@@ -159,6 +184,11 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                     halted = halt(detection["t"])
                 decision = None
                 break
+        missing = sorted(wanted - arrived)
+        if missing and detection is None:  # "no anomaly" would be a claim about sensors never heard
+            raise DataError(f"{live.id}: the source sent no {', '.join(missing)} message(s) in the whole episode, and "
+                            f"the model reads {', '.join(sorted(wanted))}: no decision (check the source's topics or "
+                            "the recording's streams)")
         if decision is None and (detection is None or not stop_at_detection) and session is None:
             probs, _ = identify(pipe, history(live.id, seen)) if any(seen.values()) else (None, None)
             if probs is not None:

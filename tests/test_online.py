@@ -231,7 +231,7 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
     summary = json.loads((tmp_path / "mon" / f"{ep.id}.summary.json").read_text())
     assert summary["true"] == "DIS" and summary["detected_at"] == rows[-1]["t"]
     assert (tmp_path / "mon" / f"{ep.id}.png").stat().st_size > 10_000
-    assert "detected DIS" in out
+    assert "identified DIS" in out and "probability-rule" in out
     code, _, err = fw("monitor", model, "--source", "replay", tmp_path / "nothing", "--out", tmp_path / "x")
     assert code == 3 and "neither an episode folder" in err
     code, _, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "x", "--tick", "0")
