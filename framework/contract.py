@@ -320,6 +320,11 @@ class FitHead(Interface):
     def bind(self, classes: list[str], safe_class: str) -> None:
         """Called with the data set's classes before ``fit``. Default: nothing."""
 
+    def use_seed(self, seed: int) -> None:
+        """Called with the split's seed before ``fit``, for a head that draws at random (a forest's bootstrap
+        samples, random convolution kernels): the study's seed fixes the model as it fixes the split. Default:
+        nothing."""
+
     def online(self) -> Any:
         """A stepper for ``fw monitor`` (see fw.framework.steppers). Default: None (fw labels the whole prefix)."""
         return None

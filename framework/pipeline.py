@@ -44,6 +44,7 @@ class Pipeline:
         self.head = plan.head.make()
         if plan.head.trainer == "fit":
             optional(self.head, "bind")(self.classes, safe_class)
+            optional(self.head, "use_seed")(seed)
         self._preparers: dict[str, Any] = {}
         self.timing: dict[str, float] = {}  # seconds: feature extraction, training (per epoch), last predict
         self.model: Any = None

@@ -558,6 +558,7 @@ class _Suite:
             seed_all(seed)
             head = self.make()
             optional(head, "bind")(CLASSES, SAFE)
+            optional(head, "use_seed")(seed)
             head.fit(X, y, y_steps)
             return head
 

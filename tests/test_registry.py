@@ -20,7 +20,7 @@ def test_unknown_name_lists_choices_and_suggests():
     with pytest.raises(RegistryError) as info:
         load_registry().get("head", "lstn")
     message = str(info.value)
-    assert "did you mean 'lstm'?" in message and "Choices: crf, gru, hmm, ipca-hmm, logreg, lstm, minirocket, mlp, rnn, transformer" in message
+    assert "did you mean 'lstm'?" in message and "Choices: crf, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer" in message
 
 
 class StrictConfig(BaseModel):

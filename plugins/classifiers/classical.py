@@ -1,14 +1,11 @@
-"""Classical baselines, fitted without gradients (scikit-learn, aeon), one label per episode.
+"""Classical baselines, fitted without gradients (scikit-learn), one label per episode.
 
 - ``logreg``: multinomial logistic regression on one vector per episode (e.g. the ``pool``
   statistics of a force/torque sequence) — the classical baseline of the UCI studies.
-- ``minirocket``: the peer a time-series practitioner would pick: MiniRocket features (aeon's
-  transform: random dilated convolution kernels, proportion of positive values) and a ridge
-  classifier with built-in cross-validation, on the raw sequences. Sequences of unequal length
-  are resampled to the median length (at least 9 steps, MiniRocket's minimum).
 
-Both save plain arrays (npz) and JSON: the fitted kernels' dilations and biases, the scaler and
-the linear weights; nothing is pickled.
+``LinearHead`` is what every head whose scores are a linear map of standardised features shares (logreg here, the
+ridge classifiers of the rocket heads): it saves plain arrays (npz) and JSON, the scaler and the linear weights;
+nothing is pickled. The tree ensembles are ``trees.py``, aeon's kernel classifiers ``rocket.py``.
 """
 from __future__ import annotations
 
@@ -46,7 +43,7 @@ class LogregConfig(BaseModel):
     max_iter: int = Field(2000, ge=10)
 
 
-class _Linear:
+class LinearHead:
     """Standardised features -> softmax of a linear map, from stored arrays."""
 
     mean: np.ndarray | None = None
@@ -83,7 +80,7 @@ class _Linear:
         raise FwError(f"{type(self).__name__.lower()} gives one label per episode: use decision: episode")
 
 
-class Logreg(_Linear):
+class Logreg(LinearHead):
     """Multinomial logistic regression on one vector per episode (a classical baseline)."""
 
     def __init__(self, config: LogregConfig):
@@ -112,80 +109,7 @@ class Logreg(_Linear):
         self._load_arrays(folder, "logreg")
 
 
-class MiniRocketConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    kernels: int = Field(10000, ge=84, description="number of features (MiniRocket's n_kernels)")
-    max_dilations: int = Field(32, ge=1, description="max dilations per kernel")
-    seed: int = 0
-
-
-def _resample(values: np.ndarray, length: int) -> np.ndarray:
-    """T x D -> length x D by linear interpolation over the step index."""
-    if len(values) == length:
-        return values
-    src = np.linspace(0, 1, len(values))
-    dst = np.linspace(0, 1, length)
-    return np.stack([np.interp(dst, src, values[:, d]) for d in range(values.shape[1])], axis=1)
-
-
-class MiniRocket(_Linear):
-    """MiniRocket (aeon) features + ridge classifier: the well-known time-series peer baseline."""
-
-    def __init__(self, config: MiniRocketConfig):
-        self.config = config
-        self.length = 0
-        self.transform: Any = None
-
-    @classmethod
-    def example_params(cls) -> dict[str, Any]:
-        return {"kernels": 84, "max_dilations": 4}
-
-    def _panel(self, X: list[Features]) -> np.ndarray:
-        return np.stack([_resample(np.asarray(f.values, np.float64), self.length).T for f in X]).astype(np.float32)
-
-    def _transformer(self) -> Any:
-        try:
-            from aeon.transformations.collection.convolution_based import MiniRocket as AeonMiniRocket
-        except ImportError:
-            raise FwError("minirocket needs aeon: pip install aeon") from None
-        return AeonMiniRocket(n_kernels=self.config.kernels, max_dilations_per_kernel=self.config.max_dilations,
-                              random_state=self.config.seed, n_jobs=1)
-
-    def _features(self, panel: np.ndarray) -> np.ndarray:
-        # aeon's own transform step, on the stored fitted parameters (dilations, features per dilation, biases)
-        self.transform._n_jobs = 1
-        return np.asarray(self.transform._transform(panel), dtype=np.float64)
-
-    def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
-        from sklearn.linear_model import RidgeClassifierCV
-        self.length = max(9, int(np.median([len(f.values) for f in X])))
-        panel = self._panel(X)
-        self.transform = self._transformer()
-        self.transform.fit(panel)
-        F = self._features(panel)
-        self.mean, self.std = F.mean(0), F.std(0) + 1e-9
-        ridge = RidgeClassifierCV(alphas=np.logspace(-3, 3, 10))
-        ridge.fit((F - self.mean) / self.std, y)
-        self._store(ridge, F.shape[1])
-
-    def predict_proba(self, X: list[Features]) -> np.ndarray:
-        return self._proba(self._features(self._panel(X)))
-
-    def save(self, folder: Path) -> None:
-        params = self.transform.parameters
-        extra = {f"param{i}": np.asarray(p) for i, p in enumerate(params)}
-        self._save_arrays(folder, "minirocket", length=np.array(self.length), n_params=np.array(len(params)), **extra)
-
-    def load(self, folder: Path) -> None:
-        arrays = self._load_arrays(folder, "minirocket")
-        self.length = int(arrays["length"])
-        self.transform = self._transformer()
-        self.transform.parameters = tuple(arrays[f"param{i}"] for i in range(int(arrays["n_params"])))
-
-
 @hookimpl
 def fw_register(registry):
     registry.add("head", "logreg", Logreg, config=LogregConfig,
                  tags={"input": "vector", "steps": False, "trainer": "fit"})
-    registry.add("head", "minirocket", MiniRocket, config=MiniRocketConfig,
-                 tags={"input": "sequence", "steps": False, "trainer": "fit"})
