@@ -230,6 +230,25 @@ class Episode:
         return float(max(ends) - min(starts)) if ends else 0.0
 
 
+def content_digest(episode: Episode) -> str:
+    """What the sensors recorded, as a digest: every stream's name, times and data (not the id, label or group), so
+    a repeated recording gives the same digest."""
+    digest = hashlib.sha1()
+    for name in sorted(episode.streams):
+        stream = episode.streams[name]
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(np.asarray(stream.times, np.float64)).tobytes())
+        data = stream.data
+        if isinstance(data, np.ndarray):
+            digest.update(np.ascontiguousarray(data).tobytes())
+        elif len(data) and isinstance(data[0], np.ndarray):  # frames
+            for frame in data:
+                digest.update(np.ascontiguousarray(frame).tobytes())
+        else:  # records
+            digest.update(json.dumps(list(data), sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
 @dataclass
 class EpisodeSet:
     """What a dataset plugin yields: episodes (possibly lazy), their classes, and any bad ones."""
@@ -250,6 +269,20 @@ class EpisodeSet:
     def groups(self) -> list[str] | None:
         groups = [e.group for e in self.episodes]
         return None if any(g is None for g in groups) else groups  # type: ignore[return-value]
+
+    def without_repeats(self) -> tuple["EpisodeSet", list[str]]:
+        """The set without its repeated recordings (the first of identical ones kept), and the ids dropped."""
+        seen: set[str] = set()
+        kept, dropped = [], []
+        for episode in self.episodes:
+            digest = content_digest(episode)
+            if digest in seen:
+                dropped.append(episode.id)
+            else:
+                seen.add(digest)
+                kept.append(episode)
+        return EpisodeSet(self.name, self.classes, self.safe_class, kept, self.fingerprint, self.problems,
+                          self.root), dropped
 
 
 @dataclass

@@ -1,6 +1,8 @@
 """Evaluation protocols: repeated stratified holdout (the thesis: 80/20 over 10 seeds), stratified
 k-fold, and their group-aware versions that keep every recording group on one side; classes held out
-of training as unknown anomalies (``protocol.unknown``), also one class at a time (leave-one-class-out)."""
+of training as unknown anomalies (``protocol.unknown``), also one class at a time (leave-one-class-out).
+With ``protocol.dedupe`` the runner drops repeated recordings first (``EpisodeSet.without_repeats``), so the
+splits index the distinct recordings; ``described`` says which protocol ran."""
 from __future__ import annotations
 
 import math
@@ -34,6 +36,23 @@ def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
     if few:
         raise FwError(f"stratified {spec.split} splits need at least {need} episodes of every class; too few: "
                       f"{', '.join(few)}. Add episodes, or leave those classes out of the data set")
+
+
+def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None = None) -> str:
+    """The protocol in words, for the results: e.g. ``group-aware stratified 80/20 holdout, 10 seeds`` or
+    ``stratified 80/20 holdout, 10 seeds, 1 repeated recording removed`` (``dropped``: None when not deduplicated)."""
+    grouped = "group-aware " if groups is not None and spec.groups == "auto" else ""
+    share = round(100 * spec.test_size)
+    split = f"{100 - share}/{share} holdout" if spec.split == "holdout" else f"{spec.folds}-fold"
+    seeds = f"{spec.seeds} seed{'s' if spec.seeds != 1 else ''}"
+    if spec.first_seed:
+        seeds += f" from {spec.first_seed}"
+    text = f"{grouped}stratified {split}, {seeds}"
+    if dropped is not None:
+        text += f", {dropped} repeated recording{'s' if dropped != 1 else ''} removed"
+    if spec.unknown:
+        text += ", unknown: " + (spec.unknown if isinstance(spec.unknown, str) else "+".join(spec.unknown))
+    return text
 
 
 SHARE_TOLERANCE = 0.05  # a group-aware split may miss test_size / val_fraction by at most this much

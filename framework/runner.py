@@ -28,7 +28,7 @@ from .errors import DataError, FwError
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, holm, levels, paired_test
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
-from .protocol import Split, check_protocol, splits
+from .protocol import Split, check_protocol, described, splits
 from .provenance import environment
 from .study import Study, flatten, variant_studies
 from .tracking import Tracker, resolve_uri
@@ -52,6 +52,7 @@ class RunResult:
     predictions: list[dict[str, Any]] = field(default_factory=list)  # one row per test episode of every split
     step_predictions: list[dict[str, Any]] = field(default_factory=list)  # one row per step (per-step heads)
     resolved: dict[str, Any] = field(default_factory=dict)  # the study with every default
+    protocol: str = ""  # which protocol ran, in words (protocol.described)
 
     def objective(self, metric: str) -> float:
         """A summary metric by name: ``f1_weighted`` (case level) or ``state_f1_weighted``, ``case_accuracy`` ..."""
@@ -373,6 +374,10 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         import torch
         torch.set_num_threads(study.train.threads)
     data, skipped = load_episodes(plan, skip_bad, console)
+    repeats: list[str] | None = None
+    if study.protocol.dedupe:
+        data, repeats = data.without_repeats()
+    protocol = described(study.protocol, data.groups, None if repeats is None else len(repeats))
     for note in check_data(plan, DataPreview.of(data)):
         console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
     all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class)
@@ -387,9 +392,13 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     histories: dict[str, list[dict[str, float]]] = {name: hist for name, (_, _, hist) in done.items()}
     predictions: dict[str, dict[str, list[dict[str, Any]]]] = {n: r.pop("predictions", {}) for n, r in per_split.items()}
     console.print(f"[b]{study.name}[/b]: {len(data.episodes)} episodes of {len(data.classes)} classes "
-                  f"({data.name}), {len(all_splits)} splits, head {plan.head.name}, decision {study.decision}")
+                  f"({data.name}), {len(all_splits)} splits ({protocol}), head {plan.head.name}, decision "
+                  f"{study.decision}")
+    if repeats:
+        console.print(f"repeated recordings removed (protocol.dedupe): {', '.join(repeats)}", highlight=False)
     env = environment(study, data.fingerprint)
-    run_tags = {"fw.kind": "run", "fw.study": study.name, "fw.config": config_hash(study), **(tags or {}),
+    run_tags = {"fw.kind": "run", "fw.study": study.name, "fw.config": config_hash(study), "fw.protocol": protocol,
+                **(tags or {}),
                 **{f"fw.env.{k}": str(v) for k, v in env.items()}}
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     plain = _plain(console, verbosity)
@@ -458,7 +467,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     report.print_extras(console, extras)
     console.print(f"MLflow run {run_id} in {tracker.uri}\nartifacts: {artifact_uri}", soft_wrap=True)
     return RunResult(study, data.classes, per_split, summary, run_id, artifact_uri, skipped, sorted(done), extras,
-                     episodes_rows, step_rows, resolved_doc)
+                     episodes_rows, step_rows, resolved_doc, protocol)
 
 
 class _PlainLines:
@@ -677,7 +686,7 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
                 tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
             tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
             tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
-            tracker.tags(parent, {"fw.best": best})
+            tracker.tags(parent, {"fw.best": best, "fw.protocol": next(iter(results.values())).protocol})
         artifact_uri = tracker.artifact_uri(parent)
     console.rule(f"[b]{study.name}[/b]: all rows")
     wide = Console(width=max(console.width, 160), file=console.file) if not console.quiet else console
@@ -695,6 +704,8 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
                           f"{get('online_auroc'):.3f}, identification F1 at detection "
                           f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
                           f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
+    if results:
+        console.print(f"protocol: {next(iter(results.values())).protocol}", highlight=False, soft_wrap=True)
     if tests:
         console.print(report.significance_note(n, tests), soft_wrap=True)
     console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",

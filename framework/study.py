@@ -191,6 +191,8 @@ class ProtocolSpec(_Strict):
         "reports all four. Default msp when unknown is set, else no unknown-anomaly threshold is fitted")
     unknown_quantile: float = Field(0.95, gt=0.5, lt=1, description="the threshold: this quantile of the score on the "
                                     "training split (so about 1 - q of known episodes are called unknown)")
+    dedupe: bool = Field(False, description="drop repeated recordings (episodes whose streams are identical, the first "
+                         "one kept) before splitting; with groups: off, the stratified splits of a data set's usual peers")
 
     @field_validator("groups", mode="before")
     @classmethod
@@ -977,6 +979,9 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
                 raise StudyError(study.file, f"variants.{label}: --set {assignment}", exc.problem) from None
         raw = _drop_nones(raw)  # `path: null` in a variant removes that field (e.g. a stream)
         variant = study_from_dict(raw, study.file, prefix=f"variants.{label}")
+        if variant.protocol != study.protocol:
+            raise StudyError(study.file, f"variants.{label}.protocol", "a row cannot change the protocol: every row "
+                             "runs on the same splits, which the paired test pairs; give that protocol a study of its own")
         out.append((label, variant))
     return out
 
