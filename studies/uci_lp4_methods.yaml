@@ -1,6 +1,9 @@
 # The UCI force/torque benchmark, LP4 (failures in approach to ungrasp position): fw's sequence
-# heads, a classical baseline and a peer time-series classifier, every row on the same
-# group-aware 80/20 splits (10 seeds). The peer is MiniRocket (aeon), what a practitioner would pick.
+# heads and a classical baseline beside the peers a practitioner would try (a random forest and gradient-boosted
+# trees on summary statistics; aeon's MiniRocket, MultiRocket and HYDRA on the series), every row on the same
+# group-aware 80/20 splits (10 seeds), so the paired test pairs any two rows. The other problems run with the same
+# file: --set data.params.root=FOLDER --set 'data.params.problems=[lp2]' (lp2, lp3, lp5); the peers' own protocol
+# (stratified after removing repeated recordings): --set protocol.dedupe=true --set protocol.groups=off.
 extends: uci_base.yaml
 name: uci-lp4-methods
 variants:
@@ -12,7 +15,16 @@ variants:
   logistic regression on pooled stats (classical):
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     head: logreg
+  # the peers: what a practitioner gets in a few lines of scikit-learn or aeon, here on fw's splits
+  random forest on pooled stats (peer, 500 trees):
+    streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
+    head: random-forest
+  gradient boosting on pooled stats (peer):
+    streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
+    head: gradient-boosting
   MiniRocket + ridge (aeon peer): {streams.wrench.encoders: [], head: minirocket}
+  MultiRocket + ridge (aeon peer): {streams.wrench.encoders: [], head: multirocket}
+  HYDRA + ridge (aeon peer): {streams.wrench.encoders: [], head: hydra}
 data:
   source: uci-robot-failures
   params: {problems: [lp4]}
