@@ -1,4 +1,4 @@
 # expect: head: unknown head 'lstn'; did you mean 'lstm'?
-# expect: Choices: crf, gru, hmm, ipca-hmm, logreg, lstm, minirocket, mlp, rnn, transformer
+# expect: Choices: crf, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer
 extends: base.yaml
 head: {lstn: {hidden: 8}}
