@@ -27,10 +27,10 @@ import torch
 from fw.framework.cache import FeatureCache
 from fw.framework.compose import compose
 from fw.framework.episodes import Episode, Stream
-from fw.framework.training import EpisodeData, make_loader
+from fw.framework.batches import EpisodeData, make_loader
 from fw.framework.pipeline import Pipeline
 from fw.framework.registry import load_registry
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 
 def episodes(n: int, frames: int, size: int = 128) -> list[Episode]:

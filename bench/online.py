@@ -39,11 +39,12 @@ import numpy as np
 
 from fw.framework.cache import cache_root
 from fw.framework.compose import compose
-from fw.framework.episodes import Episode, Stream, open_dataset, storage_of
+from fw.framework.episodes import Episode, Stream, storage_of
+from fw.framework.dataformat import open_dataset
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.1

@@ -35,7 +35,7 @@ from torch import nn
 
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 from fw.framework.training import NVML_CHECK
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fw.framework.episodes import open_dataset
+from fw.framework.dataformat import open_dataset
 from fw.plugins.datasets.sim import SimConfig, generate
 from fw.plugins.encoders.audio import SoundClasses, SoundClassesConfig
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import fw.plugins.datasets.sim.world as sim_world
-from fw.framework.episodes import read_manifest
+from fw.framework.dataformat import read_manifest
 from fw.plugins.datasets.sim import SimConfig, generate
 from fw.plugins.datasets.sim.sensors import Recorder
 from fw.plugins.datasets.sim.world import TABLE_Z, World

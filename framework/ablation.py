@@ -7,7 +7,8 @@ import itertools
 from typing import Any
 
 from .errors import FwError
-from .study import Study, study_from_dict
+from .study import Study
+from .studyfile import study_from_dict
 
 
 def attention_paths(doc: dict[str, Any]) -> list[str]:

@@ -21,7 +21,7 @@ err_console = Console(stderr=True)
 
 
 def _study(args: argparse.Namespace):
-    from .study import load_study
+    from .studyfile import load_study
     return load_study(args.study, args.set or [])
 
 
@@ -80,7 +80,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         note(f"  search: {len(study.search.params)} parameter(s), {check_space(study)} choices and bounds checked")
     if study.variants:
         from .errors import CompositionError, DataError, StudyError
-        from .study import variant_studies
+        from .studyfile import variant_studies
         for label, variant in variant_studies(study):
             try:
                 vplan = compose(variant)
@@ -100,7 +100,8 @@ def _console(args: argparse.Namespace) -> Console:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run, run_variants
+    from .runner import run
+    from .comparison import run_variants
     study = _study(args)
     console, verbosity = _console(args), args.verbose
     if study.variants:
@@ -130,7 +131,7 @@ def _print_quiet(results: dict, tests: dict) -> None:
 
 def cmd_ablate(args: argparse.Namespace) -> int:
     from .ablation import ablation_study
-    from .runner import run_variants
+    from .comparison import run_variants
     study = ablation_study(_study(args), attention=not args.no_attention)
     console = _console(args)
     result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
@@ -188,7 +189,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     """The episodes of ``spec``: a data set folder, a study file (its ``data:``), or a dataset plugin's name
     with ``--param KEY=VALUE`` (paths relative to the working folder)."""
-    from .episodes import MANIFEST, open_dataset
+    from .dataformat import MANIFEST, open_dataset
     from .errors import DataError
     path = Path(spec)
     if params and (path.is_dir() or path.suffix in (".yaml", ".yml")):
@@ -199,7 +200,7 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
         return open_dataset(path, check=check)
     if path.suffix in (".yaml", ".yml"):
         from .compose import compose
-        from .study import load_study
+        from .studyfile import load_study
         study = load_study(path)
         return compose(study).dataset.make().open(study.base_dir)
     from .registry import load_registry
@@ -218,7 +219,7 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     try:
         dataset = registry.build("dataset", spec, values)
     except ValidationError as exc:
-        from .study import first_problem
+        from .studyfile import first_problem
         raise DataError(f"{spec}: --param {first_problem(exc)}") from None
     return dataset.open(Path.cwd())
 
@@ -253,7 +254,7 @@ def cmd_data_info(args: argparse.Namespace) -> int:
 
 
 def cmd_data_check(args: argparse.Namespace) -> int:
-    from .episodes import check_dataset, read_manifest
+    from .dataformat import check_dataset, read_manifest
     manifest = read_manifest(args.path)
     problems = check_dataset(args.path, manifest)
     n = len(manifest["episodes"])
@@ -373,7 +374,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .monitor import OnlineSettings, run_online, timeline_png, write_log
     from .predict import load_model
     from .registry import load_registry
-    from .study import OnlineSpec, study_error
+    from .study import OnlineSpec
+    from .studyfile import study_error
     from .tracking import resolve_uri
     registry = load_registry()
     name, *positional = args.source

@@ -10,7 +10,8 @@ from .contract import optional
 from .episodes import kind_of, storage_of
 from .errors import CompositionError, RegistryError, StudyError
 from .registry import Component, Registry, load_registry
-from .study import ComponentRef, Study, input_problems, study_error
+from .study import ComponentRef, Study
+from .studyfile import input_problems, study_error
 
 
 @dataclass

@@ -33,7 +33,7 @@ def _cam_stream(pipe: Any) -> tuple[str, GradCam]:
         if any(c is not None for c in cams):
             raise FwError(f"stream '{name}': Grad-CAM needs the frame encoder to be the last fixed encoder of its chain")
         if plan.neural and not fit:
-            from .training import members
+            from .model import members
             make = optional(plan.neural[0].make(), "gradcam")
             cams = [make(m.chains[name][0]) for m in members(pipe.model)]
             if cams[0] is not None:  # an ensemble's CNNs: Grad-CAM averages the maps of every member's layer
@@ -43,7 +43,7 @@ def _cam_stream(pipe: Any) -> tuple[str, GradCam]:
 
 
 def _single_inputs(pipe: Any, episode: Any) -> dict[str, Any]:
-    from .training import EpisodeData, collate
+    from .batches import EpisodeData, collate
     feats = pipe.features([episode])
     data = EpisodeData(feats, [0])
     return collate([data[0]])["inputs"]
@@ -66,7 +66,7 @@ class OneFrame(nn.Module):
 
 def _attention(pipe: Any, stream: str) -> np.ndarray | None:
     """The attention over the frames of the last episode the model read (an ensemble's: its members' mean)."""
-    from .training import members
+    from .model import members
     found = []
     for model in members(pipe.model):
         for module in model.chains[stream].modules():

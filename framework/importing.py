@@ -17,14 +17,15 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from .episodes import MANIFEST, DatasetWriter, Episode, check_out_folder, read_manifest
+from .episodes import Episode
+from .dataformat import MANIFEST, DatasetWriter, check_out_folder, read_manifest
 from .errors import DataError
 
 
 def load_map(path: Path, model: type[BaseModel]) -> Any:
     """An importer's YAML map file (rosbag topics, HDF5 arrays) as ``model``, read within fw's YAML bounds
     (as a study file is): a missing file, bad YAML or a wrong field is one DataError line per mistake."""
-    from .study import parse_yaml, study_error, yaml_problem
+    from .studyfile import parse_yaml, study_error, yaml_problem
     if not path.is_file():
         raise DataError(f"map file {path} not found")
     try:

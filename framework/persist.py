@@ -46,7 +46,7 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
            "seed": pipe.seed, "encoder_states": states}
     if pipe.plan.neural:
         import torch
-        from .training import Ensemble
+        from .model import Ensemble
         doc["input_dims"] = pipe.input_dims
         if isinstance(pipe.model, Ensemble):  # for the reader; loading counts the members in model.pt
             doc["ensemble"] = {"members": len(pipe.model.members)}
@@ -85,7 +85,7 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
         # an ensemble: as many members as model.pt holds; sigmoid or softmax as the study's head decides
         count = len({k.split(".")[1] for k in state if k.startswith("members.")})
         if count:
-            from .training import Ensemble
+            from .model import Ensemble
             multi = pipe.plan.study.multi_label
             pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
                                   sigmoid=multi is not None and multi.mode == "sigmoid")

@@ -2,7 +2,7 @@
 
 Fit encoders run first on each stream (frozen ones through the feature cache); a numpy fusion then
 joins the streams; the rest — trainable encoders, a module fusion and a neural head — is one torch
-model trained by Lightning (``training.py``). A fit head (scikit-learn style) replaces the neural
+model trained by Lightning (``epochs.py``, ``training.py``). A fit head (scikit-learn style) replaces the neural
 part. The decision (majority vote) is ``decision.py``; save/load is ``persist.py``.
 """
 from __future__ import annotations
@@ -21,8 +21,8 @@ from .episodes import Episode, Stream
 from .errors import DataError
 
 EpochCallback = Callable[[int, dict[str, float]], None]
-if TYPE_CHECKING:  # training imports torch: only where a model trains
-    from .training import TrainingLines
+if TYPE_CHECKING:  # epochs imports torch: only where a model trains
+    from .epochs import TrainingLines
 
 __all__ = ["Pipeline", "Prediction"]
 
@@ -227,7 +227,7 @@ class Pipeline:
         y, y_steps = self._targets(episodes, feats) if all(e.label in self.index for e in episodes) else \
             (np.full(len(episodes), -1), None)
         if self.plan.neural:
-            from .training import predict_model
+            from .model import predict_model
             multi = self.plan.study.multi_label
             probs = predict_model(self.model, feats, self.plan.steps, sigmoid=multi is not None and multi.mode == "sigmoid")
         else:
@@ -252,7 +252,7 @@ class Pipeline:
     def logits_embeddings(self, feats: dict[str, list[Features]]) -> tuple[np.ndarray, np.ndarray]:
         """N x C logits and N x D embeddings in the head's feature space (for the unknown-anomaly scores)."""
         if self.plan.neural:
-            from .training import model_outputs
+            from .model import model_outputs
             return model_outputs(self.model, feats, self.plan.steps, optional(self.head, "embedding"))
         (X,) = feats.values()
         return np.asarray(optional(self.head, "logits")(X), dtype=np.float64), \
@@ -261,7 +261,7 @@ class Pipeline:
     # ---- neural part -------------------------------------------------------------------
     def build_model(self, feats: dict[str, list[Features]]) -> Any:
         """The torch model over these features' dimensions: trainable encoders, module fusion, head."""
-        from .training import ComposedModel
+        from .model import ComposedModel
         self.input_dims = {n: (f[0].dim, f[0].kind) for n, f in feats.items()}
         dims = {n: d for n, (d, _) in self.input_dims.items()}
         kinds = {n: k for n, (_, k) in self.input_dims.items()}
@@ -282,16 +282,18 @@ class Pipeline:
     def _fit_neural(self, episodes: list[Episode], feats: dict[str, list[Features]], y: np.ndarray,
                     y_steps: list[np.ndarray] | None, callbacks: list[EpochCallback],
                     lines: TrainingLines | None = None) -> None:
-        from .training import fit_model
+        from .epochs import fit_model
+        from .training import TrainSettings
         groups = [e.group for e in episodes] if all(e.group for e in episodes) else None
         multi = self.plan.study.multi_label
-        targets = None
+        targets: list[Any] = y_steps if y_steps is not None else list(y)
         if multi is not None:  # sigmoid: the indicator rows; scores: the same rows as soft targets summing to 1
             sets = self.label_sets(episodes)
             targets = list(sets if multi.mode == "sigmoid" else sets / sets.sum(axis=1, keepdims=True).clip(min=1))
-        self.model, self.history, self.world_size, self.notes = fit_model(
-            lambda: self.build_model(feats), self.plan.study.train, self.seed, feats, y, y_steps, groups,
-            len(self.classes), callbacks, lines, targets=targets, multi_label=multi.mode if multi else None)
+        run = TrainSettings(lambda: self.build_model(feats), self.plan.study.train, self.seed, feats, targets,
+                            multi_label=multi.mode if multi else None)
+        self.model, self.history, self.world_size, self.notes = fit_model(run, y, groups, len(self.classes),
+                                                                          callbacks, lines)
 
     # ---- save / load (persist.py) --------------------------------------------------------
     def save(self, folder: str | Path) -> Path:

@@ -9,11 +9,12 @@ from typing import Any
 import numpy as np
 
 from .compose import compose
-from .episodes import EPISODE_FILE, MANIFEST, Episode, Stream, check_episode_folder, open_dataset, read_episode
+from .episodes import Episode, Stream
+from .dataformat import EPISODE_FILE, MANIFEST, check_episode_folder, open_dataset, read_episode
 from .errors import DataError, FwError, cut
 from .decision import onset_of
 from .pipeline import Pipeline
-from .study import study_from_dict
+from .studyfile import study_from_dict
 from .tracking import model_of_run
 
 

@@ -374,7 +374,8 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
     symbols, any other numeric stream, onset. ``data``: an EpisodeSet of any dataset plugin, or a data set folder.
     With ``model`` (a trained Pipeline whose head labels every step) also its belief in every class at each step
     and the label of each step."""
-    from .episodes import open_dataset, storage_of
+    from .episodes import storage_of
+    from .dataformat import open_dataset
     from .errors import DataError
     if isinstance(data, (str, Path)):
         data = open_dataset(data, check=False)

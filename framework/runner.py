@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -21,21 +20,22 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from . import report
+from .artifacts import HISTORY_KEYS, explain_run, read_rows, resolved_yaml, run_artifacts, split_artifacts, write_rows
 from .compose import Plan, compose, resolved
 from .contract import optional
 from .episodes import DataPreview, EpisodeSet, kind_of
-from .errors import DataError, FwError
-from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, holm, levels, paired_test
+from .errors import DataError
+from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
 from .protocol import Split, check_protocol, splits
 from .provenance import environment
-from .study import Study, flatten, variant_studies
+from .study import Study
+from .studyfile import flatten
 from .tracking import Tracker, resolve_uri
 
 # (split index, epoch, that epoch's metrics) for every epoch of every split, e.g. to prune a trial
 EpochHook = Callable[[int, int, dict[str, float]], None]
-HISTORY_KEYS = ("train_loss", "val_loss", "train_acc", "val_acc")
 
 
 @dataclass
@@ -237,32 +237,6 @@ def prediction_rows(predictions: list[Any], classes: list[str], split: Split) ->
     return {"episodes": episodes, "steps": steps}
 
 
-def _write_rows(path: Path, rows: list[dict[str, Any]]) -> Path | None:
-    if not rows:
-        return None
-    import csv
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return path
-
-
-def _read_rows(path: Path) -> list[dict[str, Any]]:
-    import csv
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        for k, v in r.items():
-            if k in ("seed", "step"):
-                r[k] = int(v)
-            elif k.startswith(("p_", "unknown_")) or k == "time":
-                r[k] = float(v)
-    return rows
-
-
 def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, float]:
     out = {f"time_{k}": v for k, v in result.get("timing", {}).items()}
     for p, res in result.get("noise", {}).items():
@@ -291,22 +265,7 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
     return out
 
 
-def _mean_curve(histories: dict[str, list[dict[str, float]]]) -> list[dict[str, float]]:
-    """The per-epoch mean over splits (over the splits still training at that epoch)."""
-    longest = max((len(h) for h in histories.values()), default=0)
-    rows = []
-    for epoch in range(longest):
-        at = [h[epoch] for h in histories.values() if len(h) > epoch]
-        row = {"epoch": epoch}
-        for key in HISTORY_KEYS:
-            values = [r[key] for r in at if key in r]
-            if values:
-                row[f"mean_{key}"] = float(np.mean(values))
-        rows.append(row)
-    return rows
-
-
-class _NullTracker:
+class NullTracker:
     """Stands in for MLflow in DDP's extra processes."""
 
     uri = "-"
@@ -334,7 +293,7 @@ def _finished_splits(tracker: Tracker, parent: str) -> dict[str, tuple[str, dict
             result["predictions"] = {}
             for key, file in (("episodes", "predictions.csv"), ("steps", "step_predictions.csv")):
                 try:
-                    result["predictions"][key] = _read_rows(tracker.download(child.info.run_id, file, folder))
+                    result["predictions"][key] = read_rows(tracker.download(child.info.run_id, file, folder))
                 except Exception:  # a split without steps has no step_predictions.csv
                     result["predictions"][key] = []
             steps: dict[int, dict[str, float]] = {}
@@ -377,7 +336,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
     all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class)
     tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri),
-                           experiment or study.tracking.experiment or study.name) if main else _NullTracker()
+                           experiment or study.tracking.experiment or study.name) if main else NullTracker()
     previous = _resumable_run(tracker, study) if resume and main else None
     done = _finished_splits(tracker, previous) if previous else {}
     if resume and main:
@@ -402,7 +361,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         if not previous:
             tracker.params(run_id, flatten(resolved_doc))
             (out / "study.yaml").write_text(study.to_yaml())
-            (out / "resolved_study.yaml").write_text(_resolved_yaml(resolved_doc, env))
+            (out / "resolved_study.yaml").write_text(resolved_yaml(resolved_doc, env))
             tracker.artifact(run_id, out / "study.yaml")
             tracker.artifact(run_id, out / "resolved_study.yaml")
         progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -431,9 +390,9 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
                     tracker.history(child, pipe.history)
                     tracker.metrics(child, _split_metrics(result, data.classes))
                     if main:
-                        _split_artifacts(tracker, child, out / split.name, study, split.name, result, data.classes,
-                                         pipe if study.tracking.save_models else None, predictions[split.name],
-                                         data.episodes[split.train[0]])
+                        split_artifacts(tracker, child, out / split.name, study, split.name, result, data.classes,
+                                        pipe if study.tracking.save_models else None, predictions[split.name],
+                                        data.episodes[split.train[0]])
                 if plain:
                     t = result.get("timing", {})
                     console.print(f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features "
@@ -447,12 +406,12 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         summary = aggregate(list(per_split.values()), data.classes)
         extras = aggregate_extras(list(per_split.values()))
         if main:
-            _run_artifacts(tracker, run_id, out, study, data, per_split, summary, histories, skipped, extras)
+            run_artifacts(tracker, run_id, out, study, data, per_split, summary, histories, skipped, extras)
             for file, rows in (("predictions.csv", episodes_rows), ("step_predictions.csv", step_rows)):
-                if _write_rows(out / file, rows):
+                if write_rows(out / file, rows):
                     tracker.artifact(run_id, out / file)
             if (study.explain.episodes or study.explain.per_class) and explained is not None:
-                _explain(tracker, run_id, out, study, explained, data, console)
+                explain_run(tracker, run_id, out, study, explained, data, console)
         artifact_uri = tracker.artifact_uri(run_id)
     report.print_results(console, summary, data.classes, study.name, len(per_split))
     report.print_extras(console, extras)
@@ -478,246 +437,3 @@ class _PlainLines:
         self.phase(f"{phase}: epoch {epoch + 1}/{epochs} {shown}")
 
 
-def _resolved_yaml(doc: dict[str, Any], env: dict[str, Any]) -> str:
-    import yaml
-    head = "".join(f"# {k}: {v}\n" for k, v in env.items())
-    return "# the study as run, with every default; what it ran on:\n" + head + yaml.safe_dump(doc, sort_keys=False)
-
-
-STREAMS_FILE = "streams.json"  # beside a saved model: the table columns each stream was trained on
-
-
-def save_stream_columns(folder: Path, pipe: Pipeline, episode: Any) -> None:
-    """The columns (by name) of every table stream the model reads, so that `fw predict` matches them by name."""
-    doc = {}
-    for name, stream in pipe.plan.streams.items():
-        found = next((s for s in episode.streams.values() if s.modality == stream.modality), None)
-        columns = getattr(found, "columns", None) if found is not None else None
-        doc[name] = {"modality": stream.modality, "columns": list(columns) if columns else None}
-    (folder / STREAMS_FILE).write_text(json.dumps(doc, indent=1))
-
-
-def _split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, name: str, result: dict[str, Any],
-                     classes: list[str], pipe: Pipeline | None, predictions: dict[str, list[dict[str, Any]]],
-                     train_episode: Any = None) -> None:
-    folder.mkdir()
-    (folder / "result.json").write_text(json.dumps(result, indent=1))
-    _write_rows(folder / "predictions.csv", predictions.get("episodes", []))
-    _write_rows(folder / "step_predictions.csv", predictions.get("steps", []))
-    for level, res in (levels(result) if study.tracking.plots else {}).items():
-        report.plot_confusion(res["confusion_normalized"], classes, f"{study.name} {name} ({level})",
-                              folder / f"confusion_{level}.png")
-    if pipe is not None:
-        pipe.save(folder / "model")
-        if train_episode is not None:
-            save_stream_columns(folder / "model", pipe, train_episode)
-    tracker.artifact(child, folder)
-
-
-def _run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: EpisodeSet,
-                   per_split: dict[str, Any], summary: dict[str, Any], histories: dict[str, list[dict[str, float]]],
-                   skipped: list[tuple[str, str]], extras: dict[str, Any]) -> None:
-    results = {"study": study.name, "classes": data.classes, "splits": list(per_split), "summary": summary,
-               "per_split": per_split, "skipped": skipped, **extras}
-    report.save_results(out, results)
-    if study.tracking.plots:
-        _run_plots(out, study, data, summary, histories, extras)
-    tracker.history(run_id, _mean_curve(histories))
-    flat = {f"{level}_{k}_{stat}": res[k][stat] for level, res in summary.items() for k in SUMMARY_KEYS
-            for stat in ("mean", "std")}
-    flat["f1_weighted"] = summary["case"]["f1_weighted"]["mean"]
-    for k, stat in extras.get("timing", {}).items():
-        flat[f"time_{k}_mean"], flat[f"time_{k}_std"] = stat["mean"], stat["std"]
-    for p, res in extras.get("noise", {}).items():
-        flat[f"noise_{p}_f1_weighted_mean"] = res["f1_weighted"]["mean"]
-    for k, stat in extras.get("online", {}).items():
-        flat[f"{k}_mean"], flat[f"{k}_std"] = stat["mean"], stat["std"]
-    for k in ("subset_accuracy", "hamming_loss", "f1_macro"):
-        if k in extras.get("multi_label", {}):
-            flat[f"multi_{k}_mean"], flat[f"multi_{k}_std"] = extras["multi_label"][k]["mean"], extras["multi_label"][k]["std"]
-    unknown = extras.get("unknown", {})
-    for score, res in unknown.get("all", {}).items():
-        for k, stat in res.items():
-            flat[f"unknown_{k}_{score}_mean"], flat[f"unknown_{k}_{score}_std"] = stat["mean"], stat["std"]
-    if len(unknown.get("per_held_out", {})) > 1:  # leave-one-class-out: each held-out class' AUROC per score
-        for held, scores in unknown["per_held_out"].items():
-            for score, res in scores.items():
-                flat[f"unknown_auroc_{score}_{re.sub(r'[^A-Za-z0-9_.-]', '_', held)}_mean"] = res["auroc"]["mean"]
-    online = {n: r["online"]["earliness"] for n, r in per_split.items() if "online" in r}
-    if online and study.tracking.plots:
-        from .online_eval import earliness_png
-        earliness_png({study.name: list(online.values())}, f"{study.name}: earliness (mean ± std over splits)",
-                      out / "earliness.png")
-    tracker.metrics(run_id, flat)
-    for name in ("results.json", "results.csv", "confusion_case.png", "confusion_state.png", "learning_curves.png",
-                 "noise_curve.png", "earliness.png"):
-        if (out / name).exists():
-            tracker.artifact(run_id, out / name)
-
-
-def _run_plots(out: Path, study: Study, data: EpisodeSet, summary: dict[str, Any],
-               histories: dict[str, list[dict[str, float]]], extras: dict[str, Any]) -> None:
-    """The run's pictures: noise curve, mean confusion matrices, learning curves."""
-    if "noise" in extras:
-        report.plot_noise_curve(extras["noise"], f"{study.name}: F1 under test-time pixel dropout",
-                                out / "noise_curve.png")
-    for level, res in summary.items():
-        report.plot_confusion(res["confusion_normalized"], data.classes,
-                              f"{study.name}: mean normalised confusion ({level})", out / f"confusion_{level}.png")
-    report.plot_learning_curves(histories, f"{study.name}: learning curves", out / "learning_curves.png")
-
-
-def _explain(tracker: Tracker, run_id: str, out: Path, study: Study, explained: tuple[Pipeline, list[Any]],
-             data: EpisodeSet, console: Console) -> None:
-    """Grad-CAM overlays and attention plots of the first test episodes, logged under explain/."""
-    from .explain import explain_episodes
-    pipe, test = explained
-    folder = out / "explain"
-    try:
-        if study.explain.per_class:  # the first test episode of each class
-            chosen = [next(e for e in test if e.label == c) for c in data.classes if any(e.label == c for e in test)]
-        else:
-            chosen = test[:study.explain.episodes]
-        paths = explain_episodes(pipe, chosen, folder, frames=study.explain.frames)
-    except FwError as exc:
-        console.print(f"[yellow]no explanation pictures:[/yellow] {exc}")
-        return
-    if paths:
-        tracker.artifact(run_id, folder, subdir="explain")
-        console.print(f"explanations: {len(paths)} pictures under explain/ of the run")
-
-
-@dataclass
-class ComparisonResult:
-    study: Study
-    rows: dict[str, RunResult]
-    run_id: str | None = None
-    best: str = ""
-    tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> paired test against the best row
-
-
-def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
-    """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
-    `sv+sp`), any other text every row whose label contains it."""
-    chosen: set[str] = set()
-    for text in (r.lower() for r in rows):
-        exact = [label for label in labels if label.lower() == text]
-        chosen.update(exact or [label for label in labels if text in label.lower()])
-    return [label for label in labels if label in chosen]
-
-
-def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
-                 resume: bool = False, rows: list[str] | None = None, verbosity: int = 0,
-                 experiment: str | None = None, kind: str = "comparison") -> ComparisonResult:
-    """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run, all in one
-    MLflow experiment (comparison run -> row runs -> split runs), ending with the table of all rows (mean ± std,
-    time per epoch, a paired test of each row against the best) and a bar chart."""
-    console = console or Console()
-    variants = variant_studies(study)
-    if rows:
-        picked = picked_rows(rows, [label for label, _ in variants])
-        chosen = [(label, v) for label, v in variants if label in picked]
-        if not chosen:
-            raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
-        variants = chosen
-    for _, variant in variants:  # refuse a broken row before any work
-        preflight(compose(variant))
-    main = is_main_process()
-    experiment = experiment or study.tracking.experiment or study.name
-    tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri), experiment) if main else _NullTracker()
-    results: dict[str, RunResult] = {}
-    started = time.strftime("%Y-%m-%d %H:%M:%S")
-    tags = {"fw.kind": kind, "fw.study": study.name, "fw.config": config_hash(study)}
-    with tracker.run(f"{study.name} {started}", tags=tags) as parent, tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "study.yaml").write_text(study.to_yaml())
-        tracker.artifact(parent, Path(tmp) / "study.yaml")
-        for i, (label, variant) in enumerate(variants):
-            console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}")
-            results[label] = run(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
-                                 parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label,
-                                 experiment=experiment, verbosity=verbosity)
-        level = "case"
-        rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
-                        "parameters": r.extras.get("parameters", {})} for label, r in results.items()}
-        best, tests = significance(results, level)
-        for label, test in tests.items():
-            rows[label]["test"] = test
-        n = len(next(iter(results.values())).per_split) if results else 0
-        tables = [report.comparison_table(rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std "
-                                                f"over {n} splits (%)", lv)
-                  for lv in ("state", "case") if all(lv in r.summary for r in results.values())]
-        classes = next(iter(results.values())).classes if results else []
-        if all("state" in r.summary for r in results.values()) and results:
-            tables.insert(0, report.per_class_comparison(rows, classes, f"{study.name}: state level (every step), "
-                                                                        f"mean ± std over {n} splits (%)"))
-        if main:
-            out = Path(tmp)
-            report.save_comparison(out, rows, level)
-            report.plot_comparison(rows, f"{study.name} ({level} level, mean ± std over {n} splits)",
-                                   out / "comparison.png", level)
-            for lv in ("case", "state"):
-                if results and all(lv in r.summary for r in results.values()):
-                    report.plot_confusions(rows, classes, f"{study.name}: mean normalised confusion ({lv} level)",
-                                           out / f"confusions_{lv}.png", lv)
-            curves = {label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
-                      for label, r in results.items()}
-            if results and all(curves.values()):
-                from .online_eval import earliness_png
-                earliness_png(curves, f"{study.name}: earliness per row (mean ± std over {n} splits)",
-                              out / "earliness.png")
-            for name in ("comparison.csv", "comparison.json", "comparison.png", "confusions_case.png",
-                         "confusions_state.png", "earliness.png"):
-                if not (out / name).exists():
-                    continue
-                tracker.artifact(parent, out / name)
-            tracker.table(parent, report.comparison_frame(rows, level), "comparison_table.json")
-            for label, test in tests.items():
-                tracker.metrics(rows[label]["run_id"], {"vs_best_p": test["p"], "vs_best_effect": test["effect"],
-                                                        "vs_best_delta": test["delta"]})
-                tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
-            tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
-            tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
-            tracker.tags(parent, {"fw.best": best})
-        artifact_uri = tracker.artifact_uri(parent)
-    console.rule(f"[b]{study.name}[/b]: all rows")
-    wide = Console(width=max(console.width, 160), file=console.file) if not console.quiet else console
-    for table in tables:
-        wide.print(table)
-    for label, r in results.items():
-        online = r.extras.get("online")
-        if online:
-            get = lambda k: online.get(k, {}).get("mean", float("nan"))
-            curve = " ".join(f"{k[len('online_f1_at_'):]}:{v['mean'] * 100:.0f}" for k, v in online.items()
-                             if k.startswith("online_f1_at_"))
-            console.print(f"online {label}: detected {get('online_detection_rate') * 100:.0f} %, delay median "
-                          f"{get('online_delay_median_s'):.2f} s (p90 {get('online_delay_p90_s'):.2f}), false alarms "
-                          f"{get('online_false_alarm_rate') * 100:.0f} % of safe episodes, AUROC "
-                          f"{get('online_auroc'):.3f}, identification F1 at detection "
-                          f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
-                          f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
-    if tests:
-        console.print(report.significance_note(n, tests), soft_wrap=True)
-    console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",
-                  soft_wrap=True)
-    return ComparisonResult(study, results, parent, best, tests)
-
-
-def significance(results: dict[str, RunResult], level: str = "case") -> tuple[str, dict[str, dict[str, Any]]]:
-    """The best row (highest mean weighted F-score) and, for every other row, the paired test of its per-split
-    scores against the best row's over the same splits; ``verdict`` is ``differs`` when the difference holds
-    after Holm's correction over the rows, else ``n.s.``."""
-    if not results:
-        return "", {}
-    best = max(results, key=lambda k: results[k].summary[level]["f1_weighted"]["mean"])
-    ref = results[best].per_split
-    tests = {}
-    for label, r in results.items():
-        if label == best:
-            continue
-        common = [s for s in r.per_split if s in ref]
-        tests[label] = paired_test([r.per_split[s][level]["f1_weighted"] for s in common],
-                                   [ref[s][level]["f1_weighted"] for s in common])
-    keep = holm({k: t["p"] for k, t in tests.items()})
-    for label, t in tests.items():
-        t["verdict"] = "differs" if keep[label] else "n.s."
-    return best, tests

@@ -341,7 +341,7 @@ class ModelOnline:
     def whole(self) -> np.ndarray | None:
         """The model on everything it was given, once (what offline prediction computes)."""
         import torch
-        from .training import collate
+        from .batches import collate
         feats = {}
         for name, parts in self.inputs.items():
             if not parts:
@@ -375,5 +375,5 @@ class EnsembleOnline:
 
 
 def model_online(model: Any, window: int | None = None) -> "ModelOnline | EnsembleOnline":
-    from .training import Ensemble
+    from .model import Ensemble
     return EnsembleOnline(model, window) if isinstance(model, Ensemble) else ModelOnline(model, window)

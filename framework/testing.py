@@ -50,7 +50,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from .contract import Features, optional
-from .episodes import DatasetWriter, Episode, EpisodeSet, Stream
+from .episodes import Episode, EpisodeSet, Stream
+from .dataformat import DatasetWriter
 from .registry import Component, Registry, contract_problem
 
 CLASSES = ["safe", "LOC"]
@@ -309,7 +310,7 @@ class _Suite:
 
     def _exporter(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         def exports() -> str:
-            from .episodes import open_dataset
+            from .dataformat import open_dataset
             parser = argparse.ArgumentParser()
             exporter = self.make()
             exporter.add_arguments(parser)
@@ -455,7 +456,7 @@ class _Suite:
         yield "the same seed builds the same module", seeded
 
     def _batch(self, feats: list[Features]) -> tuple[Any, Any]:
-        from .training import collate
+        from .batches import collate
         x, mask = collate([({"s": f}, 0) for f in feats[:3]])["inputs"]["s"]
         return x, mask
 

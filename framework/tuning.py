@@ -24,7 +24,8 @@ from rich.table import Table
 
 from .errors import CompositionError, FwError, StudyError
 from .runner import RunResult, run
-from .study import Distribution, SearchSpec, Study, set_path, study_from_dict
+from .study import Distribution, SearchSpec, Study
+from .studyfile import set_path, study_from_dict
 from .tracking import Tracker, owner_tags, resolve_uri, retry_concurrent, store_lock
 
 

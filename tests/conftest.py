@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fw.framework.cli import main
-from fw.framework.episodes import DatasetWriter, Episode, Stream
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()

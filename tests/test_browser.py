@@ -15,7 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from conftest import ROOT
 from fw.framework.runner import run
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 from test_ui import free_port, wait_for
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -93,7 +93,7 @@ EXPAND = 'button[data-component-id$="runnamecellrenderer.tsx_46"]'
 
 
 def test_the_ui_shows_a_comparison_as_one_tree_and_its_table(tmp_path, chromium, fw_ui):
-    from fw.framework.runner import run_variants
+    from fw.framework.comparison import run_variants
     result = run_variants(load_study(ROOT / "studies" / "uci_lp1_methods.yaml",
                                      ["protocol.seeds=1", "train.epochs=2", "train.progress=false",
                                       "train.threads=1"]), rows=["LSTM", "logistic"])

@@ -9,7 +9,7 @@ from fw.framework.cache import FeatureCache
 from fw.framework.contract import Features
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 
 
 def pooled_pipeline(cache):

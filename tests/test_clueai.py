@@ -14,13 +14,15 @@ from torch import nn
 from fw.framework.cache import FeatureCache
 from fw.framework.compose import compose
 from fw.framework.contract import Features
-from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.errors import FwError
 from fw.framework.pipeline import Pipeline
 from fw.framework.registry import load_registry
 from fw.framework.robustness import pixel_dropout
-from fw.framework.runner import run, run_variants
-from fw.framework.study import load_study, study_from_dict, variant_studies
+from fw.framework.runner import run
+from fw.framework.comparison import run_variants
+from fw.framework.studyfile import load_study, study_from_dict, variant_studies
 
 FINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "fino-net-clips" / "put_in_s.gif"
 

@@ -15,8 +15,8 @@ from conftest import ROOT, fw_subprocess
 from fw.framework.ablation import ablation_study
 from fw.framework.compose import compose
 from fw.framework.metrics import holm, paired_test
-from fw.framework.runner import run_variants
-from fw.framework.study import load_study, variant_studies
+from fw.framework.comparison import run_variants
+from fw.framework.studyfile import load_study, variant_studies
 
 METHODS = ROOT / "studies" / "uci_lp1_methods.yaml"
 GRU = ROOT / "studies" / "uci_lp1_gru.yaml"

@@ -9,14 +9,14 @@ import torch
 from test_clueai import clue_study, write_clue_set
 from test_online import _online
 
-from fw.framework import training
+from fw.framework import epochs, model
 from fw.framework.compose import compose
 from fw.framework.contract import optional
-from fw.framework.episodes import open_dataset
+from fw.framework.dataformat import open_dataset
 from fw.framework.errors import FwError, StudyError
 from fw.framework.explain import explain_episodes
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 
 @pytest.fixture
@@ -45,36 +45,36 @@ def _fit(raw: dict, root) -> tuple[Pipeline, list]:
 
 def test_the_folds_models_at_their_best_epochs_answer_with_their_mean_probability(clue_data, monkeypatch):
     calls = []
-    original = training.train_once
+    original = epochs.train_once
 
     def watched(*args, **kw):
-        model, rows, world = original(*args, **kw)
-        calls.append({"keep_best": kw["keep_best"], "watched": len(args[7]), "rows": rows,
-                      "state": {k: v.clone() for k, v in model.state_dict().items()}})
-        return model, rows, world
+        trained, rows, world = original(*args, **kw)
+        calls.append({"keep_best": kw["keep_best"], "watched": len(args[2]), "rows": rows,
+                      "state": {k: v.clone() for k, v in trained.state_dict().items()}})
+        return trained, rows, world
 
-    monkeypatch.setattr(training, "train_once", watched)
+    monkeypatch.setattr(epochs, "train_once", watched)
     pipe, episodes = _fit(_study(clue_data, PIXELS), clue_data)
     # three folds, each keeping its best epoch, and no training on the whole split after them
     assert [(c["keep_best"], c["watched"]) for c in calls] == [(True, 4)] * 3
-    assert isinstance(pipe.model, training.Ensemble) and len(pipe.model.members) == 3
+    assert isinstance(pipe.model, model.Ensemble) and len(pipe.model.members) == 3
     for call, member in zip(calls, pipe.model.members):
         state = member.state_dict()
         assert all(torch.equal(state[k], v) for k, v in call["state"].items())
-    best = [training.best_epoch(c["rows"], "val_loss") for c in calls]
+    best = [epochs.best_epoch(c["rows"], "val_loss") for c in calls]
     assert pipe.notes["epochs_rule"].startswith("inner-cv ensemble: the 3 folds' models")
     assert f"({', '.join(map(str, best))})" in pipe.notes["epochs_rule"]
     # the ensemble's probabilities are the mean of its members'
     feats = pipe.features(episodes)
-    each = [training.predict_model(m, feats, steps=False) for m in pipe.model.members]
+    each = [model.predict_model(m, feats, steps=False) for m in pipe.model.members]
     assert not np.allclose(each[0], each[1])  # the folds trained on different episodes
     np.testing.assert_allclose([p.probs for p in pipe.predict(episodes)], np.mean(each, axis=0), atol=1e-6)
     # what the unknown-anomaly scores read: the ensemble's logits, the members' embeddings side by side
     logits, embeddings = pipe.logits_embeddings(feats)
-    one = training.model_outputs(pipe.model.members[0], feats, False, optional(pipe.head, "embedding"))[1]
+    one = model.model_outputs(pipe.model.members[0], feats, False, optional(pipe.head, "embedding"))[1]
     assert embeddings.shape == (len(episodes), 3 * one.shape[1])
     np.testing.assert_allclose(torch.softmax(torch.as_tensor(logits), -1).numpy(), np.mean(each, axis=0), atol=1e-5)
-    members = [training.model_outputs(m, feats, False, optional(pipe.head, "embedding"))[0] for m in pipe.model.members]
+    members = [model.model_outputs(m, feats, False, optional(pipe.head, "embedding"))[0] for m in pipe.model.members]
     energy = -torch.logsumexp(torch.as_tensor(np.stack(members)), -1).mean(0).numpy()  # the members' mean energy
     np.testing.assert_allclose(-torch.logsumexp(torch.as_tensor(logits), -1).numpy(), energy, atol=1e-5)
 
@@ -84,7 +84,7 @@ def test_a_saved_ensemble_loads_and_predicts_the_same(clue_data, tmp_path):
     before = [p.probs for p in pipe.predict(episodes)]
     pipe.save(tmp_path / "model")
     loaded = Pipeline.load(tmp_path / "model", lambda doc: compose(study_from_dict(doc)))
-    assert isinstance(loaded.model, training.Ensemble) and len(loaded.model.members) == 3
+    assert isinstance(loaded.model, model.Ensemble) and len(loaded.model.members) == 3
     np.testing.assert_allclose([p.probs for p in loaded.predict(episodes)], before, atol=1e-6)
 
 
@@ -146,7 +146,7 @@ def test_a_validation_part_large_enough_to_decide_says_the_ensemble_went_unused(
     raw = _study(clue_data, PIXELS)
     raw["train"]["early_stopping"]["min_val_episodes"] = 1
     pipe, _ = _fit(raw, clue_data)
-    assert isinstance(pipe.model, training.ComposedModel)
+    assert isinstance(pipe.model, model.ComposedModel)
     assert "final ensemble unused: the validation part of 2 >= 1 episodes decides" in pipe.notes["epochs_rule"]
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import TESTS, make_episode
-from fw.framework.episodes import (DatasetWriter, Episode, FrameSequence, Stream, check_dataset, open_dataset,
-                                   read_episode, summarize)
+from fw.framework.episodes import Episode, Stream, summarize
+from fw.framework.dataformat import DatasetWriter, FrameSequence, check_dataset, open_dataset, read_episode
 from fw.framework.errors import DataError
 
 sys.path.insert(0, str(TESTS / "data"))

@@ -11,7 +11,7 @@ import yaml
 
 from fw.framework.errors import EXIT_ERROR
 from conftest import SHARED_DATA, write_dataset
-from fw.framework.episodes import open_dataset, read_episode
+from fw.framework.dataformat import open_dataset, read_episode
 from fw.plugins.datasets.rosbag import AUDIO_MSGDEFS
 
 GIF = SHARED_DATA / "fino-net-clips" / "put_in_s.gif"
@@ -271,7 +271,7 @@ protocol: {{seeds: 1, test_size: 0.34, groups: "off"}}
 
 def test_fw_predict_labels_the_real_clip_with_a_saved_model(fw, tmp_path):
     from fw.framework.runner import run
-    from fw.framework.study import load_study
+    from fw.framework.studyfile import load_study
     train = write_dataset(tmp_path / "train", n=9)
     result = run(load_study(frames_study(tmp_path, train)), console=None)
     assert fw("data", "import", "files", "--out", tmp_path / "new", GIF)[0] == 0
@@ -292,7 +292,7 @@ def test_fw_predict_labels_the_real_clip_with_a_saved_model(fw, tmp_path):
 
 def test_predict_refuses_episodes_without_the_models_stream(fw, tmp_path):
     from fw.framework.runner import run
-    from fw.framework.study import load_study
+    from fw.framework.studyfile import load_study
     result = run(load_study(frames_study(tmp_path, write_dataset(tmp_path / "train", n=9))), console=None)
     (tmp_path / "w.csv").write_text("t,x\n0,1\n1,2\n")
     assert fw("data", "import", "files", "--out", tmp_path / "new", tmp_path / "w.csv")[0] == 0
@@ -303,7 +303,7 @@ def test_predict_refuses_episodes_without_the_models_stream(fw, tmp_path):
 def test_saved_models_load_without_pickles(tmp_path):
     import torch
     from fw.framework.runner import run
-    from fw.framework.study import load_study
+    from fw.framework.studyfile import load_study
     result = run(load_study(frames_study(tmp_path, write_dataset(tmp_path / "train", n=9))), console=None)
     model = next(Path(result.artifact_uri.removeprefix("file://")).parent.parent.glob("*/artifacts/model"))
     torch.load(model / "model.pt", weights_only=True)

@@ -13,13 +13,13 @@ from conftest import write_dataset
 from test_saif import CLASSES, saif_episode, saif_study
 
 from fw.framework.compose import compose
-from fw.framework.episodes import DatasetWriter, open_dataset
+from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.decision import onset_of
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.steppers import ConvMaxStepper
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 
 def test_replay_gives_every_reading_once_in_time_order(tiny_dataset):

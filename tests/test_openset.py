@@ -7,12 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from fw.framework.episodes import DatasetWriter, Episode, Stream
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter
 from fw.framework.errors import FwError
 from fw.framework.metrics import auroc, fpr_at_tpr, multilabel_scores, unknown_metrics
 from fw.framework.openset import UnknownDetector
 from fw.framework.protocol import splits
-from fw.framework.study import ProtocolSpec, study_from_dict
+from fw.framework.study import ProtocolSpec
+from fw.framework.studyfile import study_from_dict
 
 LABELS = ["safe"] * 8 + ["A"] * 8 + ["B"] * 8 + ["C"] * 8
 
@@ -137,7 +139,7 @@ def test_run_reports_known_vs_unknown_and_identification_on_the_known_classes(tm
 def test_predict_says_unknown_anomaly_above_the_training_threshold(tmp_path, fw):
     from fw.framework.pipeline import Pipeline
     from fw.framework.compose import compose
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     data = _write_set(tmp_path / "toy")
     study = _study(data, unknown=["C"], unknown_score="mahalanobis")
     eps = open_dataset(data)
@@ -209,7 +211,7 @@ def test_multi_label_heads_decide_sets_and_report_subset_accuracy_and_hamming_lo
 
 def test_episode_labels_round_trip_and_a_multi_label_fit_head_is_refused(tmp_path):
     from fw.framework.compose import compose
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     data = _write_multi(tmp_path / "toy", n=2)
     eps = {e.id: e for e in open_dataset(data).episodes}
     assert eps["A_B0"].label_set == ["A", "B"] and eps["A0"].label_set == ["A"] and eps["A0"].labels is None
@@ -221,7 +223,7 @@ def test_episode_labels_round_trip_and_a_multi_label_fit_head_is_refused(tmp_pat
 
 def test_monitor_gives_the_unknown_anomaly_verdict_of_the_decided_tick(tmp_path, fw):
     from fw.framework.compose import compose
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     from fw.framework.pipeline import Pipeline
     data = _write_set(tmp_path / "toy")
     pipe = Pipeline(compose(_study(data, unknown=["C"])), ["safe", "A", "B"], "safe")
@@ -238,7 +240,7 @@ def test_monitor_gives_the_unknown_anomaly_verdict_of_the_decided_tick(tmp_path,
 
 
 def test_the_simulator_puts_two_anomalies_in_one_episode_and_labels_it_with_both(tmp_path):
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     from fw.plugins.datasets.sim import SimConfig, generate, intents
     config = SimConfig(episodes=1, classes=["safe", "DIS", "FCA"], image_size=16, audio_rate=8000, attempts=3,
                        combined=["FCA+DIS"], combined_episodes=1)

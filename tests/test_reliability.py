@@ -446,7 +446,7 @@ def test_simulate_refuses_a_foreign_non_empty_folder(fw, tmp_path):
 def tiny_model(tmp_path, capsys):
     """A logistic-regression model (no training loop) saved by fw run on a tiny written set."""
     from fw.framework.runner import run
-    from fw.framework.study import load_study
+    from fw.framework.studyfile import load_study
     data = write_dataset(tmp_path / "train", n=9, frames=False)
     result = run(load_study(episodes_study(tmp_path, data)), console=None)
     root = Path(result.artifact_uri.removeprefix("file://")).parent.parent
@@ -694,7 +694,7 @@ def test_runs_of_a_process_killed_with_kill_9_are_failed_at_the_next_start(tmp_p
 
 def test_resume_refuses_while_the_first_run_is_alive_and_resumes_after_it_died(fw, tmp_path):
     from fw.framework.runner import config_hash
-    from fw.framework.study import load_study
+    from fw.framework.studyfile import load_study
     data = write_dataset(tmp_path / "ds", n=9, frames=False)
     study = episodes_study(tmp_path, data)
     loaded = load_study(study)

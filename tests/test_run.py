@@ -12,7 +12,7 @@ from conftest import ROOT, UCI, scores_only
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
 from fw.framework.runner import run
-from fw.framework.study import load_study, study_from_dict
+from fw.framework.studyfile import load_study, study_from_dict
 
 FAST = ["protocol.seeds=2", "train.epochs=8", "train.progress=false"]
 

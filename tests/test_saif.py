@@ -10,12 +10,13 @@ import pytest
 
 from fw.framework.contract import Features
 from fw.framework.compose import compose
-from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.pipeline import Pipeline
 from fw.framework.protocol import splits
 from fw.framework.registry import load_registry
 from fw.framework.runner import run, run_split
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 from fw.plugins.fusion.window import spread_events
 
 DROP, EGO, NONE = 0, 1, 2
@@ -268,7 +269,7 @@ def test_a_saved_hmm_pipeline_predicts_the_same_after_loading(saif_data, tmp_pat
 
 
 def test_table_5_1_prints_per_class_rows_and_the_sequence_length(saif_data, capsys):
-    from fw.framework.runner import run_variants
+    from fw.framework.comparison import run_variants
     raw = saif_study(saif_data, "hmm", variants={"HMM": {}, "CRF (AROW)": {"head": {"crf": {"algorithm": "arow"}}}})
     result = run_variants(study_from_dict(raw))
     out = capsys.readouterr().out
@@ -277,8 +278,8 @@ def test_table_5_1_prints_per_class_rows_and_the_sequence_length(saif_data, caps
 
 
 def test_uci_methods_study_puts_the_peer_on_the_same_splits(tmp_path):
-    from fw.framework.runner import run_variants
-    from fw.framework.study import load_study
+    from fw.framework.comparison import run_variants
+    from fw.framework.studyfile import load_study
     root = Path(__file__).resolve().parents[1]
     study = load_study(root / "studies" / "uci_lp1_methods.yaml", ["protocol.seeds=1"])
     raw = study.to_dict()

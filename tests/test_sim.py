@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fw.framework.errors import EXIT_ERROR
-from fw.framework.episodes import check_dataset, open_dataset, read_manifest
+from fw.framework.dataformat import check_dataset, open_dataset, read_manifest
 from fw.plugins.datasets.sim import CLASSES, SimConfig, SimTabletop, generate, intents
 
 SMALL = dict(image_size=32, proportions="uniform", seed=11)

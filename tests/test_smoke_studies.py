@@ -14,8 +14,10 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from fw.framework.runner import run, run_variants
-from fw.framework.study import Study, load_raw, study_from_dict, variant_studies
+from fw.framework.runner import run
+from fw.framework.comparison import run_variants
+from fw.framework.study import Study
+from fw.framework.studyfile import load_raw, study_from_dict, variant_studies
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 FILES = sorted(STUDIES.glob("*.yaml"))

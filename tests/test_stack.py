@@ -8,10 +8,11 @@ import pytest
 
 from fw.framework.compose import compose
 from fw.framework.contract import Features
-from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.errors import FwError
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 CLASSES = ["safe", "A", "B"]
 

@@ -9,7 +9,7 @@ import yaml
 
 from conftest import ROOT, TESTS
 from fw.framework.errors import EXIT_ERROR, StudyError
-from fw.framework.study import apply_override, deep_merge, load_study, variant_studies
+from fw.framework.studyfile import apply_override, deep_merge, load_study, variant_studies
 
 BROKEN = sorted(p for p in (TESTS / "broken_studies").glob("*.yaml") if p.name != "base.yaml")
 
@@ -125,7 +125,7 @@ def test_fw_study_path_is_searched(tmp_path, monkeypatch):
 
 
 def test_rows_pick_a_whole_label_exactly_else_by_text():
-    from fw.framework.runner import picked_rows
+    from fw.framework.comparison import picked_rows
     labels = ["sp", "sa", "sv+sp (attention)", "sv+sa+sp (attention)"]
     picked = lambda text: picked_rows([text], labels)  # noqa: E731
     assert picked("sp") == ["sp"] and picked("SA") == ["sa"]

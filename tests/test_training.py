@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from conftest import UCI
-from fw.framework import training
+from fw.framework import batches, epochs, training
 from fw.framework.compose import compose
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 CASES = {
     # episode head, a validation part large enough to decide (early stopping restores the best epoch)
@@ -86,30 +86,30 @@ def test_early_stopping_by_accuracy_keeps_the_most_accurate_epoch_and_waits_pati
     # the 4th epoch ties the 2nd on accuracy with more loss: not better; stopped 3 epochs after the 2nd
     by_acc = _watch("val_acc", accuracies, [1.0, 0.6, 0.7, 0.8, 0.9, 1.0, 0.5])
     assert len(by_acc.rows) == 5 and by_acc.best_state["weight"].item() == 1
-    assert training.best_epoch(by_acc.rows, "val_acc") == 2
+    assert epochs.best_epoch(by_acc.rows, "val_acc") == 2
     # with less loss the tie goes to the 4th epoch, and patience counts from there
     falling = [1.0 / (epoch + 1) for epoch in range(8)]
     tie = _watch("val_acc", [0.5, 0.7, 0.6, 0.7, 0.65, 0.6, 0.6, 0.9], falling)
     assert len(tie.rows) == 7 and tie.best_state["weight"].item() == 3
-    assert training.best_epoch(tie.rows, "val_acc") == 4
+    assert epochs.best_epoch(tie.rows, "val_acc") == 4
     # by the loss every epoch of a falling loss is best
     by_loss = _watch("val_loss", accuracies, falling)
     assert len(by_loss.rows) == 7 and by_loss.best_state["weight"].item() == 6
-    assert training.best_epoch(by_loss.rows, "val_loss") == 7
+    assert epochs.best_epoch(by_loss.rows, "val_loss") == 7
 
 
 def test_an_accuracy_that_never_moves_leaves_the_choice_to_the_loss_not_to_the_first_epoch():
     flat = _watch("val_acc", [0.0] * 6, [1.0, 0.8, 0.7, 0.75, 0.72, 0.9])
-    assert flat.best_state["weight"].item() == 2 and training.best_epoch(flat.rows, "val_acc") == 3
-    assert training.best_epoch(flat.rows, "val_loss") == 3
-    assert training.best_epoch([{"val_acc": float("nan")}, {"val_acc": 0.5, "val_loss": 1.0}], "val_acc") == 2
+    assert flat.best_state["weight"].item() == 2 and epochs.best_epoch(flat.rows, "val_acc") == 3
+    assert epochs.best_epoch(flat.rows, "val_loss") == 3
+    assert epochs.best_epoch([{"val_acc": float("nan")}, {"val_acc": 0.5, "val_loss": 1.0}], "val_acc") == 2
 
 
 def test_patience_0_trains_every_epoch_and_keeps_the_last_weights(monkeypatch):
     CASES["patience-0"] = ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
                            {"val_fraction": 0.4, "early_stopping": {"patience": 0, "monitor": "val_acc"}})
-    kept, train_once = [], training.train_once
-    monkeypatch.setattr(training, "train_once", lambda *a, **k: kept.append(k["keep_best"]) or train_once(*a, **k))
+    kept, train_once = [], epochs.train_once
+    monkeypatch.setattr(epochs, "train_once", lambda *a, **k: kept.append(k["keep_best"]) or train_once(*a, **k))
     try:
         pipe = _fit("patience-0", True, monkeypatch)
     finally:
@@ -161,7 +161,7 @@ def _episodes(lengths: list[int], targets: str):
     ys = {"episode": [int(i % 3) for i in range(len(lengths))],
           "steps": [rng.integers(0, 3, t) for t in lengths],
           "sets": [rng.integers(0, 2, 3).astype(np.float64) for _ in lengths]}[targets]
-    return training.EpisodeData(feats, ys)
+    return batches.EpisodeData(feats, ys)
 
 
 @pytest.mark.parametrize("targets", ["episode", "steps", "sets"])
@@ -170,14 +170,14 @@ def test_a_batch_is_the_same_stacked_or_collated(lengths, targets):
     data = _episodes(lengths, targets)
     assert data.stacked() == (len(set(lengths)) == 1)
     for index in ([0, 1, 2], [8, 3, 5, 0], [4]):
-        _equal_batches(data.__getitems__(index), training.collate([data[i] for i in index]))
+        _equal_batches(data.__getitems__(index), batches.collate([data[i] for i in index]))
 
 
 @pytest.mark.parametrize("shuffle", [True, False])
 def test_the_lean_loops_batches_are_the_loaders_with_the_same_random_numbers(shuffle):
     data = _episodes([7] * 11, "episode")
     assert data.stacked()
-    a, b = training.make_loader(data, 4, shuffle=shuffle, seed=5), training.make_loader(data, 4, shuffle=shuffle, seed=5)
+    a, b = batches.make_loader(data, 4, shuffle=shuffle, seed=5), batches.make_loader(data, 4, shuffle=shuffle, seed=5)
     torch.manual_seed(1)
     through_loader = [list(a) for _ in range(3)]
     after_loader = torch.rand(3), a.generator.get_state() if shuffle else None
@@ -256,7 +256,7 @@ def test_stream_loss_trains_a_classifier_per_stream_beside_the_head_that_never_a
     assert [h.out_features for h in model.stream_heads.values()] == [len(data.classes)] * 2
     feats = pipe.features(data.episodes[40:56])
     y = [pipe.index[e.label] for e in data.episodes[40:56]]
-    batch = training._batch(next(iter(training.make_loader(training.EpisodeData(feats, y), 16))))
+    batch = batches._batch(next(iter(batches.make_loader(batches.EpisodeData(feats, y), 16))))
     lit = training.LitModule(model, 1e-3, 0.0, None, stream_loss=0.5)
     for m in model.modules():  # no dropout here, so that every pass sees the same network
         if isinstance(m, torch.nn.Dropout):
@@ -320,7 +320,7 @@ def test_the_logged_training_loss_is_the_fused_heads_not_what_the_stream_heads_a
     pipe = Pipeline(plan, data.classes, data.safe_class, seed=3).fit(data.episodes[:40])
     feats = pipe.features(data.episodes[:40])
     y = [pipe.index[e.label] for e in data.episodes[:40]]
-    batch = training._batch(next(iter(training.make_loader(training.EpisodeData(feats, y), 40))))
+    batch = batches._batch(next(iter(batches.make_loader(batches.EpisodeData(feats, y), 40))))
     lit = training.LitModule(pipe.model, 1e-12, 0.0, None, stream_loss=2.0)
     pipe.model.train()
     with torch.no_grad():

@@ -19,7 +19,7 @@ from fw.framework.errors import EXIT_ERROR
 from conftest import ROOT, fw_subprocess, scores_only
 from fw.framework import runner as runner_module
 from fw.framework.runner import run
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 from fw.framework.tracking import store_lock
 from fw.framework.tuning import sample, tune
 

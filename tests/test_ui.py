@@ -13,7 +13,7 @@ from pathlib import Path
 
 from conftest import ROOT
 from fw.framework.runner import run
-from fw.framework.study import load_study
+from fw.framework.studyfile import load_study
 
 
 def free_port() -> int:

@@ -71,7 +71,8 @@ def _console(quiet: bool):
 
 
 def _load(study: Any, set: list[str] | None):
-    from fw.framework.study import Study, load_study
+    from fw.framework.study import Study
+    from fw.framework.studyfile import load_study
     if isinstance(study, Study):
         if set:
             raise FwError("set= applies to a study file; pass the path, or change the Study object")
@@ -98,13 +99,13 @@ def _result(r: Any) -> Result:
 def run(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_uri: str | None = None,
         rows: list[str] | None = None, resume: bool = False, skip_bad: bool = False) -> Result | Comparison:
     """`fw run`: a study file (or a Study); a study with ``variants`` gives a Comparison."""
-    from fw.framework import runner
+    from fw.framework import comparison, runner
     from fw.framework.report import comparison_frame
     s = _load(study, set)
     console = _console(quiet)
     if s.variants:
-        c = runner.run_variants(s, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console, resume=resume,
-                                rows=rows)
+        c = comparison.run_variants(s, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console, resume=resume,
+                                    rows=rows)
         table_rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
                               **({"test": c.tests[label]} if label in c.tests else {})} for label, r in c.rows.items()}
         return Comparison(c.run_id, comparison_frame(table_rows), {k: _result(v) for k, v in c.rows.items()}, c.best)
@@ -124,7 +125,7 @@ def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracki
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     """`fw validate --print`: the composition is checked (FwError if not) and the resolved study returned."""
     from fw.framework.compose import compose, resolved
-    from fw.framework.study import variant_studies
+    from fw.framework.studyfile import variant_studies
     s = _load(study, set)
     plan = compose(s)
     for _, variant in variant_studies(s) if s.variants else []:

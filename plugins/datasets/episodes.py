@@ -6,7 +6,8 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field
 
 from fw.framework.contract import hookimpl
-from fw.framework.episodes import DataPreview, EpisodeSet, open_dataset, preview_dataset
+from fw.framework.episodes import DataPreview, EpisodeSet
+from fw.framework.dataformat import open_dataset, preview_dataset
 
 
 class EpisodesConfig(BaseModel):

@@ -9,7 +9,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from fw.framework.episodes import EPISODE_FILE, MANIFEST, read_episode, read_manifest
+from fw.framework.dataformat import EPISODE_FILE, MANIFEST, read_episode, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
 from fw.framework.messages import LiveEpisode, episode_messages

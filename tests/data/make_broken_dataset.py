@@ -30,7 +30,7 @@ EXPECTED = {
 
 def main() -> None:
     from conftest import make_episode  # the same small episodes the tests write
-    from fw.framework.episodes import DatasetWriter
+    from fw.framework.dataformat import DatasetWriter
 
     out = HERE / "broken-dataset"
     shutil.rmtree(out, ignore_errors=True)
@@ -60,7 +60,7 @@ def main() -> None:
     # the checks that compare against the manifest's checksums would catch every edit above first;
     # refresh those files' checksums so that each episode shows its own, deeper damage
     manifest = json.loads((out / "dataset.json").read_text())
-    from fw.framework.episodes import _sha256
+    from fw.framework.dataformat import _sha256
     for entry in manifest["episodes"]:
         if entry["id"] == "checksum-mismatch":
             continue

@@ -21,9 +21,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from fw.framework.cache import cache_root
-from fw.framework.episodes import (EPISODE_FILE, MANIFEST, DatasetWriter, Episode, EpisodeSet, Stream, _sha256,
-                                   DataPreview, check_out_folder, open_dataset, preview_dataset, read_manifest,
-                                   write_episode)
+from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
+from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
+                                     preview_dataset, read_manifest, write_episode)
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
 
@@ -393,7 +393,7 @@ def _simulate_command(args: Any) -> int:
     from pydantic import ValidationError
 
     from fw.framework.errors import FwError
-    from fw.framework.study import study_error
+    from fw.framework.studyfile import study_error
     params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
                                 "image_size": args.image_size, "workers": args.workers,
                                 "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,

@@ -22,7 +22,7 @@ from typing import Any, Iterator
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from fw.framework.episodes import MANIFEST, read_manifest
+from fw.framework.dataformat import MANIFEST, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.messages import LiveEpisode, Message
 
@@ -171,7 +171,7 @@ class LiveSim:
         try:
             sim = SimConfig.model_validate({**params, "seed": c.seed, "classes": classes, "attempts": c.attempts})
         except ValidationError as exc:
-            from fw.framework.study import first_problem
+            from fw.framework.studyfile import first_problem
             raise DataError(f"sim source: the training set's simulator parameters do not fit: {first_problem(exc)}") from None
         sends = recorded(sim)
         lacking = [m for m in hints.get("modalities") or () if m not in sends]

@@ -1,0 +1,156 @@
+"""`fw run` of a study with ``variants``: every row a run of its own on the same splits, under one comparison run,
+ending with the table of all rows, a paired test of each against the best, and the comparison's pictures."""
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from . import report
+from .compose import compose
+from .errors import FwError
+from .metrics import holm, paired_test
+from .runner import NullTracker, RunResult, config_hash, is_main_process, preflight, run
+from .study import Study
+from .studyfile import variant_studies
+from .tracking import Tracker, resolve_uri
+
+
+@dataclass
+class ComparisonResult:
+    study: Study
+    rows: dict[str, RunResult]
+    run_id: str | None = None
+    best: str = ""
+    tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> paired test against the best row
+
+
+def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
+    """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
+    `sv+sp`), any other text every row whose label contains it."""
+    chosen: set[str] = set()
+    for text in (r.lower() for r in rows):
+        exact = [label for label in labels if label.lower() == text]
+        chosen.update(exact or [label for label in labels if text in label.lower()])
+    return [label for label in labels if label in chosen]
+
+
+def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
+                 resume: bool = False, rows: list[str] | None = None, verbosity: int = 0,
+                 experiment: str | None = None, kind: str = "comparison") -> ComparisonResult:
+    """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run, all in one
+    MLflow experiment (comparison run -> row runs -> split runs), ending with the table of all rows (mean ± std,
+    time per epoch, a paired test of each row against the best) and a bar chart."""
+    console = console or Console()
+    variants = variant_studies(study)
+    if rows:
+        picked = picked_rows(rows, [label for label, _ in variants])
+        chosen = [(label, v) for label, v in variants if label in picked]
+        if not chosen:
+            raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
+        variants = chosen
+    for _, variant in variants:  # refuse a broken row before any work
+        preflight(compose(variant))
+    main = is_main_process()
+    experiment = experiment or study.tracking.experiment or study.name
+    tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri), experiment) if main else NullTracker()
+    results: dict[str, RunResult] = {}
+    started = time.strftime("%Y-%m-%d %H:%M:%S")
+    tags = {"fw.kind": kind, "fw.study": study.name, "fw.config": config_hash(study)}
+    with tracker.run(f"{study.name} {started}", tags=tags) as parent, tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "study.yaml").write_text(study.to_yaml())
+        tracker.artifact(parent, Path(tmp) / "study.yaml")
+        for i, (label, variant) in enumerate(variants):
+            console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}")
+            results[label] = run(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
+                                 parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label,
+                                 experiment=experiment, verbosity=verbosity)
+        level = "case"
+        rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
+                        "parameters": r.extras.get("parameters", {})} for label, r in results.items()}
+        best, tests = significance(results, level)
+        for label, test in tests.items():
+            rows[label]["test"] = test
+        n = len(next(iter(results.values())).per_split) if results else 0
+        tables = [report.comparison_table(rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std "
+                                                f"over {n} splits (%)", lv)
+                  for lv in ("state", "case") if all(lv in r.summary for r in results.values())]
+        classes = next(iter(results.values())).classes if results else []
+        if all("state" in r.summary for r in results.values()) and results:
+            tables.insert(0, report.per_class_comparison(rows, classes, f"{study.name}: state level (every step), "
+                                                                        f"mean ± std over {n} splits (%)"))
+        if main:
+            out = Path(tmp)
+            report.save_comparison(out, rows, level)
+            report.plot_comparison(rows, f"{study.name} ({level} level, mean ± std over {n} splits)",
+                                   out / "comparison.png", level)
+            for lv in ("case", "state"):
+                if results and all(lv in r.summary for r in results.values()):
+                    report.plot_confusions(rows, classes, f"{study.name}: mean normalised confusion ({lv} level)",
+                                           out / f"confusions_{lv}.png", lv)
+            curves = {label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
+                      for label, r in results.items()}
+            if results and all(curves.values()):
+                from .online_eval import earliness_png
+                earliness_png(curves, f"{study.name}: earliness per row (mean ± std over {n} splits)",
+                              out / "earliness.png")
+            for name in ("comparison.csv", "comparison.json", "comparison.png", "confusions_case.png",
+                         "confusions_state.png", "earliness.png"):
+                if not (out / name).exists():
+                    continue
+                tracker.artifact(parent, out / name)
+            tracker.table(parent, report.comparison_frame(rows, level), "comparison_table.json")
+            for label, test in tests.items():
+                tracker.metrics(rows[label]["run_id"], {"vs_best_p": test["p"], "vs_best_effect": test["effect"],
+                                                        "vs_best_delta": test["delta"]})
+                tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
+            tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
+            tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
+            tracker.tags(parent, {"fw.best": best})
+        artifact_uri = tracker.artifact_uri(parent)
+    console.rule(f"[b]{study.name}[/b]: all rows")
+    wide = Console(width=max(console.width, 160), file=console.file) if not console.quiet else console
+    for table in tables:
+        wide.print(table)
+    for label, r in results.items():
+        online = r.extras.get("online")
+        if online:
+            get = lambda k: online.get(k, {}).get("mean", float("nan"))
+            curve = " ".join(f"{k[len('online_f1_at_'):]}:{v['mean'] * 100:.0f}" for k, v in online.items()
+                             if k.startswith("online_f1_at_"))
+            console.print(f"online {label}: detected {get('online_detection_rate') * 100:.0f} %, delay median "
+                          f"{get('online_delay_median_s'):.2f} s (p90 {get('online_delay_p90_s'):.2f}), false alarms "
+                          f"{get('online_false_alarm_rate') * 100:.0f} % of safe episodes, AUROC "
+                          f"{get('online_auroc'):.3f}, identification F1 at detection "
+                          f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
+                          f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
+    if tests:
+        console.print(report.significance_note(n, tests), soft_wrap=True)
+    console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",
+                  soft_wrap=True)
+    return ComparisonResult(study, results, parent, best, tests)
+
+
+def significance(results: dict[str, RunResult], level: str = "case") -> tuple[str, dict[str, dict[str, Any]]]:
+    """The best row (highest mean weighted F-score) and, for every other row, the paired test of its per-split
+    scores against the best row's over the same splits; ``verdict`` is ``differs`` when the difference holds
+    after Holm's correction over the rows, else ``n.s.``."""
+    if not results:
+        return "", {}
+    best = max(results, key=lambda k: results[k].summary[level]["f1_weighted"]["mean"])
+    ref = results[best].per_split
+    tests = {}
+    for label, r in results.items():
+        if label == best:
+            continue
+        common = [s for s in r.per_split if s in ref]
+        tests[label] = paired_test([r.per_split[s][level]["f1_weighted"] for s in common],
+                                   [ref[s][level]["f1_weighted"] for s in common])
+    keep = holm({k: t["p"] for k, t in tests.items()})
+    for label, t in tests.items():
+        t["verdict"] = "differs" if keep[label] else "n.s."
+    return best, tests
