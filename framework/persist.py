@@ -1,11 +1,14 @@
 """A trained pipeline on disk: ``pipeline.json`` (the resolved study, classes, seed, encoder states),
 ``encoders.npz`` (fit encoders' arrays, no pickles), and ``model.pt`` (a state dict) or the fit head's files;
-``unknown.npz`` + ``unknown.json`` when it scores unknown anomalies (framework/openset.py)."""
+``unknown.npz`` + ``unknown.json`` when it scores unknown anomalies (framework/openset.py).
+
+The one owner of persistence: it reads and restores a pipeline through :class:`Persisted`, the parts a saved
+pipeline is made of, and never imports the pipeline module."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Protocol, TypeVar
 
 import numpy as np
 
@@ -14,7 +17,28 @@ from .errors import DataError
 
 if TYPE_CHECKING:
     from .compose import Plan
-    from .pipeline import Pipeline
+
+
+class Persisted(Protocol):
+    """What is saved of a fitted pipeline and restored into a fresh one (``fw.framework.pipeline.Pipeline``)."""
+
+    plan: Plan
+    classes: list[str]
+    safe_class: str
+    seed: int
+    fit_encoders: dict[str, list[Any]]  # per stream, its fit encoders in chain order (each has state/load_state)
+    fusion: Any  # the fusion instance, or None
+    head: Any  # the head instance (a fit head saves and loads itself)
+    model: Any  # the trained torch model (neural pipelines), else None
+    input_dims: dict[str, tuple[int, str]]  # per model input: (feature dimension, "sequence" or "vector")
+    detector: Any  # the unknown-anomaly scores and thresholds (framework/openset.py), or None
+
+    def build_model(self, feats: dict[str, list[Features]]) -> Any:
+        """A fresh torch model over features of these dimensions (its weights are then loaded)."""
+        ...
+
+
+P = TypeVar("P", bound=Persisted)
 
 
 def _put(key: str, state: dict[str, Any], states: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
@@ -30,7 +54,7 @@ def _got(key: str, states: dict[str, Any], arrays: Any) -> dict[str, Any]:
     return state
 
 
-def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
+def save_pipeline(pipe: Persisted, folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, np.ndarray] = {}
@@ -61,11 +85,13 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
     return folder
 
 
-def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan"]) -> "Pipeline":
-    from .pipeline import Pipeline
+def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan],
+                  make: Callable[[Plan, list[str], str, int], P]) -> P:
+    """The pipeline saved in ``folder``: ``make(plan, classes, safe_class, seed)`` gives a fresh one (the
+    ``Pipeline`` class), ``plan_for`` the plan of the saved study; then every saved state is restored into it."""
     folder = Path(folder)
     doc = json.loads((folder / "pipeline.json").read_text())
-    pipe = Pipeline(plan_for(doc["study"]), doc["classes"], doc["safe_class"], doc["seed"])
+    pipe = make(plan_for(doc["study"]), doc["classes"], doc["safe_class"], doc["seed"])
     with np.load(folder / "encoders.npz", allow_pickle=False) as arrays:
         for name, encoders in pipe.fit_encoders.items():
             for i, enc in enumerate(encoders):

@@ -19,6 +19,7 @@ from .contract import Features, optional
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
 from .errors import DataError
+from .persist import load_pipeline, save_pipeline
 
 EpochCallback = Callable[[int, dict[str, float]], None]
 if TYPE_CHECKING:  # epochs imports torch: only where a model trains
@@ -47,6 +48,7 @@ class Pipeline:
         self._preparers: dict[str, Any] = {}
         self.timing: dict[str, float] = {}  # seconds: feature extraction, training (per epoch), last predict
         self.model: Any = None
+        self.input_dims: dict[str, tuple[int, str]] = {}  # set by build_model
         self.history: list[dict[str, float]] = []
         self.world_size = 1  # processes that trained the model (DDP)
         self.notes: dict[str, Any] = {}  # how training went, logged with the split (e.g. how epochs were chosen)
@@ -298,10 +300,8 @@ class Pipeline:
     # ---- save / load (persist.py) --------------------------------------------------------
     def save(self, folder: str | Path) -> Path:
         """A model folder: pipeline.json, fit-encoder states (npz, no pickles), model.pt (a state dict) or the fit head."""
-        from .persist import save_pipeline
         return save_pipeline(self, folder)
 
     @staticmethod
     def load(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan]) -> "Pipeline":
-        from .persist import load_pipeline
-        return load_pipeline(folder, plan_for)
+        return load_pipeline(folder, plan_for, Pipeline)
