@@ -414,7 +414,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                       "whole prefix)")
     hints = {"classes": pipe.classes, "modalities": sorted({p.modality for p in pipe.plan.streams.values()}),
              "data": study.data.model_dump()}
-    live = component.factory(config).open(hints)
+    live = component.make(config).open(hints)
     out = Path(args.out)
     taken = [p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()]
     if taken:
@@ -752,7 +752,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                 continue
             isp = importers.add_parser(component.name, help=component.doc)
             isp.add_argument("--out", required=True, help="data set folder (created, or extended)")
-            instance = component.factory(component.config())
+            instance = component.make(component.config())
             instance.add_arguments(isp)
             isp.set_defaults(func=cmd_data_import, importer=instance)
         for component in registry:
@@ -763,7 +763,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             esp.add_argument("--out", required=True, help="a new folder for the exported data set")
             esp.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                              help="a dataset plugin's parameter")
-            instance = component.factory(component.config())
+            instance = component.make(component.config())
             instance.add_arguments(esp)
             esp.set_defaults(func=cmd_data_export, exporter=instance)
 

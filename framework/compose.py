@@ -35,7 +35,7 @@ class Step:
         return self.tags.get("trainer", "fit")
 
     def make(self) -> Any:
-        return self.component.factory(self.config)
+        return self.component.make(self.config)
 
 
 @dataclass

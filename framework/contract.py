@@ -14,10 +14,14 @@ built-in components are registered the very same way::
                      tags={"input": "sequence", "steps": True, "trainer": "lightning"})
 
 ``registry.add(kind, name, factory, config=PydanticModel, tags={...})`` checks the component
-against this contract at once (see :func:`check_factory`): the kind is known, the tags are words
-of :data:`TAGS`, the factory has the required methods of its kind's interface for its ``trainer``,
-and the config is strict (``extra="forbid"``, so a misspelt option is an error). The factory is
-called with one validated config instance and returns the component.
+against this contract at once (``fw.framework.registry.contract_problem``): the kind is known, the tags
+are words of :data:`TAGS`, the factory defines the required methods of its kind's interface for its
+``trainer`` (the interface's own body does not count) with the arguments the interface gives them, and
+the config is strict (``extra="forbid"``, so a misspelt option is an error). The factory is called with
+one validated config instance and returns the component; a factory that is a plain function is checked on
+what it returns, when it is first built. A factory may also be given as an import path
+(``"package.module:Class"``): its module is then imported only when the component is built or checked,
+so that listing components or validating a study does not import what the component needs to run.
 
 What flows between components is :class:`Features`: a sequence (``values`` T x D on a clock,
 ``times`` T) or a vector (``values`` D). Torch modules that components build receive padded
@@ -31,9 +35,10 @@ component's own method when it has one, else the interface's documented default 
 from __future__ import annotations
 
 import argparse
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Literal
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Literal, Protocol
 
 import numpy as np
 import pluggy
@@ -49,8 +54,18 @@ hookimpl = pluggy.HookimplMarker(PROJECT)
 
 
 # ---- hooks ------------------------------------------------------------------------------------
+class Registrar(Protocol):
+    """What :func:`fw_register` receives: the registry's add-only view, which records the plugin as the source."""
+
+    def add(self, kind: str, name: str, factory: Any, config: Any = ..., tags: dict[str, Any] | None = None,
+            doc: str | None = None) -> None:
+        """Register one component: ``factory`` (a class, a function, or an import path ``"module:Class"``) called
+        with a validated ``config`` instance builds it; ``tags`` are words of :data:`TAGS`. The component is checked
+        against its kind's interface at once (a class) or when first built (a function, an import path)."""
+
+
 @hookspec
-def fw_register(registry: "Registry") -> None:
+def fw_register(registry: Registrar) -> None:
     """Add components: ``registry.add(kind, name, factory, config=PydanticModel, tags={...})`` once each."""
 
 
@@ -110,10 +125,14 @@ class GradCam:
 
 # ---- interfaces: one per kind and trainer -------------------------------------------------------
 class Interface:
-    """Methods listed in ``required`` must exist; every other public method here is optional, and the
-    body is its default (what fw does when the component does not define it)."""
+    """Methods listed in ``required`` must exist, defined by the component (or a base of its own, not one of these
+    interfaces), and take the arguments written here; every other public method here is optional, and the body is
+    its default (what fw does when the component does not define it)."""
 
     required: tuple[str, ...] = ()
+    # the config fields that bound the memory a run takes (a frame size, a frame rate, a layer's width): what fw's
+    # out-of-memory hint tells the user to lower. Default: none.
+    memory_params: tuple[str, ...] = ()
 
     @classmethod
     def tags_for(cls, config: Any) -> dict[str, Any]:
@@ -250,7 +269,8 @@ class TrainableEncoder(_Encoder):
 
 
 class Fusion(Interface):
-    """Kind ``fusion``, ``trainer: fit``: combines one episode's streams (numpy, before training)."""
+    """Kind ``fusion``, ``trainer: fit``: combines one episode's streams (numpy, before training). One that learns
+    from the train split says so with tag ``learns: True`` and then defines ``fit``, ``state`` and ``load_state``."""
 
     required = ("combine",)
 
@@ -266,7 +286,7 @@ class Fusion(Interface):
 
     def fit(self, features: dict[str, list[Features]], y: np.ndarray,
             groups: list[str] | None = None) -> list[Features] | None:
-        """Learn from the train split (only ``trainer: fit``; ``features``: every stream's Features of its
+        """Learn from the train split (tag ``learns: True``, ``trainer: fit`` only; ``features``: every stream's Features of its
         episodes, ``y``: their class indices, ``groups``: what must stay together in any fold — an episode's
         recording group, or the episode a prefix cut was cut from). Return the train episodes' fused Features where
         they must differ from ``combine`` of each (a stacking fusion's out-of-fold outputs), or None. Default:
@@ -455,7 +475,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("encoder", "turns a stream into features", {"fit": FitEncoder, "lightning": TrainableEncoder},
          {"trainer": REQUIRED, "modality": None, "input": None, "output": "sequence", "frozen": False}),
     Kind("fusion", "combines the encoded streams", {"fit": Fusion, "lightning": ModuleFusion},
-         {"trainer": REQUIRED, "input": "sequence", "output": "sequence"}),
+         {"trainer": REQUIRED, "input": "sequence", "output": "sequence", "learns": False}),
     Kind("head", "the classifier", {"fit": FitHead, "lightning": NeuralHead},
          {"trainer": REQUIRED, "input": "sequence", "steps": False}),
     Kind("importer", "imports recordings with `fw data import`", {None: Importer}, {}),
@@ -477,6 +497,7 @@ TAGS: dict[str, tuple[tuple[Any, ...] | None, str]] = {
     "output": (("sequence", "vector", "same"), "what it gives (same: as its input)"),
     "frozen": ((True, False), "a fit encoder whose output does not depend on the train split: cached on disk"),
     "steps": ((True, False), "a head that labels every step (for decision: majority-vote)"),
+    "learns": ((True, False), "a fit fusion that learns from the train split (it defines fit, state and load_state)"),
     "fit_on": (("safe", "all"), "a detector fitted on safe executions only, or on every training episode"),
     "refit": ((True, False), "a detector whose scores keep their scale from one fit to the next (True: refitted on "
                              "every fit episode after calibration) or not (False: the detector fitted without the "
@@ -496,40 +517,116 @@ def resolved_tags(kind: str, tags: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def missing_methods(factory: Any, interface: type[Interface], tags: dict[str, Any]) -> list[str]:
-    """Required methods of ``interface`` that ``factory`` (a class) lacks; [] for a plain function factory,
-    whose instances only the conformance suite can look at."""
-    if not isinstance(factory, type):
-        return []
+def required_methods(interface: type[Interface], tags: dict[str, Any]) -> list[str]:
+    """The methods a component of ``interface`` with these tags must define."""
     required = list(interface.required)
     if interface is FitHead and tags.get("steps"):
         required.append("predict_steps")
-    return [m for m in required if not callable(getattr(factory, m, None))]
+    if interface is Fusion and tags.get("learns"):
+        required += ["fit", "state", "load_state"]
+    return required
 
 
-def optional(component: Any, name: str) -> Any:
-    """The component's own optional method ``name`` (or attribute, e.g. a stepper's ``exact_rows``), or its
-    interface's documented default: a method bound to the component, or the attribute's default value."""
+def _own(cls: type, name: str) -> Any:
+    """``name`` as ``cls`` or a base of its own defines it (an interface of this module defines nothing for it)."""
+    for base in cls.__mro__:
+        if base is object or (issubclass(base, Interface) and base.__module__ == __name__):
+            continue
+        if name in vars(base):
+            return vars(base)[name]
+    return None
+
+
+def _arity_problem(cls: type, name: str, raw: Any, interface: type[Interface]) -> str | None:
+    """Why ``cls.name`` cannot be called as ``interface.name`` is (with every positional argument it declares)."""
+    wanted = [p for p in inspect.signature(getattr(interface, name)).parameters.values()
+              if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    args = wanted if isinstance(inspect.getattr_static(interface, name), (classmethod, staticmethod)) else wanted[1:]
+    try:
+        signature = inspect.signature(getattr(cls, name))
+    except (TypeError, ValueError):  # a builtin or extension type without a signature: nothing to check
+        return None
+    own_args = [None] * (len(args) + (0 if isinstance(raw, (classmethod, staticmethod)) else 1))
+    try:
+        signature.bind(*own_args)
+    except TypeError:
+        said = ", ".join(p.name for p in args)
+        return f"has {name}{signature}, which cannot be called as {name}({said})"
+    return None
+
+
+def missing_methods(factory: Any, interface: type[Interface], tags: dict[str, Any]) -> list[str]:
+    """Required methods of ``interface`` that ``factory`` (a class, or the class of what a function factory built)
+    does not define itself: the interface's own body does not count."""
+    cls = factory if isinstance(factory, type) else type(factory)
+    return [m for m in required_methods(interface, tags) if not callable(_own(cls, m))
+            and not isinstance(_own(cls, m), (classmethod, staticmethod))]
+
+
+def method_problems(factory: Any, interface: type[Interface], tags: dict[str, Any]) -> list[str]:
+    """What is wrong with ``factory``'s required methods (a class, or an instance a function factory built): each
+    missing one by name, and each that cannot take the interface's arguments."""
+    cls = factory if isinstance(factory, type) else type(factory)
+    missing = missing_methods(cls, interface, tags)
+    out = [f"lacks {', '.join(missing)}"] if missing else []
+    for m in required_methods(interface, tags):
+        if m not in missing:
+            problem = _arity_problem(cls, m, _own(cls, m), interface)
+            if problem:
+                out.append(problem)
+    return out
+
+
+def optional(component: Any, name: str, interface: type[Interface] | None = None) -> Any:
+    """The component's own optional method ``name`` (or attribute, e.g. a stepper's ``exact_rows``), or the
+    documented default of ``interface`` (a method bound to the component, or the attribute's default value).
+    Without ``interface``: the one interface that documents ``name``; a name several interfaces document (``fit``,
+    ``online``, ``bind``, ``state``) needs the interface said."""
     own = getattr(component, name, None)
     if own is not None:
         return own
-    default = _DEFAULTS[name]
+    if interface is None:
+        interfaces = _DOCUMENTED.get(name, [])
+        if len(interfaces) != 1:
+            raise TypeError(f"optional({name!r}): " + (f"documented by {', '.join(i.__name__ for i in interfaces)}; "
+                                                        "say which interface" if interfaces else "no interface has it"))
+        interface = interfaces[0]
+    try:
+        default = _DEFAULTS[(interface, name)]
+    except KeyError:
+        raise TypeError(f"{interface.__name__} has no optional {name!r}") from None
     if not callable(default) and not isinstance(default, (classmethod, staticmethod)):
         return default
     return default.__get__(component) if not isinstance(component, type) else default.__get__(None, component)
 
 
-def _defaults() -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    interfaces = [i for kind in KINDS.values() for i in kind.interfaces.values()] + [Stepper]
-    for interface in interfaces:
+INTERFACES: tuple[type[Interface], ...] = (*dict.fromkeys(i for kind in KINDS.values()
+                                                            for i in kind.interfaces.values()), Stepper, Decision)
+
+
+def _defaults() -> tuple[dict[tuple[type[Interface], str], Any], dict[str, list[type[Interface]]]]:
+    """Each interface's optional methods and attributes with their defaults, keyed by (interface, name); and which
+    interfaces document each name (as a default or as a required method)."""
+    defaults: dict[tuple[type[Interface], str], Any] = {}
+    documented: dict[str, list[type[Interface]]] = {}
+    for interface in INTERFACES:
         for cls in interface.__mro__:
             for name, value in vars(cls).items():
-                if name.startswith("_") or name in interface.required or name == "required" or name in out:
+                if name.startswith("_") or name in ("required", "memory_params") or (interface, name) in defaults:
                     continue
-                if callable(getattr(interface, name, None)) or isinstance(value, (bool, int, float, str)):
-                    out[name] = value
-    return out
+                if name in interface.required:
+                    documented.setdefault(name, []).append(interface)
+                elif callable(getattr(interface, name, None)) or isinstance(value, (bool, int, float, str)):
+                    defaults[(interface, name)] = value
+                    documented.setdefault(name, []).append(interface)
+    for name, interfaces in documented.items():
+        documented[name] = list(dict.fromkeys(interfaces))
+    # a default shared through a common base (Interface.tags_for, _Encoder.preflight) is one default: not ambiguous
+    for name, interfaces in list(documented.items()):
+        values = {id(defaults.get((i, name))) for i in interfaces}
+        if len(values) == 1 and (interfaces[0], name) in defaults:
+            documented[name] = interfaces[:1]
+    return defaults, documented
 
 
-_DEFAULTS = _defaults()
+_DEFAULTS, _DOCUMENTED = _defaults()

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Callable, Protocol, TypeVar
 
 import numpy as np
 
-from .contract import Features, optional
+from .contract import Features, Fusion, optional
 from .errors import DataError
 
 if TYPE_CHECKING:
@@ -62,7 +62,7 @@ def save_pipeline(pipe: Persisted, folder: str | Path) -> Path:
     for name, encoders in pipe.fit_encoders.items():
         for i, enc in enumerate(encoders):
             _put(f"{name}.{i}", enc.state(), states, arrays)
-    state = optional(pipe.fusion, "state")() if pipe.fusion is not None else {}
+    state = optional(pipe.fusion, "state", Fusion)() if pipe.fusion is not None else {}
     if state:  # a fusion that learnt from the train split (late-stack's classifiers)
         _put("@fusion", state, states, arrays)
     np.savez(folder / "encoders.npz", **arrays)
@@ -96,12 +96,12 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan]
         for name, encoders in pipe.fit_encoders.items():
             for i, enc in enumerate(encoders):
                 enc.load_state(_got(f"{name}.{i}", doc["encoder_states"], arrays))
-        if pipe.fusion is not None and callable(getattr(pipe.fusion, "fit", None)) \
+        if pipe.fusion is not None and pipe.plan.fusion is not None and pipe.plan.fusion.tags.get("learns") \
                 and "@fusion" not in doc["encoder_states"]:
             raise DataError(f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
                             f"from the train split (a damaged file?): train the model again with fw run")
         if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
-            optional(pipe.fusion, "load_state")(_got("@fusion", doc["encoder_states"], arrays))
+            optional(pipe.fusion, "load_state", Fusion)(_got("@fusion", doc["encoder_states"], arrays))
     if pipe.plan.neural:
         import torch
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]

@@ -15,7 +15,7 @@ import numpy as np
 
 from .cache import FeatureCache, chain_token
 from .compose import Plan
-from .contract import Features, optional
+from .contract import Features, FitHead, Fusion, optional
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
 from .errors import DataError
@@ -41,10 +41,10 @@ class Pipeline:
         self.fit_encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
         self.fusion = plan.fusion.make() if plan.fusion else None
         if self.fusion is not None and plan.fusion_side == "fit":
-            optional(self.fusion, "bind")(self.classes, safe_class)
+            optional(self.fusion, "bind", Fusion)(self.classes, safe_class)
         self.head = plan.head.make()
         if plan.head.trainer == "fit":
-            optional(self.head, "bind")(self.classes, safe_class)
+            optional(self.head, "bind", FitHead)(self.classes, safe_class)
         self._preparers: dict[str, Any] = {}
         self.timing: dict[str, float] = {}  # seconds: feature extraction, training (per epoch), last predict
         self.model: Any = None
@@ -108,7 +108,7 @@ class Pipeline:
                 start = time.perf_counter()
                 # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
                 groups = [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
-                fused = optional(self.fusion, "fit")(per_stream, np.array([self.index[e.label] for e in episodes]),
+                fused = optional(self.fusion, "fit", Fusion)(per_stream, np.array([self.index[e.label] for e in episodes]),
                                                      groups)
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
             if fused is None:

@@ -6,7 +6,9 @@ whose module implements :func:`fw.framework.contract.fw_register`.
 from __future__ import annotations
 
 import difflib
+import importlib
 import importlib.metadata
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -38,11 +40,35 @@ class NoConfig(BaseModel):
 class Component:
     kind: str
     name: str
-    factory: Callable[[BaseModel], Any]
+    target: Any  # the factory: a callable, or an import path "module:attr" imported when first needed
     config: type[BaseModel]
     tags: dict[str, Any]
     source: str
     doc: str = ""
+    _loaded: list[Any] = field(default_factory=list, repr=False, compare=False)
+
+    @property
+    def factory(self) -> Callable[[BaseModel], Any]:
+        """The factory; an import path is imported now (once) and checked against the contract."""
+        if not isinstance(self.target, str):
+            return self.target
+        if not self._loaded:
+            self._loaded.append(_imported(self))
+        return self._loaded[0]
+
+    def make(self, config: BaseModel) -> Any:
+        """The component built from a validated config; what a function factory returns is checked against the
+        contract's interface here (a class was checked when it was registered or imported)."""
+        factory = self.factory
+        built = factory(config)
+        if not isinstance(factory, type):
+            problems = contract.method_problems(built, KINDS[self.kind].interface(self.tags), self.tags)
+            if problems:
+                raise RegistryError(f"{self.source}: {self.kind} '{self.name}': the factory {_named(factory)} built "
+                                    f"a {type(built).__name__}, which {'; '.join(problems)} (the "
+                                    f"{KINDS[self.kind].interface(self.tags).__name__} interface of "
+                                    "fw.framework.contract)")
+        return built
 
     def parameters(self) -> list[tuple[str, str, Any]]:
         """(name, type, default) of every config field."""
@@ -51,6 +77,25 @@ class Component:
             default = REQUIRED if info.is_required() else info.get_default(call_default_factory=True)
             rows.append((fname, type_name(info.annotation), default))
         return rows
+
+
+def _named(factory: Any) -> str:
+    return getattr(factory, "__qualname__", None) or repr(factory)
+
+
+def _imported(component: Component) -> Any:
+    """The factory an import path names, checked like a class given to ``add``."""
+    module_name, _, attr = component.target.partition(":")
+    what = f"{component.kind} '{component.name}'"
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except Exception as exc:  # the plugin's module or name is wrong: that plugin's fault
+        raise RegistryError(f"{component.source}: {what}: its factory {component.target} failed to import: "
+                            f"{type(exc).__name__}: {exc}") from exc
+    problem = contract_problem(component.kind, component.name, factory, component.config, component.tags)
+    if problem:
+        raise RegistryError(f"{component.source}: {problem}")
+    return factory
 
 
 def type_name(annotation: Any) -> str:
@@ -77,6 +122,9 @@ def did_you_mean(name: str, choices: list[str]) -> str:
     return f"; did you mean '{close[0]}'?" if close else ""
 
 
+_IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
+
+
 def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict[str, Any]) -> str | None:
     """What keeps a component from fitting the contract (one sentence that says what to change), or None."""
     if kind not in KINDS:
@@ -94,14 +142,18 @@ def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict
             ways = " or ".join(f"tags={{'{tag}': '{t}'}} ({i.__name__}: {', '.join(i.required)})"
                                for t, i in spec.interfaces.items())
             return f"{what} has no '{tag}' tag, which every {kind} must give: {ways}"
-    if not callable(factory):
+    if isinstance(factory, str):
+        if not _IMPORT_PATH.fullmatch(factory):
+            return f"{what}: the factory {factory!r} is not an import path 'package.module:Name'"
+    elif not callable(factory):
         return f"{what}: the factory {factory!r} is not callable; give the class (called with its config)"
-    interface = spec.interface(tags)
-    missing = contract.missing_methods(factory, interface, tags)
-    if missing:
-        trainer = f" (trainer: {tags['trainer']})" if "trainer" in tags else ""
-        return (f"{what}{trainer} lacks {', '.join(missing)}, required by the {interface.__name__} interface "
-                "of fw.framework.contract")
+    elif isinstance(factory, type):
+        interface = spec.interface(tags)
+        problems = contract.method_problems(factory, interface, tags)
+        if problems:
+            trainer = f" (trainer: {tags['trainer']})" if "trainer" in tags else ""
+            return (f"{what}{trainer} {'; '.join(problems)}, required by the {interface.__name__} interface "
+                    "of fw.framework.contract")
     if not (isinstance(config, type) and issubclass(config, BaseModel)):
         return f"{what}: config={config!r} is not a pydantic model class"
     if config.model_config.get("extra") != "forbid":
@@ -117,9 +169,12 @@ class Registry:
     components: dict[tuple[str, str], Component] = field(default_factory=dict)
     _source: str = "?"
 
-    def add(self, kind: str, name: str, factory: Callable[[BaseModel], Any],
-            config: type[BaseModel] = NoConfig, tags: dict[str, Any] | None = None) -> None:
-        """Register one component after checking it against its kind's interface (one line if it does not fit)."""
+    def add(self, kind: str, name: str, factory: Callable[[BaseModel], Any] | str,
+            config: type[BaseModel] = NoConfig, tags: dict[str, Any] | None = None, doc: str | None = None) -> None:
+        """Register one component after checking it against its kind's interface (one line if it does not fit).
+        ``factory`` may be an import path ``"module:Name"``, imported (and checked) when first built or checked, so
+        that registering does not import what the component needs to run; ``doc``: its one-line description
+        (default: the first line of the factory's docstring)."""
         key = (kind, name)
         if key in self.components:
             other = self.components[key].source
@@ -128,9 +183,9 @@ class Registry:
         problem = contract_problem(kind, name, factory, config, dict(tags or {}))
         if problem:
             raise RegistryError(f"{self._source}: {problem}")
-        doc = (factory.__doc__ or "").strip().splitlines()
+        lines = (doc if doc is not None else "" if isinstance(factory, str) else factory.__doc__ or "").strip()
         self.components[key] = Component(kind, name, factory, config, contract.resolved_tags(kind, dict(tags or {})),
-                                         self._source, doc[0] if doc else "")
+                                         self._source, lines.splitlines()[0] if lines else "")
 
     def names(self, kind: str) -> list[str]:
         return sorted(n for k, n in self.components if k == kind)
@@ -150,7 +205,7 @@ class Registry:
     def build(self, kind: str, name: str, params: dict[str, Any] | BaseModel | None = None) -> Any:
         component = self.get(kind, name)
         config = params if isinstance(params, BaseModel) else component.config.model_validate(params or {})
-        return component.factory(config)
+        return component.make(config)
 
     def __iter__(self) -> Iterator[Component]:
         order = list(KINDS)
@@ -163,10 +218,11 @@ class _ScopedRegistry:
     def __init__(self, registry: Registry, source: str):
         self._registry, self._source = registry, source
 
-    def add(self, *args: Any, **kwargs: Any) -> None:
+    def add(self, kind: str, name: str, factory: Any, config: Any = NoConfig, tags: dict[str, Any] | None = None,
+            doc: str | None = None) -> None:
         self._registry._source = self._source
         try:
-            self._registry.add(*args, **kwargs)
+            self._registry.add(kind, name, factory, config, tags, doc)
         finally:
             self._registry._source = "?"
 

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .contract import Features, optional
+from .contract import Features, FitEncoder, FitHead, Fusion, optional
 from .decision import majority_vote
 from .messages import Message, chunk_stream
 from .steppers import PrefixEncoder, PrefixFusion, PrefixHead, concat_features, model_online, online_of, row_count
@@ -84,12 +84,13 @@ class OnlineSession:
         self.steps = plan.steps
         self.modality = {n: p.modality for n, p in plan.streams.items()}
         self.pending: dict[str, list[Message]] = {n: [] for n in plan.streams}
-        self.encoders = {n: [online_of(e, PrefixEncoder) for e in encs] for n, encs in pipe.fit_encoders.items()}
-        self.fusion = online_of(pipe.fusion, PrefixFusion) if pipe.fusion is not None and plan.fusion_side == "fit" \
+        self.encoders = {n: [online_of(e, PrefixEncoder, FitEncoder) for e in encs]
+                         for n, encs in pipe.fit_encoders.items()}
+        self.fusion = online_of(pipe.fusion, PrefixFusion, Fusion) if pipe.fusion is not None and plan.fusion_side == "fit" \
             else None
         self.model = model_online(pipe.model, window) if plan.neural else None
         self.head = None if plan.neural else online_of(pipe.head, lambda h: PrefixHead(h, self.steps, len(self.classes),
-                                                                                          window))
+                                                                                          window), FitHead)
         self.window = window
         self.step_times: list[float] = []
         self.step_probs: list[np.ndarray] = []

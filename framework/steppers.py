@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .contract import Features, optional
+from .contract import Features, Interface, TrainableEncoder, optional
 from .messages import join_streams
 
 
@@ -178,9 +178,9 @@ class PrefixHead:
         return np.eye(self.n)[np.asarray(self.head.predict_steps([self.prefix])[0], dtype=int)]
 
 
-def online_of(component: Any, default: Callable[[Any], Any]) -> Any:
-    """The component's own stepper (the contract's optional ``online()``), else ``default(component)``."""
-    stepper = optional(component, "online")()
+def online_of(component: Any, default: Callable[[Any], Any], interface: type[Interface]) -> Any:
+    """The component's own stepper (``online()`` of its contract ``interface``), else ``default(component)``."""
+    stepper = optional(component, "online", interface)()
     return stepper if stepper is not None else default(component)
 
 
@@ -272,7 +272,7 @@ class ConvMaxStepper:
 
 def stepper_for(module: Any, window: int | None = None) -> Any:
     """A torch module's own ``online()`` stepper (with a ``window``: only an exact one), else PrefixStepper."""
-    stepper = optional(module, "online")()
+    stepper = optional(module, "online", TrainableEncoder)()  # (its build's module may give one: see there)
     if stepper is None or (window is not None and not optional(stepper, "exact_rows")):
         return PrefixStepper(module, window)
     return stepper

@@ -18,7 +18,8 @@ classes, every modality, episodes of different lengths). What is checked, by kin
 - fit encoders: ``fit``/``transform`` give Features of the kind its tags say (T x D with T times, or D),
   ``state()`` is arrays and JSON only and a fresh instance given it transforms alike, the same seed gives
   the same features; frozen ones give the same features whatever the train split;
-- trainable encoders, neural heads, module fusions: the module has ``out_dim`` and gives B x T x D or B x D,
+- trainable encoders, neural heads, module fusions: the module gives B x T x D or B x D (an encoder's or a
+  fusion's module has ``out_dim``, D; a head's gives the classes, C),
   padded steps (mask False) do not change the output, a state dict loads into a freshly built module and
   gives the same output, the same seed builds the same module;
 - fusions: ``combine`` gives Features of the kind its tags say, twice the same; one that learns (``fit``) is
@@ -49,7 +50,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 from pydantic import ValidationError
 
-from .contract import Features, optional
+from .contract import Features, FitHead, Fusion, method_problems, optional
 from .episodes import Episode, EpisodeSet, Stream
 from .dataformat import DatasetWriter
 from .registry import Component, Registry, contract_problem
@@ -253,8 +254,8 @@ class _Suite:
     def builds(self) -> str:
         instance = self.make()
         interface = self.registry_kind().interface(self.tags)
-        missing = [m for m in interface.required if not callable(getattr(instance, m, None))]
-        _expect(not missing, f"the built object lacks {', '.join(missing)}")
+        problems = method_problems(instance, interface, self.tags)
+        _expect(not problems, f"the built object {'; '.join(problems)}")
         return type(instance).__name__
 
     def registry_kind(self):
@@ -409,7 +410,8 @@ class _Suite:
         def shape() -> str:
             seed_all(0)
             module = build()
-            _expect(isinstance(getattr(module, "out_dim", None), int), "the module needs an int attribute out_dim")
+            if "D" in expect_shape:  # an encoder's or fusion's module: what follows it is built on its out_dim
+                _expect(isinstance(getattr(module, "out_dim", None), int), "the module needs an int attribute out_dim")
             x, mask = batch()
             y = out_of(module, x, mask)
             want = tuple(module.out_dim if d == "D" else d for d in expect_shape)
@@ -481,12 +483,12 @@ class _Suite:
         streams = self._fusion_inputs()
         expected = self.tags.get("output", "sequence")
         y = np.array([i % 2 for i in range(4)])
-        learns = callable(getattr(self.make(), "fit", None))  # a fusion that learns from the train split
+        learns = bool(self.tags.get("learns"))  # a fusion that learns from the train split
 
         def made() -> Any:
             fusion = self.make()
             if learns:
-                optional(fusion, "bind")(CLASSES, SAFE)
+                optional(fusion, "bind", Fusion)(CLASSES, SAFE)
                 fusion.fit(streams, y, [str(i) for i in range(len(y))])
             return fusion
 
@@ -507,7 +509,7 @@ class _Suite:
 
         def fits() -> str:
             fused = self.make()
-            optional(fused, "bind")(CLASSES, SAFE)
+            optional(fused, "bind", Fusion)(CLASSES, SAFE)
             out = fused.fit(streams, y, [str(i) for i in range(len(y))])
             if out is None:
                 return "fit gives None: the train episodes are combined"
@@ -522,8 +524,8 @@ class _Suite:
         def state() -> None:
             fusion = made()
             fresh = self.make()
-            optional(fresh, "bind")(CLASSES, SAFE)
-            optional(fresh, "load_state")(_through_disk(optional(fusion, "state")()))
+            optional(fresh, "bind", Fusion)(CLASSES, SAFE)
+            optional(fresh, "load_state", Fusion)(_through_disk(optional(fusion, "state", Fusion)()))
             for i in range(4):
                 one = {n: f[i] for n, f in streams.items()}
                 _expect(np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
@@ -558,7 +560,7 @@ class _Suite:
         def fitted(seed: int = 0) -> Any:
             seed_all(seed)
             head = self.make()
-            optional(head, "bind")(CLASSES, SAFE)
+            optional(head, "bind", FitHead)(CLASSES, SAFE)
             head.fit(X, y, y_steps)
             return head
 
@@ -574,7 +576,7 @@ class _Suite:
             with tempfile.TemporaryDirectory() as tmp:
                 head.save(Path(tmp))
                 fresh = self.make()
-                optional(fresh, "bind")(CLASSES, SAFE)
+                optional(fresh, "bind", FitHead)(CLASSES, SAFE)
                 fresh.load(Path(tmp))
                 _expect(np.allclose(head.predict_proba(X), fresh.predict_proba(X), atol=1e-6),
                         "a fresh instance loaded from save() predicts otherwise")

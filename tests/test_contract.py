@@ -67,6 +67,91 @@ def test_a_missing_method_is_refused_naming_the_interface():
                                                tags={"trainer": "fit"})
 
 
+def test_a_subclass_of_the_interface_must_define_the_required_methods_itself():
+    from fw.framework.contract import FitEncoder
+
+    class Half(FitEncoder):  # the interface's own transform (its documentation) does not count
+        def __init__(self, config): ...
+
+        def fit(self, inputs, episodes): ...
+
+        def state(self): return {}
+
+        def load_state(self, state): ...
+
+    with pytest.raises(RegistryError, match="pkg: encoder 'half' \\(trainer: fit\\) lacks transform, required by"):
+        _ScopedRegistry(Registry(), "pkg").add("encoder", "half", Half, config=StrictConfig, tags={"trainer": "fit"})
+
+    class Whole(Half):
+        def transform(self, item): return item
+    _ScopedRegistry(Registry(), "pkg").add("encoder", "whole", Whole, config=StrictConfig, tags={"trainer": "fit"})
+
+
+def test_a_required_method_that_cannot_take_the_interfaces_arguments_is_refused():
+    class Head:
+        def __init__(self, config): ...
+
+        def build(self, in_dim):  # the interface calls build(in_dim, n_classes, steps)
+            ...
+
+    with pytest.raises(RegistryError, match=r"head 'h' \(trainer: lightning\) has build\(self, in_dim\), which "
+                                            r"cannot be called as build\(in_dim, n_classes, steps\)"):
+        _ScopedRegistry(Registry(), "pkg").add("head", "h", Head, config=StrictConfig, tags={"trainer": "lightning"})
+
+
+def test_a_function_factory_is_checked_on_what_it_builds():
+    class Built:
+        def fit(self, inputs, episodes): ...
+
+    registry = Registry()
+    _ScopedRegistry(registry, "pkg").add("encoder", "made", lambda config: Built(), config=StrictConfig,
+                                         tags={"trainer": "fit"})
+    with pytest.raises(RegistryError, match="pkg: encoder 'made': the factory .* built a Built, which lacks transform, "
+                                            "state, load_state"):
+        registry.build("encoder", "made")
+
+
+def test_an_import_path_factory_is_imported_and_checked_only_when_needed():
+    registry = Registry()
+    _ScopedRegistry(registry, "pkg").add("encoder", "lazy", "fw.plugins.encoders.signal:Standardize",
+                                         config=StrictConfig, tags={"trainer": "fit"}, doc="standardised channels")
+    _ScopedRegistry(registry, "pkg").add("encoder", "wrong", "fw.plugins.encoders.signal:Standardise",
+                                         config=StrictConfig, tags={"trainer": "fit"})
+    assert registry.get("encoder", "lazy").doc == "standardised channels"
+    assert registry.get("encoder", "lazy").factory.__name__ == "Standardize"
+    with pytest.raises(RegistryError, match="pkg: encoder 'wrong': its factory fw.plugins.encoders.signal:Standardise "
+                                            "failed to import: AttributeError"):
+        registry.build("encoder", "wrong")
+
+
+def test_defaults_are_the_interfaces_own_and_a_name_several_document_needs_the_interface():
+    from fw.framework.contract import FitHead, Fusion, Stepper
+
+    class Bare:
+        pass
+    assert optional(Bare(), "fit", Fusion)({}, np.zeros(0)) is None  # a fusion that learns nothing
+    with pytest.raises(TypeError, match="optional\\('fit'\\): documented by FitEncoder, Fusion"):
+        optional(Bare(), "fit")
+    with pytest.raises(TypeError, match="FitHead has no optional 'combine'"):
+        optional(Bare(), "combine", FitHead)
+    assert optional(Bare(), "finish", Stepper)() is None
+
+
+def test_whether_a_fusion_learns_is_its_declared_tag():
+    class Learner:
+        def __init__(self, config): ...
+
+        def combine(self, features): ...
+
+    with pytest.raises(RegistryError, match="fusion 'stacked' \\(trainer: fit\\) lacks fit, state, load_state"):
+        _ScopedRegistry(Registry(), "pkg").add("fusion", "stacked", Learner, config=StrictConfig,
+                                               tags={"trainer": "fit", "learns": True})
+    registry = Registry()
+    _ScopedRegistry(registry, "pkg").add("fusion", "plain", Learner, config=StrictConfig, tags={"trainer": "fit"})
+    assert registry.get("fusion", "plain").tags["learns"] is False
+    assert load_registry().get("fusion", "late-stack").tags["learns"] is True
+
+
 def test_a_misspelt_tag_is_refused_with_a_suggestion():
     with pytest.raises(RegistryError, match="unknown tag 'trainr'; did you mean 'trainer'"):
         _ScopedRegistry(Registry(), "pkg").add("head", "h", object, config=StrictConfig, tags={"trainr": "fit"})

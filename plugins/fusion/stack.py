@@ -201,4 +201,4 @@ class LateStack:
 @hookimpl
 def fw_register(registry):
     registry.add("fusion", "late-stack", LateStack, config=LateStackConfig,
-                 tags={"input": "vector", "output": "vector", "trainer": "fit"})
+                 tags={"input": "vector", "output": "vector", "trainer": "fit", "learns": True})
