@@ -27,8 +27,8 @@ class Step:
 
     @property
     def tags(self) -> dict[str, Any]:
-        """The component's tags; a factory with ``tags_for(config)`` may set some per config (e.g. frozen or not)."""
-        return {**self.component.tags, **optional(self.component.factory, "tags_for")(self.config)}
+        """The component's tags; ``tags_for(config)`` may set some per config (e.g. frozen or not)."""
+        return {**self.component.tags, **self.component.tags_for(self.config)}
 
     @property
     def trainer(self) -> str:

@@ -136,7 +136,8 @@ class Interface:
 
     @classmethod
     def tags_for(cls, config: Any) -> dict[str, Any]:
-        """Tags that depend on the config (e.g. a CNN is ``frozen`` or trained). Default: none."""
+        """Tags that depend on the config (e.g. a CNN is ``frozen`` or trained). A factory registered by import path
+        has them on its config class (the same classmethod), so they are known without importing it. Default: none."""
         return {}
 
     @classmethod

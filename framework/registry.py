@@ -70,6 +70,14 @@ class Component:
                                     "fw.framework.contract)")
         return built
 
+    def tags_for(self, config: BaseModel) -> dict[str, Any]:
+        """The tags this config sets (``Interface.tags_for``): the factory's; for an import-path factory its config
+        class's, so that they are known without importing the factory."""
+        if isinstance(self.target, str):
+            own = getattr(self.config, "tags_for", None)
+            return dict(own(config)) if own is not None else {}
+        return dict(contract.optional(self.factory, "tags_for")(config))
+
     def parameters(self) -> list[tuple[str, str, Any]]:
         """(name, type, default) of every config field."""
         rows = []
@@ -95,6 +103,11 @@ def _imported(component: Component) -> Any:
     problem = contract_problem(component.kind, component.name, factory, component.config, component.tags)
     if problem:
         raise RegistryError(f"{component.source}: {problem}")
+    own = contract._own(factory, "tags_for") if isinstance(factory, type) else None
+    if own is not None and getattr(own, "__func__", own) is not getattr(getattr(component.config, "tags_for", None),
+                                                                         "__func__", None):
+        raise RegistryError(f"{component.source}: {what}: registered by import path, its config-dependent tags must be "
+                            f"its config's: move tags_for to {component.config.__name__}")
     return factory
 
 

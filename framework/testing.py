@@ -192,7 +192,7 @@ class _Suite:
 
     @property
     def tags(self) -> dict[str, Any]:
-        return {**self.c.tags, **optional(self.c.factory, "tags_for")(self.config)}
+        return {**self.c.tags, **self.c.tags_for(self.config)}
 
     def behaviour(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         """The checks of its kind and trainer: a method ``_<kind>_<trainer>`` (or ``_<kind>``) per kind."""

@@ -116,3 +116,25 @@ def test_parameters_come_from_the_config_model():
     registry.add("head", "h", TinyHead, config=Cfg, tags={"trainer": "lightning"})
     rows = {n: d for n, _, d in registry.get("head", "h").parameters()}
     assert rows["a"] == 3 and repr(rows["b"]) == "(required)"
+
+
+def test_a_command_that_trains_nothing_imports_no_torch():
+    """`fw validate` reads the entry points and the study; the components' heavy modules stay unimported."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom fw.framework.cli import main\n"
+            "try:\n    main(['validate', sys.argv[1]])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print(sorted(m for m in ('torch', 'lightning', 'mlflow', 'pybullet', 'librosa') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "studies" / "uci_lp1_gru.yaml")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_component_registered_by_import_path_says_what_its_factory_says():
+    """The one-line descriptions `fw plugins` shows without importing a component are its factory's own."""
+    lazy = [c for c in load_registry() if isinstance(c.target, str)]
+    assert len(lazy) >= 20
+    for c in lazy:
+        doc = (c.factory.__doc__ or "").strip().splitlines()
+        assert c.doc == (doc[0] if doc else ""), (c.kind, c.name)

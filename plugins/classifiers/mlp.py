@@ -2,16 +2,9 @@
 from __future__ import annotations
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from fw.framework.contract import hookimpl
-
-
-class MlpConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    hidden: list[int] = Field(default_factory=lambda: [256], description="widths of the hidden layers")
-    dropout: float = Field(0.4, ge=0, lt=1)
+from fw.plugins.classifiers.mlp_plugin import MlpConfig
 
 
 class _MlpModule(nn.Module):
@@ -45,8 +38,3 @@ class Mlp:
     def embedding(self, module: _MlpModule, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """The last hidden layer (see the contract's NeuralHead.embedding)."""
         return module.embed(x)
-
-
-@hookimpl
-def fw_register(registry):
-    registry.add("head", "mlp", Mlp, config=MlpConfig, tags={"input": "vector", "steps": False, "trainer": "lightning"})

@@ -22,34 +22,12 @@ before it, only encoders tagged ``cells: keep`` between); the module checks the 
 from __future__ import annotations
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from fw.framework.contract import hookimpl
 from fw.framework.errors import FwError
+from fw.plugins.classifiers.sequence_plugin import RecurrentConfig
 
 CELLS = {"lstm": nn.LSTM, "gru": nn.GRU, "rnn": nn.RNN}
-
-
-class RecurrentConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    hidden: int = Field(128, ge=1)
-    layers: int = Field(2, ge=1)
-    dropout: float = Field(0.0, ge=0, lt=1, description="between recurrent layers and before the output layer")
-    bidirectional: bool = False
-    attention: bool = Field(False, description="scaled dot-product self-attention over the outputs, concatenated")
-    input_dropout: float = Field(0.0, ge=0, lt=1, description="dropout on the input features")
-    project: int | None = Field(None, ge=1, description="a learned linear layer of this many outputs before the "
-                                                        "recurrent cell (none: the features enter it directly)")
-    cells: int | None = Field(None, ge=1, le=4096, description="with project: the step is this many grid cells "
-                              "(cells fastest within each channel, as a CNN encoder's grid gives them); one layer "
-                              "shared by the cells projects each cell's channels, cells x project enter the cell")
-
-    @model_validator(mode="after")
-    def _cells_need_project(self) -> "RecurrentConfig":
-        if self.cells and not self.project:
-            raise ValueError("cells needs project: the number of outputs of the layer shared by the cells")
-        return self
 
 
 class CellProjection(nn.Module):
@@ -220,12 +198,4 @@ VARIANTS = {
     "gru": _variant("gru", "GRU (thesis §5.4.4: 2 layers, 128 units)"),
     "rnn": _variant("rnn", "Elman RNN with tanh units"),
 }
-
-
-@hookimpl
-def fw_register(registry):
-    for name, cls in VARIANTS.items():
-        registry.add("head", name, cls, config=RecurrentConfig,
-                     tags={"input": "sequence", "steps": True, "trainer": "lightning"})
-        registry.add("encoder", name, cls, config=RecurrentConfig,
-                     tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
+LSTM, GRU, RNN = VARIANTS["lstm"], VARIANTS["gru"], VARIANTS["rnn"]  # the factories sequence_plugin names

@@ -11,26 +11,9 @@ from __future__ import annotations
 import math
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from fw.framework.contract import hookimpl
-
-
-class TransformerConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    layers: int = Field(4, ge=1, description="encoder layers")
-    heads: int = Field(2, ge=1, description="attention heads per layer")
-    d_model: int = Field(128, ge=2, description="width of the encoder (a multiple of heads)")
-    feedforward: int = Field(256, ge=1)
-    dropout: float = Field(0.1, ge=0, lt=1)
-    causal: bool | None = Field(None, description="steps attend only to the past (default: yes when labelling steps)")
-
-    @model_validator(mode="after")
-    def _divisible(self) -> "TransformerConfig":
-        if self.d_model % self.heads:
-            raise ValueError(f"d_model ({self.d_model}) must be a multiple of heads ({self.heads})")
-        return self
+from fw.plugins.classifiers.transformer_plugin import TransformerConfig
 
 
 def positions(length: int, width: int, device: torch.device, start: int = 0) -> torch.Tensor:
@@ -119,11 +102,3 @@ class Transformer:
 
     def build(self, in_dim: int, n_classes: int | None = None, steps: bool = False) -> TransformerModule:
         return TransformerModule(in_dim, self.config, n_classes, steps)
-
-
-@hookimpl
-def fw_register(registry):
-    registry.add("head", "transformer", Transformer, config=TransformerConfig,
-                 tags={"input": "sequence", "steps": True, "trainer": "lightning"})
-    registry.add("encoder", "transformer", Transformer, config=TransformerConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})

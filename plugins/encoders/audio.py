@@ -14,21 +14,12 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Features
 from fw.framework.errors import DataError
 from fw.framework.steppers import ConvMaxStepper
-
-
-class MfccConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    sample_rate: int = Field(16000, ge=4000, description="audio is resampled to this rate first")
-    frame_ms: float = Field(32.0, gt=1, description="analysis window")
-    hop_ms: float | None = Field(None, gt=0, description="hop between frames (default: half a frame)")
-    n_mfcc: int = Field(20, ge=2, le=128)
-    n_mels: int = Field(40, ge=8, le=256)
+from fw.plugins.encoders.audio_plugin import SOUND_CLASSES, MfccCnnConfig, MfccConfig, SoundClassesConfig
 
 
 def audio_samples(stream: Any, rate: int) -> np.ndarray:
@@ -144,24 +135,6 @@ class Mfcc:
         """Stateless."""
 
 
-class MfccCnnConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    channels: list[int] = Field(default_factory=lambda: [16, 32, 32, 64], min_length=1,
-                                description="output channels of the convolution layers (4 in the thesis)")
-    kernel: list[int] = Field(default_factory=lambda: [3, 3], min_length=2, max_length=2,
-                              description="(time, coefficient) kernel, e.g. [3, 3] or [16, 4]")
-    stride: list[int] | None = Field(None, min_length=2, max_length=2,
-                                     description="(time, coefficient) stride; default 1 x 1")
-    out: int = Field(64, ge=1, description="size of the audio vector")
-    dropout: float = Field(0.0, ge=0, lt=1)
-
-    @model_validator(mode="after")
-    def _positive(self) -> "MfccCnnConfig":
-        if min(self.kernel) < 1 or (self.stride and min(self.stride) < 1):
-            raise ValueError("kernel and stride sizes must be >= 1")
-        return self
-
-
 class MfccCnnModule(nn.Module):
     def __init__(self, in_dim: int, config: MfccCnnConfig):
         super().__init__()
@@ -212,19 +185,6 @@ class MfccCnn:
 
     def build(self, in_dim: int) -> MfccCnnModule:
         return MfccCnnModule(in_dim, self.config)
-
-
-SOUND_CLASSES = ("drop", "ego-noise", "no-sound")  # in priority order (thesis §5.3.1.1)
-
-
-class SoundClassesConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    mfcc: MfccConfig = Field(default_factory=MfccConfig)
-    window: float = Field(0.3, gt=0.02, description="length of the audio fragments classified at test time (s)")
-    hop: float = Field(0.15, gt=0.01, description="step between fragments (s)")
-    C: float = Field(1.0, gt=0, description="SVM regularisation")
-    events_key: str = Field("sound_events", description="episode meta key of the ground-truth sound events "
-                                                        "[{start, end, class}] used for training")
 
 
 def fragment_features(mfcc: np.ndarray) -> np.ndarray:
@@ -378,13 +338,3 @@ class OnlineSoundClasses:
         return self._fragments(final=True)
 
     lag_s = property(lambda self: self.encoder.config.window)
-
-
-@hookimpl
-def fw_register(registry):
-    registry.add("encoder", "sound-classes", SoundClasses, config=SoundClassesConfig,
-                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit"})
-    registry.add("encoder", "mfcc", Mfcc, config=MfccConfig,
-                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "frozen": True})
-    registry.add("encoder", "mfcc-cnn", MfccCnn, config=MfccCnnConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})

@@ -24,43 +24,15 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
 from torch import nn
 
-from fw.framework.contract import Features, GradCam, hookimpl
+from fw.framework.contract import Features, GradCam
 from fw.framework.episodes import settled, settled_index
 from fw.framework.errors import FwError
+from fw.plugins.encoders.cnn_plugin import CnnConfig
 
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 LITE_MEAN, LITE_STD = (127.0 / 255,) * 3, (128.0 / 255,) * 3  # EfficientNet-Lite: (x - 127) / 128
-
-
-class CnnConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    weights: str = Field("imagenet", description="imagenet | none | path to a state_dict file")
-    frozen: bool = Field(True, description="fixed (cached) features; false: trained with the model")
-    image_size: int = Field(224, ge=32, le=512, description="frames are centre-cropped and resized to this")
-    fps: float | None = Field(None, gt=0, description="frame sampling rate (default: every frame)")
-    pool: bool | None = Field(None, description="global average pool of the last feature map "
-                                                "(default: yes for ResNets/EfficientNet, no for VGG/AlexNet)")
-    grid: int | None = Field(None, ge=1, le=7, description="average the last feature map over grid x grid cells "
-                             "(spatial features: where in the image; 1 is the global pool; overrides pool)")
-    batch_size: int = Field(4, ge=1, description="frames per forward pass (small batches were fastest on a 2-core CPU: "
-                            "their activations stay in cache and below glibc's mmap threshold; bench/clueai.py)")
-    difference_after_s: float | None = Field(None, ge=0, allow_inf_nan=False, description=(
-        "see what changed since the scene was set: each frame's absolute difference from the reference frame, the "
-        "first this many seconds into the stream (earlier frames are compared with it too). The unchanged scene is "
-        "black; an object slid elsewhere leaves two patches (where it was, where it is), one taken away leaves one. "
-        "Grad-CAM draws its heat map over these difference frames, what the CNN saw. Needs frozen: true. None: the "
-        "frames themselves"))
-
-    @model_serializer(mode="wrap")
-    def _dump(self, handler: Any) -> dict[str, Any]:
-        # unset, the field is left out: the feature cache's keys of the configs that came before it stay as they were
-        out = handler(self)
-        if self.difference_after_s is None:
-            out.pop("difference_after_s", None)
-        return out
 
 
 def sample_indices(times: np.ndarray, fps: float | None) -> np.ndarray:
@@ -139,9 +111,7 @@ class FrameCnn:
     def example_params(cls) -> dict[str, Any]:
         return {"weights": "none", "image_size": cls.min_size}  # random weights: offline and small
 
-    @classmethod
-    def tags_for(cls, config: CnnConfig) -> dict[str, Any]:
-        return {"trainer": "fit", "frozen": True} if config.frozen else {"trainer": "lightning", "frozen": False}
+    tags_for = CnnConfig.tags_for  # (the registration by import path reads them from the config)
 
     @property
     def pool(self) -> bool:
@@ -501,10 +471,4 @@ VARIANTS = {
     "resnet101": _variant("ResNet101", "resnet101", True, "ResNet101 without fc; pool: false keeps the 2048 x 7 x 7 map"),
     "efficientnet-lite0": EfficientNetLite0,
 }
-
-
-@hookimpl
-def fw_register(registry):
-    for name, cls in VARIANTS.items():
-        registry.add("encoder", name, cls, config=CnnConfig,
-                     tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True})
+Vgg16, AlexNet, ResNet18, ResNet101 = (VARIANTS[n] for n in ("vgg16", "alexnet", "resnet18", "resnet101"))  # cnn_plugin

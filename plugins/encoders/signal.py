@@ -1,22 +1,15 @@
 """Encoders for numeric signals (force/torque, gripper readings, any table stream)."""
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-import torch
-from pydantic import BaseModel, ConfigDict, Field
-from torch import nn
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Features
 from fw.framework.episodes import settled, settled_index
 from fw.framework.errors import CompositionError, DataError
-from fw.framework.steppers import ConvMaxStepper, RowwiseEncoder, StatelessRowwise
-
-
-class ChannelsConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    names: list[str] = Field(min_length=1, description="columns of the table stream to keep, in this order")
+from fw.framework.steppers import RowwiseEncoder, StatelessRowwise
+from fw.plugins.encoders.signal_plugin import ChannelsConfig, DeltaConfig, PcaConfig, PoolConfig, StandardizeConfig
 
 
 class Channels(StatelessRowwise):
@@ -49,11 +42,6 @@ def _features(item: Any) -> Features:
     return item if isinstance(item, Features) else Features.from_stream(item)
 
 
-class StandardizeConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    eps: float = Field(1e-6, gt=0)
-
-
 class Standardize:
     """Per-channel (or per-feature, on vectors) z-score with the mean and std of the train split."""
 
@@ -80,13 +68,6 @@ class Standardize:
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.mean, self.std = state["mean"], state["std"]
-
-
-class PcaConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    components: int = Field(256, ge=1, description="principal components kept (at most the train split's rows and "
-                            "the input's features)")
-    whiten: bool = Field(False, description="scale every component to unit variance on the train split")
 
 
 class Pca:
@@ -145,12 +126,6 @@ class Pca:
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.mean, self.components, self.scale = state["mean"], state["components"], state["scale"]
-
-
-class PoolConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
-        default_factory=lambda: ["mean", "std", "min", "max", "last"])
 
 
 class Pool:
@@ -226,19 +201,6 @@ class RunningPool:
 
     def finish(self) -> Features | None:
         return None
-
-
-class DeltaConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    keep: bool = Field(True, description="keep each step's features beside their change")
-    after_s: float = Field(0.0, ge=0, description="the reference is the first step this many seconds into the stream "
-                           "(a camera's first frames may come before the scene is set or its exposure has settled); "
-                           "earlier steps are compared with it too")
-    cells: int | None = Field(None, ge=4, le=49, description=(
-        "read each step as the N = g x g cells of a frame CNN's grid: g (channels, cells fastest within each, the "
-        "layout `grid` gives) and give per channel the largest and the smallest change over the cells since the "
-        "reference (what appeared anywhere, what vanished anywhere), after the cells' mean if keep: 3 x channels a "
-        "step instead of 2 x N x channels (2 x channels instead of N x channels without keep)"))
 
 
 class Delta:
@@ -334,72 +296,3 @@ class RunningDelta:
             self.first, self.waiting = v[-1].copy(), []
             return Features(self.encoder._rows(v, self.first).astype(np.float32), times, "sequence")
         return None
-
-
-class Conv1dConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    channels: list[int] = Field(default_factory=lambda: [32, 64], min_length=1, description="conv layer widths")
-    kernel: int = Field(5, ge=1)
-    out: int = Field(64, ge=1, description="size of the output vector")
-    dropout: float = Field(0.4, ge=0, lt=1)
-
-
-class Conv1dModule(nn.Module):
-    def __init__(self, in_dim: int, config: Conv1dConfig):
-        super().__init__()
-        layers, c_in = [], in_dim
-        for c_out in config.channels:
-            layers += [nn.Conv1d(c_in, c_out, config.kernel, padding=config.kernel // 2), nn.ReLU()]
-            c_in = c_out
-        self.convs = nn.Sequential(*layers)
-        self.dense = nn.Linear(c_in, config.out)
-        self.drop = nn.Dropout(config.dropout)
-        self.out_dim = config.out
-
-    def time_layers(self) -> list[tuple[int, int, int]]:
-        """(kernel, stride, padding) along time of every convolution (for the online stepper)."""
-        return [(m.kernel_size[0], m.stride[0], m.padding[0]) for m in self.convs if isinstance(m, nn.Conv1d)]
-
-    def feature_map(self, x: torch.Tensor) -> torch.Tensor:
-        return self.convs(x.transpose(1, 2))  # B x C x T
-
-    def from_pooled(self, pooled: torch.Tensor) -> torch.Tensor:
-        return self.drop(torch.relu(self.dense(pooled)))
-
-    def online(self) -> ConvMaxStepper:
-        """Tick by tick: the running max of the settled positions, the last few recomputed."""
-        return ConvMaxStepper(self)
-
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        if mask is not None:  # padding reads as zeros, as at the true end of a sequence
-            x = x.masked_fill(~mask[..., None], 0.0)
-        h = self.feature_map(x)
-        if mask is not None:
-            h = h.masked_fill(~mask[:, None, :], float("-inf"))
-        return self.from_pooled(h.amax(dim=2))
-
-
-class Conv1d:
-    """A small 1-D CNN over the channels, max pool over time, dense, dropout (CLUE-AI's gripper stream)."""
-
-    def __init__(self, config: Conv1dConfig):
-        self.config = config
-
-    def build(self, in_dim: int) -> Conv1dModule:
-        return Conv1dModule(in_dim, self.config)
-
-
-@hookimpl
-def fw_register(registry):
-    registry.add("encoder", "channels", Channels, config=ChannelsConfig,
-                 tags={"input": "raw", "output": "sequence", "trainer": "fit"})
-    registry.add("encoder", "gripper-cnn", Conv1d, config=Conv1dConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
-    registry.add("encoder", "standardize", Standardize, config=StandardizeConfig,
-                 tags={"input": "any", "output": "same", "trainer": "fit", "cells": "keep"})
-    registry.add("encoder", "pca", Pca, config=PcaConfig,
-                 tags={"input": "any", "output": "same", "trainer": "fit"})
-    registry.add("encoder", "delta", Delta, config=DeltaConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"})
-    registry.add("encoder", "pool", Pool, config=PoolConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "fit", "frozen": True})

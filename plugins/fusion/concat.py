@@ -3,19 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from fw.framework.contract import Features, hookimpl
-
-
-class LateConcatConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    stream_dropout: float = Field(
-        0.0, ge=0.0, lt=1.0,
-        description="ModDrop (Neverova et al., TPAMI 2016): while training, each stream's vector of an episode is "
-                    "zeroed with this probability (never all of an episode's streams), so the head cannot lean on "
-                    "one stream alone; 0 = the thesis' plain concatenation")
+from fw.framework.contract import Features
+from fw.plugins.fusion.concat_plugin import LateConcatConfig
 
 
 class _ConcatModule(nn.Module):
@@ -49,9 +40,3 @@ class LateConcat:
 
     def build(self, in_dims: dict[str, int]) -> nn.Module:
         return _ConcatModule(in_dims, self.config.stream_dropout)
-
-
-@hookimpl
-def fw_register(registry):
-    registry.add("fusion", "late-concat", LateConcat, config=LateConcatConfig,
-                 tags={"input": "vector", "output": "vector", "trainer": "lightning"})
