@@ -54,7 +54,7 @@ def mean_curve(histories: dict[str, list[dict[str, float]]]) -> list[dict[str, f
     rows = []
     for epoch in range(longest):
         at = [h[epoch] for h in histories.values() if len(h) > epoch]
-        row = {"epoch": epoch}
+        row: dict[str, float] = {"epoch": epoch}
         for key in HISTORY_KEYS:
             values = [r[key] for r in at if key in r]
             if values:

@@ -273,7 +273,7 @@ class Fusion(Interface):
     """Kind ``fusion``, ``trainer: fit``: combines one episode's streams (numpy, before training). One that learns
     from the train split says so with tag ``learns: True`` and then defines ``fit``, ``state`` and ``load_state``."""
 
-    required = ("combine",)
+    required: tuple[str, ...] = ("combine",)
 
     def combine(self, features: dict[str, Features]) -> Features:
         raise NotImplementedError
@@ -309,7 +309,7 @@ class Fusion(Interface):
 class ModuleFusion(Fusion):
     """Kind ``fusion``, ``trainer: lightning``: ``combine`` for fixed features, ``build`` inside the model."""
 
-    required = ("combine", "build")
+    required: tuple[str, ...] = ("combine", "build")
 
     def build(self, in_dims: dict[str, int]) -> Any:
         """A torch module with ``out_dim``: dict of stream vectors B x D -> B x out_dim."""
