@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from . import contract
 from .contract import KINDS
 from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError
 
@@ -843,13 +844,24 @@ def main(argv: list[str] | None = None) -> int:
             raise
         asked = re.search(r"allocate (\d+) bytes", str(exc))
         size = f" ({int(asked.group(1)) / 2**30:,.1f} GiB asked for at once)" if asked else ""
-        err_console.print(f"[red]error:[/red] out of memory{size}: make a size in the study smaller (a layer's "
-                          "hidden or project, batch_size, image_size, fps, episodes) and run again",
-                          highlight=False, soft_wrap=True)
+        err_console.print(f"[red]error:[/red] out of memory{size}: make a size in the study smaller "
+                          f"({', '.join(_memory_params())}) and run again", highlight=False, soft_wrap=True)
         return EXIT_ERROR
     except KeyboardInterrupt:
         err_console.print("interrupted")
         return EXIT_INTERRUPTED
+
+
+def _memory_params() -> list[str]:
+    """What bounds the memory of this run: train.batch_size, and the ``memory_params`` (contract.Interface) of every
+    component this process built (those registered by import path and never imported played no part)."""
+    from . import registry
+    names = ["train.batch_size"]
+    for c in registry._REGISTRY or []:
+        if not isinstance(c.target, str) or c._loaded:
+            names += [f"{c.name}: {p}" for p in contract.optional(c.factory, "memory_params")
+                      if p in c.config.model_fields and f"{c.name}: {p}" not in names]
+    return names
 
 
 if __name__ == "__main__":

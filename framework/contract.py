@@ -613,11 +613,11 @@ def _defaults() -> tuple[dict[tuple[type[Interface], str], Any], dict[str, list[
     for interface in INTERFACES:
         for cls in interface.__mro__:
             for name, value in vars(cls).items():
-                if name.startswith("_") or name in ("required", "memory_params") or (interface, name) in defaults:
+                if name.startswith("_") or name == "required" or (interface, name) in defaults:
                     continue
                 if name in interface.required:
                     documented.setdefault(name, []).append(interface)
-                elif callable(getattr(interface, name, None)) or isinstance(value, (bool, int, float, str)):
+                elif callable(getattr(interface, name, None)) or isinstance(value, (bool, int, float, str, tuple)):
                     defaults[(interface, name)] = value
                     documented.setdefault(name, []).append(interface)
     for name, interfaces in documented.items():

@@ -176,6 +176,8 @@ class RecurrentStepper:
 class Recurrent:
     """A recurrent network; the cell is fixed per registered name."""
 
+    memory_params = ("hidden", "project")  # what bounds the memory a run takes (the out-of-memory hint)
+
     cell = "lstm"
 
     def __init__(self, config: RecurrentConfig):

@@ -97,6 +97,8 @@ class TransformerModule(nn.Module):
 class Transformer:
     """Transformer encoder layers (multi-head self-attention) over the sequence."""
 
+    memory_params = ("d_model",)  # what bounds the memory a run takes (the out-of-memory hint)
+
     def __init__(self, config: TransformerConfig):
         self.config = config
 

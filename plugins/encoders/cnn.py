@@ -90,6 +90,8 @@ def file_digest(path: Path) -> str:
 class FrameCnn:
     """A torchvision CNN without its classification layers: one feature vector per frame."""
 
+    memory_params = ("image_size", "fps", "batch_size")  # what bounds the memory (the out-of-memory hint)
+
     arch = "vgg16"
     default_pool = False
     mean, std = IMAGENET_MEAN, IMAGENET_STD

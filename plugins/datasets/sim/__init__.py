@@ -367,6 +367,8 @@ def merge(out: Path, parts: list[Path]) -> Path:
 class SimTabletop:
     """PyBullet tabletop: a Panda performs pick/place, stack, push, pour, place-into; anomalies really happen."""
 
+    memory_params = ("episodes", "image_size")  # what bounds the memory (the out-of-memory hint)
+
     def __init__(self, config: SimConfig):
         self.config = config
 
