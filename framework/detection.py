@@ -30,7 +30,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .contract import Features, optional
+from .contract import Detector, Features, FitEncoder, optional
 from .episodes import Episode
 from .errors import FwError
 from .messages import Message, chunk_stream, episode_messages, tick_batches
@@ -46,7 +46,7 @@ class Feed:
         self.names = sorted(streams)
         self.modality = {n: streams[n].modality for n in self.names}
         self.dims = dims
-        self.steppers = {n: [online_of(e, RowwiseEncoder) for e in encoders[n]] for n in self.names}
+        self.steppers = {n: [online_of(e, RowwiseEncoder, FitEncoder) for e in encoders[n]] for n in self.names}
         self.encoders = encoders
         self.pending: dict[str, list[Message]] = {n: [] for n in self.names}
         self.held = {n: np.zeros(2 * dims[n]) for n in self.names}
@@ -224,7 +224,7 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
 
     def make() -> Any:
         det = step.make()
-        optional(det, "bind")(list(classes), safe_class)
+        optional(det, "bind", Detector)(list(classes), safe_class)
         return det
 
     if reads == "probabilities":

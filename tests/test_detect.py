@@ -13,11 +13,12 @@ from conftest import TESTS, fw_subprocess, install_fake_distribution
 
 from fw.framework.compose import compose
 from fw.framework.detection import scores_of, threshold_for
-from fw.framework.episodes import DatasetWriter, Episode, Stream, open_dataset
+from fw.framework.episodes import Episode, Stream
+from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.pipeline import Pipeline
-from fw.framework.study import study_from_dict
+from fw.framework.studyfile import study_from_dict
 
 CLASSES = ["safe", "DIS"]
 
