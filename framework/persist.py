@@ -32,6 +32,7 @@ class Persisted(Protocol):
     model: Any  # the trained torch model (neural pipelines), else None
     input_dims: dict[str, tuple[int, str]]  # per model input: (feature dimension, "sequence" or "vector")
     detector: Any  # the unknown-anomaly scores and thresholds (framework/openset.py), or None
+    detection: Any  # the study's detect: fitted and calibrated (framework/detection.py), or None
 
     def build_model(self, feats: dict[str, list[Features]]) -> Any:
         """A fresh torch model over features of these dimensions (its weights are then loaded)."""
