@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from . import contract
 from .contract import KINDS
 from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError
 
@@ -21,7 +22,7 @@ err_console = Console(stderr=True)
 
 
 def _study(args: argparse.Namespace):
-    from .study import load_study
+    from .studyfile import load_study
     return load_study(args.study, args.set or [])
 
 
@@ -80,7 +81,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         note(f"  search: {len(study.search.params)} parameter(s), {check_space(study)} choices and bounds checked")
     if study.variants:
         from .errors import CompositionError, DataError, StudyError
-        from .study import variant_studies
+        from .studyfile import variant_studies
         for label, variant in variant_studies(study):
             try:
                 vplan = compose(variant)
@@ -100,7 +101,8 @@ def _console(args: argparse.Namespace) -> Console:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run, run_variants
+    from .runner import run
+    from .comparison import run_variants
     study = _study(args)
     console, verbosity = _console(args), args.verbose
     if study.variants:
@@ -130,7 +132,7 @@ def _print_quiet(results: dict, tests: dict) -> None:
 
 def cmd_ablate(args: argparse.Namespace) -> int:
     from .ablation import ablation_study
-    from .runner import run_variants
+    from .comparison import run_variants
     study = ablation_study(_study(args), attention=not args.no_attention)
     console = _console(args)
     result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
@@ -188,7 +190,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     """The episodes of ``spec``: a data set folder, a study file (its ``data:``), or a dataset plugin's name
     with ``--param KEY=VALUE`` (paths relative to the working folder)."""
-    from .episodes import MANIFEST, open_dataset
+    from .dataformat import MANIFEST, open_dataset
     from .errors import DataError
     path = Path(spec)
     if params and (path.is_dir() or path.suffix in (".yaml", ".yml")):
@@ -199,7 +201,7 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
         return open_dataset(path, check=check)
     if path.suffix in (".yaml", ".yml"):
         from .compose import compose
-        from .study import load_study
+        from .studyfile import load_study
         study = load_study(path)
         return compose(study).dataset.make().open(study.base_dir)
     from .registry import load_registry
@@ -218,7 +220,7 @@ def open_data(spec: str, params: list[str] | None = None, check: bool = True):
     try:
         dataset = registry.build("dataset", spec, values)
     except ValidationError as exc:
-        from .study import first_problem
+        from .studyfile import first_problem
         raise DataError(f"{spec}: --param {first_problem(exc)}") from None
     return dataset.open(Path.cwd())
 
@@ -253,7 +255,7 @@ def cmd_data_info(args: argparse.Namespace) -> int:
 
 
 def cmd_data_check(args: argparse.Namespace) -> int:
-    from .episodes import check_dataset, read_manifest
+    from .dataformat import check_dataset, read_manifest
     manifest = read_manifest(args.path)
     problems = check_dataset(args.path, manifest)
     n = len(manifest["episodes"])
@@ -373,7 +375,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .monitor import OnlineSettings, run_online, timeline_png, write_log
     from .predict import load_model
     from .registry import load_registry
-    from .study import OnlineSpec, study_error
+    from .study import OnlineSpec
+    from .studyfile import study_error
     from .tracking import resolve_uri
     registry = load_registry()
     name, *positional = args.source
@@ -412,7 +415,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                       "whole prefix)")
     hints = {"classes": pipe.classes, "modalities": sorted({p.modality for p in pipe.plan.streams.values()}),
              "data": study.data.model_dump()}
-    live = component.factory(config).open(hints)
+    live = component.make(config).open(hints)
     out = Path(args.out)
     taken = [p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()]
     if taken:
@@ -750,7 +753,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                 continue
             isp = importers.add_parser(component.name, help=component.doc)
             isp.add_argument("--out", required=True, help="data set folder (created, or extended)")
-            instance = component.factory(component.config())
+            instance = component.make(component.config())
             instance.add_arguments(isp)
             isp.set_defaults(func=cmd_data_import, importer=instance)
         for component in registry:
@@ -761,7 +764,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             esp.add_argument("--out", required=True, help="a new folder for the exported data set")
             esp.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                              help="a dataset plugin's parameter")
-            instance = component.factory(component.config())
+            instance = component.make(component.config())
             instance.add_arguments(esp)
             esp.set_defaults(func=cmd_data_export, exporter=instance)
 
@@ -841,13 +844,24 @@ def main(argv: list[str] | None = None) -> int:
             raise
         asked = re.search(r"allocate (\d+) bytes", str(exc))
         size = f" ({int(asked.group(1)) / 2**30:,.1f} GiB asked for at once)" if asked else ""
-        err_console.print(f"[red]error:[/red] out of memory{size}: make a size in the study smaller (a layer's "
-                          "hidden or project, batch_size, image_size, fps, episodes) and run again",
-                          highlight=False, soft_wrap=True)
+        err_console.print(f"[red]error:[/red] out of memory{size}: make a size in the study smaller "
+                          f"({', '.join(_memory_params())}) and run again", highlight=False, soft_wrap=True)
         return EXIT_ERROR
     except KeyboardInterrupt:
         err_console.print("interrupted")
         return EXIT_INTERRUPTED
+
+
+def _memory_params() -> list[str]:
+    """What bounds the memory of this run: train.batch_size, and the ``memory_params`` (contract.Interface) of every
+    component this process built (those registered by import path and never imported played no part)."""
+    from . import registry
+    names = ["train.batch_size"]
+    for c in registry._REGISTRY or []:
+        if not isinstance(c.target, str) or c._loaded:
+            names += [f"{c.name}: {p}" for p in contract.optional(c.factory, "memory_params")
+                      if p in c.config.model_fields and f"{c.name}: {p}" not in names]
+    return names
 
 
 if __name__ == "__main__":

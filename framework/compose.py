@@ -10,7 +10,8 @@ from .contract import optional
 from .episodes import kind_of, storage_of
 from .errors import CompositionError, RegistryError, StudyError
 from .registry import Component, Registry, load_registry
-from .study import ComponentRef, Study, input_problems, study_error
+from .study import ComponentRef, Study
+from .studyfile import input_problems, study_error
 
 
 @dataclass
@@ -26,15 +27,15 @@ class Step:
 
     @property
     def tags(self) -> dict[str, Any]:
-        """The component's tags; a factory with ``tags_for(config)`` may set some per config (e.g. frozen or not)."""
-        return {**self.component.tags, **optional(self.component.factory, "tags_for")(self.config)}
+        """The component's tags; ``tags_for(config)`` may set some per config (e.g. frozen or not)."""
+        return {**self.component.tags, **self.component.tags_for(self.config)}
 
     @property
     def trainer(self) -> str:
         return self.tags.get("trainer", "fit")
 
     def make(self) -> Any:
-        return self.component.factory(self.config)
+        return self.component.make(self.config)
 
 
 @dataclass

@@ -1,20 +1,45 @@
 """A trained pipeline on disk: ``pipeline.json`` (the resolved study, classes, seed, encoder states),
 ``encoders.npz`` (fit encoders' arrays, no pickles), and ``model.pt`` (a state dict) or the fit head's files;
-``unknown.npz`` + ``unknown.json`` when it scores unknown anomalies (framework/openset.py)."""
+``unknown.npz`` + ``unknown.json`` when it scores unknown anomalies (framework/openset.py).
+
+The one owner of persistence: it reads and restores a pipeline through :class:`Persisted`, the parts a saved
+pipeline is made of, and never imports the pipeline module."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Protocol, TypeVar
 
 import numpy as np
 
-from .contract import Features, optional
+from .contract import Features, Fusion, optional
 from .errors import DataError
 
 if TYPE_CHECKING:
     from .compose import Plan
-    from .pipeline import Pipeline
+
+
+class Persisted(Protocol):
+    """What is saved of a fitted pipeline and restored into a fresh one (``fw.framework.pipeline.Pipeline``)."""
+
+    plan: Plan
+    classes: list[str]
+    safe_class: str
+    seed: int
+    fit_encoders: dict[str, list[Any]]  # per stream, its fit encoders in chain order (each has state/load_state)
+    fusion: Any  # the fusion instance, or None
+    head: Any  # the head instance (a fit head saves and loads itself)
+    model: Any  # the trained torch model (neural pipelines), else None
+    input_dims: dict[str, tuple[int, str]]  # per model input: (feature dimension, "sequence" or "vector")
+    detector: Any  # the unknown-anomaly scores and thresholds (framework/openset.py), or None
+    detection: Any  # the study's detect: fitted and calibrated (framework/detection.py), or None
+
+    def build_model(self, feats: dict[str, list[Features]]) -> Any:
+        """A fresh torch model over features of these dimensions (its weights are then loaded)."""
+        ...
+
+
+P = TypeVar("P", bound=Persisted)
 
 
 def _put(key: str, state: dict[str, Any], states: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
@@ -30,7 +55,7 @@ def _got(key: str, states: dict[str, Any], arrays: Any) -> dict[str, Any]:
     return state
 
 
-def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
+def save_pipeline(pipe: Persisted, folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, np.ndarray] = {}
@@ -38,7 +63,7 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
     for name, encoders in pipe.fit_encoders.items():
         for i, enc in enumerate(encoders):
             _put(f"{name}.{i}", enc.state(), states, arrays)
-    state = optional(pipe.fusion, "state")() if pipe.fusion is not None else {}
+    state = optional(pipe.fusion, "state", Fusion)() if pipe.fusion is not None else {}
     if state:  # a fusion that learnt from the train split (late-stack's classifiers)
         _put("@fusion", state, states, arrays)
     np.savez(folder / "encoders.npz", **arrays)
@@ -46,7 +71,7 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
            "seed": pipe.seed, "encoder_states": states}
     if pipe.plan.neural:
         import torch
-        from .training import Ensemble
+        from .model import Ensemble
         doc["input_dims"] = pipe.input_dims
         if isinstance(pipe.model, Ensemble):  # for the reader; loading counts the members in model.pt
             doc["ensemble"] = {"members": len(pipe.model.members)}
@@ -61,21 +86,23 @@ def save_pipeline(pipe: "Pipeline", folder: str | Path) -> Path:
     return folder
 
 
-def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan"]) -> "Pipeline":
-    from .pipeline import Pipeline
+def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan],
+                  make: Callable[[Plan, list[str], str, int], P]) -> P:
+    """The pipeline saved in ``folder``: ``make(plan, classes, safe_class, seed)`` gives a fresh one (the
+    ``Pipeline`` class), ``plan_for`` the plan of the saved study; then every saved state is restored into it."""
     folder = Path(folder)
     doc = json.loads((folder / "pipeline.json").read_text())
-    pipe = Pipeline(plan_for(doc["study"]), doc["classes"], doc["safe_class"], doc["seed"])
+    pipe = make(plan_for(doc["study"]), doc["classes"], doc["safe_class"], doc["seed"])
     with np.load(folder / "encoders.npz", allow_pickle=False) as arrays:
         for name, encoders in pipe.fit_encoders.items():
             for i, enc in enumerate(encoders):
                 enc.load_state(_got(f"{name}.{i}", doc["encoder_states"], arrays))
-        if pipe.fusion is not None and callable(getattr(pipe.fusion, "fit", None)) \
+        if pipe.fusion is not None and pipe.plan.fusion is not None and pipe.plan.fusion.tags.get("learns") \
                 and "@fusion" not in doc["encoder_states"]:
             raise DataError(f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
                             f"from the train split (a damaged file?): train the model again with fw run")
         if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
-            optional(pipe.fusion, "load_state")(_got("@fusion", doc["encoder_states"], arrays))
+            optional(pipe.fusion, "load_state", Fusion)(_got("@fusion", doc["encoder_states"], arrays))
     if pipe.plan.neural:
         import torch
         shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
@@ -85,7 +112,7 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], "Plan
         # an ensemble: as many members as model.pt holds; sigmoid or softmax as the study's head decides
         count = len({k.split(".")[1] for k in state if k.startswith("members.")})
         if count:
-            from .training import Ensemble
+            from .model import Ensemble
             multi = pipe.plan.study.multi_label
             pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
                                   sigmoid=multi is not None and multi.mode == "sigmoid")

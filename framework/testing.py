@@ -18,7 +18,8 @@ classes, every modality, episodes of different lengths). What is checked, by kin
 - fit encoders: ``fit``/``transform`` give Features of the kind its tags say (T x D with T times, or D),
   ``state()`` is arrays and JSON only and a fresh instance given it transforms alike, the same seed gives
   the same features; frozen ones give the same features whatever the train split;
-- trainable encoders, neural heads, module fusions: the module has ``out_dim`` and gives B x T x D or B x D,
+- trainable encoders, neural heads, module fusions: the module gives B x T x D or B x D (an encoder's or a
+  fusion's module has ``out_dim``, D; a head's gives the classes, C),
   padded steps (mask False) do not change the output, a state dict loads into a freshly built module and
   gives the same output, the same seed builds the same module;
 - fusions: ``combine`` gives Features of the kind its tags say, twice the same; one that learns (``fit``) is
@@ -49,12 +50,11 @@ from typing import Any, Callable, Iterator
 import numpy as np
 from pydantic import ValidationError
 
-from .contract import Features, optional
-from .episodes import DatasetWriter, Episode, EpisodeSet, Stream
+from .contract import Detector, Features, FitHead, Fusion, method_problems, optional
+from .episodes import Episode, EpisodeSet
+from .examples import CLASSES, SAFE, example_episodes, write_example_dataset
 from .registry import Component, Registry, contract_problem
 
-CLASSES = ["safe", "LOC"]
-SAFE = "safe"
 
 
 @dataclass
@@ -89,52 +89,6 @@ def seed_all(seed: int) -> None:
         pass
 
 
-# ---- synthetic episodes -------------------------------------------------------------------------
-def example_episodes(n: int = 6, seed: int = 0) -> list[Episode]:
-    """Small episodes of the classes ``safe`` and ``LOC`` (onset half-way) with every modality; each
-    episode is a little longer than the one before, so batches hold padded steps."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        label = CLASSES[i % 2]
-        duration = 1.2 + 0.3 * i
-        shift = 1.0 if label == "LOC" else 0.0
-        t_frames = np.arange(0, duration, 0.4)
-        frames = [rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for _ in t_frames]
-        audio = rng.normal(0, 0.05, int(16000 * duration)).astype(np.float32)
-        audio[int(16000 * duration * 0.5):int(16000 * duration * 0.6)] *= 8  # a loud event
-        t_grip = np.arange(0, duration, 0.05)
-        gripper = np.stack([0.08 - 0.04 * (t_grip > duration / 2), 10 + shift * 5 + rng.normal(0, 1, len(t_grip)),
-                            0.1 + rng.normal(0, 0.01, len(t_grip))], axis=1)
-        t_wrench = np.arange(0, duration, 0.1)
-        wrench = rng.normal(shift, 1.0, (len(t_wrench), 6))
-        t_sym = np.arange(0, duration, 0.25)
-        symbols = [{"phase": "pick" if t < duration / 2 else "place", "skill": "pick-place",
-                    "objects": {"cube": {"role": "target", "exists": "yes", "moved": bool(shift and t > duration / 2),
-                                         "displacement": float(shift * t), "tilt": 0.0},
-                                "bowl": {"role": "container", "exists": "yes"}},
-                    "on": [["cube", "bowl", 0.01]] if t > duration / 2 else []} for t in t_sym]
-        streams = {
-            "frames": Stream("frames", t_frames, frames),
-            "audio": Stream.audio(audio, 16000),
-            "gripper": Stream("gripper", t_grip, gripper, columns=["opening", "force", "laser"]),
-            "wrench": Stream("wrench", t_wrench, wrench, columns=["fx", "fy", "fz", "tx", "ty", "tz"]),
-            "symbols": Stream("symbols", t_sym, symbols),
-        }
-        events = [{"start": 0.0, "end": duration * 0.4, "class": "ego-noise"},
-                  {"start": duration * 0.5, "end": duration * 0.6, "class": "drop"},
-                  {"start": duration * 0.7, "end": duration, "class": "no-sound"}]
-        out.append(Episode(f"ex{i:02d}", label, streams, onset=duration / 2 if label == "LOC" else None,
-                           group=f"g{i}", meta={"sound_events": events}))
-    return out
-
-
-def write_example_dataset(folder: Path, n: int = 4) -> Path:
-    """The example episodes as an on-disk data set (what a dataset's example parameters may point at)."""
-    with DatasetWriter(folder, "example", CLASSES, SAFE) as writer:
-        for ep in example_episodes(n):
-            writer.add(ep)
-    return folder
 
 
 def _sequences(n: int = 6, dim: int = 5, seed: int = 0) -> list[Features]:
@@ -190,7 +144,7 @@ class _Suite:
 
     @property
     def tags(self) -> dict[str, Any]:
-        return {**self.c.tags, **optional(self.c.factory, "tags_for")(self.config)}
+        return {**self.c.tags, **self.c.tags_for(self.config)}
 
     def behaviour(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         """The checks of its kind and trainer: a method ``_<kind>_<trainer>`` (or ``_<kind>``) per kind."""
@@ -252,8 +206,8 @@ class _Suite:
     def builds(self) -> str:
         instance = self.make()
         interface = self.registry_kind().interface(self.tags)
-        missing = [m for m in interface.required if not callable(getattr(instance, m, None))]
-        _expect(not missing, f"the built object lacks {', '.join(missing)}")
+        problems = method_problems(instance, interface, self.tags)
+        _expect(not problems, f"the built object {'; '.join(problems)}")
         return type(instance).__name__
 
     def registry_kind(self):
@@ -309,7 +263,7 @@ class _Suite:
 
     def _exporter(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         def exports() -> str:
-            from .episodes import open_dataset
+            from .dataformat import open_dataset
             parser = argparse.ArgumentParser()
             exporter = self.make()
             exporter.add_arguments(parser)
@@ -408,7 +362,8 @@ class _Suite:
         def shape() -> str:
             seed_all(0)
             module = build()
-            _expect(isinstance(getattr(module, "out_dim", None), int), "the module needs an int attribute out_dim")
+            if "D" in expect_shape:  # an encoder's or fusion's module: what follows it is built on its out_dim
+                _expect(isinstance(getattr(module, "out_dim", None), int), "the module needs an int attribute out_dim")
             x, mask = batch()
             y = out_of(module, x, mask)
             want = tuple(module.out_dim if d == "D" else d for d in expect_shape)
@@ -455,7 +410,7 @@ class _Suite:
         yield "the same seed builds the same module", seeded
 
     def _batch(self, feats: list[Features]) -> tuple[Any, Any]:
-        from .training import collate
+        from .batches import collate
         x, mask = collate([({"s": f}, 0) for f in feats[:3]])["inputs"]["s"]
         return x, mask
 
@@ -480,12 +435,12 @@ class _Suite:
         streams = self._fusion_inputs()
         expected = self.tags.get("output", "sequence")
         y = np.array([i % 2 for i in range(4)])
-        learns = callable(getattr(self.make(), "fit", None))  # a fusion that learns from the train split
+        learns = bool(self.tags.get("learns"))  # a fusion that learns from the train split
 
         def made() -> Any:
             fusion = self.make()
             if learns:
-                optional(fusion, "bind")(CLASSES, SAFE)
+                optional(fusion, "bind", Fusion)(CLASSES, SAFE)
                 fusion.fit(streams, y, [str(i) for i in range(len(y))])
             return fusion
 
@@ -506,7 +461,7 @@ class _Suite:
 
         def fits() -> str:
             fused = self.make()
-            optional(fused, "bind")(CLASSES, SAFE)
+            optional(fused, "bind", Fusion)(CLASSES, SAFE)
             out = fused.fit(streams, y, [str(i) for i in range(len(y))])
             if out is None:
                 return "fit gives None: the train episodes are combined"
@@ -521,8 +476,8 @@ class _Suite:
         def state() -> None:
             fusion = made()
             fresh = self.make()
-            optional(fresh, "bind")(CLASSES, SAFE)
-            optional(fresh, "load_state")(_through_disk(optional(fusion, "state")()))
+            optional(fresh, "bind", Fusion)(CLASSES, SAFE)
+            optional(fresh, "load_state", Fusion)(_through_disk(optional(fusion, "state", Fusion)()))
             for i in range(4):
                 one = {n: f[i] for n, f in streams.items()}
                 _expect(np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
@@ -557,8 +512,8 @@ class _Suite:
         def fitted(seed: int = 0) -> Any:
             seed_all(seed)
             head = self.make()
-            optional(head, "bind")(CLASSES, SAFE)
-            optional(head, "use_seed")(seed)
+            optional(head, "bind", FitHead)(CLASSES, SAFE)
+            optional(head, "use_seed", FitHead)(seed)
             head.fit(X, y, y_steps)
             return head
 
@@ -574,7 +529,7 @@ class _Suite:
             with tempfile.TemporaryDirectory() as tmp:
                 head.save(Path(tmp))
                 fresh = self.make()
-                optional(fresh, "bind")(CLASSES, SAFE)
+                optional(fresh, "bind", FitHead)(CLASSES, SAFE)
                 fresh.load(Path(tmp))
                 _expect(np.allclose(head.predict_proba(X), fresh.predict_proba(X), atol=1e-6),
                         "a fresh instance loaded from save() predicts otherwise")
@@ -643,7 +598,7 @@ class _Suite:
 
         def fitted() -> Any:
             det = self.make()
-            optional(det, "bind")(CLASSES, SAFE)
+            optional(det, "bind", Detector)(CLASSES, SAFE)
             det.fit([X[i] for i in fit_idx], y[fit_idx], [onsets[i] for i in fit_idx])
             return det
 
@@ -672,7 +627,7 @@ class _Suite:
         def state() -> None:
             det = fitted()
             fresh = self.make()
-            optional(fresh, "bind")(CLASSES, SAFE)
+            optional(fresh, "bind", Detector)(CLASSES, SAFE)
             fresh.load_state(_through_disk(det.state()))
             _expect(bool(np.allclose(online_scores(det, X[9]), online_scores(fresh, X[9]), atol=1e-6, equal_nan=True)),
                     "a fresh instance given state() scores otherwise")

@@ -3,7 +3,6 @@ multirocket, hydra) on the real UCI force/torque data — fitted, saved, reloade
 the contract — and the protocol that removes repeated recordings before stratified splits."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
