@@ -15,8 +15,11 @@ from fw.framework.episodes import Episode, EpisodeSet, Stream, content_digest
 from fw.framework.errors import FwError, StudyError
 from fw.framework.protocol import described, splits
 from fw.framework.registry import load_registry
-from fw.framework.runner import run, run_variants
-from fw.framework.study import load_study, variant_studies
+from fw.framework.comparison import run_variants
+from fw.framework.runner import run
+from fw.framework.studyfile import load_study, variant_studies
+
+
 from fw.framework.testing import check_component
 from fw.plugins.datasets.uci import UciConfig, UciRobotFailures
 from fw.plugins.encoders.signal import Pool, PoolConfig
