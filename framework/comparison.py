@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 
 from . import report
@@ -128,6 +129,15 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
                           f"{get('online_auroc'):.3f}, identification F1 at detection "
                           f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
                           f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
+    online_best, online_tests = online_significance(results)
+    if online_tests:
+        console.print(f"online, identification F1 at the detection (missed: safe), paired over the splits against the "
+                      f"best row '{online_best}': " + "; ".join(
+                          f"{label} {t['delta'] * 100:+.2f} (p = {t['p']:.3g}, {t['verdict']})"
+                          for label, t in online_tests.items()), highlight=False, soft_wrap=True)
+        for label, t in online_tests.items():
+            tracker.tags(results[label].run_id, {"fw.online_vs_best": t["verdict"]})
+        tracker.tags(results[online_best].run_id, {"fw.online_vs_best": "best"})
     if results:
         console.print(f"protocol: {next(iter(results.values())).protocol}", highlight=False, soft_wrap=True)
     if tests:
@@ -135,6 +145,30 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
     console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",
                   soft_wrap=True)
     return ComparisonResult(study, results, parent, best, tests)
+
+
+def online_significance(results: dict[str, RunResult], metric: str = "online_identification_f1"
+                        ) -> tuple[str, dict[str, dict[str, Any]]]:
+    """Rows with an online evaluation: the best row by ``metric`` (mean over splits) and the paired test of every
+    other row's per-split values against it (Holm-corrected, as :func:`significance`)."""
+    from .metrics import online_metrics
+    values = {label: {s: online_metrics(r.per_split[s]["online"]).get(metric) for s in r.per_split
+                      if r.per_split[s].get("online")} for label, r in results.items()}
+    values = {k: {s: v for s, v in per.items() if v is not None} for k, per in values.items()}
+    values = {k: v for k, v in values.items() if v}
+    if len(values) < 2:
+        return "", {}
+    best = max(values, key=lambda k: float(np.mean(list(values[k].values()))))
+    tests = {}
+    for label, per in values.items():
+        if label == best:
+            continue
+        common = [s for s in per if s in values[best]]
+        tests[label] = paired_test([per[s] for s in common], [values[best][s] for s in common])
+    keep = holm({k: t["p"] for k, t in tests.items()})
+    for label, t in tests.items():
+        t["verdict"] = "differs" if keep[label] else "n.s."
+    return best, tests
 
 
 def significance(results: dict[str, RunResult], level: str = "case") -> tuple[str, dict[str, dict[str, Any]]]:

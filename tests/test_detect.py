@@ -59,7 +59,7 @@ def _study(root: Path, detector, budget: float = 0.1) -> dict:
             "evaluate": {"online": {"tick": 0.1}}}
 
 
-DETECTORS = ["hmm-monitor", {"phase-knn": {"tolerance": 5}},
+DETECTORS = ["hmm-monitor", {"phase-knn": {"tolerance": 5}}, "onset-classifier",
              {"lstm-vae": {"window": 5, "hidden": 8, "latent": 2, "epochs": 8}}]
 
 
@@ -70,7 +70,7 @@ def _fitted(root: Path, detector, budget: float = 0.1) -> tuple[Pipeline, list[E
     return pipe, data.episodes[40:]
 
 
-@pytest.mark.parametrize("detector", DETECTORS, ids=["hmm-monitor", "phase-knn", "lstm-vae"])
+@pytest.mark.parametrize("detector", DETECTORS, ids=["hmm-monitor", "phase-knn", "onset-classifier", "lstm-vae"])
 def test_each_detector_scores_online_as_offline_saves_reloads_and_detects(grip_set, tmp_path, detector):
     pipe, test = _fitted(grip_set, detector)
     cal = pipe.detection.calibration
