@@ -28,6 +28,16 @@ if TYPE_CHECKING:  # epochs imports torch: only where a model trains
 __all__ = ["Pipeline", "Prediction"]
 
 
+def fold_groups(episodes: list[Episode], always: bool = False) -> list[str] | None:
+    """What must stay on one side of any split inside the train split: an episode's recording group, else the episode
+    a prefix cut came from (``train.prefixes``: ``ID@t``), else the episode itself. None (no groups: stratified
+    splits) when no episode has a group and none is a cut, unless ``always``."""
+    cuts = any("@" in e.id for e in episodes)
+    if not always and not cuts and not all(e.group for e in episodes):
+        return None
+    return [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
+
+
 class Pipeline:
     """A plan made concrete for one seed."""
 
@@ -108,7 +118,7 @@ class Pipeline:
             if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
                 start = time.perf_counter()
                 # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
-                groups = [e.group or e.id.rsplit("@", 1)[0] for e in episodes]
+                groups = fold_groups(episodes, always=True)
                 fused = optional(self.fusion, "fit", Fusion)(per_stream, np.array([self.index[e.label] for e in episodes]),
                                                      groups)
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
@@ -287,7 +297,7 @@ class Pipeline:
                     lines: TrainingLines | None = None) -> None:
         from .epochs import fit_model
         from .training import TrainSettings
-        groups = [e.group for e in episodes] if all(e.group for e in episodes) else None
+        groups = fold_groups(episodes)
         multi = self.plan.study.multi_label
         targets: list[Any] = y_steps if y_steps is not None else list(y)
         if multi is not None:  # sigmoid: the indicator rows; scores: the same rows as soft targets summing to 1

@@ -96,3 +96,24 @@ def test_inner_folds_of_classes_smaller_than_the_folds_cover_every_episode_once(
     assert len(folds) == 3
     assert sorted(np.concatenate([val for _, val in folds]).tolist()) == [0, 1, 2, 3, 4]
     assert all(set(tr).isdisjoint(val) for tr, val in folds)
+
+
+def test_prefix_cuts_stay_on_their_episodes_side_of_the_validation_split():
+    """train.prefixes without recording groups: an episode's cuts (ID@t) and the episode itself are one group, so the
+    early-stopping validation never holds a cut of an episode the model trains on."""
+    from fw.framework.episodes import Episode
+    from fw.framework.pipeline import fold_groups
+    from fw.framework.protocol import validation_split
+    episodes, labels = [], []
+    for i in range(24):
+        label = ["safe", "LOC", "DIS"][i % 3]
+        for cut in ("", "@1.000", "@2.500"):
+            episodes.append(Episode(f"ep{i:03d}{cut}", label, {}))
+            labels.append(i % 3)
+    groups = fold_groups(episodes)
+    assert groups is not None and len(set(groups)) == 24
+    for seed in range(5):
+        train, val = validation_split(np.array(labels), groups, 0.25, seed)
+        assert len(val) and not {groups[i] for i in train} & {groups[i] for i in val}
+    whole = [e for e in episodes if "@" not in e.id]
+    assert fold_groups(whole) is None  # no groups, no cuts: stratified, as before
