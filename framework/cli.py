@@ -8,7 +8,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from rich.console import Console
 from rich.markup import escape
@@ -404,6 +404,15 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         raise study_error("fw monitor", exc) from None
     settings = OnlineSettings(**chosen, background_wait=not args.no_wait)
+    if pipe.detection is not None and pipe.detection.reads == "streams":
+        given = [f"--{k}" for k in ("tick", "threshold", "persistence") if getattr(args, k) is not None]
+        if given:
+            raise FwError(f"fw monitor {' '.join(given)}: the model's detector '{pipe.detection.name}' has its own tick "
+                          f"({pipe.detection.tick:g} s) and calibrated threshold ({pipe.detection.threshold:.4g}), saved "
+                          "with the model; these options are for a study without detect:")
+    if args.on_detect is not None and not args.on_detect.strip():
+        raise FwError("fw monitor --on-detect: the command is empty (an unset variable?); give the command to run at "
+                      "the detection, or leave the option out")
     try:
         speed = None if args.speed in ("max", "0", "0.0") else float(args.speed)
     except ValueError:
@@ -413,11 +422,21 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     if args.window is not None and args.window < 1:
         raise FwError(f"fw monitor --window {args.window}: give a number of steps, 1 or more (or leave it out: the "
                       "whole prefix)")
-    hints = {"classes": pipe.classes, "modalities": sorted({p.modality for p in pipe.plan.streams.values()}),
+    reads = {p.modality for p in pipe.plan.streams.values()} | set(pipe.detection.modalities if pipe.detection else ())
+    hints = {"classes": pipe.classes, "modalities": sorted(reads),
              "data": study.data.model_dump()}
     live = component.make(config).open(hints)
     out = Path(args.out)
     taken = [p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()]
+    try:  # claimed at once: a second monitor writing the same episode into the same folder is refused
+        if not taken:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"{live.id}.jsonl").open("x").close()
+    except FileExistsError:
+        taken = [out / f"{live.id}.jsonl"]
+    except OSError as exc:
+        live.close()
+        raise FwError(f"fw monitor --out {out}: cannot write there ({exc.strerror})") from None
     if taken:
         live.close()
         raise FwError(f"fw monitor --out {out}: it already holds {taken[0].name} of episode '{live.id}'; choose another "
@@ -460,7 +479,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         console.print(f"monitoring '{live.id}' with {args.model} (source {name}; detector probability-rule: tick "
                       f"{settings.tick:g} s, threshold {settings.threshold:g}, persistence {settings.persistence}; "
                       f"speed {'as fast as possible' if speed is None else f'{speed:g}x'})", highlight=False)
-    on_detect = _detect_command(args.on_detect, console) if args.on_detect else None
+    hook = _DetectCommand(args.on_detect, console) if args.on_detect else None
     view = None
     if args.rerun:
         from .liveview import RerunView
@@ -476,7 +495,10 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             view.tick(row)
 
     result = run_online(pipe, live, settings, stop_at_detection=not args.no_stop, speed=speed, window=args.window,
-                        on_tick=on_tick, on_message=view.message if view is not None else None, on_detect=on_detect)
+                        on_tick=on_tick, on_message=view.message if view is not None else None,
+                        on_detect=hook.start if hook is not None else None)
+    if hook is not None:  # the command ran beside the ticks: its outcome goes into the summary
+        result["summary"]["on_detect"] = hook.wait()
     if view is not None:
         view.close(result["summary"])
     if tty:
@@ -516,37 +538,62 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     console.print(f"  {summary['ticks']} ticks, latency p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms (the first "
                   f"tick, with one-time set-up: {lat['first_tick']:.0f} ms); "
                   f"log {log}, summary {doc}, timeline {png}", highlight=False)
-    return 0
+    hook_result = summary.get("on_detect")
+    return 1 if hook_result and hook_result.get("ok") is False else 0
 
 
-def _detect_command(command: str, console: Any) -> Callable[[dict[str, Any]], None]:
-    """``--on-detect COMMAND``: run at the detection (no shell), with FW_DETECTED_CLASS, FW_DETECTED_AT and
-    FW_EPISODE in its environment; a command that fails or cannot start is reported in one line."""
-    import shlex
-    try:
-        argv = shlex.split(command)
-    except ValueError as exc:
-        raise FwError(f"fw monitor --on-detect {command!r}: {exc}") from None
-    if not argv:
-        raise FwError("fw monitor --on-detect: give a command to run at the detection")
+class _DetectCommand:
+    """``--on-detect COMMAND``: started at the detection (no shell), beside the monitor's ticks, with
+    FW_DETECTED_CLASS, FW_DETECTED_AT and FW_EPISODE in its environment; its outcome is reported in one line and
+    kept in the summary (a command that fails or cannot start makes fw monitor exit 1)."""
 
-    def run(found: dict[str, Any]) -> None:
-        env = {**os.environ, "FW_DETECTED_CLASS": found["class"], "FW_DETECTED_AT": f"{found['t']:.4f}",
-               "FW_EPISODE": str(found["episode"])}
+    TIMEOUT_S = 30.0
+
+    def __init__(self, command: str, console: Any):
+        import shlex
         try:
-            done = subprocess.run(argv, env=env, timeout=30, capture_output=True, text=True)
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            console.print(f"--on-detect: {argv[0]} could not run: {exc}", highlight=False)
-            return
-        if done.returncode != 0:
-            last = (done.stderr or done.stdout).strip().splitlines()
-            console.print(f"--on-detect: {argv[0]} exited with status {done.returncode}"
-                          + (f": {last[-1]}" if last else ""), highlight=False)
-        else:
-            console.print(f"--on-detect: ran {argv[0]} (class {found['class']} at {found['t']:.2f} s)",
-                          highlight=False)
+            self.argv = shlex.split(command)
+        except ValueError as exc:
+            raise FwError(f"fw monitor --on-detect {command!r}: {exc}") from None
+        if not self.argv:
+            raise FwError("fw monitor --on-detect: give a command to run at the detection")
+        self.console = console
+        self.thread: Any = None
+        self.outcome: dict[str, Any] = {"command": self.argv, "ran": False}
 
-    return run
+    def start(self, found: dict[str, Any]) -> None:
+        import threading
+        env = {**os.environ, "FW_DETECTED_CLASS": str(found["class"]), "FW_DETECTED_AT": f"{found['t']:.4f}",
+               "FW_EPISODE": str(found["episode"])}
+        self.thread = threading.Thread(target=self._run, args=(env, found), daemon=True)
+        self.thread.start()
+
+    def _run(self, env: dict[str, str], found: dict[str, Any]) -> None:
+        try:
+            proc = subprocess.Popen(self.argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        except OSError as exc:
+            self.outcome.update(ok=False, error=f"{self.argv[0]} could not start: {exc}")
+            return
+        self.outcome["ran"] = True
+        try:
+            out, err = proc.communicate(timeout=self.TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            self.outcome.update(ok=False, error=f"{self.argv[0]} was still running after {self.TIMEOUT_S:g} s: killed")
+            return
+        last = (err or out).strip().splitlines()
+        self.outcome.update(ok=proc.returncode == 0, status=proc.returncode,
+                            error=None if proc.returncode == 0 else
+                            f"{self.argv[0]} exited with status {proc.returncode}" + (f": {last[-1]}" if last else ""))
+
+    def wait(self) -> dict[str, Any]:
+        if self.thread is not None:
+            self.thread.join(self.TIMEOUT_S + 5)
+        if self.outcome.get("ok"):
+            self.console.print(f"--on-detect: ran {self.argv[0]}", highlight=False)
+        elif "error" in self.outcome:
+            self.console.print(f"--on-detect: {self.outcome['error']}", highlight=False)
+        return dict(self.outcome)
 
 
 def cmd_explain(args: argparse.Namespace) -> int:

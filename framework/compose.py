@@ -245,6 +245,11 @@ def _detect_plan(registry: Registry, study: Study, streams: dict[str, StreamPlan
         return None
     detector = _resolve(registry, study, "detector", spec.detector, "detect.detector")
     if detector.tags.get("input") == "probabilities":
+        given = sorted({"streams", "false_alarms", "folds"} & spec.model_fields_set)
+        if given:
+            raise _refuse(study, f"detect.{given[0]}", f"detector '{detector.name}' reads the identifier's "
+                                                       "probabilities with a threshold of its own: "
+                                                       f"{', '.join(given)} do not apply; leave them out")
         return DetectPlan(detector, {}, spec)
     if spec.streams:
         own = {n: _stream_plan(registry, study, n, s, f"detect.streams.{n}") for n, s in spec.streams.items()}
@@ -259,8 +264,10 @@ def _detect_plan(registry: Registry, study: Study, streams: dict[str, StreamPlan
         n = 0
         while n < len(p.fit) and p.outputs[n] == "sequence":
             n += 1
-        if n == 0 and storage_of(p.modality) != "table":
-            continue  # a frame or audio stream whose first encoder pools or trains: nothing per tick to read
+        if (n == 0 and storage_of(p.modality) != "table") or storage_of(p.modality) == "images":
+            # a stream whose first encoder pools or trains gives nothing per tick; a frame CNN would run on the
+            # decision tick (not off it, as the identifier's): frames need streams of the detector's own
+            continue
         read[name] = StreamPlan(name, p.modality, fit=p.fit[:n], outputs=p.outputs[:n])
     if not read:
         raise _refuse(study, "detect", f"detector '{detector.name}' reads the streams tick by tick, but no stream of the "

@@ -293,7 +293,15 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
     fitted.calibration = {"method": method, "false_alarms": spec.false_alarms, "folds": k, "detector_fit": how,
                           "held_out_episodes": len(maxima), "onset_level": min(onset_level, threshold),
                           "maxima": [round(m, 6) for m in maxima],
-                          "held_out_alarm_share": float(np.mean(np.asarray(maxima) >= threshold))}
+                          # on the very episodes the threshold was chosen on: at most the budget by construction
+                          "calibration_alarm_share": float(np.mean(np.asarray(maxima) >= threshold))}
+    needed = math.ceil(1 / spec.false_alarms) - 1
+    if len(maxima) < needed:
+        fitted.calibration["note"] = (f"{len(maxima)} held-out safe episodes, fewer than the {needed} a "
+                                      f"{spec.false_alarms:g} budget needs for a rank quantile: the threshold is a "
+                                      "Gumbel extrapolation, the budget is not verified on this data")
+        if lines:
+            lines.phase(f"detector '{step.name}': {fitted.calibration['note']}")
     return fitted
 
 

@@ -83,11 +83,12 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
     seen: dict[str, list[Message]] = {m: [] for m in modalities}  # the history the identifier labels at a detection
     rows: list[dict[str, Any]] = []
     detection: dict[str, Any] | None = None
+    halted: dict[str, Any] | None = None
     started = time.perf_counter()
     current: np.ndarray | None = None
 
     def tick(t: float, final: bool) -> dict[str, Any] | None:
-        nonlocal detection, current
+        nonlocal detection, current, halted
         if speed:
             wait = started + t / speed - time.perf_counter()
             if wait > 0:
@@ -104,17 +105,26 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
         score, alarm = watch.tick(t, probs, final)  # after a detection too (--no-stop; the ticks' AUROC)
         found = None
         if alarm and detection is None:
+            if stop_at_detection and getattr(live, "halt", None) is not None:
+                halted = live.halt(t)  # the robot first: the source stops it (the sim source halts the arm)
+            problem = None
             if session is not None:
                 at_probs = probs
                 onset = session.onset(_anomaly_class(at_probs, safe)) if session.steps else None
             else:
                 t_id = time.perf_counter()
-                at_probs, onset = identify(pipe, history(live.id, seen))
+                try:
+                    at_probs, onset = identify(pipe, history(live.id, seen))
+                except FwError as exc:  # e.g. a stream the identifier reads has not sent anything yet
+                    at_probs, onset, problem = None, None, str(exc)
                 current = at_probs
-            found = _anomaly_class(at_probs, safe)
+            found = _anomaly_class(at_probs, safe) if at_probs is not None else None
             est = watch.onset() if onset is None and session is None else onset
-            detection = {"t": t, "class": classes[found], "onset": est, "score": score,
-                         "probs": {c: round(float(p), 5) for c, p in zip(classes, at_probs)}}
+            detection = {"t": t, "class": classes[found] if found is not None else None, "onset": est, "score": score,
+                         "probs": None if at_probs is None else
+                         {c: round(float(p), 5) for c, p in zip(classes, at_probs)}}
+            if problem:
+                detection["identify_error"] = problem
             if session is None:
                 detection["identify_ms"] = round((time.perf_counter() - t_id) * 1000, 3)
         latency, cpu = time.perf_counter() - t0, time.thread_time() - c0
@@ -129,20 +139,19 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
             cpu_ms, wait_ms = session.take_background_ms()
             row["background_cpu_ms"], row["wait_ms"] = round(cpu_ms, 3), round(wait_ms, 3)
             row["background_behind"] = sum(b.behind for b in session.background.values())
-        if found is not None:
-            row["class"] = classes[found]
+        if detection is not None and detection["t"] == t:
+            row["class"] = detection["class"]
             row["onset"] = detection["onset"]
             if detection.get("identify_ms") is not None:
                 row["identify_ms"] = detection["identify_ms"]
             if on_detect:
-                on_detect({"class": classes[found], "t": t, "episode": live.id})
+                on_detect({"class": detection["class"] or "unidentified", "t": t, "episode": live.id})
         rows.append(row)
         if on_tick:
             on_tick(row)
         return decision
 
     decision = None
-    halted: dict[str, Any] | None = None
     wanted = set(modalities) | set(fitted.modalities)
     arrived: set[str] = set()
 
@@ -179,9 +188,6 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                     on_message(msg)
             decision = tick(t, last)
             if detection is not None and stop_at_detection:
-                halt = getattr(live, "halt", None)
-                if halt is not None:  # the source stops the robot (the sim source halts the arm)
-                    halted = halt(detection["t"])
                 decision = None
                 break
         missing = sorted(wanted - arrived)
@@ -198,7 +204,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
             session.close()
         live.close()
     if decision is None:  # stopped at the detection: the decision is the detection
-        decision = {"pred": classes.index(detection["class"]) if detection else (safe or 0),
+        decision = {"pred": classes.index(detection["class"]) if detection and detection["class"] else (safe or 0),
                     "probs": current if current is not None else None}
     truth = live.label
     summary: dict[str, Any] = {
@@ -219,13 +225,15 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
     if detection is not None:
         summary["score_at_detection"] = detection["score"]
         summary["identified"] = detection["probs"]
+        if "identify_error" in detection:
+            summary["identify_error"] = detection["identify_error"]
         if "identify_ms" in detection:
             summary["identify_ms"] = detection["identify_ms"]
     if halted is not None:
         summary["halted"] = halted
     if getattr(pipe, "detector", None) is not None:  # unknown anomalies: the decided tick's probabilities (msp)
         from .openset import unknown_from_probs
-        at = list(detection["probs"].values()) if detection is not None else decision["probs"]
+        at = list(detection["probs"].values()) if detection is not None and detection["probs"] else decision["probs"]
         if at is not None:
             summary["unknown"] = unknown_from_probs(pipe.detector, np.asarray(at, dtype=float))
     if detection is not None and live.onset is not None:

@@ -34,6 +34,8 @@ def tick_auroc(rows: list[dict[str, Any]]) -> float:
     every tick of the safe episodes and the ticks before the onset (a tick without a score ranks lowest)."""
     pos, neg = [], []
     for r in rows:
+        if r["anomalous"] and r["onset"] is None:  # which of its ticks are anomalous is not known: left out
+            continue
         for t, s in zip(r["tick_times"], r["scores"]):
             s = -np.inf if s is None or not np.isfinite(s) else s
             (pos if r["onset"] is not None and r["anomalous"] and t >= r["onset"] else neg).append(s)

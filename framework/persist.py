@@ -148,6 +148,18 @@ def load_detection(folder: Path, plan: Any) -> Any:
         raise DataError(f"{folder}: the study has a detector but the model folder has no detector.json/detector.npz "
                         "(a damaged or older model?): train the model again with fw run")
     doc = json.loads(doc_path.read_text())
+    damaged = f"{doc_path}: damaged ({{}}); train the model again with fw run"
+    threshold, tick, dims = doc.get("threshold"), doc.get("tick"), doc.get("dims")
+    if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not np.isfinite(threshold):
+        raise DataError(damaged.format(f"threshold {threshold!r} is not a finite number"))
+    if not isinstance(tick, (int, float)) or isinstance(tick, bool) or not 1e-3 <= tick <= 10:
+        raise DataError(damaged.format(f"tick {tick!r} is not a number of seconds from 0.001 to 10"))
+    if doc.get("detector") != plan.detector.name:
+        raise DataError(damaged.format(f"it names detector {doc.get('detector')!r}, the study '{plan.detector.name}'"))
+    if not isinstance(dims, dict) or set(dims) != set(plan.streams) or \
+            not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in dims.values()):
+        raise DataError(damaged.format(f"its stream dimensions {dims!r} do not match the study's detector streams "
+                                       f"({', '.join(sorted(plan.streams)) or 'none'})"))
     detector = plan.detector.make()
     encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
     with np.load(folder / "detector.npz", allow_pickle=False) as arrays:

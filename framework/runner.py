@@ -102,6 +102,10 @@ def check_data(plan: Plan, preview: DataPreview) -> list[str]:
             raise DataError(f"stream '{name}' reads '{stream.modality}', which the episodes of {preview.where} do not "
                             f"all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'}); remove the "
                             f"stream or choose another modality{second}")
+    for name, stream in (plan.detect.streams.items() if plan.detect is not None else ()):
+        if stream.modality not in preview.modalities:
+            raise DataError(f"detect.streams.{name} reads '{stream.modality}', which the episodes of {preview.where} "
+                            f"do not all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'})")
     return check_protocol(study.protocol, preview.labels, preview.groups,
                           study.train.val_fraction if plan.neural else None, preview.where, preview.safe_class)
 
@@ -245,9 +249,9 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
     out.update(result.get("components", {}))
     if "detection" in result:
         out["detector_threshold"] = float(result["detection"]["threshold"])
-        share = result["detection"].get("held_out_alarm_share")
+        share = result["detection"].get("calibration_alarm_share")
         if share is not None:
-            out["detector_held_out_alarm_share"] = float(share)
+            out["detector_calibration_alarm_share"] = float(share)
     if "online" in result:
         from .metrics import online_metrics
         out.update(online_metrics(result["online"]))

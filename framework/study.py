@@ -314,7 +314,7 @@ class DetectSpec(_Strict):
         return streams
 
     def to_yaml(self) -> Any:
-        out = self.model_dump(mode="json", exclude_none=True)
+        out = self.model_dump(mode="json", exclude_none=True, exclude_unset=True)  # what the study said, no more
         out["detector"] = self.detector.to_yaml()
         if self.streams:
             out["streams"] = {k: {"modality": s.modality, "encoders": [e.to_yaml() for e in s.encoders]}

@@ -115,7 +115,6 @@ def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_ep
     pipe.fit(data.episodes)
     cal = pipe.detection.calibration
     assert cal["held_out_episodes"] == 70 and cal["method"] == "empirical"  # 70 >= 1 / 0.05 - 1
-    assert cal["held_out_alarm_share"] <= budget
     fresh = [gripper_episode(1000 + i, "safe", np.random.default_rng(100 + i)) for i in range(100)]
     alarms = sum(bool((s >= pipe.detection.threshold).any()) for _, s in scores_of(pipe.detection, fresh))
     # conformal: at most the budget in expectation; 100 draws: 11 or more would be beyond 3 standard errors
