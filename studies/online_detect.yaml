@@ -40,3 +40,4 @@ variants:
   HMM monitor (Park et al. 2016): {detect.detector: hmm-monitor}
   nearest normal execution at the same phase: {detect.detector: phase-knn}
   LSTM-VAE (Park et al. 2018): {detect.detector: lstm-vae}
+  has the anomaly begun?, the identifier also trained on 3 prefixes of each episode: {train.prefixes: 3}
