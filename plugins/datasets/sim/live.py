@@ -181,11 +181,12 @@ class LiveSim:
                             "trained on a simulated set with extra_cameras")
         return sim
 
-    def rehearse(self, config: Any, intent: str) -> tuple[int, list[str]]:
-        """The attempt `fw data simulate` keeps for this episode and class, and the outcomes of those it tried."""
+    def rehearse(self, config: Any, intent: str) -> tuple[int, list[str], tuple[str, float | None]]:
+        """The attempt `fw data simulate` keeps for this episode and class, the outcomes of those it tried, and the kept
+        attempt's class and onset (the live run acts out the same physics)."""
         from . import simulate_episode
-        _, info = simulate_episode(config, self.config.episode, intent)
-        return info["attempts"] - 1, list(info["outcomes"])
+        episode, info = simulate_episode(config, self.config.episode, intent)
+        return info["attempts"] - 1, list(info["outcomes"]), (episode.label, episode.onset)
 
     def open(self, hints: dict[str, Any]) -> LiveEpisode:
         from . import recorder_options
@@ -197,7 +198,9 @@ class LiveSim:
         rate = sim.audio_rate
         classes = sim.classes
         intent = c.label or classes[int(np.random.default_rng([c.seed, 7]).integers(len(classes)))]
-        out: queue.Queue[Any] = queue.Queue(maxsize=256)
+        # a short queue: the simulation never runs more than a few readings ahead of the monitor, so a halt at a
+        # detection takes effect within a tick or so of it
+        out: queue.Queue[Any] = queue.Queue(maxsize=16)
         stop = threading.Event()
         halt_asked, halt_done = threading.Event(), threading.Event()
         halt_info: dict[str, Any] = {}
@@ -206,8 +209,9 @@ class LiveSim:
                                                  "episode": c.episode})
 
         if c.attempt is None:  # before the live run's clock starts
-            attempt, tried = self.rehearse(sim, intent)
+            attempt, tried, truth = self.rehearse(sim, intent)
             live.meta["rehearsed"] = tried  # the outcomes of the attempts simulated before the live run
+            live.meta["rehearsed_truth"] = {"label": truth[0], "onset": truth[1]}
         else:
             attempt = c.attempt
         live.meta["attempt"] = attempt
@@ -293,6 +297,10 @@ class LiveSim:
                     pass
             info = dict(halt_info)
             info["detected_at"] = t
+            truth = live.meta.get("rehearsed_truth")
+            if truth and live.label is None:  # the task did not end: the rehearsal of the same physics says what
+                live.label, live.onset = truth["label"], truth["onset"]  # it was (before the halt, or had it gone on)
+                info["truth"] = "rehearsal"
             if info.get("halted_at") is not None:
                 info["after_detection_s"] = round(info["halted_at"] - t, 4)
             return info
