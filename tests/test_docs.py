@@ -1,0 +1,158 @@
+"""The documentation cannot drift from the code: its plugin examples keep the contract, its commands parse with
+fw's own parser, its imports resolve, the studies it names exist, and the generated reference covers every
+command, study field and component."""
+from __future__ import annotations
+
+import copy
+import importlib
+import importlib.util
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from fw.framework import registry as registry_module
+from fw.framework.cli import parser
+from fw.framework.registry import Registry, _ScopedRegistry, load_registry
+from fw.framework.testing import check_component
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+EXAMPLES = sorted((DOCS / "examples").glob("*.py"))
+PAGES = [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]
+FENCE = re.compile(r"^([ \t]*)```(\w*)[^\n]*\n(.*?)^\1```[ \t]*$", re.M | re.S)
+
+
+def _module(path: Path):
+    spec = importlib.util.spec_from_file_location(f"fw_docs_example_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _registered(path: Path) -> Registry:
+    registry = Registry()
+    _module(path).fw_register(registry=_ScopedRegistry(registry, f"docs/examples/{path.name}"))
+    return registry
+
+
+def test_there_is_an_example_of_every_kind_the_how_to_guides_teach():
+    kinds = {c.kind for path in EXAMPLES for c in _registered(path)}
+    assert {"encoder", "head", "fusion", "source", "detector"} <= kinds
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+def test_each_example_component_passes_the_conformance_suite(path):
+    registry = _registered(path)
+    for component in registry:
+        checks = check_component(registry, component.kind, component.name)
+        failed = [c.line() for c in checks if c.ok is False]
+        assert not failed, "\n".join(failed)
+        assert any(c.ok for c in checks), f"no check ran for {component.kind} {component.name}"
+
+
+def test_each_example_is_included_by_a_how_to_page():
+    included = {m for page in DOCS.glob("how-to/*.md") for m in re.findall(r'--8<-- "([^"]+)"', page.read_text())}
+    assert {p.name for p in EXAMPLES} <= included
+
+
+def _blocks(text: str) -> list[tuple[str, str]]:
+    return [(lang, body) for _, lang, body in FENCE.findall(text)]
+
+
+def _fw_commands(text: str) -> list[str]:
+    """Every `fw ...` command line of the page's shell blocks (and `$ fw ...` of its plain blocks)."""
+    commands = []
+    for lang, body in _blocks(text):
+        if lang not in ("bash", "sh", "console", ""):
+            continue
+        body = re.sub(r"\\\n\s*", " ", body)  # continued lines
+        for line in body.splitlines():
+            line = line.strip()
+            if lang in ("", "console"):
+                if not line.startswith("$ "):
+                    continue
+                line = line[2:]
+            lexer = shlex.shlex(line, posix=True, punctuation_chars=True)  # '#' starts a comment
+            lexer.whitespace_split = True
+            words: list[str] = []
+            for word in [*lexer, "&&"]:
+                if word in ("&&", "||", "|", ";", ">", ">>", "2>&1"):
+                    if words and re.fullmatch(r"(\S*/)?fw", words[0]):
+                        commands.append(shlex.join(["fw", *words[1:]]))
+                    words = [] if word != ">" else ["(redirect)"]
+                else:
+                    words.append(word)
+    return commands
+
+
+def _extended_registry() -> Registry:
+    """The installed components and the examples' (the guides show `fw monitor --source my-gripper-csv`)."""
+    extended = Registry(components=copy.copy(load_registry().components))
+    for path in EXAMPLES:
+        _module(path).fw_register(registry=_ScopedRegistry(extended, f"docs/examples/{path.name}"))
+    return extended
+
+
+DOC_COMMANDS = sorted({(page.relative_to(ROOT).as_posix(), c) for page in PAGES for c in _fw_commands(page.read_text())})
+
+
+def test_the_docs_show_commands():
+    assert len(DOC_COMMANDS) > 50
+
+
+@pytest.mark.parametrize("page,command", DOC_COMMANDS)
+def test_every_command_in_the_docs_parses_with_fws_own_parser(page, command, monkeypatch, capsys):
+    monkeypatch.setattr(registry_module, "_REGISTRY", _extended_registry())
+    argv = shlex.split(command)[1:]
+    try:
+        parser(argv).parse_args(argv)
+    except SystemExit as exc:
+        assert exc.code == 0, f"{page}: `{command}` does not parse: {capsys.readouterr().err.strip()}"
+
+
+def test_every_fw_import_in_the_docs_resolves():
+    bad = []
+    for page in PAGES:
+        for lang, body in _blocks(page.read_text()):
+            for module, names in re.findall(r"^\s*from\s+(fw(?:\.\w+)*)\s+import\s+([\w, ]+)", body, re.M):
+                imported = importlib.import_module(module)
+                bad += [f"{page.name}: from {module} import {n}" for n in map(str.strip, names.split(","))
+                        if n and not hasattr(imported, n)
+                        and importlib.util.find_spec(f"{module}.{n}") is None]
+            for module in re.findall(r"^\s*import\s+(fw(?:\.\w+)*)", body, re.M):
+                importlib.import_module(module)
+    assert not bad, "\n".join(bad)
+
+
+def test_every_study_the_docs_name_exists():
+    named = {m for page in PAGES for m in re.findall(r"\bstudies/([\w.-]+\.yaml)", page.read_text())}
+    assert named and not sorted(n for n in named if not (ROOT / "studies" / n).is_file())
+
+
+def test_every_example_file_the_docs_name_exists():
+    named = {m for page in PAGES for m in re.findall(r"\bdocs/examples/([\w.-]+)", page.read_text())}
+    assert not sorted(n for n in named if not (DOCS / "examples" / n).is_file())
+
+
+def _generated() -> dict[str, str]:
+    return _module(DOCS / "gen_reference.py").pages()
+
+
+def test_the_generated_reference_covers_every_command_study_field_and_component():
+    pages = _generated()
+    cli, study, plugins = pages["reference/cli.md"], pages["reference/study.md"], pages["reference/plugins.md"]
+    top = parser(["data"])
+    commands = [a for a in top._actions if a.__class__.__name__ == "_SubParsersAction"][0].choices
+    for name, sub in commands.items():
+        assert f"`fw {name}`" in cli, name
+        for action in sub._actions:
+            for flag in action.option_strings if action.dest != "help" else []:
+                assert f"`{flag}" in cli or f", {flag}" in cli, f"fw {name} {flag}"
+    from fw.framework.study import Study
+    for field in Study.model_fields:
+        assert f"| `{field}` |" in study, field
+    assert "| `early_stopping` |" in study and "| `patience` |" in study  # nested models too
+    for component in load_registry():
+        assert f"### {component.name} {{ #{component.kind}-{component.name} }}" in plugins, component.name
