@@ -156,3 +156,8 @@ def test_the_generated_reference_covers_every_command_study_field_and_component(
     assert "| `early_stopping` |" in study and "| `patience` |" in study  # nested models too
     for component in load_registry():
         assert f"### {component.name} {{ #{component.kind}-{component.name} }}" in plugins, component.name
+
+
+def test_every_relative_link_of_the_readme_exists():
+    links = re.findall(r"\]\(((?!https?://|#)[^)#]+)", (ROOT / "README.md").read_text())
+    assert links and not sorted(link for link in links if not (ROOT / link).exists())
