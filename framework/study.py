@@ -33,8 +33,9 @@ class _Strict(BaseModel):
 class ComponentRef(_Strict):
     """A component by name with its parameters; in YAML ``lstm`` or ``{lstm: {hidden: 128}}``."""
 
-    name: str
-    params: dict[str, Any] = Field(default_factory=dict)
+    name: str = Field(description="the component's name in the registry (`fw plugins`)")
+    params: dict[str, Any] = Field(default_factory=dict, description="the component's config fields (listed per "
+                                   "component in the plugin catalogue)")
 
     @model_validator(mode="before")
     @classmethod
@@ -56,14 +57,18 @@ class ComponentRef(_Strict):
 
 
 class DataSpec(_Strict):
-    source: str
-    params: dict[str, Any] = Field(default_factory=dict)
-    skip_bad: bool = False
+    source: str = Field(description="a dataset plugin's name (`fw plugins --kind dataset`)")
+    params: dict[str, Any] = Field(default_factory=dict, description="the dataset plugin's parameters; paths that "
+                                   "start with ./, ../ or ~ are relative to the study file")
+    skip_bad: bool = Field(False, description="leave bad episodes out (and say how many) instead of stopping, as `fw "
+                           "run --skip-bad`")
 
 
 class StreamSpec(_Strict):
-    modality: str
-    encoders: list[ComponentRef] = Field(default_factory=list)
+    modality: str = Field(description="the episode stream it reads: frames, audio, gripper, symbols, wrench, ...; a "
+                          "second sensor of a kind is KIND.QUALIFIER (frames.workspace)")
+    encoders: list[ComponentRef] = Field(default_factory=list, description="the encoders applied in turn, each a name "
+                                         "or {name: {params}}")
 
     @field_validator("modality")
     @classmethod
@@ -80,7 +85,8 @@ class EarlyStopping(_Strict):
         "val_loss", description="what the validation part decides by: its loss (least is best) or its accuracy "
                                 "(most is best; a tie goes to the epoch of less validation loss)")
     patience: int = Field(10, ge=0, description="epochs without improvement of the monitored value; 0 turns it off")
-    min_delta: float = 0.0
+    min_delta: float = Field(0.0, description="the least change of the monitored value that counts as an improvement "
+                             "(in accuracy with monitor: val_acc)")
     min_val_episodes: int = Field(
         30, ge=0, description="a validation part with fewer episodes does not decide when to stop: its loss moves "
                               "more from one episode to the next than from one epoch to the next (0: always let it)")
@@ -107,20 +113,26 @@ class EarlyStopping(_Strict):
 
 
 class TrainSpec(_Strict):
-    epochs: int = Field(100, ge=1)
-    lr: float = Field(1e-3, gt=0)
-    batch_size: int = Field(16, ge=1)
-    weight_decay: float = Field(0.0, ge=0)
-    class_weights: Literal["balanced", "none"] = "none"
-    val_fraction: float = Field(0.15, ge=0, lt=1)
-    early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
-    gradient_clip: float | None = Field(None, gt=0)
-    accelerator: Literal[ACCELERATORS] = "cpu"  # type: ignore[valid-type]
-    strategy: Literal[STRATEGIES] = "auto"  # type: ignore[valid-type]
+    epochs: int = Field(100, ge=1, description="the most epochs a training runs (early stopping may stop it sooner)")
+    lr: float = Field(1e-3, gt=0, description="the optimiser's learning rate")
+    batch_size: int = Field(16, ge=1, description="episodes per batch")
+    weight_decay: float = Field(0.0, ge=0, description="the optimiser's weight decay")
+    class_weights: Literal["balanced", "none"] = Field("none", description="balanced: the cross-entropy weighs each "
+                                                       "class inversely to its share of the train split; none: every "
+                                                       "episode alike")
+    val_fraction: float = Field(0.15, ge=0, lt=1, description="the share of the train split held out as early "
+                                "stopping's validation part (see early_stopping.min_val_episodes for small sets)")
+    early_stopping: EarlyStopping = Field(default_factory=EarlyStopping, description="when training stops, and how "
+                                          "many epochs the final fit trains on small sets")
+    gradient_clip: float | None = Field(None, gt=0, description="clip the gradients' norm to this value (default: no "
+                                        "clipping)")
+    accelerator: Literal[ACCELERATORS] = Field("cpu", description="Lightning's accelerator")  # type: ignore[valid-type]
+    strategy: Literal[STRATEGIES] = Field("auto", description="Lightning's strategy; ddp: several processes")  # type: ignore[valid-type]
     devices: int | str = Field(1, description="Lightning's devices: a count >= 1, -1 (all), 'auto', or "
                                               "indices such as '0,1'")
-    num_nodes: int = Field(1, ge=1, le=1024)
-    progress: bool = True
+    num_nodes: int = Field(1, ge=1, le=1024, description="Lightning's num_nodes: machines that train one model "
+                           "together")
+    progress: bool = Field(True, description="Lightning's progress bar on a terminal")
     threads: int | None = Field(None, ge=1, le=1024, description="torch CPU threads per process (default: torch's); "
                                                                  "with several workers on one machine, cores / workers")
     stream_loss: float = Field(
@@ -168,11 +180,14 @@ class TrainSpec(_Strict):
 
 
 class ProtocolSpec(_Strict):
-    split: Literal["holdout", "kfold"] = "holdout"
-    test_size: float = Field(0.2, gt=0, lt=1)
-    folds: int = Field(5, ge=2, le=1000)
-    seeds: int = Field(10, ge=1, le=1000)
-    first_seed: int = Field(0, ge=0, lt=SEED_LIMIT - 1000)
+    split: Literal["holdout", "kfold"] = Field("holdout", description="holdout: one stratified train/test split per "
+                                               "seed; kfold: stratified folds per seed")
+    test_size: float = Field(0.2, gt=0, lt=1, description="holdout: the test share of each split")
+    folds: int = Field(5, ge=2, le=1000, description="kfold: the number of folds")
+    seeds: int = Field(10, ge=1, le=1000, description="how many seeds: the splits of a holdout, the shuffles of a "
+                       "k-fold")
+    first_seed: int = Field(0, ge=0, lt=SEED_LIMIT - 1000, description="the first seed: the seeds are first_seed, "
+                            "first_seed + 1, ...")
     groups: Literal["auto", "off"] = Field("auto", description="auto: keep each recording group on one side when the data set has groups")
     unknown: list[str] | Literal["leave-one-class-out"] = Field(
         default_factory=list, description="anomaly classes held out of training (unknown anomalies: every episode of "
@@ -200,12 +215,12 @@ class ProtocolSpec(_Strict):
 
 
 class Distribution(_Strict):
-    type: Literal["float", "int", "categorical"]
-    low: float | None = None
-    high: float | None = None
-    log: bool = False
-    step: float | None = None
-    choices: list[Any] | None = None
+    type: Literal["float", "int", "categorical"] = Field(description="the distribution: float, int or categorical")
+    low: float | None = Field(None, description="float, int: the range's lower end")
+    high: float | None = Field(None, description="float, int: the range's upper end")
+    log: bool = Field(False, description="sample on a log scale (low must be above 0)")
+    step: float | None = Field(None, description="float, int: the grid step of the range")
+    choices: list[Any] | None = Field(None, description="categorical: the values")
     when: dict[str, Any] | None = Field(None, description="only sampled when these other parameters take these values")
 
     @model_validator(mode="after")
@@ -223,13 +238,17 @@ class Distribution(_Strict):
 
 
 class SearchSpec(_Strict):
-    params: dict[str, Distribution]
-    metric: str = "f1_weighted"
-    direction: Literal["maximize", "minimize"] = "maximize"
-    trials: int = Field(20, ge=1, le=100_000)
-    sampler: Literal["tpe", "random"] = "tpe"
-    seed: int = Field(0, ge=0, lt=SEED_LIMIT // 2)
-    pruner: Literal["none", "median", "hyperband"] = "median"
+    params: dict[str, Distribution] = Field(description="config path -> distribution, e.g. train.lr: {type: float, "
+                                            "low: 1.0e-4, high: 1.0e-2, log: true}")
+    metric: str = Field("f1_weighted", description="the objective: a case-level score such as f1_weighted or "
+                        "case_accuracy, or a state-level one such as state_f1_weighted")
+    direction: Literal["maximize", "minimize"] = Field("maximize", description="maximize or minimize the metric")
+    trials: int = Field(20, ge=1, le=100_000, description="trials of the search (`fw tune --trials` overrides it for "
+                        "one worker)")
+    sampler: Literal["tpe", "random"] = Field("tpe", description="Optuna's sampler (seeded)")
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT // 2, description="the sampler's seed")
+    pruner: Literal["none", "median", "hyperband"] = Field("median", description="stop unpromising trials early, on "
+                                                           "Lightning's per-epoch val_acc (val_loss when minimising)")
     protocol: dict[str, Any] = Field(default_factory=dict, description="overrides of `protocol` for each trial, e.g. {seeds: 3}")
 
 
@@ -237,7 +256,8 @@ class TrackingSpec(_Strict):
     uri: str | None = Field(None, description="MLflow tracking URI; default sqlite:///mlflow.db in the working folder")
     experiment: str | None = Field(None, min_length=1, max_length=200, pattern=r"\S",
                                    description="MLflow experiment; default the study name")
-    save_models: bool = True
+    save_models: bool = Field(True, description="save each split's trained model as an MLflow artifact (off in tuning "
+                              "trials)")
     plots: bool = Field(True, description="confusion-matrix, learning-curve and noise PNGs (off in tuning trials)")
 
 
@@ -285,7 +305,8 @@ class DetectSpec(_Strict):
     """The anomaly detector of Algorithm 1 (``detect:``): in YAML a detector (``hmm-monitor`` or
     ``{hmm-monitor: {states: 8}}``), or a mapping with ``detector:`` and the settings below."""
 
-    detector: ComponentRef
+    detector: ComponentRef = Field(description="the detector component (`fw plugins --kind detector`) and its "
+                                   "parameters")
     streams: dict[str, StreamSpec] | None = Field(
         None, description="what the detector reads, each stream through fit encoders that keep a sequence (default: "
                           "each of the study's streams up to its first vector or trained encoder)")
@@ -337,24 +358,33 @@ class RobustnessSpec(_Strict):
 
 
 class Study(_Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", max_length=200)
-    data: DataSpec
-    streams: dict[str, StreamSpec] = Field(min_length=1)
-    fusion: ComponentRef | None = None
-    head: ComponentRef
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", max_length=200, description="the study's name: its "
+                      "MLflow experiment, and what `fw compare` and `fw ui` find it by")
+    data: DataSpec = Field(description="the dataset plugin and its parameters")
+    streams: dict[str, StreamSpec] = Field(min_length=1, description="one chain of encoders per stream: name -> "
+                                           "{modality, encoders}")
+    fusion: ComponentRef | None = Field(None, description="how the encoded streams are combined (needed with several "
+                                        "streams): late-concat, early-window, late-stack, ...")
+    head: ComponentRef = Field(description="the classifier after the fusion")
     detect: DetectSpec | None = Field(None, description="a detector that says *that* something went wrong, tick by "
                                       "tick (Algorithm 1); the head then says what, on the history up to the detection")
-    decision: Literal["majority-vote", "episode"] = "episode"
+    decision: Literal["majority-vote", "episode"] = Field("episode", description="episode: the head labels the "
+                                                          "episode; majority-vote: the head labels every step and the "
+                                                          "episode's label is their vote")
     vote: Literal["anomalies", "all"] = Field(
         "anomalies", description="majority-vote: over the anomaly classes (Algorithm 3: safe only when no step is an "
                                  "anomaly), or over all classes")
-    train: TrainSpec = Field(default_factory=TrainSpec)
-    protocol: ProtocolSpec = Field(default_factory=ProtocolSpec)
-    search: SearchSpec | None = None
-    tracking: TrackingSpec = Field(default_factory=TrackingSpec)
-    explain: ExplainSpec = Field(default_factory=ExplainSpec)
-    robustness: RobustnessSpec = Field(default_factory=RobustnessSpec)
-    evaluate: EvaluateSpec = Field(default_factory=EvaluateSpec)
+    train: TrainSpec = Field(default_factory=TrainSpec, description="how the trainable parts are trained")
+    protocol: ProtocolSpec = Field(default_factory=ProtocolSpec, description="the splits every row and trial is "
+                                   "evaluated on")
+    search: SearchSpec | None = Field(None, description="an Optuna search space over any config path, run by `fw "
+                                      "tune`")
+    tracking: TrackingSpec = Field(default_factory=TrackingSpec, description="where MLflow records the runs, and what "
+                                   "they keep")
+    explain: ExplainSpec = Field(default_factory=ExplainSpec, description="Grad-CAM overlays and attention plots of "
+                                 "test episodes")
+    robustness: RobustnessSpec = Field(default_factory=RobustnessSpec, description="test-time noise (Fig. 6.17)")
+    evaluate: EvaluateSpec = Field(default_factory=EvaluateSpec, description="evaluations beside the offline one")
     multi_label: MultiLabelSpec | None = Field(None, description="decide a set of classes per episode (simultaneous "
                                                "anomalies): per-class F, subset accuracy, Hamming loss")
     variants: dict[str, dict[str, Any]] | None = Field(
