@@ -46,13 +46,16 @@ Proportions = Literal["table-6.1", "table-5.1", "uniform"]
 
 class SimConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    episodes: int = Field(70, ge=1)
-    seed: int = 0
-    classes: list[str] = Field(default_factory=lambda: list(CLASSES))
+    episodes: int = Field(70, ge=1, description="episodes in the set; with fewer than about 50, proportions: uniform "
+                          "(Table 6.1's shares leave the rarest classes one or two episodes, which a stratified split "
+                          "refuses)")
+    seed: int = Field(0, description="the set's seed: the same seed and parameters give byte-identical episodes")
+    classes: list[str] = Field(default_factory=lambda: list(CLASSES), description="the classes to simulate, a subset "
+                               "of safe LOC DIS EUA OTA SPC FCA")
     proportions: Proportions = Field(
         "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal")
-    image_size: int = Field(224, ge=16, le=512)
-    camera_hz: float = Field(10.0, gt=0, le=60)
+    image_size: int = Field(224, ge=16, le=512, description="the camera frames' width and height (px)")
+    camera_hz: float = Field(10.0, gt=0, le=60, description="camera frames per second")
     camera: Camera = Field(
         "head", description="where the camera stands: head (sim v7: off to the robot's left; an object slid to the "
         "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
@@ -62,9 +65,9 @@ class SimConfig(BaseModel):
         default_factory=dict, description="further cameras, placement: image size, taking frames at the camera's "
         "instants (stream frames.PLACEMENT) and detecting nothing; the set is the one without them plus their frames "
         "(e.g. {workspace: 160} beside the head camera)")
-    symbol_hz: float = Field(10.0, gt=0, le=60)
-    gripper_hz: float = Field(50.0, gt=0, le=500)
-    audio_rate: int = Field(16000, ge=8000, le=48000)
+    symbol_hz: float = Field(10.0, gt=0, le=60, description="scene interpreter records per second")
+    gripper_hz: float = Field(50.0, gt=0, le=500, description="gripper readings (opening, force, laser) per second")
+    audio_rate: int = Field(16000, ge=8000, le=48000, description="microphone samples per second")
     interpreter: Interpreter = Field(
         "perfect", description="scene interpreter of the symbols stream: realistic (misses, arm occlusion -> "
         "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)")
@@ -437,13 +440,17 @@ def _merge_command(args: Any) -> int:
 @hookimpl
 def fw_data_commands(commands, registry):
     sp = commands.add_parser("simulate", help="write a simulated data set (PyBullet tabletop) in the episode format")
-    sp.add_argument("--out", required=True)
-    sp.add_argument("--episodes", type=int)
-    sp.add_argument("--seed", type=int)
-    sp.add_argument("--classes", nargs="+", help="a subset of safe LOC DIS EUA OTA SPC FCA")
-    sp.add_argument("--proportions", choices=get_args(Proportions))
-    sp.add_argument("--image-size", type=int)
-    sp.add_argument("--camera-hz", type=float)
+    def described(field: str) -> str:  # the option's help: its config field's description and default
+        info = SimConfig.model_fields[field]
+        return f"{info.description} (default: {info.get_default(call_default_factory=True)})"
+
+    sp.add_argument("--out", required=True, help="the data set folder (run again on it, it completes the set)")
+    sp.add_argument("--episodes", type=int, help=described("episodes"))
+    sp.add_argument("--seed", type=int, help=described("seed"))
+    sp.add_argument("--classes", nargs="+", help=described("classes"))
+    sp.add_argument("--proportions", choices=get_args(Proportions), help=described("proportions"))
+    sp.add_argument("--image-size", type=int, help=described("image_size"))
+    sp.add_argument("--camera-hz", type=float, help=described("camera_hz"))
     sp.add_argument("--camera", choices=get_args(Camera),
                     help="where the camera stands: head (default) or workspace (the whole table in view)")
     sp.add_argument("--extra-camera", action="append", metavar="PLACEMENT:SIZE",
@@ -456,12 +463,12 @@ def fw_data_commands(commands, registry):
                     help="simultaneous anomalies: two anomalies in one episode, labelled with both (the hand takes a "
                          "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)")
     sp.add_argument("--combined-episodes", type=int, help="episodes of every --combined pair (multi-label sets)")
-    sp.add_argument("--workers", type=int)
+    sp.add_argument("--workers", type=int, help=described("workers"))
     sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
     sp.set_defaults(func=_simulate_command)
     sp = commands.add_parser("merge", help="join the shards of one simulated set into one data set")
-    sp.add_argument("out")
-    sp.add_argument("parts", nargs="+")
+    sp.add_argument("out", help="the joined data set's folder")
+    sp.add_argument("parts", nargs="+", help="the shards' folders (fw data simulate --shard I/N)")
     sp.set_defaults(func=_merge_command)
 
 
