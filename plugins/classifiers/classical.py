@@ -40,7 +40,7 @@ class LogregConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     C: float = Field(1.0, gt=0, description="inverse regularisation strength")
     class_weight: bool = Field(True, description="balanced class weights")
-    max_iter: int = Field(2000, ge=10)
+    max_iter: int = Field(2000, ge=10, description="iterations of the solver")
 
 
 class LinearHead:

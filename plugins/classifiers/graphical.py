@@ -33,9 +33,10 @@ from fw.framework.errors import DataError
 
 class HmmConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    covariance: Literal["diag", "spherical"] = "diag"
+    covariance: Literal["diag", "spherical"] = Field("diag", description="the Gaussian emissions' covariance per "
+                                                     "state")
     em_iter: int = Field(5, ge=0, description="Baum-Welch iterations after the supervised start (0: none)")
-    min_covar: float = Field(1e-3, gt=0)
+    min_covar: float = Field(1e-3, gt=0, description="floor on the covariances' diagonal")
 
 
 def _gaussian_hmm(config: HmmConfig, n_iter: int):
@@ -191,7 +192,7 @@ class OnlineHmm:
 
 class IpcaHmmConfig(HmmConfig):
     components: int = Field(20, ge=1, description="incremental PCA components of the observations")
-    batch_size: int = Field(512, ge=2)
+    batch_size: int = Field(512, ge=2, description="observations per incremental PCA batch")
     passthrough: int = Field(0, ge=0, description="last columns kept as they are (e.g. sound classes)")
 
 
@@ -233,7 +234,7 @@ class IpcaHmm(Hmm):
 class CrfConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     algorithm: Literal["lbfgs", "arow"] = Field("lbfgs", description="CRFsuite training algorithm")
-    max_iterations: int = Field(100, ge=1)
+    max_iterations: int = Field(100, ge=1, description="training iterations of python-crfsuite")
     c1: float = Field(0.0, ge=0, description="L1 regularisation (lbfgs)")
     c2: float = Field(1.0, ge=0, description="L2 regularisation (lbfgs)")
     variance: float = Field(1.0, gt=0, description="initial variance of the parameters (arow)")

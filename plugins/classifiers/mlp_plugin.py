@@ -12,7 +12,7 @@ from fw.framework.contract import Registrar, hookimpl
 class MlpConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     hidden: list[int] = Field(default_factory=lambda: [256], description="widths of the hidden layers")
-    dropout: float = Field(0.4, ge=0, lt=1)
+    dropout: float = Field(0.4, ge=0, lt=1, description="dropout between the dense layers")
 
 
 @hookimpl

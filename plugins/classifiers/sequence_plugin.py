@@ -12,10 +12,10 @@ from fw.framework.contract import Registrar, hookimpl
 
 class RecurrentConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    hidden: int = Field(128, ge=1)
-    layers: int = Field(2, ge=1)
+    hidden: int = Field(128, ge=1, description="units of each recurrent layer")
+    layers: int = Field(2, ge=1, description="recurrent layers")
     dropout: float = Field(0.0, ge=0, lt=1, description="between recurrent layers and before the output layer")
-    bidirectional: bool = False
+    bidirectional: bool = Field(False, description="read the sequence both ways (not online)")
     attention: bool = Field(False, description="scaled dot-product self-attention over the outputs, concatenated")
     input_dropout: float = Field(0.0, ge=0, lt=1, description="dropout on the input features")
     project: int | None = Field(None, ge=1, description="a learned linear layer of this many outputs before the "

@@ -15,8 +15,8 @@ class TransformerConfig(BaseModel):
     layers: int = Field(4, ge=1, description="encoder layers")
     heads: int = Field(2, ge=1, description="attention heads per layer")
     d_model: int = Field(128, ge=2, description="width of the encoder (a multiple of heads)")
-    feedforward: int = Field(256, ge=1)
-    dropout: float = Field(0.1, ge=0, lt=1)
+    feedforward: int = Field(256, ge=1, description="width of each layer's feed-forward part")
+    dropout: float = Field(0.1, ge=0, lt=1, description="dropout inside every layer")
     causal: bool | None = Field(None, description="steps attend only to the past (default: yes when labelling steps)")
 
     @model_validator(mode="after")

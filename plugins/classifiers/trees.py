@@ -178,12 +178,13 @@ class BoostingConfig(BaseModel):
     learning_rate: float = Field(0.1, gt=0, le=1, description="shrinkage of each tree's contribution")
     max_iter: int = Field(200, ge=1, le=10000, description="boosting rounds (trees per class)")
     max_leaf_nodes: int | None = Field(15, ge=2, description="leaves of each tree (none: unbounded)")
-    max_depth: int | None = Field(None, ge=1)
+    max_depth: int | None = Field(None, ge=1, description="depth of each tree (none: bounded by max_leaf_nodes)")
     min_samples_leaf: int = Field(5, ge=1, description="fewest episodes in a leaf (scikit-learn's default, 20, "
                                                        "is a quarter of a small train split)")
-    l2_regularization: float = Field(0.0, ge=0)
+    l2_regularization: float = Field(0.0, ge=0, description="L2 penalty on the leaves' values")
     max_features: float = Field(1.0, gt=0, le=1, description="share of features tried at each split")
-    class_weight: Literal["balanced"] | None = None
+    class_weight: Literal["balanced"] | None = Field(None, description="balanced: weigh each class inversely to its "
+                                                     "share")
     early_stopping: bool = Field(False, description="stop on a held-out part of the train split")
     validation_fraction: float = Field(0.1, gt=0, lt=1, description="that part's share (with early_stopping)")
     seed: int | None = Field(None, description="none: the split's seed")

@@ -29,7 +29,7 @@ class UciConfig(BaseModel):
     root: str = Field("../../shared/data/uci-robot-execution-failures",
                       description="folder holding lpN.data.txt (relative to the study file)")
     problems: list[str] = Field(default_factory=lambda: ["lp1"], description="any of lp1..lp5")
-    safe_class: str = "normal"
+    safe_class: str = Field("normal", description="the class that counts as no anomaly")
 
     @field_validator("problems")
     @classmethod

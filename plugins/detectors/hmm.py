@@ -33,7 +33,7 @@ class HmmMonitorConfig(BaseModel):
     bins: int = Field(2, ge=1, le=10, description="progress bins per hidden state for the expected log-likelihood")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature (a feature constant in normal "
                                                    "executions counts its changes in units of this)")
-    seed: int = 0
+    seed: int = Field(0, description="the seed of the HMM's initialisation")
 
 
 def _logsumexp(a: np.ndarray, axis: int | None = None) -> np.ndarray:

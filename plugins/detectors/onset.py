@@ -32,7 +32,7 @@ class OnsetConfig(BaseModel):
                                                           "measured from it; 10: the first second at 0.1 s)")
     every: int = Field(2, ge=1, le=100, description="train on every N-th tick of each episode")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature")
-    max_iter: int = Field(300, ge=10, le=10000)
+    max_iter: int = Field(300, ge=10, le=10000, description="iterations of the logistic regression's solver")
 
 
 class _Running:

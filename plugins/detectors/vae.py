@@ -29,12 +29,12 @@ class LstmVaeConfig(BaseModel):
     window: int = Field(10, ge=2, le=500, description="rows per window (10: 1 s at 0.1 s ticks)")
     hidden: int = Field(32, ge=2, le=1024, description="LSTM units of the encoder and the decoder")
     latent: int = Field(8, ge=1, le=256, description="dimensions of the latent code")
-    epochs: int = Field(30, ge=1, le=10000)
-    lr: float = Field(3e-3, gt=0, le=1)
-    batch_size: int = Field(128, ge=1)
+    epochs: int = Field(30, ge=1, le=10000, description="training epochs on the normal executions")
+    lr: float = Field(3e-3, gt=0, le=1, description="the optimiser's learning rate")
+    batch_size: int = Field(128, ge=1, description="windows per batch")
     beta: float = Field(1.0, ge=0, description="weight of the KL term of the evidence lower bound")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature")
-    seed: int = 0
+    seed: int = Field(0, description="the seed of the initialisation and the batches")
     threads: int = Field(1, ge=1, le=64, description="torch threads while training")
 
 

@@ -18,8 +18,8 @@ class MfccConfig(BaseModel):
     sample_rate: int = Field(16000, ge=4000, description="audio is resampled to this rate first")
     frame_ms: float = Field(32.0, gt=1, description="analysis window")
     hop_ms: float | None = Field(None, gt=0, description="hop between frames (default: half a frame)")
-    n_mfcc: int = Field(20, ge=2, le=128)
-    n_mels: int = Field(40, ge=8, le=256)
+    n_mfcc: int = Field(20, ge=2, le=128, description="MFCC coefficients per frame")
+    n_mels: int = Field(40, ge=8, le=256, description="mel bands the MFCC are computed from")
 
 
 class MfccCnnConfig(BaseModel):
@@ -31,7 +31,7 @@ class MfccCnnConfig(BaseModel):
     stride: list[int] | None = Field(None, min_length=2, max_length=2,
                                      description="(time, coefficient) stride; default 1 x 1")
     out: int = Field(64, ge=1, description="size of the audio vector")
-    dropout: float = Field(0.0, ge=0, lt=1)
+    dropout: float = Field(0.0, ge=0, lt=1, description="dropout before the output layer")
 
     @model_validator(mode="after")
     def _positive(self) -> "MfccCnnConfig":
@@ -42,7 +42,7 @@ class MfccCnnConfig(BaseModel):
 
 class SoundClassesConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    mfcc: MfccConfig = Field(default_factory=MfccConfig)
+    mfcc: MfccConfig = Field(default_factory=MfccConfig, description="the MFCC of the fragments the SVM classifies")
     window: float = Field(0.3, gt=0.02, description="length of the audio fragments classified at test time (s)")
     hop: float = Field(0.15, gt=0.01, description="step between fragments (s)")
     C: float = Field(1.0, gt=0, description="SVM regularisation")

@@ -13,7 +13,7 @@ from fw.framework.steppers import StatelessRowwise
 class FramePixelsConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     size: int = Field(16, ge=2, le=256, description="frames are resized to size x size")
-    grayscale: bool = False
+    grayscale: bool = Field(False, description="one channel instead of three")
 
 
 class FramePixels(StatelessRowwise):

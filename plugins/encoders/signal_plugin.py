@@ -19,7 +19,7 @@ class ChannelsConfig(BaseModel):
 
 class StandardizeConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    eps: float = Field(1e-6, gt=0)
+    eps: float = Field(1e-6, gt=0, description="added to each channel's std (a constant channel stays finite)")
 
 
 class PcaConfig(BaseModel):
@@ -32,7 +32,8 @@ class PcaConfig(BaseModel):
 class PoolConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
-        default_factory=lambda: ["mean", "std", "min", "max", "last"])
+        default_factory=lambda: ["mean", "std", "min", "max", "last"],
+        description="the statistics of every channel over the steps, side by side")
 
 
 class DeltaConfig(BaseModel):
@@ -51,9 +52,9 @@ class DeltaConfig(BaseModel):
 class Conv1dConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     channels: list[int] = Field(default_factory=lambda: [32, 64], min_length=1, description="conv layer widths")
-    kernel: int = Field(5, ge=1)
+    kernel: int = Field(5, ge=1, description="width of every conv layer's kernel (steps)")
     out: int = Field(64, ge=1, description="size of the output vector")
-    dropout: float = Field(0.4, ge=0, lt=1)
+    dropout: float = Field(0.4, ge=0, lt=1, description="dropout before the output layer")
 
 
 @hookimpl

@@ -132,8 +132,8 @@ class GripperSymbolsConfig(BaseModel):
     threshold: float = Field(0.05, gt=0, description="opening below this is 'closed' (m)")
     range: float = Field(0.08, gt=0, description="full opening of the gripper (m)")
     force_max: float = Field(35.0, gt=0, description="force of a full grip (N)")
-    opening: str = "opening"
-    force: str = "force"
+    opening: str = Field("opening", description="the gripper stream's opening channel")
+    force: str = Field("force", description="the gripper stream's force channel")
     laser: str | None = Field("laser", description="column of the laser distance (null: none)")
 
 

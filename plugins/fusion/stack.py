@@ -37,7 +37,8 @@ class LateStackConfig(BaseModel):
     folds: int = Field(5, ge=2, le=20, description="folds of the train split for the out-of-fold probabilities "
                                                    "(stratified, groups kept whole; fewer when it has fewer groups)")
     class_weight: bool = Field(True, description="balanced class weights in each stream's classifier")
-    max_iter: int = Field(3000, ge=10, le=100_000)
+    max_iter: int = Field(3000, ge=10, le=100_000, description="iterations of each stream's logistic regression "
+                          "(lbfgs)")
 
     @field_validator("C")
     @classmethod

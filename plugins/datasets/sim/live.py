@@ -33,17 +33,21 @@ CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
 class LiveSimConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    seed: int = 0
+    seed: int = Field(0, description="the seed of `fw data simulate --seed SEED` whose scene to act out")
     label: str | None = Field(None, description="the class to act out (default: drawn by the seed from the model's "
                                                 "classes)")
     image_size: int | None = Field(None, ge=16, le=512, description="default: the model's training set's, else 64")
-    camera_hz: float | None = Field(None, gt=0, le=60)
-    symbol_hz: float | None = Field(None, gt=0, le=60)
-    gripper_hz: float | None = Field(None, gt=0, le=500)
-    audio_rate: int | None = Field(None, ge=8000, le=48000)
+    camera_hz: float | None = Field(None, gt=0, le=60, description="camera frames per second (default: the model's "
+                                    "training set's, else 10)")
+    symbol_hz: float | None = Field(None, gt=0, le=60, description="scene interpreter records per second (default: "
+                                    "the model's training set's, else 10)")
+    gripper_hz: float | None = Field(None, gt=0, le=500, description="gripper readings per second (default: the "
+                                     "model's training set's, else 50)")
+    audio_rate: int | None = Field(None, ge=8000, le=48000, description="microphone samples per second (default: the "
+                                   "model's training set's, else 16000)")
     camera: Camera | None = Field(None, description="where the camera stands (default: the "
                                                           "model's training set's, else head)")
-    audio_chunk_s: float = Field(0.05, gt=0, le=1.0)
+    audio_chunk_s: float = Field(0.05, gt=0, le=1.0, description="audio arrives in chunks of this length (s)")
     episode: int = Field(0, ge=0, description="the episode of `fw data simulate --seed SEED` whose scene to act out")
     attempt: int | None = Field(None, ge=0, lt=20, description="the attempt seed (default: the first attempt whose "
                                 "physics gives the class asked for, found by a rehearsal before the live run)")
