@@ -166,6 +166,20 @@ def _anchor(value: Any, base: Path) -> Any:
     return value
 
 
+def _anchor_written_at(value: Any, below_data: list[str | int], base: Path) -> Any:
+    """``value`` written at ``data.<below_data>`` (``data``, ``data.params`` or ``data.params.KEY``) with the relative
+    paths of the ``data.params`` it holds anchored at ``base``."""
+    if not below_data:
+        params = value.get("params") if isinstance(value, dict) else None
+        return {**value, "params": {k: _anchor(v, base) for k, v in params.items()}} if isinstance(params, dict) \
+            else value
+    if below_data[0] != "params":
+        return value
+    if len(below_data) == 1:
+        return {k: _anchor(v, base) for k, v in value.items()} if isinstance(value, dict) else value
+    return _anchor(value, base)
+
+
 def _anchor_paths(raw: dict[str, Any], base: Path) -> None:
     """Make the relative paths in ``data.params`` absolute, relative to ``base`` (see the module doc)."""
     data = raw.get("data")
@@ -229,8 +243,9 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
         raise StudyError(None, dotted.strip(), f"the value is not accepted: {exc.problem}") from None
     except yaml.YAMLError:
         value = text
-    if _segments(dotted.strip())[:2] == ["data", "params"]:
-        value = _anchor(value, Path.cwd())
+    segments = _segments(dotted.strip())
+    if segments[:1] == ["data"]:  # relative paths of data.params given on the command line: the working folder's
+        value = _anchor_written_at(value, segments[1:], Path.cwd())
     set_path(raw, dotted.strip(), value)
     if value is None:  # `path=null` removes the field, as `null` does in `extends` and in a variant (e.g. a stream)
         _drop_path(raw, _segments(dotted.strip()))

@@ -161,3 +161,64 @@ def test_the_generated_reference_covers_every_command_study_field_and_component(
 def test_every_relative_link_of_the_readme_exists():
     links = re.findall(r"\]\(((?!https?://|#)[^)#]+)", (ROOT / "README.md").read_text())
     assert links and not sorted(link for link in links if not (ROOT / link).exists())
+
+
+def test_every_study_field_and_component_option_has_a_description():
+    """The generated reference gives each field's description: a new field without one is caught here."""
+    import typing
+
+    from pydantic import BaseModel
+
+    from fw.framework.study import Study
+
+    def models(annotation):
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            return [annotation]
+        return [m for arg in typing.get_args(annotation) for m in models(arg)]
+
+    bare, seen, queue = [], set(), [Study]
+    while queue:
+        model = queue.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        bare += [f"{model.__name__}.{n}" for n, info in model.model_fields.items() if not info.description]
+        queue += [m for info in model.model_fields.values() for m in models(info.annotation)]
+    bare += [f"{c.kind} {c.name}: {n}" for c in load_registry() for n, info in c.config.model_fields.items()
+             if not info.description]
+    assert not bare, "fields without a description (Field(..., description=...)):\n" + "\n".join(bare)
+
+
+def test_the_python_blocks_call_fw_functions_that_exist_with_arguments_they_take():
+    import ast
+    import inspect
+
+    import fw
+    calls = 0
+    for page in PAGES:
+        for lang, body in _blocks(page.read_text()):
+            if lang != "python":
+                continue
+            for node in ast.walk(ast.parse(body)):
+                if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                        and isinstance(node.func.value, ast.Name) and node.func.value.id == "fw":
+                    function = getattr(fw, node.func.attr, None)
+                    assert callable(function), f"{page.name}: fw.{node.func.attr} does not exist"
+                    inspect.signature(function).bind(*node.args, **{k.arg: None for k in node.keywords if k.arg})
+                    calls += 1
+    assert calls >= 5
+
+
+def test_the_own_data_tutorials_study_validates_on_an_imported_set(tmp_path, monkeypatch):
+    import yaml
+
+    import fw
+    from fw.framework.examples import write_example_dataset
+    text = (DOCS / "tutorials" / "own-data.md").read_text()
+    study = next(body for lang, body in _blocks(text) if lang == "yaml" and "my-robot" in body)
+    write_example_dataset(tmp_path / "my-data")
+    (tmp_path / "my_study.yaml").write_text(study)
+    monkeypatch.chdir(tmp_path)
+    resolved = fw.validate("my_study.yaml", set=["protocol.folds=2"])
+    assert resolved["data"]["source"] == "episodes" and set(resolved["streams"]) >= {"vision", "audio", "gripper"}
+    assert yaml.safe_load(study)["name"] == resolved["name"]

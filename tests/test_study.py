@@ -130,3 +130,13 @@ def test_rows_pick_a_whole_label_exactly_else_by_text():
     picked = lambda text: picked_rows([text], labels)  # noqa: E731
     assert picked("sp") == ["sp"] and picked("SA") == ["sa"]
     assert picked("attention") == ["sv+sp (attention)", "sv+sa+sp (attention)"] and picked("sv+sa") == ["sv+sa+sp (attention)"]
+
+
+@pytest.mark.parametrize("assignment", ["data.params.path=./sim28", "data.params={path: ./sim28}",
+                                        "data={source: episodes, params: {path: ./sim28}}"])
+def test_a_relative_data_path_given_with_set_is_the_working_folders_however_it_is_written(assignment, tmp_path,
+                                                                                          monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    raw = {"data": {"source": "episodes", "params": {"path": "/elsewhere"}}}
+    apply_override(raw, assignment)
+    assert raw["data"]["params"]["path"] == str((tmp_path / "sim28").resolve())
