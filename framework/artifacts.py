@@ -11,7 +11,7 @@ import numpy as np
 from rich.console import Console
 
 from . import report
-from .episodes import EpisodeSet
+from .episodes import EpisodeSet, storage_of
 from .errors import FwError
 from .metrics import SUMMARY_KEYS, levels
 from .persist import save_pipeline
@@ -69,16 +69,19 @@ def resolved_yaml(doc: dict[str, Any], env: dict[str, Any]) -> str:
     return "# the study as run, with every default; what it ran on:\n" + head + yaml.safe_dump(doc, sort_keys=False)
 
 
-STREAMS_FILE = "streams.json"  # beside a saved model: the table columns each stream was trained on
+STREAMS_FILE = "streams.json"  # beside a saved model: the table columns and frame sizes each stream was trained on
 
 
 def save_stream_columns(folder: Path, pipe: Pipeline, episode: Any) -> None:
-    """The columns (by name) of every table stream the model reads, so that `fw predict` matches them by name."""
+    """The columns (by name) of every table stream the model reads, so that `fw predict` matches them by name, and
+    the size of every frame stream's frames, so that it can say when new frames are unlike them."""
     doc = {}
     for name, stream in pipe.plan.streams.items():
         found = next((s for s in episode.streams.values() if s.modality == stream.modality), None)
         columns = getattr(found, "columns", None) if found is not None else None
         doc[name] = {"modality": stream.modality, "columns": list(columns) if columns else None}
+        if found is not None and storage_of(stream.modality) == "images" and len(found.data):
+            doc[name]["frame_size"] = [int(n) for n in np.asarray(found.data[0]).shape[:2]]
     (folder / STREAMS_FILE).write_text(json.dumps(doc, indent=1))
 
 

@@ -329,6 +329,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
         if "steps" in r:
             console.print("  steps: " + " | ".join(f"{s['start']:.2f}-{s['end']:.2f} s {s['label']} x{s['steps']}"
                                                   for s in r["steps"]), highlight=False)
+        for note in r.get("notes", []):
+            console.print(f"  note: {escape(note)}", highlight=False)
     return 0
 
 

@@ -33,6 +33,7 @@ def load_model(ref: str, tracking_uri: str, tmp: Path) -> Pipeline:
     try:
         pipe = Pipeline.load(folder, lambda doc: compose(study_from_dict(doc)))
         pipe.trained_columns = _trained_columns(folder)
+        pipe.trained_frame_sizes = _trained_frame_sizes(folder)
         return pipe
     except FwError as exc:
         raise FwError(f"{folder / 'pipeline.json'}: the saved study is refused: {cut(str(exc), 300)}") from None
@@ -51,6 +52,32 @@ def _trained_columns(folder: Path) -> dict[str, list[str]]:
         return {v["modality"]: [str(c) for c in v["columns"]] for v in doc.values() if v.get("columns")}
     except (ValueError, TypeError, KeyError, AttributeError):
         raise FwError(f"{path} is not the JSON that fw run writes; save the model again with fw run") from None
+
+
+def _trained_frame_sizes(folder: Path) -> dict[str, tuple[int, int]]:
+    """modality -> the height and width of the frames the model was trained on (where fw run recorded them)."""
+    path = folder / "streams.json"
+    if not path.is_file():
+        return {}
+    doc = json.loads(path.read_text(encoding="utf-8"))  # _trained_columns has refused a file that is not JSON
+    return {v["modality"]: (int(v["frame_size"][0]), int(v["frame_size"][1])) for v in doc.values()
+            if isinstance(v, dict) and isinstance(v.get("frame_size"), list) and len(v["frame_size"]) == 2}
+
+
+def frame_notes(trained: dict[str, tuple[int, int]], episode: Episode) -> list[str]:
+    """What to know before trusting a prediction on frames unlike the training set's: one line per stream whose
+    frames have another size (another camera, another renderer: a simulated set's model on a real clip)."""
+    notes = []
+    for key, stream in episode.streams.items():
+        want = trained.get(stream.modality)
+        if want is None or not len(stream.data):
+            continue
+        have = tuple(int(n) for n in np.asarray(stream.data[0]).shape[:2])
+        if have != want:
+            notes.append(f"stream '{key}': its frames are {have[0]} x {have[1]} px, the model was trained on "
+                         f"{want[0]} x {want[1]} px frames: a camera unlike the training set's makes the answer "
+                         "unreliable; train on recordings of this camera (fw data import, then fw run)")
+    return notes
 
 
 def check_columns(pipe: Pipeline, episodes: list[Episode]) -> None:
@@ -165,6 +192,9 @@ def predict(model: str, paths: list[str], tracking_uri: str) -> list[dict[str, A
                 row["known_class"], row["class"] = row["class"], UNKNOWN
         if ep.label in pipe.index:
             row["true"] = ep.label
+        notes = frame_notes(getattr(pipe, "trained_frame_sizes", {}) or {}, ep)
+        if notes:
+            row["notes"] = notes
         if p.step_pred is not None:
             labels = [pipe.classes[i] for i in p.step_pred]
             row["steps"] = segments(p.step_times, labels)

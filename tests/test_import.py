@@ -280,6 +280,9 @@ def test_fw_predict_labels_the_real_clip_with_a_saved_model(fw, tmp_path):
     assert code == 0, err
     flat = " ".join(out.split())
     assert flat.startswith("put_in_s: ") and "steps: 0.00-" in flat
+    # the clip's frames are not the training set's 16 x 16: the prediction says so, and what to do
+    assert "note: stream 'frames': its frames are" in flat and "the model was trained on 16 x 16 px frames" in flat
+    assert "train on recordings of this camera" in flat
     # ... and as JSON, from the model folder itself, over a whole data set
     model = Path(result.artifact_uri.removeprefix("file://")).parent.parent
     folders = list(model.glob("*/artifacts/model"))
