@@ -222,3 +222,26 @@ def test_the_own_data_tutorials_study_validates_on_an_imported_set(tmp_path, mon
     resolved = fw.validate("my_study.yaml", set=["protocol.folds=2"])
     assert resolved["data"]["source"] == "episodes" and set(resolved["streams"]) >= {"vision", "audio", "gripper"}
     assert yaml.safe_load(study)["name"] == resolved["name"]
+
+
+@pytest.mark.slow
+def test_the_first_hours_own_set_runs_at_a_tiny_size(tmp_path, monkeypatch):
+    """The first hour's "simulate a set of your own" block, executed: 6 episodes of 3 classes at 32 px instead of 28, and
+    `fw run` checked by `fw validate` (the training is what the smoke tests run)."""
+    from fw.framework.cli import main
+    text = (DOCS / "tutorials" / "first-hour.md").read_text()
+    block = next(body for lang, body in _blocks(text) if lang == "bash" and "fw data simulate --out sim28" in body)
+    tiny = {"--episodes 28": "--episodes 6 --classes safe LOC DIS", "--image-size 64": "--image-size 32",
+            "--workers 2": "--workers 1", "protocol.folds=4": "protocol.folds=2"}
+    for big, small in tiny.items():
+        block = block.replace(big, small)
+    commands = _fw_commands("```bash\n" + block + "```\n")
+    assert [c.split()[1] for c in commands] == ["data", "data", "data", "run"]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FW_STUDY_PATH", str(ROOT / "studies"))
+    for command in commands:
+        argv = shlex.split(command)[1:]
+        if argv[0] == "run":
+            argv = ["validate", str(ROOT / argv[1]), *argv[2:]]
+        assert main(argv) == 0, command
+    assert (tmp_path / "ep00003.png").is_file()
