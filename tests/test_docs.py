@@ -245,3 +245,17 @@ def test_the_first_hours_own_set_runs_at_a_tiny_size(tmp_path, monkeypatch):
             argv = ["validate", str(ROOT / argv[1]), *argv[2:]]
         assert main(argv) == 0, command
     assert (tmp_path / "ep00003.png").is_file()
+
+
+def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
+    from fw.framework.comparison import picked_rows
+    from fw.framework.studyfile import load_study
+    missed = []
+    for page, command in DOC_COMMANDS:
+        argv = shlex.split(command)[1:]
+        if argv[0] != "run" or "--rows" not in argv:
+            continue
+        args = parser(argv).parse_args(argv)
+        labels = list(load_study(ROOT / args.study).variants or {})
+        missed += [f"{page}: {args.study} --rows {text!r}" for text in args.rows if not picked_rows([text], labels)]
+    assert not missed, "\n".join(missed)
