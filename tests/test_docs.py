@@ -256,6 +256,17 @@ def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
         if argv[0] != "run" or "--rows" not in argv:
             continue
         args = parser(argv).parse_args(argv)
+        if not (ROOT / args.study).is_file():  # a study the page writes itself (its own test validates it)
+            continue
         labels = list(load_study(ROOT / args.study).variants or {})
         missed += [f"{page}: {args.study} --rows {text!r}" for text in args.rows if not picked_rows([text], labels)]
     assert not missed, "\n".join(missed)
+
+
+def test_the_comparison_how_tos_study_validates(tmp_path, monkeypatch):
+    import fw
+    text = (DOCS / "how-to" / "compare.md").read_text()
+    study = next(body for lang, body in _blocks(text) if lang == "yaml" and "variants:" in body)
+    (tmp_path / "my_methods.yaml").write_text(study)
+    monkeypatch.chdir(tmp_path)
+    assert set(fw.validate("my_methods.yaml")["variants"]) == {"LSTM", "GRU", "logistic regression on pooled statistics"}
