@@ -11,6 +11,7 @@ from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File
 
 ROOT = Path(__file__).resolve().parent.parent
+_trees: list[Path] = []
 
 
 def _generator():
@@ -23,9 +24,9 @@ def _generator():
 def _import_layout() -> Path:
     """pyproject installs framework/api as `fw`, framework/ as `fw.framework` and plugins/ as `fw.plugins`; griffe
     (mkdocstrings) finds modules by their folders, so it is given a tree of links in that shape."""
-    tree = Path(tempfile.gettempdir()) / f"fw-docs-sources-{ROOT.name}"
-    shutil.rmtree(tree, ignore_errors=True)
-    (tree / "fw").mkdir(parents=True)
+    tree = Path(tempfile.mkdtemp(prefix="fw-docs-sources-"))  # one per build: builds side by side do not race
+    _trees.append(tree)
+    (tree / "fw").mkdir()
     for item in (ROOT / "framework" / "api").iterdir():
         (tree / "fw" / item.name).symlink_to(item)
     (tree / "fw" / "framework").symlink_to(ROOT / "framework", target_is_directory=True)
@@ -44,3 +45,8 @@ def on_files(files, config):
     for path, text in _generator().pages().items():
         files.append(File.generated(config, path, content=text))
     return files
+
+
+def on_post_build(config):
+    while _trees:
+        shutil.rmtree(_trees.pop(), ignore_errors=True)
