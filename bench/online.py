@@ -117,7 +117,8 @@ def trained(study_file: str, data: Path, more: list[str] = ()) -> Pipeline:
 
 
 def _run(pipe: Pipeline, episode: Episode, speed: float | None, wait: bool = True) -> list[dict[str, Any]]:
-    modalities = sorted({p.modality for p in pipe.plan.streams.values()})
+    modalities = sorted({p.modality for p in pipe.plan.streams.values()}
+                        | set(pipe.detection.modalities if pipe.detection is not None else ()))
     # never stops: every tick is measured (a detector's threshold out of reach, the rule's above 1)
     settings = OnlineSettings(tick=PERIOD_S, threshold=1.01, persistence=1, background_wait=wait)
     if pipe.detection is not None:
