@@ -105,6 +105,49 @@ class Features:
         return Features(values, np.asarray(stream.times, dtype=np.float64), "sequence")
 
 
+def features_problem(out: Any, expected: str | None = None) -> str | None:
+    """What keeps ``out`` from being the Features a component must give (``expected``: ``sequence`` or ``vector``,
+    None for either), as the end of a sentence naming the component, or None. Costs one pass over the values."""
+    if not isinstance(out, Features):
+        return f"gave a {type(out).__name__}, not Features"
+    if out.kind not in ("sequence", "vector"):
+        return f"gave Features of kind {out.kind!r}; the kinds are sequence and vector"
+    if expected is not None and out.kind != expected:
+        return f"gave a {out.kind} where a {expected} is due (its tags say output: {expected})"
+    values = out.values
+    if not isinstance(values, np.ndarray):
+        return f"gave values as a {type(values).__name__}; give a numpy array"
+    if values.dtype.kind not in "biuf":
+        return f"gave values of dtype {values.dtype}; give numbers"
+    if out.kind == "sequence":
+        if values.ndim != 2:
+            return f"gave values of shape {values.shape} for a sequence, which is T x D (2-D)"
+        times = out.times
+        if times is None or np.ndim(times) != 1 or len(times) != len(values):
+            n = "no" if times is None else f"{np.shape(times)} shaped" if np.ndim(times) != 1 else str(len(times))
+            return f"gave {len(values)} rows and {n} times; a sequence has one time per row"
+        if np.asarray(times).dtype.kind not in "iuf" or not np.isfinite(times).all():
+            return "gave times that are not all finite numbers"
+    elif values.ndim != 1:
+        return f"gave values of shape {values.shape} for a vector, which is D (1-D)"
+    finite = np.isfinite(values) if values.dtype.kind == "f" else None
+    if finite is not None and not finite.all():
+        where = f" (first in row {int(np.argmin(finite.all(axis=1)))})" if out.kind == "sequence" else ""
+        return f"gave {values.size - int(finite.sum())} NaN or infinite value(s){where}"
+    return None
+
+
+def probabilities_problem(probs: Any, n_classes: int, steps: bool) -> str | None:
+    """What keeps one episode's class probabilities (C, or T x C with ``steps``) from being usable, or None."""
+    probs = np.asarray(probs)
+    want = "T x C" if steps else "C"
+    if probs.ndim != (2 if steps else 1) or probs.shape[-1] != n_classes:
+        return f"gave probabilities of shape {probs.shape}; {want} with C = {n_classes} classes is due"
+    if probs.dtype.kind not in "biuf" or not np.isfinite(probs).all():
+        return "gave NaN or infinite probabilities"
+    return None
+
+
 @dataclass
 class GradCam:
     """What Grad-CAM needs from a frame encoder (see :meth:`FitEncoder.gradcam`).

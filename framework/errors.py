@@ -77,6 +77,11 @@ class CompositionError(FwError):
     """Components that cannot work together in one study."""
 
 
+class ComponentError(FwError):
+    """A component gave, at run time, what the contract does not allow (NaN features, a sequence without one time
+    per row, probabilities of the wrong shape): names the component, the stream and the episode."""
+
+
 class DataError(FwError):
     """A data set or episode that cannot be read or is invalid."""
 

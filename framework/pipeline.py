@@ -15,10 +15,10 @@ import numpy as np
 
 from .cache import FeatureCache, chain_token
 from .compose import Plan
-from .contract import Features, FitHead, Fusion, optional
+from .contract import Features, FitHead, Fusion, features_problem, optional, probabilities_problem
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
-from .errors import DataError
+from .errors import ComponentError, DataError
 from .persist import load_pipeline, save_pipeline
 
 EpochCallback = Callable[[int, dict[str, float]], None]
@@ -95,10 +95,10 @@ class Pipeline:
             key = self.cache.key(self.fingerprint, ep.id, modality, chain) if use_cache else ""
             feats = self.cache.get(key) if use_cache else None
             if feats is None:
-                for enc in encoders[:n]:
-                    item = enc.transform(item)
+                for i, enc in enumerate(encoders[:n]):
+                    item = self._checked(enc.transform(item), name, i, ep)
                 feats = item
-                if use_cache:
+                if use_cache:  # checked first: a bad output never reaches the cache
                     self.cache.put(key, feats)
             out.append(feats)
         return out, n
@@ -108,11 +108,12 @@ class Pipeline:
         per_stream: dict[str, list[Features]] = {}
         for name, encoders in self.fit_encoders.items():
             items, done = self._frozen_prefix(name, episodes)
-            for enc in encoders[done:]:
+            for i, enc in enumerate(encoders[done:], done):
                 if fit:
                     enc.fit(items, episodes)
-                items = [enc.transform(x) for x in items]
-            per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x) for x in items]
+                items = [self._checked(enc.transform(x), name, i, ep) for x, ep in zip(items, episodes)]
+            per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x, ep)
+                                for x, ep in zip(items, episodes)]
         if self.fusion is not None and self.plan.fusion_side == "fit":
             fused = None
             if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
@@ -127,6 +128,12 @@ class Pipeline:
             elif len(fused) != len(episodes):
                 raise DataError(f"fusion '{self.plan.fusion.name}': fit gave {len(fused)} fused episodes for "
                                 f"{len(episodes)}")
+            expected = self.plan.fusion.tags.get("output", "sequence")
+            for out, ep in zip(fused, episodes):
+                problem = features_problem(out, expected)
+                if problem:
+                    raise ComponentError(f"fusion '{self.plan.fusion.name}' {problem} for episode '{ep.id}' "
+                                         f"(streams {', '.join(per_stream)}); fix the fusion")
             return {"fused": list(fused)}
         return per_stream
 
@@ -139,7 +146,17 @@ class Pipeline:
                 out.update({f"{name}.{step.name}.{k}": float(v) for k, v in scores.items()})
         return out
 
-    def _raw_features(self, name: str, stream: Stream) -> Features:
+    def _checked(self, out: Any, name: str, index: int, episode: Episode) -> Any:
+        """``out``, the ``index``-th encoder's output of stream ``name`` for ``episode``, once it is Features of the
+        kind the plan expects with one time per row and finite values; else one line naming all three."""
+        stream = self.plan.streams[name]
+        problem = features_problem(out, stream.outputs[index])
+        if problem:
+            raise ComponentError(f"encoder '{stream.fit[index].name}' (stream '{name}', encoders[{index}]) {problem} "
+                                 f"for episode '{episode.id}'; fix the encoder or remove it from the chain")
+        return out
+
+    def _raw_features(self, name: str, stream: Stream, episode: Episode | None = None) -> Features:
         """A raw stream entering the neural part: numeric streams as they are; others through the first trainable
         encoder's ``prepare`` (e.g. a CNN trained end to end gets its resized, normalised pixels)."""
         neural = self.plan.streams[name].neural
@@ -147,7 +164,12 @@ class Pipeline:
             return Features.from_stream(stream)
         if name not in self._preparers:
             self._preparers[name] = neural[0].make()
-        return optional(self._preparers[name], "prepare")(stream)
+        out = optional(self._preparers[name], "prepare")(stream)
+        problem = features_problem(out)
+        if problem:
+            of = f" for episode '{episode.id}'" if episode is not None else ""
+            raise ComponentError(f"encoder '{neural[0].name}' (stream '{name}') prepare {problem}{of}; fix its prepare")
+        return out
 
     def _targets(self, episodes: list[Episode], feats: dict[str, list[Features]]) -> tuple[np.ndarray, list[np.ndarray] | None]:
         y = np.array([self.index[e.label] for e in episodes])
@@ -249,6 +271,12 @@ class Pipeline:
                 probs = [np.eye(len(self.classes))[s] for s in self.head.predict_steps(X)]
             else:
                 probs = list(self.head.predict_proba(X))
+        for p, ep in zip(probs, episodes):
+            problem = probabilities_problem(p, len(self.classes), self.plan.steps)
+            if problem:
+                raise ComponentError(f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
+                                     + (" (or the encoders before it: the model's input was checked finite)"
+                                        if self.plan.neural else ""))
         decision = decision_for(self.plan.study.decision) if self.plan.steps else None
         safe = self.index.get(self.safe_class) if self.plan.study.vote == "anomalies" else None
         times = [f.times for f in next(iter(feats.values()))] if self.plan.steps else None

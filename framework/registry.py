@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 import pluggy
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
 from . import contract
 from .contract import KINDS, REQUIRED as REQUIRED_TAG, TAGS
-from .errors import RegistryError
+from .errors import RegistryError, shown
 
 
 class _Required:
@@ -172,6 +172,30 @@ def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict
     if config.model_config.get("extra") != "forbid":
         return (f"{what}: its config {config.__name__} is not strict, so a misspelt option would be ignored; "
                 "set model_config = ConfigDict(extra=\"forbid\") on it")
+    problem = defaults_problem(config)
+    return f"{what}: {problem}" if problem else None
+
+
+def defaults_problem(config: type[BaseModel]) -> str | None:
+    """A default that its own field's type or bounds refuse (pydantic does not validate defaults, so it would surface
+    as a traceback in the first run that leaves the field out), or None. The field's validators are not run: they
+    are the author's code, which registering must not start."""
+    for fname, info in config.model_fields.items():
+        if info.is_required():
+            continue
+        try:
+            default = info.get_default(call_default_factory=True)
+        except Exception as exc:  # the author's default_factory: its failure is the author's to see
+            return f"the default of {config.__name__}.{fname} cannot be made: {type(exc).__name__}: {exc}"
+        field_type = typing.Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+        try:
+            TypeAdapter(field_type).validate_python(default)
+        except ValidationError as exc:
+            why = exc.errors(include_url=False)[0]["msg"]
+            return (f"{config.__name__}.{fname} defaults to {shown(default, 60)}, which the field itself refuses "
+                    f"({why}); fix the default or the field's type")
+        except Exception:  # a type pydantic cannot check alone (a forward reference): model_validate will
+            continue
     return None
 
 

@@ -50,11 +50,10 @@ from typing import Any, Callable, Iterator
 import numpy as np
 from pydantic import ValidationError
 
-from .contract import Detector, Features, FitHead, Fusion, method_problems, optional
+from .contract import Detector, Features, FitHead, Fusion, features_problem, method_problems, optional
 from .episodes import Episode, EpisodeSet
 from .examples import CLASSES, SAFE, example_episodes, write_example_dataset
 from .registry import Component, Registry, contract_problem
-
 
 
 @dataclass
@@ -311,17 +310,9 @@ class _Suite:
 
         def shapes() -> str:
             _, outs = fitted()
-            for f in outs:
-                _expect(isinstance(f, Features), f"transform gave a {type(f).__name__}, not Features")
-                _expect(f.kind == expected, f"transform gave {f.kind} Features; its tags say {expected}")
-                values = np.asarray(f.values)
-                if expected == "sequence":
-                    _expect(values.ndim == 2, f"a sequence must be T x D, got shape {values.shape}")
-                    _expect(f.times is not None and len(f.times) == len(values),
-                            "a sequence needs one time per row")
-                else:
-                    _expect(values.ndim == 1, f"a vector must be D, got shape {values.shape}")
-                _expect(bool(np.all(np.isfinite(values))), "features hold NaN or inf")
+            for f in outs:  # what `fw run` checks of every output (contract.features_problem)
+                problem = features_problem(f, expected)
+                _expect(problem is None, f"transform {problem}")
             dims = {f.dim for f in outs}
             _expect(len(dims) == 1, f"episodes got different widths {sorted(dims)}")
             return f"{expected}, D = {dims.pop()}"
@@ -449,10 +440,8 @@ class _Suite:
             outs = [fusion.combine({n: f[i] for n, f in streams.items()}) for i in range(4)]
             again = [made().combine({n: f[i] for n, f in streams.items()}) for i in range(4)]
             for f in outs:
-                _expect(isinstance(f, Features) and f.kind == expected,
-                        f"combine gave {getattr(f, 'kind', type(f).__name__)}; its tags say {expected}")
-                if expected == "sequence":
-                    _expect(f.times is not None and len(f.times) == len(f.values), "a sequence needs one time per row")
+                problem = features_problem(f, expected)
+                _expect(problem is None, f"combine {problem}")
             _expect(all(np.array_equal(a.values, b.values) for a, b in zip(outs, again)), "combine is not repeatable")
             return f"D = {outs[0].dim}"
         yield "combine gives Features of the kind its tags say, the same each time", combines

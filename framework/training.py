@@ -165,6 +165,10 @@ class History(L.Callback):
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
         metrics["epoch_seconds"] = time.perf_counter() - self._started  # training + validation of the epoch
         epoch = trainer.current_epoch
+        if not np.isfinite(metrics.get("train_loss", 0.0)):  # every later epoch and the model would be NaN too
+            raise FwError(f"training diverged: the training loss of epoch {epoch + 1} is {metrics['train_loss']} (the "
+                          "features entering the model were finite); lower train.lr, set train.gradient_clip, or "
+                          "look at the trainable encoders and the head")
         self.rows.append({"epoch": epoch, **metrics})
         if improves(metrics, self.best, self.monitor, self.min_delta):
             self.best, self.bad_epochs = metrics, 0

@@ -1,0 +1,214 @@
+"""Every boundary guarded (issue 37): what a component returns at run time, what a caller passes, what an importer
+reads. Each case is one line and a nonzero exit, never a traceback."""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from pydantic import BaseModel, ConfigDict
+
+from conftest import write_dataset
+from fw.framework.contract import Features
+from fw.framework.errors import EXIT_ERROR, RegistryError
+from fw.framework.registry import Registry, _ScopedRegistry, load_registry
+
+
+def refused(fw, *args, phrase: str | tuple[str, ...] | None = None) -> str:
+    code, out, err = fw(*args)
+    assert code == EXIT_ERROR, (code, out, err)
+    assert "Traceback" not in err and err.startswith("error:"), err
+    assert len(err.strip().splitlines()) == 1, err
+    flat = " ".join(err.split())
+    for p in ([phrase] if isinstance(phrase, str) else phrase or ()):
+        assert p in flat, err
+    return flat
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+@pytest.fixture
+def component(monkeypatch):
+    """Adds a component to the process' registry for one test (checked by the contract as a plugin's would be)."""
+    registry = load_registry()
+
+    def add(kind: str, name: str, factory, tags: dict, config=Strict) -> None:
+        scratch = Registry()
+        _ScopedRegistry(scratch, "test-plugin").add(kind, name, factory, config=config, tags=tags)
+        monkeypatch.setitem(registry.components, (kind, name), scratch.components[(kind, name)])
+    return add
+
+
+def study(tmp_path: Path, encoders: str, head: str = "logreg", extra: str = "") -> Path:
+    data = tmp_path / "ds"
+    if not data.exists():
+        write_dataset(data, n=9, frames=False)
+    path = tmp_path / "study.yaml"
+    path.write_text(f"name: guard\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+                    f"streams: {{gripper: {{modality: gripper, encoders: {encoders}}}}}\n"
+                    f"head: {head}\nprotocol: {{seeds: 1, test_size: 0.34, groups: off}}\n"
+                    "train: {progress: false, epochs: 2, threads: 1, val_fraction: 0.0}\n" + extra)
+    return path
+
+
+# ---- components at run time ---------------------------------------------------------------------------
+
+class _Rewrites:
+    """A fit encoder that passes its input on after ``change`` (a plugin author's mistake)."""
+
+    change = staticmethod(lambda f: f)
+
+    def __init__(self, config):
+        self.config = config
+
+    def fit(self, inputs, episodes):
+        return None
+
+    def transform(self, item):
+        return self.change(copy.copy(item) if isinstance(item, Features) else Features.from_stream(item))
+
+    def state(self):
+        return {}
+
+    def load_state(self, state):
+        return None
+
+
+def _with_nan(f):
+    v = np.array(f.values, dtype=np.float32, copy=True)
+    v.flat[3] = np.nan
+    f.values = v
+    return f
+
+
+def _one_row_short(f):
+    f.values = f.values[:-1]
+    return f
+
+
+def _flat(f):
+    f.values = f.values.reshape(-1)
+    return f
+
+
+def _vector(f):
+    return Features.vector(f.values.mean(axis=0))
+
+
+@pytest.mark.parametrize("change, phrase", [
+    (_with_nan, "gave 1 NaN or infinite value(s) (first in row 1)"),
+    (_one_row_short, "gave 29 rows and 30 times; a sequence has one time per row"),
+    (_flat, "gave values of shape (60,) for a sequence, which is T x D (2-D)"),
+    (_vector, "gave a vector where a sequence is due"),
+])
+def test_run_refuses_what_a_plugin_encoder_returns_naming_it_stream_and_episode(fw, tmp_path, component, change,
+                                                                                  phrase):
+    component("encoder", "bad-enc", type("BadEnc", (_Rewrites,), {"change": staticmethod(change)}),
+              tags={"input": "sequence", "output": "same", "trainer": "fit"})
+    path = study(tmp_path, "[standardize, bad-enc, {pool: {stats: [mean]}}]")
+    refused(fw, "run", path, phrase=("encoder 'bad-enc' (stream 'gripper', encoders[1])", phrase, "for episode 'ep0"))
+
+
+def test_a_frozen_encoders_bad_output_never_reaches_the_feature_cache(fw, tmp_path, component):
+    component("encoder", "bad-frozen", type("BadFrozen", (_Rewrites,), {"change": staticmethod(_with_nan)}),
+              tags={"input": "sequence", "output": "same", "trainer": "fit", "frozen": True})
+    path = study(tmp_path, "[bad-frozen, {pool: {stats: [mean]}}]")
+    for _ in range(2):  # the second run computes it again (and refuses again) rather than reading a cached NaN
+        refused(fw, "run", path, phrase="encoder 'bad-frozen'")
+    assert not list((tmp_path / "cache").rglob("*.npz"))
+
+
+class _NanFusion:
+    """Concatenates the streams' vectors, with an inf in the first."""
+
+    def __init__(self, config):
+        self.config = config
+
+    def combine(self, features):
+        values = np.concatenate([f.values for f in features.values()]).astype(np.float32)
+        values[0] = np.inf
+        return Features.vector(values)
+
+
+def test_run_refuses_a_fusion_that_gives_inf(fw, tmp_path, component):
+    component("fusion", "inf-fusion", _NanFusion, tags={"input": "vector", "output": "vector", "trainer": "fit"})
+    path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra="fusion: inf-fusion\n")
+    refused(fw, "run", path, phrase=("fusion 'inf-fusion' gave 1 NaN or infinite value(s) for episode", "streams gripper"))
+
+
+class _NanHead:
+    """A fit head whose probabilities are NaN."""
+
+    def __init__(self, config):
+        self.config = config
+
+    def fit(self, X, y, y_steps):
+        self.n = int(y.max()) + 1
+
+    def predict_proba(self, X):
+        return np.full((len(X), 3), np.nan)
+
+    def save(self, folder):
+        pass
+
+    def load(self, folder):
+        pass
+
+
+def test_run_refuses_a_fit_head_with_nan_probabilities(fw, tmp_path, component):
+    component("head", "nan-head", _NanHead, tags={"input": "vector", "steps": False, "trainer": "fit"})
+    path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", head="nan-head")
+    refused(fw, "run", path, phrase="head 'nan-head' gave NaN or infinite probabilities for episode")
+
+
+class _NanModule(torch.nn.Module):
+    def __init__(self, in_dim):
+        super().__init__()
+        self.linear = torch.nn.Linear(in_dim, 4)
+        self.out_dim = 4
+
+    def forward(self, x, mask):
+        return self.linear(x) * float("nan")
+
+
+class _NanTrainable:
+    """A trainable encoder whose module gives NaN: the features entering the model are finite, the loss is not."""
+
+    def __init__(self, config):
+        self.config = config
+
+    def build(self, in_dim):
+        return _NanModule(in_dim)
+
+
+def test_a_nan_training_loss_stops_the_run_in_one_line(fw, tmp_path, component):
+    component("encoder", "nan-module", _NanTrainable, tags={"input": "sequence", "output": "sequence",
+                                                            "trainer": "lightning"})
+    path = study(tmp_path, "[standardize, nan-module]", head="{gru: {hidden: 4}}")
+    refused(fw, "run", path, phrase="training diverged: the training loss of epoch 1 is nan")
+
+
+class _Enc(_Rewrites):
+    pass
+
+
+def test_a_config_default_of_the_wrong_type_is_refused_at_registration():
+    class WrongDefault(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        hidden: int = "many"
+
+    with pytest.raises(RegistryError, match=r"WrongDefault.hidden defaults to 'many', which the field itself refuses"):
+        _ScopedRegistry(Registry(), "pkg").add("encoder", "x", _Enc, config=WrongDefault,
+                                               tags={"input": "sequence", "output": "same", "trainer": "fit"})
+
+    class RightDefaults(BaseModel):  # a required field beside a good default is no problem
+        model_config = ConfigDict(extra="forbid")
+        path: str
+        hidden: int = 3
+
+    _ScopedRegistry(Registry(), "pkg").add("encoder", "y", _Enc, config=RightDefaults,
+                                           tags={"input": "sequence", "output": "same", "trainer": "fit"})
