@@ -11,7 +11,7 @@ from .episodes import kind_of, storage_of
 from .errors import CompositionError, RegistryError, StudyError
 from .registry import Component, Registry, load_registry
 from .study import ComponentRef, Study
-from .studyfile import input_problems, study_error
+from .studyfile import attributed, input_problems, study_error
 
 
 @dataclass
@@ -84,12 +84,16 @@ def _resolve(registry: Registry, study: Study, kind: str, ref: ComponentRef, whe
     try:
         component = registry.get(kind, ref.name)
     except RegistryError as exc:
-        raise StudyError(study.file, where, str(exc)) from None
-    input_problems(ref.params, component.config, study.file, params_where or f"{where}.{ref.name}")
+        raise attributed(StudyError(study.file, where, str(exc)), study._overrides) from None
     try:
-        config = component.config.model_validate(ref.params)
-    except ValidationError as exc:
-        raise study_error(study.file, exc, prefix=params_where or f"{where}.{ref.name}", model=component.config) from None
+        input_problems(ref.params, component.config, study.file, params_where or f"{where}.{ref.name}")
+        try:
+            config = component.config.model_validate(ref.params)
+        except ValidationError as exc:
+            raise study_error(study.file, exc, prefix=params_where or f"{where}.{ref.name}",
+                              model=component.config) from None
+    except StudyError as exc:  # a parameter a --set wrote is that --set's problem
+        raise attributed(exc, study._overrides) from None
     return Step(component, config)
 
 

@@ -53,12 +53,17 @@ class FwError(Exception):
     """Base class of every error a user can cause and fix."""
 
 
+class ArgumentError(FwError, TypeError):
+    """A Python caller passed an argument of the wrong type (``fw.run(123)``): says what to pass."""
+
+
 class StudyError(FwError):
     """A study file is wrong: names the file, the field path, the bad value and what is allowed."""
 
     def __init__(self, file: str | Path | None, path: str, problem: str, value: Any = None,
                  allowed: str | Iterable[str] | None = None):
-        self.file, self.path, self.problem, self.value = file, path, problem, value
+        self.file, self.path, self.problem, self.value, self.allowed = file, path, problem, value, allowed
+        self.parts: list[StudyError] = [self]  # an error of several problems (one line each) lists them here
         parts = [f"{file}: " if file else "", f"{path}: " if path else "", problem]
         if value is not None:
             parts.append(f" (got {shown(value)})")

@@ -222,11 +222,14 @@ class Distribution(_Strict):
         return self
 
 
+MAX_TRIALS = 100_000  # of one search (search.trials, fw tune --trials)
+
+
 class SearchSpec(_Strict):
     params: dict[str, Distribution]
     metric: str = "f1_weighted"
     direction: Literal["maximize", "minimize"] = "maximize"
-    trials: int = Field(20, ge=1, le=100_000)
+    trials: int = Field(20, ge=1, le=MAX_TRIALS)
     sampler: Literal["tpe", "random"] = "tpe"
     seed: int = Field(0, ge=0, lt=SEED_LIMIT // 2)
     pruner: Literal["none", "median", "hyperband"] = "median"

@@ -369,10 +369,47 @@ def study_error(file: Path | str | None, exc: ValidationError, prefix: str = "",
             allowed = ", ".join(_model_at(model, path).model_fields)
         if allowed and allowed in msg:  # pydantic's "Input should be 'a' or 'b'" already says it
             allowed = None
-        lines.append(str(StudyError(file, full, msg, value, allowed)))
+        lines.append(StudyError(file, full, msg, value, allowed))
+    return _several(file, lines)
+
+
+def _several(file: Path | str | None, parts: list[StudyError]) -> StudyError:
+    """One error of several problems, a line each."""
     err = StudyError(file, "", "")
-    err.args = ("\n".join(lines),)
+    err.args = ("\n".join(map(str, parts)),)
+    err.parts = parts
     return err
+
+
+def _override_at(path: str, overrides: tuple[str, ...] | list[str]) -> str | None:
+    """The last ``--set`` that wrote ``path``, a field above it or a field below it (``*`` matching any key)."""
+    here = _segments(path)
+    if not here:
+        return None
+    for assignment in reversed(overrides):
+        written = _segments(assignment.split("=", 1)[0].strip())
+        if written and all(w == "*" or w == h for w, h in zip(written, here)):
+            return assignment
+    return None
+
+
+def attributed(exc: StudyError, overrides: tuple[str, ...] | list[str]) -> StudyError:
+    """``exc`` with each problem at a path a ``--set`` wrote said to be that ``--set``'s (the file never said it)."""
+    if not overrides:
+        return exc
+    parts, moved = [], False
+    for part in exc.parts:
+        assignment = _override_at(part.path, overrides)
+        if assignment is None or part.path.startswith("--set "):
+            parts.append(part)
+            continue
+        moved = True
+        same = _segments(part.path) == _segments(assignment.split("=", 1)[0].strip())
+        parts.append(StudyError(part.file, f"--set {assignment}" + ("" if same else f": {part.path}"), part.problem,
+                                part.value, part.allowed))
+    if not moved:
+        return exc
+    return parts[0] if len(parts) == 1 else _several(exc.file, parts)
 
 
 def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Study:
@@ -384,7 +421,10 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
             apply_override(raw, assignment)
         except StudyError as exc:
             raise StudyError(path, f"--set {assignment}", exc.problem) from None
-    study = study_from_dict(raw, path)
+    try:
+        study = study_from_dict(raw, path)
+    except StudyError as exc:
+        raise attributed(exc, overrides) from None
     study._overrides = tuple(overrides)
     return study
 
@@ -500,11 +540,9 @@ def input_problems(raw: dict[str, Any], model: type[BaseModel], file: str | Path
     parameters)."""
     problems = text_problems(raw, prefix) or (non_finite_problems(raw, prefix) + bool_problems(model, raw, prefix))
     if problems:
-        lines = [str(StudyError(file, path, why)) for path, why in problems[:10]]
+        err = _several(file, [StudyError(file, path, why) for path, why in problems[:10]])
         if len(problems) > 10:
-            lines.append(f"... and {len(problems) - 10} more")
-        err = StudyError(file, problems[0][0], problems[0][1])
-        err.args = ("\n".join(lines),)
+            err.args = (f"{err}\n... and {len(problems) - 10} more",)
         raise err
 
 

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from .errors import FwError
+from .errors import FwError, cut
 
 PARAM_VALUE_LIMIT = 6000
 BATCH = 100
@@ -381,6 +381,11 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
         notes.append(f"{name}: {what}, {len(recs)} row(s)")
         records += recs
         runs += chosen
+    logged = sorted({k for r in runs for k in r.data.metrics})
+    if runs and metric not in logged:  # else an empty column, sorted on nothing, would still show a best row
+        from .registry import did_you_mean
+        raise FwError(f"no row of {', '.join(experiments)} has the metric '{metric}'{did_you_mean(metric, logged)} "
+                      f"Metrics: {cut(', '.join(logged), 600)}")
     components, differing = _differing(runs)
     for i, (rec, r) in enumerate(zip(records, runs)):
         rec.update({slot: names[i] for slot, names in components.items()})

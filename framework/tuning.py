@@ -22,9 +22,9 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from .errors import CompositionError, FwError, StudyError
+from .errors import CompositionError, FwError, StudyError, shown
 from .runner import RunResult, run
-from .study import Distribution, SearchSpec, Study
+from .study import MAX_TRIALS, Distribution, SearchSpec, Study
 from .studyfile import set_path, study_from_dict
 from .tracking import Tracker, owner_tags, resolve_uri, retry_concurrent, store_lock
 
@@ -81,6 +81,8 @@ def _configured(study: Study, values: dict[str, Any], cheap: bool) -> dict[str, 
         set_path(raw, path, value)
     if cheap and study.search and study.search.protocol:
         raw["protocol"] = {**raw.get("protocol", {}), **study.search.protocol}
+    if cheap:  # a trial is one configuration, not a search (and its run need not check the space again)
+        raw.pop("search", None)
     if cheap:  # a trial is judged by its score: no pictures, no noise curves, no models (metrics and predictions
         # are logged; the best trial's confusion matrices are drawn at the end, and its models come from
         # `fw run <study>-best.yaml` with the full protocol)
@@ -95,8 +97,22 @@ def check_space(study: Study) -> int:
     composes, so a bad value stops the search before any trial rather than in the trial that draws it. Returns how
     many configurations were checked."""
     from .compose import compose
+    from .metrics import LEVELS, SUMMARY_KEYS
+    if study.search is None:
+        return 0
+    levels = [lv for lv in LEVELS if lv == "case" or study.decision == "majority-vote"]  # state: per-step heads
+    metrics = [*SUMMARY_KEYS, *(f"{lv}_{k}" for lv in levels for k in SUMMARY_KEYS)]
+    if study.search.metric not in metrics:
+        raise StudyError(study.file, "search.metric", "not a metric a trial gives" + (
+            " (state_ metrics need decision: majority-vote)" if study.search.metric.startswith("state_") else ""),
+            study.search.metric, metrics)
+    try:  # the trials' cheaper protocol (search.protocol) alone, before any parameter
+        compose(study_from_dict(_configured(study, {}, cheap=True), study.file))
+    except (StudyError, CompositionError) as exc:
+        said = "; ".join(line.removeprefix(f"{study.file}: ") for line in str(exc).splitlines())
+        raise StudyError(study.file, "search.protocol", f"the trials' protocol is not valid: {said}") from None
     checked = 0
-    for path, dist in (study.search.params if study.search else {}).items():
+    for path, dist in study.search.params.items():
         values = dist.choices if dist.type == "categorical" else [dist.low, dist.high]
         for value in values:
             if dist.type == "int":
@@ -181,6 +197,9 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
     if study.search is None:
         raise StudyError(study.file, "search", "the study has no search block; add `search: {params: {train.lr: "
                                               "{type: float, low: 1e-4, high: 1e-2, log: true}}}` to tune it")
+    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS):
+        raise FwError(f"trials {shown(trials)}: give a whole number from 1 to {MAX_TRIALS}, or leave it out for the "
+                      f"study's search.trials ({study.search.trials})")
     optuna = _optuna()
     search = study.search
     check_space(study)
@@ -252,7 +271,7 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
         console.print(f"trial {trial.number}: {search.metric} = {value:.4f}")
         return value
 
-    n = trials or search.trials
+    n = search.trials if trials is None else trials
     _TERMINATED.clear()
     previous = signal.signal(signal.SIGTERM, _terminate)
     tracker.tags(parent, owner_tags())  # this worker runs the shared parent now (a dead owner's run is reaped)

@@ -212,3 +212,82 @@ def test_a_config_default_of_the_wrong_type_is_refused_at_registration():
 
     _ScopedRegistry(Registry(), "pkg").add("encoder", "y", _Enc, config=RightDefaults,
                                            tags={"input": "sequence", "output": "same", "trainer": "fit"})
+
+
+# ---- callers ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("call, phrase", [
+    (lambda fw: fw.run(123), "study= takes a study file's path (str or pathlib.Path) or a Study; got int 123"),
+    (lambda fw: fw.run(None), "study= takes a study file's path (str or pathlib.Path) or a Study; got NoneType None"),
+    (lambda fw: fw.run({"name": "x"}), "for a mapping, pass fw.framework.study.study_from_dict(mapping)"),
+    (lambda fw: fw.validate(UCI_STUDY, set="train.lr=1e-3"), "set= takes a list of strings, e.g. set=['train.lr"),
+    (lambda fw: fw.run(UCI_STUDY, quiet="yes"), "quiet= takes True or False; got str 'yes'"),
+    (lambda fw: fw.run(UCI_STUDY, rows="lstm"), "rows= takes a list of strings"),
+    (lambda fw: fw.tune(UCI_STUDY, trials="3"), "trials= takes a whole number of trials"),
+    (lambda fw: fw.compare("uci-lp1", 3), "fw.compare takes study (MLflow experiment) names as strings"),
+], ids=["number", "none", "dict", "set-string", "quiet-string", "rows-string", "trials-string", "compare-number"])
+def test_the_python_api_refuses_arguments_of_the_wrong_type_in_one_line(call, phrase):
+    import fw
+    with pytest.raises(fw.FwError) as info:
+        call(fw)
+    assert isinstance(info.value, TypeError)  # what Python code expects of a wrong type, too
+    assert phrase in str(info.value) and "\n" not in str(info.value)
+
+
+UCI_STUDY = str(Path(__file__).resolve().parents[1] / "studies" / "uci_lp1_lstm.yaml")  # it has a search: block
+
+
+@pytest.mark.parametrize("trials", ["0", "-1"])
+def test_fw_tune_refuses_a_trial_count_below_one_before_any_trial(fw, tmp_path, trials):
+    refused(fw, "tune", UCI_STUDY, "--trials", trials, "--storage", f"sqlite:///{tmp_path / 'o.db'}",
+            phrase=f"trials {trials}: give a whole number from 1 to 100000, or leave it out for the study's "
+                   "search.trials (20)")
+    assert not (tmp_path / "o.db").exists()
+    import fw as api
+    with pytest.raises(api.FwError, match="trials 0: give a whole number"):
+        api.tune(UCI_STUDY, trials=0)
+
+
+def test_fw_compare_refuses_a_metric_no_row_has_and_lists_the_metrics(fw, tmp_path):
+    path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]")
+    code, _, err = fw("run", path)
+    assert code == 0, err
+    code, out, err = fw("compare", "guard", "--metric", "f1_weighted")
+    assert code == 0 and "best f1_weighted first" in " ".join(out.split()), err
+    flat = refused(fw, "compare", "guard", "--metric", "no_such_metric",
+                   phrase="no row of guard has the metric 'no_such_metric' Metrics: ")
+    assert "f1_weighted" in flat
+    assert "did you mean 'f1_weighted'?" in refused(fw, "compare", "guard", "--metric", "f1_weigted")
+
+
+@pytest.mark.parametrize("assignment, phrase", [
+    ("train.lr=abc", "--set train.lr=abc: Input should be a valid number"),
+    ("train={lrr: 1}", "--set train={lrr: 1}: train.lrr: unknown field"),
+    ("head=lstn", "--set head=lstn: unknown head 'lstn'; did you mean 'lstm'?"),
+    ("head.lstm.hidden=abc", "--set head.lstm.hidden=abc: Input should be a valid integer"),
+    ("streams.wrench.encoders[0]=nosuch", "--set streams.wrench.encoders[0]=nosuch: unknown encoder 'nosuch'"),
+])
+def test_a_set_error_is_reported_as_the_sets(fw, assignment, phrase):
+    refused(fw, "validate", UCI_STUDY, "--set", assignment, phrase=phrase)
+
+
+def test_an_error_in_the_file_stays_the_files_beside_an_unrelated_set(fw, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"extends: {UCI_STUDY}\ntrain: {{lr: abc}}\n")
+    flat = refused(fw, "validate", bad, "--set", "protocol.seeds=2", phrase=f"{bad}: train.lr: Input should be")
+    assert "--set" not in flat
+
+
+@pytest.mark.parametrize("search, phrase", [
+    ("{params: {head: {type: categorical, choices: [logreg, nosuch]}}}",
+     "search.params.head: 'nosuch' does not make a valid study"),
+    ("{params: {train.lr: {type: float, low: 0.001, high: 0.01}}, metric: f1_wieghted}",
+     "search.metric: not a metric a trial gives (got 'f1_wieghted'); allowed: precision_weighted"),
+    ("{params: {}, protocol: {seedz: 3}}", "search.protocol: the trials' protocol is not valid: protocol.seedz"),
+])
+def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, phrase):
+    path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra=f"search: {search}\n")
+    assert refused(fw, "validate", path, phrase=phrase) == refused(fw, "run", path, phrase=phrase)
+    import fw as api
+    with pytest.raises(api.FwError, match="search"):
+        api.validate(str(path))

@@ -81,7 +81,7 @@ def test_set_null_removes_a_field_as_in_a_variant():
 def test_set_errors_name_the_file_and_the_override():
     with pytest.raises(StudyError, match=r"uci_lp1_lstm.yaml: --set train.lr: an override is written path=value"):
         load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr"])
-    with pytest.raises(StudyError, match=r"train.lr: Input should be a valid number"):
+    with pytest.raises(StudyError, match=r"uci_lp1_lstm.yaml: --set train.lr=fast: Input should be a valid number"):
         load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr=fast"])
 
 

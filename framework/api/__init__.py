@@ -70,14 +70,46 @@ def _console(quiet: bool):
     return Console(quiet=quiet)
 
 
+def _expect(name: str, value: Any, types: tuple[type, ...], what: str) -> None:
+    """A caller's argument of the wrong type: one line saying what to pass (an ArgumentError is a TypeError too)."""
+    from fw.framework.errors import ArgumentError, shown
+    if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+        raise ArgumentError(f"{name}= takes {what}; got {type(value).__name__} {shown(value, 60)}")
+
+
+def _strings(name: str, value: Any, example: str, optional: bool = True) -> list[str]:
+    """A list of strings (a single string is refused: it would be read letter by letter)."""
+    from fw.framework.errors import ArgumentError, shown
+    if value is None and optional:
+        return []
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or \
+            not all(isinstance(v, str) for v in value):
+        raise ArgumentError(f"{name}= takes a list of strings, e.g. {name}={example}; got {type(value).__name__} "
+                            f"{shown(value, 60)}")
+    return list(value)
+
+
 def _load(study: Any, set: list[str] | None):
     from fw.framework.study import Study
     from fw.framework.studyfile import load_study
+    overrides = _strings("set", set, "['train.lr=3e-4', 'protocol.seeds=3']")
     if isinstance(study, Study):
-        if set:
+        if overrides:
             raise FwError("set= applies to a study file; pass the path, or change the Study object")
         return study
-    return load_study(study, list(set or []))
+    if isinstance(study, dict):
+        from fw.framework.errors import ArgumentError
+        raise ArgumentError("a study is a study file's path (str or pathlib.Path) or a Study; for a mapping, "
+                            "pass fw.framework.studyfile.study_from_dict(mapping)")
+    _expect("study", study, (str, Path), "a study file's path (str or pathlib.Path) or a Study")
+    if not str(study).strip():
+        raise FwError("study= is empty; pass a study file's path")
+    return load_study(study, overrides)
+
+
+def _common(quiet: Any = False, tracking_uri: Any = None) -> None:
+    _expect("quiet", quiet, (bool,), "True or False")
+    _expect("tracking_uri", tracking_uri, (str, type(None)), "an MLflow tracking URI (str) or None")
 
 
 def _result(r: Any) -> Result:
@@ -101,6 +133,10 @@ def run(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_
     """`fw run`: a study file (or a Study); a study with ``variants`` gives a Comparison."""
     from fw.framework import comparison, runner
     from fw.framework.report import comparison_frame
+    _common(quiet, tracking_uri)
+    _expect("resume", resume, (bool,), "True or False")
+    _expect("skip_bad", skip_bad, (bool,), "True or False")
+    rows = _strings("rows", rows, "['lstm', 'gru']") or None
     s = _load(study, set)
     console = _console(quiet)
     if s.variants:
@@ -118,6 +154,8 @@ def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracki
            attention: bool = True, rows: list[str] | None = None) -> Comparison:
     """`fw ablate`: every subset of the study's streams (and attention on and off) as one comparison."""
     from fw.framework.ablation import ablation_study
+    _common(quiet, tracking_uri)
+    _expect("attention", attention, (bool,), "True or False")
     return run(ablation_study(_load(study, set), attention=attention), quiet=quiet, tracking_uri=tracking_uri,
                rows=rows)
 
@@ -125,11 +163,15 @@ def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracki
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     """`fw validate --print`: the composition is checked (FwError if not) and the resolved study returned."""
     from fw.framework.compose import compose, resolved
+    from fw.framework.runner import check_before_work
     from fw.framework.studyfile import variant_studies
+    from fw.framework.tuning import check_space
     s = _load(study, set)
-    plan = compose(s)
+    plan = compose(s)  # what `fw validate` checks, in its order
+    check_before_work(plan)
+    check_space(s)
     for _, variant in variant_studies(s) if s.variants else []:
-        compose(variant)
+        check_before_work(compose(variant))
     return resolved(s, plan)
 
 
@@ -139,6 +181,11 @@ def tune(study: Any, set: list[str] | None = None, trials: int | None = None, st
     """`fw tune`: the Optuna search of the study's ``search:`` block; ``trials`` is Optuna's trials table."""
     import optuna
     from fw.framework import tuning
+    _common(quiet, tracking_uri)
+    _expect("trials", trials, (int, type(None)), "a whole number of trials (at least 1) or None")
+    for name, value in (("storage", storage), ("study_name", study_name)):
+        _expect(name, value, (str, type(None)), "a str or None")
+    _expect("out", out, (str, Path, type(None)), "a folder (str or pathlib.Path) or None")
     s = _load(study, set)
     r = tuning.tune(s, trials=trials, storage=storage, study_name=study_name, tracking_uri=tracking_uri,
                     out=Path(out) if out else None, console=_console(quiet))
@@ -151,5 +198,12 @@ def compare(*names: str, tracking_uri: str | None = None, metric: str = "f1_weig
     from fw.framework.tracking import compare as _compare, resolve_uri
     if not names:
         raise FwError("fw.compare needs at least one study (MLflow experiment) name")
+    bad = next((n for n in names if not isinstance(n, str)), None)
+    if bad is not None:
+        from fw.framework.errors import ArgumentError, shown
+        raise ArgumentError(f"fw.compare takes study (MLflow experiment) names as strings, e.g. "
+                            f"fw.compare('uci-lp1', 'saif'); got {type(bad).__name__} {shown(bad, 60)}")
+    _common(False, tracking_uri)
+    _expect("metric", metric, (str,), "a metric name, e.g. 'f1_weighted'")
     frame, _ = _compare(resolve_uri(tracking_uri), list(names), metric)
     return frame
