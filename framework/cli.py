@@ -302,8 +302,10 @@ def cmd_data_import(args: argparse.Namespace) -> int:
     from .importing import import_episodes
     importer = args.importer
     episodes = importer.episodes(args)
+    from .contract import optional
     written = import_episodes(Path(args.out), episodes, importer.safe_class, f"fw data import {args.importer_name}",
-                              notes=lambda line: err_console.print(f"note: {line}", highlight=False, soft_wrap=True))
+                              notes=lambda line: err_console.print(f"note: {line}", highlight=False, soft_wrap=True),
+                              classes=optional(importer, "classes"))
     print(f"imported {len(written)} episode(s) into {args.out}: {', '.join(written)}")
     return 0
 

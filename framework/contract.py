@@ -210,6 +210,8 @@ class Importer(Interface):
 
     required = ("add_arguments", "episodes")
     safe_class: str = "safe"  # the class of episodes without anomaly, known once ``episodes`` has returned
+    classes: tuple[str, ...] = ()  # the classes in the order the recordings declare them (a set fw exported), known
+    # once ``episodes`` has returned; (): the labels in the order the episodes bring them
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """Its command-line options (``--out`` is fw's)."""

@@ -196,18 +196,30 @@ def check_out_folder(out: Path) -> None:
                         f"{', ...' if len(others) > 5 else ''}); choose a new or empty folder: fw writes nothing there")
 
 
+def _class_name(text: Any, what: str) -> None:
+    """Refuse what the reader would refuse as a class name (``../x``, ``a/b``: it also names files and metrics)."""
+    if not isinstance(text, str) or not NAME.fullmatch(text):
+        raise DataError(f"{what} {shown(text, 60)} is not a class name: letters, digits, _ . - and spaces, starting "
+                        "with a letter, digit or _ (no '/', '\\' or '..' path)")
+
+
 class DatasetWriter:
     """Writes episodes one by one, then the manifest (atomically) on ``close``.
 
     With ``append``, an existing data set is extended (its manifest is rewritten on close);
-    with ``classes=None``, the classes are the labels of the episodes added."""
+    with ``classes=None``, the classes are the labels of the episodes added, after the ``known`` ones (an importer's
+    declared order), and the safe class is one of them. Every class name is one the reader accepts."""
 
     def __init__(self, root: str | Path, name: str, classes: Iterable[str] | None, safe_class: str,
-                 info: dict[str, Any] | None = None, append: bool = False):
+                 info: dict[str, Any] | None = None, append: bool = False, known: Iterable[str] = ()):
         self.root = Path(root)
         self.name, self.safe_class = name, safe_class
         self.open_classes = classes is None
-        self.classes = list(classes or [])
+        self.classes = list(dict.fromkeys(classes if classes is not None else known))
+        for c in [safe_class, *self.classes]:
+            _class_name(c, "the class")
+        if not self.open_classes and safe_class not in self.classes:
+            raise DataError(f"the safe class '{safe_class}' is not one of the classes {self.classes}")
         self.info = info or {}
         self.entries: list[dict[str, Any]] = []
         self.modalities: set[str] = set()
@@ -224,6 +236,8 @@ class DatasetWriter:
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
 
     def add(self, episode: Episode, extra: dict[str, Any] | None = None) -> None:
+        for label in episode.label_set:
+            _class_name(label, f"episode '{episode.id}': the label")
         if episode.label not in self.classes:
             if not self.open_classes:
                 raise DataError(f"episode '{episode.id}' has label '{episode.label}', not one of {self.classes}")
@@ -235,6 +249,8 @@ class DatasetWriter:
                              **(extra or {})})
 
     def close(self) -> Path:
+        if self.safe_class not in self.classes:  # it labels the steps before an onset, whether or not a safe episode came
+            self.classes.insert(0, self.safe_class)
         manifest = {"format": FORMAT, "version": FORMAT_VERSION, "name": self.name, "classes": self.classes,
                     "safe_class": self.safe_class, "modalities": sorted(self.modalities),
                     "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **self.info,
@@ -285,17 +301,31 @@ def _read_wav(path: Path) -> tuple[np.ndarray, int]:
     return pcm.reshape(-1, ch).mean(axis=1), rate
 
 
-def inside(base: Path, rel: Any, what: str) -> Path:
-    """``base / rel``, refused unless it (symlinks followed) stays inside ``base``."""
+def read_text(path: Path) -> str:
+    """A text file a user gives (a UCI file, a CSV of labels) as UTF-8 (a leading byte-order mark dropped), or one
+    line saying where it is not."""
+    data = Path(path).read_bytes()
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise DataError(f"{path}: is not UTF-8 text (byte {exc.start}, line {line}); save it as UTF-8") from None
+
+
+def inside(base: Path, rel: Any, what: str, folder: str = "the episode folder") -> Path:
+    """``base / rel``, refused unless ``rel`` is a relative path that (symlinks followed) stays inside ``base``: the
+    one check of every path a data set, an importer's input or a study names inside a folder it belongs to."""
     if not isinstance(rel, str) or not rel or "\x00" in rel:
         raise DataError(f"{what}: {shown(rel, 60)} is not a file name")
+    if Path(rel).is_absolute() or rel.startswith(("~", "\\")):
+        raise DataError(f"{what}: {cut(rel, 60)} is an absolute path; it must be a path inside {folder}")
     path = base / rel
     try:
         resolved, root = path.resolve(), base.resolve()
     except (OSError, RuntimeError):
         raise DataError(f"{what}: {cut(rel, 60)} cannot be resolved (a symlink loop?)") from None
     if not resolved.is_relative_to(root):
-        raise DataError(f"{what}: {cut(rel, 60)} resolves outside the episode folder; copy the file in")
+        raise DataError(f"{what}: {cut(rel, 60)} resolves outside {folder}; copy the file in")
     return path
 
 
@@ -426,6 +456,9 @@ def check_manifest(path: Path, manifest: dict[str, Any]) -> None:
         raise wrong("classes", "a list without repeats")
     if not isinstance(manifest.get("safe_class"), str) or not NAME.fullmatch(manifest["safe_class"]):
         raise wrong("safe_class", "a class name")
+    if manifest["safe_class"] not in classes:  # it labels every step before an onset: it must be a class
+        raise wrong("safe_class", f"one of the classes ({cut(', '.join(classes), 80)}), not "
+                                  f"{shown(manifest['safe_class'], 40)}")
     modalities = manifest.get("modalities", [])
     if not isinstance(modalities, list) or not all(isinstance(m, str) for m in modalities):
         raise wrong("modalities", "a list of modality names")
@@ -463,7 +496,8 @@ def open_dataset(root: str | Path, check: bool = True) -> EpisodeSet:
 
 # ---- checking ----------------------------------------------------------------------------
 
-def _check_stream(folder: Path, name: str, entry: dict[str, Any]) -> str | None:
+def _check_stream(folder: Path, name: str, entry: dict[str, Any], ends: list[float] | None = None) -> str | None:
+    """Why a stream of an episode folder is bad, or None; ``ends`` gathers each good stream's last time."""
     if not isinstance(entry, dict):
         return f"stream '{cut(name, 40)}' is not a mapping in {EPISODE_FILE}"
     kind = entry.get("storage", storage_of(entry.get("modality", name)))
@@ -503,7 +537,17 @@ def _check_stream(folder: Path, name: str, entry: dict[str, Any]) -> str | None:
                 f"{EPISODE_FILE} names ({cut(', '.join(map(str, declared)), 80)})")
     if kind in ("table", "wav") and not np.all(np.isfinite(np.asarray(stream.data, dtype=np.float64))):
         return f"stream '{name}' has NaN values (or infinite ones)"
+    if ends is not None:
+        ends.append(float(times[-1]))
     return None
+
+
+def _onset_problem(onset: Any, ends: list[float]) -> str | None:
+    """An onset after every stream has ended: no step would carry the episode's class."""
+    if onset is None or not ends or onset <= max(ends):
+        return None
+    return (f"onset {onset:.6g} s is after the episode's end ({max(ends):.6g} s on its streams' clock); an onset is "
+            "the time the anomaly starts, within the recording")
 
 
 def _outside_links(folder: Path) -> str | None:
@@ -561,11 +605,12 @@ def check_episode(root: Path, entry: dict[str, Any], manifest: dict[str, Any]) -
             return f"missing file {cut(rel, 80)}"
         if _sha256(path) != digest:
             return f"checksum mismatch in {cut(rel, 80)} (the file changed after the data set was written)"
+    ends: list[float] = []
     for name, s in sorted(streams.items()):
-        problem = _check_stream(folder, name, s)
+        problem = _check_stream(folder, name, s, ends)
         if problem:
             return problem
-    return None
+    return _onset_problem(doc.get("onset"), ends)
 
 
 def _other_columns(root: Path, eid: str, columns: dict[str, list[str]]) -> str | None:
@@ -591,11 +636,12 @@ def check_episode_folder(folder: Path) -> str | None:
     outside = _outside_links(folder)
     if outside:
         return outside
+    ends: list[float] = []
     for name, s in sorted(doc["streams"].items()):
-        problem = _check_stream(folder, name, s)
+        problem = _check_stream(folder, name, s, ends)
         if problem:
             return problem
-    return None
+    return _onset_problem(doc.get("onset"), ends)
 
 
 def check_dataset(root: str | Path, manifest: dict[str, Any] | None = None) -> list[tuple[str, str]]:

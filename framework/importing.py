@@ -44,8 +44,9 @@ def episode_id(text: str) -> str:
 
 
 def import_episodes(out: Path, episodes: Iterable[Episode], safe_class: str, source: str,
-                    notes: Callable[[str], None] | None = None) -> list[str]:
-    """Write every episode into the data set at ``out`` (created or extended); all or nothing.
+                    notes: Callable[[str], None] | None = None, classes: Iterable[str] = ()) -> list[str]:
+    """Write every episode into the data set at ``out`` (created or extended); all or nothing. ``classes``: the
+    order of the classes the recordings declare (the labels the episodes bring follow them).
 
     Nothing the user had is removed: on a failure only what this import created goes (its episodes, and
     the folders it made), and a folder that holds other things than an fw data set is refused up front."""
@@ -60,7 +61,7 @@ def import_episodes(out: Path, episodes: Iterable[Episode], safe_class: str, sou
     had_episodes = (out / "episodes").exists()
     written: list[str] = []
     try:
-        writer = DatasetWriter(out, out.name, None, safe_class, info={"source": source}, append=True)
+        writer = DatasetWriter(out, out.name, None, safe_class, info={"source": source}, append=True, known=classes)
         for ep in episodes:
             if streams is None:
                 streams, where = set(ep.streams), f"episode '{ep.id}', imported before it, has"

@@ -240,6 +240,15 @@ class TrackingSpec(_Strict):
     uri: str | None = Field(None, description="MLflow tracking URI; default sqlite:///mlflow.db in the working folder")
     experiment: str | None = Field(None, min_length=1, max_length=200, pattern=r"\S",
                                    description="MLflow experiment; default the study name")
+
+    @field_validator("experiment")
+    @classmethod
+    def _one_folder(cls, value: str | None) -> str | None:
+        from .tracking import experiment_problem  # (light: MLflow is imported where a store opens)
+        problem = experiment_problem(value) if value is not None else None
+        if problem:
+            raise ValueError(problem)
+        return value
     save_models: bool = True
     plots: bool = Field(True, description="confusion-matrix, learning-curve and noise PNGs (off in tuning trials)")
 

@@ -32,6 +32,15 @@ def _quiet() -> None:
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 
+def experiment_problem(name: str) -> str | None:
+    """Why ``name`` cannot be an experiment of fw's store: beside a SQLite store its artifacts and models are kept in
+    the folder ``mlruns/<name>``, so a name must be one folder name (no path that leads elsewhere)."""
+    if "/" in name or "\\" in name or "\x00" in name or name.strip(". ") == "" or name.startswith("~"):
+        return ("not an experiment name: it names the folder of its artifacts, so no '/', '\\' or a name of dots "
+                "only (e.g. my-study_v2)")
+    return None
+
+
 def _artifact_root(uri: str) -> str | None:
     """For a local SQLite store, artifacts go beside the database (found from any working folder)."""
     if uri.startswith("sqlite:///"):
@@ -110,6 +119,9 @@ def owner_alive(tags: dict[str, str]) -> bool | None:
 class Tracker:
     def __init__(self, uri: str, experiment: str):
         _quiet()
+        problem = experiment_problem(experiment)
+        if problem:
+            raise FwError(f"MLflow experiment {cut(repr(experiment), 80)}: {problem}")
         from mlflow.tracking import MlflowClient
         self.uri = uri
         self.experiment = experiment

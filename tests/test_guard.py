@@ -291,3 +291,139 @@ def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, ph
     import fw as api
     with pytest.raises(api.FwError, match="search"):
         api.validate(str(path))
+
+
+# ---- importers and paths ------------------------------------------------------------------------------
+
+def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", "safe", "LOC")) -> Path:
+    """A small set exported to LeRobot (numeric streams only: no video to decode)."""
+    from fw.framework.episodes import DatasetWriter, Episode, Stream
+    src = tmp_path / "src"
+    with DatasetWriter(src, "toy", list(classes), "safe") as w:
+        for i, label in enumerate(labels):
+            t = np.arange(20) / 10.0
+            w.add(Episode(f"e{i}", label, {"gripper": Stream("gripper", t, np.stack([t, -t], 1), columns=["w", "f"])},
+                          onset=None if label == "safe" else 0.5))
+    code, _, err = fw("data", "export", "lerobot", src, "--out", tmp_path / "lr")
+    assert code == 0, err
+    return tmp_path / "lr"
+
+
+def test_a_lerobot_export_and_import_keeps_the_order_of_the_classes(fw, tmp_path):
+    from fw.framework.episodes import open_dataset
+    lr = _lerobot(fw, tmp_path)
+    code, _, err = fw("data", "import", "lerobot", lr, "--out", tmp_path / "back")
+    assert code == 0, err
+    back = open_dataset(tmp_path / "back")
+    assert back.classes == ["LOC", "safe", "DIS"]  # as exported, not as the episodes came (DIS, safe, LOC)
+    assert [(e.id, e.label, e.onset) for e in back.episodes] == [("e0", "DIS", 0.5), ("e1", "safe", None),
+                                                                 ("e2", "LOC", 0.5)]
+
+
+@pytest.mark.parametrize("data_path, phrase", [
+    ("/etc/{chunk_index}{file_index}.parquet", "is an absolute path; it must be a path inside the dataset"),
+    ("../other/data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "resolves outside the dataset"),
+    ("data/chunk-{chunk_index:03d}/nothing-{file_index:03d}.parquet", "data/chunk-000/nothing-000.parquet is missing"),
+])
+def test_a_lerobot_data_path_stays_inside_the_dataset(fw, tmp_path, data_path, phrase):
+    import json
+    lr = _lerobot(fw, tmp_path)
+    other = tmp_path / "other"  # another dataset's table, which the path would otherwise import
+    import shutil
+    shutil.copytree(lr, other)
+    info = json.loads((lr / "meta" / "info.json").read_text())
+    info["data_path"] = data_path
+    (lr / "meta" / "info.json").write_text(json.dumps(info))
+    refused(fw, "data", "import", "lerobot", lr, "--out", tmp_path / "x", phrase=phrase)
+    assert not (tmp_path / "x").exists()
+
+
+def _robomimic(path: Path, frames: np.ndarray) -> Path:
+    import h5py
+    with h5py.File(path, "w") as f:
+        demo = f.create_group("data").create_group("demo_0")
+        demo.attrs["label"] = "safe"
+        demo.create_group("obs").create_dataset("image", data=frames)
+    return path
+
+
+@pytest.mark.parametrize("frames, phrase", [
+    (np.where(np.arange(4 * 8 * 8 * 3).reshape(4, 8, 8, 3) == 200, np.nan, 0.5).astype(np.float32),
+     "1 pixel value(s) are NaN or infinite (first in frame 1); a frame would store them as black pixels"),
+    (np.zeros((0, 8, 8, 3), np.uint8), "holds no frames"),
+])
+def test_hdf5_frames_with_nan_or_none_are_refused(fw, tmp_path, frames, phrase):
+    h5 = _robomimic(tmp_path / "d.hdf5", frames)
+    (tmp_path / "map.yaml").write_text("rate: 10\nstreams: {frames: {key: obs/image}}\nlabels: {attribute: label}\n")
+    refused(fw, "data", "import", "hdf5", h5, "--map", tmp_path / "map.yaml", "--out", tmp_path / "x",
+            phrase=("d.hdf5:data/demo_0/obs/image", phrase))
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("label", ["../escape", "a/b", "..", "a\\b"])
+def test_a_label_that_is_a_path_is_refused_at_import(fw, tmp_path, label):
+    from test_reliability import write_wav as write_wav_file
+    write_wav_file(tmp_path / "a.wav")
+    refused(fw, "data", "import", "files", "--out", tmp_path / "x", "--label", label, tmp_path / "a.wav",
+            phrase="is not a class name")
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_tracking_experiment_with_a_path_is_refused_and_nothing_is_written_outside_the_store(fw, tmp_path):
+    for name in ("../../escape", "a/b", ".."):
+        path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra=f"tracking: {{experiment: '{name}'}}\n")
+        for command in ("validate", "run"):
+            refused(fw, command, path, phrase=("tracking.experiment: not an experiment name", f"(got '{name}')"))
+    assert not (tmp_path.parent / "escape").exists() and not list(tmp_path.rglob("mlruns"))
+    from fw.framework.errors import FwError
+    from fw.framework.tracking import Tracker
+    with pytest.raises(FwError, match="MLflow experiment '../x': not an experiment name"):
+        Tracker(f"sqlite:///{tmp_path / 'm.db'}", "../x")
+
+
+def test_a_uci_file_that_is_not_utf8_is_one_line(fw, tmp_path):
+    from conftest import UCI
+    root = tmp_path / "uci"
+    root.mkdir()
+    (root / "lp1.data.txt").write_bytes((UCI / "lp1.data.txt").read_bytes()[:300] + b"\nnormal\xe9\n")
+    refused(fw, "data", "info", "uci-robot-failures", "--param", f"root={root}",
+            phrase=f"{root / 'lp1.data.txt'}: is not UTF-8 text (byte 307, line")
+
+
+def _set_with(tmp_path: Path, onset=None, safe_class=None) -> Path:
+    import json
+    data = write_dataset(tmp_path / "ds", n=3, frames=False)
+    if onset is not None:
+        doc_path = data / "episodes" / "ep001" / "episode.json"
+        doc = json.loads(doc_path.read_text())
+        doc["onset"] = onset
+        doc_path.write_text(json.dumps(doc))
+        from test_reliability import refresh_checksums
+        refresh_checksums(data)
+    if safe_class is not None:
+        manifest = json.loads((data / "dataset.json").read_text())
+        manifest["safe_class"] = safe_class
+        (data / "dataset.json").write_text(json.dumps(manifest))
+    return data
+
+
+def test_data_check_refuses_an_onset_after_the_episodes_end(fw, tmp_path):
+    data = _set_with(tmp_path, onset=1e9)
+    code, out, err = fw("data", "check", data)
+    assert code == 1 and "ep001" in out + err, (out, err)
+    assert "onset 1e+09 s is after the episode's end (2.9 s" in " ".join((out + err).split())
+    assert fw("data", "check", _set_with(tmp_path / "ok", onset=2.9))[0] == 0  # at the end: the last step
+
+
+def test_data_check_refuses_a_safe_class_that_is_no_class(fw, tmp_path):
+    data = _set_with(tmp_path, safe_class="normal")
+    refused(fw, "data", "check", data, phrase="'safe_class' must be one of the classes (safe, LOC, DIS), not 'normal'")
+
+
+def test_an_import_without_safe_episodes_still_has_the_safe_class(fw, tmp_path):
+    from test_reliability import write_wav as write_wav_file
+    from fw.framework.episodes import open_dataset
+    write_wav_file(tmp_path / "a.wav")
+    code, _, err = fw("data", "import", "files", "--out", tmp_path / "x", "--label", "DIS", tmp_path / "a.wav")
+    assert code == 0, err
+    assert open_dataset(tmp_path / "x").classes == ["safe", "DIS"] and fw("data", "check", tmp_path / "x")[0] == 0

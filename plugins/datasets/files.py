@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 from pathlib import Path
 from typing import Iterable, Iterator
 
 import numpy as np
 
+from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
@@ -120,7 +122,7 @@ def read_audio(path: Path, rate: int | None = AUDIO_RATE, notes: list[str] | Non
 def read_csv(path: Path, modality: str) -> Stream:
     if not path.is_file():
         raise DataError(f"{path}: no such file")
-    with open(path, newline="") as f:
+    with io.StringIO(read_text(path), newline="") as f:
         rows = [r for r in csv.reader(f) if r]
     if len(rows) < 2:
         raise DataError(f"{path}: needs a header row and at least one row of values")
@@ -234,7 +236,7 @@ class FilesImporter:
     def _from_labels(self, labels: Path, audio_rate: int | None) -> Iterable[Episode]:
         if not labels.is_file():
             raise DataError(f"{labels}: no such file")
-        with open(labels, newline="") as f:
+        with io.StringIO(read_text(labels), newline="") as f:
             rows = list(csv.DictReader(f))
         if not rows or "label" not in rows[0]:
             raise DataError(f"{labels}: needs a header with at least 'label' and one file column")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import fnmatch
+import io
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -32,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fw.framework.contract import hookimpl
+from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream, storage_of
 from fw.framework.errors import DataError
 from fw.framework.importing import episode_id, load_map as load_yaml_map
@@ -94,6 +96,15 @@ def _frames(values: np.ndarray, where: str) -> list[np.ndarray]:
         values = values[..., None]
     if values.ndim != 4 or values.shape[-1] not in (1, 3, 4):
         raise DataError(f"{where}: images must be N x H x W x 3 (or N x 3 x H x W), got shape {values.shape}")
+    if values.size == 0:
+        raise DataError(f"{where}: holds no frames (shape {values.shape}); map a camera array with images in it")
+    if values.dtype.kind not in "uif":
+        raise DataError(f"{where}: images must be numbers (uint8, or floats in [0, 1]), got {values.dtype}")
+    if values.dtype.kind == "f" and not np.isfinite(values).all():
+        bad = int(values.size - np.isfinite(values).sum())
+        raise DataError(f"{where}: {bad} pixel value(s) are NaN or infinite (first in frame "
+                        f"{int(np.argmin(np.isfinite(values).reshape(len(values), -1).all(axis=1)))}); a frame "
+                        "would store them as black pixels")
     if values.dtype != np.uint8:
         values = np.clip(np.asarray(values, dtype=np.float64) * (255.0 if values.max() <= 1.0 else 1.0), 0, 255)
         values = values.astype(np.uint8)
@@ -133,7 +144,7 @@ class Hdf5Importer:
         if not path.is_file():
             raise DataError(f"annotations {path} not found")
         out = {}
-        with open(path, newline="") as f:
+        with io.StringIO(read_text(path), newline="") as f:
             for n, row in enumerate(csv.DictReader(f), 2):
                 key = (row.get("episode") or "").strip()
                 onset = (row.get("onset") or "").strip()

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import os
@@ -41,6 +42,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from fw.framework.contract import hookimpl
+from fw.framework.dataformat import inside, read_text
 from fw.framework.episodes import Episode, EpisodeSet, Stream, camera_streams, closest, kind_of, storage_of
 from fw.framework.errors import DataError
 from fw.framework.importing import episode_id
@@ -210,6 +212,7 @@ class LeRobotImporter:
     def __init__(self, config=None):
         self.config = config
         self.safe_class = "safe"
+        self.classes: tuple[str, ...] = ()
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("root", type=Path, help="the LeRobot dataset folder (with meta/info.json)")
@@ -264,6 +267,10 @@ class LeRobotImporter:
                             f"(it has {', '.join(k for k in features if k not in videos)})")
         label_column = args.label_column or (fwinfo.get("label_feature") if not (
             args.labels or args.label_from_task or args.label) else None)
+        declared = fwinfo.get("classes")
+        if not (args.labels or args.label_from_task or args.label or args.label_column) and isinstance(declared, list) \
+                and all(isinstance(c, str) for c in declared):
+            self.classes = tuple(declared)  # a set fw exported keeps its classes in their order
         if args.audio_rate < 0 or 0 < args.audio_rate < 1000:
             raise DataError(f"--audio-rate {args.audio_rate}: give at least 1000 Hz, or 0 to keep the file's rate")
         left = [v for v in videos + images if v != camera and v not in extra]
@@ -291,7 +298,9 @@ class LeRobotImporter:
         rel = str(info.get("data_path") or DATA_PATH).format(chunk_index=chunk, file_index=file)
         if rel not in c["tables"]:
             c["tables"].clear()  # one data file at a time in memory
-            c["tables"][rel] = _read_parquet(root / rel, root)
+            path = inside(root, rel, f"{root.name}: info.json's data_path for episode {row['episode_index']}",
+                          "the dataset")
+            c["tables"][rel] = _read_parquet(path, root)
         table = c["tables"][rel]
         if "episode_index" not in table.column_names:
             raise DataError(f"{root.name}: {rel} has no episode_index column")
@@ -438,9 +447,8 @@ def _videos_inside(root: Path, info: dict[str, Any], key: str) -> None:
     """Refuse a video feature whose files the path pattern puts outside the dataset (a key with ``../``): its
     chunk and file indices are whole numbers, so the pattern at 0, 0 tells where every one of its files is."""
     pattern = str(info.get("video_path") or VIDEO_PATH)
-    if not (root / pattern.format(video_key=key, chunk_index=0, file_index=0)).resolve().is_relative_to(root.resolve()):
-        raise DataError(f"{root.name}: the videos of {key} would be outside the dataset; a video feature's key and "
-                        "video_path must stay inside it")
+    inside(root, pattern.format(video_key=key, chunk_index=0, file_index=0),
+           f"{root.name}: the videos of {key} (a video feature's key and video_path)", "the dataset")
 
 
 def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: str, modality: str,
@@ -464,7 +472,7 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
                             f"{value!r}); the episodes table says where each camera's video of an episode is")
         where[field] = int(value)
     rel = pattern.format(video_key=key, **where)
-    path = root / rel
+    path = inside(root, rel, f"{root.name}: video of {key} for episode {index}", "the dataset")
     if not path.is_file():
         raise DataError(f"{root.name}: video {rel} of episode {index} is missing")
     start = float(row.get(f"videos/{key}/from_timestamp") or 0.0)
@@ -493,11 +501,13 @@ def _image(value: Any, root: Path, key: str, index: int) -> np.ndarray:
         if isinstance(value, dict) and value.get("bytes"):
             source: Any = io.BytesIO(value["bytes"])
         elif isinstance(value, dict) and value.get("path"):
-            source = root / value["path"]
+            source = inside(root, value["path"], f"{root.name}: a frame of {key} in episode {index}", "the dataset")
         else:
             raise ValueError("neither bytes nor a path")
         with Image.open(source) as img:
             return np.asarray(img.convert("RGB"))
+    except DataError:
+        raise
     except Exception as exc:
         raise DataError(f"{root.name}: a frame of {key} in episode {index} cannot be decoded ({exc})") from None
 
@@ -523,7 +533,7 @@ def _annotations(path: Path, indices: set[int]) -> dict[int, tuple[str, float | 
     if not path.is_file():
         raise DataError(f"{path}: no such file")
     out: dict[int, tuple[str, float | None]] = {}
-    with open(path, newline="") as f:
+    with io.StringIO(read_text(path), newline="") as f:
         for n, row in enumerate(csv.DictReader(f), 2):
             key = (row.get("episode_index") or row.get("episode") or "").strip()
             try:

@@ -28,6 +28,7 @@ from typing import Any, Iterator, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream, kind_of
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
@@ -142,7 +143,7 @@ class RosbagImporter:
             raise DataError(f"annotations {path} not found")
         names = {b.name: b for b in bags} | {b.stem: b for b in bags}
         out: dict[str, tuple[str, float | None]] = {}
-        with open(path, newline="") as f:
+        with io.StringIO(read_text(path), newline="") as f:
             for n, row in enumerate(csv.DictReader(f), 2):
                 key = (row.get("bag") or row.get("episode") or "").strip()
                 if key not in names:

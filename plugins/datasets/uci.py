@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from fw.framework.dataformat import read_text
 from fw.framework.episodes import DataPreview, Episode, EpisodeSet, Stream
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
@@ -74,6 +75,8 @@ def parse(text: str, source: str) -> list[tuple[str, np.ndarray]]:
             raise DataError(f"{source}: line {lineno}: measurements before any class line")
         if len(values) != len(CHANNELS):
             raise DataError(f"{source}: line {lineno}: expected {len(CHANNELS)} values (Fx Fy Fz Tx Ty Tz), got {len(values)}")
+        if not np.isfinite(values).all():
+            raise DataError(f"{source}: line {lineno}: a measurement is NaN or infinite ({line.strip()!r})")
         rows.append(values)
     close(lineno + 1 if text else 1)
     return examples
@@ -99,7 +102,7 @@ class UciRobotFailures:
             if not path.is_file():
                 raise DataError(f"UCI file {path} not found; set data.params.root to the folder that holds "
                                 f"{problem}.data.txt (relative paths are relative to the study file)")
-            text = path.read_text()
+            text = read_text(path)
             digest.update(text.encode())
             for i, (label, values) in enumerate(parse(text, path.name)):
                 times = np.linspace(0.0, WINDOW_S, len(values))
