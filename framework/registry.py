@@ -187,7 +187,7 @@ def defaults_problem(config: type[BaseModel]) -> str | None:
             default = info.get_default(call_default_factory=True)
         except Exception as exc:  # the author's default_factory: its failure is the author's to see
             return f"the default of {config.__name__}.{fname} cannot be made: {type(exc).__name__}: {exc}"
-        field_type = typing.Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+        field_type: Any = typing.Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
         try:
             TypeAdapter(field_type).validate_python(default)
         except ValidationError as exc:

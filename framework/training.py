@@ -34,6 +34,7 @@ from torch.utils.data import BatchSampler, DataLoader, RandomSampler, Sequential
 
 from .batches import IGNORE, EpisodeData, make_loader
 from .contract import Features
+from .errors import FwError
 
 
 class LitModule(L.LightningModule):

@@ -219,7 +219,7 @@ def test_a_config_default_of_the_wrong_type_is_refused_at_registration():
 @pytest.mark.parametrize("call, phrase", [
     (lambda fw: fw.run(123), "study= takes a study file's path (str or pathlib.Path) or a Study; got int 123"),
     (lambda fw: fw.run(None), "study= takes a study file's path (str or pathlib.Path) or a Study; got NoneType None"),
-    (lambda fw: fw.run({"name": "x"}), "for a mapping, pass fw.framework.study.study_from_dict(mapping)"),
+    (lambda fw: fw.run({"name": "x"}), "for a mapping, pass fw.framework.studyfile.study_from_dict(mapping)"),
     (lambda fw: fw.validate(UCI_STUDY, set="train.lr=1e-3"), "set= takes a list of strings, e.g. set=['train.lr"),
     (lambda fw: fw.run(UCI_STUDY, quiet="yes"), "quiet= takes True or False; got str 'yes'"),
     (lambda fw: fw.run(UCI_STUDY, rows="lstm"), "rows= takes a list of strings"),
@@ -297,7 +297,8 @@ def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, ph
 
 def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", "safe", "LOC")) -> Path:
     """A small set exported to LeRobot (numeric streams only: no video to decode)."""
-    from fw.framework.episodes import DatasetWriter, Episode, Stream
+    from fw.framework.dataformat import DatasetWriter
+    from fw.framework.episodes import Episode, Stream
     src = tmp_path / "src"
     with DatasetWriter(src, "toy", list(classes), "safe") as w:
         for i, label in enumerate(labels):
@@ -310,7 +311,7 @@ def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", 
 
 
 def test_a_lerobot_export_and_import_keeps_the_order_of_the_classes(fw, tmp_path):
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     lr = _lerobot(fw, tmp_path)
     code, _, err = fw("data", "import", "lerobot", lr, "--out", tmp_path / "back")
     assert code == 0, err
@@ -422,7 +423,7 @@ def test_data_check_refuses_a_safe_class_that_is_no_class(fw, tmp_path):
 
 def test_an_import_without_safe_episodes_still_has_the_safe_class(fw, tmp_path):
     from test_reliability import write_wav as write_wav_file
-    from fw.framework.episodes import open_dataset
+    from fw.framework.dataformat import open_dataset
     write_wav_file(tmp_path / "a.wav")
     code, _, err = fw("data", "import", "files", "--out", tmp_path / "x", "--label", "DIS", tmp_path / "a.wav")
     assert code == 0, err
