@@ -237,13 +237,16 @@ class Distribution(_Strict):
         return self
 
 
+MAX_TRIALS = 100_000  # of one search (search.trials, fw tune --trials)
+
+
 class SearchSpec(_Strict):
     params: dict[str, Distribution] = Field(description="config path -> distribution, e.g. train.lr: {type: float, "
                                             "low: 1.0e-4, high: 1.0e-2, log: true}")
     metric: str = Field("f1_weighted", description="the objective: a case-level score such as f1_weighted or "
                         "case_accuracy, or a state-level one such as state_f1_weighted")
     direction: Literal["maximize", "minimize"] = Field("maximize", description="maximize or minimize the metric")
-    trials: int = Field(20, ge=1, le=100_000, description="trials of the search (`fw tune --trials` overrides it for "
+    trials: int = Field(20, ge=1, le=MAX_TRIALS, description="trials of the search (`fw tune --trials` overrides it for "
                         "one worker)")
     sampler: Literal["tpe", "random"] = Field("tpe", description="Optuna's sampler (seeded)")
     seed: int = Field(0, ge=0, lt=SEED_LIMIT // 2, description="the sampler's seed")
@@ -256,6 +259,16 @@ class TrackingSpec(_Strict):
     uri: str | None = Field(None, description="MLflow tracking URI; default sqlite:///mlflow.db in the working folder")
     experiment: str | None = Field(None, min_length=1, max_length=200, pattern=r"\S",
                                    description="MLflow experiment; default the study name")
+
+    @field_validator("experiment")
+    @classmethod
+    def _one_folder(cls, value: str | None) -> str | None:
+        from .tracking import experiment_problem  # (light: MLflow is imported where a store opens)
+        problem = experiment_problem(value) if value is not None else None
+        if problem:
+            raise ValueError(problem)
+        return value
+
     save_models: bool = Field(True, description="save each split's trained model as an MLflow artifact (off in tuning "
                               "trials)")
     plots: bool = Field(True, description="confusion-matrix, learning-curve and noise PNGs (off in tuning trials)")

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from .errors import FwError
+from .errors import FwError, cut
 
 PARAM_VALUE_LIMIT = 6000
 BATCH = 100
@@ -30,6 +30,15 @@ def _quiet() -> None:
     for name in ("alembic", "mlflow", "mlflow.store", "mlflow.tracking"):
         logging.getLogger(name).setLevel(logging.WARNING)
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+
+def experiment_problem(name: str) -> str | None:
+    """Why ``name`` cannot be an experiment of fw's store: beside a SQLite store its artifacts and models are kept in
+    the folder ``mlruns/<name>``, so a name must be one folder name (no path that leads elsewhere)."""
+    if "/" in name or "\\" in name or "\x00" in name or name.strip(". ") == "" or name.startswith("~"):
+        return ("not an experiment name: it names the folder of its artifacts, so no '/', '\\' or a name of dots "
+                "only (e.g. my-study_v2)")
+    return None
 
 
 def _artifact_root(uri: str) -> str | None:
@@ -110,6 +119,9 @@ def owner_alive(tags: dict[str, str]) -> bool | None:
 class Tracker:
     def __init__(self, uri: str, experiment: str):
         _quiet()
+        problem = experiment_problem(experiment)
+        if problem:
+            raise FwError(f"MLflow experiment {cut(repr(experiment), 80)}: {problem}")
         from mlflow.tracking import MlflowClient
         self.uri = uri
         self.experiment = experiment
@@ -381,6 +393,11 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
         notes.append(f"{name}: {what}, {len(recs)} row(s)")
         records += recs
         runs += chosen
+    logged = sorted({k for r in runs for k in r.data.metrics})
+    if runs and metric not in logged:  # else an empty column, sorted on nothing, would still show a best row
+        from .registry import did_you_mean
+        raise FwError(f"no row of {', '.join(experiments)} has the metric '{metric}'{did_you_mean(metric, logged)} "
+                      f"Metrics: {cut(', '.join(logged), 600)}")
     components, differing = _differing(runs)
     for i, (rec, r) in enumerate(zip(records, runs)):
         rec.update({slot: names[i] for slot, names in components.items()})
