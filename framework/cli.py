@@ -77,7 +77,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     for text in notes:
         note(f"  note: {text}")
     if study.search:
-        from .tuning import check_space
+        from .searchspace import check_space
         note(f"  search: {len(study.search.params)} parameter(s), {check_space(study)} choices and bounds checked")
     if study.variants:
         from .errors import CompositionError, DataError, StudyError

@@ -334,7 +334,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     resolved_doc = resolved(study, plan)
     preflight(plan)
     if study.search is not None:  # what `fw validate` refuses of a search: block, `fw run` refuses too
-        from .tuning import check_space
+        from .searchspace import check_space
         check_space(study)
     if study.train.threads:  # from the start: the frozen features are computed with them too, not only the training
         import torch

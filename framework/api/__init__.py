@@ -165,7 +165,7 @@ def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     from fw.framework.compose import compose, resolved
     from fw.framework.runner import check_before_work
     from fw.framework.studyfile import variant_studies
-    from fw.framework.tuning import check_space
+    from fw.framework.searchspace import check_space
     s = _load(study, set)
     plan = compose(s)  # what `fw validate` checks, in its order
     check_before_work(plan)
