@@ -24,7 +24,7 @@ from .artifacts import HISTORY_KEYS, explain_run, read_rows, resolved_yaml, run_
 from .compose import Plan, compose, resolved
 from .contract import optional
 from .episodes import DataPreview, EpisodeSet, kind_of
-from .errors import DataError
+from .errors import DataError, StudyError
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
@@ -335,7 +335,11 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     preflight(plan)
     if study.search is not None:  # what `fw validate` refuses of a search: block, `fw run` refuses too
         from .tuning import check_space
-        check_space(study)
+        try:
+            check_space(study)
+        except StudyError as exc:
+            raise StudyError(None, "", f"{exc} (fw run checks the search block as fw validate and fw tune do: fix it, "
+                                       "or leave it out with --set search=null)") from None
     if study.train.threads:  # from the start: the frozen features are computed with them too, not only the training
         import torch
         torch.set_num_threads(study.train.threads)

@@ -420,8 +420,8 @@ def attributed(exc: StudyError, overrides: tuple[str, ...] | list[str]) -> Study
             continue
         moved = True
         same = _segments(part.path) == _segments(assignment.split("=", 1)[0].strip())
-        parts.append(StudyError(part.file, f"--set {assignment}" + ("" if same else f": {part.path}"), part.problem,
-                                part.value, part.allowed))
+        parts.append(StudyError(part.file, f"--set {cut(assignment, 80)}" + ("" if same else f": {part.path}"),
+                                part.problem, part.value, part.allowed))
     if not moved:
         return exc
     return parts[0] if len(parts) == 1 else _several(exc.file, parts)

@@ -287,7 +287,9 @@ def test_an_error_in_the_file_stays_the_files_beside_an_unrelated_set(fw, tmp_pa
 ])
 def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, phrase):
     path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra=f"search: {search}\n")
-    assert refused(fw, "validate", path, phrase=phrase) == refused(fw, "run", path, phrase=phrase)
+    said = refused(fw, "validate", path, phrase=phrase)
+    assert refused(fw, "run", path, phrase=phrase) == said.removesuffix(".") + \
+        " (fw run checks the search block as fw validate and fw tune do: fix it, or leave it out with --set search=null)"
     import fw as api
     with pytest.raises(api.FwError, match="search"):
         api.validate(str(path))

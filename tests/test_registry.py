@@ -76,6 +76,7 @@ name: with-extra
 streams:
   wrench: {{modality: wrench, encoders: [standardize, {{extra-scale: {{factor: 2.0}}}}, pool]}}
 head: {{mlp: {{hidden: [16]}}}}
+search: null
 """)
     run = fw_subprocess("run", study, "--set", "protocol.seeds=1", "--set", "train.epochs=3", env=env, cwd=tmp_path)
     assert run.returncode == 0, run.stderr

@@ -83,12 +83,12 @@ def test_majority_vote_gives_state_and_case_levels():
 
 @pytest.mark.parametrize("head", ["gru", "rnn"])
 def test_other_recurrent_heads_run(head):
-    result = run(uci_study(f"head={head}", name="uci_lp1_lstm.yaml"), console=None)
+    result = run(uci_study(f"head={head}", "search=null", name="uci_lp1_lstm.yaml"), console=None)  # its search is the lstm's
     assert 0 <= result.summary["case"]["f1_weighted"]["mean"] <= 1
 
 
 def test_mlp_on_pooled_statistics_runs_and_learns():
-    result = run(uci_study("streams.wrench.encoders=[standardize, pool]", "head={mlp: {hidden: [64]}}",
+    result = run(uci_study("streams.wrench.encoders=[standardize, pool]", "head={mlp: {hidden: [64]}}", "search=null",
                            "train.epochs=60", "train.lr=3e-3"), console=None)
     # four classes: chance is about 0.25; pooled force/torque statistics separate LP1 well
     assert result.summary["case"]["f1_weighted"]["mean"] > 0.5
