@@ -34,7 +34,7 @@ from .contract import Detector, Features, FitEncoder, optional
 from .episodes import Episode
 from .errors import FwError
 from .messages import Message, chunk_stream, episode_messages, tick_batches
-from .steppers import RowwiseEncoder, concat_features, online_of
+from .steppers import RowwiseEncoder, online_of, push_chain
 
 EULER = 0.5772156649015329
 
@@ -65,13 +65,7 @@ class Feed:
     def _rows(self, name: str, final: bool) -> np.ndarray | None:
         msgs, self.pending[name] = self.pending[name], []
         item: Any = chunk_stream(self.modality[name], msgs) if msgs else None
-        for stepper in self.steppers[name]:
-            out = stepper.push(item) if item is not None else None
-            if final:
-                out = concat_features(out, optional(stepper, "finish")())
-            item = out
-            if item is None and not final:
-                return None
+        item = push_chain(self.steppers[name], item, final)
         if item is None:
             return None
         if not isinstance(item, Features):

@@ -16,7 +16,7 @@ import numpy as np
 from .contract import Features, FitEncoder, FitHead, Fusion, optional
 from .decision import majority_vote
 from .messages import Message, chunk_stream
-from .steppers import PrefixEncoder, PrefixFusion, PrefixHead, concat_features, model_online, online_of, row_count
+from .steppers import PrefixEncoder, push_chain, PrefixFusion, PrefixHead, concat_features, model_online, online_of, row_count
 
 class BackgroundEncoding:
     """One stream's fit encoders in a worker thread, off the decision tick (for a stream whose stepper says
@@ -146,15 +146,7 @@ class OnlineSession:
         encoders = self.encoders[name]
         if not encoders:
             return self.pipe._raw_features(name, item) if item is not None else None
-        for enc_online, enc in zip(encoders, self.pipe.fit_encoders[name]):
-            out = None
-            if item is not None:
-                out = enc.transform(item) if isinstance(item, Features) and item.kind == "vector" else enc_online.push(item)
-            if final:
-                out = concat_features(out, optional(enc_online, "finish")())
-            item = out
-            if item is None and not final:
-                return None
+        item = push_chain(encoders, item, final, self.pipe.fit_encoders[name])
         if item is not None and not isinstance(item, Features):
             item = self.pipe._raw_features(name, item)
         return item

@@ -178,6 +178,23 @@ class PrefixHead:
         return np.eye(self.n)[np.asarray(self.head.predict_steps([self.prefix])[0], dtype=int)]
 
 
+def push_chain(steppers: list[Any], item: Any, final: bool, encoders: list[Any] | None = None) -> Any:
+    """One tick of a stream through its fit encoders' steppers: each gives its new output to the next, and at the end
+    of the stream (``final``) each also gives what only the end releases. None when a stepper has nothing yet. With
+    ``encoders`` (the steppers' encoders), a vector reaching an encoder is transformed, not pushed."""
+    for i, stepper in enumerate(steppers):
+        out = None
+        if item is not None:
+            vector = encoders is not None and isinstance(item, Features) and item.kind == "vector"
+            out = encoders[i].transform(item) if vector else stepper.push(item)
+        if final:
+            out = concat_features(out, optional(stepper, "finish")())
+        item = out
+        if item is None and not final:
+            return None
+    return item
+
+
 def online_of(component: Any, default: Callable[[Any], Any], interface: type[Interface]) -> Any:
     """The component's own stepper (``online()`` of its contract ``interface``), else ``default(component)``."""
     stepper = optional(component, "online", interface)()
