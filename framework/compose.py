@@ -207,10 +207,7 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
                  next(iter(streams.values())).grid_cells if fusion is None and len(streams) == 1 else None)
     htags = head.tags
     if htags.get("input", "sequence") != head_input and htags.get("input") != "any":
-        raise _refuse(study, "head", f"head '{head.name}' takes {htags.get('input')}s, but "
-                                     f"{'the fusion' if fusion else 'the stream'} gives a {head_input}"
-                                     + (" (a per-step head needs sequence features: use early-window fusion or a "
-                                        "sequence encoder)" if htags.get("steps") else ""))
+        raise _refuse(study, "head", _head_mismatch(study, head, head_input, fusion, streams))
     steps = study.decision == "majority-vote"
     if steps and not htags.get("steps"):
         raise _refuse(study, "decision", f"majority-vote needs a head that labels every step; '{head.name}' gives one "
@@ -239,6 +236,31 @@ def compose(study: Study, registry: Registry | None = None) -> Plan:
                                             f"{'decision: majority-vote' if steps else ''}: use a neural head with "
                                             "decision: episode")
     return Plan(study, dataset, streams, fusion, fusion_side, head, steps, _detect_plan(registry, study, streams))
+
+
+def _head_mismatch(study: Study, head: Step, given: str, fusion: Step | None, streams: dict[str, StreamPlan]) -> str:
+    """Why the head cannot read what reaches it, naming what gives it (the fusion, or the one stream's chain and the
+    encoder that turned it into a vector) and what to change."""
+    takes = head.tags.get("input")
+    if fusion is not None:
+        return (f"head '{head.name}' takes {takes}s, but the fusion '{fusion.name}' gives a {given}"
+                + (" (a per-step head needs sequence features: use early-window fusion)" if head.tags.get("steps")
+                   else ""))
+    (sname, plan), = streams.items()
+    chain = [r.name for r in study.streams[sname].encoders]
+    text = f"head '{head.name}' takes {takes}s, but stream '{sname}' gives a {given}"
+    if chain:
+        text += f" (its encoders: [{', '.join(chain)}])"
+    pooled = next((chain[i] for i, kind in enumerate(plan.outputs) if kind == given
+                   and (i == 0 or plan.outputs[i - 1] != given)), None) if given == "vector" else None
+    if pooled is not None:
+        return text + (f"; '{pooled}' pools the sequence into one vector: take it out of streams.{sname}.encoders, "
+                       f"or use a head that takes vectors (mlp)")
+    if takes == "vector" and given == "sequence":
+        return text + f"; end streams.{sname}.encoders with an encoder that pools it into one vector (pool)"
+    if head.tags.get("steps"):
+        return text + " (a per-step head needs sequence features: use early-window fusion or a sequence encoder)"
+    return text
 
 
 def _detect_plan(registry: Registry, study: Study, streams: dict[str, StreamPlan]) -> DetectPlan | None:

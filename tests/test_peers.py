@@ -131,7 +131,7 @@ def test_a_bad_peer_config_is_refused_in_one_line(params, says, tmp_path):
 
 
 def test_a_tree_head_on_a_sequence_is_refused_before_any_work():
-    with pytest.raises(FwError, match="head 'random-forest' takes vectors, but the stream gives a sequence"):
+    with pytest.raises(FwError, match="head 'random-forest' takes vectors, but stream 'wrench' gives a sequence"):
         compose(load_study(ROOT / "studies" / "uci_base.yaml", ["head=random-forest"]))
     with pytest.raises(FwError, match="head 'hydra' takes sequences"):
         compose(load_study(ROOT / "studies" / "uci_base.yaml", ["head=hydra", "streams.wrench.encoders=[pool]"]))
