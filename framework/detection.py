@@ -9,7 +9,8 @@ and calibrated on are the rows it sees on the robot. A detector with ``input: pr
 class probabilities each tick and gives its own threshold.
 
 **Calibration** (:func:`fit_detection`): the safe training episodes are cut into ``detect.folds`` folds; each fold's
-episodes are scored by the detector fitted without them, and the highest score of each (its *maximum*: the score
+episodes are scored by the detector fitted without them (its streams' encoders too: their statistics are part of
+its fit), and the highest score of each (its *maximum*: the score
 that decides whether the episode would have raised an alarm) is kept. A detector whose scores keep their scale from
 one fit to the next (tag ``refit``, the default) is then fitted on every fit episode; one whose scale moves (a
 network trained from a random start) runs as fitted without the first fold, calibrated on that fold alone. The threshold is the value those held-out
@@ -235,16 +236,21 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
         raise FwError(f"detect: the train split has {len(safe)} safe episode(s); a detector is fitted and calibrated "
                       "on safe executions: give the data set more safe episodes")
     fit_eps = safe if fit_on == "safe" else list(train)
-    encoders, dims = _fit_encoders(plan.streams, fit_eps)
-    fitted = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=encoders,
-                             dims=dims)
-    rows = {e.id: fitted.rows(e) for e in fit_eps}
+
+    def featurize(eps: list[Episode], also: list[Episode]) -> tuple[FittedDetection, dict[str, Any]]:
+        """The streams' fit encoders fitted on ``eps`` (never on a held-out fold: their statistics are part of the
+        detector's fit), and the feed's rows of ``eps`` and ``also`` through them."""
+        encoders, dims = _fit_encoders(plan.streams, eps)
+        made = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=encoders,
+                               dims=dims)
+        return made, {e.id: made.rows(e) for e in eps + also}
+
     rng = np.random.default_rng([seed, 23])
     order = rng.permutation(len(safe))
     k = max(2, min(spec.folds, len(safe)))
     folds = [set(safe[i].id for i in order[f::k]) for f in range(k)]
 
-    def fit_on_eps(eps: list[Episode]) -> Any:
+    def fit_on_eps(eps: list[Episode], rows: dict[str, Any]) -> Any:
         det = make()
         try:
             det.fit([rows[e.id][1] for e in eps], np.array([index[e.label] for e in eps]),
@@ -257,11 +263,13 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
         return det
 
     maxima, tick_scores = [], []
-    first: tuple[Any, list[float]] | None = None
+    first: tuple[FittedDetection, list[float]] | None = None
     for f, held in enumerate(folds):
         if lines:
             lines.phase(f"detector '{step.name}': calibration fold {f + 1} of {k}")
-        det = fit_on_eps([e for e in fit_eps if e.id not in held])
+        kept = [e for e in fit_eps if e.id not in held]
+        made, rows = featurize(kept, [e for e in safe if e.id in held])
+        det = fit_on_eps(kept, rows)
         fold_maxima = []
         for e in safe:
             if e.id in held:
@@ -271,15 +279,17 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
                 tick_scores.extend(finite.tolist())
         maxima.extend(fold_maxima)
         if f == 0:
-            first = (det, fold_maxima)
+            made.detector = det
+            first = (made, fold_maxima)
         if not step.tags.get("refit", True):  # one split: the detector fitted without fold 0, calibrated on it
             break
     assert first is not None
     if step.tags.get("refit", True):
-        fitted.detector = fit_on_eps(fit_eps)
+        fitted, rows = featurize(fit_eps, [])
+        fitted.detector = fit_on_eps(fit_eps, rows)
         how = "refit"
-    else:
-        fitted.detector, maxima = first[0], first[1]
+    else:  # the detector and its streams' encoders as fitted without fold 0
+        fitted, maxima = first
         how = "fitted without the held-out fold"
     threshold, method = threshold_for(np.asarray(maxima), spec.false_alarms)
     onset_level = float(np.percentile(tick_scores, 95)) if tick_scores else threshold

@@ -121,6 +121,28 @@ def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_ep
     assert alarms <= 11, alarms
 
 
+def test_a_held_out_safe_episode_reaches_neither_the_detector_nor_its_encoders_before_it_is_scored(grip_set,
+                                                                                                   monkeypatch):
+    import fw.framework.detection as detection
+    fits: list[set[str]] = []
+    real = detection._fit_encoders
+
+    def spy(streams, episodes):
+        fits.append({e.id for e in episodes})
+        return real(streams, episodes)
+
+    monkeypatch.setattr(detection, "_fit_encoders", spy)
+    pipe, _ = _fitted(grip_set, "hmm-monitor")
+    train = open_dataset(grip_set).episodes[:40]
+    safe = {e.id for e in train if e.label == "safe"}
+    *folds, final = fits
+    # one fit per calibration fold, then the refit on every fit episode (hmm-monitor: each to its onset)
+    assert len(folds) == 4 and final == {e.id for e in train}
+    held = [final - f for f in folds]  # what each fold's encoders were not fitted on: that fold's safe episodes
+    assert all(h and h <= safe for h in held) and set().union(*held) == safe and sum(map(len, held)) == len(safe)
+    assert pipe.detection.calibration["held_out_episodes"] == len(safe)
+
+
 def test_threshold_for_takes_the_conformal_quantile_or_a_gumbel_beyond_every_maximum():
     m = np.arange(1.0, 101.0)
     value, method = threshold_for(m, 0.05)
