@@ -65,6 +65,7 @@ nav:
       - The plugin contract: reference/contract.md
       - Python API: reference/api.md
       - On-disk data format: reference/data-format.md
+      - Modules of framework/: reference/modules.md
   - Explanation:
       - Architecture: explanation/architecture.md
       - The thesis' two frameworks in fw: explanation/thesis.md

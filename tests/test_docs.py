@@ -270,3 +270,18 @@ def test_the_comparison_how_tos_study_validates(tmp_path, monkeypatch):
     (tmp_path / "my_methods.yaml").write_text(study)
     monkeypatch.chdir(tmp_path)
     assert set(fw.validate("my_methods.yaml")["variants"]) == {"LSTM", "GRU", "logistic regression on pooled statistics"}
+
+
+def test_framework_imports_go_one_way_and_a_cycle_would_be_caught(tmp_path):
+    gen = _module(DOCS / "gen_reference.py")
+    graph = gen.framework_imports()
+    assert {"runner", "pipeline", "contract", "api"} <= set(graph) and "errors" in graph["runner"]
+    assert gen.import_cycles(graph) == [], "framework/ has an import cycle: see docs/reference/modules.md"
+    (tmp_path / "a.py").write_text("from .b import x\n")
+    (tmp_path / "b.py").write_text("def f():\n    from fw.framework.a import y\n")
+    (tmp_path / "c.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .a import z\n")
+    small = gen.framework_imports(tmp_path)
+    assert small == {"a": {"b"}, "b": {"a"}, "c": set()}  # a function's import counts, an annotation's does not
+    assert gen.import_cycles(small) == [["a", "b"]]
+    page = _generated()["reference/modules.md"]
+    assert "## Layer 0" in page and "| `runner` |" in page and "Import cycles" not in page
