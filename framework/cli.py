@@ -60,7 +60,7 @@ def _check_plugins(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from .compose import compose, resolved
-    from .runner import check_before_work
+    from .preflight import check_before_work
     study = _study(args)
     plan = compose(study)
     preview, notes = check_before_work(plan)

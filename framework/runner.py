@@ -22,13 +22,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from . import report
 from .artifacts import HISTORY_KEYS, explain_run, read_rows, resolved_yaml, run_artifacts, split_artifacts, write_rows
 from .compose import Plan, compose, resolved
-from .contract import optional
-from .episodes import DataPreview, EpisodeSet, kind_of
+from .episodes import DataPreview, EpisodeSet
 from .errors import DataError, StudyError
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
-from .protocol import Split, check_protocol, described, splits
+from .protocol import Split, described, splits
+from .preflight import check_data, preflight
 from .provenance import environment
 from .study import Study
 from .studyfile import flatten
@@ -75,49 +75,6 @@ def config_hash(study: Study) -> str:
 def is_main_process() -> bool:
     """False in the extra processes that DDP launches: they train, they do not report."""
     return int(os.environ.get("LOCAL_RANK", "0")) == 0 and int(os.environ.get("NODE_RANK", "0")) == 0
-
-
-def preflight(plan: Plan) -> None:
-    """Components that can tell up front that they will fail (missing weights, say) do so before any work."""
-    for stream in plan.streams.values():
-        for step in (*stream.fit, *stream.neural):
-            optional(step.make(), "preflight")()
-
-
-def check_data(plan: Plan, preview: DataPreview) -> list[str]:
-    """What `fw run` refuses about the data, for `fw validate` (from a preview) and `fw run` (from the episodes):
-    no episodes, fewer than two classes, a modality a stream reads that the data lacks, splits it cannot give."""
-    study = plan.study
-    if not preview.labels:
-        raise DataError(f"{preview.where} holds no episodes")
-    present = sorted(set(preview.labels))
-    if len(present) < 2:
-        raise DataError(f"{preview.where} has episodes of one class only ({present[0]}); telling anomalies apart "
-                        "needs at least two classes")
-    for name, stream in plan.streams.items():
-        if stream.modality not in preview.modalities:
-            kind = kind_of(stream.modality)
-            second = (f" (a second {kind} sensor is a stream {kind}.QUALIFIER that the data set must record)"
-                      if kind != stream.modality else "")
-            raise DataError(f"stream '{name}' reads '{stream.modality}', which the episodes of {preview.where} do not "
-                            f"all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'}); remove the "
-                            f"stream or choose another modality{second}")
-    for name, stream in (plan.detect.streams.items() if plan.detect is not None else ()):
-        if stream.modality not in preview.modalities:
-            raise DataError(f"detect.streams.{name} reads '{stream.modality}', which the episodes of {preview.where} "
-                            f"do not all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'})")
-    return check_protocol(study.protocol, preview.labels, preview.groups,
-                          study.train.val_fraction if plan.neural else None, preview.where, preview.safe_class)
-
-
-def check_before_work(plan: Plan) -> tuple[DataPreview | None, list[str]]:
-    """Everything `fw run` would refuse, without training: the components' own preflight, then the data (when its
-    source can preview it: a simulator that has not simulated yet previews its plan)."""
-    preflight(plan)
-    found = optional(plan.dataset.make(), "preview")(plan.study.base_dir)
-    if found is None:
-        return None, []
-    return found, check_data(plan, found)
 
 
 def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[EpisodeSet, list[tuple[str, str]]]:

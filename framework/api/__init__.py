@@ -163,7 +163,7 @@ def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracki
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     """`fw validate --print`: the composition is checked (FwError if not) and the resolved study returned."""
     from fw.framework.compose import compose, resolved
-    from fw.framework.runner import check_before_work
+    from fw.framework.preflight import check_before_work
     from fw.framework.studyfile import variant_studies
     from fw.framework.searchspace import check_space
     s = _load(study, set)
