@@ -43,8 +43,17 @@ EULER = 0.5772156649015329
 class Feed:
     """The rows a stream-reading detector sees: one per tick, each stream's new rows summed up (mean, max)."""
 
-    def __init__(self, streams: dict[str, Any], encoders: dict[str, list[Any]], dims: dict[str, int]):
+    def __init__(self, streams: dict[str, Any], encoders: dict[str, list[Any]], dims: dict[str, int],
+                 record: bool = False, inputs: dict[str, tuple[int, list[list[Any]]]] | None = None):
+        """``record``: keep, for every tick, what each stream's chain gives after each of its encoders
+        (``recorded[name][tick][k]``: after the first k + 1). ``inputs``: stream -> (j, such a record): the
+        stream's chain starts at encoder j from what the record says the first j gave, its messages unread (the
+        same rows: each stepper sees the same items in the same order)."""
         self.names = sorted(streams)
+        self.record = record
+        self.recorded: dict[str, list[list[Any]]] = {n: [] for n in self.names}
+        self.inputs = inputs or {}
+        self.ticks = 0
         self.modality = {n: streams[n].modality for n in self.names}
         self.dims = dims
         self.steppers = {n: [online_of(e, RowwiseEncoder, FitEncoder) for e in encoders[n]] for n in self.names}
@@ -65,8 +74,20 @@ class Feed:
 
     def _rows(self, name: str, final: bool) -> np.ndarray | None:
         msgs, self.pending[name] = self.pending[name], []
-        item: Any = chunk_stream(self.modality[name], msgs) if msgs else None
-        item = push_chain(self.steppers[name], item, final)
+        steppers = self.steppers[name]
+        if name in self.inputs:
+            j, record = self.inputs[name]
+            item = push_chain(steppers[j:], record[self.ticks][j - 1], final) if j else None
+        else:
+            item = chunk_stream(self.modality[name], msgs) if msgs else None
+            if self.record:
+                after = []
+                for stepper in steppers:
+                    item = push_chain([stepper], item, final)
+                    after.append(item)
+                self.recorded[name].append(after)
+            else:
+                item = push_chain(steppers, item, final)
         if item is None:
             return None
         if not isinstance(item, Features):
@@ -81,12 +102,14 @@ class Feed:
             if rows is not None:
                 self.held[name] = np.concatenate([rows.mean(axis=0), rows.max(axis=0)])
             parts.append(self.held[name])
+        self.ticks += 1
         return np.concatenate(parts)
 
 
-def replay(episode: Episode, make_feed: Any, tick: float) -> tuple[np.ndarray, np.ndarray]:
-    """An episode's tick times and rows (T x D), as the feed gives them online."""
-    feed = make_feed()
+def replay(episode: Episode, make_feed: Any, tick: float, feed: Feed | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """An episode's tick times and rows (T x D), as the feed gives them online (``feed``: this one, else a new
+    one from ``make_feed``)."""
+    feed = feed if feed is not None else make_feed()
     times, rows = [], []
     for t, batch, last in tick_batches(episode_messages(episode, feed.modalities), tick):
         for msg in batch:
@@ -183,9 +206,15 @@ class Watch:
         return float(self.times[i])
 
 
-def _fit_encoders(streams: dict[str, Any], episodes: list[Episode]) -> tuple[dict[str, list[Any]], dict[str, int]]:
-    """The detector's streams' fit encoders, fitted on ``episodes``; the dimension of each stream's rows."""
-    encoders, dims = {}, {}
+def _fit_encoders(streams: dict[str, Any], episodes: list[Episode], base: "_Fit | None" = None,
+                  keep: bool = False) -> "_Fit":
+    """The detector's streams' fit encoders, fitted on ``episodes``; the dimension of each stream's rows.
+
+    ``base``: a fit of the same streams on episodes that include these (every calibration fold's are a subset of
+    the fit episodes). An encoder that comes out of this fit with the same state as base's, after encoders that all
+    did, is the same function (a state is all a loaded encoder has): its outputs are taken from base's instead of
+    computed again. ``keep``: keep each encoder's output of each episode, for later fits to take."""
+    fit = _Fit({}, {}, {}, {})
     for name, plan in streams.items():
         encs = [s.make() for s in plan.fit]
         items: list[Any] = []
@@ -195,12 +224,41 @@ def _fit_encoders(streams: dict[str, Any], episodes: list[Episode]) -> tuple[dic
                 raise FwError(f"detect: episode '{ep.id}' has no '{plan.modality}' stream for the detector's stream "
                               f"'{name}' (it has {', '.join(ep.streams)})")
             items.append(stream)
-        for enc in encs:
+        agree = 0 if base is None else None  # None: every encoder so far agrees with base's
+        kept: list[dict[str, Any]] = []
+        for i, enc in enumerate(encs):
             enc.fit(items, episodes)
-            items = [enc.transform(x) for x in items]
+            if agree is None and base is not None and _same_state(enc.state(), base.encoders[name][i].state()):
+                items = [base.outputs[name][i][ep.id] for ep in episodes]
+            else:
+                agree = i if agree is None else agree
+                items = [enc.transform(x) for x in items]
+            if keep:
+                kept.append({ep.id: x for ep, x in zip(episodes, items)})
         first = items[0] if isinstance(items[0], Features) else Features.from_stream(items[0])
-        encoders[name], dims[name] = encs, int(first.dim)
-    return encoders, dims
+        fit.encoders[name], fit.dims[name], fit.outputs[name] = encs, int(first.dim), kept
+        fit.agree[name] = len(encs) if agree is None else agree
+    return fit
+
+
+@dataclass
+class _Fit:
+    """The detector's streams' encoders as :func:`_fit_encoders` fitted them."""
+
+    encoders: dict[str, list[Any]]
+    dims: dict[str, int]
+    outputs: dict[str, list[dict[str, Any]]]  # with keep: per stream, per encoder, episode id -> its output
+    agree: dict[str, int]  # per stream: how many leading encoders came out as base's (0 without a base)
+
+
+def _same_state(a: Any, b: Any) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same_state(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.shape(a) == np.shape(b) and np.array_equal(a, b))
+    return type(a) is type(b) and bool(a == b)
 
 
 def _onset_index(times: np.ndarray, onset: float | None) -> int | None:
@@ -237,13 +295,30 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
                       "on safe executions: give the data set more safe episodes")
     fit_eps = safe if fit_on == "safe" else list(train)
 
+    # the encoders fitted on every fit episode, and each episode's rows through them; each tick's items after each
+    # encoder are recorded, so that a fold whose leading encoders come out the same starts from them
+    base = _fit_encoders(plan.streams, fit_eps, keep=True)
+    full = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=base.encoders,
+                           dims=base.dims)
+    base_rows, records = {}, {}
+    for e in fit_eps:
+        feed = Feed(plan.streams, base.encoders, base.dims, record=True)
+        base_rows[e.id], records[e.id] = replay(e, None, tick, feed), feed.recorded
+
     def featurize(eps: list[Episode], also: list[Episode]) -> tuple[FittedDetection, dict[str, Any]]:
         """The streams' fit encoders fitted on ``eps`` (never on a held-out fold: their statistics are part of the
         detector's fit), and the feed's rows of ``eps`` and ``also`` through them."""
-        encoders, dims = _fit_encoders(plan.streams, eps)
-        made = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=encoders,
-                               dims=dims)
-        return made, {e.id: made.rows(e) for e in eps + also}
+        fold = _fit_encoders(plan.streams, eps, base)
+        made = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams,
+                               encoders=fold.encoders, dims=fold.dims)
+        if all(fold.agree[n] == len(p.fit) for n, p in plan.streams.items()):
+            return made, {e.id: base_rows[e.id] for e in eps + also}  # every encoder as base's: the same rows
+        rows = {}
+        for e in eps + also:
+            feed = Feed(plan.streams, fold.encoders, fold.dims,
+                        inputs={n: (j, records[e.id][n]) for n, j in fold.agree.items() if j})
+            rows[e.id] = replay(e, None, tick, feed)
+        return made, rows
 
     rng = np.random.default_rng([seed, 23])
     order = rng.permutation(len(safe))
@@ -285,8 +360,8 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
             break
     assert first is not None
     if step.tags.get("refit", True):
-        fitted, rows = featurize(fit_eps, [])
-        fitted.detector = fit_on_eps(fit_eps, rows)
+        fitted = full
+        fitted.detector = fit_on_eps(fit_eps, base_rows)
         how = "refit"
     else:  # the detector and its streams' encoders as fitted without fold 0
         fitted, maxima = first

@@ -127,20 +127,30 @@ def test_a_held_out_safe_episode_reaches_neither_the_detector_nor_its_encoders_b
     fits: list[set[str]] = []
     real = detection._fit_encoders
 
-    def spy(streams, episodes):
+    def spy(streams, episodes, *rest, **named):
         fits.append({e.id for e in episodes})
-        return real(streams, episodes)
+        return real(streams, episodes, *rest, **named)
 
     monkeypatch.setattr(detection, "_fit_encoders", spy)
     pipe, _ = _fitted(grip_set, "hmm-monitor")
     train = open_dataset(grip_set).episodes[:40]
     safe = {e.id for e in train if e.label == "safe"}
-    *folds, final = fits
-    # one fit per calibration fold, then the refit on every fit episode (hmm-monitor: each to its onset)
+    final, *folds = fits
+    # the fit on every fit episode (hmm-monitor: each to its onset), then one per calibration fold
     assert len(folds) == 4 and final == {e.id for e in train}
     held = [final - f for f in folds]  # what each fold's encoders were not fitted on: that fold's safe episodes
     assert all(h and h <= safe for h in held) and set().union(*held) == safe and sum(map(len, held)) == len(safe)
     assert pipe.detection.calibration["held_out_episodes"] == len(safe)
+
+
+def test_a_fold_reuses_the_outputs_of_encoders_it_fits_alike_and_gets_the_rows_it_would_compute(grip_set,
+                                                                                                monkeypatch):
+    import fw.framework.detection as detection
+    reused, _ = _fitted(grip_set, "onset-classifier")  # channels comes out alike in every fold, standardize not
+    monkeypatch.setattr(detection, "_same_state", lambda a, b: False)  # every fold computes every output itself
+    computed, _ = _fitted(grip_set, "onset-classifier")
+    assert reused.detection.calibration["maxima"] == computed.detection.calibration["maxima"]
+    assert reused.detection.threshold == computed.detection.threshold
 
 
 def test_threshold_for_takes_the_conformal_quantile_or_a_gumbel_beyond_every_maximum():
