@@ -8,8 +8,12 @@ is told through ``notes`` — nothing half-written.
 """
 from __future__ import annotations
 
+import csv
+import io
+import math
 import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -18,7 +22,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from .episodes import Episode
-from .dataformat import MANIFEST, DatasetWriter, check_out_folder, read_manifest
+from .dataformat import MANIFEST, DatasetWriter, check_out_folder, read_manifest, read_text
 from .errors import DataError
 
 
@@ -36,6 +40,56 @@ def load_map(path: Path, model: type[BaseModel]) -> Any:
         return model.model_validate(raw or {})
     except ValidationError as exc:
         raise DataError(str(study_error(path, exc, model=model))) from None
+
+
+@dataclass
+class LabelRow:
+    """One row of a labels CSV: its line, the episode it names, its label and onset, and every cell (stripped)."""
+
+    line: int
+    key: str
+    label: str
+    onset: float | None
+    cells: dict[str, str]
+
+
+def onset_seconds(text: str | None, where: str) -> float | None:
+    """An onset as given (a CSV cell, ``--onset``): None when empty, else a finite number of seconds >= 0."""
+    if text is None or str(text).strip() == "":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataError(f"{where}: onset {text!r} is not a number of seconds") from None
+    if not math.isfinite(value) or value < 0:
+        raise DataError(f"{where}: onset {text!r} must be a finite number of seconds >= 0")
+    return value
+
+
+def read_labels(path: Path, keys: tuple[str, ...], need_label: bool = True) -> list[LabelRow]:
+    """A labels CSV (UTF-8, a header line; an episode column — the first of ``keys`` that a row fills —, ``label``
+    and an optional ``onset`` in seconds), the one reader of every importer. Refused in one line naming the file
+    (and the line): no such file, no ``label`` column, an onset that is not a finite number of seconds >= 0, and
+    with ``need_label`` a row without a label."""
+    if not path.is_file():
+        raise DataError(f"labels {path}: no such file")
+    with io.StringIO(read_text(path), newline="") as f:
+        reader = csv.DictReader(f)
+        header = [h.strip() for h in reader.fieldnames or [] if h]
+        if "label" not in header:
+            raise DataError(f"{path.name}: needs a header line with a 'label' column and one of {', '.join(keys)} "
+                            f"(it has: {', '.join(header) or 'nothing'})")
+        out = []
+        for n, raw in enumerate(reader, 2):
+            cells = {k.strip(): (v or "").strip() for k, v in raw.items() if k and isinstance(v, (str, type(None)))}
+            if not any(cells.values()):
+                continue
+            where = f"{path.name} line {n}"
+            if need_label and not cells.get("label"):
+                raise DataError(f"{where}: no label")
+            key = next((cells[k] for k in keys if cells.get(k)), "")
+            out.append(LabelRow(n, key, cells.get("label", ""), onset_seconds(cells.get("onset"), where), cells))
+    return out
 
 
 def episode_id(text: str) -> str:

@@ -1,6 +1,7 @@
 """Importers (ROS 1 and ROS 2 bags, video/GIF/WAV/CSV files) and `fw predict` on new episodes."""
 from __future__ import annotations
 
+import re
 import json
 import wave
 from pathlib import Path
@@ -164,6 +165,7 @@ def test_labels_from_an_annotations_csv(fw, tmp_path):
     ("missing-topic", "no topic /nope (for 'frames'); the bag has: "),
     ("wrong-type", "topic /ft is geometry_msgs/msg/WrenchStamped, but 'frames' needs one of"),
     ("unknown-annotation", "an annotation for 'run9', which is not among the bags given"),
+    ("onset-not-a-number", "ann.csv line 2: onset 'soon' is not a number of seconds"),
     ("undecodable-image", "image 0 on /camera/image_raw cannot be decoded"),
 ])
 def test_import_errors_are_named_and_leave_nothing_behind(fw, tmp_path, case, expected):
@@ -194,6 +196,9 @@ def test_import_errors_are_named_and_leave_nothing_behind(fw, tmp_path, case, ex
         changes["streams"] = {**MAP["streams"], "frames": {"topic": "/ft"}}
     if case == "unknown-annotation":
         (tmp_path / "ann.csv").write_text("bag,label,onset\nrun9,LOC,1.0\n")
+        changes["labels"] = {"csv": "ann.csv"}
+    if case == "onset-not-a-number":  # the rosbag importer's own copy of the CSV reading let this through as a traceback
+        (tmp_path / "ann.csv").write_text("bag,label,onset\nrun1,LOC,soon\n")
         changes["labels"] = {"csv": "ann.csv"}
     code, _, err = fw("data", "import", "rosbag", good, *bags, "--out", tmp_path / "ds",
                       "--map", write_map(tmp_path, **changes))
@@ -312,3 +317,26 @@ def test_saved_models_load_without_pickles(tmp_path):
     torch.load(model / "model.pt", weights_only=True)
     np.load(model / "encoders.npz", allow_pickle=False)
     json.loads((model / "pipeline.json").read_text())
+
+
+@pytest.mark.parametrize("text, says", [
+    ("episode,onset\na,1\n", "needs a header line with a 'label' column"),
+    ("episode,label,onset\na,LOC,-1\n", "x.csv line 2: onset '-1' must be a finite number of seconds >= 0"),
+    ("episode,label,onset\na,LOC,inf\n", "x.csv line 2: onset 'inf' must be a finite number"),
+    ("episode,label,onset\na,,1\n", "x.csv line 2: no label"),
+])
+def test_the_one_labels_csv_reader_refuses_in_one_line(tmp_path, text, says):
+    from fw.framework.errors import DataError
+    from fw.framework.importing import read_labels
+    (tmp_path / "x.csv").write_text(text)
+    with pytest.raises(DataError, match=re.escape(says)):
+        read_labels(tmp_path / "x.csv", ("episode",))
+    with pytest.raises(DataError, match="no such file"):
+        read_labels(tmp_path / "gone.csv", ("episode",))
+
+
+def test_the_labels_csv_reader_strips_cells_skips_blank_rows_and_takes_the_first_key_given(tmp_path):
+    from fw.framework.importing import read_labels
+    (tmp_path / "x.csv").write_text("bag , episode,label,onset\n,run2 , LOC ,0.5\n,,,\nrun1,,safe,\n")
+    rows = read_labels(tmp_path / "x.csv", ("bag", "episode"))
+    assert [(r.line, r.key, r.label, r.onset) for r in rows] == [(2, "run2", "LOC", 0.5), (4, "run1", "safe", None)]

@@ -32,7 +32,7 @@ from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
-from fw.framework.importing import episode_id
+from fw.framework.importing import episode_id, onset_seconds, read_labels
 
 VIDEO = {".gif", ".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v"}
 AUDIO = {".wav"}
@@ -180,15 +180,6 @@ def build(files: list[Path], csv_modalities: dict[str, Path], eid: str, label: s
     return Episode(eid, label, streams, onset=onset, meta=meta)
 
 
-def _onset(text: str, where: str) -> float | None:
-    if text is None or str(text).strip() == "":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise DataError(f"{where}: onset {text!r} is not a number of seconds") from None
-
-
 class FilesImporter:
     """Episodes from video/GIF, WAV and CSV files, one from the command line or many from a labels CSV."""
 
@@ -231,27 +222,20 @@ class FilesImporter:
             extra[modality] = Path(file)
         first = (args.files or list(extra.values()))[0]
         yield build(list(args.files), extra, episode_id(args.id or first.stem), args.label,
-                    _onset(args.onset, "--onset"), args.audio_rate or None)
+                    onset_seconds(args.onset, "--onset"), args.audio_rate or None)
 
     def _from_labels(self, labels: Path, audio_rate: int | None) -> Iterable[Episode]:
-        if not labels.is_file():
-            raise DataError(f"{labels}: no such file")
-        with io.StringIO(read_text(labels), newline="") as f:
-            rows = list(csv.DictReader(f))
-        if not rows or "label" not in rows[0]:
-            raise DataError(f"{labels}: needs a header with at least 'label' and one file column")
+        rows = read_labels(labels, ("id", "episode"), need_label=False)
         base = labels.parent
-        for n, row in enumerate(rows, 2):
-            row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
-            files = [base / row[c] for c in MEDIA_COLUMNS if row.get(c)]
-            csvs = {c: base / v for c, v in row.items()
+        for row in rows:
+            files = [base / row.cells[c] for c in MEDIA_COLUMNS if row.cells.get(c)]
+            csvs = {c: base / v for c, v in row.cells.items()
                     if v and c not in (*MEDIA_COLUMNS, "id", "episode", "label", "onset")}
-            eid = row.get("id") or row.get("episode") or (files[0].stem if files else f"row{n}")
+            eid = row.key or (files[0].stem if files else f"row{row.line}")
             try:
-                yield build(files, csvs, episode_id(eid), row["label"] or "unlabeled",
-                            _onset(row.get("onset"), f"{labels.name} line {n}"), audio_rate)
+                yield build(files, csvs, episode_id(eid), row.label or "unlabeled", row.onset, audio_rate)
             except DataError as exc:
-                raise DataError(f"{labels.name} line {n}: {exc}") from None
+                raise DataError(f"{labels.name} line {row.line}: {exc}") from None
 
 
 @hookimpl

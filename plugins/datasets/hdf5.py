@@ -23,9 +23,7 @@ the clock and where labels come from::
 from __future__ import annotations
 
 import argparse
-import csv
 import fnmatch
-import io
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -33,10 +31,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fw.framework.contract import hookimpl
-from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream, storage_of
 from fw.framework.errors import DataError
-from fw.framework.importing import episode_id, load_map as load_yaml_map
+from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels
 
 
 class _Strict(BaseModel):
@@ -141,18 +138,7 @@ class Hdf5Importer:
             return {}
         path = Path(mapping.labels.csv)
         path = path if path.is_absolute() else base / path
-        if not path.is_file():
-            raise DataError(f"annotations {path} not found")
-        out = {}
-        with io.StringIO(read_text(path), newline="") as f:
-            for n, row in enumerate(csv.DictReader(f), 2):
-                key = (row.get("episode") or "").strip()
-                onset = (row.get("onset") or "").strip()
-                try:
-                    out[key] = ((row.get("label") or "").strip(), float(onset) if onset else None)
-                except ValueError:
-                    raise DataError(f"{path.name} line {n}: onset {onset!r} is not a number of seconds") from None
-        return out
+        return {row.key: (row.label, row.onset) for row in read_labels(path, ("episode",))}
 
     def _all(self, files: list[Path], mapping: Hdf5Map, annotations: dict) -> Iterator[Episode]:
         import h5py

@@ -28,7 +28,6 @@ onto the camera clock), the per-frame class -> ``annotation.label`` (its index i
 from __future__ import annotations
 
 import argparse
-import csv
 import io
 import json
 import math
@@ -42,10 +41,10 @@ from typing import Any, Iterator
 import numpy as np
 
 from fw.framework.contract import hookimpl
-from fw.framework.dataformat import inside, read_text
+from fw.framework.dataformat import inside
 from fw.framework.episodes import Episode, EpisodeSet, Stream, camera_streams, closest, kind_of, storage_of
 from fw.framework.errors import DataError
-from fw.framework.importing import episode_id
+from fw.framework.importing import episode_id, read_labels
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -495,7 +494,6 @@ def _sizes(frames: list[np.ndarray]) -> str | None:
 
 def _image(value: Any, root: Path, key: str, index: int) -> np.ndarray:
     """One frame of an ``image`` feature: a struct of PNG/JPEG ``bytes`` (or a ``path`` inside the dataset)."""
-    import io
     from PIL import Image
     try:
         if isinstance(value, dict) and value.get("bytes"):
@@ -530,20 +528,12 @@ def _selection(text: str | None, available: list[int]) -> set[int]:
 
 
 def _annotations(path: Path, indices: set[int]) -> dict[int, tuple[str, float | None]]:
-    if not path.is_file():
-        raise DataError(f"{path}: no such file")
     out: dict[int, tuple[str, float | None]] = {}
-    with io.StringIO(read_text(path), newline="") as f:
-        for n, row in enumerate(csv.DictReader(f), 2):
-            key = (row.get("episode_index") or row.get("episode") or "").strip()
-            try:
-                index = int(key)
-                onset = (row.get("onset") or "").strip()
-                out[index] = ((row.get("label") or "").strip(), float(onset) if onset else None)
-            except ValueError:
-                raise DataError(f"{path.name} line {n}: episode_index {key!r} or onset is not a number") from None
-            if not out[index][0]:
-                raise DataError(f"{path.name} line {n}: no label")
+    for row in read_labels(path, ("episode_index", "episode")):
+        try:
+            out[int(row.key)] = (row.label, row.onset)
+        except ValueError:
+            raise DataError(f"{path.name} line {row.line}: episode_index {row.key!r} is not a number") from None
     missing = sorted(indices - set(out))
     if missing:
         raise DataError(f"{path.name}: no label for episode {missing[0]} (columns episode_index,label,onset)")

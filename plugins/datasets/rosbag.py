@@ -20,7 +20,6 @@ Every stream keeps its own message timestamps, as seconds from the bag's first m
 from __future__ import annotations
 
 import argparse
-import csv
 import io
 from pathlib import Path
 from typing import Any, Iterator, Literal
@@ -28,11 +27,10 @@ from typing import Any, Iterator, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream, kind_of
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
-from fw.framework.importing import episode_id, load_map as load_yaml_map, relative
+from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels, relative
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
 AUDIO_TYPES = {"audio_common_msgs/msg/AudioData", "audio_common_msgs/msg/AudioDataStamped"}
@@ -139,18 +137,13 @@ class RosbagImporter:
             return {}
         path = Path(bag_map.labels.csv)
         path = path if path.is_absolute() else base / path
-        if not path.is_file():
-            raise DataError(f"annotations {path} not found")
         names = {b.name: b for b in bags} | {b.stem: b for b in bags}
         out: dict[str, tuple[str, float | None]] = {}
-        with io.StringIO(read_text(path), newline="") as f:
-            for n, row in enumerate(csv.DictReader(f), 2):
-                key = (row.get("bag") or row.get("episode") or "").strip()
-                if key not in names:
-                    raise DataError(f"{path.name} line {n}: an annotation for '{key}', which is not among the bags "
-                                    f"given ({', '.join(sorted(b.name for b in bags))})")
-                onset = (row.get("onset") or "").strip()
-                out[names[key].name] = ((row.get("label") or "").strip(), float(onset) if onset else None)
+        for row in read_labels(path, ("bag", "episode")):
+            if row.key not in names:
+                raise DataError(f"{path.name} line {row.line}: an annotation for '{row.key}', which is not among the "
+                                f"bags given ({', '.join(sorted(b.name for b in bags))})")
+            out[names[row.key].name] = (row.label, row.onset)
         return out
 
     def _episode(self, bag: Path, bag_map: BagMap, store: Any, annotations: dict) -> Episode:
