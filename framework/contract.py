@@ -17,7 +17,7 @@ built-in components are registered the very same way::
 against this contract at once (``fw.framework.registry.contract_problem``): the kind is known, the tags
 are words of :data:`TAGS`, the factory defines the required methods of its kind's interface for its
 ``trainer`` (the interface's own body does not count) with the arguments the interface gives them, and
-the config is strict (``extra="forbid"``, so a misspelt option is an error). The factory is called with
+the config is strict (``extra="forbid"``, so a misspelt option is an error: derive it from :class:`Config`). The factory is called with
 one validated config instance and returns the component; a factory that is a plain function is checked on
 what it returns, when it is first built. A factory may also be given as an import path
 (``"package.module:Class"``): its module is then imported only when the component is built or checked,
@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Literal, Protocol
 
 import numpy as np
 import pluggy
+from pydantic import BaseModel, ConfigDict
 
 from .episodes import Episode, EpisodeSet, Stream, storage_of
 
@@ -51,6 +52,13 @@ if TYPE_CHECKING:
 PROJECT = "fw"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
+
+
+class Config(BaseModel):
+    """The base of every component's config: strict (``extra="forbid"``), so a misspelt option is an error, not a
+    default silently kept. ``class MyHeadConfig(Config): hidden: int = Field(64, ge=1)``."""
+
+    model_config = ConfigDict(extra="forbid")
 
 
 # ---- hooks ------------------------------------------------------------------------------------

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 import pluggy
-from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from . import contract
-from .contract import KINDS, REQUIRED as REQUIRED_TAG, TAGS
+from .contract import KINDS, Config, REQUIRED as REQUIRED_TAG, TAGS
 from .errors import RegistryError, shown
 
 
@@ -30,10 +30,8 @@ class _Required:
 REQUIRED = _Required()
 
 
-class NoConfig(BaseModel):
+class NoConfig(Config):
     """Config of a component without parameters."""
-
-    model_config = ConfigDict(extra="forbid")
 
 
 @dataclass(frozen=True)
@@ -171,7 +169,8 @@ def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict
         return f"{what}: config={config!r} is not a pydantic model class"
     if config.model_config.get("extra") != "forbid":
         return (f"{what}: its config {config.__name__} is not strict, so a misspelt option would be ignored; "
-                "set model_config = ConfigDict(extra=\"forbid\") on it")
+                "derive it from fw.framework.contract.Config (or set model_config = "
+                "ConfigDict(extra=\"forbid\") on it)")
     problem = defaults_problem(config)
     return f"{what}: {problem}" if problem else None
 

@@ -34,7 +34,8 @@ MISTAKES = {
               "    registry.add('encoder', 'loose-enc', Loose, config=LooseCfg,\n"
               "                 tags={'input': 'sequence', 'output': 'same', 'trainer': 'fit'})\n",
               "loose-pkg: encoder 'loose-enc': its config LooseCfg is not strict, so a misspelt option would be "
-              "ignored; set model_config = ConfigDict(extra=\"forbid\") on it"),
+              "ignored; derive it from fw.framework.contract.Config (or set model_config = "
+              "ConfigDict(extra=\"forbid\") on it)"),
 }
 
 
@@ -269,3 +270,17 @@ def test_fw_plugins_check_fails_with_the_failing_line(tmp_path):
     assert "FAIL encoder leaky: padded steps (mask False) do not change the output (values on padded steps " \
            "(mask False) changed the output)" in result.stdout
     assert "Traceback" not in result.stdout + result.stderr
+
+
+def test_the_contracts_config_base_is_strict_and_every_shipped_config_derives_from_it():
+    from pydantic import ValidationError
+    from fw.framework.contract import Config
+    from fw.framework.registry import load_registry
+
+    class Mine(Config):
+        factor: float = 1.0
+
+    with pytest.raises(ValidationError, match="Extra inputs are not permitted"):
+        Mine(factr=2.0)
+    loose = sorted(f"{c.kind} {c.name}" for c in load_registry() if not issubclass(c.config, Config))
+    assert not loose, loose

@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 
-class CusumConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class CusumConfig(Config):
     slack: float = Field(1.0, ge=0, description="the drift a normal execution may show per tick (in stds)")
 
 

@@ -9,7 +9,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 
 
 class CenterConfig(BaseModel):
@@ -44,8 +44,7 @@ class Center:
         return item if isinstance(item, Features) else Features.from_stream(item)
 
 
-class LinearPoolConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LinearPoolConfig(Config):
     out: int = Field(16, ge=1, description="the size of the episode vector")
 
 

@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict
 from torch import nn
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 
 
-class GatedConcatConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class GatedConcatConfig(Config):
+    pass
 
 
 class _Gates(nn.Module):

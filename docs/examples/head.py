@@ -4,14 +4,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 
-class CentroidConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class CentroidConfig(Config):
     temperature: float = Field(1.0, gt=0, description="softmax temperature over minus the distances")
 
 
@@ -46,8 +45,7 @@ class Centroid:
         self.centroids = np.load(folder / "centroids.npy", allow_pickle=False)
 
 
-class LinearHeadConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LinearHeadConfig(Config):
     dropout: float = Field(0.2, ge=0, lt=1, description="dropout before the linear layer")
 
 

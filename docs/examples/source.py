@@ -11,14 +11,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 from fw.framework.messages import LiveEpisode, Message
 
 
-class GripperCsvConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class GripperCsvConfig(Config):
     path: str = Field(description="a CSV with the columns t, opening, force (t in s from the task's start)")
     follow: bool = Field(False, description="keep reading while the file grows (a live logger), until --seconds")
     seconds: float = Field(30.0, gt=0, description="how long the task runs at most")

@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import FwError
 from fw.framework.openset import softmax
 
@@ -36,8 +36,7 @@ def linear_arrays(model: Any, n_classes: int, n_features: int) -> tuple[np.ndarr
     return coef, intercept
 
 
-class LogregConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LogregConfig(Config):
     C: float = Field(1.0, gt=0, description="inverse regularisation strength")
     class_weight: bool = Field(True, description="balanced class weights")
     max_iter: int = Field(2000, ge=10, description="iterations of the solver")

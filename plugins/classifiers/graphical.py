@@ -25,14 +25,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import DataError
 
 
-class HmmConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class HmmConfig(Config):
     covariance: Literal["diag", "spherical"] = Field("diag", description="the Gaussian emissions' covariance per "
                                                      "state")
     em_iter: int = Field(5, ge=0, description="Baum-Welch iterations after the supervised start (0: none)")
@@ -231,8 +230,7 @@ class IpcaHmm(Hmm):
             self.mean, self.basis, self.scale = z["ipca.mean"], z["ipca.basis"], z["ipca.scale"]
 
 
-class CrfConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class CrfConfig(Config):
     algorithm: Literal["lbfgs", "arow"] = Field("lbfgs", description="CRFsuite training algorithm")
     max_iterations: int = Field(100, ge=1, description="training iterations of python-crfsuite")
     c1: float = Field(0.0, ge=0, description="L1 regularisation (lbfgs)")

@@ -4,13 +4,12 @@ Registering imports no torch: each factory is an import path, imported when the 
 checked, so that `fw plugins` and `fw validate` start at once."""
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class MlpConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MlpConfig(Config):
     hidden: list[int] = Field(default_factory=lambda: [256], description="widths of the hidden layers")
     dropout: float = Field(0.4, ge=0, lt=1, description="dropout between the dense layers")
 

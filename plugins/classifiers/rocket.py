@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import FwError
 from fw.plugins.classifiers.classical import LinearHead
 
@@ -130,8 +130,7 @@ def _arrays_tuple(prefix: str, arrays: dict[str, np.ndarray]) -> tuple:
     return tuple(arrays[f"{prefix}{i}"] for i in range(int(arrays[f"{prefix}n"])))
 
 
-class MiniRocketConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MiniRocketConfig(Config):
     kernels: int = Field(10000, ge=84, description="number of features (MiniRocket's n_kernels)")
     max_dilations: int = Field(32, ge=1, description="max dilations per kernel")
     seed: int | None = Field(None, description="none: the split's seed")
@@ -167,8 +166,7 @@ class MiniRocket(_Rocket):
         self.transform.parameters = _arrays_tuple("param", arrays)
 
 
-class MultiRocketConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MultiRocketConfig(Config):
     kernels: int = Field(1000, ge=84, description="MultiRocket's n_kernels (aeon's default 6250; features are about "
                                                   "8 times as many)")
     max_dilations: int = Field(32, ge=1, description="max dilations per kernel")
@@ -211,8 +209,7 @@ class MultiRocket(_Rocket):
         self.transform._n_jobs = 1
 
 
-class HydraConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class HydraConfig(Config):
     kernels: int = Field(8, ge=1, description="kernels per group (aeon's n_kernels)")
     groups: int = Field(64, ge=2, description="competing groups (aeon's n_groups); features are 4 x kernels x groups "
                                               "per dilation")

@@ -5,13 +5,12 @@ Registering imports no torch: each factory is an import path, imported when the 
 checked, so that `fw plugins` and `fw validate` start at once."""
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class RecurrentConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class RecurrentConfig(Config):
     hidden: int = Field(128, ge=1, description="units of each recurrent layer")
     layers: int = Field(2, ge=1, description="recurrent layers")
     dropout: float = Field(0.0, ge=0, lt=1, description="between recurrent layers and before the output layer")

@@ -5,13 +5,12 @@ Registering imports no torch: each factory is an import path, imported when the 
 checked, so that `fw plugins` and `fw validate` start at once."""
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class TransformerConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class TransformerConfig(Config):
     layers: int = Field(4, ge=1, description="encoder layers")
     heads: int = Field(2, ge=1, description="attention heads per layer")
     d_model: int = Field(128, ge=2, description="width of the encoder (a multiple of heads)")

@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import FwError
 from fw.framework.openset import softmax
 
@@ -117,8 +117,7 @@ class _TreeHead:
 MaxFeatures = Literal["sqrt", "log2", "all"] | float
 
 
-class ForestConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ForestConfig(Config):
     n_estimators: int = Field(500, ge=1, le=5000, description="trees")
     max_features: MaxFeatures = Field("sqrt", description="features tried at each split: sqrt, log2, all, or a share "
                                                           "in (0, 1]")
@@ -173,8 +172,7 @@ class RandomForest(_TreeHead):
         return self.trees.value[leaves].mean(axis=1)
 
 
-class BoostingConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class BoostingConfig(Config):
     learning_rate: float = Field(0.1, gt=0, le=1, description="shrinkage of each tree's contribution")
     max_iter: int = Field(200, ge=1, le=10000, description="boosting rounds (trees per class)")
     max_leaf_nodes: int | None = Field(15, ge=2, description="leaves of each tree (none: unbounded)")

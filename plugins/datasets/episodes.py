@@ -3,15 +3,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 from fw.framework.episodes import DataPreview, EpisodeSet
 from fw.framework.dataformat import open_dataset, preview_dataset
 
 
-class EpisodesConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class EpisodesConfig(Config):
     path: str = Field(description="folder with dataset.json (relative to the study file)")
 
 

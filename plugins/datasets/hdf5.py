@@ -28,16 +28,16 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 from fw.framework.episodes import Episode, Stream, storage_of
 from fw.framework.errors import DataError
 from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Strict(Config):
+    pass
 
 
 class ArrayMap(_Strict):

@@ -25,11 +25,11 @@ from pathlib import Path
 from typing import Any, Iterator, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from fw.framework.episodes import Episode, Stream, kind_of
 from fw.framework.errors import DataError
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels, relative
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
@@ -44,8 +44,8 @@ AUDIO_MSGDEFS = {
 }
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Strict(Config):
+    pass
 
 
 class TopicMap(_Strict):

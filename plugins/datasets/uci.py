@@ -13,20 +13,19 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
 from fw.framework.dataformat import read_text
 from fw.framework.episodes import DataPreview, Episode, EpisodeSet, Stream
 from fw.framework.errors import DataError
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 CHANNELS = ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
 WINDOW_S = 0.315
 PROBLEMS = ("lp1", "lp2", "lp3", "lp4", "lp5")
 
 
-class UciConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class UciConfig(Config):
     root: str = Field("../../shared/data/uci-robot-execution-failures",
                       description="folder holding lpN.data.txt (relative to the study file)")
     problems: list[str] = Field(default_factory=lambda: ["lp1"], description="any of lp1..lp5")

@@ -18,15 +18,14 @@ import warnings
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 from .scaling import Scaler, safe_rows
 
 
-class HmmMonitorConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class HmmMonitorConfig(Config):
     states: int = Field(10, ge=2, le=100, description="hidden states of the left-right HMM (the task's phases)")
     em_iter: int = Field(20, ge=1, le=500, description="Baum-Welch iterations")
     min_covar: float = Field(0.05, gt=0, description="smallest variance of a feature in a state (scaled rows)")

@@ -18,15 +18,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 from .scaling import Scaler
 
 
-class OnsetConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class OnsetConfig(Config):
     C: float = Field(0.05, gt=0, description="inverse L2 strength of the logistic regression")
     baseline: int = Field(10, ge=1, le=1000, description="ticks whose mean is the episode's start (the change is "
                                                           "measured from it; 10: the first second at 0.1 s)")

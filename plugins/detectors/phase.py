@@ -17,15 +17,14 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 from .scaling import Scaler, safe_rows
 
 
-class PhaseKnnConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PhaseKnnConfig(Config):
     tolerance: int = Field(10, ge=0, le=10000, description="how many ticks a normal execution's row may lie from "
                                                            "the tick to count as the same phase (10: 1 s at 0.1 s)")
     smooth: int = Field(3, ge=1, le=100, description="the score is the smallest distance of the last N ticks")

@@ -10,13 +10,12 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 
-class RuleConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class RuleConfig(Config):
     threshold: float = Field(0.8, gt=0, le=1, description="probability the most probable anomaly class needs")
     persistence: int = Field(3, ge=1, le=1000, description="consecutive ticks it needs it")
 

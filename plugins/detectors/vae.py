@@ -17,15 +17,14 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 from .scaling import Scaler, safe_rows
 
 
-class LstmVaeConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LstmVaeConfig(Config):
     window: int = Field(10, ge=2, le=500, description="rows per window (10: 1 s at 0.1 s ticks)")
     hidden: int = Field(32, ge=2, le=1024, description="LSTM units of the encoder and the decoder")
     latent: int = Field(8, ge=1, le=256, description="dimensions of the latent code")

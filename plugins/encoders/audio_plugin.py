@@ -5,16 +5,15 @@ Registering imports no torch: each factory is an import path, imported when the 
 checked, so that `fw plugins` and `fw validate` start at once."""
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
 SOUND_CLASSES = ("drop", "ego-noise", "no-sound")  # in priority order (thesis §5.3.1.1)
 
 
-class MfccConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MfccConfig(Config):
     sample_rate: int = Field(16000, ge=4000, description="audio is resampled to this rate first")
     frame_ms: float = Field(32.0, gt=1, description="analysis window")
     hop_ms: float | None = Field(None, gt=0, description="hop between frames (default: half a frame)")
@@ -22,8 +21,7 @@ class MfccConfig(BaseModel):
     n_mels: int = Field(40, ge=8, le=256, description="mel bands the MFCC are computed from")
 
 
-class MfccCnnConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MfccCnnConfig(Config):
     channels: list[int] = Field(default_factory=lambda: [16, 32, 32, 64], min_length=1,
                                 description="output channels of the convolution layers (4 in the thesis)")
     kernel: list[int] = Field(default_factory=lambda: [3, 3], min_length=2, max_length=2,
@@ -40,8 +38,7 @@ class MfccCnnConfig(BaseModel):
         return self
 
 
-class SoundClassesConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class SoundClassesConfig(Config):
     mfcc: MfccConfig = Field(default_factory=MfccConfig, description="the MFCC of the fragments the SVM classifies")
     window: float = Field(0.3, gt=0.02, description="length of the audio fragments classified at test time (s)")
     hop: float = Field(0.15, gt=0.01, description="step between fragments (s)")

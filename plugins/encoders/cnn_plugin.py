@@ -7,13 +7,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import Field, model_serializer
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class CnnConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class CnnConfig(Config):
     weights: str = Field("imagenet", description="imagenet | none | path to a state_dict file")
     frozen: bool = Field(True, description="fixed (cached) features; false: trained with the model")
     image_size: int = Field(224, ge=32, le=512, description="frames are centre-cropped and resized to this")

@@ -4,14 +4,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.steppers import StatelessRowwise
 
 
-class FramePixelsConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class FramePixelsConfig(Config):
     size: int = Field(16, ge=2, le=256, description="frames are resized to size x size")
     grayscale: bool = Field(False, description="one channel instead of three")
 

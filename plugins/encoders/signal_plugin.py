@@ -7,37 +7,32 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class ChannelsConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ChannelsConfig(Config):
     names: list[str] = Field(min_length=1, description="columns of the table stream to keep, in this order")
 
 
-class StandardizeConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class StandardizeConfig(Config):
     eps: float = Field(1e-6, gt=0, description="added to each channel's std (a constant channel stays finite)")
 
 
-class PcaConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PcaConfig(Config):
     components: int = Field(256, ge=1, description="principal components kept (at most the train split's rows and "
                             "the input's features)")
     whiten: bool = Field(False, description="scale every component to unit variance on the train split")
 
 
-class PoolConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PoolConfig(Config):
     stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
         default_factory=lambda: ["mean", "std", "min", "max", "last"],
         description="the statistics of every channel over the steps, side by side")
 
 
-class DeltaConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class DeltaConfig(Config):
     keep: bool = Field(True, description="keep each step's features beside their change")
     after_s: float = Field(0.0, ge=0, description="the reference is the first step this many seconds into the stream "
                            "(a camera's first frames may come before the scene is set or its exposure has settled); "
@@ -49,8 +44,7 @@ class DeltaConfig(BaseModel):
         "step instead of 2 x N x channels (2 x channels instead of N x channels without keep)"))
 
 
-class Conv1dConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class Conv1dConfig(Config):
     channels: list[int] = Field(default_factory=lambda: [32, 64], min_length=1, description="conv layer widths")
     kernel: int = Field(5, ge=1, description="width of every conv layer's kernel (steps)")
     out: int = Field(64, ge=1, description="size of the output vector")

@@ -26,9 +26,9 @@ from collections import Counter
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import DataError
 from fw.framework.steppers import RowwiseEncoder, StatelessRowwise
 
@@ -37,8 +37,7 @@ SLOT_FEATURES = ("present", "exists_yes", "exists_no", "exists_unknown", "moved"
                  "on_offset", "below")
 
 
-class SymbolicConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class SymbolicConfig(Config):
     slots_per_role: int = Field(2, ge=1, le=16, description="object slots per role")
     max_roles: int = Field(4, ge=1, le=16, description="roles with slots (the most frequent in the train split)")
 
@@ -127,8 +126,7 @@ class Symbolic:
         self.phases, self.skills, self.roles = list(state["phases"]), list(state["skills"]), list(state["roles"])
 
 
-class GripperSymbolsConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class GripperSymbolsConfig(Config):
     threshold: float = Field(0.05, gt=0, description="opening below this is 'closed' (m)")
     range: float = Field(0.08, gt=0, description="full opening of the gripper (m)")
     force_max: float = Field(35.0, gt=0, description="force of a full grip (N)")

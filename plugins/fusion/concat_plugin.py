@@ -5,13 +5,12 @@ Registering imports no torch: each factory is an import path, imported when the 
 checked, so that `fw plugins` and `fw validate` start at once."""
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Registrar, hookimpl
+from fw.framework.contract import Config, Registrar, hookimpl
 
 
-class LateConcatConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LateConcatConfig(Config):
     stream_dropout: float = Field(
         0.0, ge=0.0, lt=1.0,
         description="ModDrop (Neverova et al., TPAMI 2016): while training, each stream's vector of an episode is "

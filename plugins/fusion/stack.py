@@ -19,9 +19,9 @@ import warnings
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import DataError, FwError
 from fw.framework.openset import softmax
 from fw.plugins.classifiers.classical import linear_arrays
@@ -29,8 +29,7 @@ from fw.plugins.classifiers.classical import linear_arrays
 FLOOR = 1e-4
 
 
-class LateStackConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LateStackConfig(Config):
     C: list[float] = Field([0.01, 0.1, 1.0], min_length=1, max_length=20,
                            description="inverse regularisation strengths tried for each stream's logistic regression; "
                                        "each stream keeps the one with the least out-of-fold log-loss on the train split")

@@ -13,15 +13,14 @@ The fused step is [base features, event one-hots, closest readings] in the order
 from __future__ import annotations
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from fw.framework.contract import Features, hookimpl
+from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.episodes import closest
 from fw.framework.errors import CompositionError
 
 
-class EarlyWindowConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class EarlyWindowConfig(Config):
     ws: float = Field(2.0, ge=0, description="window size (s): an event reaches observations within +-ws")
     base: str | None = Field(None, description="stream whose observations are the steps (default: the first)")
     events: list[str] | None = Field(None, description="streams of class events spread by priority "

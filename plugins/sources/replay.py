@@ -7,16 +7,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from fw.framework.dataformat import EPISODE_FILE, MANIFEST, read_episode, read_manifest
 from fw.framework.errors import DataError
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 from fw.framework.messages import LiveEpisode, episode_messages
 
 
-class ReplayConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ReplayConfig(Config):
     path: str = Field(description="an episode folder (with episode.json), or a data set folder with --episode")
     episode: str | None = Field(None, description="the episode id, when path is a data set")
     audio_chunk_s: float = Field(0.05, gt=0, le=1.0, description="audio arrives in chunks of this length (s)")

@@ -18,14 +18,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from fw.framework.cache import cache_root
 from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
 from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
                                      preview_dataset, read_manifest, write_episode)
 from fw.framework.errors import DataError
-from fw.framework.contract import hookimpl
+from fw.framework.contract import Config, hookimpl
 
 from .interpreter import InterpreterNoise
 
@@ -44,8 +44,7 @@ Interpreter = Literal["perfect", "realistic"]
 Proportions = Literal["table-6.1", "table-5.1", "uniform"]
 
 
-class SimConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class SimConfig(Config):
     episodes: int = Field(70, ge=1, description="episodes in the set; with fewer than about 50, proportions: uniform "
                           "(Table 6.1's shares leave the rarest classes one or two episodes, which a stratified split "
                           "refuses)")

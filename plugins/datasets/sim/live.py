@@ -20,8 +20,9 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
+from fw.framework.contract import Config
 from fw.framework.dataformat import MANIFEST, read_manifest
 from fw.framework.errors import DataError
 from fw.framework.messages import LiveEpisode, Message
@@ -31,8 +32,7 @@ from . import Camera, recorded
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
 
-class LiveSimConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class LiveSimConfig(Config):
     seed: int = Field(0, description="the seed of `fw data simulate --seed SEED` whose scene to act out")
     label: str | None = Field(None, description="the class to act out (default: drawn by the seed from the model's "
                                                 "classes)")
