@@ -46,7 +46,7 @@ class FrameSequence(Sequence[np.ndarray]):
     def __len__(self) -> int:
         return len(self.paths)
 
-    def __getitem__(self, index):  # type: ignore[override]
+    def __getitem__(self, index):  # type: ignore[override]  # one method for Sequence's int and slice overloads
         if isinstance(index, slice):
             return FrameSequence(self.paths[index])
         from PIL import Image

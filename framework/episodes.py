@@ -126,10 +126,10 @@ class LazyStream(Stream):
             self._loaded = self._loader()
         return self._loaded
 
-    times = property(lambda self: self._get().times)  # type: ignore[assignment]
-    data = property(lambda self: self._get().data)  # type: ignore[assignment]
-    rate = property(lambda self: self._get().rate)  # type: ignore[assignment]
-    columns = property(lambda self: self._get().columns)  # type: ignore[assignment]
+    times = property(lambda self: self._get().times)  # type: ignore[assignment]  # a field of Stream, read lazily
+    data = property(lambda self: self._get().data)  # type: ignore[assignment]  # a field of Stream, read lazily
+    rate = property(lambda self: self._get().rate)  # type: ignore[assignment]  # a field of Stream, read lazily
+    columns = property(lambda self: self._get().columns)  # type: ignore[assignment]  # a field of Stream, read lazily
 
 
 @dataclass
@@ -219,7 +219,7 @@ class EpisodeSet:
     @property
     def groups(self) -> list[str] | None:
         groups = [e.group for e in self.episodes]
-        return None if any(g is None for g in groups) else groups  # type: ignore[return-value]
+        return None if any(g is None for g in groups) else [g for g in groups if g is not None]
 
     def without_repeats(self) -> tuple["EpisodeSet", list[str]]:
         """The set without its repeated recordings (the first of identical ones kept), and the ids dropped."""

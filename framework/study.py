@@ -126,8 +126,8 @@ class TrainSpec(_Strict):
                                           "many epochs the final fit trains on small sets")
     gradient_clip: float | None = Field(None, gt=0, description="clip the gradients' norm to this value (default: no "
                                         "clipping)")
-    accelerator: Literal[ACCELERATORS] = Field("cpu", description="Lightning's accelerator")  # type: ignore[valid-type]
-    strategy: Literal[STRATEGIES] = Field("auto", description="Lightning's strategy; ddp: several processes")  # type: ignore[valid-type]
+    accelerator: Literal[ACCELERATORS] = Field("cpu", description="Lightning's accelerator")  # type: ignore[valid-type]  # pydantic reads a tuple's Literal
+    strategy: Literal[STRATEGIES] = Field("auto", description="Lightning's strategy; ddp: several processes")  # type: ignore[valid-type]  # as above
     devices: int | str = Field(1, description="Lightning's devices: a count >= 1, -1 (all), 'auto', or "
                                               "indices such as '0,1'")
     num_nodes: int = Field(1, ge=1, le=1024, description="Lightning's num_nodes: machines that train one model "

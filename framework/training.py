@@ -286,7 +286,7 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
     try:
         for epoch in range(epochs):
             trainer.current_epoch = epoch
-            history.on_train_epoch_start(trainer, lit)  # type: ignore[arg-type]
+            history.on_train_epoch_start(trainer, lit)  # type: ignore[arg-type]  # the lean loop's stand-in Trainer
             loss_mean, kept = _EpochMean(), []
             for batch in _batches(train_loader):
                 def closure(batch: dict[str, Any] = batch) -> torch.Tensor:
@@ -311,7 +311,7 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
                 lit.train()
                 metrics.update(val_loss=val_loss.value(), val_acc=val_acc.value())
             trainer.callback_metrics = metrics
-            history.on_train_epoch_end(trainer, lit)  # type: ignore[arg-type]
+            history.on_train_epoch_end(trainer, lit)  # type: ignore[arg-type]  # the lean loop's stand-in Trainer
             if bar is not None:
                 bar.set_postfix({k: f"{float(v):.3f}" for k, v in metrics.items()}, refresh=False)
                 bar.update()

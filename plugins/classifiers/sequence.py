@@ -21,11 +21,16 @@ before it, only encoders tagged ``cells: keep`` between); the module checks the 
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn
 
 from fw.framework.errors import FwError
 from fw.plugins.classifiers.sequence_plugin import RecurrentConfig
+
+if TYPE_CHECKING:
+    from fw.framework.steppers import PrefixStepper
 
 CELLS = {"lstm": nn.LSTM, "gru": nn.GRU, "rnn": nn.RNN}
 
@@ -93,12 +98,12 @@ class RecurrentModule(nn.Module):
             x = self.in_drop(x)
         return self.project(x) if self.project is not None else x
 
-    def online(self) -> "RecurrentStepper":
+    def online(self) -> "RecurrentStepper | PrefixStepper":
         """Tick by tick: the hidden state carried from one push to the next (a bidirectional network runs on
         the prefix instead)."""
         if self.rnn.bidirectional:
             from fw.framework.steppers import PrefixStepper
-            return PrefixStepper(self)  # type: ignore[return-value]
+            return PrefixStepper(self)
         return RecurrentStepper(self)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:

@@ -269,7 +269,7 @@ class _Unlabelled(RosbagImporter):
         try:
             return super()._label(bag, bag_map, annotations, label_msgs, t0)
         except DataError:  # a bag to watch need not say what happened in it
-            return None, None  # type: ignore[return-value]
+            return None, None  # type: ignore[return-value]  # unlabelled: a live episode's label is None
 
 
 class RosbagSource:
