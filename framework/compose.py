@@ -78,6 +78,42 @@ class Plan:
     def neural(self) -> bool:
         return self.head.trainer == "lightning"
 
+    # What a pipeline needs of the study, read here: the pipeline reads its plan only, never the study's schema.
+    @property
+    def train(self) -> Any:
+        """The study's ``train:`` settings (TrainSpec)."""
+        return self.study.train
+
+    @property
+    def decision(self) -> str:
+        return self.study.decision
+
+    @property
+    def vote(self) -> str:
+        return self.study.vote
+
+    @property
+    def multi_label(self) -> Any:
+        """The study's ``multi_label:`` (None: one class per episode)."""
+        return self.study.multi_label
+
+    @property
+    def unknown_score(self) -> tuple[str, float] | None:
+        """The open-set score and quantile the protocol asks for (``protocol.unknown``/``unknown_score``), or None."""
+        protocol = self.study.protocol
+        if not (protocol.unknown or protocol.unknown_score):
+            return None
+        return protocol.unknown_score or "msp", protocol.unknown_quantile
+
+    @property
+    def detect_tick(self) -> float:
+        """Seconds between the detector's rows: ``detect.tick``, else ``evaluate.online.tick``, else 0.1."""
+        study = self.study
+        if study.detect is not None and study.detect.tick is not None:
+            return float(study.detect.tick)
+        online = study.evaluate.online if study.evaluate is not None else None
+        return float(online.tick) if online is not None else 0.1
+
 
 def _resolve(registry: Registry, study: Study, kind: str, ref: ComponentRef, where: str,
              params_where: str | None = None) -> Step:

@@ -113,7 +113,7 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan]
         count = len({k.split(".")[1] for k in state if k.startswith("members.")})
         if count:
             from .model import Ensemble
-            multi = pipe.plan.study.multi_label
+            multi = pipe.plan.multi_label
             pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
                                   sigmoid=multi is not None and multi.mode == "sigmoid")
         pipe.model.load_state_dict(state)

@@ -184,7 +184,7 @@ class Pipeline:
     def with_prefixes(self, train: list[Episode]) -> list[Episode]:
         """The training episodes and ``train.prefixes`` random prefixes of each (seeded), each labelled with what had
         happened by its end: an anomaly episode cut before its onset is a safe one."""
-        k = self.plan.study.train.prefixes
+        k = self.plan.train.prefixes
         if not k:
             return train
         rng = np.random.default_rng([self.seed, 17])
@@ -225,12 +225,10 @@ class Pipeline:
             (X,) = feats.values()
             self.head.fit(X, y, y_steps)
         self.timing["train_s"] = time.perf_counter() - start
-        protocol = self.plan.study.protocol
-        if protocol.unknown or protocol.unknown_score:
+        if self.plan.unknown_score is not None:
             from .openset import UnknownDetector
             # every training episode (train.prefixes' cuts included) informs the class means, neighbours, thresholds
-            self.detector = UnknownDetector(protocol.unknown_score or "msp", protocol.unknown_quantile).fit(
-                *self.logits_embeddings(feats), y)
+            self.detector = UnknownDetector(*self.plan.unknown_score).fit(*self.logits_embeddings(feats), y)
         epochs = [r["epoch_seconds"] for r in self.history if "epoch_seconds" in r]
         self.timing["train_epoch_s"] = float(np.mean(epochs)) if epochs else self.timing["train_s"]
         return self
@@ -238,11 +236,7 @@ class Pipeline:
     @property
     def detect_tick(self) -> float:
         """Seconds between the detector's rows: ``detect.tick``, else ``evaluate.online.tick``, else 0.1."""
-        study = self.plan.study
-        if study.detect is not None and study.detect.tick is not None:
-            return float(study.detect.tick)
-        online = study.evaluate.online if study.evaluate is not None else None
-        return float(online.tick) if online is not None else 0.1
+        return self.plan.detect_tick
 
     def parameters(self) -> dict[str, int]:
         """How many parameters the pipeline has (Table 6.3): in fixed networks its encoders run (a frozen CNN) and
@@ -263,7 +257,7 @@ class Pipeline:
             (np.full(len(episodes), -1), None)
         if self.plan.neural:
             from .model import predict_model
-            multi = self.plan.study.multi_label
+            multi = self.plan.multi_label
             probs = predict_model(self.model, feats, self.plan.steps, sigmoid=multi is not None and multi.mode == "sigmoid")
         else:
             (X,) = feats.values()
@@ -277,13 +271,13 @@ class Pipeline:
                 raise ComponentError(f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
                                      + (" (or the encoders before it: the model's input was checked finite)"
                                         if self.plan.neural else ""))
-        decision = decision_for(self.plan.study.decision) if self.plan.steps else None
-        safe = self.index.get(self.safe_class) if self.plan.study.vote == "anomalies" else None
+        decision = decision_for(self.plan.decision) if self.plan.steps else None
+        safe = self.index.get(self.safe_class) if self.plan.vote == "anomalies" else None
         times = [f.times for f in next(iter(feats.values()))] if self.plan.steps else None
         out = predictions([e.id for e in episodes], y, y_steps, probs, times, decision, safe)
-        if self.plan.study.multi_label is not None:
+        if self.plan.multi_label is not None:
             for p in out:
-                p.labels = decide_set(np.asarray(p.probs), self.plan.study.multi_label.cut, self.index.get(self.safe_class))
+                p.labels = decide_set(np.asarray(p.probs), self.plan.multi_label.cut, self.index.get(self.safe_class))
         if self.detector is not None and episodes:
             scores = self.detector.scores(*self.logits_embeddings(feats))
             for i, p in enumerate(out):
@@ -309,7 +303,7 @@ class Pipeline:
         neural = {} if "fused" in feats else {n: [s.make() for s in p.neural] for n, p in self.plan.streams.items()}
         fusion = self.fusion if self.plan.fusion_side == "lightning" else None
         return ComposedModel(dims, kinds, neural, fusion, self.head, len(self.classes), self.plan.steps,
-                             stream_heads=self.plan.study.train.stream_loss > 0)
+                             stream_heads=self.plan.train.stream_loss > 0)
 
     def label_sets(self, episodes: list[Episode]) -> np.ndarray:
         """N x C: 1 for every class an episode is labelled with (several for simultaneous anomalies)."""
@@ -326,12 +320,12 @@ class Pipeline:
         from .epochs import fit_model
         from .training import TrainSettings
         groups = fold_groups(episodes)
-        multi = self.plan.study.multi_label
+        multi = self.plan.multi_label
         targets: list[Any] = y_steps if y_steps is not None else list(y)
         if multi is not None:  # sigmoid: the indicator rows; scores: the same rows as soft targets summing to 1
             sets = self.label_sets(episodes)
             targets = list(sets if multi.mode == "sigmoid" else sets / sets.sum(axis=1, keepdims=True).clip(min=1))
-        run = TrainSettings(lambda: self.build_model(feats), self.plan.study.train, self.seed, feats, targets,
+        run = TrainSettings(lambda: self.build_model(feats), self.plan.train, self.seed, feats, targets,
                             multi_label=multi.mode if multi else None)
         self.model, self.history, self.world_size, self.notes = fit_model(run, y, groups, len(self.classes),
                                                                           callbacks, lines)
