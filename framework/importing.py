@@ -53,6 +53,20 @@ class LabelRow:
     cells: dict[str, str]
 
 
+def needs(module: str, what: str) -> Any:
+    """``module`` imported, for ``what``; installed without fw's ``import`` extra, one line saying how to add it."""
+    import importlib
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        package = module.split(".")[0]
+        raise DataError(f"{what} needs the package '{PACKAGES.get(package, package)}', which is not installed: "
+                        "pip install 'fw[import]'") from None
+
+
+PACKAGES = {"av": "av (PyAV)", "rosbags": "rosbags", "h5py": "h5py", "pyarrow": "pyarrow"}
+
+
 def onset_seconds(text: str | None, where: str) -> float | None:
     """An onset as given (a CSV cell, ``--onset``): None when empty, else a finite number of seconds >= 0."""
     if text is None or str(text).strip() == "":

@@ -340,3 +340,21 @@ def test_the_labels_csv_reader_strips_cells_skips_blank_rows_and_takes_the_first
     (tmp_path / "x.csv").write_text("bag , episode,label,onset\n,run2 , LOC ,0.5\n,,,\nrun1,,safe,\n")
     rows = read_labels(tmp_path / "x.csv", ("bag", "episode"))
     assert [(r.line, r.key, r.label, r.onset) for r in rows] == [(2, "run2", "LOC", 0.5), (4, "run1", "safe", None)]
+
+
+def test_an_importer_whose_package_is_not_installed_says_how_to_add_it(monkeypatch):
+    import importlib
+    from fw.framework.errors import DataError
+    from fw.framework.importing import needs
+    real = importlib.import_module
+
+    def without_h5py(name, *a, **k):
+        if name.split(".")[0] == "h5py":
+            raise ModuleNotFoundError("No module named 'h5py'")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(importlib, "import_module", without_h5py)
+    with pytest.raises(DataError, match=re.escape("an HDF5 file needs the package 'h5py', which is not installed: "
+                                                  "pip install 'fw[import]'")):
+        needs("h5py", "an HDF5 file")
+    assert needs("json", "a test").dumps([]) == "[]"

@@ -32,7 +32,7 @@ from fw.framework.dataformat import read_text
 from fw.framework.episodes import Episode, Stream
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
-from fw.framework.importing import episode_id, onset_seconds, read_labels
+from fw.framework.importing import episode_id, needs, onset_seconds, read_labels
 
 VIDEO = {".gif", ".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v"}
 AUDIO = {".wav"}
@@ -56,10 +56,7 @@ def read_frames(path: Path) -> Stream:
         except Exception as exc:
             raise DataError(f"{path}: cannot decode the GIF: {exc}") from None
         return Stream("frames", np.array(times), frames)
-    try:
-        import av
-    except ImportError:
-        raise DataError(f"{path}: reading video files needs PyAV: pip install -e '.[video]'") from None
+    av = needs("av", f"{path}: reading a video file")
     try:
         with av.open(str(path)) as container:
             frames, times = [], []

@@ -33,7 +33,7 @@ from pydantic import Field, model_validator
 from fw.framework.contract import Config, hookimpl
 from fw.framework.episodes import Episode, Stream, storage_of
 from fw.framework.errors import DataError
-from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels
+from fw.framework.importing import episode_id, load_map as load_yaml_map, needs, read_labels
 
 
 class _Strict(Config):
@@ -74,7 +74,7 @@ def load_map(path: Path) -> Hdf5Map:
 
 
 def _array(group: Any, key: str, where: str) -> np.ndarray:
-    import h5py
+    h5py = needs("h5py", "an HDF5 file")
     item = group.get(key)
     if not isinstance(item, h5py.Dataset):
         have = []
@@ -141,7 +141,7 @@ class Hdf5Importer:
         return {row.key: (row.label, row.onset) for row in read_labels(path, ("episode",))}
 
     def _all(self, files: list[Path], mapping: Hdf5Map, annotations: dict) -> Iterator[Episode]:
-        import h5py
+        h5py = needs("h5py", "an HDF5 file")
         for path in files:
             try:
                 handle = h5py.File(path, "r")

@@ -44,7 +44,7 @@ from fw.framework.contract import hookimpl
 from fw.framework.dataformat import inside
 from fw.framework.episodes import Episode, EpisodeSet, Stream, camera_streams, closest, kind_of, storage_of
 from fw.framework.errors import DataError
-from fw.framework.importing import episode_id, read_labels
+from fw.framework.importing import episode_id, needs, read_labels
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -58,17 +58,11 @@ AUDIO_RATE = 16000
 
 
 def _pa():
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    return pa, pq
+    return needs("pyarrow", "a LeRobot data set"), needs("pyarrow.parquet", "a LeRobot data set")
 
 
 def _av():
-    try:
-        import av
-    except ImportError:
-        raise DataError("LeRobot videos need PyAV: pip install av") from None
-    return av
+    return needs("av", "a LeRobot data set's videos")
 
 
 def _read_parquet(path: Path, root: Path):
@@ -303,7 +297,7 @@ class LeRobotImporter:
         table = c["tables"][rel]
         if "episode_index" not in table.column_names:
             raise DataError(f"{root.name}: {rel} has no episode_index column")
-        import pyarrow.compute as pc
+        pc = needs("pyarrow.compute", "a LeRobot data set")
         part = table.filter(pc.equal(table["episode_index"], row["episode_index"]))
         if "frame_index" in part.column_names:
             part = part.sort_by("frame_index")

@@ -30,7 +30,7 @@ from pydantic import Field
 from fw.framework.episodes import Episode, Stream, kind_of
 from fw.framework.errors import DataError
 from fw.framework.contract import Config, hookimpl
-from fw.framework.importing import episode_id, load_map as load_yaml_map, read_labels, relative
+from fw.framework.importing import episode_id, load_map as load_yaml_map, needs, read_labels, relative
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
 AUDIO_TYPES = {"audio_common_msgs/msg/AudioData", "audio_common_msgs/msg/AudioDataStamped"}
@@ -76,7 +76,8 @@ def load_map(path: Path) -> BagMap:
 
 
 def _typestore(extra: dict[str, str]):
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    typesys = needs("rosbags.typesys", "a ROS bag")
+    Stores, get_types_from_msg, get_typestore = typesys.Stores, typesys.get_types_from_msg, typesys.get_typestore
     store = get_typestore(Stores.ROS2_HUMBLE)
     types: dict[str, Any] = {}
     for name, text in {**AUDIO_MSGDEFS, **extra}.items():
@@ -147,7 +148,7 @@ class RosbagImporter:
         return out
 
     def _episode(self, bag: Path, bag_map: BagMap, store: Any, annotations: dict) -> Episode:
-        from rosbags.highlevel import AnyReader
+        AnyReader = needs("rosbags.highlevel", "a ROS bag").AnyReader
         if not bag.exists():
             raise DataError(f"{bag}: no such bag")
         try:
