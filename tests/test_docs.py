@@ -285,3 +285,17 @@ def test_framework_imports_go_one_way_and_a_cycle_would_be_caught(tmp_path):
     assert gen.import_cycles(small) == [["a", "b"]]
     page = _generated()["reference/modules.md"]
     assert "## Layer 0" in page and "| `runner` |" in page and "Import cycles" not in page
+
+
+def test_the_readmes_plugin_block_registers_two_heads_that_pass_the_conformance_suite(tmp_path):
+    blocks = [body for lang, body in _blocks((ROOT / "README.md").read_text()) if lang == "python"]
+    (plugin,) = [b for b in blocks if "def fw_register" in b]
+    (tmp_path / "readme_components.py").write_text(plugin)
+    registry = _registered(tmp_path / "readme_components.py")
+    assert {(c.kind, c.name, c.tags["trainer"]) for c in registry} == {("head", "my-centroid", "fit"),
+                                                                       ("head", "my-mean-linear", "lightning")}
+    for component in registry:
+        checks = check_component(registry, component.kind, component.name)
+        failed = [c.line() for c in checks if c.ok is False]
+        assert not failed, "\n".join(failed)
+        assert sum(bool(c.ok) for c in checks) >= 3, [c.line() for c in checks]
