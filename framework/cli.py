@@ -16,7 +16,7 @@ from rich.table import Table
 
 from . import contract
 from .contract import KINDS
-from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError
+from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError, redact
 
 err_console = Console(stderr=True)
 
@@ -626,7 +626,7 @@ def cmd_ui(args: argparse.Namespace) -> int:
     cmd = ui_command(uri, args.port)
     # MLflow's job execution (a Huey consumer and its workers) is off: the UI alone starts in seconds, in < 1 GB
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
-    print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)", flush=True)
+    print(f"MLflow UI for {redact(uri)} on http://127.0.0.1:{args.port} (Ctrl-C to stop)", flush=True)
     return serve_until_stopped(cmd, env)
 
 
@@ -638,7 +638,7 @@ def _optuna_dashboard(storage: str, port: int) -> int:
         raise FwError("optuna-dashboard is not installed: pip install optuna-dashboard")
     if "://" not in storage:
         storage = f"sqlite:///{Path(storage).resolve().as_posix()}"
-    print(f"Optuna dashboard for {storage} on http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
+    print(f"Optuna dashboard for {redact(storage)} on http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
     return serve_until_stopped([exe, storage, "--host", "127.0.0.1", "--port", str(port)], dict(os.environ))
 
 

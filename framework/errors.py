@@ -10,6 +10,7 @@ Exit codes of `fw` (documented in README.md):
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -49,8 +50,22 @@ def _small(value: Any, budget: int = 50) -> bool:
     return True
 
 
+_CREDENTIAL = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*://)(?P<user>[^:/@\s]*):(?P<secret>[^@/\s]+)@")
+_SECRET_PARAM = re.compile(r"(?i)\b(password|passwd|pwd|token|secret|api_key)=([^&\s]+)")
+
+
+def redact(text: str) -> str:
+    """``text`` with the passwords of its URLs (``postgresql://user:PASSWORD@host/db``) and ``password=...``
+    parameters replaced by ``***``: a message, a printed address or a logged tag never shows a credential."""
+    text = _CREDENTIAL.sub(lambda m: f"{m['scheme']}{m['user']}:***@", str(text))
+    return _SECRET_PARAM.sub(lambda m: f"{m[1]}=***", text)
+
+
 class FwError(Exception):
-    """Base class of every error a user can cause and fix."""
+    """Base class of every error a user can cause and fix. Its message never shows a credential (:func:`redact`)."""
+
+    def __str__(self) -> str:
+        return redact(super().__str__())
 
 
 class ArgumentError(FwError, TypeError):

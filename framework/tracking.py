@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from .errors import FwError, cut
+from .errors import FwError, cut, redact
 
 PARAM_VALUE_LIMIT = 6000
 BATCH = 100
@@ -198,7 +198,7 @@ class Tracker:
         return cls(uri, experiment)
 
     def start(self, name: str, parent: str | None = None, tags: dict[str, str] | None = None) -> str:
-        all_tags = {**owner_tags(), **(tags or {})}
+        all_tags = {**owner_tags(), **{k: redact(str(v)) for k, v in (tags or {}).items()}}
         if parent:
             all_tags["mlflow.parentRunId"] = parent
         run = self.client.create_run(self.experiment_id, run_name=name, tags=all_tags)
@@ -244,7 +244,8 @@ class Tracker:
     def params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
         # MLflow names allow no brackets: streams.vision.encoders[2].gru.hidden -> streams.vision.encoders.2.gru.hidden
-        items = [Param(k.replace("[", ".").replace("]", "")[:250], str(v)[:PARAM_VALUE_LIMIT]) for k, v in params.items()]
+        items = [Param(k.replace("[", ".").replace("]", "")[:250], redact(str(v))[:PARAM_VALUE_LIMIT])  # no credential
+                 for k, v in params.items()]
         for i in range(0, len(items), BATCH):
             self.client.log_batch(run_id, params=items[i:i + BATCH])
 
@@ -261,7 +262,7 @@ class Tracker:
 
     def tags(self, run_id: str, tags: dict[str, str]) -> None:
         for k, v in tags.items():
-            self.client.set_tag(run_id, k, v)
+            self.client.set_tag(run_id, k, redact(str(v)))
 
     def artifact(self, run_id: str, path: Path, subdir: str | None = None) -> None:
         if path.is_dir():

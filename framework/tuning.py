@@ -21,7 +21,7 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from .errors import CompositionError, FwError, StudyError, shown
+from .errors import CompositionError, FwError, StudyError, redact, shown
 from .runner import RunResult, run
 from .searchspace import _configured, check_space
 from .study import MAX_TRIALS, Distribution, SearchSpec, Study
@@ -113,7 +113,7 @@ def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
 
     if (existing := oldest()) is not None:
         return existing
-    mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": storage})
+    mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": redact(storage)})
     # MLflow stamps a run's start time on the client before the run is stored: a worker that started at the same
     # moment may hold an older stamp and not be visible yet. Every run created before ours is taken to be stored by the time
     # ours is _PARENT_SETTLE_S old, so both workers then see both runs and keep the same one.

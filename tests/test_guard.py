@@ -430,3 +430,21 @@ def test_an_import_without_safe_episodes_still_has_the_safe_class(fw, tmp_path):
     code, _, err = fw("data", "import", "files", "--out", tmp_path / "x", "--label", "DIS", tmp_path / "a.wav")
     assert code == 0, err
     assert open_dataset(tmp_path / "x").classes == ["safe", "DIS"] and fw("data", "check", tmp_path / "x")[0] == 0
+
+
+@pytest.mark.parametrize("text, shown", [
+    ("postgresql://fw:hunter2@db:5432/optuna", "postgresql://fw:***@db:5432/optuna"),
+    ("cannot open mysql+pymysql://root:s3cr%40t@10.0.0.1/x: refused", "cannot open mysql+pymysql://root:***@10.0.0.1/x: refused"),
+    ("host=db user=fw password=hunter2 dbname=x", "host=db user=fw password=*** dbname=x"),
+    ("sqlite:////tmp/a.db and http://user@host/", "sqlite:////tmp/a.db and http://user@host/"),
+])
+def test_no_message_shows_a_credential(text, shown):
+    from fw.framework.errors import FwError, redact
+    assert redact(text) == shown and str(FwError(text)) == shown
+
+
+def test_a_storage_that_cannot_be_opened_is_named_without_its_password(fw, tmp_path):
+    uci = Path(__file__).resolve().parent.parent / "studies" / "uci_lp1_lstm.yaml"
+    code, out, err = fw("tune", uci, "--trials", "1", "--storage", "postgresql://fw:hunter2@127.0.0.1:1/optuna")
+    assert code == EXIT_ERROR and "cannot open the Optuna storage postgresql://fw:***@127.0.0.1:1/optuna" in err
+    assert "hunter2" not in out + err and "Traceback" not in err
