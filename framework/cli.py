@@ -627,6 +627,7 @@ def cmd_ui(args: argparse.Namespace) -> int:
     # MLflow's job execution (a Huey consumer and its workers) is off: the UI alone starts in seconds, in < 1 GB
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     print(f"MLflow UI for {redact(uri)} on http://127.0.0.1:{args.port} (Ctrl-C to stop)", flush=True)
+    from .serve import serve_until_stopped
     return serve_until_stopped(cmd, env)
 
 
@@ -639,51 +640,8 @@ def _optuna_dashboard(storage: str, port: int) -> int:
     if "://" not in storage:
         storage = f"sqlite:///{Path(storage).resolve().as_posix()}"
     print(f"Optuna dashboard for {redact(storage)} on http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
+    from .serve import serve_until_stopped
     return serve_until_stopped([exe, storage, "--host", "127.0.0.1", "--port", str(port)], dict(os.environ))
-
-
-def serve_until_stopped(cmd: list[str], env: dict[str, str], grace_s: float = 5.0) -> int:
-    """Run a server in a process group of its own; on SIGTERM, SIGINT or SIGHUP stop the whole group (the
-    server and every worker it started), so that nothing stays listening after fw ui ends."""
-    import signal
-    proc = subprocess.Popen(cmd, env=env, start_new_session=True)
-    stop = {"signal": None}
-
-    def on_signal(signum, _frame):
-        stop["signal"] = signum
-        _stop_group(proc, grace_s)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
-    try:
-        code = proc.wait()
-    finally:
-        _stop_group(proc, grace_s)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return 0 if stop["signal"] is not None else code
-
-
-def _stop_group(proc: subprocess.Popen, grace_s: float) -> None:
-    import signal
-    import time
-    try:
-        os.killpg(proc.pid, signal.SIGTERM)
-    except (ProcessLookupError, PermissionError):
-        return
-    deadline = time.monotonic() + grace_s
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(proc.pid, 0)  # anyone of the group still there?
-        except ProcessLookupError:
-            break
-        proc.poll()
-        time.sleep(0.1)
-    else:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    proc.poll()
 
 
 def _wants(argv: list[str] | None, *words: str) -> bool:

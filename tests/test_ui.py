@@ -73,9 +73,9 @@ def test_fw_ui_opens_the_optuna_dashboard_over_a_tune_storage(tmp_path):
 
 
 def test_fw_ui_turns_mlflow_job_execution_off(monkeypatch):
-    from fw.framework import cli
+    from fw.framework import cli, serve
     seen = {}
-    monkeypatch.setattr(cli, "serve_until_stopped", lambda cmd, env: seen.update(cmd=cmd, env=env))
+    monkeypatch.setattr(serve, "serve_until_stopped", lambda cmd, env: seen.update(cmd=cmd, env=env))
     cli.main(["ui", "--port", "5999"])
     assert seen["env"]["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] == "false"
     assert seen["cmd"][1:4] == ["-m", "fw.framework.tracking", "ui"]
@@ -133,6 +133,36 @@ def test_sigterm_to_fw_ui_alone_stops_the_server_and_its_workers(tmp_path):
             except ProcessLookupError:
                 alive = False
             assert not alive, f"process group {pid} survived fw ui"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
+def test_kill_9_of_fw_ui_takes_its_server_and_workers_with_it(tmp_path):
+    """SIGKILL cannot be caught: the keeper in the server's group sees fw gone and stops the group."""
+    port = free_port()
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        wait_for(f"http://127.0.0.1:{port}/")
+        (keeper,) = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True,
+                                   text=True).stdout.split()
+        assert _group_alive(int(keeper))
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 30
+        while (_group_alive(int(keeper)) or _listening(port)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _listening(port), "the server outlived fw ui"
+        assert not _group_alive(int(keeper)), "a process of the server's group outlived fw ui"
     finally:
         if proc.poll() is None:
             proc.kill()
