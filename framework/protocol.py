@@ -35,7 +35,8 @@ def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
     few = [f"{v} ({c})" for v, c in zip(values, counts) if c < need]
     if few:
         raise FwError(f"stratified {spec.split} splits need at least {need} episodes of every class; too few: "
-                      f"{', '.join(few)}. Add episodes, or leave those classes out of the data set")
+                      f"{', '.join(few)}. Add episodes, or leave those classes out of the data set (data.params.classes: "
+                      "the classes to keep, for an episodes set or a simulated one)")
 
 
 def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None = None) -> str:

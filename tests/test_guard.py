@@ -448,3 +448,23 @@ def test_a_storage_that_cannot_be_opened_is_named_without_its_password(fw, tmp_p
     code, out, err = fw("tune", uci, "--trials", "1", "--storage", "postgresql://fw:hunter2@127.0.0.1:1/optuna")
     assert code == EXIT_ERROR and "cannot open the Optuna storage postgresql://fw:***@127.0.0.1:1/optuna" in err
     assert "hunter2" not in out + err and "Traceback" not in err
+
+
+def test_an_episodes_set_keeps_the_classes_asked_for_and_the_split_error_says_how(tmp_path, fw):
+    import yaml
+    root = write_dataset(tmp_path / "set", n=7, classes=("safe", "LOC", "DIS"), frames=False)  # 3 safe, 2 LOC, 2 DIS
+    study = {"name": "keep-classes", "data": {"source": "episodes", "params": {"path": str(root)}},
+             "streams": {"gripper": {"modality": "gripper", "encoders": ["standardize", {"pool": {}}]}},
+             "head": "logreg", "protocol": {"split": "kfold", "folds": 3, "seeds": 1}}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(study))
+    code, _, err = fw("validate", path)
+    assert code == EXIT_ERROR and "data.params.classes: the classes to keep" in err and "LOC (2)" in err
+    from fw.framework.compose import compose
+    from fw.framework.studyfile import load_study
+    kept = compose(load_study(path, ["data.params.classes=[safe, LOC]", "protocol.folds=2"])).dataset.make().open(tmp_path)
+    assert kept.classes == ["safe", "LOC"] and sorted(set(kept.labels)) == ["LOC", "safe"] and len(kept.episodes) == 5
+    for bad, says in [("[safe, LOC, NOPE]", "has no class 'NOPE' (its classes: safe, LOC, DIS)"),
+                      ("[LOC, DIS]", "must keep the safe class 'safe'"), ("[safe, safe]", "a class is named twice")]:
+        code, _, err = fw("validate", path, "--set", f"data.params.classes={bad}")
+        assert code == EXIT_ERROR and says in err and "Traceback" not in err, (bad, err)
