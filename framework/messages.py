@@ -129,14 +129,32 @@ def tick_batches(messages: Iterator[Message], tick: float) -> Iterator[tuple[flo
     yield max(last_t, next_tick if next_tick <= last_t + tick else last_t), batch, True
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+MAX_GAP_S = 3600.0  # a longer silence between two messages is a wrong clock (every tick in between would be played)
+
+
+def message_shape(msg: Message) -> tuple[int, ...] | None:
+    """What every message of a modality must share: a reading's number of values, a frame's shape (None: any)."""
+    kind = storage_of(msg.modality)
+    if kind == "table":
+        return (int(np.asarray(msg.data).size),)
+    if kind == "images":
+        return tuple(np.shape(msg.data))
+    return None
+
+
 def check_message(msg: Message, last_t: float) -> str | None:
-    """What is wrong with a message a source delivered (None: nothing): a time that is not a number or goes back,
-    a reading with a non-finite value, a frame that is not an image."""
+    """What is wrong with a message a source delivered (None: nothing): a time that is not a number, goes back or
+    jumps beyond :data:`MAX_GAP_S`, a reading with a non-finite value, a frame that is not an image."""
     if not isinstance(msg, Message):
         return f"the source gave a {type(msg).__name__}, not a Message"
     if not np.isfinite(msg.t) or msg.t < last_t - 1e-9:
         return (f"a '{msg.modality}' message at t = {msg.t} s after one at {last_t:.4f} s: messages must come in time "
                 "order, at finite times")
+    if msg.t - last_t > MAX_GAP_S:
+        return (f"a '{msg.modality}' message at t = {msg.t:.6g} s, {msg.t - last_t:.6g} s after the one before (at "
+                f"{last_t:.4f} s): times are seconds from the episode start, with gaps of at most {MAX_GAP_S:g} s (a "
+                "clock in nanoseconds, or the wall clock's seconds since 1970?)")
     kind = storage_of(msg.modality)
     if kind in ("table", "wav"):
         try:
@@ -148,6 +166,9 @@ def check_message(msg: Message, last_t: float) -> str | None:
         if not np.isfinite(values).all():
             bad = values[~np.isfinite(values)].ravel()[0]
             return f"the '{msg.modality}' reading at {msg.t:.4f} s holds {bad} (a non-finite value)"
+        if np.abs(values).max() > FLOAT32_MAX:
+            return (f"the '{msg.modality}' reading at {msg.t:.4f} s holds {np.abs(values).max():.6g}, beyond the "
+                    "float32 range fw computes in")
     elif kind == "images":
         frame = msg.data
         if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or frame.size == 0 or \

@@ -18,8 +18,8 @@ from typing import Any, Callable
 import numpy as np
 
 from .decision import onset_of
-from .errors import DataError, FwError
-from .messages import LiveEpisode, Message, check_message, history, tick_batches
+from .errors import ComponentError, DataError, FwError
+from .messages import LiveEpisode, Message, check_message, history, message_shape, tick_batches
 from .session import OnlineSession
 
 
@@ -64,6 +64,15 @@ def identify(pipe: Any, episode: Any) -> tuple[np.ndarray, float | None]:
     return probs, onset
 
 
+def _finite(probs: Any, t: float, episode: str) -> Any:
+    """The model's class probabilities, checked: a NaN or infinite one never becomes a decision."""
+    if probs is not None and not np.isfinite(np.asarray(probs, dtype=np.float64)).all():
+        raise ComponentError(f"{episode}: the model's class probabilities at {t:.2f} s are not finite (NaN or "
+                             "infinite): the monitor stops without a decision (check the components' outputs on this "
+                             "stream)")
+    return probs
+
+
 def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_detection: bool = True,
                speed: float | None = None, window: int | None = None,
                on_tick: Callable[[dict[str, Any]], None] | None = None,
@@ -98,7 +107,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
         probs = None
         if session is not None:
             result, decision = session.finish(t) if final else (session.tick(t), None)
-            probs = current = result.probs
+            probs = current = _finite(result.probs, t, live.id)
             steps = result.new_steps
         else:
             steps = 0
@@ -115,6 +124,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                 t_id = time.perf_counter()
                 try:
                     at_probs, onset = identify(pipe, history(live.id, seen))
+                    at_probs = _finite(at_probs, t, live.id)
                 except FwError as exc:  # e.g. a stream the identifier reads has not sent anything yet
                     at_probs, onset, problem = None, None, str(exc)
                 current = at_probs
@@ -158,6 +168,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
     def checked() -> Any:
         """The source's messages, each checked before anything reads it; a source that fails says so in one line."""
         last_t = 0.0
+        shapes: dict[str, tuple[int, ...] | None] = {}
         stream = iter(live.messages)
         while True:
             try:
@@ -170,6 +181,12 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                 raise DataError(f"{live.id}: the source failed after {last_t:.2f} s: {type(exc).__name__}: "
                                 f"{exc}".splitlines()[0]) from None
             problem = check_message(msg, last_t)
+            if problem is None:
+                shape, first = message_shape(msg), shapes.setdefault(msg.modality, message_shape(msg))
+                if shape != first:
+                    what = "reading" if len(first or ()) == 1 else "frame"
+                    problem = (f"the '{msg.modality}' {what} at {msg.t:.4f} s has shape {shape}, the first one had "
+                               f"{first}: every {what} of a stream has the same")
             if problem:
                 raise DataError(f"{live.id}: {problem}; the monitor stops (fix the source or the recording)")
             last_t = msg.t
@@ -197,6 +214,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                             "the recording's streams)")
         if decision is None and (detection is None or not stop_at_detection) and session is None:
             probs, _ = identify(pipe, history(live.id, seen)) if any(seen.values()) else (None, None)
+            probs = _finite(probs, rows[-1]["t"] if rows else 0.0, live.id)
             if probs is not None:
                 decision = {"pred": int(np.argmax(probs)), "probs": probs}
     finally:

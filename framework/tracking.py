@@ -185,8 +185,8 @@ class Tracker:
         """A tracker over an experiment that must exist (for reading)."""
         _quiet()
         from mlflow.tracking import MlflowClient
-        client = MlflowClient(tracking_uri=uri)
         try:
+            client = MlflowClient(tracking_uri=uri)  # a URI MLflow cannot open fails here already
             found = client.get_experiment_by_name(experiment)
             names = [e.name for e in client.search_experiments()] if found is None else []
         except Exception as exc:

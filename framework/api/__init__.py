@@ -198,8 +198,9 @@ def compare(*names: str, tracking_uri: str | None = None, metric: str = "f1_weig
     from fw.framework.tracking import compare as _compare, resolve_uri
     if not names:
         raise FwError("fw.compare needs at least one study (MLflow experiment) name")
-    bad = next((n for n in names if not isinstance(n, str)), None)
-    if bad is not None:
+    wrong = [n for n in names if not isinstance(n, str)]  # (a None among the names is one too)
+    if wrong:
+        bad = wrong[0]
         from fw.framework.errors import ArgumentError, shown
         raise ArgumentError(f"fw.compare takes study (MLflow experiment) names as strings, e.g. "
                             f"fw.compare('uci-lp1', 'saif'); got {type(bad).__name__} {shown(bad, 60)}")
