@@ -45,14 +45,25 @@ def _fusion_for(fusion: Any, kept: list[str], removed: list[str]) -> Any:
     return {name: fixed}
 
 
-def ablation_study(study: Study, attention: bool = True) -> Study:
+MAX_ROWS = 64
+
+
+def ablation_study(study: Study, attention: bool = True, max_rows: int | None = MAX_ROWS) -> Study:
     """A comparison study named ``<study>-ablation`` whose rows are the subsets of streams (largest first), each
-    with attention on and off where the study sets attention on a component of the streams it keeps."""
+    with attention on and off where the study sets attention on a component of the streams it keeps. More than
+    ``max_rows`` rows are refused before any is planned in full (None: no bound; ``--rows`` picks some)."""
     doc = study.to_dict()
     doc.pop("variants", None)
     doc.pop("search", None)
     streams = list(doc["streams"])
     paths = attention_paths(doc) if attention else []
+    if max_rows is not None:
+        least = 2 ** len(streams) - 1  # every subset once; attention on and off doubles some
+        most = least * (2 if paths else 1)
+        if least > max_rows:
+            raise FwError(f"fw ablate would run {least if least == most else f'{least} to {most}'} rows (every subset "
+                          f"of {len(streams)} streams{', attention on and off' if paths else ''}), more than "
+                          f"--max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows")
     variants: dict[str, dict[str, Any]] = {}
     for size in range(len(streams), 0, -1):
         for kept in itertools.combinations(streams, size):
@@ -71,6 +82,9 @@ def ablation_study(study: Study, attention: bool = True) -> Study:
                 variants[f"{label}, attention {'on' if on else 'off'}"] = {**overrides, **{p: on for p in mine}}
     if len(variants) < 2:
         raise FwError(f"{study.name} has one stream and no attention to switch: there is nothing to ablate")
+    if max_rows is not None and len(variants) > max_rows:
+        raise FwError(f"fw ablate would run {len(variants)} rows (every subset of {len(streams)} streams, attention on "
+                      f"and off), more than --max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows")
     doc["name"] = f"{study.name}-ablation"
     doc["variants"] = variants
     return study_from_dict(doc, study.file)  # the --set of the command line is in doc already, under the rows

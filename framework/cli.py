@@ -133,7 +133,10 @@ def _print_quiet(results: dict, tests: dict) -> None:
 def cmd_ablate(args: argparse.Namespace) -> int:
     from .ablation import ablation_study
     from .comparison import run_variants
-    study = ablation_study(_study(args), attention=not args.no_attention)
+    if args.max_rows < 1:
+        raise FwError(f"fw ablate --max-rows {args.max_rows}: give a number of rows, 1 or more")
+    study = ablation_study(_study(args), attention=not args.no_attention,
+                           max_rows=None if args.rows else args.max_rows)
     console = _console(args)
     result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
                           console=console, verbosity=args.verbose, kind="comparison")
@@ -699,6 +702,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument("--no-attention", action="store_true", help="vary only the streams")
+    sp.add_argument("--max-rows", type=int, default=64, metavar="N",
+                    help="refuse to plan more rows than this (default 64; --rows picks some instead)")
     sp.add_argument("--rows", nargs="+", metavar="TEXT", help="run only these rows: a row's whole label, or text its label contains")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_ablate)

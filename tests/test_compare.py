@@ -118,6 +118,23 @@ def test_ablate_builds_every_subset_of_streams_with_attention_on_and_off():
         compose(variant)  # a fusion naming a removed stream falls back to its default
 
 
+def test_fw_ablate_says_how_many_rows_and_refuses_above_max_rows(fw, tmp_path):
+    quick = ROOT / "studies" / "quickstart.yaml"  # 3 streams, vision with attention: 11 rows
+    code, _, err = fw("ablate", quick, "--max-rows", "10")
+    assert code == 3 and "fw ablate would run 11 rows (every subset of 3 streams, attention on and off), more " \
+                         "than --max-rows 10: pick rows with --rows TEXT, or raise --max-rows" in err
+    code, _, err = fw("ablate", quick, "--max-rows", "0")
+    assert code == 3 and "--max-rows 0: give a number of rows, 1 or more" in err
+    many = {"name": "many", "data": {"source": "uci-robot-failures", "params": {
+                "root": str(ROOT.parent / "shared/data/uci-robot-execution-failures"), "problems": ["lp1"]}},
+            "streams": {f"s{i}": {"modality": "wrench", "encoders": ["standardize", {"pool": {}}]} for i in range(40)},
+            "fusion": "late-stack", "head": "logreg"}
+    study = tmp_path / "many.yaml"
+    study.write_text(__import__("yaml").safe_dump(many))
+    code, _, err = fw("ablate", study)  # 2^40 - 1 subsets: refused before they are planned (planning them would hang)
+    assert code == 3 and "would run 1099511627775 rows (every subset of 40 streams)" in err
+
+
 def test_fw_ablate_runs_the_rows_as_one_comparison(fw, tmp_path):
     code, _, err = fw("ablate", GRU)
     assert code == 3 and "nothing to ablate" in err

@@ -151,13 +151,17 @@ def run(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_
 
 
 def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_uri: str | None = None,
-           attention: bool = True, rows: list[str] | None = None) -> Comparison:
-    """`fw ablate`: every subset of the study's streams (and attention on and off) as one comparison."""
+           attention: bool = True, rows: list[str] | None = None, max_rows: int = 64) -> Comparison:
+    """`fw ablate`: every subset of the study's streams (and attention on and off) as one comparison; more than
+    ``max_rows`` rows are refused (FwError) unless ``rows`` picks some."""
     from fw.framework.ablation import ablation_study
     _common(quiet, tracking_uri)
     _expect("attention", attention, (bool,), "True or False")
-    return run(ablation_study(_load(study, set), attention=attention), quiet=quiet, tracking_uri=tracking_uri,
-               rows=rows)
+    if isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 1:
+        from fw.framework.errors import ArgumentError
+        raise ArgumentError(f"fw.ablate: max_rows must be a whole number >= 1, got {max_rows!r}")
+    return run(ablation_study(_load(study, set), attention=attention, max_rows=None if rows else max_rows),
+               quiet=quiet, tracking_uri=tracking_uri, rows=rows)
 
 
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
