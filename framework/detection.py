@@ -33,7 +33,7 @@ import numpy as np
 
 from .contract import Detector, Features, FitEncoder, optional
 from .episodes import Episode
-from .errors import FwError
+from .errors import ComponentError, FwError
 from .messages import Message, chunk_stream, episode_messages, tick_batches
 from .steppers import RowwiseEncoder, online_of, push_chain
 
@@ -168,6 +168,18 @@ class FittedDetection:
         return {"detector": self.name, "reads": self.reads, "tick": self.tick, "threshold": self.threshold, **cal}
 
 
+def _score(value: Any, name: str, t: float) -> float:
+    """A detector's score of one tick, checked: a number (NaN: no score yet, as in a warm-up), else one line."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+        if array.size != 1:
+            raise ValueError(f"{array.size} values")
+        return float(array.reshape(-1)[0])
+    except (TypeError, ValueError) as exc:
+        raise ComponentError(f"detector '{name}' gave {type(value).__name__} {str(value)[:40]!r} for the tick at "
+                             f"{t:.2f} s, not one score ({exc}); fix the detector's online() stepper") from None
+
+
 class Watch:
     """The detector over one live episode: ``push`` every message, ``tick`` every tick -> (score, alarm)."""
 
@@ -191,7 +203,7 @@ class Watch:
             row = None
         else:
             row = np.asarray(probs, dtype=np.float64)
-        score = float(self.stepper.push(row)) if row is not None else float("nan")
+        score = _score(self.stepper.push(row), self.fitted.name, t) if row is not None else float("nan")
         self.times.append(t)
         self.scores.append(score)
         return score, bool(np.isfinite(score) and score >= self.threshold)

@@ -222,3 +222,17 @@ def test_the_monitor_stops_the_simulated_arm_at_the_detection(tmp_path):
     from fw.framework.monitor import timeline_png
     png = timeline_png(result["ticks"], summary, pipe.classes, tmp_path / "t.png")
     assert png.stat().st_size > 1000
+
+
+def test_a_detector_whose_tick_gives_no_number_is_named_in_one_line(grip_set):
+    from fw.framework.errors import ComponentError
+    pipe, test = _fitted(grip_set, "onset-classifier")
+
+    class Broken:
+        def push(self, row):
+            return "high"
+
+    pipe.detection.detector.online = lambda: Broken()
+    live = LiveEpisode(test[0].id, episode_messages(test[0]), label=test[0].label, onset=test[0].onset)
+    with pytest.raises(ComponentError, match=r"detector 'onset-classifier' gave str 'high' for the tick at"):
+        run_online(pipe, live, OnlineSettings(tick=0.1), stop_at_detection=False)
