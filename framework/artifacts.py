@@ -88,6 +88,14 @@ def save_stream_columns(folder: Path, pipe: Pipeline, episode: Any) -> None:
 def split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, name: str, result: dict[str, Any],
                      classes: list[str], pipe: Pipeline | None, predictions: dict[str, list[dict[str, Any]]],
                      train_episode: Any = None) -> None:
+    write_split_folder(folder, study, name, result, classes, pipe, predictions, train_episode)
+    tracker.artifact(child, folder)
+
+
+def write_split_folder(folder: Path, study: Study, name: str, result: dict[str, Any], classes: list[str],
+                       pipe: Pipeline | None, predictions: dict[str, list[dict[str, Any]]],
+                       train_episode: Any = None) -> None:
+    """A split run's artifacts in ``folder`` (where a worker makes them; the driver logs them)."""
     folder.mkdir()
     (folder / "result.json").write_text(json.dumps(result, indent=1))
     write_rows(folder / "predictions.csv", predictions.get("episodes", []))
@@ -99,7 +107,6 @@ def split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, na
         save_pipeline(pipe, folder / "model")
         if train_episode is not None:
             save_stream_columns(folder / "model", pipe, train_episode)
-    tracker.artifact(child, folder)
 
 
 def run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: EpisodeSet,
@@ -158,18 +165,27 @@ def run_plots(out: Path, study: Study, data: EpisodeSet, summary: dict[str, Any]
 def explain_run(tracker: Tracker, run_id: str, out: Path, study: Study, explained: tuple[Pipeline, list[Any]],
              data: EpisodeSet, console: Console) -> None:
     """Grad-CAM overlays and attention plots of the first test episodes, logged under explain/."""
-    from .explain import explain_episodes
-    pipe, test = explained
     folder = out / "explain"
     try:
-        if study.explain.per_class:  # the first test episode of each class
-            chosen = [next(e for e in test if e.label == c) for c in data.classes if any(e.label == c for e in test)]
-        else:
-            chosen = test[:study.explain.episodes]
-        paths = explain_episodes(pipe, chosen, folder, frames=study.explain.frames)
+        paths = explain_pictures(folder, study, explained, data.classes)
     except FwError as exc:
         console.print(f"[yellow]no explanation pictures:[/yellow] {exc}")
         return
-    if paths:
+    log_explanations(tracker, run_id, folder, len(paths), console)
+
+
+def explain_pictures(folder: Path, study: Study, explained: tuple[Pipeline, list[Any]], classes: list[str]) -> list[Path]:
+    """The pictures of :func:`explain_run` in ``folder`` (where a worker makes them; the driver logs them)."""
+    from .explain import explain_episodes
+    pipe, test = explained
+    if study.explain.per_class:  # the first test episode of each class
+        chosen = [next(e for e in test if e.label == c) for c in classes if any(e.label == c for e in test)]
+    else:
+        chosen = test[:study.explain.episodes]
+    return explain_episodes(pipe, chosen, folder, frames=study.explain.frames)
+
+
+def log_explanations(tracker: Tracker, run_id: str, folder: Path, count: int, console: Console) -> None:
+    if count:
         tracker.artifact(run_id, folder, subdir="explain")
-        console.print(f"explanations: {len(paths)} pictures under explain/ of the run")
+        console.print(f"explanations: {count} pictures under explain/ of the run")

@@ -100,23 +100,36 @@ def _console(args: argparse.Namespace) -> Console:
     return Console(quiet=getattr(args, "quiet", False))
 
 
+def _executor(args: argparse.Namespace, study: Any, console: Console) -> Any:
+    """--workers / --executor: where the splits run (in this process when neither asks for more)."""
+    from contextlib import nullcontext
+    from .executor import make_executor
+    executor = make_executor(args.workers, args.executor, study.train.threads,
+                             note=lambda text: err_console.print(f"note: {text}", highlight=False, soft_wrap=True))
+    if executor is None:
+        return nullcontext(None)
+    console.print(f"splits run on {executor.describe()}", highlight=False)
+    return executor
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
     study = _study(args)
     console, verbosity = _console(args), args.verbose
-    if study.variants:
-        result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
-                              rows=args.rows, console=console, verbosity=verbosity)
-        if args.quiet:
-            _print_quiet({label: r for label, r in result.rows.items()}, result.tests)
-    elif args.rows:
+    if args.rows and not study.variants:
         raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
-    else:
-        result = run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume, console=console,
-                     verbosity=verbosity)
-        if args.quiet:
-            _print_quiet({study.name: result}, {})
+    with _executor(args, study, console) as executor:
+        if study.variants:
+            result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
+                                  rows=args.rows, console=console, verbosity=verbosity, executor=executor)
+            if args.quiet:
+                _print_quiet({label: r for label, r in result.rows.items()}, result.tests)
+        else:
+            result = run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
+                         console=console, verbosity=verbosity, executor=executor)
+            if args.quiet:
+                _print_quiet({study.name: result}, {})
     return 0
 
 
@@ -135,8 +148,10 @@ def cmd_ablate(args: argparse.Namespace) -> int:
     from .comparison import run_variants
     study = ablation_study(_study(args), attention=not args.no_attention)
     console = _console(args)
-    result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
-                          console=console, verbosity=args.verbose, kind="comparison")
+    with _executor(args, study, console) as executor:
+        result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
+                              console=console, verbosity=args.verbose, kind="comparison", executor=executor,
+                              resume=args.resume)
     if args.quiet:
         _print_quiet(result.rows, result.tests)
     return 0
@@ -706,6 +721,15 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         sp.add_argument("-v", "--verbose", action="count", default=0,
                         help="plain progress lines for every epoch, also on a terminal")
 
+    def with_executor(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--workers", metavar="N", help="run the rows x splits side by side in N local worker "
+                        "processes, each with train.threads torch threads (default: cores / N); the figures are the "
+                        "same as in one process when the study fixes train.threads")
+        sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="run the rows x splits on a Ray cluster (pip "
+                        "install 'fw[ray]'): ray joins the cluster `ray start` began on this machine (or RAY_ADDRESS, "
+                        "else starts one here), ray:HOST:PORT another; each task asks for train.threads CPUs "
+                        "(default 1). See the how-to 'Run on several workers or a Ray cluster'")
+
     def with_study(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("study", help="study YAML file")
         sp.add_argument("--set", action="append", metavar="PATH=VALUE",
@@ -732,6 +756,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                     help="finish the newest unfinished run of this same study: only its missing splits run")
     sp.add_argument("--rows", nargs="+", metavar="TEXT",
                     help="of a study with variants, run only these rows: a row's whole label, or text its label contains")
+    with_executor(sp)
     with_verbosity(sp)
     sp.set_defaults(func=cmd_run)
 
@@ -742,6 +767,9 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument("--no-attention", action="store_true", help="vary only the streams")
     sp.add_argument("--rows", nargs="+", metavar="TEXT", help="run only these rows: a row's whole label, or text its label contains")
+    sp.add_argument("--resume", action="store_true",
+                    help="finish the newest unfinished run of each row: only its missing splits run")
+    with_executor(sp)
     with_verbosity(sp)
     sp.set_defaults(func=cmd_ablate)
 

@@ -15,7 +15,8 @@ from . import report
 from .compose import compose
 from .errors import FwError
 from .metrics import holm, paired_test
-from .runner import NullTracker, RunResult, config_hash, is_main_process, preflight, run
+from .executor import Executor
+from .runner import NullTracker, RunResult, advance, config_hash, finish, is_main_process, preflight, run_steps
 from .study import Study
 from .studyfile import variant_studies
 from .tracking import Tracker, resolve_uri
@@ -42,7 +43,8 @@ def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
 
 def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
                  resume: bool = False, rows: list[str] | None = None, verbosity: int = 0,
-                 experiment: str | None = None, kind: str = "comparison") -> ComparisonResult:
+                 experiment: str | None = None, kind: str = "comparison",
+                 executor: Executor | None = None) -> ComparisonResult:
     """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run, all in one
     MLflow experiment (comparison run -> row runs -> split runs), ending with the table of all rows (mean ± std,
     time per epoch, a paired test of each row against the best) and a bar chart."""
@@ -65,11 +67,17 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
     with tracker.run(f"{study.name} {started}", tags=tags) as parent, tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "study.yaml").write_text(study.to_yaml())
         tracker.artifact(parent, Path(tmp) / "study.yaml")
+        started_rows = []  # with an executor every row's splits are submitted before any row waits on its own
         for i, (label, variant) in enumerate(variants):
             console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}")
-            results[label] = run(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
-                                 parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label,
-                                 experiment=experiment, verbosity=verbosity)
+            steps = run_steps(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
+                              parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label,
+                              experiment=experiment, verbosity=verbosity, executor=executor)
+            started_rows.append((i, label, steps, advance(steps)))
+        for i, label, steps, result in started_rows:
+            if result is None:
+                console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}, its splits")
+            results[label] = result or finish(steps)
         level = "case"
         rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
                         "parameters": r.extras.get("parameters", {})} for label, r in results.items()}

@@ -6,6 +6,7 @@ runs only the splits that have no finished child run.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -13,25 +14,27 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Generator
 
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from . import report
-from .artifacts import HISTORY_KEYS, explain_run, read_rows, resolved_yaml, run_artifacts, split_artifacts, write_rows
+from .artifacts import (HISTORY_KEYS, explain_pictures, explain_run, log_explanations, read_rows, resolved_yaml,
+                        run_artifacts, split_artifacts, write_rows, write_split_folder)
 from .compose import Plan, compose, resolved
 from .contract import optional
 from .episodes import DataPreview, EpisodeSet, kind_of
-from .errors import DataError, StudyError
+from .errors import DataError, FwError, StudyError
+from .executor import Executor, Failure, settle
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
 from .protocol import Split, check_protocol, described, splits
 from .provenance import environment
 from .study import Study
-from .studyfile import flatten
+from .studyfile import flatten, study_from_dict
 from .tracking import Tracker, resolve_uri
 
 # (split index, epoch, that epoch's metrics) for every epoch of every split, e.g. to prune a trial
@@ -324,9 +327,44 @@ def _plain(console: Console, verbosity: int) -> bool:
 def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
         tags: dict[str, str] | None = None, parent_run: str | None = None, resume: bool = False,
         epoch_hook: EpochHook | None = None, on_start: Callable[[str], None] | None = None,
-        name: str | None = None, experiment: str | None = None, verbosity: int = 0) -> RunResult:
-    """``experiment``: the MLflow experiment (default the study's); a comparison puts its rows in its own."""
+        name: str | None = None, experiment: str | None = None, verbosity: int = 0,
+        executor: Executor | None = None) -> RunResult:
+    """``experiment``: the MLflow experiment (default the study's); a comparison puts its rows in its own.
+    ``executor``: where the splits run side by side (default: one after another in this process)."""
+    return finish(run_steps(study, tracking_uri, skip_bad, console, tags, parent_run, resume, epoch_hook, on_start,
+                            name, experiment, verbosity, executor))
+
+
+RunSteps = Generator[None, None, RunResult]
+
+
+def advance(steps: RunSteps) -> RunResult | None:
+    """Take a run as far as its splits' tasks being submitted (a run in this process: to its end, its result)."""
+    try:
+        next(steps)
+    except StopIteration as stop:
+        return stop.value
+    return None
+
+
+def finish(steps: RunSteps) -> RunResult:
+    while True:
+        done = advance(steps)
+        if done is not None:
+            return done
+
+
+def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
+              tags: dict[str, str] | None = None, parent_run: str | None = None, resume: bool = False,
+              epoch_hook: EpochHook | None = None, on_start: Callable[[str], None] | None = None,
+              name: str | None = None, experiment: str | None = None, verbosity: int = 0,
+              executor: Executor | None = None) -> RunSteps:
+    """:func:`run`, as steps: with an executor it pauses once its splits are submitted, so that a comparison submits
+    every row's splits before it waits on any (rows x splits are independent tasks)."""
     main = is_main_process()
+    if executor is not None and (study.train.strategy != "auto" or study.train.num_nodes > 1 or epoch_hook):
+        raise FwError("--workers and --executor run the splits side by side, each in one process; this study trains "
+                      "one split on several (train.strategy, train.num_nodes): leave out one or the other")
     console = console or Console()
     if not main:
         console = Console(quiet=True)
@@ -387,9 +425,14 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
         progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                             console=console, transient=True, disable=plain)
         explained: tuple[Pipeline, list[Any]] | None = None  # the first split's model and test episodes
+        failed: dict[str, Failure] = {}
+        todo = [split for split in all_splits if split.name not in done]
+        if executor is not None:
+            futures, resubmit = submit_splits(executor, study, todo, data.fingerprint, skip_bad)
+            yield  # a comparison submits every row's tasks before it waits on any
         with progress:
             task = progress.add_task("splits", total=len(all_splits), completed=len(done))
-            for index, split in enumerate(all_splits):
+            for index, split in enumerate(all_splits if executor is None else ()):
                 if split.name in done:
                     continue
                 progress.update(task, description=split.name)
@@ -406,20 +449,45 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
                         explained = (pipe, [data.episodes[i] for i in split.test])
                     per_split[split.name] = result
                     histories[split.name] = pipe.history
-                    tracker.params(child, {"world_size": pipe.world_size, **pipe.notes})
-                    tracker.history(child, pipe.history)
-                    tracker.metrics(child, _split_metrics(result, data.classes))
+                    _log_split(tracker, child, result, pipe.history, pipe.world_size, pipe.notes, data.classes)
                     if main:
                         split_artifacts(tracker, child, out / split.name, study, split.name, result, data.classes,
                                         pipe if study.tracking.save_models else None, predictions[split.name],
                                         data.episodes[split.train[0]])
                 if plain:
-                    t = result.get("timing", {})
-                    console.print(f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features "
-                                  f"{t.get('features_s', 0):.1f} s, train {t.get('train_s', 0):.1f} s, test "
-                                  f"{t.get('test_s', 0):.2f} s)", highlight=False, soft_wrap=True)
+                    console.print(_split_line(where, result), highlight=False, soft_wrap=True)
                 progress.advance(task)
-        order = [s.name for s in all_splits]
+            if executor is not None:
+                progress.update(task, description=f"splits ({executor.slots} at once)")
+                index_of = {split.name: i for i, split in enumerate(all_splits)}
+                for split_name, outcome in settle(futures, resubmit):
+                    split = all_splits[index_of[split_name]]
+                    where = f"{study.name} [{index_of[split_name] + 1}/{len(all_splits)}] {split.name}"
+                    if isinstance(outcome, Failure):
+                        failed[split.name] = outcome
+                        _log_failure(tracker, run_id, study, split, outcome, out)
+                        console.print(f"[red]{where} failed twice[/red] (the split was run once more after its first "
+                                      f"error): {outcome.error}", highlight=False, soft_wrap=True)
+                    else:
+                        with tracker.run(split.name, parent=run_id,
+                                         tags={"fw.split": split.name, "fw.study": study.name}) as child:
+                            tracker.params(child, {"seed": split.seed, "train_size": len(split.train),
+                                                   "test_size": len(split.test)})
+                            per_split[split.name], predictions[split.name] = outcome.result, outcome.predictions
+                            histories[split.name] = outcome.history
+                            _log_split(tracker, child, outcome.result, outcome.history, outcome.world_size,
+                                       outcome.notes, data.classes)
+                            tracker.artifact(child, outcome.unpack(out / split.name))
+                        if outcome.explain:
+                            log_explanations(tracker, run_id, outcome.unpack_explain(out / "explain"),
+                                             len(outcome.explain), console)
+                        if plain:
+                            console.print(_split_line(where, outcome.result), highlight=False, soft_wrap=True)
+                    progress.advance(task)
+        if not per_split:
+            first = next(iter(failed.values()))
+            raise FwError(f"every split of {study.name} failed; the first error: {first.error}")
+        order = [s.name for s in all_splits if s.name in per_split]
         per_split = {name: per_split[name] for name in order}
         episodes_rows = [r for name in order for r in predictions.get(name, {}).get("episodes", [])]
         step_rows = [r for name in order for r in predictions.get(name, {}).get("steps", [])]
@@ -433,11 +501,128 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
             if (study.explain.episodes or study.explain.per_class) and explained is not None:
                 explain_run(tracker, run_id, out, study, explained, data, console)
         artifact_uri = tracker.artifact_uri(run_id)
+        if failed:
+            tracker.tags(run_id, {"fw.failed": " ".join(failed)})
+    if failed:  # not FINISHED: fw run --resume runs the failed splits again
+        tracker.end(run_id, "FAILED")
     report.print_results(console, summary, data.classes, study.name, len(per_split))
+    if failed:
+        console.print(f"[red]{len(failed)} of {len(all_splits)} splits failed[/red] and are not in the table: "
+                      + "; ".join(f"{name}: {f.error}" for name, f in failed.items())
+                      + " (their split runs are FAILED with the error; fw run --resume runs them again)",
+                      highlight=False, soft_wrap=True)
     report.print_extras(console, extras)
     console.print(f"MLflow run {run_id} in {tracker.uri}\nartifacts: {artifact_uri}", soft_wrap=True)
     return RunResult(study, data.classes, per_split, summary, run_id, artifact_uri, skipped, sorted(done), extras,
                      episodes_rows, step_rows, resolved_doc, protocol)
+
+
+def _split_line(where: str, result: dict[str, Any]) -> str:
+    t = result.get("timing", {})
+    return (f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features {t.get('features_s', 0):.1f} s, "
+            f"train {t.get('train_s', 0):.1f} s, test {t.get('test_s', 0):.2f} s)")
+
+
+def _log_split(tracker: Any, child: str, result: dict[str, Any], history: list[dict[str, float]], world_size: int,
+               notes: dict[str, Any], classes: list[str]) -> None:
+    tracker.params(child, {"world_size": world_size, **notes})
+    tracker.history(child, history)
+    tracker.metrics(child, _split_metrics(result, classes))
+
+
+def _log_failure(tracker: Any, run_id: str, study: Study, split: Split, failure: Failure, out: Path) -> None:
+    """A split whose task failed twice: a FAILED split run with the error as a tag and the traceback as error.txt."""
+    child = tracker.start(split.name, run_id, {"fw.split": split.name, "fw.study": study.name,
+                                               "fw.error": failure.error[:4000]})
+    folder = out / f"{split.name}-error"
+    folder.mkdir(exist_ok=True)
+    (folder / "error.txt").write_text(failure.details or failure.error)
+    tracker.artifact(child, folder / "error.txt")
+    tracker.end(child, "FAILED")
+
+
+@dataclass
+class SplitOutcome:
+    """What the task of one split gives back to the driver, which may be on another machine: the result, the
+    predictions and learning curve, and the split run's artifact folder (and the explanation pictures) as bytes."""
+    result: dict[str, Any]
+    predictions: dict[str, list[dict[str, Any]]]
+    history: list[dict[str, float]]
+    world_size: int
+    notes: dict[str, Any]
+    files: dict[str, bytes]
+    explain: dict[str, bytes] = field(default_factory=dict)
+
+    def unpack(self, folder: Path) -> Path:
+        return _unpack(self.files, folder)
+
+    def unpack_explain(self, folder: Path) -> Path:
+        return _unpack(self.explain, folder)
+
+
+def _pack(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _unpack(files: dict[str, bytes], folder: Path) -> Path:
+    for rel, content in files.items():
+        path = folder / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(content)
+    return folder
+
+
+def run_task(doc: dict[str, Any], file: str | None, split: Split, fingerprint: str, skip_bad: bool, threads: int,
+             explain: bool) -> SplitOutcome:
+    """One split of a study, in a worker process (of this machine or another): a pure function of its arguments.
+    The data set is read where the driver read it (a shared folder; features from the shared cache)."""
+    import torch
+    torch.set_num_threads(threads)
+    study = study_from_dict(doc, file)
+    plan, data = _task_data(json.dumps(doc, sort_keys=True), file, skip_bad)
+    if data.fingerprint != fingerprint:
+        raise DataError(f"the data set this worker reads ({data.root or data.name}) is not the driver's: every worker "
+                        "must read the same files (a shared folder; FW_CACHE_DIR for simulated sets and features)")
+    pipe, result = run_split(plan, data, split)
+    predictions = result.pop("predictions")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder, pictures = Path(tmp) / split.name, Path(tmp) / "explain"
+        write_split_folder(folder, study, split.name, result, data.classes,
+                           pipe if study.tracking.save_models else None, predictions, data.episodes[split.train[0]])
+        if explain:
+            try:
+                explain_pictures(pictures, study, (pipe, [data.episodes[i] for i in split.test]), data.classes)
+            except FwError:  # a model that cannot be explained: no pictures, as in fw's own process
+                pass
+        return SplitOutcome(result, predictions, pipe.history, pipe.world_size, dict(pipe.notes), _pack(folder),
+                            _pack(pictures) if pictures.is_dir() else {})
+
+
+@functools.lru_cache(maxsize=1)
+def _task_data(doc: str, file: str | None, skip_bad: bool) -> tuple[Plan, EpisodeSet]:
+    """A worker's study and data set, kept while its tasks are of one study (a worker runs many splits)."""
+    study = study_from_dict(json.loads(doc), file)
+    plan = compose(study)
+    data, _ = load_episodes(plan, skip_bad, Console(quiet=True))
+    if study.protocol.dedupe:
+        data, _ = data.without_repeats()
+    return plan, data
+
+
+def submit_splits(executor: Executor, study: Study, todo: list[Split], fingerprint: str,
+                  skip_bad: bool) -> tuple[dict[str, Any], Callable[[str], Any]]:
+    """One task per split, each a pure function of the study, the split and the thread count (the first also makes
+    the explanation pictures when the study asks for them): their futures, and how to submit one again."""
+    doc, file = study.to_dict(), str(study.file) if study.file else None
+    threads = study.train.threads or executor.threads or 1
+    wants = bool(study.explain.episodes or study.explain.per_class)
+    jobs = {split.name: (doc, file, split, fingerprint, skip_bad, threads, wants and i == 0)
+            for i, split in enumerate(todo)}
+
+    def submit(name: str) -> Any:
+        return executor.submit(run_task, *jobs[name])
+
+    return {name: submit(name) for name in jobs}, submit
 
 
 class _PlainLines:

@@ -1,0 +1,338 @@
+"""Where a study's independent tasks run (the rows x splits of `fw run` and `fw ablate`, the episodes of
+`fw data simulate`): in fw's own process, in a pool of local worker processes, or on a Ray cluster.
+
+Every executor gives ``concurrent.futures.Future``s, so the code that waits on tasks is the same for all of them.
+A task is a pure function of its arguments (seeds, the threads it is given and the shared cache make a split's
+result depend on its inputs only), so the figures do not depend on where it ran. Each task gets a fixed number of
+CPU threads, and no more tasks run at once on a machine than its cores hold: with fixed torch threads, OpenMP's
+threads spin when tasks share cores (a fold went from 1 to 28 minutes at a load of 7).
+
+This module knows tasks and processes, never studies: it imports nothing heavy, so a worker process sets its
+thread variables before torch is first imported.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+import traceback
+from concurrent.futures import Future, wait, FIRST_COMPLETED
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator
+
+from .errors import FwError
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+RAY_EXTRA = "pip install 'fw[ray]'"
+RETRIES = 1  # a task that fails is run once more, then reported failed with its error
+
+
+def machine_cores() -> int:
+    """The cores this process may use (a container's or a batch job's share, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def thread_environment(threads: int) -> dict[str, str]:
+    """What a worker process sets before it imports torch or numpy, so their thread pools have ``threads``."""
+    return {name: str(threads) for name in THREAD_VARIABLES}
+
+
+class TaskError(Exception):
+    """A task failed in a worker: its error in words, the worker's traceback, and whether it is one the user must
+    fix (an FwError: a bad study or data set fails again on every try)."""
+
+    def __init__(self, text: str, details: str = "", user: bool = False):
+        super().__init__(text)
+        self.text, self.details, self.user = text, details, user
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[bool, Any]:
+    """A task's result, or its error as words (it goes back to the driver, which decides: retry, report)."""
+    try:
+        return True, fn(*args)
+    except BaseException as exc:
+        user = isinstance(exc, FwError)
+        return False, (str(exc) if user else _error_text(exc), traceback.format_exc(), user)
+
+
+class Executor:
+    """Runs tasks, ``slots`` at a time, each with ``threads`` CPU threads."""
+
+    name = "in-process"
+    slots = 1
+    threads: int | None = None  # None: the task's own (torch's default) in fw's process
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return f"{self.name}: {self.slots} task(s) at once, {self.threads} thread(s) each"
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _serve(connection: Any) -> None:
+    """A worker process: run the tasks that come down the pipe, send back each result or its error."""
+    _die_with_parent()
+    while True:
+        try:
+            job = connection.recv()
+        except EOFError:  # the driver has gone
+            return
+        if job is None:
+            return
+        connection.send(_call(*job))
+
+
+def _die_with_parent() -> None:
+    """A killed driver (kill -9) takes its workers with it, so they do not train on for no one (Linux; elsewhere a
+    worker ends when it finds the pipe closed, after its task)."""
+    try:
+        import ctypes
+        import signal
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the driver was gone before the call
+        os._exit(1)
+
+
+def _error_text(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+class LocalPool(Executor):
+    """``slots`` worker processes on this machine (started with spawn: a clean interpreter each, with the thread
+    variables set before anything imports torch), kept for the whole command so a worker loads a data set once.
+    A worker that dies (killed, out of memory) fails its task only; a new one takes its place."""
+
+    name = "local pool"
+
+    def __init__(self, slots: int, threads: int):
+        import multiprocessing
+        self.slots, self.threads = slots, threads
+        self._context = multiprocessing.get_context("spawn")
+        self._jobs: queue.Queue = queue.Queue()
+        self._closed = False
+        self._workers: list[threading.Thread] = []
+        for i in range(slots):
+            thread = threading.Thread(target=self._slot, name=f"fw-pool-{i}", daemon=True)
+            thread.start()
+            self._workers.append(thread)
+
+    def _start(self) -> tuple[Any, Any]:
+        parent, child = self._context.Pipe()
+        saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+        os.environ.update(thread_environment(self.threads or 1))  # a spawned process takes the environment at start
+        try:
+            process = self._context.Process(target=_serve, args=(child,), daemon=True)
+            process.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        child.close()
+        return process, parent
+
+    def _slot(self) -> None:
+        from multiprocessing.connection import wait as wait_any
+        process: Any = None
+        connection: Any = None
+        while True:
+            item = self._jobs.get()
+            if item is None:
+                break
+            future, fn, args = item
+            if not future.set_running_or_notify_cancel():
+                continue
+            if process is None or not process.is_alive():
+                process, connection = self._start()
+            try:
+                connection.send((fn, args))
+                ready = wait_any([connection, process.sentinel])
+                if connection in ready:
+                    ok, value = connection.recv()
+                else:
+                    raise EOFError
+            except (EOFError, OSError, BrokenPipeError):
+                process.join(1)
+                code = process.exitcode
+                how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+                future.set_exception(TaskError(f"the worker process died ({how})"))
+                process = None
+                continue
+            if ok:
+                future.set_result(value)
+            else:
+                future.set_exception(TaskError(*value))
+        if process is not None and process.is_alive():
+            try:
+                connection.send(None)
+            except OSError:
+                pass
+            process.join(5)
+            if process.is_alive():
+                process.kill()
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        future: Future = Future()
+        self._jobs.put((future, fn, args))
+        return future
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for _ in self._workers:
+            self._jobs.put(None)
+        for thread in self._workers:
+            thread.join(30)
+
+
+class RayExecutor(Executor):
+    """Tasks on a Ray cluster (an address, or the local cluster `ray start` began, or a new one on this machine).
+    Each task asks Ray for ``threads`` CPUs, so a node runs as many at once as its cores hold."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None, threads: int, env: dict[str, str]):
+        try:
+            import ray
+        except ImportError:
+            raise FwError(f"--executor ray needs Ray, which is not installed: {RAY_EXTRA}") from None
+        self._ray = ray
+        self.threads = threads
+        runtime = {"env_vars": {**env, **thread_environment(threads)}}
+        try:
+            if not ray.is_initialized():
+                ray.init(address=address, runtime_env=runtime, log_to_driver=False, logging_level=logging.ERROR,
+                         include_dashboard=False, configure_logging=True)
+        except ConnectionError as exc:
+            raise FwError(f"--executor ray: no Ray cluster at {address or 'this machine'} ({_first_line(exc)}); "
+                          "start one (ray start --head) or give its address: --executor ray:HOST:PORT") from None
+        except Exception as exc:  # Ray says many things; one line of it
+            raise FwError(f"--executor ray: cannot start or join a Ray cluster at {address or 'this machine'}: "
+                          f"{_first_line(exc)}") from None
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.slots = max(1, cpus // threads)
+        self.address = address or "local"
+        # fw retries a failed task itself (once, then the split run is FAILED with its error): Ray does not
+        self._remote = ray.remote(_call).options(num_cpus=threads, max_retries=0)
+
+    def describe(self) -> str:
+        nodes = len([n for n in self._ray.nodes() if n.get("Alive")])
+        return f"ray ({self.address}, {nodes} node(s)): {self.slots} task(s) at once, {self.threads} thread(s) each"
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        future: Future = Future()
+        ref = self._remote.remote(fn, args)
+        ref.future().add_done_callback(lambda done: _settle_ray(future, done))
+        return future
+
+    def close(self) -> None:
+        pass  # the cluster outlives a command; Ray ends the driver's own local cluster at exit
+
+
+def _settle_ray(future: Future, done: Future) -> None:
+    try:
+        ok, value = done.result()
+    except BaseException as exc:  # the worker died (killed, out of memory) or the node went away
+        future.set_exception(TaskError(f"the Ray worker failed ({_first_line(exc)})"))
+        return
+    if ok:
+        future.set_result(value)
+    else:
+        future.set_exception(TaskError(*value))
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[0][:300] if lines else type(exc).__name__
+
+
+def parse_workers(text: str | None) -> int | None:
+    """``--workers N``: a count from 1."""
+    if text is None:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise FwError(f"--workers {text[:40]}: give a number of worker processes from 1, e.g. --workers 2") from None
+    if value < 1:
+        raise FwError(f"--workers {value}: give a number of worker processes from 1, e.g. --workers 2")
+    return value
+
+
+def make_executor(workers: str | int | None, executor: str | None, threads: int | None = None,
+                  note: Callable[[str], None] = lambda text: None) -> Executor | None:
+    """The executor the command line asks for; None for fw's own process (no --workers, or one, and no
+    --executor). ``threads``: what the study fixes per task (train.threads), else a share of the cores."""
+    count = parse_workers(str(workers)) if workers is not None else None
+    if executor is None or executor == "local":
+        if count is None or count == 1:
+            return None
+        cores = machine_cores()
+        per_task = threads or max(1, cores // count)
+        slots = count
+        if count * per_task > cores:
+            slots = max(1, cores // per_task)
+            note(f"{count} workers x {per_task} thread(s) would share {cores} core(s): {slots} run(s) at once, each "
+                 f"with {per_task} thread(s) (the study fixes train.threads: {per_task})")
+        if slots == 1:
+            return None
+        return LocalPool(slots, per_task)
+    kind, _, address = executor.partition(":")
+    if kind != "ray":
+        raise FwError(f"--executor {executor[:60]}: unknown executor; choose local (--workers N) or ray "
+                      "(ray, or ray:ADDRESS for a cluster started with ray start)")
+    if count is not None:
+        raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many tasks at "
+                      "once as its CPUs hold (each asks for train.threads CPUs, default 1): leave --workers out")
+    env = {k: v for k, v in os.environ.items() if k == "FW_CACHE_DIR" or k == "MLFLOW_TRACKING_URI"}
+    return RayExecutor(address or None, threads or 1, env)
+
+
+@dataclass
+class Failure:
+    """A task that failed twice (its first error was retried): what went wrong, in words and in full."""
+    error: str
+    details: str = ""
+
+
+def settle(futures: dict[Any, Future], resubmit: Callable[[Any], Future],
+           retries: int = RETRIES) -> Iterator[tuple[Any, Any]]:
+    """(key, result) for every task as it finishes; a task that fails is submitted again ``retries`` times, then
+    given as (key, Failure). An error the user must fix (FwError) is not retried: it stops the command."""
+    pending = dict(futures)
+    tries = {key: 0 for key in pending}
+    while pending:
+        done, _ = wait(list(pending.values()), return_when=FIRST_COMPLETED)
+        for key in [k for k, f in pending.items() if f in done]:
+            future = pending.pop(key)
+            exc = future.exception()
+            if exc is None:
+                yield key, future.result()
+                continue
+            if isinstance(exc, TaskError) and exc.user:
+                raise FwError(exc.text) from None
+            if not isinstance(exc, TaskError):
+                raise exc
+            if tries[key] < retries:
+                tries[key] += 1
+                pending[key] = resubmit(key)
+                continue
+            yield key, Failure(exc.text, exc.details)
