@@ -217,16 +217,21 @@ class RayExecutor(Executor):
         self._ray = ray
         self.threads = threads
         runtime = {"env_vars": {**env, **thread_environment(threads)}}
+        if address and address != "auto":
+            _check_reachable(address)
         try:
             if not ray.is_initialized():
                 ray.init(address=address, runtime_env=runtime, log_to_driver=False, logging_level=logging.ERROR,
                          include_dashboard=False, configure_logging=True)
-        except ConnectionError as exc:
-            raise FwError(f"--executor ray: no Ray cluster at {address or 'this machine'} ({_first_line(exc)}); "
-                          "start one (ray start --head) or give its address: --executor ray:HOST:PORT") from None
         except Exception as exc:  # Ray says many things; one line of it
-            raise FwError(f"--executor ray: cannot start or join a Ray cluster at {address or 'this machine'}: "
-                          f"{_first_line(exc)}") from None
+            where = address or "this machine"
+            if "token" in str(exc).lower() and "authentication" in str(exc).lower():
+                raise FwError(f"--executor ray: the cluster at {where} asks for its token: set RAY_AUTH_TOKEN_PATH to "
+                              "a file holding it (ray get-auth-token on the head node prints it)") from None
+            if isinstance(exc, ConnectionError):
+                raise FwError(f"--executor ray: no Ray cluster at {where} ({_first_line(exc)}); start one (ray start "
+                              "--head) or give its address: --executor ray:HOST:PORT") from None
+            raise FwError(f"--executor ray: cannot start or join a Ray cluster at {where}: {_first_line(exc)}") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, cpus // threads)
         self.address = address or "local"
@@ -257,6 +262,20 @@ def _settle_ray(future: Future, done: Future) -> None:
         future.set_result(value)
     else:
         future.set_exception(TaskError(*value))
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Ray waits a minute or more for a cluster that is not there: a plain connection says so at once."""
+    import socket
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not port.isdigit():
+        raise FwError(f"--executor ray:{address}: write the cluster's address as HOST:PORT (ray start --head prints "
+                      "it), e.g. --executor ray:10.0.0.5:6379")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout_s).close()
+    except OSError as exc:
+        raise FwError(f"--executor ray: no Ray cluster at {address} ({exc.strerror or exc}); start one there (ray "
+                      "start --head --port PORT) or give the address it prints") from None
 
 
 def _first_line(exc: BaseException) -> str:

@@ -12,8 +12,7 @@ import hashlib
 import json
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
@@ -25,6 +24,7 @@ from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
 from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
                                      preview_dataset, read_manifest, write_episode)
 from fw.framework.errors import DataError
+from fw.framework.executor import Executor, Failure, make_executor, settle
 from fw.framework.contract import hookimpl
 
 from .interpreter import InterpreterNoise
@@ -283,16 +283,19 @@ def _one_writer(out: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True) -> Path:
+def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True,
+             executor: Executor | None = None) -> Path:
     """Write (or complete) the data set at ``out``; with a shard I/N only the episodes with index % N == I.
-    One process at a time writes a folder; another one asking for the same set waits and reuses it."""
+    One process at a time writes a folder; another one asking for the same set waits and reuses it. The episodes
+    are simulated by ``executor`` when given (a Ray cluster: ``out`` must be a folder every node writes to), else
+    by ``config.workers`` local processes."""
     out = Path(out)
     if (out / MANIFEST).exists():
         return _finished(out, config, shard)
     with _one_writer(out):
         if (out / MANIFEST).exists():  # the process we waited for wrote it
             return _finished(out, config, shard)
-        return _generate(out, config, shard, progress)
+        return _generate(out, config, shard, progress, executor)
 
 
 def _finished(out: Path, config: SimConfig, shard: tuple[int, int]) -> Path:
@@ -302,7 +305,12 @@ def _finished(out: Path, config: SimConfig, shard: tuple[int, int]) -> Path:
     raise DataError(f"{out} already holds a different data set; choose an empty folder")
 
 
-def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bool) -> Path:
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr, flush=True)
+
+
+def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bool,
+              executor: Executor | None = None) -> Path:
     check_out_folder(out)
     plan = [(i, c) for i, c in enumerate(intents(config)) if i % shard[1] == shard[0]]
     done = _done(out)
@@ -316,11 +324,20 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
                    TimeRemainingColumn(), disable=not progress, transient=False)
     with bar:
         task = bar.add_task("episodes", total=len(plan), completed=len(plan) - len(todo))
-        if config.workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(config.workers) as pool:
-                for index, sums, info, label in pool.map(_write_one, jobs):
+        pool = executor or (make_executor(config.workers, None, threads=1, note=_note) if len(jobs) > 1 else None)
+        if pool is not None:
+            futures = {job[2]: pool.submit(_write_one, job) for job in jobs}
+            by_index = {job[2]: job for job in jobs}
+            try:
+                for i, done in settle(futures, lambda i: pool.submit(_write_one, by_index[i])):
+                    if isinstance(done, Failure):  # a set has no holes: the episode failed twice
+                        raise DataError(f"episode {i} could not be simulated (tried twice): {done.error}")
+                    index, sums, info, label = done
                     results[f"ep{index:05d}"] = (label, sums, info)
                     bar.advance(task)
+            finally:
+                if executor is None:
+                    pool.close()
         else:
             for job in jobs:
                 index, sums, info, label = _write_one(job)
@@ -427,7 +444,11 @@ def _simulate_command(args: Any) -> int:
         except (ValueError, AssertionError):
             raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
         shard = (i, n)
-    print(f"wrote {generate(Path(args.out), config, shard)}")
+    if args.executor and args.workers:
+        raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
+                      "once as its CPUs hold: leave --workers out")
+    with make_executor(None, args.executor, threads=1) if args.executor else nullcontext(None) as executor:
+        print(f"wrote {generate(Path(args.out), config, shard, executor=executor)}")
     return 0
 
 
@@ -464,6 +485,8 @@ def fw_data_commands(commands, registry):
                          "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)")
     sp.add_argument("--combined-episodes", type=int, help="episodes of every --combined pair (multi-label sets)")
     sp.add_argument("--workers", type=int, help=described("workers"))
+    sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="simulate the episodes on a Ray cluster (pip install "
+                    "'fw[ray]'; --out a folder every node writes to); the set is the same as with one process")
     sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
     sp.set_defaults(func=_simulate_command)
     sp = commands.add_parser("merge", help="join the shards of one simulated set into one data set")
