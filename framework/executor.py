@@ -150,8 +150,7 @@ class LocalPool(Executor):
 
     def _slot(self) -> None:
         from multiprocessing.connection import wait as wait_any
-        process: Any = None
-        connection: Any = None
+        process, connection = self._start()  # at once: the worker starts while the driver prepares the tasks
         while True:
             item = self._jobs.get()
             if item is None:
@@ -332,10 +331,11 @@ class Failure:
     details: str = ""
 
 
-def settle(futures: dict[Any, Future], resubmit: Callable[[Any], Future],
-           retries: int = RETRIES) -> Iterator[tuple[Any, Any]]:
-    """(key, result) for every task as it finishes; a task that fails is submitted again ``retries`` times, then
-    given as (key, Failure). An error the user must fix (FwError) is not retried: it stops the command."""
+def settle(futures: dict[Any, Future], resubmit: Callable[[Any], Future], retries: int = RETRIES,
+           on_retry: Callable[[Any, str], None] = lambda key, error: None) -> Iterator[tuple[Any, Any]]:
+    """(key, result) for every task as it finishes; a task that fails is submitted again ``retries`` times (and
+    ``on_retry`` told), then given as (key, Failure). An error the user must fix (FwError) is not retried: it stops
+    the command."""
     pending = dict(futures)
     tries = {key: 0 for key in pending}
     while pending:
@@ -352,6 +352,7 @@ def settle(futures: dict[Any, Future], resubmit: Callable[[Any], Future],
                 raise exc
             if tries[key] < retries:
                 tries[key] += 1
+                on_retry(key, exc.text)
                 pending[key] = resubmit(key)
                 continue
             yield key, Failure(exc.text, exc.details)

@@ -460,7 +460,11 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
             if executor is not None:
                 progress.update(task, description=f"splits ({executor.slots} at once)")
                 index_of = {split.name: i for i, split in enumerate(all_splits)}
-                for split_name, outcome in settle(futures, resubmit):
+                def retried(split_name: str, error: str) -> None:
+                    console.print(f"[yellow]{study.name} {split_name}: {error}; running it once more[/yellow]",
+                                  highlight=False, soft_wrap=True)
+
+                for split_name, outcome in settle(futures, resubmit, on_retry=retried):
                     split = all_splits[index_of[split_name]]
                     where = f"{study.name} [{index_of[split_name] + 1}/{len(all_splits)}] {split.name}"
                     if isinstance(outcome, Failure):

@@ -329,7 +329,8 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
             futures = {job[2]: pool.submit(_write_one, job) for job in jobs}
             by_index = {job[2]: job for job in jobs}
             try:
-                for i, done in settle(futures, lambda i: pool.submit(_write_one, by_index[i])):
+                for i, done in settle(futures, lambda i: pool.submit(_write_one, by_index[i]),
+                                      on_retry=lambda i, error: _note(f"episode {i}: {error}; simulating it again")):
                     if isinstance(done, Failure):  # a set has no holes: the episode failed twice
                         raise DataError(f"episode {i} could not be simulated (tried twice): {done.error}")
                     index, sums, info, label = done
