@@ -105,7 +105,8 @@ def _executor(args: argparse.Namespace, study: Any, console: Console) -> Any:
     from contextlib import nullcontext
     from .executor import make_executor
     executor = make_executor(args.workers, args.executor, study.train.threads,
-                             note=lambda text: err_console.print(f"note: {text}", highlight=False, soft_wrap=True))
+                             note=lambda text: err_console.print(f"note: {text}", highlight=False, soft_wrap=True),
+                             preload=("fw.framework.runner", "lightning"))
     if executor is None:
         return nullcontext(None)
     console.print(f"splits run on {executor.describe()}", highlight=False)

@@ -82,9 +82,20 @@ class Executor:
         self.close()
 
 
-def _serve(connection: Any) -> None:
-    """A worker process: run the tasks that come down the pipe, send back each result or its error."""
+def _serve(connection: Any, preload: tuple[str, ...]) -> None:
+    """A worker process: import what its tasks will need (while the driver prepares them), then run the tasks that
+    come down the pipe and send back each result or its error."""
+    import importlib
     _die_with_parent()
+    try:  # a session of its own, as a worker started from its own shell: Linux's autogroup scheduler shares the
+        os.setsid()  # CPU between sessions, so the workers of one session on a busy machine would split one share
+    except OSError:
+        pass
+    for module in preload:
+        try:
+            importlib.import_module(module)
+        except Exception:  # the task that needs it will say what is wrong
+            pass
     while True:
         try:
             job = connection.recv()
@@ -120,9 +131,9 @@ class LocalPool(Executor):
 
     name = "local pool"
 
-    def __init__(self, slots: int, threads: int):
+    def __init__(self, slots: int, threads: int, preload: tuple[str, ...] = ()):
         import multiprocessing
-        self.slots, self.threads = slots, threads
+        self.slots, self.threads, self.preload = slots, threads, preload
         self._context = multiprocessing.get_context("spawn")
         self._jobs: queue.Queue = queue.Queue()
         self._closed = False
@@ -137,7 +148,7 @@ class LocalPool(Executor):
         saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
         os.environ.update(thread_environment(self.threads or 1))  # a spawned process takes the environment at start
         try:
-            process = self._context.Process(target=_serve, args=(child,), daemon=True)
+            process = self._context.Process(target=_serve, args=(child, self.preload), daemon=True)
             process.start()
         finally:
             for k, v in saved.items():
@@ -296,9 +307,10 @@ def parse_workers(text: str | None) -> int | None:
 
 
 def make_executor(workers: str | int | None, executor: str | None, threads: int | None = None,
-                  note: Callable[[str], None] = lambda text: None) -> Executor | None:
+                  note: Callable[[str], None] = lambda text: None, preload: tuple[str, ...] = ()) -> Executor | None:
     """The executor the command line asks for; None for fw's own process (no --workers, or one, and no
-    --executor). ``threads``: what the study fixes per task (train.threads), else a share of the cores."""
+    --executor). ``threads``: what the study fixes per task (train.threads), else a share of the cores;
+    ``preload``: modules a local worker imports as it starts."""
     count = parse_workers(str(workers)) if workers is not None else None
     if executor is None or executor == "local":
         if count is None or count == 1:
@@ -312,7 +324,7 @@ def make_executor(workers: str | int | None, executor: str | None, threads: int 
                  f"with {per_task} thread(s) (the study fixes train.threads: {per_task})")
         if slots == 1:
             return None
-        return LocalPool(slots, per_task)
+        return LocalPool(slots, per_task, preload)
     kind, _, address = executor.partition(":")
     if kind != "ray":
         raise FwError(f"--executor {executor[:60]}: unknown executor; choose local (--workers N) or ray "

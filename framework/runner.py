@@ -602,9 +602,9 @@ def run_task(doc: dict[str, Any], file: str | None, split: Split, fingerprint: s
                             _pack(pictures) if pictures.is_dir() else {})
 
 
-@functools.lru_cache(maxsize=1)
+@functools.lru_cache(maxsize=8)
 def _task_data(doc: str, file: str | None, skip_bad: bool) -> tuple[Plan, EpisodeSet]:
-    """A worker's study and data set, kept while its tasks are of one study (a worker runs many splits)."""
+    """A worker's studies and data sets, kept for its next tasks (a worker runs many splits of a few rows)."""
     study = study_from_dict(json.loads(doc), file)
     plan = compose(study)
     data, _ = load_episodes(plan, skip_bad, Console(quiet=True))
