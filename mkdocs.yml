@@ -55,6 +55,7 @@ nav:
       - Compare methods with significance: how-to/compare.md
       - Tune hyperparameters: how-to/tune.md
       - Train beyond one machine: how-to/beyond-one-machine.md
+      - Run on several workers or a Ray cluster: how-to/workers.md
       - Import rosbag, LeRobot, HDF5, files: how-to/import.md
       - Open set and simultaneous anomalies: how-to/open-set.md
       - Use fw from Python: how-to/python-api.md

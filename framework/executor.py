@@ -72,14 +72,14 @@ class Executor:
     def describe(self) -> str:
         return f"{self.name}: {self.slots} task(s) at once, {self.threads} thread(s) each"
 
-    def close(self) -> None:
-        pass
+    def close(self, kill: bool = False) -> None:
+        """Wait for the workers to end (``kill``: end them now, on an error or Ctrl-C of the command)."""
 
     def __enter__(self) -> "Executor":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, kind: Any, *exc: Any) -> None:
+        self.close(kill=kind is not None)
 
 
 def _serve(connection: Any, preload: tuple[str, ...]) -> None:
@@ -138,8 +138,9 @@ class LocalPool(Executor):
         self._jobs: queue.Queue = queue.Queue()
         self._closed = False
         self._workers: list[threading.Thread] = []
+        self._processes: list[Any] = [None] * slots
         for i in range(slots):
-            thread = threading.Thread(target=self._slot, name=f"fw-pool-{i}", daemon=True)
+            thread = threading.Thread(target=self._slot, args=(i,), name=f"fw-pool-{i}", daemon=True)
             thread.start()
             self._workers.append(thread)
 
@@ -159,9 +160,10 @@ class LocalPool(Executor):
         child.close()
         return process, parent
 
-    def _slot(self) -> None:
+    def _slot(self, slot: int) -> None:
         from multiprocessing.connection import wait as wait_any
         process, connection = self._start()  # at once: the worker starts while the driver prepares the tasks
+        self._processes[slot] = process
         while True:
             item = self._jobs.get()
             if item is None:
@@ -171,6 +173,7 @@ class LocalPool(Executor):
                 continue
             if process is None or not process.is_alive():
                 process, connection = self._start()
+                self._processes[slot] = process
             try:
                 connection.send((fn, args))
                 ready = wait_any([connection, process.sentinel])
@@ -203,12 +206,21 @@ class LocalPool(Executor):
         self._jobs.put((future, fn, args))
         return future
 
-    def close(self) -> None:
+    def close(self, kill: bool = False) -> None:
         if self._closed:
             return
         self._closed = True
+        if kill:
+            while not self._jobs.empty():
+                item = self._jobs.get_nowait()
+                if item is not None:
+                    item[0].cancel()
         for _ in self._workers:
             self._jobs.put(None)
+        if kill:
+            for process in self._processes:
+                if process is not None and process.is_alive():
+                    process.kill()
         for thread in self._workers:
             thread.join(30)
 
@@ -258,8 +270,8 @@ class RayExecutor(Executor):
         ref.future().add_done_callback(lambda done: _settle_ray(future, done))
         return future
 
-    def close(self) -> None:
-        pass  # the cluster outlives a command; Ray ends the driver's own local cluster at exit
+    def close(self, kill: bool = False) -> None:
+        pass  # the cluster outlives a command (Ray ends a job's tasks, and a cluster it started, with the driver)
 
 
 def _settle_ray(future: Future, done: Future) -> None:

@@ -582,8 +582,8 @@ def run_task(doc: dict[str, Any], file: str | None, split: Split, fingerprint: s
     The data set is read where the driver read it (a shared folder; features from the shared cache)."""
     import torch
     torch.set_num_threads(threads)
-    study = study_from_dict(doc, file)
     plan, data = _task_data(json.dumps(doc, sort_keys=True), file, skip_bad)
+    study = plan.study
     if data.fingerprint != fingerprint:
         raise DataError(f"the data set this worker reads ({data.root or data.name}) is not the driver's: every worker "
                         "must read the same files (a shared folder; FW_CACHE_DIR for simulated sets and features)")

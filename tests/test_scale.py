@@ -107,7 +107,7 @@ class Flaky(LocalPool):
             return self.pool.submit(_crash, *args)
         return self.pool.submit(fn, *args)
 
-    def close(self):
+    def close(self, kill=False):
         pass  # the module's pool outlives it
 
 
