@@ -344,7 +344,7 @@ def make_executor(workers: str | int | None, executor: str | None, threads: int 
     if count is not None:
         raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many tasks at "
                       "once as its CPUs hold (each asks for train.threads CPUs, default 1): leave --workers out")
-    env = {k: v for k, v in os.environ.items() if k == "FW_CACHE_DIR" or k == "MLFLOW_TRACKING_URI"}
+    env = {k: v for k, v in os.environ.items() if k == "FW_CACHE_DIR"}  # the workers read and write the same cache
     return RayExecutor(address or None, threads or 1, env)
 
 

@@ -24,7 +24,7 @@ from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
 from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
                                      preview_dataset, read_manifest, write_episode)
 from fw.framework.errors import DataError
-from fw.framework.executor import Executor, Failure, make_executor, settle
+from fw.framework.executor import Executor, Failure, make_executor, parse_workers, settle
 from fw.framework.contract import hookimpl
 
 from .interpreter import InterpreterNoise
@@ -418,7 +418,7 @@ def _simulate_command(args: Any) -> int:
     from fw.framework.errors import FwError
     from fw.framework.studyfile import study_error
     params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
-                                "image_size": args.image_size, "workers": args.workers,
+                                "image_size": args.image_size, "workers": parse_workers(args.workers),
                                 "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,
                                 "interpreter": args.interpreter, "combined": args.combined,
                                 "combined_episodes": args.combined_episodes}.items() if v is not None}
@@ -485,7 +485,7 @@ def fw_data_commands(commands, registry):
                     help="simultaneous anomalies: two anomalies in one episode, labelled with both (the hand takes a "
                          "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)")
     sp.add_argument("--combined-episodes", type=int, help="episodes of every --combined pair (multi-label sets)")
-    sp.add_argument("--workers", type=int, help=described("workers"))
+    sp.add_argument("--workers", metavar="N", help=described("workers"))
     sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="simulate the episodes on a Ray cluster (pip install "
                     "'fw[ray]'; --out a folder every node writes to); the set is the same as with one process")
     sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
