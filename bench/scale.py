@@ -8,7 +8,7 @@ the Ray cluster (a head and a second node of one CPU each, on this machine) is s
 as a user starts it once (`ray start`) for many commands. The figures of every setting must be the same (the
 bench stops if not). Rounds alternate the order of the settings. Usage:
 
-    python bench/scale.py [--epochs 40] [--repeat 1]
+    python bench/scale.py [--epochs 100] [--repeat 1]
 
 Goal on a 2-core machine: 2 workers >= 1.7x one process; on N cores the ratio grows with N (up to the tasks'
 count) as long as the tasks outweigh the workers' start (a few seconds each).
@@ -71,7 +71,8 @@ def ray_cluster():
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--epochs", type=int, default=100, help="per split: a split of about 10 s on an idle core, "
+                    "longer than a worker's start")
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     load_before = os.getloadavg()[0]
