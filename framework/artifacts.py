@@ -118,6 +118,8 @@ def run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: 
         flat[f"time_{k}_mean"], flat[f"time_{k}_std"] = stat["mean"], stat["std"]
     for p, res in extras.get("noise", {}).items():
         flat[f"noise_{p}_f1_weighted_mean"] = res["f1_weighted"]["mean"]
+    for level, drawn in extras.get("draws", {}).items():
+        flat[f"{level}_f1_weighted_between_draws_std"] = drawn["between_draws"]["std"]
     for k, stat in extras.get("online", {}).items():
         flat[f"{k}_mean"], flat[f"{k}_std"] = stat["mean"], stat["std"]
     for k in ("subset_accuracy", "hamming_loss", "f1_macro"):

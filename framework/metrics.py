@@ -77,6 +77,23 @@ def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
     noisy = [r["noise"] for r in per_split if r.get("noise")]
     if noisy:
         out["noise"] = {p: {k: mean_std([n[p][k] for n in noisy if p in n]) for k in SUMMARY_KEYS} for p in noisy[0]}
+    drawn = between_draws(per_split)
+    if drawn:
+        out["draws"] = drawn
+    return out
+
+
+def between_draws(per_split: list[dict[str, Any]]) -> dict[str, Any]:
+    """With ``protocol.draws``: per level, every draw's mean ± std of the weighted F1 over its splits, and the spread
+    between the draws (the std of the draws' means; the mean ± std over draws x splits is the summary's)."""
+    draws = list(dict.fromkeys(r["draw"] for r in per_split if "draw" in r))
+    if not draws:
+        return {}
+    out: dict[str, Any] = {}
+    for level in levels(per_split[0]):
+        per_draw = {str(d): mean_std([r[level]["f1_weighted"] for r in per_split if r.get("draw") == d]) for d in draws}
+        means = [v["mean"] for v in per_draw.values()]
+        out[level] = {"per_draw": per_draw, "between_draws": mean_std(means)}
     return out
 
 

@@ -23,6 +23,7 @@ class Split:
     train: np.ndarray
     test: np.ndarray
     unknown: tuple[str, ...] = ()  # classes held out: none of their episodes in train, all of them in test
+    draw: int | None = None  # protocol.draws: the draw whose episodes the split indexes
 
 
 def _group_folds(n_splits: int, seed: int) -> StratifiedGroupKFold:
@@ -52,6 +53,9 @@ def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None 
         text += f", {dropped} repeated recording{'s' if dropped != 1 else ''} removed"
     if spec.unknown:
         text += ", unknown: " + (spec.unknown if isinstance(spec.unknown, str) else "+".join(spec.unknown))
+    if spec.draws:
+        text += f", in each of {len(spec.draws)} draw{'s' if len(spec.draws) != 1 else ''} " + \
+            ", ".join(map(str, spec.draws))
     return text
 
 
@@ -115,9 +119,13 @@ def check_protocol(spec: ProtocolSpec, labels: list[str], groups: list[str] | No
 
 
 def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None,
-           safe_class: str | None = None) -> list[Split]:
+           safe_class: str | None = None, draws: list[int] | None = None) -> list[Split]:
     """The protocol's splits; with ``protocol.unknown`` every split of the plain protocol once per held-out class set,
-    its held-out episodes moved from train to test (so every round tests on the same known episodes)."""
+    its held-out episodes moved from train to test (so every round tests on the same known episodes). With ``draws``
+    (the draw of every episode, ``protocol.draws``) each draw is split on its own, its splits named ``draw101-...``:
+    no split trains on one draw and tests on another."""
+    if draws is not None:
+        return _drawn_splits(spec, labels, groups, safe_class, draws)
     base = _splits(spec, labels, groups)
     rounds = held_out(spec, labels, safe_class)
     if rounds == [()]:
@@ -130,6 +138,20 @@ def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None,
         for s in base:
             out.append(Split(s.name + suffix, s.seed, s.train[~out_of[s.train]],
                              np.sort(np.concatenate([s.test, s.train[out_of[s.train]]])), held))
+    return out
+
+
+def _drawn_splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None, safe_class: str | None,
+                  draws: list[int]) -> list[Split]:
+    from .draws import draw_name
+    of = np.asarray(draws)
+    out = []
+    for draw in dict.fromkeys(draws):
+        where = np.flatnonzero(of == draw)
+        mine = splits(spec, [labels[i] for i in where], None if groups is None else [groups[i] for i in where],
+                      safe_class)
+        out += [Split(f"{draw_name(draw)}-{s.name}", s.seed, where[s.train], where[s.test], s.unknown, draw)
+                for s in mine]
     return out
 
 

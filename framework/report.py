@@ -84,6 +84,11 @@ def print_extras(console: Console, extras: dict[str, Any]) -> None:
     multi = extras.get("multi_label")
     if multi:
         console.print(multilabel_table(multi))
+    for level, drawn in extras.get("draws", {}).items():
+        console.print(f"{level} f1_weighted per draw (mean ± std over its splits): " + " · ".join(
+            f"draw {d} {v['mean']:.4f} ± {v['std']:.4f}" for d, v in drawn["per_draw"].items()) +
+            f"; spread between draws (std of the draws' means) {drawn['between_draws']['std']:.4f}", highlight=False,
+            soft_wrap=True)
     timing = extras.get("timing")
     if timing:
         console.print("time (s, mean ± std over splits): " + " · ".join(

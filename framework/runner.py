@@ -23,6 +23,7 @@ from . import report
 from .artifacts import HISTORY_KEYS, explain_run, read_rows, resolved_yaml, run_artifacts, split_artifacts, write_rows
 from .compose import Plan, compose, resolved
 from .contract import optional
+from .draws import dataset_steps, draws_of, open_draws
 from .episodes import DataPreview, EpisodeSet, kind_of
 from .errors import DataError, StudyError
 from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
@@ -114,7 +115,7 @@ def check_before_work(plan: Plan) -> tuple[DataPreview | None, list[str]]:
     """Everything `fw run` would refuse, without training: the components' own preflight, then the data (when its
     source can preview it: a simulator that has not simulated yet previews its plan)."""
     preflight(plan)
-    found = optional(plan.dataset.make(), "preview")(plan.study.base_dir)
+    found = optional(dataset_steps(plan)[0][1].make(), "preview")(plan.study.base_dir)  # the first draw's
     if found is None:
         return None, []
     return found, check_data(plan, found)
@@ -122,7 +123,7 @@ def check_before_work(plan: Plan) -> tuple[DataPreview | None, list[str]]:
 
 def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[EpisodeSet, list[tuple[str, str]]]:
     """The study's data set; bad episodes stop the run unless skipped (and then they are counted)."""
-    data = plan.dataset.make().open(plan.study.base_dir)
+    data = open_draws(plan)
     if data.problems:
         if not (skip_bad or plan.study.data.skip_bad):
             raise DataError(f"{len(data.problems)} bad episode(s) in {data.root or data.name}; fix them, or run with "
@@ -168,6 +169,8 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
     pipe.fit(train, epoch_callbacks, lines)
     predictions = _widen(pipe.predict(test), known, data.classes)
     result: dict[str, Any] = evaluate(predictions, data.classes)
+    if split.draw is not None:
+        result["draw"] = split.draw
     for level in levels(result).values():  # a held-out class is never identified: no score of it
         for c in split.unknown:
             level["per_class"].pop(c, None)
@@ -350,7 +353,7 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
     protocol = described(study.protocol, data.groups, None if repeats is None else len(repeats))
     for note in check_data(plan, DataPreview.of(data)):
         console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
-    all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class)
+    all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class, draws_of(data))
     tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri),
                            experiment or study.tracking.experiment or study.name) if main else NullTracker()
     previous = _resumable_run(tracker, study) if resume and main else None
@@ -399,7 +402,8 @@ def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, c
                 if lines:
                     lines.phase(f"features and training on {len(split.train)} episodes")
                 with tracker.run(split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}) as child:
-                    tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test)})
+                    tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test),
+                                           **({"draw": split.draw} if split.draw is not None else {})})
                     pipe, result = run_split(plan, data, split, hooks, lines)
                     predictions[split.name] = result.pop("predictions")
                     if explained is None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
@@ -200,11 +200,27 @@ class ProtocolSpec(_Strict):
                                     "training split (so about 1 - q of known episodes are called unknown)")
     dedupe: bool = Field(False, description="drop repeated recordings (episodes whose streams are identical, the first "
                          "one kept) before splitting; with groups: off, the stratified splits of a data set's usual peers")
+    draws: list[Annotated[int, Field(strict=True, ge=0, lt=SEED_LIMIT)]] | None = Field(
+        None, description="independent draws of a simulated data set: the set once per seed listed (its seed parameter "
+        "replaced by the draw's), the splits made in each draw, the scores reported over draws x splits and the spread "
+        "between the draws' means; absent: the one set data.params names")
 
     @field_validator("groups", mode="before")
     @classmethod
     def _yaml_off(cls, value: Any) -> Any:
         return "off" if value is False else value  # YAML 1.1 reads a bare off as false
+
+    @field_validator("draws")
+    @classmethod
+    def _distinct_draws(cls, value: list[int] | None) -> list[int] | None:
+        if value is None:
+            return value
+        if not value:
+            raise ValueError("name at least one draw seed (e.g. draws: [101, 102]), or leave draws out")
+        twice = sorted({d for d in value if value.count(d) > 1})
+        if twice:
+            raise ValueError(f"draw {twice[0]} is listed twice; each draw is a set of its own, list a seed once")
+        return value
 
     @field_validator("unknown", mode="before")
     @classmethod
