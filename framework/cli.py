@@ -105,6 +105,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .comparison import run_variants
     study = _study(args)
     console, verbosity = _console(args), args.verbose
+    if args.rows and not args.final:
+        from .benchmark import refuse_test_draws
+        refuse_test_draws(study, "fw run --rows")
     if study.variants:
         result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
                               rows=args.rows, console=console, verbosity=verbosity)
@@ -145,9 +148,44 @@ def cmd_ablate(args: argparse.Namespace) -> int:
 def cmd_tune(args: argparse.Namespace) -> int:
     from .tuning import tune
     study = _study(args)
+    if not args.final:
+        from .benchmark import refuse_test_draws
+        refuse_test_draws(study, "fw tune")
     tune(study, trials=args.trials, storage=args.storage, study_name=args.study_name, tracking_uri=args.tracking_uri,
          out=Path(args.out) if args.out else None, heartbeat_s=args.heartbeat, grace_s=args.grace,
          console=_console(args))
+    return 0
+
+
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from .benchmark import LEADERBOARD, ROOT, add_rows, check_level, check_source, leaderboard_row, load_benchmark, \
+        overrides, write_page
+    bench = load_benchmark()
+    board = Path(args.leaderboard) if args.leaderboard else LEADERBOARD
+    if args.render:
+        print(f"wrote {write_page(board, bench)}")
+        return 0
+    if not args.study:
+        raise FwError("fw benchmark: name a study to run over a level's test draws, or give --render")
+    check_level(args.level, bench)
+    draws = getattr(bench.levels[args.level], "development" if args.development else "test")
+    from .studyfile import load_study
+    study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
+    check_source(study, bench)
+    console, verbosity = _console(args), args.verbose
+    if study.variants:
+        from .comparison import run_variants
+        results = run_variants(study, tracking_uri=args.tracking_uri, rows=args.rows, console=console,
+                               verbosity=verbosity).rows
+    else:
+        from .runner import run
+        results = {study.name: run(study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity)}
+    if args.development:
+        print(f"development draws {draws}: not written to the leaderboard (its rows are on the test draws)")
+        return 0
+    from .provenance import git_commit
+    add_rows(board, [leaderboard_row(label, r.study, args.level, r, git_commit(ROOT)) for label, r in results.items()])
+    print(f"{len(results)} row(s) of level {args.level} in {board}; wrote {write_page(board, bench)}")
     return 0
 
 
@@ -732,8 +770,27 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                     help="finish the newest unfinished run of this same study: only its missing splits run")
     sp.add_argument("--rows", nargs="+", metavar="TEXT",
                     help="of a study with variants, run only these rows: a row's whole label, or text its label contains")
+    sp.add_argument("--final", action="store_true", help="allow --rows on the benchmark's test draws "
+                                                         "(studies/benchmark/benchmark.yaml): the one final run")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("benchmark", help="run a study over a difficulty level's test draws and write its leaderboard "
+                                          "rows (docs/results/leaderboard.md); --render regenerates that page")
+    sp.add_argument("study", nargs="?", help="study YAML file (its data source must be the benchmark's)")
+    sp.add_argument("--set", action="append", metavar="PATH=VALUE",
+                    help="override any field, e.g. --set data.params.episodes=60 (the row records the data's size)")
+    sp.add_argument("--level", default="standard", help="the difficulty level (default standard; the levels are "
+                                                        "those of studies/benchmark/benchmark.yaml)")
+    sp.add_argument("--rows", nargs="+", metavar="TEXT", help="of a study with variants, run only these rows")
+    sp.add_argument("--development", action="store_true",
+                    help="run over the level's development draws instead (printed, not written to the leaderboard)")
+    sp.add_argument("--leaderboard", help="the leaderboard's JSON file (default docs/results/leaderboard.json; its "
+                                          "page is the .md beside it)")
+    sp.add_argument("--render", action="store_true", help="only regenerate the leaderboard page from its JSON")
+    sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
+    with_verbosity(sp)
+    sp.set_defaults(func=cmd_benchmark)
 
     sp = sub.add_parser("ablate", help="a comparison of every subset of the study's streams (and attention on and "
                                        "off where the study has it), on the same splits, with paired tests")
@@ -756,6 +813,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--heartbeat", type=int, default=30, help="seconds between trial heartbeats")
     sp.add_argument("--grace", type=int, help="seconds without heartbeat before a trial counts as failed "
                                               "(default: twice the heartbeat)")
+    sp.add_argument("--final", action="store_true", help="allow tuning on the benchmark's test draws "
+                                                         "(studies/benchmark/benchmark.yaml)")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_tune)
 

@@ -27,6 +27,7 @@ from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha
 from fw.framework.errors import DataError
 from fw.framework.contract import hookimpl
 
+from .difficulty import LEVELS, Difficulty, described as levels_described, noise_at
 from .interpreter import InterpreterNoise
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
@@ -73,6 +74,8 @@ class SimConfig(BaseModel):
         "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)")
     interpreter_noise: InterpreterNoise = Field(default_factory=InterpreterNoise,
                                                 description="the realistic interpreter's figures (and their sources)")
+    difficulty: Difficulty = Field("standard", description="the scenes' difficulty (docs: the simulated benchmark); "
+                                   + levels_described())
     combined: list[str] = Field(default_factory=list, description="simultaneous anomalies: pairs DIS+EUA, DIS+OTA, "
                                 "DIS+SPC, DIS+FCA (the hand takes a bystander object away while the task's own "
                                 "anomaly happens), each episode labelled with both")
@@ -125,6 +128,8 @@ class SimConfig(BaseModel):
             doc.pop("camera")
         if not self.extra_cameras:  # and those with one camera
             doc.pop("extra_cameras")
+        if self.difficulty == "standard":  # and those made before the difficulty levels
+            doc.pop("difficulty")
         return hashlib.sha256(json.dumps([VERSION, doc], sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -157,7 +162,9 @@ def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, A
     The head camera's detections draw from the run's rng (sim v7: what it sees shifts the rest of the run), and its
     sets stay what they were."""
     noisy = config.interpreter == "realistic"
-    return {"interpreter": config.interpreter_noise if noisy else None,
+    level = LEVELS[config.difficulty]
+    return {"interpreter": noise_at(config.interpreter_noise, level) if noisy else None,
+            "camera_jitter": level.camera_jitter,
             "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
             "placement": config.camera,
             "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23]),
@@ -173,13 +180,13 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
     tried = []
     result = None
     steps = frames = 0  # the physics steps and camera frames of all attempts (the floor of bench/sim_rate.py)
-    from .tasks import BystanderTaken, combined_outcome
+    from .tasks import BystanderTaken, combined_outcome, near_miss
     pair = intent.split("+") if "+" in intent else None
     own = next(c for c in pair if c != "DIS") if pair else intent  # the task's own anomaly
     for attempt in range(config.attempts):
         rng = np.random.default_rng([config.seed, index, attempt])
         task = TASK_OF.get(own) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
-        world = World.create(rng)
+        world = World.create(rng, LEVELS[config.difficulty])
         try:
             rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz,
                            **recorder_options(config, index, attempt))
@@ -189,9 +196,12 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
             if pair:
                 side = np.random.default_rng([config.seed, index, attempt, 29])
                 bystander = BystanderTaken(world, side, float(side.uniform(1.5, 4.0)))
+            nudge = near_miss(world, np.random.default_rng([config.seed, index, attempt, 37]), intent)
             outcome = TASKS[task](world, rng, own)
             if bystander is not None:
                 outcome = combined_outcome(outcome, bystander.outcome(world))
+            if nudge is not None:
+                outcome = nudge.within_tolerance(world, outcome)
             world.wait(0.3)
             duration = world.t
         finally:

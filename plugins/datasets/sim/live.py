@@ -164,7 +164,7 @@ class LiveSim:
         trained = _defaults(hints)
         params = {k: v for k, v in trained.items() if k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz",
                                                              "audio_rate", "interpreter", "interpreter_noise", "camera",
-                                                             "extra_cameras")}
+                                                             "extra_cameras", "difficulty")}
         params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate",
                                                         "camera") if getattr(c, k) is not None})
         params.setdefault("image_size", 64)
@@ -193,8 +193,8 @@ class LiveSim:
         return info["attempts"] - 1, list(info["outcomes"]), (episode.label, episode.onset)
 
     def open(self, hints: dict[str, Any]) -> LiveEpisode:
-        from . import recorder_options
-        from .tasks import SAFE_TASKS, TASK_OF, TASKS
+        from . import LEVELS, recorder_options
+        from .tasks import SAFE_TASKS, TASK_OF, TASKS, near_miss
         from .world import DT, World
         c = self.config
         sim = self.sim_config(hints)
@@ -226,7 +226,7 @@ class LiveSim:
             try:
                 rng = np.random.default_rng([c.seed, index, attempt])
                 task = TASK_OF.get(intent) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
-                world = World.create(rng)
+                world = World.create(rng, LEVELS[sim.difficulty])
                 rec = live_recorder(world, rng, image_size, camera_hz, symbol_hz, gripper_hz,
                                     **recorder_options(sim, index, attempt))
                 rec.attach(out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s)
@@ -239,7 +239,10 @@ class LiveSim:
                 world.hooks.append(halt_hook)
                 try:
                     world.wait(0.3)
+                    nudge = near_miss(world, np.random.default_rng([c.seed, index, attempt, 37]), intent)
                     outcome = TASKS[task](world, rng, intent)
+                    if nudge is not None:
+                        outcome = nudge.within_tolerance(world, outcome)
                     world.wait(0.3)
                 except _Halted:  # the arm holds where its gripper is; the task is not carried on
                     world.hooks.remove(halt_hook)

@@ -116,13 +116,14 @@ CAMERAS = {"head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04
            "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0}}
 
 
-def _pose(placement: str, r: np.random.Generator) -> tuple[np.ndarray, Any, Any]:
-    """A camera at ``placement`` (CAMERAS), as mounted: its eye, view and projection, with the mount's jitter."""
+def _pose(placement: str, r: np.random.Generator, jitter: float = 1.0) -> tuple[np.ndarray, Any, Any]:
+    """A camera at ``placement`` (CAMERAS), as mounted: its eye, view and projection, with the mount's jitter
+    (``jitter`` times +-3 cm of the eye, +-2 cm of the aim)."""
     if placement not in CAMERAS:
         raise ValueError(f"unknown camera {placement!r}; choose from {', '.join(CAMERAS)}")
     place = CAMERAS[placement]
-    eye = np.array(place["eye"]) + r.uniform(-0.03, 0.03, 3)
-    look = np.array(place["look"]) + r.uniform(-0.02, 0.02, 3)
+    eye = np.array(place["eye"]) + r.uniform(-0.03, 0.03, 3) * jitter
+    look = np.array(place["look"]) + r.uniform(-0.02, 0.02, 3) * jitter
     view = p.computeViewMatrix(eye.tolist(), look.tolist(), [0, 0, 1])
     return eye, view, p.computeProjectionMatrixFOV(float(r.uniform(50, 56)) + place["fov"], 1.0, 0.1, 3.0)
 
@@ -139,6 +140,7 @@ class Recorder:
     position_noise: float = 0.004
     interpreter: InterpreterNoise | None = None  # None: the interpreter of sim version <= 5 ("perfect")
     placement: str = "head"  # where the camera stands (CAMERAS)
+    camera_jitter: float = 1.0  # the mount's jitter, a multiple of standard's (the difficulty level's)
     # the perfect interpreter's misses and pose noise; None: the run's own rng, as in sim v7, so that what the
     # camera sees (how many objects are detected) shifts the draws of the rest of the run (the tasks', the audio's)
     perception_rng: np.random.Generator | None = None
@@ -168,7 +170,7 @@ class Recorder:
         self.speed_clock = Clock(200.0, r, 0.0)
         # a camera facing the robot across the table, above it, as a head camera sees its workspace; every
         # placement takes the same draws here (what it then sees, see perception_rng: the same scenes, not runs)
-        self.eye, self.view, self.proj = _pose(self.placement, r)
+        self.eye, self.view, self.proj = _pose(self.placement, r, self.camera_jitter)
         self.light = {"lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
                       "lightColor": r.uniform(0.85, 1.0, 3).tolist(), "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
                       "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)), "lightSpecularCoeff": float(r.uniform(0.1, 0.4))}

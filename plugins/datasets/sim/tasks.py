@@ -60,8 +60,12 @@ def set_phase(w: World, skill: str, phase: str) -> None:
 
 
 def distractors(w: World, rng: np.random.Generator, keep_clear: list[np.ndarray], used: set[str]) -> None:
-    """One or two objects that take no part in the task, away from it."""
-    for i in range(int(rng.integers(1, 3))):
+    """Objects that take no part in the task, away from it: one or two (the level's count; at hard, of any colour,
+    the task objects' too)."""
+    low, high = w.level.distractors
+    if w.level.similar_distractors:
+        used = set()
+    for i in range(int(rng.integers(low, high))):
         for _ in range(20):
             xy = spot(rng, (0.4, 0.68), (-0.3, 0.3))
             if all(np.linalg.norm(xy - k) > 0.14 for k in keep_clear):
@@ -169,11 +173,14 @@ def go_home(w: World) -> None:
 class HandIntervention:
     """A hand enters, grabs the target while the arm approaches it, and moves it (LOC) or takes it away (DIS)."""
 
-    def __init__(self, w: World, rng: np.random.Generator, target: str, away: bool, start_after: float):
+    def __init__(self, w: World, rng: np.random.Generator, target: str, away: bool, start_after: float,
+                 nudge: bool = False):
+        """``nudge``: a near miss (hard): the object is moved by the level's nudge, within its LOC tolerance."""
         side = 1.0 if rng.random() < 0.5 else -1.0
         self.target, self.away, self.side = target, away, side
         self.start_at = w.t + start_after
         pos, _ = w.pose(target)
+        self.start = np.array(pos)
         h = w.objects[target].height
         self.enter = np.array([pos[0] + rng.uniform(-0.05, 0.05), side * 0.55, TABLE_Z + h + 0.04])
         w.hand(self.enter.tolist())
@@ -182,8 +189,9 @@ class HandIntervention:
         if away:
             self.drop = np.array([pos[0] + rng.uniform(-0.05, 0.1), side * 0.9, TABLE_Z + 0.35])
         else:
-            d = rng.uniform(0.15, 0.24)
-            self.drop = np.array([pos[0] + rng.uniform(-0.06, 0.06), pos[1] + side * d, TABLE_Z + h + 0.02])
+            d = rng.uniform(*(w.level.nudge_shift if nudge else w.level.loc_shift))
+            along = 0.0 if nudge else rng.uniform(-0.06, 0.06)
+            self.drop = np.array([pos[0] + along, pos[1] + side * d, TABLE_Z + h + 0.02])
         self.speed = rng.uniform(0.7, 1.0)
         # in low, under the arm that is still above the object, then away with it
         self.plan = [("go", self.grab_at + [0, side * 0.06, 0.01]), ("go", self.grab_at), ("grab", None),
@@ -230,8 +238,8 @@ class BystanderTaken:
     Started ``after`` seconds into the task, once the task has built its scene; its own random numbers, so the task
     and its anomaly play as they would alone."""
 
-    def __init__(self, w: World, rng: np.random.Generator, after: float):
-        self.rng, self.at = rng, w.t + after
+    def __init__(self, w: World, rng: np.random.Generator, after: float, nudge: bool = False):
+        self.rng, self.at, self.nudge = rng, w.t + after, nudge
         self.hand: HandIntervention | None = None
         self.name = ""
         w.hooks.append(self)
@@ -244,7 +252,26 @@ class BystanderTaken:
             self.name = "-"
             return
         self.name = names[int(self.rng.integers(len(names)))]
-        self.hand = HandIntervention(w, self.rng, self.name, True, 0.0)
+        self.hand = HandIntervention(w, self.rng, self.name, not self.nudge, 0.0, self.nudge)
+
+    def within_tolerance(self, w: World, outcome: Outcome) -> Outcome:
+        """A nudge's episode: its own outcome when the bystander stayed within the LOC tolerance and upright, else
+        unclear (simulated again)."""
+        if self.hand is None or self.hand.grabbed_at is None:
+            return outcome
+        moved = float(np.linalg.norm(w.pose(self.name)[0][:2] - self.hand.start[:2]))
+        if moved > w.level.loc_tolerance or w.tilt(self.name) > 20:
+            return Outcome("unclear", None, outcome.task, f"a nudged bystander moved {moved:.3f} m")
+        return Outcome(outcome.label, outcome.onset, outcome.task, f"{outcome.note}; a hand nudged a bystander by "
+                       f"{moved:.3f} m".lstrip("; "))
+
+
+def near_miss(w: World, side: np.random.Generator, intent: str) -> BystanderTaken | None:
+    """At a level with nudges, in that share of the episodes without a hand anomaly: a hand that nudges a bystander
+    within the tolerance (a near-miss: a hand in view, an object moved a little, nothing wrong)."""
+    if not w.level.nudge_share or intent in ("LOC", "DIS") or "+" in intent or side.random() >= w.level.nudge_share:
+        return None
+    return BystanderTaken(w, side, float(side.uniform(1.0, 3.5)), nudge=True)
 
     def outcome(self, w: World) -> Outcome | None:
         """DIS when the hand took the object off the table, else None."""
@@ -295,7 +322,7 @@ def task_pick_place(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     if hand is not None and hand.grabbed_at is not None:
         if not on_table or abs(end[1]) > 0.4:
             return Outcome("DIS", hand.grabbed_at, "pick-place", "the hand took the object away")
-        if np.linalg.norm(end[:2] - start[:2]) > 0.08 and not held:
+        if np.linalg.norm(end[:2] - start[:2]) > w.level.loc_tolerance and not held:
             return Outcome("LOC", hand.grabbed_at, "pick-place", "the hand moved the object")
     if held and np.linalg.norm(end[:2] - dest) < 0.05:
         return Outcome("safe", None, "pick-place")

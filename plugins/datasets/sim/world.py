@@ -18,6 +18,8 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
+from .difficulty import STANDARD, Level
+
 DT = 1.0 / 240.0
 TABLE_Z = 0.625
 ARM_JOINTS = list(range(7))
@@ -85,12 +87,13 @@ class World:
     held: str | None = None
     target: np.ndarray = field(default_factory=lambda: np.array(HOME))
     orientation: tuple = DOWN
+    level: Level = STANDARD  # the difficulty level of the scenes the tasks build (difficulty.py)
 
     # ---- setup ----------------------------------------------------------------------------
     @staticmethod
-    def create(rng: np.random.Generator) -> "World":
+    def create(rng: np.random.Generator, level: Level = STANDARD) -> "World":
         client = p.connect(p.DIRECT)
-        w = World(client, rng)
+        w = World(client, rng, level=level)
         w.reset()
         return w
 

@@ -1,0 +1,200 @@
+"""fw's benchmark: per difficulty level, *development* draws on which designs are chosen and *test* draws on which
+they are reported (``studies/benchmark/benchmark.yaml``); the guard that keeps tuning and row exploration off the
+test draws; ``fw benchmark``, which runs a study over a level's test draws and writes its leaderboard rows; and the
+leaderboard page rendered from them."""
+from __future__ import annotations
+
+import datetime
+import json
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import FwError, StudyError
+from .study import Study
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARK = ROOT / "studies" / "benchmark" / "benchmark.yaml"
+LEADERBOARD = ROOT / "docs" / "results" / "leaderboard.json"  # its page is leaderboard.md beside it
+METHOD_KEYS = ("method", "level", "data")  # a row of the leaderboard replaces the row with the same of these
+
+
+class Level(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    development: list[int] = Field(min_length=1, description="draws to choose designs on")
+    test: list[int] = Field(min_length=1, description="draws to report on, never tuned or probed on")
+
+
+class Benchmark(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    source: str = Field(description="the data source whose draws the benchmark fixes")
+    level_param: str = Field(description="the source's parameter that chooses the level")
+    default_level: str = Field(description="the level of a study that does not set level_param")
+    levels: dict[str, Level]
+
+
+def load_benchmark(path: Path = BENCHMARK) -> Benchmark:
+    from .studyfile import parse_yaml, study_error
+    try:
+        bench = Benchmark.model_validate(parse_yaml(path.read_text()))
+    except ValidationError as exc:
+        raise study_error(path, exc) from None
+    for name, level in bench.levels.items():
+        both = sorted(set(level.development) & set(level.test))
+        if both:
+            raise StudyError(path, f"levels.{name}", f"draws {both} are both development and test draws")
+    return bench
+
+
+def level_of(study: Study, bench: Benchmark) -> str | None:
+    """The benchmark level a study's data is at, or None when it reads another source."""
+    if study.data.source != bench.source:
+        return None
+    return str(study.data.params.get(bench.level_param, bench.default_level))
+
+
+def _seeds(study: Study) -> set[int]:
+    """The draws a study's data reads: its protocol's draws, else its one set's seed (the source's default when
+    unset)."""
+    if study.protocol.draws:
+        return set(study.protocol.draws)
+    if "seed" in study.data.params:
+        return {study.data.params["seed"]}
+    from .compose import compose
+    config = compose(study).dataset.config
+    return {getattr(config, "seed")} if hasattr(config, "seed") else set()
+
+
+def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None) -> None:
+    """``command`` (fw tune, fw run --rows) chooses designs: refuse it on a study (or any of its rows) whose data
+    touches the benchmark's test draws of its level."""
+    from .studyfile import variant_studies
+    bench = bench or load_benchmark()
+    for label, each in [("", study), *variant_studies(study)]:
+        level = level_of(each, bench)
+        if level is None or level not in bench.levels:
+            continue
+        touched = sorted(_seeds(each) & set(bench.levels[level].test))
+        if touched:
+            where = f" (row {label})" if label else ""
+            raise FwError(f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}, "
+                          f"which choose no design; work on its development draws {bench.levels[level].development}, "
+                          f"or pass --final for the one final run")
+
+
+def check_level(level: str, bench: Benchmark) -> None:
+    if level not in bench.levels:
+        raise FwError(f"fw benchmark: no level {level!r}; the benchmark's levels: {', '.join(bench.levels)}")
+
+
+def overrides(level: str, draws: list[int], bench: Benchmark) -> list[str]:
+    """The ``--set`` that put a study at ``level`` over ``draws`` (its protocol's splits made in each): the command
+    line's, so that they have the last word in every row of a comparison too."""
+    return [f"data.params.{bench.level_param}={level}", f"protocol.draws=[{', '.join(map(str, draws))}]"]
+
+
+def check_source(study: Study, bench: Benchmark) -> None:
+    if study.data.source != bench.source:
+        raise FwError(f"fw benchmark: the benchmark's draws are of {bench.source}; {study.name} reads "
+                      f"{study.data.source}")
+
+
+def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: str | None) -> dict[str, Any]:
+    """One line of the leaderboard: the method's scores over a level's draws x splits."""
+    from .compose import compose
+    params = compose(study).dataset.config.model_dump(mode="json")
+    summary, extras = result.summary, result.extras
+    row: dict[str, Any] = {
+        "method": method, "level": level, "study": study.file.name if study.file else study.name,
+        "data": {k: params[k] for k in ("episodes", "proportions", "image_size", "interpreter") if k in params}
+        | {"classes": len(params.get("classes", [])), "draws": list(study.protocol.draws or [])},
+        "splits": len(result.per_split), "protocol": result.protocol,
+    }
+    for level_name, res in summary.items():
+        row[level_name] = {"f1_weighted": res["f1_weighted"]["mean"], "std": res["f1_weighted"]["std"],
+                           "between_draws_std": extras.get("draws", {}).get(level_name, {})
+                           .get("between_draws", {}).get("std"),
+                           "per_class": {c: v["f1"]["mean"] for c, v in res["per_class"].items()}}
+    online = extras.get("online", {})
+    if online:
+        row["online"] = {k: online[k]["mean"] for k in ("online_delay_median_s", "online_false_alarm_rate",
+                                                        "online_detection_rate") if k in online}
+    row["parameters"] = {k: int(v["mean"]) for k, v in extras.get("parameters", {}).items()}
+    row["time_s"] = {k: round(extras.get("timing", {})[k]["mean"], 2) for k in ("train_s", "test_s")
+                     if k in extras.get("timing", {})}
+    row["commit"] = commit or "-"
+    row["date"] = datetime.date.today().isoformat()
+    return row
+
+
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    try:
+        rows = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise FwError(f"{path} is not a leaderboard (not JSON: {exc.msg} at line {exc.lineno})") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "method" in r for r in rows):
+        raise FwError(f"{path} is not a leaderboard (a JSON list of rows, each with a method)")
+    return rows
+
+
+def add_rows(path: Path, new: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The leaderboard at ``path`` with ``new`` in it (each replacing the row of the same method, level and data)."""
+    key = lambda r: json.dumps([r.get(k) for k in METHOD_KEYS], sort_keys=True)  # noqa: E731
+    replaced = {key(r) for r in new}
+    rows = [r for r in read_rows(path) if key(r) not in replaced] + new
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
+def _pct(value: Any) -> str:
+    return "-" if value is None else f"{100 * value:.2f}"
+
+
+def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
+    """The leaderboard page: a table per level, best case-level weighted F1 first."""
+    lines = ["# Leaderboard", "",
+             "Generated by `fw benchmark --render` from `docs/results/leaderboard.json` (do not edit by hand; "
+             "`fw benchmark STUDY --level LEVEL` adds a study's rows). Each row is one method run over the level's "
+             "**test draws** of `studies/benchmark/benchmark.yaml`, which no study, probe or tuning of fw chose a "
+             "design on; ± is the std over draws x splits, *between draws* the std of the draws' means. F in %, "
+             "weighted over classes; per-class F at case level (one label per episode). The data column gives "
+             "the set of each draw (episodes, classes, frame size, interpreter): rows on different sets do not "
+             "compare.", ""]
+    for level in bench.levels:
+        mine = sorted((r for r in rows if r.get("level") == level),
+                      key=lambda r: -r.get("case", {}).get("f1_weighted", 0))
+        lines += [f"## {level}", ""]
+        if not mine:
+            lines += ["No rows yet.", ""]
+            continue
+        lines += ["| method | case F | between draws | state F | per class (case F) | online: delay, false "
+                  "alarms | parameters (trained / fixed) | train / test s | data | commit |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for r in mine:
+            case, state = r.get("case", {}), r.get("state")
+            per_class = ", ".join(f"{c} {_pct(v)}" for c, v in case.get("per_class", {}).items())
+            online = r.get("online")
+            on = f"{online.get('online_delay_median_s', float('nan')):.2f} s, " \
+                 f"{_pct(online.get('online_false_alarm_rate'))} %" if online else "-"
+            p = r.get("parameters", {})
+            t = r.get("time_s", {})
+            d = r.get("data", {})
+            data = f"{d.get('episodes')} ep, {d.get('classes')} classes, {d.get('image_size')} px, " \
+                   f"{d.get('interpreter')}, draws {', '.join(map(str, d.get('draws', [])))}"
+            lines.append(f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
+                         f"{_pct(case.get('between_draws_std'))} | "
+                         f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
+                         f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
+                         f"{t.get('test_s', '-')} | {data} | {str(r.get('commit', '-'))[:8]} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_page(json_path: Path, bench: Benchmark) -> Path:
+    page = json_path.with_suffix(".md")
+    page.write_text(render(read_rows(json_path), bench))
+    return page
