@@ -75,6 +75,7 @@ nav:
       - Overview: results/index.md
       - CLUE-AI on the 249-episode set: results/clue-ai.md
       - Thesis tables: results/thesis-tables.md
+      - Leaderboard: results/leaderboard.md
       - UCI robot execution failures: results/uci.md
       - Online detection: results/online.md
       - Speed: results/speed.md

@@ -1,0 +1,98 @@
+"""The benchmark: development and test draws, the guard on the test draws, `fw benchmark` and its leaderboard page."""
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+import yaml
+
+from conftest import ROOT, write_dataset
+from fw.framework.benchmark import load_benchmark, render
+from test_draws import DRAWS_STUDY, write
+
+BENCH = load_benchmark()
+
+
+def test_the_test_draws_are_no_development_draws_and_no_study_reads_them():
+    for level in BENCH.levels.values():
+        assert not set(level.development) & set(level.test)
+    tests = {d for level in BENCH.levels.values() for d in level.test}
+    for path in (ROOT / "studies").rglob("*.yaml"):
+        seeds = {int(s) for s in re.findall(r"\bseed: (\d+)", path.read_text())}
+        assert not seeds & tests, path
+
+
+def _on_test_draw(tmp_path, **protocol):
+    doc = {**DRAWS_STUDY, "data": {**DRAWS_STUDY["data"], "params": {**DRAWS_STUDY["data"]["params"],
+                                                                     "seed": BENCH.levels["standard"].test[0]}},
+           "protocol": {"split": "kfold", "folds": 2, "seeds": 1, **protocol},
+           "variants": {"a": {}, "b": {"head": {"mlp": {"hidden": [4]}}}}}
+    return write(tmp_path, doc)
+
+
+def test_rows_and_tuning_on_a_test_draw_are_refused_unless_final(fw, tmp_path):
+    study = _on_test_draw(tmp_path)
+    for args in (("run", study, "--rows", "a"), ("tune", study)):
+        code, out, err = fw(*args)
+        assert code == 3 and "test draws" in err and "--final" in err and len(err.strip().splitlines()) == 1, err
+    # protocol.draws touching a test draw is refused too; development draws are not
+    code, _, err = fw("tune", _on_test_draw(tmp_path, draws=[BENCH.levels["standard"].test[1], 5]))
+    assert code == 3 and "test draws" in err
+    code, _, err = fw("tune", _on_test_draw(tmp_path, draws=BENCH.levels["standard"].development))
+    assert "test draws" not in err  # refused later, for its missing search block
+    code, _, err = fw("tune", study, "--final")
+    assert "test draws" not in err and "search" in err
+
+
+def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
+    code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--level", "extreme")
+    assert code == 3 and "no level 'extreme'" in err and "easy, standard, hard" in err
+    write_dataset(tmp_path / "data", n=6)
+    code, _, err = fw("benchmark", write(tmp_path, {**DRAWS_STUDY, "data": {"source": "episodes", "params": {
+        "path": str(tmp_path / "data")}}}))
+    assert code == 3 and "the benchmark's draws are of sim-tabletop" in err and "Traceback" not in err
+    code, _, err = fw("benchmark")
+    assert code == 3 and "--render" in err
+
+
+def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
+    board = tmp_path / "board.json"
+    doc = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1}}
+    code, out, err = fw("benchmark", write(tmp_path, doc), "--level", "standard", "--leaderboard", board,
+                        "--tracking-uri", f"sqlite:///{tmp_path / 'b.db'}")
+    assert code == 0, err
+    rows = json.loads(board.read_text())
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["method"] == "mini-draws" and row["level"] == "standard"
+    assert row["data"]["draws"] == BENCH.levels["standard"].test and row["splits"] == 2 * len(row["data"]["draws"])
+    assert set(row["case"]["per_class"]) == {"safe", "DIS"} and row["case"]["between_draws_std"] is not None
+    assert row["parameters"]["trained"] > 0 and "train_s" in row["time_s"] and row["commit"]
+    page = board.with_suffix(".md").read_text()
+    assert "## standard" in page and "| mini-draws |" in page and "## hard" in page
+    # the same method again replaces its row; --render rewrites the page from the JSON alone
+    board.with_suffix(".md").unlink()
+    code, out, err = fw("benchmark", "--render", "--leaderboard", board)
+    assert code == 0 and "| mini-draws |" in board.with_suffix(".md").read_text()
+
+
+def test_the_page_ranks_rows_best_first():
+    rows = [{"method": m, "level": "hard", "case": {"f1_weighted": f, "std": 0.01, "per_class": {}}}
+            for m, f in (("worse", 0.5), ("better", 0.8))]
+    page = render(rows, BENCH)
+    assert page.index("| better |") < page.index("| worse |")
+
+
+def test_shipped_leaderboard_page_is_the_render_of_its_json():
+    board = ROOT / "docs" / "results" / "leaderboard.json"
+    rows = json.loads(board.read_text())
+    assert board.with_suffix(".md").read_text() == render(rows, BENCH)
+
+
+@pytest.mark.parametrize("level", list(BENCH.levels))
+def test_methods_study_validates_at_every_level(fw, level):
+    code, _, err = fw("validate", ROOT / "studies" / "benchmark" / "methods.yaml", "--set",
+                      f"data.params.difficulty={level}")
+    assert code == 0, err
+    assert yaml.safe_load((ROOT / "studies" / "benchmark" / "methods.yaml").read_text())["variants"]
