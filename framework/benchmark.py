@@ -100,6 +100,17 @@ def check_source(study: Study, bench: Benchmark) -> None:
                       f"{study.data.source}")
 
 
+def code_commit() -> str | None:
+    """The commit fw's code is at (``+dirty`` when its code or studies have uncommitted changes; the leaderboard and
+    other pages do not count)."""
+    from .provenance import git_commit
+    found = [git_commit(ROOT / part) for part in ("framework", "plugins", "studies")]
+    if None in found:
+        return None
+    dirty = any(c.endswith("+dirty") for c in found)  # type: ignore[union-attr]
+    return found[0].removesuffix("+dirty") + ("+dirty" if dirty else "")  # type: ignore[union-attr]
+
+
 def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: str | None) -> dict[str, Any]:
     """One line of the leaderboard: the method's scores over a level's draws x splits."""
     from .compose import compose

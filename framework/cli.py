@@ -158,8 +158,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    from .benchmark import LEADERBOARD, ROOT, add_rows, check_level, check_source, leaderboard_row, load_benchmark, \
-        overrides, write_page
+    from .benchmark import LEADERBOARD, add_rows, check_level, check_source, code_commit, leaderboard_row, \
+        load_benchmark, overrides, write_page
     bench = load_benchmark()
     board = Path(args.leaderboard) if args.leaderboard else LEADERBOARD
     if args.render:
@@ -183,8 +183,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     if args.development:
         print(f"development draws {draws}: not written to the leaderboard (its rows are on the test draws)")
         return 0
-    from .provenance import git_commit
-    add_rows(board, [leaderboard_row(label, r.study, args.level, r, git_commit(ROOT)) for label, r in results.items()])
+    add_rows(board, [leaderboard_row(label, r.study, args.level, r, code_commit()) for label, r in results.items()])
     print(f"{len(results)} row(s) of level {args.level} in {board}; wrote {write_page(board, bench)}")
     return 0
 
