@@ -61,9 +61,9 @@ def _seeds(study: Study) -> set[int]:
         return set(study.protocol.draws)
     if "seed" in study.data.params:
         return {study.data.params["seed"]}
-    from .compose import compose
-    config = compose(study).dataset.config
-    return {getattr(config, "seed")} if hasattr(config, "seed") else set()
+    from .registry import load_registry
+    field = load_registry().get("dataset", study.data.source).config.model_fields.get("seed")
+    return {field.default} if field is not None and isinstance(field.default, int) else set()
 
 
 def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None) -> None:
