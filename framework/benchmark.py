@@ -191,11 +191,11 @@ def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
             online = r.get("online")
             on = f"{online.get('online_delay_median_s', float('nan')):.2f} s, " \
                  f"{_pct(online.get('online_false_alarm_rate'))} %" if online else "-"
-            p = r.get("parameters", {})
+            p = r.get("parameters") or {}
             t = r.get("time_s", {})
             d = r.get("data", {})
             data = f"{d.get('episodes')} ep, {d.get('classes')} classes, {d.get('image_size')} px, " \
-                   f"{d.get('interpreter')}, draws {', '.join(map(str, d.get('draws', [])))}"
+                   f"{d.get('interpreter')}, draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
             lines.append(f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
                          f"{_pct(case.get('between_draws_std'))} | "
                          f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
