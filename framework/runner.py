@@ -24,6 +24,7 @@ from . import report
 from .artifacts import (HISTORY_KEYS, explain_pictures, explain_run, log_explanations, read_rows, resolved_yaml,
                         run_artifacts, split_artifacts, write_rows, write_split_folder)
 from .compose import Plan, compose, resolved
+from .draws import draws_of, open_draws
 from .episodes import DataPreview, EpisodeSet
 from .errors import DataError, FwError, StudyError
 from .executor import Executor, Failure, settle
@@ -82,7 +83,7 @@ def is_main_process() -> bool:
 
 def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[EpisodeSet, list[tuple[str, str]]]:
     """The study's data set; bad episodes stop the run unless skipped (and then they are counted)."""
-    data = plan.dataset.make().open(plan.study.base_dir)
+    data = open_draws(plan)
     if data.problems:
         if not (skip_bad or plan.study.data.skip_bad):
             raise DataError(f"{len(data.problems)} bad episode(s) in {data.root or data.name}; fix them, or run with "
@@ -128,6 +129,8 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
     pipe.fit(train, epoch_callbacks, lines)
     predictions = _widen(pipe.predict(test), known, data.classes)
     result: dict[str, Any] = evaluate(predictions, data.classes)
+    if split.draw is not None:
+        result["draw"] = split.draw
     for level in levels(result).values():  # a held-out class is never identified: no score of it
         for c in split.unknown:
             level["per_class"].pop(c, None)
@@ -345,7 +348,7 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
     protocol = described(study.protocol, data.groups, None if repeats is None else len(repeats))
     for note in check_data(plan, DataPreview.of(data)):
         console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
-    all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class)
+    all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class, draws_of(data))
     tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri),
                            experiment or study.tracking.experiment or study.name) if main else NullTracker()
     previous = _resumable_run(tracker, study) if resume and main else None
@@ -399,7 +402,8 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
                 if lines:
                     lines.phase(f"features and training on {len(split.train)} episodes")
                 with tracker.run(split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}) as child:
-                    tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test)})
+                    tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test),
+                                           **({"draw": split.draw} if split.draw is not None else {})})
                     pipe, result = run_split(plan, data, split, hooks, lines)
                     predictions[split.name] = result.pop("predictions")
                     if explained is None:
