@@ -55,6 +55,7 @@ nav:
       - Compare methods with significance: how-to/compare.md
       - Tune hyperparameters: how-to/tune.md
       - Train beyond one machine: how-to/beyond-one-machine.md
+      - Run on several workers or a Ray cluster: how-to/workers.md
       - Import rosbag, LeRobot, HDF5, files: how-to/import.md
       - Open set and simultaneous anomalies: how-to/open-set.md
       - Use fw from Python: how-to/python-api.md
@@ -76,6 +77,7 @@ nav:
       - Overview: results/index.md
       - CLUE-AI on the 249-episode set: results/clue-ai.md
       - Thesis tables: results/thesis-tables.md
+      - Leaderboard: results/leaderboard.md
       - UCI robot execution failures: results/uci.md
       - Online detection: results/online.md
       - Speed: results/speed.md

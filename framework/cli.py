@@ -100,23 +100,40 @@ def _console(args: argparse.Namespace) -> Console:
     return Console(quiet=getattr(args, "quiet", False))
 
 
+def _executor(args: argparse.Namespace, study: Any, console: Console) -> Any:
+    """--workers / --executor: where the splits run (in this process when neither asks for more)."""
+    from contextlib import nullcontext
+    from .executor import make_executor
+    executor = make_executor(args.workers, args.executor, study.train.threads,
+                             note=lambda text: err_console.print(f"note: {text}", highlight=False, soft_wrap=True),
+                             preload=("fw.framework.runner", "lightning"))
+    if executor is None:
+        return nullcontext(None)
+    console.print(f"splits run on {executor.describe()}", highlight=False)
+    return executor
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
     study = _study(args)
     console, verbosity = _console(args), args.verbose
-    if study.variants:
-        result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
-                              rows=args.rows, console=console, verbosity=verbosity)
-        if args.quiet:
-            _print_quiet({label: r for label, r in result.rows.items()}, result.tests)
-    elif args.rows:
+    if args.rows and not args.final:
+        from .benchmark import refuse_test_draws
+        refuse_test_draws(study, "fw run --rows")
+    if args.rows and not study.variants:
         raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
-    else:
-        result = run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume, console=console,
-                     verbosity=verbosity)
-        if args.quiet:
-            _print_quiet({study.name: result}, {})
+    with _executor(args, study, console) as executor:
+        if study.variants:
+            result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
+                                  rows=args.rows, console=console, verbosity=verbosity, executor=executor)
+            if args.quiet:
+                _print_quiet({label: r for label, r in result.rows.items()}, result.tests)
+        else:
+            result = run(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, resume=args.resume,
+                         console=console, verbosity=verbosity, executor=executor)
+            if args.quiet:
+                _print_quiet({study.name: result}, {})
     return 0
 
 
@@ -138,8 +155,10 @@ def cmd_ablate(args: argparse.Namespace) -> int:
     study = ablation_study(_study(args), attention=not args.no_attention,
                            max_rows=None if args.rows else args.max_rows)
     console = _console(args)
-    result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
-                          console=console, verbosity=args.verbose, kind="comparison")
+    with _executor(args, study, console) as executor:
+        result = run_variants(study, tracking_uri=args.tracking_uri, skip_bad=args.skip_bad, rows=args.rows,
+                              console=console, verbosity=args.verbose, kind="comparison", executor=executor,
+                              resume=args.resume)
     if args.quiet:
         _print_quiet(result.rows, result.tests)
     return 0
@@ -148,9 +167,43 @@ def cmd_ablate(args: argparse.Namespace) -> int:
 def cmd_tune(args: argparse.Namespace) -> int:
     from .tuning import tune
     study = _study(args)
+    if not args.final:
+        from .benchmark import refuse_test_draws
+        refuse_test_draws(study, "fw tune")
     tune(study, trials=args.trials, storage=args.storage, study_name=args.study_name, tracking_uri=args.tracking_uri,
          out=Path(args.out) if args.out else None, heartbeat_s=args.heartbeat, grace_s=args.grace,
          console=_console(args))
+    return 0
+
+
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from .benchmark import LEADERBOARD, add_rows, check_level, check_source, code_commit, leaderboard_row, \
+        load_benchmark, overrides, write_page
+    bench = load_benchmark()
+    board = Path(args.leaderboard) if args.leaderboard else LEADERBOARD
+    if args.render:
+        print(f"wrote {write_page(board, bench)}")
+        return 0
+    if not args.study:
+        raise FwError("fw benchmark: name a study to run over a level's test draws, or give --render")
+    check_level(args.level, bench)
+    draws = getattr(bench.levels[args.level], "development" if args.development else "test")
+    from .studyfile import load_study
+    study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
+    check_source(study, bench)
+    console, verbosity = _console(args), args.verbose
+    if study.variants:
+        from .comparison import run_variants
+        results = run_variants(study, tracking_uri=args.tracking_uri, rows=args.rows, console=console,
+                               verbosity=verbosity).rows
+    else:
+        from .runner import run
+        results = {study.name: run(study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity)}
+    if args.development:
+        print(f"development draws {draws}: not written to the leaderboard (its rows are on the test draws)")
+        return 0
+    add_rows(board, [leaderboard_row(label, r.study, args.level, r, code_commit()) for label, r in results.items()])
+    print(f"{len(results)} row(s) of level {args.level} in {board}; wrote {write_page(board, bench)}")
     return 0
 
 
@@ -667,6 +720,15 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         sp.add_argument("-v", "--verbose", action="count", default=0,
                         help="plain progress lines for every epoch, also on a terminal")
 
+    def with_executor(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--workers", metavar="N", help="run the rows x splits side by side in N local worker "
+                        "processes, each with train.threads torch threads (default: cores / N); the figures are the "
+                        "same as in one process when the study fixes train.threads")
+        sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="run the rows x splits on a Ray cluster (pip "
+                        "install 'fw[ray]'): ray joins the cluster `ray start` began on this machine (or RAY_ADDRESS, "
+                        "else starts one here), ray:HOST:PORT another; each task asks for train.threads CPUs "
+                        "(default 1). See the how-to 'Run on several workers or a Ray cluster'")
+
     def with_study(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("study", help="study YAML file")
         sp.add_argument("--set", action="append", metavar="PATH=VALUE",
@@ -693,8 +755,28 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                     help="finish the newest unfinished run of this same study: only its missing splits run")
     sp.add_argument("--rows", nargs="+", metavar="TEXT",
                     help="of a study with variants, run only these rows: a row's whole label, or text its label contains")
+    with_executor(sp)
+    sp.add_argument("--final", action="store_true", help="allow --rows on the benchmark's test draws "
+                                                         "(studies/benchmark/benchmark.yaml): the one final run")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("benchmark", help="run a study over a difficulty level's test draws and write its leaderboard "
+                                          "rows (docs/results/leaderboard.md); --render regenerates that page")
+    sp.add_argument("study", nargs="?", help="study YAML file (its data source must be the benchmark's)")
+    sp.add_argument("--set", action="append", metavar="PATH=VALUE",
+                    help="override any field, e.g. --set data.params.episodes=60 (the row records the data's size)")
+    sp.add_argument("--level", default="standard", help="the difficulty level (default standard; the levels are "
+                                                        "those of studies/benchmark/benchmark.yaml)")
+    sp.add_argument("--rows", nargs="+", metavar="TEXT", help="of a study with variants, run only these rows")
+    sp.add_argument("--development", action="store_true",
+                    help="run over the level's development draws instead (printed, not written to the leaderboard)")
+    sp.add_argument("--leaderboard", help="the leaderboard's JSON file (default docs/results/leaderboard.json; its "
+                                          "page is the .md beside it)")
+    sp.add_argument("--render", action="store_true", help="only regenerate the leaderboard page from its JSON")
+    sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
+    with_verbosity(sp)
+    sp.set_defaults(func=cmd_benchmark)
 
     sp = sub.add_parser("ablate", help="a comparison of every subset of the study's streams (and attention on and "
                                        "off where the study has it), on the same splits, with paired tests")
@@ -705,6 +787,9 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--max-rows", type=int, default=64, metavar="N",
                     help="refuse to plan more rows than this (default 64; --rows picks some instead)")
     sp.add_argument("--rows", nargs="+", metavar="TEXT", help="run only these rows: a row's whole label, or text its label contains")
+    sp.add_argument("--resume", action="store_true",
+                    help="finish the newest unfinished run of each row: only its missing splits run")
+    with_executor(sp)
     with_verbosity(sp)
     sp.set_defaults(func=cmd_ablate)
 
@@ -719,6 +804,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument("--heartbeat", type=int, default=30, help="seconds between trial heartbeats")
     sp.add_argument("--grace", type=int, help="seconds without heartbeat before a trial counts as failed "
                                               "(default: twice the heartbeat)")
+    sp.add_argument("--final", action="store_true", help="allow tuning on the benchmark's test draws "
+                                                         "(studies/benchmark/benchmark.yaml)")
     with_verbosity(sp)
     sp.set_defaults(func=cmd_tune)
 

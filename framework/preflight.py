@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from .compose import Plan
 from .contract import optional
+from .draws import dataset_steps
 from .episodes import DataPreview, kind_of
 from .errors import DataError
 from .protocol import check_protocol
@@ -47,7 +48,7 @@ def check_before_work(plan: Plan) -> tuple[DataPreview | None, list[str]]:
     """Everything `fw run` would refuse, without training: the components' own preflight, then the data (when its
     source can preview it: a simulator that has not simulated yet previews its plan)."""
     preflight(plan)
-    found = optional(plan.dataset.make(), "preview")(plan.study.base_dir)
+    found = optional(dataset_steps(plan)[0][1].make(), "preview")(plan.study.base_dir)  # the first draw's
     if found is None:
         return None, []
     return found, check_data(plan, found)

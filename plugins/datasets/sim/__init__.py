@@ -12,8 +12,7 @@ import hashlib
 import json
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
@@ -25,8 +24,10 @@ from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
 from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
                                      preview_dataset, read_manifest, write_episode)
 from fw.framework.errors import DataError
+from fw.framework.executor import Executor, Failure, make_executor, parse_workers, settle
 from fw.framework.contract import Config, hookimpl
 
+from .difficulty import LEVELS, Difficulty, described as levels_described, noise_at
 from .interpreter import InterpreterNoise
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
@@ -72,6 +73,8 @@ class SimConfig(Config):
         "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)")
     interpreter_noise: InterpreterNoise = Field(default_factory=InterpreterNoise,
                                                 description="the realistic interpreter's figures (and their sources)")
+    difficulty: Difficulty = Field("standard", description="the scenes' difficulty (docs: the simulated benchmark); "
+                                   + levels_described())
     combined: list[str] = Field(default_factory=list, description="simultaneous anomalies: pairs DIS+EUA, DIS+OTA, "
                                 "DIS+SPC, DIS+FCA (the hand takes a bystander object away while the task's own "
                                 "anomaly happens), each episode labelled with both")
@@ -124,6 +127,8 @@ class SimConfig(Config):
             doc.pop("camera")
         if not self.extra_cameras:  # and those with one camera
             doc.pop("extra_cameras")
+        if self.difficulty == "standard":  # and those made before the difficulty levels
+            doc.pop("difficulty")
         return hashlib.sha256(json.dumps([VERSION, doc], sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -156,7 +161,9 @@ def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, A
     The head camera's detections draw from the run's rng (sim v7: what it sees shifts the rest of the run), and its
     sets stay what they were."""
     noisy = config.interpreter == "realistic"
-    return {"interpreter": config.interpreter_noise if noisy else None,
+    level = LEVELS[config.difficulty]
+    return {"interpreter": noise_at(config.interpreter_noise, level) if noisy else None,
+            "camera_jitter": level.camera_jitter,
             "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
             "placement": config.camera,
             "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23]),
@@ -172,13 +179,13 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
     tried = []
     result = None
     steps = frames = 0  # the physics steps and camera frames of all attempts (the floor of bench/sim_rate.py)
-    from .tasks import BystanderTaken, combined_outcome
+    from .tasks import BystanderTaken, combined_outcome, near_miss
     pair = intent.split("+") if "+" in intent else None
     own = next(c for c in pair if c != "DIS") if pair else intent  # the task's own anomaly
     for attempt in range(config.attempts):
         rng = np.random.default_rng([config.seed, index, attempt])
         task = TASK_OF.get(own) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
-        world = World.create(rng)
+        world = World.create(rng, LEVELS[config.difficulty])
         try:
             rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz,
                            **recorder_options(config, index, attempt))
@@ -188,9 +195,12 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
             if pair:
                 side = np.random.default_rng([config.seed, index, attempt, 29])
                 bystander = BystanderTaken(world, side, float(side.uniform(1.5, 4.0)))
+            nudge = near_miss(world, np.random.default_rng([config.seed, index, attempt, 37]), intent)
             outcome = TASKS[task](world, rng, own)
             if bystander is not None:
                 outcome = combined_outcome(outcome, bystander.outcome(world))
+            if nudge is not None:
+                outcome = nudge.within_tolerance(world, outcome)
             world.wait(0.3)
             duration = world.t
         finally:
@@ -282,16 +292,19 @@ def _one_writer(out: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True) -> Path:
+def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True,
+             executor: Executor | None = None) -> Path:
     """Write (or complete) the data set at ``out``; with a shard I/N only the episodes with index % N == I.
-    One process at a time writes a folder; another one asking for the same set waits and reuses it."""
+    One process at a time writes a folder; another one asking for the same set waits and reuses it. The episodes
+    are simulated by ``executor`` when given (a Ray cluster: ``out`` must be a folder every node writes to), else
+    by ``config.workers`` local processes."""
     out = Path(out)
     if (out / MANIFEST).exists():
         return _finished(out, config, shard)
     with _one_writer(out):
         if (out / MANIFEST).exists():  # the process we waited for wrote it
             return _finished(out, config, shard)
-        return _generate(out, config, shard, progress)
+        return _generate(out, config, shard, progress, executor)
 
 
 def _finished(out: Path, config: SimConfig, shard: tuple[int, int]) -> Path:
@@ -301,7 +314,12 @@ def _finished(out: Path, config: SimConfig, shard: tuple[int, int]) -> Path:
     raise DataError(f"{out} already holds a different data set; choose an empty folder")
 
 
-def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bool) -> Path:
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr, flush=True)
+
+
+def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bool,
+              executor: Executor | None = None) -> Path:
     check_out_folder(out)
     plan = [(i, c) for i, c in enumerate(intents(config)) if i % shard[1] == shard[0]]
     done = _done(out)
@@ -315,11 +333,21 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
                    TimeRemainingColumn(), disable=not progress, transient=False)
     with bar:
         task = bar.add_task("episodes", total=len(plan), completed=len(plan) - len(todo))
-        if config.workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(config.workers) as pool:
-                for index, sums, info, label in pool.map(_write_one, jobs):
+        pool = executor or (make_executor(config.workers, None, threads=1, note=_note) if len(jobs) > 1 else None)
+        if pool is not None:
+            futures = {job[2]: pool.submit(_write_one, job) for job in jobs}
+            by_index = {job[2]: job for job in jobs}
+            try:
+                for i, done in settle(futures, lambda i: pool.submit(_write_one, by_index[i]),
+                                      on_retry=lambda i, error: _note(f"episode {i}: {error}; simulating it again")):
+                    if isinstance(done, Failure):  # a set has no holes: the episode failed twice
+                        raise DataError(f"episode {i} could not be simulated (tried twice): {done.error}")
+                    index, sums, info, label = done
                     results[f"ep{index:05d}"] = (label, sums, info)
                     bar.advance(task)
+            finally:
+                if executor is None:
+                    pool.close()
         else:
             for job in jobs:
                 index, sums, info, label = _write_one(job)
@@ -399,7 +427,7 @@ def _simulate_command(args: Any) -> int:
     from fw.framework.errors import FwError
     from fw.framework.studyfile import study_error
     params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
-                                "image_size": args.image_size, "workers": args.workers,
+                                "image_size": args.image_size, "workers": parse_workers(args.workers),
                                 "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,
                                 "interpreter": args.interpreter, "combined": args.combined,
                                 "combined_episodes": args.combined_episodes}.items() if v is not None}
@@ -426,7 +454,11 @@ def _simulate_command(args: Any) -> int:
         except (ValueError, AssertionError):
             raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
         shard = (i, n)
-    print(f"wrote {generate(Path(args.out), config, shard)}")
+    if args.executor and args.workers:
+        raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
+                      "once as its CPUs hold: leave --workers out")
+    with make_executor(None, args.executor, threads=1) if args.executor else nullcontext(None) as executor:
+        print(f"wrote {generate(Path(args.out), config, shard, executor=executor)}")
     return 0
 
 
@@ -462,7 +494,9 @@ def fw_data_commands(commands, registry):
                     help="simultaneous anomalies: two anomalies in one episode, labelled with both (the hand takes a "
                          "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)")
     sp.add_argument("--combined-episodes", type=int, help="episodes of every --combined pair (multi-label sets)")
-    sp.add_argument("--workers", type=int, help=described("workers"))
+    sp.add_argument("--workers", metavar="N", help=described("workers"))
+    sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="simulate the episodes on a Ray cluster (pip install "
+                    "'fw[ray]'; --out a folder every node writes to); the set is the same as with one process")
     sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
     sp.set_defaults(func=_simulate_command)
     sp = commands.add_parser("merge", help="join the shards of one simulated set into one data set")
