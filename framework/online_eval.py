@@ -136,7 +136,8 @@ def earliness_png(curves: dict[str, list[list[dict[str, float]]]], title: str, p
     ax.set_xlabel("seconds after the anomaly's onset")
     ax.set_ylabel("weighted F-score (%)")
     ax.set_ylim(0, 100)
-    ax.set_title(title, fontsize=10)
+    import textwrap
+    ax.set_title("\n".join(textwrap.wrap(title, 80)), fontsize=9)  # a row's long label stays inside the picture
     ax.grid(alpha=0.3)
     if len(curves) > 1:
         ax.legend(fontsize=8)
