@@ -468,3 +468,11 @@ def test_an_episodes_set_keeps_the_classes_asked_for_and_the_split_error_says_ho
                       ("[LOC, DIS]", "must keep the safe class 'safe'"), ("[safe, safe]", "a class is named twice")]:
         code, _, err = fw("validate", path, "--set", f"data.params.classes={bad}")
         assert code == EXIT_ERROR and says in err and "Traceback" not in err, (bad, err)
+
+
+def test_a_small_simulated_set_says_which_classes_the_default_split_would_refuse():
+    from fw.plugins.datasets.sim import SimConfig, _too_few
+    few = _too_few(SimConfig(episodes=14))  # Table 6.1's shares over 14 episodes
+    assert few is not None and "14 episodes in table-6.1 shares give" in few and "OTA 1" in few
+    assert _too_few(SimConfig(episodes=14, proportions="uniform")) is None
+    assert _too_few(SimConfig(episodes=6, classes=["safe", "DIS"])) is None

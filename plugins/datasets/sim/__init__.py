@@ -454,12 +454,30 @@ def _simulate_command(args: Any) -> int:
         except (ValueError, AssertionError):
             raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
         shard = (i, n)
+    few = _too_few(config)
+    if few:
+        hint = "" if config.proportions == "uniform" else ", or --proportions uniform"
+        print(f"note: {few}; the default stratified split needs 2 of each: pass more --episodes, fewer --classes"
+              f"{hint}", file=sys.stderr)
     if args.executor and args.workers:
         raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
                       "once as its CPUs hold: leave --workers out")
     with make_executor(None, args.executor, threads=1) if args.executor else nullcontext(None) as executor:
         print(f"wrote {generate(Path(args.out), config, shard, executor=executor)}")
     return 0
+
+
+def _too_few(config: SimConfig) -> str | None:
+    """What a set of this plan gives too few of for the default split (a class with fewer than 2 episodes), or None."""
+    counts = {c: 0 for c in config.classes}
+    for c in intents(config):
+        if c in counts:
+            counts[c] += 1
+    few = [f"{c} {n}" for c, n in counts.items() if n < 2]
+    if not few:
+        return None
+    return (f"{config.episodes} episodes in {config.proportions} shares give {', '.join(few)} episode(s)"
+            + ("" if len(few) < len(counts) else " (every class)"))
 
 
 def _merge_command(args: Any) -> int:
