@@ -676,6 +676,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
     study_uri = None
     if args.study:
         study_uri = _study(argparse.Namespace(study=args.study, set=[])).tracking.uri
+    from .serve import check_port
+    check_port(args.port)
     if args.optuna:
         return _optuna_dashboard(args.optuna, args.port)
     uri = resolve_uri(args.tracking_uri, study_uri)
@@ -695,6 +697,9 @@ def _optuna_dashboard(storage: str, port: int) -> int:
         raise FwError("optuna-dashboard is not installed: pip install optuna-dashboard")
     if "://" not in storage:
         storage = f"sqlite:///{Path(storage).resolve().as_posix()}"
+    if storage.startswith("sqlite:///"):
+        from .serve import check_optuna_sqlite
+        check_optuna_sqlite(Path(storage[len("sqlite:///"):]))
     print(f"Optuna dashboard for {redact(storage)} on http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
     from .serve import serve_until_stopped
     return serve_until_stopped([exe, storage, "--host", "127.0.0.1", "--port", str(port)], dict(os.environ))

@@ -34,6 +34,9 @@ class ComparisonResult:
 def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
     """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
     `sv+sp`), any other text every row whose label contains it."""
+    blank = [r for r in rows if not r.strip()]
+    if blank:
+        raise FwError("--rows: an empty text picks every row; give text that a row's label contains")
     chosen: set[str] = set()
     for text in (r.lower() for r in rows):
         exact = [label for label in labels if label.lower() == text]

@@ -18,6 +18,37 @@ import time
 POLL_S = 0.5
 
 
+def check_port(port: int) -> None:
+    """A port a server can listen on, here and now: 1-65535 and free on 127.0.0.1; else one line."""
+    import socket
+
+    from .errors import FwError
+    if not 1 <= port <= 65535:
+        raise FwError(f"--port {port}: give a port from 1 to 65535, e.g. --port 5000")
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise FwError(f"--port {port}: cannot listen there ({exc.strerror}); another server uses it: choose "
+                          "another with --port") from None
+
+
+def check_optuna_sqlite(path: "os.PathLike[str] | str") -> None:
+    """An SQLite file that holds an Optuna storage (what fw tune --storage wrote), else one line."""
+    import sqlite3
+
+    from .errors import FwError
+    if not os.path.isfile(path):
+        raise FwError(f"no Optuna storage at {path}: fw tune --storage {path} writes one")
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
+            tables = {r[0] for r in db.execute("select name from sqlite_master where type = 'table'")}
+    except sqlite3.DatabaseError as exc:
+        raise FwError(f"{path} is not an SQLite database ({exc}): give the --storage that fw tune wrote") from None
+    if "version_info" not in tables or "studies" not in tables:
+        raise FwError(f"{path} holds no Optuna storage (no Optuna tables): give the --storage that fw tune wrote")
+
+
 def serve_until_stopped(cmd: list[str], env: dict[str, str], grace_s: float = 5.0) -> int:
     """Run ``cmd`` under a keeper in a process group of its own until it ends or fw is told to stop; 0 when
     stopped by a signal, else the server's exit code."""

@@ -190,6 +190,9 @@ class Tracker:
             found = client.get_experiment_by_name(experiment)
             names = [e.name for e in client.search_experiments()] if found is None else []
         except Exception as exc:
+            if "maintenance mode" in str(exc):  # a plain folder: MLflow's file store, which it no longer opens
+                raise FwError(f"cannot open the MLflow store {uri}: a folder is MLflow's old file store; give "
+                              "sqlite:///PATH.db (what fw run writes by default) or http://HOST:PORT") from None
             raise FwError(f"cannot open the MLflow store {uri}: {type(exc).__name__}: {exc}") from None
         if found is None:
             from .registry import did_you_mean

@@ -476,3 +476,30 @@ def test_a_small_simulated_set_says_which_classes_the_default_split_would_refuse
     assert few is not None and "14 episodes in table-6.1 shares give" in few and "OTA 1" in few
     assert _too_few(SimConfig(episodes=14, proportions="uniform")) is None
     assert _too_few(SimConfig(episodes=6, classes=["safe", "DIS"])) is None
+
+
+def test_fw_ui_refuses_a_port_it_cannot_listen_on_and_a_file_that_is_no_optuna_storage(fw, tmp_path):
+    import socket
+    for port in ("0", "-1", "70000"):
+        code, _, err = fw("ui", "--port", port)
+        assert code == EXIT_ERROR and "give a port from 1 to 65535" in err, (port, err)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        code, _, err = fw("ui", "--port", str(taken.getsockname()[1]))
+        assert code == EXIT_ERROR and "another server uses it: choose another with --port" in err
+    code, _, err = fw("ui", "--optuna", str(tmp_path / "none.db"), "--port", "5999")
+    assert code == EXIT_ERROR and "no Optuna storage at" in err and not (tmp_path / "none.db").exists()
+    (tmp_path / "other.db").write_bytes(b"not a database at all, not even sqlite" * 10)
+    code, _, err = fw("ui", "--optuna", str(tmp_path / "other.db"), "--port", "5999")
+    assert code == EXIT_ERROR and "other.db" in err and "Traceback" not in err
+
+
+def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_give(fw):
+    import fw as api
+    from fw.framework.comparison import picked_rows
+    from fw.framework.errors import FwError
+    with pytest.raises(FwError, match="an empty text picks every row"):
+        picked_rows(["  "], ["a", "b"])
+    with pytest.raises(FwError, match="a folder is MLflow's old file store; give sqlite:///PATH.db"):
+        api.compare("x", tracking_uri="0")
