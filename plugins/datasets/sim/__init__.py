@@ -454,16 +454,16 @@ def _simulate_command(args: Any) -> int:
         except (ValueError, AssertionError):
             raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
         shard = (i, n)
-    few = _too_few(config)
-    if few:
-        hint = "" if config.proportions == "uniform" else ", or --proportions uniform"
-        print(f"note: {few}; the default stratified split needs 2 of each: pass more --episodes, fewer --classes"
-              f"{hint}", file=sys.stderr)
     if args.executor and args.workers:
         raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
                       "once as its CPUs hold: leave --workers out")
     with make_executor(None, args.executor, threads=1) if args.executor else nullcontext(None) as executor:
         print(f"wrote {generate(Path(args.out), config, shard, executor=executor)}")
+    few = _too_few(config)
+    if few:  # said once the set is there (a refused folder or plan is the only line)
+        hint = "" if config.proportions == "uniform" else ", or --proportions uniform"
+        print(f"note: {few}; the default stratified split needs 2 of each: pass more --episodes, fewer --classes"
+              f"{hint}", file=sys.stderr)
     return 0
 
 
