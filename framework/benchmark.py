@@ -107,8 +107,9 @@ def code_commit() -> str | None:
     found = [git_commit(ROOT / part) for part in ("framework", "plugins", "studies")]
     if None in found:
         return None
-    dirty = any(c.endswith("+dirty") for c in found)  # type: ignore[union-attr]
-    return found[0].removesuffix("+dirty") + ("+dirty" if dirty else "")  # type: ignore[union-attr]
+    commits = [c for c in found if c is not None]
+    dirty = any(c.endswith("+dirty") for c in commits)
+    return commits[0].removesuffix("+dirty") + ("+dirty" if dirty else "")
 
 
 def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: str | None) -> dict[str, Any]:
@@ -118,8 +119,10 @@ def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: 
     summary, extras = result.summary, result.extras
     row: dict[str, Any] = {
         "method": method, "level": level, "study": study.file.name if study.file else study.name,
-        "data": {k: params[k] for k in ("episodes", "proportions", "image_size", "interpreter") if k in params}
-        | {"classes": len(params.get("classes", [])), "draws": list(study.protocol.draws or [])},
+        # the data source's own settings as its config gives them (fw names none of them), lists by their length
+        "data": {k: (len(v) if isinstance(v, list) else v) for k, v in params.items()
+                 if isinstance(v, (str, int, float, bool, list)) and k not in ("seed", "workers")}
+        | {"draws": list(study.protocol.draws or [])},
         "splits": len(result.per_split), "protocol": result.protocol,
     }
     for level_name, res in summary.items():
@@ -194,8 +197,8 @@ def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
             p = r.get("parameters") or {}
             t = r.get("time_s", {})
             d = r.get("data", {})
-            data = f"{d.get('episodes')} ep, {d.get('classes')} classes, {d.get('image_size')} px, " \
-                   f"{d.get('interpreter')}, draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
+            data = ", ".join(f"{k} {v}" for k, v in d.items() if k != "draws") + \
+                f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
             lines.append(f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
                          f"{_pct(case.get('between_draws_std'))} | "
                          f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
