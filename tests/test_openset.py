@@ -256,7 +256,7 @@ def test_the_simulator_puts_two_anomalies_in_one_episode_and_labels_it_with_both
     from fw.plugins.datasets.sim import VERSION
     plain = SimConfig(episodes=1, classes=["safe", "DIS", "SPC"])
     before = plain.model_dump(exclude={"workers", "combined", "combined_episodes", "interpreter", "interpreter_noise",
-                                       "camera", "extra_cameras"})
+                                       "camera", "extra_cameras", "difficulty"})
     assert plain.content_key() == hashlib.sha256(json.dumps([VERSION, before], sort_keys=True).encode()).hexdigest()[:16]
     assert plain.content_key() != config.content_key()
     for bad in (["DIS+LOC"], ["SPC+FCA"], ["DIS"]):

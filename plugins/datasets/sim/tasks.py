@@ -265,14 +265,6 @@ class BystanderTaken:
         return Outcome(outcome.label, outcome.onset, outcome.task, f"{outcome.note}; a hand nudged a bystander by "
                        f"{moved:.3f} m".lstrip("; "))
 
-
-def near_miss(w: World, side: np.random.Generator, intent: str) -> BystanderTaken | None:
-    """At a level with nudges, in that share of the episodes without a hand anomaly: a hand that nudges a bystander
-    within the tolerance (a near-miss: a hand in view, an object moved a little, nothing wrong)."""
-    if not w.level.nudge_share or intent in ("LOC", "DIS") or "+" in intent or side.random() >= w.level.nudge_share:
-        return None
-    return BystanderTaken(w, side, float(side.uniform(1.0, 3.5)), nudge=True)
-
     def outcome(self, w: World) -> Outcome | None:
         """DIS when the hand took the object off the table, else None."""
         if self.hand is None or self.hand.grabbed_at is None:
@@ -281,6 +273,14 @@ def near_miss(w: World, side: np.random.Generator, intent: str) -> BystanderTake
         if abs(end[0] - 0.5) < 0.75 and abs(end[1]) < 0.4 and end[2] > TABLE_Z - 0.01:
             return None
         return Outcome("DIS", self.hand.grabbed_at, "bystander", "the hand took a bystander object away")
+
+
+def near_miss(w: World, side: np.random.Generator, intent: str) -> BystanderTaken | None:
+    """At a level with nudges, in that share of the episodes without a hand anomaly: a hand that nudges a bystander
+    within the tolerance (a near-miss: a hand in view, an object moved a little, nothing wrong)."""
+    if not w.level.nudge_share or intent in ("LOC", "DIS") or "+" in intent or side.random() >= w.level.nudge_share:
+        return None
+    return BystanderTaken(w, side, float(side.uniform(1.0, 3.5)), nudge=True)
 
 
 def combined_outcome(first: Outcome, second: Outcome | None) -> Outcome:
