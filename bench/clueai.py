@@ -12,6 +12,7 @@
 
 Usage: python bench/clueai.py [--episodes 24] [--frames 20] [--epochs 10]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,9 +41,11 @@ def episodes(n: int, frames: int, size: int = 128) -> list[Episode]:
         label = ("safe", "LOC", "DIS")[i % 3]
         imgs = [rng.integers(0, 255, (size, size, 3), dtype=np.uint8) for _ in range(frames)]
         grip = np.stack([np.full(50, 0.08), rng.normal(5, 1, 50), np.full(50, 0.3)], axis=1)
-        streams = {"frames": Stream("frames", np.arange(frames) * 0.5, imgs),
-                   "audio": Stream.audio(rng.normal(0, 0.1, 16000 * 3).astype(np.float32), 16000),
-                   "gripper": Stream("gripper", np.arange(50) * 0.1, grip, columns=["opening", "force", "laser"])}
+        streams = {
+            "frames": Stream("frames", np.arange(frames) * 0.5, imgs),
+            "audio": Stream.audio(rng.normal(0, 0.1, 16000 * 3).astype(np.float32), 16000),
+            "gripper": Stream("gripper", np.arange(50) * 0.1, grip, columns=["opening", "force", "laser"]),
+        }
         out.append(Episode(f"b{i:03d}", label, streams, onset=None, meta={}))
     return out
 
@@ -56,12 +59,13 @@ def matmul_peak(size: int = 1024, repeat: int = 5) -> float:
         start = time.perf_counter()
         a @ b
         best = min(best, time.perf_counter() - start)
-    return 2 * size ** 3 / best
+    return 2 * size**3 / best
 
 
 def frame_flops(net: torch.nn.Module, pixels: np.ndarray) -> float:
     """FLOPs of one frame through the network (torch's counter: 2 per multiply-add of convolutions and matmuls)."""
     from torch.utils.flop_counter import FlopCounterMode
+
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         net(torch.from_numpy(pixels[:1]))
     return float(counter.get_total_flops())
@@ -79,7 +83,7 @@ def plain_variants(net: torch.nn.Module, preprocess, frames: list) -> dict[str, 
             start = time.perf_counter()
             with torch.inference_mode():
                 for i in range(0, len(frames), batch):
-                    net(torch.from_numpy(preprocess(frames[i:i + batch])).contiguous(memory_format=fmt))
+                    net(torch.from_numpy(preprocess(frames[i : i + batch])).contiguous(memory_format=fmt))
             out[f"inference_mode, batch {batch}, {layout}"] = time.perf_counter() - start
     return out
 
@@ -100,22 +104,43 @@ def bench_extraction(eps: list[Episode], repeat: int) -> dict:
             plain.setdefault(k, []).append(v)
     best = min(plain, key=lambda k: np.median(plain[k]))
     threads = torch.get_num_threads()
-    return {"frames": len(frames), "fw": len(frames) / float(np.median(fw_times)),
-            "plain": {k: len(frames) / float(np.median(v)) for k, v in plain.items()}, "best": best,
-            "flops": frame_flops(net, enc.preprocess(frames[:1])), "peak": matmul_peak(), "threads": threads}
+    return {
+        "frames": len(frames),
+        "fw": len(frames) / float(np.median(fw_times)),
+        "plain": {k: len(frames) / float(np.median(v)) for k, v in plain.items()},
+        "best": best,
+        "flops": frame_flops(net, enc.preprocess(frames[:1])),
+        "peak": matmul_peak(),
+        "threads": threads,
+    }
 
 
 def study(epochs: int) -> dict:
-    return {"name": "bench-clueai", "data": {"source": "episodes", "params": {"path": "."}},
-            "streams": {"vision": {"modality": "frames", "encoders": ["efficientnet-lite0",
-                                                                      {"lstm": {"hidden": 128, "layers": 1,
-                                                                                "attention": True}}]},
-                        "audio": {"modality": "audio", "encoders": ["mfcc", "mfcc-cnn"]},
-                        "gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
-                                                                        "standardize", "gripper-cnn"]}},
-            "fusion": "late-concat", "head": {"mlp": {"hidden": [256], "dropout": 0.4}},
-            "train": {"epochs": epochs, "lr": 1e-4, "batch_size": 8, "val_fraction": 0.0, "progress": False,
-                      "early_stopping": {"patience": 0}}}
+    return {
+        "name": "bench-clueai",
+        "data": {"source": "episodes", "params": {"path": "."}},
+        "streams": {
+            "vision": {
+                "modality": "frames",
+                "encoders": ["efficientnet-lite0", {"lstm": {"hidden": 128, "layers": 1, "attention": True}}],
+            },
+            "audio": {"modality": "audio", "encoders": ["mfcc", "mfcc-cnn"]},
+            "gripper": {
+                "modality": "gripper",
+                "encoders": [{"channels": {"names": ["opening", "force"]}}, "standardize", "gripper-cnn"],
+            },
+        },
+        "fusion": "late-concat",
+        "head": {"mlp": {"hidden": [256], "dropout": 0.4}},
+        "train": {
+            "epochs": epochs,
+            "lr": 1e-4,
+            "batch_size": 8,
+            "val_fraction": 0.0,
+            "progress": False,
+            "early_stopping": {"patience": 0},
+        },
+    }
 
 
 def hand_loop(pipe: Pipeline, feats: dict, y: np.ndarray, epochs: int, batch: int) -> float:
@@ -150,15 +175,20 @@ def main() -> None:
 
     x = bench_extraction(eps, args.repeat)
     best = x["plain"][x["best"]]
-    print(f"(a) extraction, efficientnet-lite0, {x['frames']} frames, torch threads {x['threads']}, median of "
-          f"{args.repeat} interleaved rounds: fw {x['fw']:.1f} frames/s; plain code "
-          + ", ".join(f"{k} {v:.1f}" for k, v in x["plain"].items()) + " frames/s")
+    print(
+        f"(a) extraction, efficientnet-lite0, {x['frames']} frames, torch threads {x['threads']}, median of "
+        f"{args.repeat} interleaved rounds: fw {x['fw']:.1f} frames/s; plain code "
+        + ", ".join(f"{k} {v:.1f}" for k, v in x["plain"].items())
+        + " frames/s"
+    )
     print(f"    ratio fw / best plain ({x['best']}): {x['fw'] / best:.3f} (goal >= 0.95)")
     gflop = x["flops"] / 1e9
-    print(f"    {gflop:.3f} GFLOP a frame; matmul peak measured now {x['peak'] / 1e9:.1f} GFLOP/s: fw reaches "
-          f"{x['fw'] * x['flops'] / 1e9:.1f} GFLOP/s = {x['fw'] * x['flops'] / x['peak'] * 100:.0f} % of it "
-          f"(the best plain {best * x['flops'] / x['peak'] * 100:.0f} %); 1-min load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores")
+    print(
+        f"    {gflop:.3f} GFLOP a frame; matmul peak measured now {x['peak'] / 1e9:.1f} GFLOP/s: fw reaches "
+        f"{x['fw'] * x['flops'] / 1e9:.1f} GFLOP/s = {x['fw'] * x['flops'] / x['peak'] * 100:.0f} % of it "
+        f"(the best plain {best * x['flops'] / x['peak'] * 100:.0f} %); 1-min load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
     if args.extraction_only:
         return
 
@@ -176,11 +206,15 @@ def main() -> None:
         feats = second.features(eps)
         y = np.array([classes.index(e.label) for e in eps])
         hand_epoch = hand_loop(second, feats, y, args.epochs, 8)
-    print(f"(b) training: fw {fw_epoch * 1000:.1f} ms/epoch, hand-written loop {hand_epoch * 1000:.1f} ms/epoch "
-          f"-> ratio {fw_epoch / hand_epoch:.3f} (goal <= 1.1)")
-    print(f"(c) second seed: seed 0 (cold cache) {cold:.1f} s, seed 1 (features from the cache) {warm:.1f} s "
-          f"-> speed-up {cold / warm:.2f}x; features {first.timing['features_s']:.1f} s vs "
-          f"{second.timing['features_s']:.2f} s")
+    print(
+        f"(b) training: fw {fw_epoch * 1000:.1f} ms/epoch, hand-written loop {hand_epoch * 1000:.1f} ms/epoch "
+        f"-> ratio {fw_epoch / hand_epoch:.3f} (goal <= 1.1)"
+    )
+    print(
+        f"(c) second seed: seed 0 (cold cache) {cold:.1f} s, seed 1 (features from the cache) {warm:.1f} s "
+        f"-> speed-up {cold / warm:.2f}x; features {first.timing['features_s']:.1f} s vs "
+        f"{second.timing['features_s']:.2f} s"
+    )
 
 
 if __name__ == "__main__":

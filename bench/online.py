@@ -28,6 +28,7 @@ machine the frames' features come late instead.
 Usage: python bench/online.py [--data DATASET] [--repeats 3] [--speed 1] [--threads 1] [--no-wait] [--models ...]
 (without --data, a 6-episode simulated set at 64 x 64 is made once in the feature cache)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +53,10 @@ PERIOD_S = 0.1
 
 def small_set() -> Path:
     from fw.plugins.datasets.sim import SimConfig, generate
-    config = SimConfig(episodes=6, seed=21, classes=["safe", "LOC", "DIS", "EUA"], proportions="uniform", image_size=64,
-                       workers=2)
+
+    config = SimConfig(
+        episodes=6, seed=21, classes=["safe", "LOC", "DIS", "EUA"], proportions="uniform", image_size=64, workers=2
+    )
     return generate(cache_root() / "bench-online" / config.content_key(), config)
 
 
@@ -82,33 +85,53 @@ def chained(episodes: list[Episode], at_least_s: float) -> Episode:
             samples = np.zeros(total, np.float32)
             for times, data in chunks:
                 i = int(round(times[0] * rate))
-                samples[i:i + len(data)] = data[:max(0, total - i)]
+                samples[i : i + len(data)] = data[: max(0, total - i)]
             streams[name] = Stream.audio(samples, rate, start=0.0)
         elif kind == "table":
-            streams[name] = Stream(s.modality, np.concatenate([t for t, _ in chunks]),
-                                   np.concatenate([d for _, d in chunks]), columns=s.columns)
+            streams[name] = Stream(
+                s.modality,
+                np.concatenate([t for t, _ in chunks]),
+                np.concatenate([d for _, d in chunks]),
+                columns=s.columns,
+            )
         else:
-            streams[name] = Stream(s.modality, np.concatenate([t for t, _ in chunks]), [x for _, d in chunks for x in d])
+            streams[name] = Stream(
+                s.modality, np.concatenate([t for t, _ in chunks]), [x for _, d in chunks for x in d]
+            )
     return Episode("chained", episodes[0].label, streams)
 
 
 def detect_set() -> Path:
     """Enough safe executions for a detector's calibration folds: 8 episodes, half of them safe."""
     from fw.plugins.datasets.sim import SimConfig, generate
+
     config = SimConfig(episodes=8, seed=22, classes=["safe", "DIS"], proportions="uniform", image_size=64, workers=2)
     return generate(cache_root() / "bench-online" / config.content_key(), config)
 
 
 # the detector of studies/online_detect.yaml over its streams, beside the quickstart identifier
-DETECT = ("detect={detector: hmm-monitor, folds: 2, streams: {symbols: {modality: symbols, encoders: [symbolic]}, "
-          "gripper: {modality: gripper, encoders: [{channels: {names: [opening, force]}}, standardize]}, "
-          "audio: {modality: audio, encoders: [{mfcc: {hop_ms: 32}}, standardize]}}}")
+DETECT = (
+    "detect={detector: hmm-monitor, folds: 2, streams: {symbols: {modality: symbols, encoders: [symbolic]}, "
+    "gripper: {modality: gripper, encoders: [{channels: {names: [opening, force]}}, standardize]}, "
+    "audio: {modality: audio, encoders: [{mfcc: {hop_ms: 32}}, standardize]}}}"
+)
 
 
 def trained(study_file: str, data: Path, more: list[str] = ()) -> Pipeline:
-    study = load_study(ROOT / "studies" / study_file, [
-        "data.source=episodes", f"data.params={{path: {data}}}", "train.epochs=2", "train.threads=1",
-        "train.val_fraction=0.0", "train.progress=false", "protocol.seeds=1", "train.prefixes=0", *more])
+    study = load_study(
+        ROOT / "studies" / study_file,
+        [
+            "data.source=episodes",
+            f"data.params={{path: {data}}}",
+            "train.epochs=2",
+            "train.threads=1",
+            "train.val_fraction=0.0",
+            "train.progress=false",
+            "protocol.seeds=1",
+            "train.prefixes=0",
+            *more,
+        ],
+    )
     plan = compose(study)
     episodes = open_dataset(data)
     pipe = Pipeline(plan, episodes.classes, episodes.safe_class, seed=0, fingerprint=episodes.fingerprint)
@@ -117,18 +140,23 @@ def trained(study_file: str, data: Path, more: list[str] = ()) -> Pipeline:
 
 
 def _run(pipe: Pipeline, episode: Episode, speed: float | None, wait: bool = True) -> list[dict[str, Any]]:
-    modalities = sorted({p.modality for p in pipe.plan.streams.values()}
-                        | set(pipe.detection.modalities if pipe.detection is not None else ()))
+    modalities = sorted(
+        {p.modality for p in pipe.plan.streams.values()}
+        | set(pipe.detection.modalities if pipe.detection is not None else ())
+    )
     # never stops: every tick is measured (a detector's threshold out of reach, the rule's above 1)
     settings = OnlineSettings(tick=PERIOD_S, threshold=1.01, persistence=1, background_wait=wait)
     if pipe.detection is not None:
         pipe.detection.threshold = float("inf")
     live = LiveEpisode(episode.id, episode_messages(episode, modalities))
-    return run_online(pipe, live, settings, stop_at_detection=False, speed=speed)["ticks"][:-1]  # the end-of-task flush aside
+    return run_online(pipe, live, settings, stop_at_detection=False, speed=speed)["ticks"][
+        :-1
+    ]  # the end-of-task flush aside
 
 
-def measure(pipe: Pipeline, episode: Episode, repeats: int, speed: float | None, period: float,
-            wait: bool = True) -> dict[str, Any]:
+def measure(
+    pipe: Pipeline, episode: Episode, repeats: int, speed: float | None, period: float, wait: bool = True
+) -> dict[str, Any]:
     _run(pipe, episode, speed, wait)  # warm-up: lazy imports, first calls, allocator
     lat, cpu, background, waits, behind = [], [], [], [], []
     costs: dict[str, list[tuple[float, float]]] = {"at 2 s": [], "2 s after the first output": []}
@@ -151,19 +179,33 @@ def measure(pipe: Pipeline, episode: Episode, repeats: int, speed: float | None,
             late = early + k * period
             pairs[name] = (early, late)
             cost = own + bg
-            costs[name].append((float(cost[np.abs(t - early) <= 1.0 + 1e-9].mean()),
-                                float(cost[np.abs(t - late) <= 1.0 + 1e-9].mean())))
+            costs[name].append(
+                (
+                    float(cost[np.abs(t - early) <= 1.0 + 1e-9].mean()),
+                    float(cost[np.abs(t - late) <= 1.0 + 1e-9].mean()),
+                )
+            )
     lat_arr, cpu_arr, bg_arr = np.asarray(lat), np.asarray(cpu), np.asarray(background or [0.0])
     duration = float(episode.duration)
     wait_arr = np.asarray(waits)
-    out = {"p50": float(np.percentile(lat_arr, 50)), "p99": float(np.percentile(lat_arr, 99)),
-           "wait_p99": float(np.percentile(wait_arr, 99)), "waited": float(np.mean(wait_arr > 1.0)),
-           "p99_without_waits": float(np.percentile(lat_arr - wait_arr, 99)),
-           "behind": float(np.mean(np.asarray(behind) > 0)),
-           "cpu_p99": float(np.percentile(cpu_arr, 99)), "first_output": first,
-           "background": {"p50": float(np.percentile(bg_arr, 50)), "p99": float(np.percentile(bg_arr, 99)),
-                          "share": float(bg_arr.sum() / repeats / 1000 / duration)} if background else None,
-           "pairs": {}}
+    out = {
+        "p50": float(np.percentile(lat_arr, 50)),
+        "p99": float(np.percentile(lat_arr, 99)),
+        "wait_p99": float(np.percentile(wait_arr, 99)),
+        "waited": float(np.mean(wait_arr > 1.0)),
+        "p99_without_waits": float(np.percentile(lat_arr - wait_arr, 99)),
+        "behind": float(np.mean(np.asarray(behind) > 0)),
+        "cpu_p99": float(np.percentile(cpu_arr, 99)),
+        "first_output": first,
+        "background": {
+            "p50": float(np.percentile(bg_arr, 50)),
+            "p99": float(np.percentile(bg_arr, 99)),
+            "share": float(bg_arr.sum() / repeats / 1000 / duration),
+        }
+        if background
+        else None,
+        "pairs": {},
+    }
     for name, values in costs.items():
         early, late = float(np.median([a for a, _ in values])), float(np.median([b for _, b in values]))
         out["pairs"][name] = (*pairs[name], early, late, late / early)
@@ -176,12 +218,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs of the episode measured (after one warm-up run)")
     ap.add_argument("--speed", default="1", help="pace of the messages: 1 the recorded pace (default), max")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--models", nargs="+", default=["quickstart", "saif", "detect"], choices=["quickstart", "saif", "detect"])
-    ap.add_argument("--no-wait", action="store_true", help="ticks never wait for the frame CNN's worker (fw monitor "
-                    "--no-wait): a late worker delays the frames' features instead")
+    ap.add_argument(
+        "--models", nargs="+", default=["quickstart", "saif", "detect"], choices=["quickstart", "saif", "detect"]
+    )
+    ap.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="ticks never wait for the frame CNN's worker (fw monitor "
+        "--no-wait): a late worker delays the frames' features instead",
+    )
     args = ap.parse_args(argv)
     import os
     import torch
+
     torch.set_num_threads(args.threads)
     speed = None if args.speed == "max" else float(args.speed)
     data = Path(args.data) if args.data else small_set()
@@ -191,15 +240,22 @@ def main(argv: list[str] | None = None) -> int:
     one = max(episodes, key=lambda e: e.duration)
     long = chained([one], 25.0)
     period = one.duration + 0.5
-    print(f"episode {one.id} ({one.duration:.1f} s) played again and again until {long.duration:.1f} s, from {data}; "
-          f"a tick every {PERIOD_S * 1000:.0f} ms at {'the recorded pace' if speed == 1 else args.speed + 'x'}, "
-          f"{args.threads} torch thread(s), {args.repeats} runs after a warm-up; load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    print(
+        f"episode {one.id} ({one.duration:.1f} s) played again and again until {long.duration:.1f} s, from {data}; "
+        f"a tick every {PERIOD_S * 1000:.0f} ms at {'the recorded pace' if speed == 1 else args.speed + 'x'}, "
+        f"{args.threads} torch thread(s), {args.repeats} runs after a warm-up; load average "
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}"
+    )
     ok = True
-    names = {"quickstart": ("quickstart (CLUE-AI)", "quickstart.yaml", []),
-             "saif": ("symbol-based LSTM (saif)", "saif.yaml", []),
-             "detect": ("hmm-monitor detector (online_detect.yaml's streams; the identifier runs once, at the "
-                        "detection)", "quickstart.yaml", [DETECT])}
+    names = {
+        "quickstart": ("quickstart (CLUE-AI)", "quickstart.yaml", []),
+        "saif": ("symbol-based LSTM (saif)", "saif.yaml", []),
+        "detect": (
+            "hmm-monitor detector (online_detect.yaml's streams; the identifier runs once, at the detection)",
+            "quickstart.yaml",
+            [DETECT],
+        ),
+    }
     for key in args.models:
         label, study, more = names[key]
         pipe = trained(study, detect_set() if key == "detect" else data, more)
@@ -208,18 +264,24 @@ def main(argv: list[str] | None = None) -> int:
         ratio_p99 = m["p99"] / (PERIOD_S * 1000)
         steady = m["pairs"]["2 s after the first output"][4]
         ok &= ratio_p99 <= 0.5 and steady <= 1.2
-        print(f"{label}: tick latency p50 {m['p50']:.2f} ms, p99 {m['p99']:.2f} ms (the tick's CPU time p99 "
-              f"{m['cpu_p99']:.2f} ms); p99 / period = {ratio_p99:.3f} (goal <= 0.5)")
+        print(
+            f"{label}: tick latency p50 {m['p50']:.2f} ms, p99 {m['p99']:.2f} ms (the tick's CPU time p99 "
+            f"{m['cpu_p99']:.2f} ms); p99 / period = {ratio_p99:.3f} (goal <= 0.5)"
+        )
         if m["background"]:
             b = m["background"]
-            print(f"  frame CNN in its worker thread: CPU per job p99 {b['p99']:.1f} ms, {b['share'] * 100:.1f} % of one "
-                  f"core; {m['waited'] * 100:.1f} % of the ticks waited for it (> 1 ms; p99 {m['wait_p99']:.1f} ms); "
-                  f"tick latency p99 without those waits {m['p99_without_waits']:.2f} ms; "
-                  f"{m['behind'] * 100:.1f} % of the ticks had frames due but not yet encoded")
+            print(
+                f"  frame CNN in its worker thread: CPU per job p99 {b['p99']:.1f} ms, {b['share'] * 100:.1f} % of one "
+                f"core; {m['waited'] * 100:.1f} % of the ticks waited for it (> 1 ms; p99 {m['wait_p99']:.1f} ms); "
+                f"tick latency p99 without those waits {m['p99_without_waits']:.2f} ms; "
+                f"{m['behind'] * 100:.1f} % of the ticks had frames due but not yet encoded"
+            )
         print(f"  first output at {m['first_output']:.1f} s")
         for name, (early, late, a, b, r) in m["pairs"].items():
-            print(f"  tick cost {name}: at {late:.1f} s {b:.2f} ms / at {early:.1f} s {a:.2f} ms = {r:.3f}"
-                  + (" (goal <= 1.2)" if name != "at 2 s" else ""))
+            print(
+                f"  tick cost {name}: at {late:.1f} s {b:.2f} ms / at {early:.1f} s {a:.2f} ms = {r:.3f}"
+                + (" (goal <= 1.2)" if name != "at 2 s" else "")
+            )
     print("all goals met" if ok else "some goal missed")
     return 0
 

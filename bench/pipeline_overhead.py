@@ -17,6 +17,7 @@ the same torch threads (``--threads``, 1 by default: the machine is shared) and 
 even rounds and plain first in odd ones; each figure is the median over ``--repeat`` rounds after a warm-up.
 Usage: python bench/pipeline_overhead.py [--epochs 30] [--repeat 9] [--threads 1]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,8 +48,9 @@ def balanced(y: np.ndarray, n: int) -> torch.Tensor:
     return torch.tensor(counts.sum() / (n * counts), dtype=torch.float32)
 
 
-def plain_recurrent(cell: type[nn.Module], x: np.ndarray, y: np.ndarray, n_classes: int, epochs: int, batch: int,
-                    seed: int, steps: bool) -> float:
+def plain_recurrent(
+    cell: type[nn.Module], x: np.ndarray, y: np.ndarray, n_classes: int, epochs: int, batch: int, seed: int, steps: bool
+) -> float:
     """A hand-written loop: 2 x 128 recurrent layers, a linear output (at the last step, or at every step)."""
     start = time.perf_counter()
     torch.manual_seed(seed)
@@ -74,7 +76,7 @@ def pooled(x: np.ndarray) -> np.ndarray:
     """The pool encoder's statistics of every (already standardised) sequence, vectorised with numpy."""
     t = np.arange(x.shape[1], dtype=np.float64)
     t -= t.mean()
-    slope = (t[None, :, None] * (x - x.mean(1, keepdims=True))).sum(1) / (t ** 2).sum()
+    slope = (t[None, :, None] * (x - x.mean(1, keepdims=True))).sum(1) / (t**2).sum()
     return np.concatenate([x.mean(1), x.std(1), x.min(1), x.max(1), x[:, 0], x[:, -1], slope], axis=1)
 
 
@@ -108,15 +110,25 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     threadpool_limits(args.threads)  # numpy's and scipy's BLAS too: L-BFGS on 2 busy BLAS threads is 70x slower
-    common = [f"train.epochs={args.epochs}", "train.val_fraction=0", "train.early_stopping.patience=0",
-              "train.progress=false"]
+    common = [
+        f"train.epochs={args.epochs}",
+        "train.val_fraction=0",
+        "train.early_stopping.patience=0",
+        "train.progress=false",
+    ]
     studies = {
         "LSTM 2x128, episode head": load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", common),
-        "GRU 2x128, per step + majority vote": load_study(ROOT / "studies" / "uci_lp1_gru.yaml",
-                                                          [*common, "decision=majority-vote"]),
+        "GRU 2x128, per step + majority vote": load_study(
+            ROOT / "studies" / "uci_lp1_gru.yaml", [*common, "decision=majority-vote"]
+        ),
         "logreg on pooled stats (fit head)": load_study(
             ROOT / "studies" / "uci_lp1_lstm.yaml",
-            [*common, "head=logreg", f"streams.wrench.encoders=[standardize, {{pool: {{stats: [{', '.join(POOL)}]}}}}]"]),
+            [
+                *common,
+                "head=logreg",
+                f"streams.wrench.encoders=[standardize, {{pool: {{stats: [{', '.join(POOL)}]}}}}]",
+            ],
+        ),
     }
     plans = {k: compose(s) for k, s in studies.items()}
     data = next(iter(plans.values())).dataset.make().open(studies["LSTM 2x128, episode head"].base_dir)
@@ -125,8 +137,14 @@ def main() -> None:
     y = np.array([classes.index(e.label) for e in episodes])
     batch = studies["LSTM 2x128, episode head"].train.batch_size
     # the recurrent baselines start from the standardised sequences fw computed (not timed on their side)
-    feats = np.stack([f.values for f in Pipeline(plans["LSTM 2x128, episode head"], classes, data.safe_class)
-                      .features(episodes, fit=True)["wrench"]])
+    feats = np.stack(
+        [
+            f.values
+            for f in Pipeline(plans["LSTM 2x128, episode head"], classes, data.safe_class).features(episodes, fit=True)[
+                "wrench"
+            ]
+        ]
+    )
 
     def fw_fit(name: str, seed: int) -> float:
         start = time.perf_counter()
@@ -134,10 +152,12 @@ def main() -> None:
         return time.perf_counter() - start
 
     plain: dict[str, Callable[[int], float]] = {
-        "LSTM 2x128, episode head": lambda s: plain_recurrent(nn.LSTM, feats, y, len(classes), args.epochs, batch, s,
-                                                              steps=False),
-        "GRU 2x128, per step + majority vote": lambda s: plain_recurrent(nn.GRU, feats, y, len(classes), args.epochs,
-                                                                         batch, s, steps=True),
+        "LSTM 2x128, episode head": lambda s: plain_recurrent(
+            nn.LSTM, feats, y, len(classes), args.epochs, batch, s, steps=False
+        ),
+        "GRU 2x128, per step + majority vote": lambda s: plain_recurrent(
+            nn.GRU, feats, y, len(classes), args.epochs, batch, s, steps=True
+        ),
         "logreg on pooled stats (fit head)": lambda s: plain_logreg(raw, y),
     }
     inner = {"logreg on pooled stats (fit head)": 10}  # a fit of milliseconds: time 10 in a row
@@ -145,9 +165,11 @@ def main() -> None:
     for r in range(-1, args.repeat):  # round -1 warms up (imports, allocator, threads), not counted
         for name in plans:
             k = inner.get(name, 1)
-            sides = [("fw", lambda: sum(fw_fit(name, r + 1 + i) for i in range(k))),
-                     ("plain", lambda: as_plain_process(lambda: sum(plain[name](r + 1 + i) for i in range(k))))]
-            for side, call in (sides if r % 2 == 0 else sides[::-1]):
+            sides = [
+                ("fw", lambda: sum(fw_fit(name, r + 1 + i) for i in range(k))),
+                ("plain", lambda: as_plain_process(lambda: sum(plain[name](r + 1 + i) for i in range(k)))),
+            ]
+            for side, call in sides if r % 2 == 0 else sides[::-1]:
                 t = call()
                 if r >= 0:
                     times[name][side].append(t / k)
@@ -158,14 +180,18 @@ def main() -> None:
     head = "LSTM 2x128, episode head"
     # the headline's figure is the last number on the first 'ratio' line (what ../shared/acceptance/speed reads)
     print(f"ratio fw / plain (the headline; goal <= 1.05), {head}: {paired[head]:.3f}")
-    print(f"UCI LP1, {len(episodes)} episodes, {args.epochs} epochs, batch {batch}, torch and BLAS threads "
-          f"{args.threads}, {args.repeat} interleaved rounds; 1-min load average {load:.1f} on {os.cpu_count()} cores")
+    print(
+        f"UCI LP1, {len(episodes)} episodes, {args.epochs} epochs, batch {batch}, torch and BLAS threads "
+        f"{args.threads}, {args.repeat} interleaved rounds; 1-min load average {load:.1f} on {os.cpu_count()} cores"
+    )
     for name, t in times.items():
         fw_t, plain_t = float(np.median(t["fw"])), float(np.median(t["plain"]))
         spread = max(t["fw"]) / min(t["fw"]), max(t["plain"]) / min(t["plain"])
-        print(f"  {name:36s} median plain {plain_t:8.4f} s, fw {fw_t:8.4f} s; fw / plain: median of the rounds' "
-              f"ratios {paired[name]:6.3f}, ratio of the medians {fw_t / plain_t:6.3f} (max/min over rounds: fw "
-              f"{spread[0]:.2f}, plain {spread[1]:.2f})")
+        print(
+            f"  {name:36s} median plain {plain_t:8.4f} s, fw {fw_t:8.4f} s; fw / plain: median of the rounds' "
+            f"ratios {paired[name]:6.3f}, ratio of the medians {fw_t / plain_t:6.3f} (max/min over rounds: fw "
+            f"{spread[0]:.2f}, plain {spread[1]:.2f})"
+        )
 
 
 if __name__ == "__main__":

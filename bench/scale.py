@@ -13,6 +13,7 @@ bench stops if not). Rounds alternate the order of the settings. Usage:
 Goal on a 2-core machine: 2 workers >= 1.7x one process; on N cores the ratio grows with N (up to the tasks'
 count) as long as the tasks outweigh the workers' start (a few seconds each).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,13 @@ ROWS = ["LSTM (2 x 128)", "GRU (2 x 128)"]
 
 
 def settings(epochs: int) -> list[str]:
-    sets = ["protocol.seeds=4", f"train.epochs={epochs}", "train.early_stopping.patience=0", "train.threads=1",
-            "train.progress=false"]
+    sets = [
+        "protocol.seeds=4",
+        f"train.epochs={epochs}",
+        "train.early_stopping.patience=0",
+        "train.threads=1",
+        "train.progress=false",
+    ]
     return [arg for s in sets for arg in ("--set", s)]
 
 
@@ -45,8 +51,18 @@ def fw() -> list[str]:
 
 def command(folder: Path, name: str, executor: list[str], epochs: int) -> tuple[float, list[str]]:
     """(wall seconds, the -q result lines: one per row with its mean ± std)."""
-    cmd = [*fw(), "run", str(STUDY), "--rows", *ROWS, "-q", "--tracking-uri", f"sqlite:///{folder / name}.db",
-           *settings(epochs), *executor]
+    cmd = [
+        *fw(),
+        "run",
+        str(STUDY),
+        "--rows",
+        *ROWS,
+        "-q",
+        "--tracking-uri",
+        f"sqlite:///{folder / name}.db",
+        *settings(epochs),
+        *executor,
+    ]
     start = time.perf_counter()
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     wall = time.perf_counter() - start
@@ -59,6 +75,7 @@ def command(folder: Path, name: str, executor: list[str], epochs: int) -> tuple[
 def ray_cluster():
     """A head and one more node with 1 CPU each on this machine; its address."""
     from ray.cluster_utils import Cluster
+
     if "RAY_AUTH_TOKEN_PATH" not in os.environ:
         token = Path(tempfile.mkdtemp()) / "token"
         token.write_text(secrets.token_hex(32))
@@ -71,16 +88,23 @@ def ray_cluster():
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--epochs", type=int, default=100, help="per split: a split of about 10 s on an idle core, "
-                    "longer than a worker's start")
+    ap.add_argument(
+        "--epochs",
+        type=int,
+        default=100,
+        help="per split: a split of about 10 s on an idle core, longer than a worker's start",
+    )
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     load_before = os.getloadavg()[0]
     cluster = ray_cluster()
     walls: dict[str, list[float]] = {"1 process": [], "2 workers": [], "ray, 2 nodes": []}
     results: dict[str, list[str]] = {}
-    executors = {"1 process": [], "2 workers": ["--workers", "2"],
-                 "ray, 2 nodes": ["--executor", f"ray:{cluster.address}"]}
+    executors = {
+        "1 process": [],
+        "2 workers": ["--workers", "2"],
+        "ray, 2 nodes": ["--executor", f"ray:{cluster.address}"],
+    }
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.repeat):
@@ -99,13 +123,17 @@ def main() -> None:
         if lines != reference:
             raise SystemExit(f"the figures differ: {name} gave {lines}, one process {reference}")
     one = np.array(walls["1 process"])
-    print(f"ratio wall time, 1 process / 2 workers: {np.median(one / np.array(walls['2 workers'])):.2f}   "
-          f"(goal >= 1.7 on 2 cores)")
+    print(
+        f"ratio wall time, 1 process / 2 workers: {np.median(one / np.array(walls['2 workers'])):.2f}   "
+        f"(goal >= 1.7 on 2 cores)"
+    )
     print(f"ratio wall time, 1 process / ray (2 nodes x 1 CPU): {np.median(one / np.array(walls['ray, 2 nodes'])):.2f}")
-    print(f"  wall time 1 process {np.median(one):.1f} s, 2 workers {np.median(walls['2 workers']):.1f} s, ray "
-          f"{np.median(walls['ray, 2 nodes']):.1f} s (2 rows x 4 splits x {args.epochs} epochs; median of "
-          f"{args.repeat} round(s)); the figures are the same in all three; 1-min load average "
-          f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores")
+    print(
+        f"  wall time 1 process {np.median(one):.1f} s, 2 workers {np.median(walls['2 workers']):.1f} s, ray "
+        f"{np.median(walls['ray, 2 nodes']):.1f} s (2 rows x 4 splits x {args.epochs} epochs; median of "
+        f"{args.repeat} round(s)); the figures are the same in all three; 1-min load average "
+        f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

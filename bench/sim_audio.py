@@ -6,6 +6,7 @@ Episodes, not fragments, are split (2/3 train, 1/3 test, stratified by class), s
 sides. Prints the test accuracy, the train split's 5-fold CV accuracy, the events per class and the confusion.
 Usage: python bench/sim_audio.py [--episodes 28] [--seed 0] [--splits 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,8 +28,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        config = SimConfig(episodes=args.episodes, seed=args.seed, image_size=16, proportions="uniform",
-                           workers=args.workers)
+        config = SimConfig(
+            episodes=args.episodes, seed=args.seed, image_size=16, proportions="uniform", workers=args.workers
+        )
         data = open_dataset(generate(Path(tmp) / "set", config, progress=False))
         episodes = list(data.episodes)
         labels = [ep.label for ep in episodes]
@@ -40,7 +42,7 @@ def main() -> None:
             for c in sorted(set(labels)):
                 members = [i for i, label in enumerate(labels) if label == c]
                 rng.shuffle(members)
-                test.update(members[:max(1, len(members) // 3)])
+                test.update(members[: max(1, len(members) // 3)])
             train = [ep for i, ep in enumerate(episodes) if i not in test]
             held = [ep for i, ep in enumerate(episodes) if i in test]
             svm = SoundClasses(SoundClassesConfig())
@@ -51,10 +53,14 @@ def main() -> None:
             cvs.append(svm.cv_accuracy)
             np.add.at(confusion, (y, pred), 1)
         counts = {c: int(np.sum(confusion[i])) for i, c in enumerate(svm.classes)}
-    print(f"sound SVM on the simulated events ({args.episodes} episodes, uniform classes, seed {args.seed}, "
-          f"{args.splits} episode splits 2/3 train : 1/3 test):")
-    print(f"  test accuracy {100 * np.mean(accs):.2f} % (per split: {', '.join(f'{100 * a:.1f}' for a in accs)}); "
-          f"train 5-fold CV {100 * np.mean(cvs):.2f} %")
+    print(
+        f"sound SVM on the simulated events ({args.episodes} episodes, uniform classes, seed {args.seed}, "
+        f"{args.splits} episode splits 2/3 train : 1/3 test):"
+    )
+    print(
+        f"  test accuracy {100 * np.mean(accs):.2f} % (per split: {', '.join(f'{100 * a:.1f}' for a in accs)}); "
+        f"train 5-fold CV {100 * np.mean(cvs):.2f} %"
+    )
     print(f"  test events per class (summed over the splits): {counts}")
     print("  confusion (rows true, columns predicted: " + ", ".join(svm.classes) + "):")
     for i, c in enumerate(svm.classes):

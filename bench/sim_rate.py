@@ -13,6 +13,7 @@ shared); the 1-worker figures are in CPU seconds of this process (wall seconds b
 shared machine's load does not inflate. Both runs write the same deterministic set; the 2 / 1 ratio (wall)
 shows what the second worker buys. Usage: python bench/sim_rate.py [--episodes 8] [--image-size 224]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -86,12 +87,21 @@ def run(args, workers: int, clock) -> dict:
         sim_world.p = timed._module
     after = bare_rates(args.image_size, clock)
     step_rate, frame_rate = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
-    episodes = [(e["id"], e["label"], e["sim"]["task"], e["sim"]["steps"], e["sim"]["frames"])
-                for e in manifest["episodes"]]
+    episodes = [
+        (e["id"], e["label"], e["sim"]["task"], e["sim"]["steps"], e["sim"]["frames"]) for e in manifest["episodes"]
+    ]
     floor = sum(s / step_rate + f / frame_rate for *_, s, f in episodes)
     frames = sum(f for *_, f in episodes)
-    return {"seconds": seconds, "wall": wall, "steps/s": step_rate, "frames/s": frame_rate, "episodes": episodes,
-            "floor": floor, "physics": timed.seconds, "own floor": timed.seconds + frames / frame_rate}
+    return {
+        "seconds": seconds,
+        "wall": wall,
+        "steps/s": step_rate,
+        "frames/s": frame_rate,
+        "episodes": episodes,
+        "floor": floor,
+        "physics": timed.seconds,
+        "own floor": timed.seconds + frames / frame_rate,
+    }
 
 
 def main() -> None:
@@ -104,20 +114,30 @@ def main() -> None:
     two = run(args, 2, time.perf_counter)  # two processes: wall time
     n = args.episodes
     print(f"sim-tabletop, {n} episodes (Table 6.1 shares), {args.image_size} x {args.image_size} frames:")
-    print(f"  bare PyBullet on the simulator's scene: {one['steps/s']:,.0f} steps/s, {one['frames/s']:,.1f} frames/s"
-          f" (CPU time; wall in the 2-worker run: {two['steps/s']:,.0f} steps/s, {two['frames/s']:,.1f} frames/s)")
+    print(
+        f"  bare PyBullet on the simulator's scene: {one['steps/s']:,.0f} steps/s, {one['frames/s']:,.1f} frames/s"
+        f" (CPU time; wall in the 2-worker run: {two['steps/s']:,.0f} steps/s, {two['frames/s']:,.1f} frames/s)"
+    )
     print("  floor of each episode = its steps / bare steps/s + its frames / bare frames/s (all its attempts):")
     for eid, label, task, steps, frames in one["episodes"]:
-        print(f"    {eid} {label:5s} {task:11s} {steps:6d} steps {frames:4d} frames  floor "
-              f"{steps / one['steps/s'] + frames / one['frames/s']:6.2f} s")
+        print(
+            f"    {eid} {label:5s} {task:11s} {steps:6d} steps {frames:4d} frames  floor "
+            f"{steps / one['steps/s'] + frames / one['frames/s']:6.2f} s"
+        )
     rate = n / one["seconds"] * 60
-    print(f"  1 worker: {rate:6.2f} episodes/min of CPU ({n / one['wall'] * 60:.2f} wall); "
-          f"floor {n / one['floor'] * 60:6.2f} episodes/min; generation / floor: {one['floor'] / one['seconds']:.2f}")
-    print(f"    stepSimulation took {one['physics']:.1f} s in the episodes against {one['floor'] - sum(f for *_, f in one['episodes']) / one['frames/s']:.1f} s"
-          f" at the bare rate; floor with the episodes' own physics: generation / floor {one['own floor'] / one['seconds']:.2f}")
+    print(
+        f"  1 worker: {rate:6.2f} episodes/min of CPU ({n / one['wall'] * 60:.2f} wall); "
+        f"floor {n / one['floor'] * 60:6.2f} episodes/min; generation / floor: {one['floor'] / one['seconds']:.2f}"
+    )
+    print(
+        f"    stepSimulation took {one['physics']:.1f} s in the episodes against {one['floor'] - sum(f for *_, f in one['episodes']) / one['frames/s']:.1f} s"
+        f" at the bare rate; floor with the episodes' own physics: generation / floor {one['own floor'] / one['seconds']:.2f}"
+    )
     rate2 = n / two["wall"] * 60
-    print(f"  2 workers: {rate2:6.2f} episodes/min (wall); floor on 2 cores {2 * n / two['floor'] * 60:6.2f} "
-          f"episodes/min; generation / floor: {two['floor'] / 2 / two['wall']:.2f}")
+    print(
+        f"  2 workers: {rate2:6.2f} episodes/min (wall); floor on 2 cores {2 * n / two['floor'] * 60:6.2f} "
+        f"episodes/min; generation / floor: {two['floor'] / 2 / two['wall']:.2f}"
+    )
     print(f"  ratio 2 / 1 workers (wall): {one['wall'] / two['wall']:.2f}")
 
 

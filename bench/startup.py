@@ -9,6 +9,7 @@ torch. Prints the load average, since two shared cores move every figure.
 
 Usage: python bench/startup.py [--repeats 5]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,11 +44,13 @@ def wall(argv: list[str]) -> float:
 
 
 def imported(args: list[str]) -> list[str]:
-    probe = ("import sys, io, contextlib\n"
-             "from fw.framework.cli import main\n"
-             "with contextlib.redirect_stdout(io.StringIO()):\n"
-             "    try:\n        main(sys.argv[1:])\n    except SystemExit:\n        pass\n"
-             f"print(__import__('json').dumps([m for m in {HEAVY!r} if m in sys.modules]))\n")
+    probe = (
+        "import sys, io, contextlib\n"
+        "from fw.framework.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n        main(sys.argv[1:])\n    except SystemExit:\n        pass\n"
+        f"print(__import__('json').dumps([m for m in {HEAVY!r} if m in sys.modules]))\n"
+    )
     out = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, cwd=ROOT)
     try:
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -83,8 +86,10 @@ def main() -> int:
             ok = m <= GOAL_S and "torch" not in heavy
             met &= ok
             goal = f"  goal <= {GOAL_S} s, no torch: {'met' if ok else 'NOT met'}"
-        print(f"  {name:<40} {m:6.2f} s  {m / anchor:5.2f} x anchor  imports {', '.join(heavy) or 'none of ' + '/'.join(HEAVY)}"
-              f"{goal}")
+        print(
+            f"  {name:<40} {m:6.2f} s  {m / anchor:5.2f} x anchor  imports {', '.join(heavy) or 'none of ' + '/'.join(HEAVY)}"
+            f"{goal}"
+        )
     print("all goals met" if met else "goals NOT met (an idle machine is what the goal is stated for: see the load)")
     return 0
 

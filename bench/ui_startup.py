@@ -7,6 +7,7 @@ execution off and one worker. Prints each start and the medians, with the ratios
 
 Usage: python bench/ui_startup.py [--repeats 3] [--store DIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,8 +70,9 @@ def answers(url: str, data: bytes | None = None) -> bool:
 
 def start(cmd: list[str], env: dict[str, str], port: int, cwd: Path) -> dict[str, float]:
     began = time.monotonic()
-    proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     try:
         base = f"http://127.0.0.1:{port}"
         while not answers(base + "/"):
@@ -99,8 +101,20 @@ def main() -> None:
     fw_exe = str(Path(sys.executable).with_name("fw"))
     kinds = {
         "fw ui": lambda port: [fw_exe, "ui", "--port", str(port)],
-        "mlflow ui": lambda port: [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host",
-                                   "127.0.0.1", "--port", str(port), "--workers", "1"],
+        "mlflow ui": lambda port: [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "ui",
+            "--backend-store-uri",
+            uri,
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
     }
     seen: dict[str, list[dict[str, float]]] = {k: [] for k in kinds}
     print(f"store {uri}; load before: {os.getloadavg()[0]:.2f}")
@@ -109,15 +123,22 @@ def main() -> None:
             port = free_port()
             r = start(cmd(port), env, port, folder)
             seen[name].append(r)
-            print(f"{i + 1}/{args.repeats} {name:9s}: first page {r['page_s']:5.1f} s, API {r['api_s']:5.1f} s, "
-                  f"CPU {r['cpu_s']:4.1f} s, {r['rss_mb']:4.0f} MB (load {os.getloadavg()[0]:.2f})", flush=True)
+            print(
+                f"{i + 1}/{args.repeats} {name:9s}: first page {r['page_s']:5.1f} s, API {r['api_s']:5.1f} s, "
+                f"CPU {r['cpu_s']:4.1f} s, {r['rss_mb']:4.0f} MB (load {os.getloadavg()[0]:.2f})",
+                flush=True,
+            )
     med = {name: {k: statistics.median(r[k] for r in rows) for k in rows[0]} for name, rows in seen.items()}
     for name, m in med.items():
-        print(f"median {name:9s}: first page {m['page_s']:5.1f} s, API {m['api_s']:5.1f} s, CPU {m['cpu_s']:4.1f} s, "
-              f"{m['rss_mb']:4.0f} MB")
+        print(
+            f"median {name:9s}: first page {m['page_s']:5.1f} s, API {m['api_s']:5.1f} s, CPU {m['cpu_s']:4.1f} s, "
+            f"{m['rss_mb']:4.0f} MB"
+        )
     a, b = med["fw ui"], med["mlflow ui"]
-    print(f"ratio fw ui / mlflow ui: first page {a['page_s'] / b['page_s']:.2f}, CPU {a['cpu_s'] / b['cpu_s']:.2f}, "
-          f"memory {a['rss_mb'] / b['rss_mb']:.2f}; load after: {os.getloadavg()[0]:.2f}")
+    print(
+        f"ratio fw ui / mlflow ui: first page {a['page_s'] / b['page_s']:.2f}, CPU {a['cpu_s'] / b['cpu_s']:.2f}, "
+        f"memory {a['rss_mb'] / b['rss_mb']:.2f}; load after: {os.getloadavg()[0]:.2f}"
+    )
 
 
 if __name__ == "__main__":

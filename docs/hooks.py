@@ -1,5 +1,6 @@
 """mkdocs hooks: the reference pages generated from the code (docs/gen_reference.py) join every build, and
 mkdocstrings reads fw's sources in the layout they are imported as."""
+
 from __future__ import annotations
 
 import importlib.util

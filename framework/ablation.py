@@ -1,6 +1,7 @@
 """`fw ablate`: a study's ablation as a comparison — every non-empty subset of its streams and, where the study
 sets a component's ``attention``, attention on and off — the kind of table the thesis builds by hand (Tables 5.2
 and 6.8), run on the same splits with a paired test of each row against the best."""
+
 from __future__ import annotations
 
 import itertools
@@ -17,12 +18,12 @@ def attention_paths(doc: dict[str, Any]) -> list[str]:
     for sname, stream in doc.get("streams", {}).items():
         for i, enc in enumerate(stream.get("encoders", [])):
             if isinstance(enc, dict):
-                (name, params), = enc.items()
+                ((name, params),) = enc.items()
                 if isinstance(params, dict) and "attention" in params:
                     out.append(f"streams.{sname}.encoders[{i}].{name}.attention")
     head = doc.get("head")
     if isinstance(head, dict):
-        (name, params), = head.items()
+        ((name, params),) = head.items()
         if isinstance(params, dict) and "attention" in params:
             out.append(f"head.{name}.attention")
     return out
@@ -32,7 +33,7 @@ def _fusion_for(fusion: Any, kept: list[str], removed: list[str]) -> Any:
     """The fusion with any parameter naming a removed stream pointed at the kept ones."""
     if not isinstance(fusion, dict) or not removed:
         return fusion
-    (name, params), = fusion.items()
+    ((name, params),) = fusion.items()
     if not isinstance(params, dict):
         return fusion
     fixed = {}
@@ -61,9 +62,11 @@ def ablation_study(study: Study, attention: bool = True, max_rows: int | None = 
         least = 2 ** len(streams) - 1  # every subset once; attention on and off doubles some
         most = least * (2 if paths else 1)
         if least > max_rows:
-            raise FwError(f"fw ablate would run {least if least == most else f'{least} to {most}'} rows (every subset "
-                          f"of {len(streams)} streams{', attention on and off' if paths else ''}), more than "
-                          f"--max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows")
+            raise FwError(
+                f"fw ablate would run {least if least == most else f'{least} to {most}'} rows (every subset "
+                f"of {len(streams)} streams{', attention on and off' if paths else ''}), more than "
+                f"--max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows"
+            )
     variants: dict[str, dict[str, Any]] = {}
     for size in range(len(streams), 0, -1):
         for kept in itertools.combinations(streams, size):
@@ -83,8 +86,10 @@ def ablation_study(study: Study, attention: bool = True, max_rows: int | None = 
     if len(variants) < 2:
         raise FwError(f"{study.name} has one stream and no attention to switch: there is nothing to ablate")
     if max_rows is not None and len(variants) > max_rows:
-        raise FwError(f"fw ablate would run {len(variants)} rows (every subset of {len(streams)} streams, attention on "
-                      f"and off), more than --max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows")
+        raise FwError(
+            f"fw ablate would run {len(variants)} rows (every subset of {len(streams)} streams, attention on "
+            f"and off), more than --max-rows {max_rows}: pick rows with --rows TEXT, or raise --max-rows"
+        )
     doc["name"] = f"{study.name}-ablation"
     doc["variants"] = variants
     return study_from_dict(doc, study.file)  # the --set of the command line is in doc already, under the rows

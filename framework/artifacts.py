@@ -1,5 +1,6 @@
 """What a run leaves behind: per split its result, predictions, confusion matrices and model; per run the
 results, pictures, mean learning curve and flattened metrics in MLflow; the explanation pictures."""
+
 from __future__ import annotations
 
 import json
@@ -26,6 +27,7 @@ def write_rows(path: Path, rows: list[dict[str, Any]]) -> Path | None:
     if not rows:
         return None
     import csv
+
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -35,6 +37,7 @@ def write_rows(path: Path, rows: list[dict[str, Any]]) -> Path | None:
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
     import csv
+
     if not path.exists():
         return []
     with open(path, newline="") as f:
@@ -65,6 +68,7 @@ def mean_curve(histories: dict[str, list[dict[str, float]]]) -> list[dict[str, f
 
 def resolved_yaml(doc: dict[str, Any], env: dict[str, Any]) -> str:
     import yaml
+
     head = "".join(f"# {k}: {v}\n" for k, v in env.items())
     return "# the study as run, with every default; what it ran on:\n" + head + yaml.safe_dump(doc, sort_keys=False)
 
@@ -85,41 +89,78 @@ def save_stream_columns(folder: Path, pipe: Pipeline, episode: Any) -> None:
     (folder / STREAMS_FILE).write_text(json.dumps(doc, indent=1))
 
 
-def split_artifacts(tracker: Tracker, child: str, folder: Path, study: Study, name: str, result: dict[str, Any],
-                     classes: list[str], pipe: Pipeline | None, predictions: dict[str, list[dict[str, Any]]],
-                     train_episode: Any = None) -> None:
+def split_artifacts(
+    tracker: Tracker,
+    child: str,
+    folder: Path,
+    study: Study,
+    name: str,
+    result: dict[str, Any],
+    classes: list[str],
+    pipe: Pipeline | None,
+    predictions: dict[str, list[dict[str, Any]]],
+    train_episode: Any = None,
+) -> None:
     write_split_folder(folder, study, name, result, classes, pipe, predictions, train_episode)
     tracker.artifact(child, folder)
 
 
-def write_split_folder(folder: Path, study: Study, name: str, result: dict[str, Any], classes: list[str],
-                       pipe: Pipeline | None, predictions: dict[str, list[dict[str, Any]]],
-                       train_episode: Any = None) -> None:
+def write_split_folder(
+    folder: Path,
+    study: Study,
+    name: str,
+    result: dict[str, Any],
+    classes: list[str],
+    pipe: Pipeline | None,
+    predictions: dict[str, list[dict[str, Any]]],
+    train_episode: Any = None,
+) -> None:
     """A split run's artifacts in ``folder`` (where a worker makes them; the driver logs them)."""
     folder.mkdir()
     (folder / "result.json").write_text(json.dumps(result, indent=1))
     write_rows(folder / "predictions.csv", predictions.get("episodes", []))
     write_rows(folder / "step_predictions.csv", predictions.get("steps", []))
     for level, res in (levels(result) if study.tracking.plots else {}).items():
-        report.plot_confusion(res["confusion_normalized"], classes, f"{study.name} {name} ({level})",
-                              folder / f"confusion_{level}.png")
+        report.plot_confusion(
+            res["confusion_normalized"], classes, f"{study.name} {name} ({level})", folder / f"confusion_{level}.png"
+        )
     if pipe is not None:
         save_pipeline(pipe, folder / "model")
         if train_episode is not None:
             save_stream_columns(folder / "model", pipe, train_episode)
 
 
-def run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: EpisodeSet,
-                   per_split: dict[str, Any], summary: dict[str, Any], histories: dict[str, list[dict[str, float]]],
-                   skipped: list[tuple[str, str]], extras: dict[str, Any]) -> None:
-    results = {"study": study.name, "classes": data.classes, "splits": list(per_split), "summary": summary,
-               "per_split": per_split, "skipped": skipped, **extras}
+def run_artifacts(
+    tracker: Tracker,
+    run_id: str,
+    out: Path,
+    study: Study,
+    data: EpisodeSet,
+    per_split: dict[str, Any],
+    summary: dict[str, Any],
+    histories: dict[str, list[dict[str, float]]],
+    skipped: list[tuple[str, str]],
+    extras: dict[str, Any],
+) -> None:
+    results = {
+        "study": study.name,
+        "classes": data.classes,
+        "splits": list(per_split),
+        "summary": summary,
+        "per_split": per_split,
+        "skipped": skipped,
+        **extras,
+    }
     report.save_results(out, results)
     if study.tracking.plots:
         run_plots(out, study, data, summary, histories, extras)
     tracker.history(run_id, mean_curve(histories))
-    flat = {f"{level}_{k}_{stat}": res[k][stat] for level, res in summary.items() for k in SUMMARY_KEYS
-            for stat in ("mean", "std")}
+    flat = {
+        f"{level}_{k}_{stat}": res[k][stat]
+        for level, res in summary.items()
+        for k in SUMMARY_KEYS
+        for stat in ("mean", "std")
+    }
     flat["f1_weighted"] = summary["case"]["f1_weighted"]["mean"]
     for k, stat in extras.get("timing", {}).items():
         flat[f"time_{k}_mean"], flat[f"time_{k}_std"] = stat["mean"], stat["std"]
@@ -131,7 +172,10 @@ def run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: 
         flat[f"{k}_mean"], flat[f"{k}_std"] = stat["mean"], stat["std"]
     for k in ("subset_accuracy", "hamming_loss", "f1_macro"):
         if k in extras.get("multi_label", {}):
-            flat[f"multi_{k}_mean"], flat[f"multi_{k}_std"] = extras["multi_label"][k]["mean"], extras["multi_label"][k]["std"]
+            flat[f"multi_{k}_mean"], flat[f"multi_{k}_std"] = (
+                extras["multi_label"][k]["mean"],
+                extras["multi_label"][k]["std"],
+            )
     unknown = extras.get("unknown", {})
     for score, res in unknown.get("all", {}).items():
         for k, stat in res.items():
@@ -143,29 +187,58 @@ def run_artifacts(tracker: Tracker, run_id: str, out: Path, study: Study, data: 
     online = {n: r["online"]["earliness"] for n, r in per_split.items() if "online" in r}
     if online and study.tracking.plots:
         from .online_eval import earliness_png
-        earliness_png({study.name: list(online.values())}, f"{study.name}: earliness (mean ± std over splits)",
-                      out / "earliness.png")
+
+        earliness_png(
+            {study.name: list(online.values())},
+            f"{study.name}: earliness (mean ± std over splits)",
+            out / "earliness.png",
+        )
     tracker.metrics(run_id, flat)
-    for name in ("results.json", "results.csv", "confusion_case.png", "confusion_state.png", "learning_curves.png",
-                 "noise_curve.png", "earliness.png"):
+    for name in (
+        "results.json",
+        "results.csv",
+        "confusion_case.png",
+        "confusion_state.png",
+        "learning_curves.png",
+        "noise_curve.png",
+        "earliness.png",
+    ):
         if (out / name).exists():
             tracker.artifact(run_id, out / name)
 
 
-def run_plots(out: Path, study: Study, data: EpisodeSet, summary: dict[str, Any],
-               histories: dict[str, list[dict[str, float]]], extras: dict[str, Any]) -> None:
+def run_plots(
+    out: Path,
+    study: Study,
+    data: EpisodeSet,
+    summary: dict[str, Any],
+    histories: dict[str, list[dict[str, float]]],
+    extras: dict[str, Any],
+) -> None:
     """The run's pictures: noise curve, mean confusion matrices, learning curves."""
     if "noise" in extras:
-        report.plot_noise_curve(extras["noise"], f"{study.name}: F1 under test-time pixel dropout",
-                                out / "noise_curve.png")
+        report.plot_noise_curve(
+            extras["noise"], f"{study.name}: F1 under test-time pixel dropout", out / "noise_curve.png"
+        )
     for level, res in summary.items():
-        report.plot_confusion(res["confusion_normalized"], data.classes,
-                              f"{study.name}: mean normalised confusion ({level})", out / f"confusion_{level}.png")
+        report.plot_confusion(
+            res["confusion_normalized"],
+            data.classes,
+            f"{study.name}: mean normalised confusion ({level})",
+            out / f"confusion_{level}.png",
+        )
     report.plot_learning_curves(histories, f"{study.name}: learning curves", out / "learning_curves.png")
 
 
-def explain_run(tracker: Tracker, run_id: str, out: Path, study: Study, explained: tuple[Pipeline, list[Any]],
-             data: EpisodeSet, console: Console) -> None:
+def explain_run(
+    tracker: Tracker,
+    run_id: str,
+    out: Path,
+    study: Study,
+    explained: tuple[Pipeline, list[Any]],
+    data: EpisodeSet,
+    console: Console,
+) -> None:
     """Grad-CAM overlays and attention plots of the first test episodes, logged under explain/."""
     folder = out / "explain"
     try:
@@ -176,14 +249,17 @@ def explain_run(tracker: Tracker, run_id: str, out: Path, study: Study, explaine
     log_explanations(tracker, run_id, folder, len(paths), console)
 
 
-def explain_pictures(folder: Path, study: Study, explained: tuple[Pipeline, list[Any]], classes: list[str]) -> list[Path]:
+def explain_pictures(
+    folder: Path, study: Study, explained: tuple[Pipeline, list[Any]], classes: list[str]
+) -> list[Path]:
     """The pictures of :func:`explain_run` in ``folder`` (where a worker makes them; the driver logs them)."""
     from .explain import explain_episodes
+
     pipe, test = explained
     if study.explain.per_class:  # the first test episode of each class
         chosen = [next(e for e in test if e.label == c) for c in classes if any(e.label == c for e in test)]
     else:
-        chosen = test[:study.explain.episodes]
+        chosen = test[: study.explain.episodes]
     return explain_episodes(pipe, chosen, folder, frames=study.explain.frames)
 
 

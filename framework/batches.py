@@ -3,6 +3,7 @@
 A set whose episodes share one length is stacked once and a batch is rows of it (``EpisodeData``); otherwise
 ``collate`` builds each batch from the episodes, padding sequences and masking what was padded.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -16,7 +17,7 @@ from .contract import Features
 IGNORE = -100  # a per-step target that is padding: the loss ignores it
 
 
-STACK_LIMIT = 256 * 2 ** 20  # bytes: a set up to this size is stacked once; a larger one is collated per batch
+STACK_LIMIT = 256 * 2**20  # bytes: a set up to this size is stacked once; a larger one is collated per batch
 
 
 class EpisodeData(Dataset):
@@ -103,7 +104,7 @@ def collate(items: list[tuple[dict[str, Features], Any]]) -> dict[str, Any]:
         else:
             x = torch.zeros(len(feats), max(lens), feats[0].dim)
             for i, f in enumerate(feats):
-                x[i, :lens[i]] = torch.as_tensor(f.values, dtype=torch.float32)
+                x[i, : lens[i]] = torch.as_tensor(f.values, dtype=torch.float32)
         mask = torch.arange(max(lens))[None, :] < torch.tensor(lens)[:, None]
         inputs[name] = (x, mask)
         lengths = lengths if lengths is not None else torch.tensor(lens)
@@ -123,14 +124,15 @@ def target_tensor(targets: list[Any]) -> torch.Tensor:
         return torch.tensor(np.array(targets), dtype=torch.long)
     y = torch.full((len(targets), max(len(t) for t in targets)), IGNORE, dtype=torch.long)
     for i, t in enumerate(targets):
-        y[i, :len(t)] = torch.as_tensor(t, dtype=torch.long)
+        y[i, : len(t)] = torch.as_tensor(t, dtype=torch.long)
     return y
 
 
 def make_loader(data: EpisodeData, batch_size: int, shuffle: bool = False, seed: int = 0) -> DataLoader:
     generator = torch.Generator().manual_seed(seed) if shuffle else None
-    return DataLoader(data, batch_size=batch_size, shuffle=shuffle, collate_fn=_batch, generator=generator,
-                      num_workers=0)
+    return DataLoader(
+        data, batch_size=batch_size, shuffle=shuffle, collate_fn=_batch, generator=generator, num_workers=0
+    )
 
 
 def _batch(batch: dict[str, Any]) -> dict[str, Any]:

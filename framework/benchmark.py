@@ -2,6 +2,7 @@
 they are reported (``studies/benchmark/benchmark.yaml``); the guard that keeps tuning and row exploration off the
 test draws; ``fw benchmark``, which runs a study over a level's test draws and writes its leaderboard rows; and the
 leaderboard page rendered from them."""
+
 from __future__ import annotations
 
 import datetime
@@ -36,6 +37,7 @@ class Benchmark(BaseModel):
 
 def load_benchmark(path: Path = BENCHMARK) -> Benchmark:
     from .studyfile import parse_yaml, study_error
+
     try:
         bench = Benchmark.model_validate(parse_yaml(path.read_text()))
     except ValidationError as exc:
@@ -62,6 +64,7 @@ def _seeds(study: Study) -> set[int]:
     if "seed" in study.data.params:
         return {study.data.params["seed"]}
     from .registry import load_registry
+
     field = load_registry().get("dataset", study.data.source).config.model_fields.get("seed")
     return {field.default} if field is not None and isinstance(field.default, int) else set()
 
@@ -70,6 +73,7 @@ def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None
     """``command`` (fw tune, fw run --rows) chooses designs: refuse it on a study (or any of its rows) whose data
     touches the benchmark's test draws of its level."""
     from .studyfile import variant_studies
+
     bench = bench or load_benchmark()
     for label, each in [("", study), *variant_studies(study)]:
         level = level_of(each, bench)
@@ -78,9 +82,11 @@ def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None
         touched = sorted(_seeds(each) & set(bench.levels[level].test))
         if touched:
             where = f" (row {label})" if label else ""
-            raise FwError(f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}, "
-                          f"which choose no design; work on its development draws {bench.levels[level].development}, "
-                          f"or pass --final for the one final run")
+            raise FwError(
+                f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}, "
+                f"which choose no design; work on its development draws {bench.levels[level].development}, "
+                f"or pass --final for the one final run"
+            )
 
 
 def check_level(level: str, bench: Benchmark) -> None:
@@ -96,14 +102,16 @@ def overrides(level: str, draws: list[int], bench: Benchmark) -> list[str]:
 
 def check_source(study: Study, bench: Benchmark) -> None:
     if study.data.source != bench.source:
-        raise FwError(f"fw benchmark: the benchmark's draws are of {bench.source}; {study.name} reads "
-                      f"{study.data.source}")
+        raise FwError(
+            f"fw benchmark: the benchmark's draws are of {bench.source}; {study.name} reads {study.data.source}"
+        )
 
 
 def code_commit() -> str | None:
     """The commit fw's code is at (``+dirty`` when its code or studies have uncommitted changes; the leaderboard and
     other pages do not count)."""
     from .provenance import git_commit
+
     found = [git_commit(ROOT / part) for part in ("framework", "plugins", "studies")]
     if None in found:
         return None
@@ -115,28 +123,41 @@ def code_commit() -> str | None:
 def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: str | None) -> dict[str, Any]:
     """One line of the leaderboard: the method's scores over a level's draws x splits."""
     from .compose import compose
+
     params = compose(study).dataset.config.model_dump(mode="json")
     summary, extras = result.summary, result.extras
     row: dict[str, Any] = {
-        "method": method, "level": level, "study": study.file.name if study.file else study.name,
+        "method": method,
+        "level": level,
+        "study": study.file.name if study.file else study.name,
         # the data source's own settings as its config gives them (fw names none of them), lists by their length
-        "data": {k: (len(v) if isinstance(v, list) else v) for k, v in params.items()
-                 if isinstance(v, (str, int, float, bool, list)) and k not in ("seed", "workers")}
+        "data": {
+            k: (len(v) if isinstance(v, list) else v)
+            for k, v in params.items()
+            if isinstance(v, (str, int, float, bool, list)) and k not in ("seed", "workers")
+        }
         | {"draws": list(study.protocol.draws or [])},
-        "splits": len(result.per_split), "protocol": result.protocol,
+        "splits": len(result.per_split),
+        "protocol": result.protocol,
     }
     for level_name, res in summary.items():
-        row[level_name] = {"f1_weighted": res["f1_weighted"]["mean"], "std": res["f1_weighted"]["std"],
-                           "between_draws_std": extras.get("draws", {}).get(level_name, {})
-                           .get("between_draws", {}).get("std"),
-                           "per_class": {c: v["f1"]["mean"] for c, v in res["per_class"].items()}}
+        row[level_name] = {
+            "f1_weighted": res["f1_weighted"]["mean"],
+            "std": res["f1_weighted"]["std"],
+            "between_draws_std": extras.get("draws", {}).get(level_name, {}).get("between_draws", {}).get("std"),
+            "per_class": {c: v["f1"]["mean"] for c, v in res["per_class"].items()},
+        }
     online = extras.get("online", {})
     if online:
-        row["online"] = {k: online[k]["mean"] for k in ("online_delay_median_s", "online_false_alarm_rate",
-                                                        "online_detection_rate") if k in online}
+        row["online"] = {
+            k: online[k]["mean"]
+            for k in ("online_delay_median_s", "online_false_alarm_rate", "online_detection_rate")
+            if k in online
+        }
     row["parameters"] = {k: int(v["mean"]) for k, v in extras.get("parameters", {}).items()}
-    row["time_s"] = {k: round(extras.get("timing", {})[k]["mean"], 2) for k in ("train_s", "test_s")
-                     if k in extras.get("timing", {})}
+    row["time_s"] = {
+        k: round(extras.get("timing", {})[k]["mean"], 2) for k in ("train_s", "test_s") if k in extras.get("timing", {})
+    }
     row["commit"] = commit or "-"
     row["date"] = datetime.date.today().isoformat()
     return row
@@ -170,40 +191,55 @@ def _pct(value: Any) -> str:
 
 def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
     """The leaderboard page: a table per level, best case-level weighted F1 first."""
-    lines = ["# Leaderboard", "",
-             "Generated by `fw benchmark --render` from `docs/results/leaderboard.json` (do not edit by hand; "
-             "`fw benchmark STUDY --level LEVEL` adds a study's rows). Each row is one method run over the level's "
-             "**test draws** of `studies/benchmark/benchmark.yaml`, which no study, probe or tuning of fw chose a "
-             "design on; ± is the std over draws x splits, *between draws* the std of the draws' means. F in %, "
-             "weighted over classes; per-class F at case level (one label per episode). The data column gives "
-             "the set of each draw (episodes, classes, frame size, interpreter): rows on different sets do not "
-             "compare.", ""]
+    lines = [
+        "# Leaderboard",
+        "",
+        "Generated by `fw benchmark --render` from `docs/results/leaderboard.json` (do not edit by hand; "
+        "`fw benchmark STUDY --level LEVEL` adds a study's rows). Each row is one method run over the level's "
+        "**test draws** of `studies/benchmark/benchmark.yaml`, which no study, probe or tuning of fw chose a "
+        "design on; ± is the std over draws x splits, *between draws* the std of the draws' means. F in %, "
+        "weighted over classes; per-class F at case level (one label per episode). The data column gives "
+        "the set of each draw (episodes, classes, frame size, interpreter): rows on different sets do not "
+        "compare.",
+        "",
+    ]
     for level in bench.levels:
-        mine = sorted((r for r in rows if r.get("level") == level),
-                      key=lambda r: -r.get("case", {}).get("f1_weighted", 0))
+        mine = sorted(
+            (r for r in rows if r.get("level") == level), key=lambda r: -r.get("case", {}).get("f1_weighted", 0)
+        )
         lines += [f"## {level}", ""]
         if not mine:
             lines += ["No rows yet.", ""]
             continue
-        lines += ["| method | case F | between draws | state F | per class (case F) | online: delay, false "
-                  "alarms | parameters (trained / fixed) | train / test s | data | commit |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            "| method | case F | between draws | state F | per class (case F) | online: delay, false "
+            "alarms | parameters (trained / fixed) | train / test s | data | commit |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
         for r in mine:
             case, state = r.get("case", {}), r.get("state")
             per_class = ", ".join(f"{c} {_pct(v)}" for c, v in case.get("per_class", {}).items())
             online = r.get("online")
-            on = f"{online.get('online_delay_median_s', float('nan')):.2f} s, " \
-                 f"{_pct(online.get('online_false_alarm_rate'))} %" if online else "-"
+            on = (
+                f"{online.get('online_delay_median_s', float('nan')):.2f} s, "
+                f"{_pct(online.get('online_false_alarm_rate'))} %"
+                if online
+                else "-"
+            )
             p = r.get("parameters") or {}
             t = r.get("time_s", {})
             d = r.get("data", {})
-            data = ", ".join(f"{k} {v}" for k, v in d.items() if k != "draws") + \
-                f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
-            lines.append(f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
-                         f"{_pct(case.get('between_draws_std'))} | "
-                         f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
-                         f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
-                         f"{t.get('test_s', '-')} | {data} | {str(r.get('commit', '-'))[:8]} |")
+            data = (
+                ", ".join(f"{k} {v}" for k, v in d.items() if k != "draws")
+                + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
+            )
+            lines.append(
+                f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
+                f"{_pct(case.get('between_draws_std'))} | "
+                f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
+                f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
+                f"{t.get('test_s', '-')} | {data} | {str(r.get('commit', '-'))[:8]} |"
+            )
         lines.append("")
     return "\n".join(lines)
 

@@ -8,6 +8,7 @@ stored under ``FW_CACHE_DIR`` (default: the per-user cache folder). Writes are a
 temporary file renamed into place — so an interrupted run never leaves a poisoned entry.
 Every later seed, trial and study reuses them.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,6 +29,7 @@ def cache_root() -> Path:
     if env:
         return Path(env).expanduser()
     import platformdirs
+
     return Path(platformdirs.user_cache_dir("fw"))
 
 
@@ -53,8 +55,11 @@ class FeatureCache:
             with np.load(path, allow_pickle=False) as z:
                 times = z["times"] if z["has_times"] else None
                 feats = Features(z["values"], times, str(z["kind"]))
-            if feats.kind not in ("sequence", "vector") or not np.issubdtype(feats.values.dtype, np.number) or \
-                    (times is not None and len(times) != len(feats.values)):
+            if (
+                feats.kind not in ("sequence", "vector")
+                or not np.issubdtype(feats.values.dtype, np.number)
+                or (times is not None and len(times) != len(feats.values))
+            ):
                 raise ValueError("not a feature entry")
         except FileNotFoundError:
             self.misses += 1
@@ -72,8 +77,13 @@ class FeatureCache:
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, values=feats.values, times=feats.times if feats.times is not None else np.zeros(0),
-                         has_times=feats.times is not None, kind=feats.kind)
+                np.savez(
+                    f,
+                    values=feats.values,
+                    times=feats.times if feats.times is not None else np.zeros(0),
+                    has_times=feats.times is not None,
+                    kind=feats.kind,
+                )
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

@@ -1,5 +1,6 @@
 """`fw run` of a study with ``variants``: every row a run of its own on the same splits, under one comparison run,
 ending with the table of all rows, a paired test of each against the best, and the comparison's pictures."""
+
 from __future__ import annotations
 
 import tempfile
@@ -44,10 +45,18 @@ def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
     return [label for label in labels if label in chosen]
 
 
-def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
-                 resume: bool = False, rows: list[str] | None = None, verbosity: int = 0,
-                 experiment: str | None = None, kind: str = "comparison",
-                 executor: Executor | None = None) -> ComparisonResult:
+def run_variants(
+    study: Study,
+    tracking_uri: str | None = None,
+    skip_bad: bool = False,
+    console: Console | None = None,
+    resume: bool = False,
+    rows: list[str] | None = None,
+    verbosity: int = 0,
+    experiment: str | None = None,
+    kind: str = "comparison",
+    executor: Executor | None = None,
+) -> ComparisonResult:
     """Every row of ``variants`` as its own run (same protocol, same splits) under one comparison run, all in one
     MLflow experiment (comparison run -> row runs -> split runs), ending with the table of all rows (mean ± std,
     time per epoch, a paired test of each row against the best) and a bar chart."""
@@ -57,7 +66,9 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
         picked = picked_rows(rows, [label for label, _ in variants])
         chosen = [(label, v) for label, v in variants if label in picked]
         if not chosen:
-            raise FwError(f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}")
+            raise FwError(
+                f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}"
+            )
         variants = chosen
     for _, variant in variants:  # refuse a broken row before any work
         preflight(compose(variant))
@@ -73,52 +84,95 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
         started_rows = []  # with an executor every row's splits are submitted before any row waits on its own
         for i, (label, variant) in enumerate(variants):
             console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}")
-            steps = run_steps(variant, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console,
-                              parent_run=parent, resume=resume, tags={"fw.variant": label}, name=label,
-                              experiment=experiment, verbosity=verbosity, executor=executor)
+            steps = run_steps(
+                variant,
+                tracking_uri=tracking_uri,
+                skip_bad=skip_bad,
+                console=console,
+                parent_run=parent,
+                resume=resume,
+                tags={"fw.variant": label},
+                name=label,
+                experiment=experiment,
+                verbosity=verbosity,
+                executor=executor,
+            )
             started_rows.append((i, label, steps, advance(steps)))
         for i, label, steps, result in started_rows:
             if result is None:
                 console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}, its splits")
             results[label] = result or finish(steps)
         level = "case"
-        rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
-                        "parameters": r.extras.get("parameters", {})} for label, r in results.items()}
+        rows = {
+            label: {
+                "summary": r.summary,
+                "timing": r.extras.get("timing", {}),
+                "run_id": r.run_id,
+                "parameters": r.extras.get("parameters", {}),
+            }
+            for label, r in results.items()
+        }
         best, tests = significance(results, level)
         for label, test in tests.items():
             rows[label]["test"] = test
         n = len(next(iter(results.values())).per_split) if results else 0
-        tables = [report.comparison_table(rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std "
-                                                f"over {n} splits (%)", lv)
-                  for lv in ("state", "case") if all(lv in r.summary for r in results.values())]
+        tables = [
+            report.comparison_table(
+                rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std over {n} splits (%)", lv
+            )
+            for lv in ("state", "case")
+            if all(lv in r.summary for r in results.values())
+        ]
         classes = next(iter(results.values())).classes if results else []
         if all("state" in r.summary for r in results.values()) and results:
-            tables.insert(0, report.per_class_comparison(rows, classes, f"{study.name}: state level (every step), "
-                                                                        f"mean ± std over {n} splits (%)"))
+            tables.insert(
+                0,
+                report.per_class_comparison(
+                    rows, classes, f"{study.name}: state level (every step), mean ± std over {n} splits (%)"
+                ),
+            )
         if main:
             out = Path(tmp)
             report.save_comparison(out, rows, level)
-            report.plot_comparison(rows, f"{study.name} ({level} level, mean ± std over {n} splits)",
-                                   out / "comparison.png", level)
+            report.plot_comparison(
+                rows, f"{study.name} ({level} level, mean ± std over {n} splits)", out / "comparison.png", level
+            )
             for lv in ("case", "state"):
                 if results and all(lv in r.summary for r in results.values()):
-                    report.plot_confusions(rows, classes, f"{study.name}: mean normalised confusion ({lv} level)",
-                                           out / f"confusions_{lv}.png", lv)
-            curves = {label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
-                      for label, r in results.items()}
+                    report.plot_confusions(
+                        rows,
+                        classes,
+                        f"{study.name}: mean normalised confusion ({lv} level)",
+                        out / f"confusions_{lv}.png",
+                        lv,
+                    )
+            curves = {
+                label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
+                for label, r in results.items()
+            }
             if results and all(curves.values()):
                 from .online_eval import earliness_png
-                earliness_png(curves, f"{study.name}: earliness per row (mean ± std over {n} splits)",
-                              out / "earliness.png")
-            for name in ("comparison.csv", "comparison.json", "comparison.png", "confusions_case.png",
-                         "confusions_state.png", "earliness.png"):
+
+                earliness_png(
+                    curves, f"{study.name}: earliness per row (mean ± std over {n} splits)", out / "earliness.png"
+                )
+            for name in (
+                "comparison.csv",
+                "comparison.json",
+                "comparison.png",
+                "confusions_case.png",
+                "confusions_state.png",
+                "earliness.png",
+            ):
                 if not (out / name).exists():
                     continue
                 tracker.artifact(parent, out / name)
             tracker.table(parent, report.comparison_frame(rows, level), "comparison_table.json")
             for label, test in tests.items():
-                tracker.metrics(rows[label]["run_id"], {"vs_best_p": test["p"], "vs_best_effect": test["effect"],
-                                                        "vs_best_delta": test["delta"]})
+                tracker.metrics(
+                    rows[label]["run_id"],
+                    {"vs_best_p": test["p"], "vs_best_effect": test["effect"], "vs_best_delta": test["delta"]},
+                )
                 tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
             tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
             tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
@@ -132,20 +186,32 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
         online = r.extras.get("online")
         if online:
             get = lambda k: online.get(k, {}).get("mean", float("nan"))
-            curve = " ".join(f"{k[len('online_f1_at_'):]}:{v['mean'] * 100:.0f}" for k, v in online.items()
-                             if k.startswith("online_f1_at_"))
-            console.print(f"online {label}: detected {get('online_detection_rate') * 100:.0f} %, delay median "
-                          f"{get('online_delay_median_s'):.2f} s (p90 {get('online_delay_p90_s'):.2f}), false alarms "
-                          f"{get('online_false_alarm_rate') * 100:.0f} % of safe episodes, AUROC "
-                          f"{get('online_auroc'):.3f}, identification F1 at detection "
-                          f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
-                          f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}", highlight=False)
+            curve = " ".join(
+                f"{k[len('online_f1_at_') :]}:{v['mean'] * 100:.0f}"
+                for k, v in online.items()
+                if k.startswith("online_f1_at_")
+            )
+            console.print(
+                f"online {label}: detected {get('online_detection_rate') * 100:.0f} %, delay median "
+                f"{get('online_delay_median_s'):.2f} s (p90 {get('online_delay_p90_s'):.2f}), false alarms "
+                f"{get('online_false_alarm_rate') * 100:.0f} % of safe episodes, AUROC "
+                f"{get('online_auroc'):.3f}, identification F1 at detection "
+                f"{get('online_identification_f1') * 100:.0f} %, right class at detection "
+                f"{get('online_accuracy_at_detection') * 100:.0f} %, F1 after onset {curve}",
+                highlight=False,
+            )
     online_best, online_tests = online_significance(results)
     if online_tests:
-        console.print(f"online, identification F1 at the detection (missed: safe), paired over the splits against the "
-                      f"best row '{online_best}': " + "; ".join(
-                          f"{label} {t['delta'] * 100:+.2f} (p = {t['p']:.3g}, {t['verdict']})"
-                          for label, t in online_tests.items()), highlight=False, soft_wrap=True)
+        console.print(
+            f"online, identification F1 at the detection (missed: safe), paired over the splits against the "
+            f"best row '{online_best}': "
+            + "; ".join(
+                f"{label} {t['delta'] * 100:+.2f} (p = {t['p']:.3g}, {t['verdict']})"
+                for label, t in online_tests.items()
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
         for label, t in online_tests.items():
             tracker.tags(results[label].run_id, {"fw.online_vs_best": t["verdict"]})
         tracker.tags(results[online_best].run_id, {"fw.online_vs_best": "best"})
@@ -153,18 +219,25 @@ def run_variants(study: Study, tracking_uri: str | None = None, skip_bad: bool =
         console.print(f"protocol: {next(iter(results.values())).protocol}", highlight=False, soft_wrap=True)
     if tests:
         console.print(report.significance_note(n, tests), soft_wrap=True)
-    console.print(f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)",
-                  soft_wrap=True)
+    console.print(
+        f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)", soft_wrap=True
+    )
     return ComparisonResult(study, results, parent, best, tests)
 
 
-def online_significance(results: dict[str, RunResult], metric: str = "online_identification_f1"
-                        ) -> tuple[str, dict[str, dict[str, Any]]]:
+def online_significance(
+    results: dict[str, RunResult], metric: str = "online_identification_f1"
+) -> tuple[str, dict[str, dict[str, Any]]]:
     """Rows with an online evaluation: the best row by ``metric`` (mean over splits) and the paired test of every
     other row's per-split values against it (Holm-corrected, as :func:`significance`)."""
     from .metrics import online_metrics
-    values = {label: {s: online_metrics(r.per_split[s]["online"]).get(metric) for s in r.per_split
-                      if r.per_split[s].get("online")} for label, r in results.items()}
+
+    values = {
+        label: {
+            s: online_metrics(r.per_split[s]["online"]).get(metric) for s in r.per_split if r.per_split[s].get("online")
+        }
+        for label, r in results.items()
+    }
     values = {k: {s: v for s, v in per.items() if v is not None} for k, per in values.items()}
     values = {k: v for k, v in values.items() if v}
     if len(values) < 2:
@@ -195,8 +268,9 @@ def significance(results: dict[str, RunResult], level: str = "case") -> tuple[st
         if label == best:
             continue
         common = [s for s in r.per_split if s in ref]
-        tests[label] = paired_test([r.per_split[s][level]["f1_weighted"] for s in common],
-                                   [ref[s][level]["f1_weighted"] for s in common])
+        tests[label] = paired_test(
+            [r.per_split[s][level]["f1_weighted"] for s in common], [ref[s][level]["f1_weighted"] for s in common]
+        )
     keep = holm({k: t["p"] for k, t in tests.items()})
     for label, t in tests.items():
         t["verdict"] = "differs" if keep[label] else "n.s."

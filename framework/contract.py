@@ -32,6 +32,7 @@ The framework asks a component for an optional method through :func:`optional`: 
 component's own method when it has one, else the interface's documented default below.
 ``fw.framework.testing.check_component`` is the conformance suite a plugin author runs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,8 +66,15 @@ class Config(BaseModel):
 class Registrar(Protocol):
     """What :func:`fw_register` receives: the registry's add-only view, which records the plugin as the source."""
 
-    def add(self, kind: str, name: str, factory: Any, config: Any = ..., tags: dict[str, Any] | None = None,
-            doc: str | None = None) -> None:
+    def add(
+        self,
+        kind: str,
+        name: str,
+        factory: Any,
+        config: Any = ...,
+        tags: dict[str, Any] | None = None,
+        doc: str | None = None,
+    ) -> None:
         """Register one component: ``factory`` (a class, a function, or an import path ``"module:Class"``) called
         with a validated ``config`` instance builds it; ``tags`` are words of :data:`TAGS`. The component is checked
         against its kind's interface at once (a class) or when first built (a function, an import path)."""
@@ -338,8 +346,9 @@ class Fusion(Interface):
     def bind(self, classes: list[str], safe_class: str) -> None:
         """Called once with the classes ``fit``'s ``y`` indexes (a fusion that learns from labels). Default: nothing."""
 
-    def fit(self, features: dict[str, list[Features]], y: np.ndarray,
-            groups: list[str] | None = None) -> list[Features] | None:
+    def fit(
+        self, features: dict[str, list[Features]], y: np.ndarray, groups: list[str] | None = None
+    ) -> list[Features] | None:
         """Learn from the train split (tag ``learns: True``, ``trainer: fit`` only; ``features``: every stream's Features of its
         episodes, ``y``: their class indices, ``groups``: what must stay together in any fold — an episode's
         recording group, or the episode a prefix cut was cut from). Return the train episodes' fused Features where
@@ -441,7 +450,9 @@ class Stepper(Interface):
     steppers are not registered. The attributes below are optional, with these defaults."""
 
     required = ("push",)
-    exact_rows: bool = False  # the rows it gave never change later (else: the whole sequence is labelled again at the end)
+    exact_rows: bool = (
+        False  # the rows it gave never change later (else: the whole sequence is labelled again at the end)
+    )
     lag_s: float = 0.0  # how far (s) its newest output lies behind its newest input (a window it waits for)
     background: bool = False  # its push is heavy (a CNN forward): fw runs it in a worker thread, off the decision tick
 
@@ -529,40 +540,72 @@ class Kind:
 
 
 # Adding a kind is one entry here (and its interface above); registry, CLI and checks follow.
-KINDS: dict[str, Kind] = {k.name: k for k in (
-    Kind("dataset", "gives episodes", {None: Dataset}, {"modality": "any"}),
-    Kind("encoder", "turns a stream into features", {"fit": FitEncoder, "lightning": TrainableEncoder},
-         {"trainer": REQUIRED, "modality": None, "input": None, "output": "sequence", "frozen": False}),
-    Kind("fusion", "combines the encoded streams", {"fit": Fusion, "lightning": ModuleFusion},
-         {"trainer": REQUIRED, "input": "sequence", "output": "sequence", "learns": False}),
-    Kind("head", "the classifier", {"fit": FitHead, "lightning": NeuralHead},
-         {"trainer": REQUIRED, "input": "sequence", "steps": False}),
-    Kind("importer", "imports recordings with `fw data import`", {None: Importer}, {}),
-    Kind("exporter", "writes a data set in another format with `fw data export`", {None: Exporter}, {}),
-    Kind("source", "gives one episode as it happens, for `fw monitor`", {None: Source}, {}),
-    Kind("detector", "watches the stream tick by tick and says that something went wrong (Algorithm 1)",
-         {None: Detector}, {"input": "streams", "fit_on": "safe", "refit": True}),
-)}
+KINDS: dict[str, Kind] = {
+    k.name: k
+    for k in (
+        Kind("dataset", "gives episodes", {None: Dataset}, {"modality": "any"}),
+        Kind(
+            "encoder",
+            "turns a stream into features",
+            {"fit": FitEncoder, "lightning": TrainableEncoder},
+            {"trainer": REQUIRED, "modality": None, "input": None, "output": "sequence", "frozen": False},
+        ),
+        Kind(
+            "fusion",
+            "combines the encoded streams",
+            {"fit": Fusion, "lightning": ModuleFusion},
+            {"trainer": REQUIRED, "input": "sequence", "output": "sequence", "learns": False},
+        ),
+        Kind(
+            "head",
+            "the classifier",
+            {"fit": FitHead, "lightning": NeuralHead},
+            {"trainer": REQUIRED, "input": "sequence", "steps": False},
+        ),
+        Kind("importer", "imports recordings with `fw data import`", {None: Importer}, {}),
+        Kind("exporter", "writes a data set in another format with `fw data export`", {None: Exporter}, {}),
+        Kind("source", "gives one episode as it happens, for `fw monitor`", {None: Source}, {}),
+        Kind(
+            "detector",
+            "watches the stream tick by tick and says that something went wrong (Algorithm 1)",
+            {None: Detector},
+            {"input": "streams", "fit_on": "safe", "refit": True},
+        ),
+    )
+}
 
 # The tag vocabulary: every tag a component may give, with the values it may take (None: any value).
 TAGS: dict[str, tuple[tuple[Any, ...] | None, str]] = {
-    "trainer": (("fit", "lightning"), "fit: a scikit-learn style object fitted on the train split; "
-                                      "lightning: builds a torch module trained end to end"),
-    "modality": (None, "encoders: the stream modalities accepted as raw input (a tuple, or 'any'); "
-                       "datasets: the modalities they give"),
-    "input": (("raw", "sequence", "vector", "any", "streams", "probabilities"),
-              "what it takes; an encoder with `modality` takes raw streams unless it says otherwise; a detector: "
-              "streams (the encoded streams, a row per tick) or probabilities (the identifier's, each tick)"),
+    "trainer": (
+        ("fit", "lightning"),
+        "fit: a scikit-learn style object fitted on the train split; "
+        "lightning: builds a torch module trained end to end",
+    ),
+    "modality": (
+        None,
+        "encoders: the stream modalities accepted as raw input (a tuple, or 'any'); datasets: the modalities they give",
+    ),
+    "input": (
+        ("raw", "sequence", "vector", "any", "streams", "probabilities"),
+        "what it takes; an encoder with `modality` takes raw streams unless it says otherwise; a detector: "
+        "streams (the encoded streams, a row per tick) or probabilities (the identifier's, each tick)",
+    ),
     "output": (("sequence", "vector", "same"), "what it gives (same: as its input)"),
     "frozen": ((True, False), "a fit encoder whose output does not depend on the train split: cached on disk"),
     "steps": ((True, False), "a head that labels every step (for decision: majority-vote)"),
     "learns": ((True, False), "a fit fusion that learns from the train split (it defines fit, state and load_state)"),
     "fit_on": (("safe", "all"), "a detector fitted on safe executions only, or on every training episode"),
-    "refit": ((True, False), "a detector whose scores keep their scale from one fit to the next (True: refitted on "
-                             "every fit episode after calibration) or not (False: the detector fitted without the "
-                             "first calibration fold runs, with the threshold of that fold's held-out episodes)"),
-    "cells": (("keep",), "an encoder whose output keeps a frame CNN's grid cells in their layout (channels, cells "
-                         "fastest), so a later `cells: N` can still read them"),
+    "refit": (
+        (True, False),
+        "a detector whose scores keep their scale from one fit to the next (True: refitted on "
+        "every fit episode after calibration) or not (False: the detector fitted without the "
+        "first calibration fold runs, with the threshold of that fold's held-out episodes)",
+    ),
+    "cells": (
+        ("keep",),
+        "an encoder whose output keeps a frame CNN's grid cells in their layout (channels, cells "
+        "fastest), so a later `cells: N` can still read them",
+    ),
 }
 
 
@@ -598,8 +641,11 @@ def _own(cls: type, name: str) -> Any:
 
 def _arity_problem(cls: type, name: str, raw: Any, interface: type[Interface]) -> str | None:
     """Why ``cls.name`` cannot be called as ``interface.name`` is (with every positional argument it declares)."""
-    wanted = [p for p in inspect.signature(getattr(interface, name)).parameters.values()
-              if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    wanted = [
+        p
+        for p in inspect.signature(getattr(interface, name)).parameters.values()
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
     args = wanted if isinstance(inspect.getattr_static(interface, name), (classmethod, staticmethod)) else wanted[1:]
     try:
         signature = inspect.signature(getattr(cls, name))
@@ -618,8 +664,11 @@ def missing_methods(factory: Any, interface: type[Interface], tags: dict[str, An
     """Required methods of ``interface`` that ``factory`` (a class, or the class of what a function factory built)
     does not define itself: the interface's own body does not count."""
     cls = factory if isinstance(factory, type) else type(factory)
-    return [m for m in required_methods(interface, tags) if not callable(_own(cls, m))
-            and not isinstance(_own(cls, m), (classmethod, staticmethod))]
+    return [
+        m
+        for m in required_methods(interface, tags)
+        if not callable(_own(cls, m)) and not isinstance(_own(cls, m), (classmethod, staticmethod))
+    ]
 
 
 def method_problems(factory: Any, interface: type[Interface], tags: dict[str, Any]) -> list[str]:
@@ -647,8 +696,14 @@ def optional(component: Any, name: str, interface: type[Interface] | None = None
     if interface is None:
         interfaces = _DOCUMENTED.get(name, [])
         if len(interfaces) != 1:
-            raise TypeError(f"optional({name!r}): " + (f"documented by {', '.join(i.__name__ for i in interfaces)}; "
-                                                        "say which interface" if interfaces else "no interface has it"))
+            raise TypeError(
+                f"optional({name!r}): "
+                + (
+                    f"documented by {', '.join(i.__name__ for i in interfaces)}; say which interface"
+                    if interfaces
+                    else "no interface has it"
+                )
+            )
         interface = interfaces[0]
     try:
         default = _DEFAULTS[(interface, name)]
@@ -659,8 +714,11 @@ def optional(component: Any, name: str, interface: type[Interface] | None = None
     return default.__get__(component) if not isinstance(component, type) else default.__get__(None, component)
 
 
-INTERFACES: tuple[type[Interface], ...] = (*dict.fromkeys(i for kind in KINDS.values()
-                                                            for i in kind.interfaces.values()), Stepper, Decision)
+INTERFACES: tuple[type[Interface], ...] = (
+    *dict.fromkeys(i for kind in KINDS.values() for i in kind.interfaces.values()),
+    Stepper,
+    Decision,
+)
 
 
 def _defaults() -> tuple[dict[tuple[type[Interface], str], Any], dict[str, list[type[Interface]]]]:

@@ -9,6 +9,7 @@ On disk, a data set is a folder::
     episodes/<id>/<modality>.csv numeric streams (gripper, wrench, ...): column t, then one column per channel
     episodes/<id>/symbols.jsonl  one JSON object per line with its own "t"
 """
+
 from __future__ import annotations
 
 import csv
@@ -50,6 +51,7 @@ class FrameSequence(Sequence[np.ndarray]):
         if isinstance(index, slice):
             return FrameSequence(self.paths[index])
         from PIL import Image
+
         with Image.open(self.paths[index]) as img:
             _bounded(img, self.paths[index])
             return np.asarray(img.convert("RGB"))
@@ -61,26 +63,33 @@ class FrameSequence(Sequence[np.ndarray]):
 def _bounded(img: Any, path: Path) -> None:
     width, height = img.size
     if width * height > MAX_IMAGE_PIXELS:
-        raise DataError(f"{path.name}: image of {width} x {height} pixels is beyond the limit of {MAX_IMAGE_PIXELS} "
-                        "pixels; resize the frames")
-
+        raise DataError(
+            f"{path.name}: image of {width} x {height} pixels is beyond the limit of {MAX_IMAGE_PIXELS} "
+            "pixels; resize the frames"
+        )
 
 
 def preview_dataset(root: str | Path) -> DataPreview:
     """The preview of an on-disk data set, from its manifest alone."""
     root = Path(root)
     if not root.exists():
-        raise DataError(f"data set {root} does not exist; check data.params (relative paths are relative to the "
-                        "study file)")
+        raise DataError(
+            f"data set {root} does not exist; check data.params (relative paths are relative to the study file)"
+        )
     manifest = read_manifest(root)
     episodes = manifest["episodes"]
     groups = [e.get("group") for e in episodes]
-    return DataPreview(str(root), [e["label"] for e in episodes],
-                       None if any(g is None for g in groups) else [str(g) for g in groups], set(manifest.get("modalities", [])),
-                       manifest.get("safe_class"))
+    return DataPreview(
+        str(root),
+        [e["label"] for e in episodes],
+        None if any(g is None for g in groups) else [str(g) for g in groups],
+        set(manifest.get("modalities", [])),
+        manifest.get("safe_class"),
+    )
 
 
 # ---- writing -----------------------------------------------------------------------------
+
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
@@ -90,8 +99,9 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _write_times_csv(path: Path, times: np.ndarray, rows: np.ndarray | None = None,
-                     columns: list[str] | None = None) -> None:
+def _write_times_csv(
+    path: Path, times: np.ndarray, rows: np.ndarray | None = None, columns: list[str] | None = None
+) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["t", *(columns or [])])
@@ -108,18 +118,24 @@ def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
     entry: dict[str, Any] = {"modality": stream.modality, "storage": kind}
     if kind == "images":
         from PIL import Image
+
         if len(stream.data) != len(times):
-            raise DataError(f"stream '{stream.modality}': {len(stream.data)} frames and {len(times)} times; give "
-                            "each frame its time")
+            raise DataError(
+                f"stream '{stream.modality}': {len(stream.data)} frames and {len(times)} times; give "
+                "each frame its time"
+            )
         sub = folder / stream.modality
         sub.mkdir()
         for i, frame in enumerate(stream.data):
             frame = np.asarray(frame)
-            if frame.dtype != np.uint8 and (frame.dtype.kind not in "iub" or frame.size and (
-                    frame.min() < 0 or frame.max() > 255)):
-                raise DataError(f"stream '{stream.modality}': frame {i} has {frame.dtype} pixels"
-                                f"{' from %g to %g' % (frame.min(), frame.max()) if frame.size else ''}; "
-                                "frames are stored as 8-bit pixels 0-255 (scale 0-1 images by 255 and make them uint8)")
+            if frame.dtype != np.uint8 and (
+                frame.dtype.kind not in "iub" or frame.size and (frame.min() < 0 or frame.max() > 255)
+            ):
+                raise DataError(
+                    f"stream '{stream.modality}': frame {i} has {frame.dtype} pixels"
+                    f"{' from %g to %g' % (frame.min(), frame.max()) if frame.size else ''}; "
+                    "frames are stored as 8-bit pixels 0-255 (scale 0-1 images by 255 and make them uint8)"
+                )
             # level 3: files as small as level 6's (61 vs 60 KB a 224 px sim frame), encoded 2.8x faster
             Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(sub / f"{i:06d}.png", compress_level=3)
         _write_times_csv(folder / f"{stream.modality}.csv", times)
@@ -141,8 +157,10 @@ def _write_stream(folder: Path, stream: Stream) -> dict[str, Any]:
     else:
         values = np.asarray(stream.data, dtype=np.float64)
         if values.ndim > 2:
-            raise DataError(f"stream '{stream.modality}': rows of shape {values.shape[1:]} are not a table of channels "
-                            "(frames? name a camera's stream frames or frames.QUALIFIER)")
+            raise DataError(
+                f"stream '{stream.modality}': rows of shape {values.shape[1:]} are not a table of channels "
+                "(frames? name a camera's stream frames or frames.QUALIFIER)"
+            )
         values = values.reshape(len(times), -1)
         columns = stream.columns or [f"c{i}" for i in range(values.shape[1])]
         _write_times_csv(folder / f"{stream.modality}.csv", times, values, columns)
@@ -160,15 +178,23 @@ def write_episode(root: Path, episode: Episode) -> dict[str, str]:
         raise DataError(f"episode '{episode.id}' already exists in {root}")
     for name, s in episode.streams.items():
         if name != s.modality:  # the folder is the stream's modality: two names for one folder would collide
-            raise DataError(f"episode '{episode.id}': the stream under the name '{name}' has the modality "
-                            f"'{s.modality}'; a stream is stored under its modality's name")
+            raise DataError(
+                f"episode '{episode.id}': the stream under the name '{name}' has the modality "
+                f"'{s.modality}'; a stream is stored under its modality's name"
+            )
     tmp = root / "episodes" / f".tmp-{episode.id}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
         streams = {name: _write_stream(tmp, s) for name, s in episode.streams.items()}
-        doc = {"id": episode.id, "label": episode.label, "onset": episode.onset, "group": episode.group,
-               "meta": episode.meta, "streams": streams}
+        doc = {
+            "id": episode.id,
+            "label": episode.label,
+            "onset": episode.onset,
+            "group": episode.group,
+            "meta": episode.meta,
+            "streams": streams,
+        }
         if episode.labels:
             doc["labels"] = list(episode.labels)
         (tmp / EPISODE_FILE).write_text(json.dumps(doc, indent=1, sort_keys=True))
@@ -192,15 +218,19 @@ def check_out_folder(out: Path) -> None:
         return
     others = [p.name for p in out.iterdir() if p.name not in ("episodes", f".{MANIFEST}.tmp")]
     if others:
-        raise DataError(f"{out} is not empty and not an fw data set (it holds {cut(', '.join(sorted(others)[:5]), 80)}"
-                        f"{', ...' if len(others) > 5 else ''}); choose a new or empty folder: fw writes nothing there")
+        raise DataError(
+            f"{out} is not empty and not an fw data set (it holds {cut(', '.join(sorted(others)[:5]), 80)}"
+            f"{', ...' if len(others) > 5 else ''}); choose a new or empty folder: fw writes nothing there"
+        )
 
 
 def _class_name(text: Any, what: str) -> None:
     """Refuse what the reader would refuse as a class name (``../x``, ``a/b``: it also names files and metrics)."""
     if not isinstance(text, str) or not NAME.fullmatch(text):
-        raise DataError(f"{what} {shown(text, 60)} is not a class name: letters, digits, _ . - and spaces, starting "
-                        "with a letter, digit or _ (no '/', '\\' or '..' path)")
+        raise DataError(
+            f"{what} {shown(text, 60)} is not a class name: letters, digits, _ . - and spaces, starting "
+            "with a letter, digit or _ (no '/', '\\' or '..' path)"
+        )
 
 
 class DatasetWriter:
@@ -210,8 +240,16 @@ class DatasetWriter:
     with ``classes=None``, the classes are the labels of the episodes added, after the ``known`` ones (an importer's
     declared order), and the safe class is one of them. Every class name is one the reader accepts."""
 
-    def __init__(self, root: str | Path, name: str, classes: Iterable[str] | None, safe_class: str,
-                 info: dict[str, Any] | None = None, append: bool = False, known: Iterable[str] = ()):
+    def __init__(
+        self,
+        root: str | Path,
+        name: str,
+        classes: Iterable[str] | None,
+        safe_class: str,
+        info: dict[str, Any] | None = None,
+        append: bool = False,
+        known: Iterable[str] = (),
+    ):
         self.root = Path(root)
         self.name, self.safe_class = name, safe_class
         self.open_classes = classes is None
@@ -231,8 +269,11 @@ class DatasetWriter:
             self.classes = list(dict.fromkeys([*old["classes"], *self.classes]))
             self.entries = list(old["episodes"])
             self.modalities = set(old.get("modalities", []))
-            self.info = {k: v for k, v in old.items() if k not in
-                         ("format", "version", "name", "classes", "safe_class", "modalities", "created", "episodes")}
+            self.info = {
+                k: v
+                for k, v in old.items()
+                if k not in ("format", "version", "name", "classes", "safe_class", "modalities", "created", "episodes")
+            }
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
 
     def add(self, episode: Episode, extra: dict[str, Any] | None = None) -> None:
@@ -244,17 +285,33 @@ class DatasetWriter:
             self.classes.append(episode.label)
         sums = write_episode(self.root, episode)
         self.modalities.update(s.modality for s in episode.streams.values())
-        self.entries.append({"id": episode.id, "label": episode.label, "group": episode.group,
-                             "files": sums, **({"labels": list(episode.labels)} if episode.labels else {}),
-                             **(extra or {})})
+        self.entries.append(
+            {
+                "id": episode.id,
+                "label": episode.label,
+                "group": episode.group,
+                "files": sums,
+                **({"labels": list(episode.labels)} if episode.labels else {}),
+                **(extra or {}),
+            }
+        )
 
     def close(self) -> Path:
-        if self.safe_class not in self.classes:  # it labels the steps before an onset, whether or not a safe episode came
+        if (
+            self.safe_class not in self.classes
+        ):  # it labels the steps before an onset, whether or not a safe episode came
             self.classes.insert(0, self.safe_class)
-        manifest = {"format": FORMAT, "version": FORMAT_VERSION, "name": self.name, "classes": self.classes,
-                    "safe_class": self.safe_class, "modalities": sorted(self.modalities),
-                    "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **self.info,
-                    "episodes": sorted(self.entries, key=lambda e: e["id"])}
+        manifest = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "name": self.name,
+            "classes": self.classes,
+            "safe_class": self.safe_class,
+            "modalities": sorted(self.modalities),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **self.info,
+            "episodes": sorted(self.entries, key=lambda e: e["id"]),
+        }
         tmp = self.root / f".{MANIFEST}.tmp"
         tmp.write_text(json.dumps(manifest, indent=1))
         tmp.replace(self.root / MANIFEST)
@@ -269,6 +326,7 @@ class DatasetWriter:
 
 
 # ---- reading -----------------------------------------------------------------------------
+
 
 def _read_times_csv(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
     with open(path, newline="") as f:
@@ -293,8 +351,10 @@ def _read_wav(path: Path) -> tuple[np.ndarray, int]:
         rate, n, ch = w.getframerate(), w.getnframes(), w.getnchannels()
         raw = w.readframes(n)
     if len(raw) < n * ch * 2:
-        raise DataError(f"{path.name}: audio is shorter than its header says ({len(raw) // (2 * ch)} of {n} frames; "
-                        "the file was cut)")
+        raise DataError(
+            f"{path.name}: audio is shorter than its header says ({len(raw) // (2 * ch)} of {n} frames; "
+            "the file was cut)"
+        )
     if rate <= 0:
         raise DataError(f"{path.name}: sample rate {rate} in the header")
     pcm = np.frombuffer(raw, dtype="<i2").astype(np.float32) / 32767.0
@@ -335,8 +395,10 @@ def read_stream(folder: Path, entry: dict[str, Any]) -> Stream:
     modality = entry["modality"]  # a modality name, checked by read_episode_doc
     kind = entry.get("storage", storage_of(modality))
     if kind != storage_of(modality):
-        raise DataError(f"stream '{modality}' says storage {shown(kind, 30)}, but a '{modality}' stream is stored as "
-                        f"{storage_of(modality)}")
+        raise DataError(
+            f"stream '{modality}' says storage {shown(kind, 30)}, but a '{modality}' stream is stored as "
+            f"{storage_of(modality)}"
+        )
     if kind == "images":
         times, _, _ = _read_times_csv(inside(folder, entry.get("times"), f"stream '{modality}' times"))
         paths = sorted(inside(folder, entry.get("dir"), f"stream '{modality}' dir").glob("*.png"))
@@ -375,8 +437,14 @@ def read_episode_doc(folder: Path) -> dict[str, Any]:
         raise DataError(f"{path}: not valid JSON ({cut(str(exc), 80)})") from None
     if not isinstance(doc, dict):
         raise DataError(f"{path}: must be a JSON object")
-    for key, types, need in (("id", str, True), ("label", str, True), ("streams", dict, True),
-                             ("onset", (int, float), False), ("group", str, False), ("meta", dict, False)):
+    for key, types, need in (
+        ("id", str, True),
+        ("label", str, True),
+        ("streams", dict, True),
+        ("onset", (int, float), False),
+        ("group", str, False),
+        ("meta", dict, False),
+    ):
         value = doc.get(key)
         if value is None:
             if need:
@@ -401,23 +469,27 @@ def read_episode_doc(folder: Path) -> dict[str, Any]:
 def read_episode(folder: Path, lazy: bool = True) -> Episode:
     doc = read_episode_doc(folder)
     streams: dict[str, Stream] = {}
+
     def load(entry: dict[str, Any]) -> Stream:
         try:
             return read_stream(folder, entry)
         except DataError:
             raise
         except Exception as exc:  # unreadable files surface as a data error naming the episode
-            raise DataError(f"episode '{doc['id']}': stream '{entry['modality']}' cannot be read "
-                            f"({type(exc).__name__}: {exc}); run `fw data check` on the data set") from None
+            raise DataError(
+                f"episode '{doc['id']}': stream '{entry['modality']}' cannot be read "
+                f"({type(exc).__name__}: {exc}); run `fw data check` on the data set"
+            ) from None
 
     for name, entry in doc["streams"].items():
         if not isinstance(entry, dict) or not isinstance(entry.get("modality"), str):
             raise DataError(f"{folder / EPISODE_FILE}: stream '{cut(name, 40)}' has no 'modality'")
-        loader = (lambda e=entry: load(e))
+        loader = lambda e=entry: load(e)
         streams[name] = LazyStream(entry["modality"], loader) if lazy else loader()
     labels = doc.get("labels")
-    if labels is not None and (not isinstance(labels, list) or not all(isinstance(c, str) for c in labels)
-                               or doc["label"] not in labels):
+    if labels is not None and (
+        not isinstance(labels, list) or not all(isinstance(c, str) for c in labels) or doc["label"] not in labels
+    ):
         raise DataError(f"{folder / EPISODE_FILE}: 'labels' must be a list of class names that holds 'label'")
     return Episode(doc["id"], doc["label"], streams, doc.get("onset"), doc.get("group"), doc.get("meta", {}), labels)
 
@@ -428,8 +500,10 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     if not root.is_dir():
         raise DataError(f"{root} is not a folder")
     if not path.is_file():
-        raise DataError(f"{root} is not an fw data set: it has no {MANIFEST}. "
-                        "Write one with `fw data simulate`, `fw data import` or fw.framework.dataformat.DatasetWriter")
+        raise DataError(
+            f"{root} is not an fw data set: it has no {MANIFEST}. "
+            "Write one with `fw data simulate`, `fw data import` or fw.framework.dataformat.DatasetWriter"
+        )
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -443,6 +517,7 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
 
 def check_manifest(path: Path, manifest: dict[str, Any]) -> None:
     """Keys and types of a manifest: a hand-edited one must fail here, not deep inside a run."""
+
     def wrong(key: str, what: str) -> DataError:
         return DataError(f"{path}: '{key}' must be {what}; fix the manifest (or write it again with fw data import)")
 
@@ -457,8 +532,9 @@ def check_manifest(path: Path, manifest: dict[str, Any]) -> None:
     if not isinstance(manifest.get("safe_class"), str) or not NAME.fullmatch(manifest["safe_class"]):
         raise wrong("safe_class", "a class name")
     if manifest["safe_class"] not in classes:  # it labels every step before an onset: it must be a class
-        raise wrong("safe_class", f"one of the classes ({cut(', '.join(classes), 80)}), not "
-                                  f"{shown(manifest['safe_class'], 40)}")
+        raise wrong(
+            "safe_class", f"one of the classes ({cut(', '.join(classes), 80)}), not {shown(manifest['safe_class'], 40)}"
+        )
     modalities = manifest.get("modalities", [])
     if not isinstance(modalities, list) or not all(isinstance(m, str) for m in modalities):
         raise wrong("modalities", "a list of modality names")
@@ -490,11 +566,19 @@ def open_dataset(root: str | Path, check: bool = True) -> EpisodeSet:
     problems = check_dataset(root, manifest) if check else []
     bad = {ep for ep, _ in problems}
     episodes = [read_episode(root / "episodes" / e["id"]) for e in manifest["episodes"] if e["id"] not in bad]
-    return EpisodeSet(manifest.get("name", root.name), manifest["classes"], manifest["safe_class"], episodes,
-                      fingerprint_of(manifest), problems, root)
+    return EpisodeSet(
+        manifest.get("name", root.name),
+        manifest["classes"],
+        manifest["safe_class"],
+        episodes,
+        fingerprint_of(manifest),
+        problems,
+        root,
+    )
 
 
 # ---- checking ----------------------------------------------------------------------------
+
 
 def _check_stream(folder: Path, name: str, entry: dict[str, Any], ends: list[float] | None = None) -> str | None:
     """Why a stream of an episode folder is bad, or None; ``ends`` gathers each good stream's last time."""
@@ -504,6 +588,7 @@ def _check_stream(folder: Path, name: str, entry: dict[str, Any], ends: list[flo
     try:
         if kind == "images":
             from PIL import Image
+
             for p in sorted(inside(folder, entry.get("dir"), f"stream '{name}' dir").glob("*.png")):
                 try:
                     with Image.open(p) as img:
@@ -533,8 +618,10 @@ def _check_stream(folder: Path, name: str, entry: dict[str, Any], ends: list[flo
         return f"stream '{name}' timestamps are not increasing (t[{i}]={times[i]:.6g}, t[{i + 1}]={times[i + 1]:.6g})"
     declared = entry.get("columns")
     if kind == "table" and declared is not None and list(declared) != list(stream.columns or []):
-        return (f"stream '{name}': the CSV columns ({cut(', '.join(stream.columns or []), 80)}) are not the ones "
-                f"{EPISODE_FILE} names ({cut(', '.join(map(str, declared)), 80)})")
+        return (
+            f"stream '{name}': the CSV columns ({cut(', '.join(stream.columns or []), 80)}) are not the ones "
+            f"{EPISODE_FILE} names ({cut(', '.join(map(str, declared)), 80)})"
+        )
     if kind in ("table", "wav") and not np.all(np.isfinite(np.asarray(stream.data, dtype=np.float64))):
         return f"stream '{name}' has NaN values (or infinite ones)"
     if ends is not None:
@@ -546,8 +633,10 @@ def _onset_problem(onset: Any, ends: list[float]) -> str | None:
     """An onset after every stream has ended: no step would carry the episode's class."""
     if onset is None or not ends or onset <= max(ends):
         return None
-    return (f"onset {onset:.6g} s is after the episode's end ({max(ends):.6g} s on its streams' clock); an onset is "
-            "the time the anomaly starts, within the recording")
+    return (
+        f"onset {onset:.6g} s is after the episode's end ({max(ends):.6g} s on its streams' clock); an onset is "
+        "the time the anomaly starts, within the recording"
+    )
 
 
 def _outside_links(folder: Path) -> str | None:
@@ -619,10 +708,15 @@ def _other_columns(root: Path, eid: str, columns: dict[str, list[str]]) -> str |
     for name, entry in sorted(doc["streams"].items()):
         if entry.get("storage", storage_of(entry["modality"])) != "table" or entry.get("columns") is None:
             continue
-        have, first = [str(c) for c in entry["columns"]], columns.setdefault(entry["modality"], [str(c) for c in entry["columns"]])
+        have, first = (
+            [str(c) for c in entry["columns"]],
+            columns.setdefault(entry["modality"], [str(c) for c in entry["columns"]]),
+        )
         if have != first:
-            return (f"stream '{name}' has the columns {cut(', '.join(have), 80)}, the other episodes "
-                    f"{cut(', '.join(first), 80)}")
+            return (
+                f"stream '{name}' has the columns {cut(', '.join(have), 80)}, the other episodes "
+                f"{cut(', '.join(first), 80)}"
+            )
     return None
 
 
@@ -655,8 +749,13 @@ def check_dataset(root: str | Path, manifest: dict[str, Any] | None = None) -> l
         eid = entry["id"]
         listed[eid] = listed.get(eid, 0) + 1
         if listed[eid] == 2:  # an episode listed twice would sit in train and in test at once
-            problems.append((cut(eid, 80), f"listed {sum(e['id'] == eid for e in manifest['episodes'])} times in "
-                                           f"{MANIFEST}; each episode must be listed once"))
+            problems.append(
+                (
+                    cut(eid, 80),
+                    f"listed {sum(e['id'] == eid for e in manifest['episodes'])} times in "
+                    f"{MANIFEST}; each episode must be listed once",
+                )
+            )
         if listed[eid] > 1:
             continue
         why = check_episode(root, entry, manifest) or _other_columns(root, eid, columns)

@@ -4,6 +4,7 @@ A head that labels every step (``decision: majority-vote``) gives per-step label
 class is then their majority vote (thesis Algorithm 3). Otherwise the head's episode probabilities
 decide directly (``decision: episode``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -49,9 +50,15 @@ class MajorityVote(Decision):
         return majority_vote(step_pred, n_classes, safe)
 
 
-def predictions(ids: list[str], y: np.ndarray, y_steps: list[np.ndarray] | None, probs: list[np.ndarray],
-                step_times: list[np.ndarray | None] | None, decision: Decision | None,
-                safe: int | None) -> list[Prediction]:
+def predictions(
+    ids: list[str],
+    y: np.ndarray,
+    y_steps: list[np.ndarray] | None,
+    probs: list[np.ndarray],
+    step_times: list[np.ndarray | None] | None,
+    decision: Decision | None,
+    safe: int | None,
+) -> list[Prediction]:
     """One Prediction per episode. ``probs``: per-step (T x C) with a ``decision``, else episode (C) ones."""
     out = []
     for i, episode in enumerate(ids):
@@ -59,8 +66,18 @@ def predictions(ids: list[str], y: np.ndarray, y_steps: list[np.ndarray] | None,
         if decision is not None:
             step_pred = p.argmax(axis=-1)
             pred, votes = decision.decide(step_pred, p.shape[-1], safe)
-            out.append(Prediction(episode, int(y[i]), pred, votes, y_steps[i] if y_steps else None, step_pred,
-                                  step_times[i] if step_times else None, p))
+            out.append(
+                Prediction(
+                    episode,
+                    int(y[i]),
+                    pred,
+                    votes,
+                    y_steps[i] if y_steps else None,
+                    step_pred,
+                    step_times[i] if step_times else None,
+                    p,
+                )
+            )
         else:
             out.append(Prediction(episode, int(y[i]), int(p.argmax()), p))
     return out

@@ -23,6 +23,7 @@ maxima and how the threshold was found are saved with the model and logged.
 The **onset** at a detection: the first tick of the run of ticks, ending at the detection, whose scores all exceed
 the calibration's ``onset_level`` (the 95th percentile of the held-out safe ticks' scores).
 """
+
 from __future__ import annotations
 
 import math
@@ -43,8 +44,14 @@ EULER = 0.5772156649015329
 class Feed:
     """The rows a stream-reading detector sees: one per tick, each stream's new rows summed up (mean, max)."""
 
-    def __init__(self, streams: dict[str, Any], encoders: dict[str, list[Any]], dims: dict[str, int],
-                 record: bool = False, inputs: dict[str, tuple[int, list[list[Any]]]] | None = None):
+    def __init__(
+        self,
+        streams: dict[str, Any],
+        encoders: dict[str, list[Any]],
+        dims: dict[str, int],
+        record: bool = False,
+        inputs: dict[str, tuple[int, list[list[Any]]]] | None = None,
+    ):
         """``record``: keep, for every tick, what each stream's chain gives after each of its encoders
         (``recorded[name][tick][k]``: after the first k + 1). ``inputs``: stream -> (j, such a record): the
         stream's chain starts at encoder j from what the record says the first j gave, its messages unread (the
@@ -176,8 +183,10 @@ def _score(value: Any, name: str, t: float) -> float:
             raise ValueError(f"{array.size} values")
         return float(array.reshape(-1)[0])
     except (TypeError, ValueError) as exc:
-        raise ComponentError(f"detector '{name}' gave {type(value).__name__} {str(value)[:40]!r} for the tick at "
-                             f"{t:.2f} s, not one score ({exc}); fix the detector's online() stepper") from None
+        raise ComponentError(
+            f"detector '{name}' gave {type(value).__name__} {str(value)[:40]!r} for the tick at "
+            f"{t:.2f} s, not one score ({exc}); fix the detector's online() stepper"
+        ) from None
 
 
 class Watch:
@@ -218,8 +227,9 @@ class Watch:
         return float(self.times[i])
 
 
-def _fit_encoders(streams: dict[str, Any], episodes: list[Episode], base: "_Fit | None" = None,
-                  keep: bool = False) -> "_Fit":
+def _fit_encoders(
+    streams: dict[str, Any], episodes: list[Episode], base: "_Fit | None" = None, keep: bool = False
+) -> "_Fit":
     """The detector's streams' fit encoders, fitted on ``episodes``; the dimension of each stream's rows.
 
     ``base``: a fit of the same streams on episodes that include these (every calibration fold's are a subset of
@@ -233,8 +243,10 @@ def _fit_encoders(streams: dict[str, Any], episodes: list[Episode], base: "_Fit 
         for ep in episodes:
             stream = ep.streams.get(plan.modality)
             if stream is None:
-                raise FwError(f"detect: episode '{ep.id}' has no '{plan.modality}' stream for the detector's stream "
-                              f"'{name}' (it has {', '.join(ep.streams)})")
+                raise FwError(
+                    f"detect: episode '{ep.id}' has no '{plan.modality}' stream for the detector's stream "
+                    f"'{name}' (it has {', '.join(ep.streams)})"
+                )
             items.append(stream)
         agree = 0 if base is None else None  # None: every encoder so far agrees with base's
         kept: list[dict[str, Any]] = []
@@ -279,8 +291,15 @@ def _onset_index(times: np.ndarray, onset: float | None) -> int | None:
     return int(min(np.searchsorted(times, onset, side="left"), max(len(times) - 1, 0)))
 
 
-def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Episode], seed: int = 0,
-                  tick: float = 0.1, lines: Any = None) -> FittedDetection:
+def fit_detection(
+    plan: Any,
+    classes: list[str],
+    safe_class: str,
+    train: list[Episode],
+    seed: int = 0,
+    tick: float = 0.1,
+    lines: Any = None,
+) -> FittedDetection:
     """The study's detector fitted on the training episodes and calibrated on held-out safe ones (module docstring)."""
     spec = plan.spec
     step = plan.detector
@@ -296,22 +315,27 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
         det = make()
         own = optional(det, "threshold")()
         if own is None:
-            raise FwError(f"detect: detector '{step.name}' reads the identifier's probabilities and gives no threshold "
-                          "of its own; fw calibrates only detectors that read the streams")
+            raise FwError(
+                f"detect: detector '{step.name}' reads the identifier's probabilities and gives no threshold "
+                "of its own; fw calibrates only detectors that read the streams"
+            )
         det.fit([], np.zeros(0, dtype=int), [])
         return FittedDetection(step.name, det, reads, tick, float(own), {"method": "own", "false_alarms": None})
     fit_on = step.tags.get("fit_on", "safe")
     safe = [e for e in train if e.label == safe_class]
     if len(safe) < 2:
-        raise FwError(f"detect: the train split has {len(safe)} safe episode(s); a detector is fitted and calibrated "
-                      "on safe executions: give the data set more safe episodes")
+        raise FwError(
+            f"detect: the train split has {len(safe)} safe episode(s); a detector is fitted and calibrated "
+            "on safe executions: give the data set more safe episodes"
+        )
     fit_eps = safe if fit_on == "safe" else list(train)
 
     # the encoders fitted on every fit episode, and each episode's rows through them; each tick's items after each
     # encoder are recorded, so that a fold whose leading encoders come out the same starts from them
     base = _fit_encoders(plan.streams, fit_eps, keep=True)
-    full = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=base.encoders,
-                           dims=base.dims)
+    full = FittedDetection(
+        step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=base.encoders, dims=base.dims
+    )
     base_rows, records = {}, {}
     for e in fit_eps:
         feed = Feed(plan.streams, base.encoders, base.dims, record=True)
@@ -321,14 +345,19 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
         """The streams' fit encoders fitted on ``eps`` (never on a held-out fold: their statistics are part of the
         detector's fit), and the feed's rows of ``eps`` and ``also`` through them."""
         fold = _fit_encoders(plan.streams, eps, base)
-        made = FittedDetection(step.name, None, reads, tick, float("nan"), streams=plan.streams,
-                               encoders=fold.encoders, dims=fold.dims)
+        made = FittedDetection(
+            step.name, None, reads, tick, float("nan"), streams=plan.streams, encoders=fold.encoders, dims=fold.dims
+        )
         if all(fold.agree[n] == len(p.fit) for n, p in plan.streams.items()):
             return made, {e.id: base_rows[e.id] for e in eps + also}  # every encoder as base's: the same rows
         rows = {}
         for e in eps + also:
-            feed = Feed(plan.streams, fold.encoders, fold.dims,
-                        inputs={n: (j, records[e.id][n]) for n, j in fold.agree.items() if j})
+            feed = Feed(
+                plan.streams,
+                fold.encoders,
+                fold.dims,
+                inputs={n: (j, records[e.id][n]) for n, j in fold.agree.items() if j},
+            )
             rows[e.id] = replay(e, None, tick, feed)
         return made, rows
 
@@ -340,13 +369,18 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
     def fit_on_eps(eps: list[Episode], rows: dict[str, Any]) -> Any:
         det = make()
         try:
-            det.fit([rows[e.id][1] for e in eps], np.array([index[e.label] for e in eps]),
-                    [_onset_index(rows[e.id][0], e.onset if e.label != safe_class else None) for e in eps])
+            det.fit(
+                [rows[e.id][1] for e in eps],
+                np.array([index[e.label] for e in eps]),
+                [_onset_index(rows[e.id][0], e.onset if e.label != safe_class else None) for e in eps],
+            )
         except FwError:
             raise
         except Exception as exc:  # the plugin failed: say which, in one line
-            raise FwError(f"detect: detector '{step.name}' failed while fitting on {len(eps)} episodes: "
-                          f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+            raise FwError(
+                f"detect: detector '{step.name}' failed while fitting on {len(eps)} episodes: "
+                f"{type(exc).__name__}: {exc}".splitlines()[0]
+            ) from None
         return det
 
     maxima, tick_scores = [], []
@@ -381,16 +415,24 @@ def fit_detection(plan: Any, classes: list[str], safe_class: str, train: list[Ep
     threshold, method = threshold_for(np.asarray(maxima), spec.false_alarms)
     onset_level = float(np.percentile(tick_scores, 95)) if tick_scores else threshold
     fitted.threshold = threshold
-    fitted.calibration = {"method": method, "false_alarms": spec.false_alarms, "folds": k, "detector_fit": how,
-                          "held_out_episodes": len(maxima), "onset_level": min(onset_level, threshold),
-                          "maxima": [round(m, 6) for m in maxima],
-                          # on the very episodes the threshold was chosen on: at most the budget by construction
-                          "calibration_alarm_share": float(np.mean(np.asarray(maxima) >= threshold))}
+    fitted.calibration = {
+        "method": method,
+        "false_alarms": spec.false_alarms,
+        "folds": k,
+        "detector_fit": how,
+        "held_out_episodes": len(maxima),
+        "onset_level": min(onset_level, threshold),
+        "maxima": [round(m, 6) for m in maxima],
+        # on the very episodes the threshold was chosen on: at most the budget by construction
+        "calibration_alarm_share": float(np.mean(np.asarray(maxima) >= threshold)),
+    }
     needed = math.ceil(1 / spec.false_alarms) - 1
     if len(maxima) < needed:
-        fitted.calibration["note"] = (f"{len(maxima)} held-out safe episodes, fewer than the {needed} a "
-                                      f"{spec.false_alarms:g} budget needs for a rank quantile: the threshold is a "
-                                      "Gumbel extrapolation, the budget is not verified on this data")
+        fitted.calibration["note"] = (
+            f"{len(maxima)} held-out safe episodes, fewer than the {needed} a "
+            f"{spec.false_alarms:g} budget needs for a rank quantile: the threshold is a "
+            "Gumbel extrapolation, the budget is not verified on this data"
+        )
         if lines:
             lines.phase(f"detector '{step.name}': {fitted.calibration['note']}")
     return fitted

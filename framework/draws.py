@@ -2,6 +2,7 @@
 ``seed`` parameter replaced by the draw's, the draws' episodes joined into one set in which every episode knows its
 draw. ``protocol.splits`` then splits each draw on its own, and ``metrics.between_draws`` gives the spread between
 the draws' scores: how much a figure depends on the one set of scenes it was measured on."""
+
 from __future__ import annotations
 
 import hashlib
@@ -30,9 +31,13 @@ def dataset_steps(plan: "Plan") -> list[tuple[int | None, "Step"]]:
         return [(None, plan.dataset)]
     step = plan.dataset
     if "seed" not in type(step.config).model_fields:
-        raise StudyError(plan.study.file, "protocol.draws", f"the data source '{step.name}' has no seed parameter, so "
-                         "it has no independent draws (a simulated source such as sim-tabletop has); leave "
-                         "protocol.draws out")
+        raise StudyError(
+            plan.study.file,
+            "protocol.draws",
+            f"the data source '{step.name}' has no seed parameter, so "
+            "it has no independent draws (a simulated source such as sim-tabletop has); leave "
+            "protocol.draws out",
+        )
     return [(d, replace(step, config=step.config.model_copy(update={"seed": d}))) for d in draws]
 
 

@@ -4,6 +4,7 @@ source holds (its preview). How episodes are stored on disk is ``dataformat.py``
 Every stream keeps its own timestamps (seconds from the episode start): sensors are
 asynchronous, and aligning them is a fusion's job.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,8 +33,10 @@ MODALITY = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]{0,49}(\.[A-Za-z0-9_][A-Za-z0-
 def modality_problem(modality: Any) -> str | None:
     """Why ``modality`` cannot name a stream, or None."""
     if not isinstance(modality, str) or not MODALITY.fullmatch(modality):
-        return (f"modality {shown(modality, 60)} is not KIND or KIND.QUALIFIER (letters, digits, _ and -, e.g. frames, "
-                "wrench, frames.workspace)")
+        return (
+            f"modality {shown(modality, 60)} is not KIND or KIND.QUALIFIER (letters, digits, _ and -, e.g. frames, "
+            "wrench, frames.workspace)"
+        )
     kind = kind_of(modality)
     if kind != kind.lower() and kind.lower() in STORAGE:
         return f"modality {modality!r}: write its kind in lower case ({kind.lower()})"
@@ -166,13 +169,20 @@ class Episode:
             n = max(1, int(np.searchsorted(times, until, side="right")))
             kind = storage_of(s.modality)
             if kind == "wav":
-                streams[name] = Stream.audio(np.asarray(s.data)[:n], s.rate or 16000, float(times[0]) if len(times) else 0.0,
-                                             s.modality)
+                streams[name] = Stream.audio(
+                    np.asarray(s.data)[:n], s.rate or 16000, float(times[0]) if len(times) else 0.0, s.modality
+                )
             else:
                 data = s.data[:n] if kind != "table" else np.asarray(s.data)[:n]
                 streams[name] = Stream(s.modality, times[:n], data, s.rate, s.columns)
-        return Episode(f"{self.id}@{until:.3f}", self.label, streams, self.onset if self.onset is not None and
-                       self.onset <= until else None, self.group, self.meta)
+        return Episode(
+            f"{self.id}@{until:.3f}",
+            self.label,
+            streams,
+            self.onset if self.onset is not None and self.onset <= until else None,
+            self.group,
+            self.meta,
+        )
 
     @property
     def duration(self) -> float:
@@ -232,8 +242,9 @@ class EpisodeSet:
             else:
                 seen.add(digest)
                 kept.append(episode)
-        return EpisodeSet(self.name, self.classes, self.safe_class, kept, self.fingerprint, self.problems,
-                          self.root), dropped
+        return EpisodeSet(
+            self.name, self.classes, self.safe_class, kept, self.fingerprint, self.problems, self.root
+        ), dropped
 
 
 @dataclass
@@ -241,16 +252,19 @@ class DataPreview:
     """What a data source holds, known without reading its episodes (for `fw validate`): a dataset
     component may offer ``preview(base_dir) -> DataPreview``; `fw run` checks the same from the episodes."""
 
-    where: str                  # the folder or name, for messages
-    labels: list[str]           # one per episode
-    groups: list[str] | None    # one per episode, or None
-    modalities: set[str]        # the modalities every episode has
+    where: str  # the folder or name, for messages
+    labels: list[str]  # one per episode
+    groups: list[str] | None  # one per episode, or None
+    modalities: set[str]  # the modalities every episode has
     safe_class: str | None = None  # when known (the unknown-anomaly protocol holds out anomaly classes only)
 
     @staticmethod
     def of(data: "EpisodeSet") -> "DataPreview":
-        common = set.intersection(*({s.modality for s in e.streams.values()} for e in data.episodes)) \
-            if data.episodes else set()
+        common = (
+            set.intersection(*({s.modality for s in e.streams.values()} for e in data.episodes))
+            if data.episodes
+            else set()
+        )
         return DataPreview(str(data.root or data.name), data.labels, data.groups, common, data.safe_class)
 
 
@@ -273,11 +287,15 @@ def summarize(episodes: EpisodeSet) -> dict[str, Any]:
             lengths.setdefault(s.modality, []).append(len(s))
     d = np.array(durations or [0.0])
     return {
-        "name": episodes.name, "episodes": len(episodes.episodes), "classes": per_class,
+        "name": episodes.name,
+        "episodes": len(episodes.episodes),
+        "classes": per_class,
         "safe_class": episodes.safe_class,
         "duration_s": {"min": float(d.min()), "mean": float(d.mean()), "max": float(d.max())},
-        "modalities": {m: {"rate_hz": float(np.median(rates.get(m, [0]))), "mean_length": float(np.mean(v))}
-                       for m, v in sorted(lengths.items())},
+        "modalities": {
+            m: {"rate_hz": float(np.median(rates.get(m, [0]))), "mean_length": float(np.mean(v))}
+            for m, v in sorted(lengths.items())
+        },
         "groups": len(set(episodes.groups)) if episodes.groups else None,
         "bad_episodes": len(episodes.problems),
     }

@@ -8,6 +8,7 @@ Exit codes of `fw` (documented in README.md):
 - 3 any error a user can fix (:class:`FwError`): a bad study, data set, model folder, store, disk
 - 130 interrupted (Ctrl-C)
 """
+
 from __future__ import annotations
 
 import re
@@ -21,8 +22,11 @@ SHOWN = 120  # at most this many characters of a user's value go into a message
 def shown(value: Any, limit: int = SHOWN) -> str:
     """``repr(value)``, cut to ``limit`` characters: a message never prints an unbounded value."""
     try:
-        text = repr(value) if not isinstance(value, (list, dict, tuple, set)) or _small(value) else \
-            f"a {type(value).__name__} of {len(value)} items"
+        text = (
+            repr(value)
+            if not isinstance(value, (list, dict, tuple, set)) or _small(value)
+            else f"a {type(value).__name__} of {len(value)} items"
+        )
     except RecursionError:
         text = f"a nested {type(value).__name__}"
     return text if len(text) <= limit else text[: limit - 12] + f"... ({len(text)} chars)"
@@ -75,8 +79,14 @@ class ArgumentError(FwError, TypeError):
 class StudyError(FwError):
     """A study file is wrong: names the file, the field path, the bad value and what is allowed."""
 
-    def __init__(self, file: str | Path | None, path: str, problem: str, value: Any = None,
-                 allowed: str | Iterable[str] | None = None):
+    def __init__(
+        self,
+        file: str | Path | None,
+        path: str,
+        problem: str,
+        value: Any = None,
+        allowed: str | Iterable[str] | None = None,
+    ):
         self.file, self.path, self.problem, self.value, self.allowed = file, path, problem, value, allowed
         self.parts: list[StudyError] = [self]  # an error of several problems (one line each) lists them here
         parts = [f"{file}: " if file else "", f"{path}: " if path else "", problem]

@@ -10,6 +10,7 @@ threads spin when tasks share cores (a fold went from 1 to 28 minutes at a load 
 This module knows tasks and processes, never studies: it imports nothing heavy, so a worker process sets its
 thread variables before torch is first imported.
 """
+
 from __future__ import annotations
 
 import logging
@@ -86,6 +87,7 @@ def _serve(connection: Any, preload: tuple[str, ...]) -> None:
     """A worker process: import what its tasks will need (while the driver prepares them), then run the tasks that
     come down the pipe and send back each result or its error."""
     import importlib
+
     _die_with_parent()
     try:  # a session of its own, as a worker started from its own shell: Linux's autogroup scheduler shares the
         os.setsid()  # CPU between sessions, so the workers of one session on a busy machine would split one share
@@ -112,6 +114,7 @@ def _die_with_parent() -> None:
     try:
         import ctypes
         import signal
+
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return
@@ -133,6 +136,7 @@ class LocalPool(Executor):
 
     def __init__(self, slots: int, threads: int, preload: tuple[str, ...] = ()):
         import multiprocessing
+
         self.slots, self.threads, self.preload = slots, threads, preload
         self._context = multiprocessing.get_context("spawn")
         self._jobs: queue.Queue = queue.Queue()
@@ -162,6 +166,7 @@ class LocalPool(Executor):
 
     def _slot(self, slot: int) -> None:
         from multiprocessing.connection import wait as wait_any
+
         process, connection = self._start()  # at once: the worker starts while the driver prepares the tasks
         self._processes[slot] = process
         while True:
@@ -243,17 +248,29 @@ class RayExecutor(Executor):
             _check_reachable(address)
         try:
             if not ray.is_initialized():
-                ray.init(address=address, runtime_env=runtime, log_to_driver=False, logging_level=logging.ERROR,
-                         include_dashboard=False, configure_logging=True)
+                ray.init(
+                    address=address,
+                    runtime_env=runtime,
+                    log_to_driver=False,
+                    logging_level=logging.ERROR,
+                    include_dashboard=False,
+                    configure_logging=True,
+                )
         except Exception as exc:  # Ray says many things; one line of it
             where = address or "this machine"
             if "token" in str(exc).lower() and "authentication" in str(exc).lower():
-                raise FwError(f"--executor ray: the cluster at {where} asks for its token: set RAY_AUTH_TOKEN_PATH to "
-                              "a file holding it (ray get-auth-token on the head node prints it)") from None
+                raise FwError(
+                    f"--executor ray: the cluster at {where} asks for its token: set RAY_AUTH_TOKEN_PATH to "
+                    "a file holding it (ray get-auth-token on the head node prints it)"
+                ) from None
             if isinstance(exc, ConnectionError):
-                raise FwError(f"--executor ray: no Ray cluster at {where} ({_first_line(exc)}); start one (ray start "
-                              "--head) or give its address: --executor ray:HOST:PORT") from None
-            raise FwError(f"--executor ray: cannot start or join a Ray cluster at {where}: {_first_line(exc)}") from None
+                raise FwError(
+                    f"--executor ray: no Ray cluster at {where} ({_first_line(exc)}); start one (ray start "
+                    "--head) or give its address: --executor ray:HOST:PORT"
+                ) from None
+            raise FwError(
+                f"--executor ray: cannot start or join a Ray cluster at {where}: {_first_line(exc)}"
+            ) from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, cpus // threads)
         self.address = address or "local"
@@ -289,15 +306,20 @@ def _settle_ray(future: Future, done: Future) -> None:
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Ray waits a minute or more for a cluster that is not there: a plain connection says so at once."""
     import socket
+
     host, _, port = address.removeprefix("ray://").rpartition(":")
     if not port.isdigit():
-        raise FwError(f"--executor ray:{address}: write the cluster's address as HOST:PORT (ray start --head prints "
-                      "it), e.g. --executor ray:10.0.0.5:6379")
+        raise FwError(
+            f"--executor ray:{address}: write the cluster's address as HOST:PORT (ray start --head prints "
+            "it), e.g. --executor ray:10.0.0.5:6379"
+        )
     try:
         socket.create_connection((host or "127.0.0.1", int(port)), timeout_s).close()
     except OSError as exc:
-        raise FwError(f"--executor ray: no Ray cluster at {address} ({exc.strerror or exc}); start one there (ray "
-                      "start --head --port PORT) or give the address it prints") from None
+        raise FwError(
+            f"--executor ray: no Ray cluster at {address} ({exc.strerror or exc}); start one there (ray "
+            "start --head --port PORT) or give the address it prints"
+        ) from None
 
 
 def _first_line(exc: BaseException) -> str:
@@ -318,8 +340,13 @@ def parse_workers(text: str | None) -> int | None:
     return value
 
 
-def make_executor(workers: str | int | None, executor: str | None, threads: int | None = None,
-                  note: Callable[[str], None] = lambda text: None, preload: tuple[str, ...] = ()) -> Executor | None:
+def make_executor(
+    workers: str | int | None,
+    executor: str | None,
+    threads: int | None = None,
+    note: Callable[[str], None] = lambda text: None,
+    preload: tuple[str, ...] = (),
+) -> Executor | None:
     """The executor the command line asks for; None for fw's own process (no --workers, or one, and no
     --executor). ``threads``: what the study fixes per task (train.threads), else a share of the cores;
     ``preload``: modules a local worker imports as it starts."""
@@ -332,18 +359,24 @@ def make_executor(workers: str | int | None, executor: str | None, threads: int 
         slots = count
         if count * per_task > cores:
             slots = max(1, cores // per_task)
-            note(f"{count} workers x {per_task} thread(s) would share {cores} core(s): {slots} run(s) at once, each "
-                 f"with {per_task} thread(s) (the study fixes train.threads: {per_task})")
+            note(
+                f"{count} workers x {per_task} thread(s) would share {cores} core(s): {slots} run(s) at once, each "
+                f"with {per_task} thread(s) (the study fixes train.threads: {per_task})"
+            )
         if slots == 1:
             return None
         return LocalPool(slots, per_task, preload)
     kind, _, address = executor.partition(":")
     if kind != "ray":
-        raise FwError(f"--executor {executor[:60]}: unknown executor; choose local (--workers N) or ray "
-                      "(ray, or ray:ADDRESS for a cluster started with ray start)")
+        raise FwError(
+            f"--executor {executor[:60]}: unknown executor; choose local (--workers N) or ray "
+            "(ray, or ray:ADDRESS for a cluster started with ray start)"
+        )
     if count is not None:
-        raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many tasks at "
-                      "once as its CPUs hold (each asks for train.threads CPUs, default 1): leave --workers out")
+        raise FwError(
+            "--workers is the local pool's size; with --executor ray the cluster runs as many tasks at "
+            "once as its CPUs hold (each asks for train.threads CPUs, default 1): leave --workers out"
+        )
     env = {k: v for k, v in os.environ.items() if k == "FW_CACHE_DIR"}  # the workers read and write the same cache
     return RayExecutor(address or None, threads or 1, env)
 
@@ -351,12 +384,17 @@ def make_executor(workers: str | int | None, executor: str | None, threads: int 
 @dataclass
 class Failure:
     """A task that failed twice (its first error was retried): what went wrong, in words and in full."""
+
     error: str
     details: str = ""
 
 
-def settle(futures: dict[Any, Future], resubmit: Callable[[Any], Future], retries: int = RETRIES,
-           on_retry: Callable[[Any, str], None] = lambda key, error: None) -> Iterator[tuple[Any, Any]]:
+def settle(
+    futures: dict[Any, Future],
+    resubmit: Callable[[Any], Future],
+    retries: int = RETRIES,
+    on_retry: Callable[[Any, str], None] = lambda key, error: None,
+) -> Iterator[tuple[Any, Any]]:
     """(key, result) for every task as it finishes; a task that fails is submitted again ``retries`` times (and
     ``on_retry`` told), then given as (key, Failure). An error the user must fix (FwError) is not retried: it stops
     the command."""

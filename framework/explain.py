@@ -8,6 +8,7 @@ its features into the episode's (otherwise fixed) feature sequence before the re
 model; so the map shows where in *that* frame the evidence for the episode's class lies. This works
 for a frozen CNN (its features come from the cache otherwise) and for one trained with the model.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -31,19 +32,25 @@ def _cam_stream(pipe: Any) -> tuple[str, GradCam]:
         if cams and cams[-1] is not None:
             return name, cams[-1]
         if any(c is not None for c in cams):
-            raise FwError(f"stream '{name}': Grad-CAM needs the frame encoder to be the last fixed encoder of its chain")
+            raise FwError(
+                f"stream '{name}': Grad-CAM needs the frame encoder to be the last fixed encoder of its chain"
+            )
         if plan.neural and not fit:
             from .model import members
+
             make = optional(plan.neural[0].make(), "gradcam")
             cams = [make(m.chains[name][0]) for m in members(pipe.model)]
             if cams[0] is not None:  # an ensemble's CNNs: Grad-CAM averages the maps of every member's layer
                 return name, cams[0] if len(cams) == 1 else dataclasses.replace(cams[0], layer=[c.layer for c in cams])
-    raise FwError("no stream of this model has an encoder that supports Grad-CAM (a frame CNN such as resnet18): "
-                  "Grad-CAM has nothing to look at")
+    raise FwError(
+        "no stream of this model has an encoder that supports Grad-CAM (a frame CNN such as resnet18): "
+        "Grad-CAM has nothing to look at"
+    )
 
 
 def _single_inputs(pipe: Any, episode: Any) -> dict[str, Any]:
     from .batches import EpisodeData, collate
+
     feats = pipe.features([episode])
     data = EpisodeData(feats, [0])
     return collate([data[0]])["inputs"]
@@ -59,7 +66,7 @@ class OneFrame(nn.Module):
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         row = self.encode(image)  # 1 x D
         x, mask = self.inputs[self.stream]
-        x = torch.cat([x[:, :self.index], row[:, None].to(x.dtype), x[:, self.index + 1:]], dim=1)
+        x = torch.cat([x[:, : self.index], row[:, None].to(x.dtype), x[:, self.index + 1 :]], dim=1)
         logits = self.model({**self.inputs, self.stream: (x, mask)})
         return logits.mean(dim=1) if logits.ndim == 3 else logits  # a per-step head: the mean over the steps
 
@@ -67,6 +74,7 @@ class OneFrame(nn.Module):
 def _attention(pipe: Any, stream: str) -> np.ndarray | None:
     """The attention over the frames of the last episode the model read (an ensemble's: its members' mean)."""
     from .model import members
+
     found = []
     for model in members(pipe.model):
         for module in model.chains[stream].modules():
@@ -85,6 +93,7 @@ def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int =
     from pytorch_grad_cam.utils.model_targets import ClassifierOutputTarget
 
     from .report import _plt
+
     if pipe.model is None:
         raise FwError("Grad-CAM needs a neural model; this pipeline's head is fitted without gradients")
     stream, cam_spec = _cam_stream(pipe)
@@ -116,7 +125,7 @@ def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int =
         overlays = []
         for k, index in enumerate(picks):
             wrapper = OneFrame(pipe.model, inputs, stream, index, encode)
-            image = torch.from_numpy(pixels[k:k + 1]).requires_grad_(True)
+            image = torch.from_numpy(pixels[k : k + 1]).requires_grad_(True)
             layers = cam_spec.layer if isinstance(cam_spec.layer, list) else [cam_spec.layer]
             with GradCAM(model=wrapper, target_layers=layers) as cam:
                 heat = cam(input_tensor=image, targets=[ClassifierOutputTarget(pred)])[0]
@@ -132,15 +141,20 @@ def explain_episodes(pipe: Any, episodes: list[Any], folder: Path, frames: int =
             for ax in axes[:, col]:
                 ax.axis("off")
         true = f"true {episode.label}, " if episode.label in pipe.index else ""
-        fig.suptitle(f"Grad-CAM of episode {episode.id} ({true}predicted {pipe.classes[pred]}, "
-                     f"p = {float(probs[0, pred]):.2f})", fontsize=10)
+        fig.suptitle(
+            f"Grad-CAM of episode {episode.id} ({true}predicted {pipe.classes[pred]}, p = {float(probs[0, pred]):.2f})",
+            fontsize=10,
+        )
         fig.tight_layout()
         path = folder / f"gradcam_{_safe(episode.id)}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
         written.append(path)
-        np.savez(folder / f"gradcam_{_safe(episode.id)}.npz", frames=np.array(picks),
-                 heatmaps=np.stack([h for *_, h in overlays]))
+        np.savez(
+            folder / f"gradcam_{_safe(episode.id)}.npz",
+            frames=np.array(picks),
+            heatmaps=np.stack([h for *_, h in overlays]),
+        )
         if attention is not None and len(attention) == n:
             fig, ax = plt.subplots(figsize=(7, 3))
             ax.bar(times, attention, width=0.8 * (np.median(np.diff(times)) if n > 1 else 0.1), color="#4c72b0")

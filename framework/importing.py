@@ -6,6 +6,7 @@ An importer is a component of kind ``importer`` (the ``Importer`` interface of
 as it was. What an importer changed on the way (``meta['import_notes']``: channels folded, audio resampled)
 is told through ``notes`` — nothing half-written.
 """
+
 from __future__ import annotations
 
 import csv
@@ -30,6 +31,7 @@ def load_map(path: Path, model: type[BaseModel]) -> Any:
     """An importer's YAML map file (rosbag topics, HDF5 arrays) as ``model``, read within fw's YAML bounds
     (as a study file is): a missing file, bad YAML or a wrong field is one DataError line per mistake."""
     from .studyfile import parse_yaml, study_error, yaml_problem
+
     if not path.is_file():
         raise DataError(f"map file {path} not found")
     try:
@@ -56,12 +58,15 @@ class LabelRow:
 def needs(module: str, what: str) -> Any:
     """``module`` imported, for ``what``; installed without fw's ``import`` extra, one line saying how to add it."""
     import importlib
+
     try:
         return importlib.import_module(module)
     except ImportError:
         package = module.split(".")[0]
-        raise DataError(f"{what} needs the package '{PACKAGES.get(package, package)}', which is not installed: "
-                        "pip install 'fw[import]'") from None
+        raise DataError(
+            f"{what} needs the package '{PACKAGES.get(package, package)}', which is not installed: "
+            "pip install 'fw[import]'"
+        ) from None
 
 
 PACKAGES = {"av": "av (PyAV)", "rosbags": "rosbags", "h5py": "h5py", "pyarrow": "pyarrow"}
@@ -91,8 +96,10 @@ def read_labels(path: Path, keys: tuple[str, ...], need_label: bool = True) -> l
         reader = csv.DictReader(f)
         header = [h.strip() for h in reader.fieldnames or [] if h]
         if "label" not in header:
-            raise DataError(f"{path.name}: needs a header line with a 'label' column and one of {', '.join(keys)} "
-                            f"(it has: {', '.join(header) or 'nothing'})")
+            raise DataError(
+                f"{path.name}: needs a header line with a 'label' column and one of {', '.join(keys)} "
+                f"(it has: {', '.join(header) or 'nothing'})"
+            )
         out = []
         for n, raw in enumerate(reader, 2):
             cells = {k.strip(): (v or "").strip() for k, v in raw.items() if k and isinstance(v, (str, type(None)))}
@@ -111,8 +118,14 @@ def episode_id(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", text).strip("-.") or "episode"
 
 
-def import_episodes(out: Path, episodes: Iterable[Episode], safe_class: str, source: str,
-                    notes: Callable[[str], None] | None = None, classes: Iterable[str] = ()) -> list[str]:
+def import_episodes(
+    out: Path,
+    episodes: Iterable[Episode],
+    safe_class: str,
+    source: str,
+    notes: Callable[[str], None] | None = None,
+    classes: Iterable[str] = (),
+) -> list[str]:
     """Write every episode into the data set at ``out`` (created or extended); all or nothing. ``classes``: the
     order of the classes the recordings declare (the labels the episodes bring follow them).
 
@@ -134,9 +147,11 @@ def import_episodes(out: Path, episodes: Iterable[Episode], safe_class: str, sou
             if streams is None:
                 streams, where = set(ep.streams), f"episode '{ep.id}', imported before it, has"
             elif set(ep.streams) != streams:  # fw data check would call the episodes without a stream bad
-                raise DataError(f"episode '{ep.id}' has the streams {', '.join(sorted(ep.streams))}; {where} "
-                                f"{', '.join(sorted(streams))}: every episode of a set has the same streams (import "
-                                "into another folder, or choose the same cameras and streams)")
+                raise DataError(
+                    f"episode '{ep.id}' has the streams {', '.join(sorted(ep.streams))}; {where} "
+                    f"{', '.join(sorted(streams))}: every episode of a set has the same streams (import "
+                    "into another folder, or choose the same cameras and streams)"
+                )
             if ep.id in taken or ep.id in written:
                 raise DataError(f"episode '{ep.id}' is already in {out}; give it another id")
             writer.add(ep)

@@ -8,6 +8,7 @@ a recording file (``.rrd``) written as it goes, opened later with ``rerun FILE.r
 rerun-sdk is an optional dependency (``pip install -e '.[rerun]'``; its wheel, the viewer included, is about
 190 MB): fw does not import it unless asked.
 """
+
 from __future__ import annotations
 
 import os
@@ -24,8 +25,10 @@ def _rerun() -> Any:
     try:
         import rerun
     except ImportError:
-        raise FwError("fw monitor --rerun needs the package rerun-sdk: pip install -e '.[rerun]' "
-                      "(about 190 MB with its viewer), or leave --rerun out") from None
+        raise FwError(
+            "fw monitor --rerun needs the package rerun-sdk: pip install -e '.[rerun]' "
+            "(about 190 MB with its viewer), or leave --rerun out"
+        ) from None
     return rerun
 
 
@@ -38,8 +41,10 @@ class RerunView:
         self.rec = rr.RecordingStream("fw-monitor", recording_id=episode)
         if target == "spawn":
             if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                raise FwError("fw monitor --rerun spawn: this machine has no display for the viewer; write a "
-                              "recording instead (--rerun watch.rrd) and open it with `rerun watch.rrd` elsewhere")
+                raise FwError(
+                    "fw monitor --rerun spawn: this machine has no display for the viewer; write a "
+                    "recording instead (--rerun watch.rrd) and open it with `rerun watch.rrd` elsewhere"
+                )
             self.rec.spawn()
             self.path: Path | None = None
         else:

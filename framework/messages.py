@@ -5,6 +5,7 @@ known about it. :func:`episode_messages` replays a recorded episode as messages,
 messages of a tick back into the short stream an encoder's ``transform`` takes, and :func:`history` the messages so
 far into an episode (what the identifier labels at a detection).
 """
+
 from __future__ import annotations
 
 import heapq
@@ -14,6 +15,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from .episodes import Episode, Stream, storage_of
+
 
 @dataclass
 class Message:
@@ -47,9 +49,11 @@ class LiveEpisode:
     halt: Callable[[float], dict[str, Any]] | None = None
 
 
-def episode_messages(episode: Episode, modalities: list[str] | None = None, audio_chunk_s: float = 0.05,
-                     until: float | None = None) -> Iterator[Message]:
+def episode_messages(
+    episode: Episode, modalities: list[str] | None = None, audio_chunk_s: float = 0.05, until: float | None = None
+) -> Iterator[Message]:
     """The streams of a recorded episode as messages in time order (audio in chunks of ``audio_chunk_s``)."""
+
     def one(stream: Stream) -> Iterator[Message]:
         kind = storage_of(stream.modality)
         times = np.asarray(stream.times, dtype=np.float64)
@@ -59,7 +63,7 @@ def episode_messages(episode: Episode, modalities: list[str] | None = None, audi
             n = max(1, int(round(audio_chunk_s * rate)))
             start = float(times[0]) if len(times) else 0.0
             for i in range(0, len(samples), n):
-                chunk = samples[i:i + n]
+                chunk = samples[i : i + n]
                 first = start + i / rate
                 yield Message(first + len(chunk) / rate, stream.modality, chunk, rate=rate, start=first)
             return
@@ -83,12 +87,17 @@ def chunk_stream(modality: str, messages: list[Message]) -> Stream:
     if kind == "wav":
         rate = messages[0].rate or 16000.0
         samples = np.concatenate([np.asarray(m.data, dtype=np.float32) for m in messages])
-        return Stream.audio(samples, rate, start=messages[0].start if messages[0].start is not None else 0.0,
-                            modality=modality)
+        return Stream.audio(
+            samples, rate, start=messages[0].start if messages[0].start is not None else 0.0, modality=modality
+        )
     times = np.array([m.t for m in messages], dtype=np.float64)
     if kind == "table":
-        return Stream(modality, times, np.stack([np.asarray(m.data, dtype=np.float64).reshape(-1) for m in messages]),
-                      columns=messages[0].columns)
+        return Stream(
+            modality,
+            times,
+            np.stack([np.asarray(m.data, dtype=np.float64).reshape(-1) for m in messages]),
+            columns=messages[0].columns,
+        )
     return Stream(modality, times, [m.data for m in messages])
 
 
@@ -96,12 +105,20 @@ def join_streams(chunks: list[Stream]) -> Stream:
     first = chunks[0]
     kind = storage_of(first.modality)
     if kind == "wav":
-        return Stream.audio(np.concatenate([np.asarray(c.data, np.float32) for c in chunks]), first.rate or 16000,
-                            start=float(first.times[0]) if len(first.times) else 0.0, modality=first.modality)
+        return Stream.audio(
+            np.concatenate([np.asarray(c.data, np.float32) for c in chunks]),
+            first.rate or 16000,
+            start=float(first.times[0]) if len(first.times) else 0.0,
+            modality=first.modality,
+        )
     times = np.concatenate([np.asarray(c.times, np.float64) for c in chunks])
     if kind == "table":
-        return Stream(first.modality, times, np.concatenate([np.asarray(c.data).reshape(len(c.times), -1)
-                                                             for c in chunks]), columns=first.columns)
+        return Stream(
+            first.modality,
+            times,
+            np.concatenate([np.asarray(c.data).reshape(len(c.times), -1) for c in chunks]),
+            columns=first.columns,
+        )
     return Stream(first.modality, times, [x for c in chunks for x in c.data])
 
 
@@ -149,12 +166,16 @@ def check_message(msg: Message, last_t: float) -> str | None:
     if not isinstance(msg, Message):
         return f"the source gave a {type(msg).__name__}, not a Message"
     if not np.isfinite(msg.t) or msg.t < last_t - 1e-9:
-        return (f"a '{msg.modality}' message at t = {msg.t} s after one at {last_t:.4f} s: messages must come in time "
-                "order, at finite times")
+        return (
+            f"a '{msg.modality}' message at t = {msg.t} s after one at {last_t:.4f} s: messages must come in time "
+            "order, at finite times"
+        )
     if msg.t - last_t > MAX_GAP_S:
-        return (f"a '{msg.modality}' message at t = {msg.t:.6g} s, {msg.t - last_t:.6g} s after the one before (at "
-                f"{last_t:.4f} s): times are seconds from the episode start, with gaps of at most {MAX_GAP_S:g} s (a "
-                "clock in nanoseconds, or the wall clock's seconds since 1970?)")
+        return (
+            f"a '{msg.modality}' message at t = {msg.t:.6g} s, {msg.t - last_t:.6g} s after the one before (at "
+            f"{last_t:.4f} s): times are seconds from the episode start, with gaps of at most {MAX_GAP_S:g} s (a "
+            "clock in nanoseconds, or the wall clock's seconds since 1970?)"
+        )
     kind = storage_of(msg.modality)
     if kind in ("table", "wav"):
         try:
@@ -167,12 +188,18 @@ def check_message(msg: Message, last_t: float) -> str | None:
             bad = values[~np.isfinite(values)].ravel()[0]
             return f"the '{msg.modality}' reading at {msg.t:.4f} s holds {bad} (a non-finite value)"
         if np.abs(values).max() > FLOAT32_MAX:
-            return (f"the '{msg.modality}' reading at {msg.t:.4f} s holds {np.abs(values).max():.6g}, beyond the "
-                    "float32 range fw computes in")
+            return (
+                f"the '{msg.modality}' reading at {msg.t:.4f} s holds {np.abs(values).max():.6g}, beyond the "
+                "float32 range fw computes in"
+            )
     elif kind == "images":
         frame = msg.data
-        if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or frame.size == 0 or \
-                (frame.ndim == 3 and frame.shape[2] not in (1, 3, 4)):
+        if (
+            not isinstance(frame, np.ndarray)
+            or frame.ndim not in (2, 3)
+            or frame.size == 0
+            or (frame.ndim == 3 and frame.shape[2] not in (1, 3, 4))
+        ):
             shape = getattr(frame, "shape", None)
             return f"the '{msg.modality}' frame at {msg.t:.4f} s is not an image (got {type(frame).__name__} {shape})"
     return None

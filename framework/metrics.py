@@ -1,5 +1,6 @@
 """Scores as in the thesis: weighted and per-class precision, recall and F-score, the normalised
 confusion matrix, mean +- std over seeds, at state (every step) and case (episode) level."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -17,11 +18,16 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray, classes: list[str]) -> dict[s
     with np.errstate(invalid="ignore", divide="ignore"):
         cm_norm = np.nan_to_num(cm / cm.sum(axis=1, keepdims=True))
     return {
-        "precision_weighted": float(pw), "recall_weighted": float(rw), "f1_weighted": float(fw),
+        "precision_weighted": float(pw),
+        "recall_weighted": float(rw),
+        "f1_weighted": float(fw),
         "accuracy": float(np.mean(np.asarray(y_true) == np.asarray(y_pred))) if len(y_true) else 0.0,
-        "per_class": {c: {"precision": float(p[i]), "recall": float(r[i]), "f1": float(f[i]), "support": int(support[i])}
-                      for i, c in enumerate(classes)},
-        "confusion": cm.astype(int).tolist(), "confusion_normalized": cm_norm.tolist(),
+        "per_class": {
+            c: {"precision": float(p[i]), "recall": float(r[i]), "f1": float(f[i]), "support": int(support[i])}
+            for i, c in enumerate(classes)
+        },
+        "confusion": cm.astype(int).tolist(),
+        "confusion_normalized": cm_norm.tolist(),
     }
 
 
@@ -29,8 +35,11 @@ def evaluate(predictions: list[Any], classes: list[str]) -> dict[str, dict[str, 
     """Case-level scores, and state-level ones when the head labels steps."""
     out = {"case": scores(np.array([p.true for p in predictions]), np.array([p.pred for p in predictions]), classes)}
     if predictions and predictions[0].step_pred is not None:
-        out["state"] = scores(np.concatenate([p.step_true for p in predictions]),
-                              np.concatenate([p.step_pred for p in predictions]), classes)
+        out["state"] = scores(
+            np.concatenate([p.step_true for p in predictions]),
+            np.concatenate([p.step_pred for p in predictions]),
+            classes,
+        )
         for i, c in enumerate(classes):  # Table 5.1's last row: the mean length of the sequences of each class
             lengths = [len(p.step_pred) for p in predictions if p.true == i]
             out["state"]["per_class"][c]["mean_steps"] = float(np.mean(lengths)) if lengths else float("nan")
@@ -102,20 +111,30 @@ def aggregate(per_split: list[dict[str, dict[str, Any]]], classes: list[str]) ->
     out: dict[str, Any] = {}
     for level in levels(per_split[0]):
         runs = [r[level] for r in per_split]
-        summary = {k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
-                   for k in SUMMARY_KEYS}
+        summary = {
+            k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
+            for k in SUMMARY_KEYS
+        }
         # a class held out of training (an unknown anomaly) has no identification score in its splits
         scored = [c for c in classes if any(c in r["per_class"] for r in runs)]
-        per_class = {c: {m: mean_std([r["per_class"][c][m] for r in runs if c in r["per_class"]])
-                         for m in ("precision", "recall", "f1")} for c in scored}
+        per_class = {
+            c: {
+                m: mean_std([r["per_class"][c][m] for r in runs if c in r["per_class"]])
+                for m in ("precision", "recall", "f1")
+            }
+            for c in scored
+        }
         for c in scored:
             lengths = [r["per_class"][c]["mean_steps"] for r in runs if "mean_steps" in r["per_class"].get(c, {})]
             lengths = [v for v in lengths if not np.isnan(v)]
             if lengths:
                 per_class[c]["mean_steps"] = mean_std(lengths)
-        out[level] = {**summary, "per_class": per_class,
-                      "confusion_normalized": np.mean([r["confusion_normalized"] for r in runs], axis=0).tolist(),
-                      "confusion": np.sum([r["confusion"] for r in runs], axis=0).astype(int).tolist()}
+        out[level] = {
+            **summary,
+            "per_class": per_class,
+            "confusion_normalized": np.mean([r["confusion_normalized"] for r in runs], axis=0).tolist(),
+            "confusion": np.sum([r["confusion"] for r in runs], axis=0).astype(int).tolist(),
+        }
     return out
 
 
@@ -130,11 +149,16 @@ def paired_test(a: list[float], b: list[float]) -> dict[str, Any]:
     d = np.asarray(a, float) - np.asarray(b, float)
     n = len(d)
     nonzero = d[d != 0]
-    out: dict[str, Any] = {"test": PAIRED_TEST, "n": n, "delta": float(np.mean(d)) if n else 0.0,
-                           "p_min": 2.0 / 2 ** max(len(nonzero), 1)}
+    out: dict[str, Any] = {
+        "test": PAIRED_TEST,
+        "n": n,
+        "delta": float(np.mean(d)) if n else 0.0,
+        "p_min": 2.0 / 2 ** max(len(nonzero), 1),
+    }
     if len(nonzero) == 0:
         return {**out, "p": 1.0, "effect": 0.0}
     from scipy.stats import rankdata, wilcoxon
+
     ranks = rankdata(np.abs(nonzero))
     plus, minus = ranks[nonzero > 0].sum(), ranks[nonzero < 0].sum()
     p = float(wilcoxon(nonzero, zero_method="wilcox", alternative="two-sided").pvalue)
@@ -189,14 +213,21 @@ def online_table(online: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
         early = [r for r in alarmed if r["onset"] is not None and r["detected_at"] < r["onset"] - 1e-9]
         det = [r for r in alarmed if r not in early]
         timed = [r["detected_at"] - r["onset"] for r in det if r["onset"] is not None]
-        err = [abs(r["estimated_onset"] - r["onset"]) for r in det if r["onset"] is not None and
-               r["estimated_onset"] is not None]
+        err = [
+            abs(r["estimated_onset"] - r["onset"])
+            for r in det
+            if r["onset"] is not None and r["estimated_onset"] is not None
+        ]
         nan = float("nan")
-        return {"episodes": len(subset), "detected": len(det), "early": len(early),
-                "delay_median_s": float(np.median(timed)) if timed else nan,
-                "delay_p90_s": float(np.percentile(timed, 90)) if timed else nan,
-                "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else nan,
-                "onset_error_s": float(np.mean(err)) if err else nan}
+        return {
+            "episodes": len(subset),
+            "detected": len(det),
+            "early": len(early),
+            "delay_median_s": float(np.median(timed)) if timed else nan,
+            "delay_p90_s": float(np.percentile(timed, 90)) if timed else nan,
+            "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else nan,
+            "onset_error_s": float(np.mean(err)) if err else nan,
+        }
 
     table = {c: line([r for r in rows if r["true"] == c]) for c in anomaly_classes}
     table["all anomalies"] = line([r for r in rows if r["true"] in anomaly_classes])
@@ -226,8 +257,9 @@ def fpr_at_tpr(scores_known: np.ndarray, scores_unknown: np.ndarray, tpr: float 
     return float(np.mean(b >= threshold))
 
 
-def unknown_metrics(scores: dict[str, np.ndarray], is_unknown: np.ndarray,
-                    thresholds: dict[str, float] | None = None) -> dict[str, dict[str, float]]:
+def unknown_metrics(
+    scores: dict[str, np.ndarray], is_unknown: np.ndarray, thresholds: dict[str, float] | None = None
+) -> dict[str, dict[str, float]]:
     """Per score: AUROC and FPR at 95 % TPR of known versus unknown test episodes, and with the thresholds fitted
     on the training split, the shares of unknown (``tpr_at_threshold``) and known (``fpr_at_threshold``) episodes
     above them."""
@@ -251,13 +283,22 @@ def aggregate_unknown(per_split: list[dict[str, Any]]) -> dict[str, Any]:
         return {}
 
     def stats(subset: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-        return {score: {m: mean_std([r["scores"][score][m] for r in subset if not np.isnan(r["scores"][score][m])]
-                                    or [float("nan")])
-                        for m in subset[0]["scores"][score]} for score in subset[0]["scores"]}
+        return {
+            score: {
+                m: mean_std(
+                    [r["scores"][score][m] for r in subset if not np.isnan(r["scores"][score][m])] or [float("nan")]
+                )
+                for m in subset[0]["scores"][score]
+            }
+            for score in subset[0]["scores"]
+        }
 
     held = list(dict.fromkeys(r["held_out"] for r in rows))
-    return {"all": stats(rows), "per_held_out": {h: stats([r for r in rows if r["held_out"] == h]) for h in held},
-            "chosen": rows[0]["chosen"]}
+    return {
+        "all": stats(rows),
+        "per_held_out": {h: stats([r for r in rows if r["held_out"] == h]) for h in held},
+        "chosen": rows[0]["chosen"],
+    }
 
 
 # ---- simultaneous anomalies: sets of classes ---------------------------------------------------
@@ -270,13 +311,19 @@ def multilabel_scores(y_true: np.ndarray, y_pred: np.ndarray, classes: list[str]
         tp, fp, fn = int((t[:, i] & p[:, i]).sum()), int((~t[:, i] & p[:, i]).sum()), int((t[:, i] & ~p[:, i]).sum())
         prec = tp / (tp + fp) if tp + fp else 0.0
         rec = tp / (tp + fn) if tp + fn else 0.0
-        per_class[c] = {"precision": prec, "recall": rec, "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0,
-                        "support": int(t[:, i].sum())}
+        per_class[c] = {
+            "precision": prec,
+            "recall": rec,
+            "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0,
+            "support": int(t[:, i].sum()),
+        }
     present = [c for c in classes if per_class[c]["support"]]
-    return {"subset_accuracy": float(np.mean(np.all(t == p, axis=1))) if len(t) else 0.0,
-            "hamming_loss": float(np.mean(t != p)) if t.size else 0.0,
-            "f1_macro": float(np.mean([per_class[c]["f1"] for c in present])) if present else 0.0,
-            "per_class": per_class}
+    return {
+        "subset_accuracy": float(np.mean(np.all(t == p, axis=1))) if len(t) else 0.0,
+        "hamming_loss": float(np.mean(t != p)) if t.size else 0.0,
+        "f1_macro": float(np.mean([per_class[c]["f1"] for c in present])) if present else 0.0,
+        "per_class": per_class,
+    }
 
 
 def aggregate_multilabel(per_split: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
@@ -284,8 +331,9 @@ def aggregate_multilabel(per_split: list[dict[str, Any]], classes: list[str]) ->
     if not runs:
         return {}
     out: dict[str, Any] = {k: mean_std([r[k] for r in runs]) for k in ("subset_accuracy", "hamming_loss", "f1_macro")}
-    out["per_class"] = {c: {m: mean_std([r["per_class"][c][m] for r in runs]) for m in ("precision", "recall", "f1")}
-                        for c in classes}
+    out["per_class"] = {
+        c: {m: mean_std([r["per_class"][c][m] for r in runs]) for m in ("precision", "recall", "f1")} for c in classes
+    }
     for part in ("combined", "single"):  # the same scores on the episodes with two anomalies / with one label
         sub = [r[part] for r in runs if r.get(part)]
         if sub:

@@ -3,6 +3,7 @@ they answer (class probabilities, logits and embeddings).
 
 Generic over components: it wires whatever modules the encoders, fusion and head build.
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable
@@ -18,8 +19,17 @@ from .contract import Features
 class ComposedModel(nn.Module):
     """Per-stream trainable encoders -> (module fusion) -> head, like TorchMultimodal's LateFusion."""
 
-    def __init__(self, dims: dict[str, int], kinds: dict[str, str], neural: dict[str, list[Any]],
-                 fusion: Any, head: Any, n_classes: int, steps: bool, stream_heads: bool = False):
+    def __init__(
+        self,
+        dims: dict[str, int],
+        kinds: dict[str, str],
+        neural: dict[str, list[Any]],
+        fusion: Any,
+        head: Any,
+        n_classes: int,
+        steps: bool,
+        stream_heads: bool = False,
+    ):
         super().__init__()
         self.chains = nn.ModuleDict()
         out_dims = {}
@@ -35,14 +45,16 @@ class ComposedModel(nn.Module):
         head_in = self.fusion.out_dim if self.fusion is not None else next(iter(out_dims.values()))
         self.head = head.build(head_in, n_classes, steps)
         # train.stream_loss: a linear classifier on each stream's vector, trained beside the head, never answering
-        self.stream_heads = nn.ModuleDict({n: nn.Linear(d, n_classes) for n, d in out_dims.items()}) \
-            if stream_heads else None
+        self.stream_heads = (
+            nn.ModuleDict({n: nn.Linear(d, n_classes) for n, d in out_dims.items()}) if stream_heads else None
+        )
 
     def forward(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> torch.Tensor:
         return self.head(*self.head_input(inputs))
 
-    def forward_streams(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
-                        ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def forward_streams(
+        self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The head's logits and, with stream heads, each stream's own classifier's logits (one pass)."""
         outs = self.stream_outputs(inputs)
         logits = self.head(*self.fused(outs))
@@ -50,18 +62,23 @@ class ComposedModel(nn.Module):
             return logits, {}
         return logits, {n: self.stream_heads[n](x) for n, (x, _) in outs.items()}
 
-    def head_input(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def head_input(
+        self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the head reads: the fused features (x, mask)."""
         return self.fused(self.stream_outputs(inputs))
 
-    def fused(self, outs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def fused(
+        self, outs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self.fusion is not None:
             return self.fusion({n: x for n, (x, _) in outs.items()}), None
         ((x, mask),) = outs.values()
         return x, mask
 
-    def stream_outputs(self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
-                       ) -> dict[str, tuple[torch.Tensor, torch.Tensor | None]]:
+    def stream_outputs(
+        self, inputs: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+    ) -> dict[str, tuple[torch.Tensor, torch.Tensor | None]]:
         """Each stream's chain's output (x, mask)."""
         outs = {}
         for name, chain in self.chains.items():
@@ -94,8 +111,9 @@ def combine(outs: torch.Tensor, sigmoid: bool) -> torch.Tensor:
     class' mean probability."""
     if sigmoid:
         return torch.logit(torch.sigmoid(outs).mean(0), eps=1e-6)
-    return torch.log(torch.softmax(outs, dim=-1).mean(0).clamp_min(1e-12)) + \
-        torch.logsumexp(outs, dim=-1, keepdim=True).mean(0)
+    return torch.log(torch.softmax(outs, dim=-1).mean(0).clamp_min(1e-12)) + torch.logsumexp(
+        outs, dim=-1, keepdim=True
+    ).mean(0)
 
 
 def members(model: nn.Module) -> list[nn.Module]:
@@ -103,8 +121,9 @@ def members(model: nn.Module) -> list[nn.Module]:
     return list(model.members) if isinstance(model, Ensemble) else [model]
 
 
-def predict_model(model: nn.Module, feats: dict[str, list[Features]], steps: bool,
-                  sigmoid: bool = False) -> list[np.ndarray]:
+def predict_model(
+    model: nn.Module, feats: dict[str, list[Features]], steps: bool, sigmoid: bool = False
+) -> list[np.ndarray]:
     """Class probabilities of every episode: T x C (its valid steps) when ``steps``, else C; with ``sigmoid`` each
     class' own probability (multi-label heads), else the softmax."""
     n = len(next(iter(feats.values())))
@@ -117,14 +136,18 @@ def predict_model(model: nn.Module, feats: dict[str, list[Features]], steps: boo
             probs = (torch.sigmoid(logits) if sigmoid else torch.softmax(logits, dim=-1)).numpy()
             if steps:
                 lengths = batch["lengths"].numpy()
-                out.extend(probs[i, :lengths[i]] for i in range(len(probs)))
+                out.extend(probs[i, : lengths[i]] for i in range(len(probs)))
             else:
                 out.extend(probs)
     return out
 
 
-def model_outputs(model: nn.Module, feats: dict[str, list[Features]], steps: bool,
-                  embedding: Callable[[Any, torch.Tensor, torch.Tensor | None], torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
+def model_outputs(
+    model: nn.Module,
+    feats: dict[str, list[Features]],
+    steps: bool,
+    embedding: Callable[[Any, torch.Tensor, torch.Tensor | None], torch.Tensor],
+) -> tuple[np.ndarray, np.ndarray]:
     """Every episode's logits (N x C; a per-step head's averaged over its valid steps) and its embedding (N x D, from
     the head component's ``embedding``): what the unknown-anomaly scores read."""
     if isinstance(model, Ensemble):  # the ensemble's logits; the members' embeddings side by side

@@ -7,6 +7,7 @@ identifier labels the history up to that tick (the most probable anomaly class),
 is asked to stop the robot (``halt``, where it has one) and the monitor stops. :func:`timeline_png` draws the tick
 rows, :func:`write_log` stores them (JSONL) with the summary.
 """
+
 from __future__ import annotations
 
 import json
@@ -28,20 +29,32 @@ class OnlineSettings:
     tick: float = 0.1
     threshold: float = 0.8
     persistence: int = 3
-    background_lag: float = 0.2  # s a background encoder (a frame CNN) may take before the decision needs it; 0: on the tick
-    background_wait: bool = True  # a tick waits for the background features due (False: takes what is ready, never waits)
+    background_lag: float = (
+        0.2  # s a background encoder (a frame CNN) may take before the decision needs it; 0: on the tick
+    )
+    background_wait: bool = (
+        True  # a tick waits for the background features due (False: takes what is ready, never waits)
+    )
 
 
 def rule_detection(pipe: Any, settings: OnlineSettings) -> Any:
     """A study without ``detect:``: the ``probability-rule`` detector with the settings' threshold and persistence."""
     from .detection import FittedDetection
     from .registry import load_registry
+
     registry = load_registry()
-    rule = registry.build("detector", "probability-rule", {"threshold": settings.threshold,
-                                                           "persistence": settings.persistence})
+    rule = registry.build(
+        "detector", "probability-rule", {"threshold": settings.threshold, "persistence": settings.persistence}
+    )
     rule.bind(pipe.classes, pipe.safe_class)
-    return FittedDetection("probability-rule", rule, "probabilities", settings.tick, settings.threshold,
-                           {"method": "own", "false_alarms": None})
+    return FittedDetection(
+        "probability-rule",
+        rule,
+        "probabilities",
+        settings.tick,
+        settings.threshold,
+        {"method": "own", "false_alarms": None},
+    )
 
 
 def _anomaly_class(probs: np.ndarray, safe: int | None) -> int:
@@ -59,25 +72,36 @@ def identify(pipe: Any, episode: Any) -> tuple[np.ndarray, float | None]:
     probs = np.asarray(pred.probs, dtype=np.float64)
     onset = None
     if pred.step_pred is not None and pred.step_times is not None:
-        onset = onset_of(np.asarray(pred.step_times), np.asarray(pred.step_pred), _anomaly_class(probs, pipe.index.get(
-            pipe.safe_class)))
+        onset = onset_of(
+            np.asarray(pred.step_times),
+            np.asarray(pred.step_pred),
+            _anomaly_class(probs, pipe.index.get(pipe.safe_class)),
+        )
     return probs, onset
 
 
 def _finite(probs: Any, t: float, episode: str) -> Any:
     """The model's class probabilities, checked: a NaN or infinite one never becomes a decision."""
     if probs is not None and not np.isfinite(np.asarray(probs, dtype=np.float64)).all():
-        raise ComponentError(f"{episode}: the model's class probabilities at {t:.2f} s are not finite (NaN or "
-                             "infinite): the monitor stops without a decision (check the components' outputs on this "
-                             "stream)")
+        raise ComponentError(
+            f"{episode}: the model's class probabilities at {t:.2f} s are not finite (NaN or "
+            "infinite): the monitor stops without a decision (check the components' outputs on this "
+            "stream)"
+        )
     return probs
 
 
-def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_detection: bool = True,
-               speed: float | None = None, window: int | None = None,
-               on_tick: Callable[[dict[str, Any]], None] | None = None,
-               on_message: Callable[[Message], None] | None = None,
-               on_detect: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def run_online(
+    pipe: Any,
+    live: LiveEpisode,
+    settings: OnlineSettings,
+    stop_at_detection: bool = True,
+    speed: float | None = None,
+    window: int | None = None,
+    on_tick: Callable[[dict[str, Any]], None] | None = None,
+    on_message: Callable[[Message], None] | None = None,
+    on_detect: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Algorithm 1 over one live episode. Returns the tick rows and the summary (``ticks``, ``summary``).
     ``on_tick`` sees every tick's row, ``on_message`` every message as it arrives (a live view), ``on_detect`` the
     detection (class, time, episode) the moment it happens (``fw monitor --on-detect``)."""
@@ -130,21 +154,28 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                 current = at_probs
             found = _anomaly_class(at_probs, safe) if at_probs is not None else None
             est = watch.onset() if onset is None and session is None else onset
-            detection = {"t": t, "class": classes[found] if found is not None else None, "onset": est, "score": score,
-                         "probs": None if at_probs is None else
-                         {c: round(float(p), 5) for c, p in zip(classes, at_probs)}}
+            detection = {
+                "t": t,
+                "class": classes[found] if found is not None else None,
+                "onset": est,
+                "score": score,
+                "probs": None if at_probs is None else {c: round(float(p), 5) for c, p in zip(classes, at_probs)},
+            }
             if problem:
                 detection["identify_error"] = problem
             if session is None:
                 detection["identify_ms"] = round((time.perf_counter() - t_id) * 1000, 3)
         latency, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        row: dict[str, Any] = {"t": round(t, 4), "probs": None if probs is None else
-                               {c: round(float(p), 5) for c, p in zip(classes, probs)},
-                               "score": None if not np.isfinite(score) else round(score, 6),
-                               "detected": detection is not None,
-                               "class": classes[int(np.argmax(probs))] if probs is not None else None,
-                               "steps": steps, "latency_ms": round(latency * 1000, 3),
-                               "cpu_ms": round(cpu * 1000, 3)}
+        row: dict[str, Any] = {
+            "t": round(t, 4),
+            "probs": None if probs is None else {c: round(float(p), 5) for c, p in zip(classes, probs)},
+            "score": None if not np.isfinite(score) else round(score, 6),
+            "detected": detection is not None,
+            "class": classes[int(np.argmax(probs))] if probs is not None else None,
+            "steps": steps,
+            "latency_ms": round(latency * 1000, 3),
+            "cpu_ms": round(cpu * 1000, 3),
+        }
         if session is not None and session.background:  # the workers' CPU for the features taken back, the wait
             cpu_ms, wait_ms = session.take_background_ms()
             row["background_cpu_ms"], row["wait_ms"] = round(cpu_ms, 3), round(wait_ms, 3)
@@ -178,15 +209,18 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
             except FwError:
                 raise
             except Exception as exc:
-                raise DataError(f"{live.id}: the source failed after {last_t:.2f} s: {type(exc).__name__}: "
-                                f"{exc}".splitlines()[0]) from None
+                raise DataError(
+                    f"{live.id}: the source failed after {last_t:.2f} s: {type(exc).__name__}: {exc}".splitlines()[0]
+                ) from None
             problem = check_message(msg, last_t)
             if problem is None:
                 shape, first = message_shape(msg), shapes.setdefault(msg.modality, message_shape(msg))
                 if shape != first:
                     what = "reading" if len(first or ()) == 1 else "frame"
-                    problem = (f"the '{msg.modality}' {what} at {msg.t:.4f} s has shape {shape}, the first one had "
-                               f"{first}: every {what} of a stream has the same")
+                    problem = (
+                        f"the '{msg.modality}' {what} at {msg.t:.4f} s has shape {shape}, the first one had "
+                        f"{first}: every {what} of a stream has the same"
+                    )
             if problem:
                 raise DataError(f"{live.id}: {problem}; the monitor stops (fix the source or the recording)")
             last_t = msg.t
@@ -209,9 +243,11 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
                 break
         missing = sorted(wanted - arrived)
         if missing and detection is None:  # "no anomaly" would be a claim about sensors never heard
-            raise DataError(f"{live.id}: the source sent no {', '.join(missing)} message(s) in the whole episode, and "
-                            f"the model reads {', '.join(sorted(wanted))}: no decision (check the source's topics or "
-                            "the recording's streams)")
+            raise DataError(
+                f"{live.id}: the source sent no {', '.join(missing)} message(s) in the whole episode, and "
+                f"the model reads {', '.join(sorted(wanted))}: no decision (check the source's topics or "
+                "the recording's streams)"
+            )
         if decision is None and (detection is None or not stop_at_detection) and session is None:
             probs, _ = identify(pipe, history(live.id, seen)) if any(seen.values()) else (None, None)
             probs = _finite(probs, rows[-1]["t"] if rows else 0.0, live.id)
@@ -222,23 +258,34 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
             session.close()
         live.close()
     if decision is None:  # stopped at the detection: the decision is the detection
-        decision = {"pred": classes.index(detection["class"]) if detection and detection["class"] else (safe or 0),
-                    "probs": current if current is not None else None}
+        decision = {
+            "pred": classes.index(detection["class"]) if detection and detection["class"] else (safe or 0),
+            "probs": current if current is not None else None,
+        }
     truth = live.label
     summary: dict[str, Any] = {
-        "episode": live.id, "detected": detection is not None,
+        "episode": live.id,
+        "detected": detection is not None,
         "detected_at": None if detection is None else round(detection["t"], 4),
         "class": detection["class"] if detection else classes[decision["pred"]],
         "final_class": classes[decision["pred"]],
         "onset": None if detection is None or detection["onset"] is None else round(detection["onset"], 4),
-        "true": truth, "true_onset": live.onset, "source": dict(live.meta), "ticks": len(rows),
+        "true": truth,
+        "true_onset": live.onset,
+        "source": dict(live.meta),
+        "ticks": len(rows),
         "lag_s": session.lag_s if session is not None else 0.0,
         "lags_s": session.lags if session is not None else {},
         "background": sorted(session.background) if session is not None else [],
         "detector": fitted.summary(),
-        "settings": {"tick": tick_s, "threshold": fitted.threshold, "persistence": settings.persistence,
-                     "window": window, "background_lag": settings.background_lag,
-                     "background_wait": settings.background_wait},
+        "settings": {
+            "tick": tick_s,
+            "threshold": fitted.threshold,
+            "persistence": settings.persistence,
+            "window": window,
+            "background_lag": settings.background_lag,
+            "background_wait": settings.background_wait,
+        },
     }
     if detection is not None:
         summary["score_at_detection"] = detection["score"]
@@ -251,6 +298,7 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
         summary["halted"] = halted
     if getattr(pipe, "detector", None) is not None:  # unknown anomalies: the decided tick's probabilities (msp)
         from .openset import unknown_from_probs
+
         at = list(detection["probs"].values()) if detection is not None and detection["probs"] else decision["probs"]
         if at is not None:
             summary["unknown"] = unknown_from_probs(pipe.detector, np.asarray(at, dtype=float))
@@ -264,10 +312,16 @@ def run_online(pipe: Any, live: LiveEpisode, settings: OnlineSettings, stop_at_d
             onset = onset_of(decision["step_times"], decision["step_pred"], pred_cls)
             summary["final_onset"] = None if onset is None else round(onset, 4)
     # the first tick also pays one-time set-up (lazy imports, JIT compilation, weights): reported on its own
-    latencies = np.array([r["latency_ms"] for r in rows[1:] if "identify_ms" not in r]) if len(rows) > 1 else np.zeros(1)
+    latencies = (
+        np.array([r["latency_ms"] for r in rows[1:] if "identify_ms" not in r]) if len(rows) > 1 else np.zeros(1)
+    )
     latencies = latencies if len(latencies) else np.zeros(1)
-    summary["latency_ms"] = {"p50": float(np.percentile(latencies, 50)), "p99": float(np.percentile(latencies, 99)),
-                             "max": float(latencies.max()), "first_tick": rows[0]["latency_ms"] if rows else 0.0}
+    summary["latency_ms"] = {
+        "p50": float(np.percentile(latencies, 50)),
+        "p99": float(np.percentile(latencies, 99)),
+        "max": float(latencies.max()),
+        "first_tick": rows[0]["latency_ms"] if rows else 0.0,
+    }
     return {"ticks": rows, "summary": summary, "decision": decision}
 
 
@@ -278,8 +332,10 @@ def timeline_png(rows: list[dict[str, Any]], summary: dict[str, Any], classes: l
     """The detector's score against its threshold (a detector that reads the streams) or the identifier's class
     probabilities over time (one that reads them), the detection, the estimated and the true onset, the arm's halt."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     det = summary.get("detector") or {}
     scored = det.get("reads") == "streams"
     fig, ax = plt.subplots(figsize=(9, 3.6), dpi=110)
@@ -288,8 +344,13 @@ def timeline_png(rows: list[dict[str, Any]], summary: dict[str, Any], classes: l
         t = np.array([r["t"] for r in rows if r.get("score") is not None])
         v = np.array([r["score"] for r in rows if r.get("score") is not None])
         ax.plot(t, v, color="tab:blue", lw=1.4, label=f"{det.get('detector')} score")
-        ax.axhline(threshold, color="red", lw=1.0, ls=":", label=f"threshold {threshold:.3g} (calibrated for "
-                   f"{det.get('false_alarms', 0) * 100:g} % false alarms)")
+        ax.axhline(
+            threshold,
+            color="red",
+            lw=1.0,
+            ls=":",
+            label=f"threshold {threshold:.3g} (calibrated for {det.get('false_alarms', 0) * 100:g} % false alarms)",
+        )
         ax.set_ylabel("anomaly score")
         top = max([threshold] + v.tolist()) if len(v) else threshold
         low = min([0.0] + v.tolist()) if len(v) else 0.0
@@ -304,21 +365,35 @@ def timeline_png(rows: list[dict[str, Any]], summary: dict[str, Any], classes: l
         ax.set_ylim(-0.02, 1.02)
         ax.set_ylabel("probability")
     if summary.get("true_onset") is not None:
-        ax.axvline(summary["true_onset"], color="black", ls="--", lw=1.2, label=f"true onset {summary['true_onset']:.2f} s")
+        ax.axvline(
+            summary["true_onset"], color="black", ls="--", lw=1.2, label=f"true onset {summary['true_onset']:.2f} s"
+        )
     if summary.get("detected"):
-        ax.axvline(summary["detected_at"], color="magenta", lw=2.0,
-                   label=f"detected {summary['class']} at {summary['detected_at']:.2f} s")
+        ax.axvline(
+            summary["detected_at"],
+            color="magenta",
+            lw=2.0,
+            label=f"detected {summary['class']} at {summary['detected_at']:.2f} s",
+        )
     if summary.get("onset") is not None:
         ax.axvline(summary["onset"], color="magenta", ls=":", lw=1.6, label=f"estimated onset {summary['onset']:.2f} s")
     halted = summary.get("halted")
     if halted and halted.get("halted_at") is not None:
-        ax.axvline(halted["halted_at"], color="tab:orange", lw=2.4, alpha=0.8,
-                   label=f"arm halted at {halted['halted_at']:.2f} s")
+        ax.axvline(
+            halted["halted_at"],
+            color="tab:orange",
+            lw=2.4,
+            alpha=0.8,
+            label=f"arm halted at {halted['halted_at']:.2f} s",
+        )
     ax.set_xlim(left=0.0)
     ax.set_xlabel("time in the episode (s)")
     truth = f", labelled {summary['true']}" if summary.get("true") else ""
-    ax.set_title(f"{summary['episode']}{truth}: {'detected ' + summary['class'] if summary['detected'] else 'no anomaly detected'}"
-                 f" (final decision {summary['final_class']})", fontsize=10)
+    ax.set_title(
+        f"{summary['episode']}{truth}: {'detected ' + summary['class'] if summary['detected'] else 'no anomaly detected'}"
+        f" (final decision {summary['final_class']})",
+        fontsize=10,
+    )
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -336,4 +411,3 @@ def write_log(rows: list[dict[str, Any]], summary: dict[str, Any], out: Path) ->
     doc = out / f"{summary['episode']}.summary.json"
     doc.write_text(json.dumps(summary, indent=1))
     return log, doc
-

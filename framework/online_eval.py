@@ -1,5 +1,6 @@
 """A study's ``evaluate: {online: ...}``: every test episode replayed through the monitor, and the figures a robot
 user picks a method by (detection rate, delay, false alarms, identification at the detection, earliness)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,6 +11,7 @@ import numpy as np
 from .episodes import Episode
 from .messages import LiveEpisode, episode_messages
 from .monitor import OnlineSettings, run_online
+
 
 def _prediction_at(row: dict[str, Any], at: float, classes: list[str], safe: int | None) -> int:
     """What the monitor said by time ``at``: the detected class once detected, the end-of-task decision after
@@ -25,8 +27,12 @@ def _stats(values: list[float]) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
     if len(v) == 0:
         return {"mean": float("nan"), "median": float("nan"), "p90": float("nan"), "n": 0}
-    return {"mean": float(v.mean()), "median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
-            "n": int(len(v))}
+    return {
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "n": int(len(v)),
+    }
 
 
 def tick_auroc(rows: list[dict[str, Any]]) -> float:
@@ -42,6 +48,7 @@ def tick_auroc(rows: list[dict[str, Any]]) -> float:
     if not pos or not neg:
         return float("nan")
     from sklearn.metrics import roc_auc_score
+
     y = np.r_[np.ones(len(pos)), np.zeros(len(neg))]
     v = np.r_[pos, neg]
     finite = np.isfinite(v)
@@ -56,13 +63,16 @@ def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, 
     alarms on safe episodes; the detector's AUROC over ticks; the identification F1 at the detection (an episode
     without a detection counts as safe) and the earliness curve (weighted F at seconds after the onset)."""
     from .metrics import scores
+
     settings = OnlineSettings(spec.tick, spec.threshold, spec.persistence, spec.background_lag)
     classes, safe = pipe.classes, pipe.index.get(pipe.safe_class)
     rows = []
     latencies: list[float] = []
     identify_ms: list[float] = []
-    modalities = sorted({p.modality for p in pipe.plan.streams.values()}
-                        | set(pipe.detection.modalities if pipe.detection is not None else ()))
+    modalities = sorted(
+        {p.modality for p in pipe.plan.streams.values()}
+        | set(pipe.detection.modalities if pipe.detection is not None else ())
+    )
     for ep in episodes:
         live = LiveEpisode(ep.id, episode_messages(ep, modalities), label=ep.label, onset=ep.onset)
         result = run_online(pipe, live, settings, stop_at_detection=False, window=spec.window)
@@ -71,11 +81,21 @@ def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, 
         latencies.extend(r["latency_ms"] for r in ticks[1:] if "identify_ms" not in r)  # the first: one-time set-up
         if "identify_ms" in s:
             identify_ms.append(s["identify_ms"])
-        rows.append({"episode": ep.id, "true": ep.label, "onset": ep.onset, "detected_at": s["detected_at"],
-                     "anomalous": ep.label != pipe.safe_class,
-                     "detected": s["class"] if s["detected"] else None, "estimated_onset": s["onset"],
-                     "final": s["final_class"], "end": ticks[-1]["t"] if ticks else 0.0,
-                     "tick_times": [r["t"] for r in ticks], "scores": [r.get("score") for r in ticks]})
+        rows.append(
+            {
+                "episode": ep.id,
+                "true": ep.label,
+                "onset": ep.onset,
+                "detected_at": s["detected_at"],
+                "anomalous": ep.label != pipe.safe_class,
+                "detected": s["class"] if s["detected"] else None,
+                "estimated_onset": s["onset"],
+                "final": s["final_class"],
+                "end": ticks[-1]["t"] if ticks else 0.0,
+                "tick_times": [r["t"] for r in ticks],
+                "scores": [r.get("score") for r in ticks],
+            }
+        )
     anomalies = [r for r in rows if r["anomalous"]]
 
     def block(subset: list[dict[str, Any]]) -> dict[str, Any]:
@@ -84,39 +104,67 @@ def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, 
         det = [r for r in alarmed if r not in early]
         tim = [r for r in det if r["onset"] is not None]
         est = [r for r in tim if r["estimated_onset"] is not None]
-        return {"episodes": len(subset), "detection_rate": len(det) / len(subset) if subset else float("nan"),
-                "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else float("nan"),
-                "delay_s": _stats([r["detected_at"] - r["onset"] for r in tim]),
-                "early_alarms": len(early),
-                "onset_error_s": _stats([abs(r["estimated_onset"] - r["onset"]) for r in est])}
+        return {
+            "episodes": len(subset),
+            "detection_rate": len(det) / len(subset) if subset else float("nan"),
+            "accuracy_at_detection": float(np.mean([r["detected"] == r["true"] for r in det])) if det else float("nan"),
+            "delay_s": _stats([r["detected_at"] - r["onset"] for r in tim]),
+            "early_alarms": len(early),
+            "onset_error_s": _stats([abs(r["estimated_onset"] - r["onset"]) for r in est]),
+        }
 
     safe_rows = [r for r in rows if not r["anomalous"]]
-    out: dict[str, Any] = {"overall": block(anomalies), "per_class": {
-        c: block([r for r in anomalies if r["true"] == c]) for c in classes if c != pipe.safe_class}}
-    out["false_alarms"] = {"safe_episodes": len(safe_rows), "alarms": sum(r["detected"] is not None for r in safe_rows),
-                           "rate": float(np.mean([r["detected"] is not None for r in safe_rows])) if safe_rows
-                           else float("nan")}
+    out: dict[str, Any] = {
+        "overall": block(anomalies),
+        "per_class": {c: block([r for r in anomalies if r["true"] == c]) for c in classes if c != pipe.safe_class},
+    }
+    out["false_alarms"] = {
+        "safe_episodes": len(safe_rows),
+        "alarms": sum(r["detected"] is not None for r in safe_rows),
+        "rate": float(np.mean([r["detected"] is not None for r in safe_rows])) if safe_rows else float("nan"),
+    }
     out["auroc"] = tick_auroc(rows)
     y_true = np.array([classes.index(r["true"]) for r in rows])
     # what the monitor said when it stopped the robot (the detected class), or safe when it never alarmed
-    at_detection = np.array([classes.index(r["detected"]) if r["detected"] is not None else
-                             (safe if safe is not None else classes.index(r["final"])) for r in rows])
+    at_detection = np.array(
+        [
+            classes.index(r["detected"])
+            if r["detected"] is not None
+            else (safe if safe is not None else classes.index(r["final"]))
+            for r in rows
+        ]
+    )
     out["identification"] = scores(y_true, at_detection, classes)["f1_weighted"]
-    reference = float(np.median([r["onset"] for r in anomalies if r["onset"] is not None])) \
-        if any(r["onset"] is not None for r in anomalies) else 0.0
+    reference = (
+        float(np.median([r["onset"] for r in anomalies if r["onset"] is not None]))
+        if any(r["onset"] is not None for r in anomalies)
+        else 0.0
+    )
     curve = []
     for after in spec.after_onset:
-        y_pred = np.array([_prediction_at(r, (r["onset"] if r["onset"] is not None else reference) + after, classes, safe)
-                           for r in rows])
+        y_pred = np.array(
+            [
+                _prediction_at(r, (r["onset"] if r["onset"] is not None else reference) + after, classes, safe)
+                for r in rows
+            ]
+        )
         curve.append({"after_onset_s": float(after), "f1_weighted": scores(y_true, y_pred, classes)["f1_weighted"]})
     out["earliness"] = curve
     lat = np.asarray(latencies or [0.0])
     out["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
     if identify_ms:
         out["identify_ms"] = {"p50": float(np.percentile(identify_ms, 50)), "max": float(np.max(identify_ms))}
-    out["detector"] = (pipe.detection.summary() if pipe.detection is not None else
-                       {"detector": "probability-rule", "reads": "probabilities", "threshold": spec.threshold,
-                        "persistence": spec.persistence, "method": "own"})
+    out["detector"] = (
+        pipe.detection.summary()
+        if pipe.detection is not None
+        else {
+            "detector": "probability-rule",
+            "reads": "probabilities",
+            "threshold": spec.threshold,
+            "persistence": spec.persistence,
+            "method": "own",
+        }
+    )
     out["episodes"] = [{k: v for k, v in r.items() if k not in ("tick_times", "scores")} for r in rows]
     return out
 
@@ -124,8 +172,10 @@ def evaluate_online(pipe: Any, episodes: list[Episode], spec: Any) -> dict[str, 
 def earliness_png(curves: dict[str, list[list[dict[str, float]]]], title: str, path: Path) -> Path:
     """Weighted F against seconds after the onset: one line per row (mean over splits, band: ± std)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
     for label, per_split in curves.items():
         x = np.array([p["after_onset_s"] for p in per_split[0]])
@@ -137,6 +187,7 @@ def earliness_png(curves: dict[str, list[list[dict[str, float]]]], title: str, p
     ax.set_ylabel("weighted F-score (%)")
     ax.set_ylim(0, 100)
     import textwrap
+
     ax.set_title("\n".join(textwrap.wrap(title, 80)), fontsize=9)  # a row's long label stays inside the picture
     ax.grid(alpha=0.3)
     if len(curves) > 1:

@@ -15,6 +15,7 @@ of fit heads; by default the fused features). The detector is fitted on the trai
 the ``protocol.unknown_quantile`` of each score over the training episodes (for kNN each episode's own point is
 left out), so fw predict and fw monitor can say "unknown anomaly".
 """
+
 from __future__ import annotations
 
 import json
@@ -40,8 +41,6 @@ def _logsumexp(logits: np.ndarray) -> np.ndarray:
     return m + np.log(np.exp(logits - m[:, None]).sum(axis=1))
 
 
-
-
 class UnknownDetector:
     """Fitted on the training split's logits, embeddings and classes; scores any episodes."""
 
@@ -55,6 +54,7 @@ class UnknownDetector:
 
     def fit(self, logits: np.ndarray, embeddings: np.ndarray, y: np.ndarray) -> "UnknownDetector":
         from sklearn.covariance import LedoitWolf
+
         e = np.asarray(embeddings, dtype=np.float64)
         y = np.asarray(y)
         classes = np.unique(y)
@@ -73,12 +73,11 @@ class UnknownDetector:
         d = e[:, None, :] - self.means[None, :, :]
         maha = np.einsum("nkd,de,nke->nk", d, self.precision, d).min(axis=1)
         z = (e - self.centre) / self.scale
-        dist = np.sqrt(np.maximum((z ** 2).sum(1)[:, None] + (self.bank ** 2).sum(1)[None, :] - 2 * z @ self.bank.T, 0))
+        dist = np.sqrt(np.maximum((z**2).sum(1)[:, None] + (self.bank**2).sum(1)[None, :] - 2 * z @ self.bank.T, 0))
         k = min(self.k, len(self.bank) - (1 if leave_out_self else 0))
         # on the training episodes themselves, each one's own point (distance 0) is not a neighbour
         knn = np.sort(dist, axis=1)[:, k - 1 + (1 if leave_out_self else 0)] if k >= 1 else np.zeros(len(e))
-        return {"msp": 1 - softmax(logits).max(axis=1), "energy": -_logsumexp(logits), "mahalanobis": maha,
-                "knn": knn}
+        return {"msp": 1 - softmax(logits).max(axis=1), "energy": -_logsumexp(logits), "mahalanobis": maha, "knn": knn}
 
     def decide(self, scores: dict[str, np.ndarray]) -> np.ndarray:
         """True where the chosen score is above its threshold: an unknown anomaly."""
@@ -86,10 +85,19 @@ class UnknownDetector:
 
     # ---- saved beside the model (no pickles) ----
     def save(self, folder: Path) -> None:
-        np.savez(folder / FILE, means=self.means, precision=self.precision, bank=self.bank, centre=self.centre,
-                 scale=self.scale)
-        (folder / "unknown.json").write_text(json.dumps({"chosen": self.chosen, "quantile": self.quantile, "k": self.k,
-                                                         "thresholds": self.thresholds}, indent=1))
+        np.savez(
+            folder / FILE,
+            means=self.means,
+            precision=self.precision,
+            bank=self.bank,
+            centre=self.centre,
+            scale=self.scale,
+        )
+        (folder / "unknown.json").write_text(
+            json.dumps(
+                {"chosen": self.chosen, "quantile": self.quantile, "k": self.k, "thresholds": self.thresholds}, indent=1
+            )
+        )
 
     @staticmethod
     def load(folder: Path) -> "UnknownDetector | None":

@@ -4,6 +4,7 @@
 
 The one owner of persistence: it reads and restores a pipeline through :class:`Persisted`, the parts a saved
 pipeline is made of, and never imports the pipeline module."""
+
 from __future__ import annotations
 
 import json
@@ -51,7 +52,7 @@ def _put(key: str, state: dict[str, Any], states: dict[str, Any], arrays: dict[s
 def _got(key: str, states: dict[str, Any], arrays: Any) -> dict[str, Any]:
     """What ``_put`` stored under ``key``."""
     state = dict(states.get(key, {}))
-    state.update({k[len(key) + 1:]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
+    state.update({k[len(key) + 1 :]: arrays[k] for k in arrays.files if k.startswith(key + ".")})
     return state
 
 
@@ -67,11 +68,17 @@ def save_pipeline(pipe: Persisted, folder: str | Path) -> Path:
     if state:  # a fusion that learnt from the train split (late-stack's classifiers)
         _put("@fusion", state, states, arrays)
     np.savez(folder / "encoders.npz", **arrays)
-    doc = {"study": pipe.plan.study.to_dict(), "classes": pipe.classes, "safe_class": pipe.safe_class,
-           "seed": pipe.seed, "encoder_states": states}
+    doc = {
+        "study": pipe.plan.study.to_dict(),
+        "classes": pipe.classes,
+        "safe_class": pipe.safe_class,
+        "seed": pipe.seed,
+        "encoder_states": states,
+    }
     if pipe.plan.neural:
         import torch
         from .model import Ensemble
+
         doc["input_dims"] = pipe.input_dims
         if isinstance(pipe.model, Ensemble):  # for the reader; loading counts the members in model.pt
             doc["ensemble"] = {"members": len(pipe.model.members)}
@@ -86,8 +93,9 @@ def save_pipeline(pipe: Persisted, folder: str | Path) -> Path:
     return folder
 
 
-def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan],
-                  make: Callable[[Plan, list[str], str, int], P]) -> P:
+def load_pipeline(
+    folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan], make: Callable[[Plan, list[str], str, int], P]
+) -> P:
     """The pipeline saved in ``folder``: ``make(plan, classes, safe_class, seed)`` gives a fresh one (the
     ``Pipeline`` class), ``plan_for`` the plan of the saved study; then every saved state is restored into it."""
     folder = Path(folder)
@@ -97,29 +105,42 @@ def load_pipeline(folder: str | Path, plan_for: Callable[[dict[str, Any]], Plan]
         for name, encoders in pipe.fit_encoders.items():
             for i, enc in enumerate(encoders):
                 enc.load_state(_got(f"{name}.{i}", doc["encoder_states"], arrays))
-        if pipe.fusion is not None and pipe.plan.fusion is not None and pipe.plan.fusion.tags.get("learns") \
-                and "@fusion" not in doc["encoder_states"]:
-            raise DataError(f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
-                            f"from the train split (a damaged file?): train the model again with fw run")
+        if (
+            pipe.fusion is not None
+            and pipe.plan.fusion is not None
+            and pipe.plan.fusion.tags.get("learns")
+            and "@fusion" not in doc["encoder_states"]
+        ):
+            raise DataError(
+                f"{folder / 'pipeline.json'}: no state of the fusion '{pipe.plan.fusion.name}', which learns "
+                f"from the train split (a damaged file?): train the model again with fw run"
+            )
         if pipe.fusion is not None and "@fusion" in doc["encoder_states"]:
             optional(pipe.fusion, "load_state", Fusion)(_got("@fusion", doc["encoder_states"], arrays))
     if pipe.plan.neural:
         import torch
-        shapes = {n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
-                  for n, (d, k) in doc["input_dims"].items()}
+
+        shapes = {
+            n: [Features(np.zeros((1, d) if k == "sequence" else d, np.float32), None, k)]
+            for n, (d, k) in doc["input_dims"].items()
+        }
         state = torch.load(folder / "model.pt", weights_only=True)
         pipe.model = pipe.build_model(shapes)
         # an ensemble: as many members as model.pt holds; sigmoid or softmax as the study's head decides
         count = len({k.split(".")[1] for k in state if k.startswith("members.")})
         if count:
             from .model import Ensemble
+
             multi = pipe.plan.multi_label
-            pipe.model = Ensemble([pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
-                                  sigmoid=multi is not None and multi.mode == "sigmoid")
+            pipe.model = Ensemble(
+                [pipe.model, *(pipe.build_model(shapes) for _ in range(count - 1))],
+                sigmoid=multi is not None and multi.mode == "sigmoid",
+            )
         pipe.model.load_state_dict(state)
     else:
         pipe.head.load(folder)
     from .openset import UnknownDetector
+
     pipe.detector = UnknownDetector.load(folder)
     if pipe.plan.detect is not None:
         pipe.detection = load_detection(folder, pipe.plan.detect)
@@ -136,17 +157,27 @@ def save_detection(fitted: Any, folder: Path) -> None:
         for i, enc in enumerate(encoders):
             _put(f"{name}.{i}", enc.state(), states, arrays)
     np.savez(folder / "detector.npz", **arrays)
-    doc = {"detector": fitted.name, "reads": fitted.reads, "tick": fitted.tick, "threshold": fitted.threshold,
-           "calibration": fitted.calibration, "dims": fitted.dims, "states": states}
+    doc = {
+        "detector": fitted.name,
+        "reads": fitted.reads,
+        "tick": fitted.tick,
+        "threshold": fitted.threshold,
+        "calibration": fitted.calibration,
+        "dims": fitted.dims,
+        "states": states,
+    }
     (folder / "detector.json").write_text(json.dumps(doc, indent=1))
 
 
 def load_detection(folder: Path, plan: Any) -> Any:
     from .detection import FittedDetection
+
     doc_path = folder / "detector.json"
     if not doc_path.is_file() or not (folder / "detector.npz").is_file():
-        raise DataError(f"{folder}: the study has a detector but the model folder has no detector.json/detector.npz "
-                        "(a damaged or older model?): train the model again with fw run")
+        raise DataError(
+            f"{folder}: the study has a detector but the model folder has no detector.json/detector.npz "
+            "(a damaged or older model?): train the model again with fw run"
+        )
     doc = json.loads(doc_path.read_text())
     damaged = f"{doc_path}: damaged ({{}}); train the model again with fw run"
     threshold, tick, dims = doc.get("threshold"), doc.get("tick"), doc.get("dims")
@@ -156,10 +187,17 @@ def load_detection(folder: Path, plan: Any) -> Any:
         raise DataError(damaged.format(f"tick {tick!r} is not a number of seconds from 0.001 to 10"))
     if doc.get("detector") != plan.detector.name:
         raise DataError(damaged.format(f"it names detector {doc.get('detector')!r}, the study '{plan.detector.name}'"))
-    if not isinstance(dims, dict) or set(dims) != set(plan.streams) or \
-            not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in dims.values()):
-        raise DataError(damaged.format(f"its stream dimensions {dims!r} do not match the study's detector streams "
-                                       f"({', '.join(sorted(plan.streams)) or 'none'})"))
+    if (
+        not isinstance(dims, dict)
+        or set(dims) != set(plan.streams)
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in dims.values())
+    ):
+        raise DataError(
+            damaged.format(
+                f"its stream dimensions {dims!r} do not match the study's detector streams "
+                f"({', '.join(sorted(plan.streams)) or 'none'})"
+            )
+        )
     detector = plan.detector.make()
     encoders = {n: [s.make() for s in p.fit] for n, p in plan.streams.items()}
     with np.load(folder / "detector.npz", allow_pickle=False) as arrays:
@@ -167,5 +205,14 @@ def load_detection(folder: Path, plan: Any) -> Any:
         for name, encs in encoders.items():
             for i, enc in enumerate(encs):
                 enc.load_state(_got(f"{name}.{i}", doc["states"], arrays))
-    return FittedDetection(doc["detector"], detector, doc["reads"], float(doc["tick"]), float(doc["threshold"]),
-                           doc["calibration"], plan.streams, encoders, {k: int(v) for k, v in doc["dims"].items()})
+    return FittedDetection(
+        doc["detector"],
+        detector,
+        doc["reads"],
+        float(doc["tick"]),
+        float(doc["threshold"]),
+        doc["calibration"],
+        plan.streams,
+        encoders,
+        {k: int(v) for k, v in doc["dims"].items()},
+    )

@@ -5,6 +5,7 @@ joins the streams; the rest — trainable encoders, a module fusion and a neural
 model trained by Lightning (``epochs.py``, ``training.py``). A fit head (scikit-learn style) replaces the neural
 part. The decision (majority vote) is ``decision.py``; save/load is ``persist.py``.
 """
+
 from __future__ import annotations
 
 import time
@@ -41,8 +42,15 @@ def fold_groups(episodes: list[Episode], always: bool = False) -> list[str] | No
 class Pipeline:
     """A plan made concrete for one seed."""
 
-    def __init__(self, plan: Plan, classes: list[str], safe_class: str, seed: int = 0,
-                 fingerprint: str | None = None, cache: FeatureCache | None = None):
+    def __init__(
+        self,
+        plan: Plan,
+        classes: list[str],
+        safe_class: str,
+        seed: int = 0,
+        fingerprint: str | None = None,
+        cache: FeatureCache | None = None,
+    ):
         self.plan = plan
         self.fingerprint = fingerprint
         self.cache = cache if cache is not None else (FeatureCache() if fingerprint else None)
@@ -112,28 +120,33 @@ class Pipeline:
                 if fit:
                     enc.fit(items, episodes)
                 items = [self._checked(enc.transform(x), name, i, ep) for x, ep in zip(items, episodes)]
-            per_stream[name] = [x if isinstance(x, Features) else self._raw_features(name, x, ep)
-                                for x, ep in zip(items, episodes)]
+            per_stream[name] = [
+                x if isinstance(x, Features) else self._raw_features(name, x, ep) for x, ep in zip(items, episodes)
+            ]
         if self.fusion is not None and self.plan.fusion_side == "fit":
             fused = None
             if fit:  # a fusion that learns (late-stack's classifiers) is training: timed as such in fit()
                 start = time.perf_counter()
                 # a group stays in one fold: the episode's recording group, else the episode a prefix cut came from
                 groups = fold_groups(episodes, always=True)
-                fused = optional(self.fusion, "fit", Fusion)(per_stream, np.array([self.index[e.label] for e in episodes]),
-                                                     groups)
+                fused = optional(self.fusion, "fit", Fusion)(
+                    per_stream, np.array([self.index[e.label] for e in episodes]), groups
+                )
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
             if fused is None:
                 fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
             elif len(fused) != len(episodes):
-                raise DataError(f"fusion '{self.plan.fusion.name}': fit gave {len(fused)} fused episodes for "
-                                f"{len(episodes)}")
+                raise DataError(
+                    f"fusion '{self.plan.fusion.name}': fit gave {len(fused)} fused episodes for {len(episodes)}"
+                )
             expected = self.plan.fusion.tags.get("output", "sequence")
             for out, ep in zip(fused, episodes):
                 problem = features_problem(out, expected)
                 if problem:
-                    raise ComponentError(f"fusion '{self.plan.fusion.name}' {problem} for episode '{ep.id}' "
-                                         f"(streams {', '.join(per_stream)}); fix the fusion")
+                    raise ComponentError(
+                        f"fusion '{self.plan.fusion.name}' {problem} for episode '{ep.id}' "
+                        f"(streams {', '.join(per_stream)}); fix the fusion"
+                    )
             return {"fused": list(fused)}
         return per_stream
 
@@ -152,8 +165,10 @@ class Pipeline:
         stream = self.plan.streams[name]
         problem = features_problem(out, stream.outputs[index])
         if problem:
-            raise ComponentError(f"encoder '{stream.fit[index].name}' (stream '{name}', encoders[{index}]) {problem} "
-                                 f"for episode '{episode.id}'; fix the encoder or remove it from the chain")
+            raise ComponentError(
+                f"encoder '{stream.fit[index].name}' (stream '{name}', encoders[{index}]) {problem} "
+                f"for episode '{episode.id}'; fix the encoder or remove it from the chain"
+            )
         return out
 
     def _raw_features(self, name: str, stream: Stream, episode: Episode | None = None) -> Features:
@@ -171,13 +186,16 @@ class Pipeline:
             raise ComponentError(f"encoder '{neural[0].name}' (stream '{name}') prepare {problem}{of}; fix its prepare")
         return out
 
-    def _targets(self, episodes: list[Episode], feats: dict[str, list[Features]]) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    def _targets(
+        self, episodes: list[Episode], feats: dict[str, list[Features]]
+    ) -> tuple[np.ndarray, list[np.ndarray] | None]:
         y = np.array([self.index[e.label] for e in episodes])
         if not self.plan.steps:
             return y, None
         (only,) = feats.values()
-        steps = [np.array([self.index[l] for l in ep.step_labels(f.times, self.safe_class)])
-                 for ep, f in zip(episodes, only)]
+        steps = [
+            np.array([self.index[l] for l in ep.step_labels(f.times, self.safe_class)]) for ep, f in zip(episodes, only)
+        ]
         return y, steps
 
     # ---- fit / predict -----------------------------------------------------------------
@@ -198,18 +216,23 @@ class Pipeline:
                 out.append(cut)
         return out
 
-    def fit(self, train: list[Episode], epoch_callbacks: list[EpochCallback] = (),
-            lines: TrainingLines | None = None) -> "Pipeline":
+    def fit(
+        self, train: list[Episode], epoch_callbacks: list[EpochCallback] = (), lines: TrainingLines | None = None
+    ) -> "Pipeline":
         """``lines``: where each phase (features, inner folds, training) says it started and ended."""
         if self.plan.detect is not None:  # on the recorded episodes (not train.prefixes' cuts)
             from .detection import fit_detection
+
             start = time.perf_counter()
-            self.detection = fit_detection(self.plan.detect, self.classes, self.safe_class, train, self.seed,
-                                           self.detect_tick, lines)
+            self.detection = fit_detection(
+                self.plan.detect, self.classes, self.safe_class, train, self.seed, self.detect_tick, lines
+            )
             self.timing["detector_fit_s"] = time.perf_counter() - start
             if lines:
-                lines.phase(f"detector '{self.detection.name}' fitted, threshold {self.detection.threshold:.4g} "
-                            f"({self.detection.calibration.get('method')}) in {self.timing['detector_fit_s']:.1f} s")
+                lines.phase(
+                    f"detector '{self.detection.name}' fitted, threshold {self.detection.threshold:.4g} "
+                    f"({self.detection.calibration.get('method')}) in {self.timing['detector_fit_s']:.1f} s"
+                )
         start = time.perf_counter()
         train = self.with_prefixes(train)
         feats = self.features(train, fit=True)
@@ -227,6 +250,7 @@ class Pipeline:
         self.timing["train_s"] = time.perf_counter() - start
         if self.plan.unknown_score is not None:
             from .openset import UnknownDetector
+
             # every training episode (train.prefixes' cuts included) informs the class means, neighbours, thresholds
             self.detector = UnknownDetector(*self.plan.unknown_score).fit(*self.logits_embeddings(feats), y)
         epochs = [r["epoch_seconds"] for r in self.history if "epoch_seconds" in r]
@@ -253,12 +277,18 @@ class Pipeline:
 
     def _predict(self, episodes: list[Episode]) -> list[Prediction]:
         feats = self.features(episodes)
-        y, y_steps = self._targets(episodes, feats) if all(e.label in self.index for e in episodes) else \
-            (np.full(len(episodes), -1), None)
+        y, y_steps = (
+            self._targets(episodes, feats)
+            if all(e.label in self.index for e in episodes)
+            else (np.full(len(episodes), -1), None)
+        )
         if self.plan.neural:
             from .model import predict_model
+
             multi = self.plan.multi_label
-            probs = predict_model(self.model, feats, self.plan.steps, sigmoid=multi is not None and multi.mode == "sigmoid")
+            probs = predict_model(
+                self.model, feats, self.plan.steps, sigmoid=multi is not None and multi.mode == "sigmoid"
+            )
         else:
             (X,) = feats.values()
             if self.plan.steps:
@@ -268,9 +298,10 @@ class Pipeline:
         for p, ep in zip(probs, episodes):
             problem = probabilities_problem(p, len(self.classes), self.plan.steps)
             if problem:
-                raise ComponentError(f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
-                                     + (" (or the encoders before it: the model's input was checked finite)"
-                                        if self.plan.neural else ""))
+                raise ComponentError(
+                    f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
+                    + (" (or the encoders before it: the model's input was checked finite)" if self.plan.neural else "")
+                )
         decision = decision_for(self.plan.decision) if self.plan.steps else None
         safe = self.index.get(self.safe_class) if self.plan.vote == "anomalies" else None
         times = [f.times for f in next(iter(feats.values()))] if self.plan.steps else None
@@ -288,22 +319,33 @@ class Pipeline:
         """N x C logits and N x D embeddings in the head's feature space (for the unknown-anomaly scores)."""
         if self.plan.neural:
             from .model import model_outputs
+
             return model_outputs(self.model, feats, self.plan.steps, optional(self.head, "embedding"))
         (X,) = feats.values()
-        return np.asarray(optional(self.head, "logits")(X), dtype=np.float64), \
-            np.asarray(optional(self.head, "embed")(X), dtype=np.float64)
+        return np.asarray(optional(self.head, "logits")(X), dtype=np.float64), np.asarray(
+            optional(self.head, "embed")(X), dtype=np.float64
+        )
 
     # ---- neural part -------------------------------------------------------------------
     def build_model(self, feats: dict[str, list[Features]]) -> Any:
         """The torch model over these features' dimensions: trainable encoders, module fusion, head."""
         from .model import ComposedModel
+
         self.input_dims = {n: (f[0].dim, f[0].kind) for n, f in feats.items()}
         dims = {n: d for n, (d, _) in self.input_dims.items()}
         kinds = {n: k for n, (_, k) in self.input_dims.items()}
         neural = {} if "fused" in feats else {n: [s.make() for s in p.neural] for n, p in self.plan.streams.items()}
         fusion = self.fusion if self.plan.fusion_side == "lightning" else None
-        return ComposedModel(dims, kinds, neural, fusion, self.head, len(self.classes), self.plan.steps,
-                             stream_heads=self.plan.train.stream_loss > 0)
+        return ComposedModel(
+            dims,
+            kinds,
+            neural,
+            fusion,
+            self.head,
+            len(self.classes),
+            self.plan.steps,
+            stream_heads=self.plan.train.stream_loss > 0,
+        )
 
     def label_sets(self, episodes: list[Episode]) -> np.ndarray:
         """N x C: 1 for every class an episode is labelled with (several for simultaneous anomalies)."""
@@ -314,21 +356,35 @@ class Pipeline:
                     out[i, self.index[c]] = 1.0
         return out
 
-    def _fit_neural(self, episodes: list[Episode], feats: dict[str, list[Features]], y: np.ndarray,
-                    y_steps: list[np.ndarray] | None, callbacks: list[EpochCallback],
-                    lines: TrainingLines | None = None) -> None:
+    def _fit_neural(
+        self,
+        episodes: list[Episode],
+        feats: dict[str, list[Features]],
+        y: np.ndarray,
+        y_steps: list[np.ndarray] | None,
+        callbacks: list[EpochCallback],
+        lines: TrainingLines | None = None,
+    ) -> None:
         from .epochs import fit_model
         from .training import TrainSettings
+
         groups = fold_groups(episodes)
         multi = self.plan.multi_label
         targets: list[Any] = y_steps if y_steps is not None else list(y)
         if multi is not None:  # sigmoid: the indicator rows; scores: the same rows as soft targets summing to 1
             sets = self.label_sets(episodes)
             targets = list(sets if multi.mode == "sigmoid" else sets / sets.sum(axis=1, keepdims=True).clip(min=1))
-        run = TrainSettings(lambda: self.build_model(feats), self.plan.train, self.seed, feats, targets,
-                            multi_label=multi.mode if multi else None)
-        self.model, self.history, self.world_size, self.notes = fit_model(run, y, groups, len(self.classes),
-                                                                          callbacks, lines)
+        run = TrainSettings(
+            lambda: self.build_model(feats),
+            self.plan.train,
+            self.seed,
+            feats,
+            targets,
+            multi_label=multi.mode if multi else None,
+        )
+        self.model, self.history, self.world_size, self.notes = fit_model(
+            run, y, groups, len(self.classes), callbacks, lines
+        )
 
     # ---- save / load (persist.py) --------------------------------------------------------
     def save(self, folder: str | Path) -> Path:

@@ -1,4 +1,5 @@
 """`fw predict`: a model saved by `fw run` labels new episodes."""
+
 from __future__ import annotations
 
 import json
@@ -21,8 +22,13 @@ from .tracking import model_of_run
 def load_model(ref: str, tracking_uri: str, tmp: Path) -> Pipeline:
     """A model folder (pipeline.json, ...), a split folder holding model/, or an MLflow run id."""
     path = Path(ref)
-    folder = path if (path / "pipeline.json").is_file() else path / "model" if (path / "model" / "pipeline.json").is_file() \
+    folder = (
+        path
+        if (path / "pipeline.json").is_file()
+        else path / "model"
+        if (path / "model" / "pipeline.json").is_file()
         else None
+    )
     if folder is None:
         if path.exists():
             raise FwError(f"{path} holds no saved model (no pipeline.json)")
@@ -38,8 +44,10 @@ def load_model(ref: str, tracking_uri: str, tmp: Path) -> Pipeline:
     except FwError as exc:
         raise FwError(f"{folder / 'pipeline.json'}: the saved study is refused: {cut(str(exc), 300)}") from None
     except Exception as exc:  # a tampered or foreign file that passed the checks above
-        raise FwError(f"{folder}: a file of the model does not fit the saved study ({type(exc).__name__}); "
-                      "save the model again with fw run") from None
+        raise FwError(
+            f"{folder}: a file of the model does not fit the saved study ({type(exc).__name__}); "
+            "save the model again with fw run"
+        ) from None
 
 
 def _trained_columns(folder: Path) -> dict[str, list[str]]:
@@ -60,8 +68,11 @@ def _trained_frame_sizes(folder: Path) -> dict[str, tuple[int, int]]:
     if not path.is_file():
         return {}
     doc = json.loads(path.read_text(encoding="utf-8"))  # _trained_columns has refused a file that is not JSON
-    return {v["modality"]: (int(v["frame_size"][0]), int(v["frame_size"][1])) for v in doc.values()
-            if isinstance(v, dict) and isinstance(v.get("frame_size"), list) and len(v["frame_size"]) == 2}
+    return {
+        v["modality"]: (int(v["frame_size"][0]), int(v["frame_size"][1]))
+        for v in doc.values()
+        if isinstance(v, dict) and isinstance(v.get("frame_size"), list) and len(v["frame_size"]) == 2
+    }
 
 
 def frame_notes(trained: dict[str, tuple[int, int]], episode: Episode) -> list[str]:
@@ -74,9 +85,11 @@ def frame_notes(trained: dict[str, tuple[int, int]], episode: Episode) -> list[s
             continue
         have = tuple(int(n) for n in np.asarray(stream.data[0]).shape[:2])
         if have != want:
-            notes.append(f"stream '{key}': its frames are {have[0]} x {have[1]} px, the model was trained on "
-                         f"{want[0]} x {want[1]} px frames: a camera unlike the training set's makes the answer "
-                         "unreliable; train on recordings of this camera (fw data import, then fw run)")
+            notes.append(
+                f"stream '{key}': its frames are {have[0]} x {have[1]} px, the model was trained on "
+                f"{want[0]} x {want[1]} px frames: a camera unlike the training set's makes the answer "
+                "unreliable; train on recordings of this camera (fw data import, then fw run)"
+            )
     return notes
 
 
@@ -94,10 +107,14 @@ def check_columns(pipe: Pipeline, episodes: list[Episode]) -> None:
                 continue
             missing = [c for c in want if c not in have]
             if missing:
-                raise DataError(f"episode '{ep.id}': stream '{key}' lacks the column(s) {cut(', '.join(missing), 80)} "
-                                f"that the model was trained on (it has {cut(', '.join(have), 80)})")
+                raise DataError(
+                    f"episode '{ep.id}': stream '{key}' lacks the column(s) {cut(', '.join(missing), 80)} "
+                    f"that the model was trained on (it has {cut(', '.join(have), 80)})"
+                )
             order = [have.index(c) for c in want]
-            ep.streams[key] = Stream(stream.modality, stream.times, np.asarray(stream.data)[:, order], columns=list(want))
+            ep.streams[key] = Stream(
+                stream.modality, stream.times, np.asarray(stream.data)[:, order], columns=list(want)
+            )
 
 
 def _damaged_file(folder: Path) -> str | None:
@@ -109,8 +126,12 @@ def _damaged_file(folder: Path) -> str | None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
         return f"{doc_path} is not the JSON that fw run writes; save the model again with fw run"
     need = {"study": dict, "classes": list, "safe_class": str, "seed": int, "encoder_states": dict}
-    if not isinstance(doc, dict) or any(not isinstance(doc.get(k), t) for k, t in need.items()) or \
-            not all(isinstance(c, str) for c in doc["classes"]) or not doc["classes"]:
+    if (
+        not isinstance(doc, dict)
+        or any(not isinstance(doc.get(k), t) for k, t in need.items())
+        or not all(isinstance(c, str) for c in doc["classes"])
+        or not doc["classes"]
+    ):
         return f"{doc_path} lacks the fields fw run writes (study, classes, safe_class, seed, encoder_states)"
     try:
         with np.load(folder / "encoders.npz", allow_pickle=False) as arrays:
@@ -121,6 +142,7 @@ def _damaged_file(folder: Path) -> str | None:
     model = folder / "model.pt"
     if model.exists():
         import torch
+
         try:
             state = torch.load(model, map_location="cpu", weights_only=True)
         except Exception:
@@ -164,8 +186,7 @@ def predict(model: str, paths: list[str], tracking_uri: str) -> list[dict[str, A
     with tempfile.TemporaryDirectory() as tmp:
         pipe = load_model(model, tracking_uri, Path(tmp))
     episodes = episodes_at(paths)
-    missing = {m for m in (s.modality for s in pipe.plan.streams.values())
-               if any(m not in e.streams for e in episodes)}
+    missing = {m for m in (s.modality for s in pipe.plan.streams.values()) if any(m not in e.streams for e in episodes)}
     if missing:
         raise DataError(f"the model reads the {', '.join(sorted(missing))} stream(s), which some episodes lack")
     seen: dict[str, int] = {}
@@ -178,16 +199,26 @@ def predict(model: str, paths: list[str], tracking_uri: str) -> list[dict[str, A
     results = []
     for ep, p in zip(episodes, pipe.predict(episodes)):
         if not np.all(np.isfinite(np.asarray(p.probs, dtype=np.float64))):
-            raise DataError(f"episode '{ep.id}': the model gives no finite probabilities for it (its values are "
-                            "beyond what the model saw in training?); check it with fw data check")
-        row: dict[str, Any] = {"episode": ep.id, "class": pipe.classes[p.pred],
-                               "probabilities": {c: float(v) for c, v in zip(pipe.classes, p.probs)}}
+            raise DataError(
+                f"episode '{ep.id}': the model gives no finite probabilities for it (its values are "
+                "beyond what the model saw in training?); check it with fw data check"
+            )
+        row: dict[str, Any] = {
+            "episode": ep.id,
+            "class": pipe.classes[p.pred],
+            "probabilities": {c: float(v) for c, v in zip(pipe.classes, p.probs)},
+        }
         if p.unknown is not None:  # a model that scores unknown anomalies: above its training-split threshold
             from .openset import UNKNOWN
+
             d = pipe.detector
             value = p.unknown[d.chosen]
-            row["unknown"] = {"score": d.chosen, "value": value, "threshold": d.thresholds[d.chosen],
-                              "scores": p.unknown}
+            row["unknown"] = {
+                "score": d.chosen,
+                "value": value,
+                "threshold": d.thresholds[d.chosen],
+                "scores": p.unknown,
+            }
             if value > d.thresholds[d.chosen]:
                 row["known_class"], row["class"] = row["class"], UNKNOWN
         if ep.label in pipe.index:
@@ -202,4 +233,3 @@ def predict(model: str, paths: list[str], tracking_uri: str) -> list[dict[str, A
                 row["onset"] = onset_of(p.step_times, p.step_pred, p.pred)
         results.append(row)
     return results
-

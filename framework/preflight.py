@@ -1,6 +1,7 @@
 """What `fw run` would refuse, checked before any work: the components' own preflight (missing weights, say) and
 the data against the plan (classes, modalities, the splits the protocol asks for). `fw validate` runs exactly this;
 it imports no model library, so a study file is checked at once."""
+
 from __future__ import annotations
 
 from .compose import Plan
@@ -26,22 +27,37 @@ def check_data(plan: Plan, preview: DataPreview) -> list[str]:
         raise DataError(f"{preview.where} holds no episodes")
     present = sorted(set(preview.labels))
     if len(present) < 2:
-        raise DataError(f"{preview.where} has episodes of one class only ({present[0]}); telling anomalies apart "
-                        "needs at least two classes")
+        raise DataError(
+            f"{preview.where} has episodes of one class only ({present[0]}); telling anomalies apart "
+            "needs at least two classes"
+        )
     for name, stream in plan.streams.items():
         if stream.modality not in preview.modalities:
             kind = kind_of(stream.modality)
-            second = (f" (a second {kind} sensor is a stream {kind}.QUALIFIER that the data set must record)"
-                      if kind != stream.modality else "")
-            raise DataError(f"stream '{name}' reads '{stream.modality}', which the episodes of {preview.where} do not "
-                            f"all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'}); remove the "
-                            f"stream or choose another modality{second}")
-    for name, stream in (plan.detect.streams.items() if plan.detect is not None else ()):
+            second = (
+                f" (a second {kind} sensor is a stream {kind}.QUALIFIER that the data set must record)"
+                if kind != stream.modality
+                else ""
+            )
+            raise DataError(
+                f"stream '{name}' reads '{stream.modality}', which the episodes of {preview.where} do not "
+                f"all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'}); remove the "
+                f"stream or choose another modality{second}"
+            )
+    for name, stream in plan.detect.streams.items() if plan.detect is not None else ():
         if stream.modality not in preview.modalities:
-            raise DataError(f"detect.streams.{name} reads '{stream.modality}', which the episodes of {preview.where} "
-                            f"do not all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'})")
-    return check_protocol(study.protocol, preview.labels, preview.groups,
-                          study.train.val_fraction if plan.neural else None, preview.where, preview.safe_class)
+            raise DataError(
+                f"detect.streams.{name} reads '{stream.modality}', which the episodes of {preview.where} "
+                f"do not all have (they have: {', '.join(sorted(preview.modalities)) or 'nothing'})"
+            )
+    return check_protocol(
+        study.protocol,
+        preview.labels,
+        preview.groups,
+        study.train.val_fraction if plan.neural else None,
+        preview.where,
+        preview.safe_class,
+    )
 
 
 def check_before_work(plan: Plan) -> tuple[DataPreview | None, list[str]]:

@@ -3,6 +3,7 @@ k-fold, and their group-aware versions that keep every recording group on one si
 of training as unknown anomalies (``protocol.unknown``), also one class at a time (leave-one-class-out).
 With ``protocol.dedupe`` the runner drops repeated recordings first (``EpisodeSet.without_repeats``), so the
 splits index the distinct recordings; ``described`` says which protocol ran."""
+
 from __future__ import annotations
 
 import math
@@ -35,9 +36,11 @@ def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
     values, counts = np.unique(y, return_counts=True)
     few = [f"{v} ({c})" for v, c in zip(values, counts) if c < need]
     if few:
-        raise FwError(f"stratified {spec.split} splits need at least {need} episodes of every class; too few: "
-                      f"{', '.join(few)}. Add episodes, or leave those classes out of the data set (data.params.classes: "
-                      "the classes to keep, for an episodes set or a simulated one)")
+        raise FwError(
+            f"stratified {spec.split} splits need at least {need} episodes of every class; too few: "
+            f"{', '.join(few)}. Add episodes, or leave those classes out of the data set (data.params.classes: "
+            "the classes to keep, for an episodes set or a simulated one)"
+        )
 
 
 def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None = None) -> str:
@@ -55,8 +58,9 @@ def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None 
     if spec.unknown:
         text += ", unknown: " + (spec.unknown if isinstance(spec.unknown, str) else "+".join(spec.unknown))
     if spec.draws:
-        text += f", in each of {len(spec.draws)} draw{'s' if len(spec.draws) != 1 else ''} " + \
-            ", ".join(map(str, spec.draws))
+        text += f", in each of {len(spec.draws)} draw{'s' if len(spec.draws) != 1 else ''} " + ", ".join(
+            map(str, spec.draws)
+        )
     return text
 
 
@@ -77,19 +81,29 @@ def held_out(spec: ProtocolSpec, labels: list[str], safe_class: str | None) -> l
     for held in rounds:
         missing = [c for c in held if c not in present]
         if missing:
-            raise FwError(f"protocol.unknown: the data set has no class {', '.join(missing)}; its classes: "
-                          f"{', '.join(sorted(present))}")
+            raise FwError(
+                f"protocol.unknown: the data set has no class {', '.join(missing)}; its classes: "
+                f"{', '.join(sorted(present))}"
+            )
         if safe_class in held:
-            raise FwError(f"protocol.unknown: '{safe_class}' is the safe class, not an anomaly; hold out anomaly "
-                          "classes only")
+            raise FwError(
+                f"protocol.unknown: '{safe_class}' is the safe class, not an anomaly; hold out anomaly classes only"
+            )
         if len([c for c in present if c not in held]) < 2:
-            raise FwError(f"protocol.unknown: holding out {', '.join(held)} leaves fewer than two known classes to "
-                          "train on")
+            raise FwError(
+                f"protocol.unknown: holding out {', '.join(held)} leaves fewer than two known classes to train on"
+            )
     return rounds
 
 
-def check_protocol(spec: ProtocolSpec, labels: list[str], groups: list[str] | None, val_fraction: float | None,
-                   where: str = "the data set", safe_class: str | None = None) -> list[str]:
+def check_protocol(
+    spec: ProtocolSpec,
+    labels: list[str],
+    groups: list[str] | None,
+    val_fraction: float | None,
+    where: str = "the data set",
+    safe_class: str | None = None,
+) -> list[str]:
     """Refuse, before any work, splits that the data cannot give: too few episodes of a class, more folds than
     groups, or a group-aware test split whose share misses test_size by more than 5 points. A group-aware
     validation split that misses val_fraction so is said (returned as a note naming its share)."""
@@ -101,9 +115,11 @@ def check_protocol(spec: ProtocolSpec, labels: list[str], groups: list[str] | No
     if use_groups and spec.split == "holdout":
         share = len(first[0].test) / len(y)
         if abs(share - spec.test_size) > SHARE_TOLERANCE:
-            raise FwError(f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
-                          f"({len(set(groups))} recording groups) would put {share:.0%} of the episodes in the test "
-                          f"side; set protocol.test_size to {share:.2f}, or protocol.groups: off")
+            raise FwError(
+                f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
+                f"({len(set(groups))} recording groups) would put {share:.0%} of the episodes in the test "
+                f"side; set protocol.test_size to {share:.2f}, or protocol.groups: off"
+            )
     if not val_fraction:
         return []
     train = first[0].train
@@ -113,14 +129,21 @@ def check_protocol(spec: ProtocolSpec, labels: list[str], groups: list[str] | No
     share = len(val) / len(train)
     if abs(share - val_fraction) > SHARE_TOLERANCE:
         # said, not refused: early stopping still works, only on another share than asked
-        return [f"train.val_fraction {val_fraction:g}: the group-aware validation split of {where} holds out "
-                f"{share:.0%} of the train episodes ({len(set(np.asarray(groups)[train]))} recording groups); set "
-                f"train.val_fraction to {share:.2f} to say so, or add recordings"]
+        return [
+            f"train.val_fraction {val_fraction:g}: the group-aware validation split of {where} holds out "
+            f"{share:.0%} of the train episodes ({len(set(np.asarray(groups)[train]))} recording groups); set "
+            f"train.val_fraction to {share:.2f} to say so, or add recordings"
+        ]
     return []
 
 
-def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None,
-           safe_class: str | None = None, draws: list[int] | None = None) -> list[Split]:
+def splits(
+    spec: ProtocolSpec,
+    labels: list[str],
+    groups: list[str] | None,
+    safe_class: str | None = None,
+    draws: list[int] | None = None,
+) -> list[Split]:
     """The protocol's splits; with ``protocol.unknown`` every split of the plain protocol once per held-out class set,
     its held-out episodes moved from train to test (so every round tests on the same known episodes). With ``draws``
     (the draw of every episode, ``protocol.draws``) each draw is split on its own, its splits named ``draw101-...``:
@@ -137,22 +160,33 @@ def splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None,
         out_of = np.isin(y, held)
         suffix = f"-out-{'+'.join(held)}" if spec.unknown == "leave-one-class-out" else ""
         for s in base:
-            out.append(Split(s.name + suffix, s.seed, s.train[~out_of[s.train]],
-                             np.sort(np.concatenate([s.test, s.train[out_of[s.train]]])), held))
+            out.append(
+                Split(
+                    s.name + suffix,
+                    s.seed,
+                    s.train[~out_of[s.train]],
+                    np.sort(np.concatenate([s.test, s.train[out_of[s.train]]])),
+                    held,
+                )
+            )
     return out
 
 
-def _drawn_splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None, safe_class: str | None,
-                  draws: list[int]) -> list[Split]:
+def _drawn_splits(
+    spec: ProtocolSpec, labels: list[str], groups: list[str] | None, safe_class: str | None, draws: list[int]
+) -> list[Split]:
     from .draws import draw_name
+
     of = np.asarray(draws)
     out = []
     for draw in dict.fromkeys(draws):
         where = np.flatnonzero(of == draw)
-        mine = splits(spec, [labels[i] for i in where], None if groups is None else [groups[i] for i in where],
-                      safe_class)
-        out += [Split(f"{draw_name(draw)}-{s.name}", s.seed, where[s.train], where[s.test], s.unknown, draw)
-                for s in mine]
+        mine = splits(
+            spec, [labels[i] for i in where], None if groups is None else [groups[i] for i in where], safe_class
+        )
+        out += [
+            Split(f"{draw_name(draw)}-{s.name}", s.seed, where[s.train], where[s.test], s.unknown, draw) for s in mine
+        ]
     return out
 
 
@@ -163,11 +197,16 @@ def _check_holdout_sizes(n: int, classes: int, test_size: float) -> None:
     n_train = math.floor((1 - test_size) * n)
     for part, size, share in (("test", n_test, test_size), ("train", n_train, 1 - test_size)):
         if size < classes:
-            fix = f"protocol.test_size to at least {math.ceil(100 * classes / n) / 100:.2f}" if part == "test" else \
-                f"protocol.test_size to at most {math.floor(100 * (1 - classes / n)) / 100:.2f}"
-            raise FwError(f"a stratified holdout of {n} episodes puts {size} in its {part} part (a share of "
-                          f"{share:.2f}), fewer than the {classes} classes, which each need one there. Set {fix}, "
-                          "or add episodes")
+            fix = (
+                f"protocol.test_size to at least {math.ceil(100 * classes / n) / 100:.2f}"
+                if part == "test"
+                else f"protocol.test_size to at most {math.floor(100 * (1 - classes / n)) / 100:.2f}"
+            )
+            raise FwError(
+                f"a stratified holdout of {n} episodes puts {size} in its {part} part (a share of "
+                f"{share:.2f}), fewer than the {classes} classes, which each need one there. Set {fix}, "
+                "or add episodes"
+            )
 
 
 def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> list[Split]:
@@ -179,15 +218,22 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
     if use_groups:
         need = spec.folds if spec.split == "kfold" else max(2, round(1 / spec.test_size))
         if len(set(groups)) < need:
-            raise FwError(f"a group-aware {spec.split} split needs at least {need} recording groups; the data has "
-                          f"{len(set(groups))}. Set protocol.groups: off, or add recordings")
+            raise FwError(
+                f"a group-aware {spec.split} split needs at least {need} recording groups; the data has "
+                f"{len(set(groups))}. Set protocol.groups: off, or add recordings"
+            )
         largest = int(np.unique(y, return_counts=True)[1].max())
         if largest < need:  # scikit-learn's StratifiedGroupKFold refuses when every class is smaller than its folds
-            how = f"protocol.folds to {largest}" if spec.split == "kfold" else \
-                f"protocol.test_size to {1 / max(largest, 2):.2f} ({max(largest, 2)} group folds)"
-            raise FwError(f"a group-aware {spec.split} split uses {need} folds of recording groups and needs a class "
-                          f"with at least {need} episodes; the largest has {largest}. Set {how}, or "
-                          "protocol.groups: off, or add episodes")
+            how = (
+                f"protocol.folds to {largest}"
+                if spec.split == "kfold"
+                else f"protocol.test_size to {1 / max(largest, 2):.2f} ({max(largest, 2)} group folds)"
+            )
+            raise FwError(
+                f"a group-aware {spec.split} split uses {need} folds of recording groups and needs a class "
+                f"with at least {need} episodes; the largest has {largest}. Set {how}, or "
+                "protocol.groups: off, or add episodes"
+            )
     if spec.split == "holdout" and not use_groups:
         _check_holdout_sizes(len(y), len(set(labels)), spec.test_size)
     out: list[Split] = []
@@ -198,17 +244,24 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
                 if use_groups:
                     train, test = next(_group_folds(max(2, round(1 / spec.test_size)), seed).split(idx, y, g))
                 else:
-                    train, test = next(StratifiedShuffleSplit(1, test_size=spec.test_size, random_state=seed).split(idx, y))
+                    train, test = next(
+                        StratifiedShuffleSplit(1, test_size=spec.test_size, random_state=seed).split(idx, y)
+                    )
                 out.append(Split(f"seed{seed}", seed, np.sort(train), np.sort(test)))
             else:
-                folds = _group_folds(spec.folds, seed) if use_groups else \
-                    StratifiedKFold(spec.folds, shuffle=True, random_state=seed)
+                folds = (
+                    _group_folds(spec.folds, seed)
+                    if use_groups
+                    else StratifiedKFold(spec.folds, shuffle=True, random_state=seed)
+                )
                 for k, (train, test) in enumerate(folds.split(idx, y, g)):
                     out.append(Split(f"seed{seed}-fold{k}", seed, np.sort(train), np.sort(test)))
     return out
 
 
-def validation_split(y: np.ndarray, groups: list[str] | None, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def validation_split(
+    y: np.ndarray, groups: list[str] | None, fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Train and validation positions inside a train split (for early stopping); group-aware when groups exist."""
     idx = np.arange(len(y))
     if fraction <= 0 or len(y) < 4:
@@ -243,5 +296,6 @@ def inner_folds(y: np.ndarray, groups: list[str] | None, k: int, seed: int) -> l
                 folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, y))
             except ValueError:  # too few members of every class to stratify
                 from sklearn.model_selection import KFold
+
                 folds = KFold(k, shuffle=True, random_state=seed).split(idx)
         return [(np.sort(a), np.sort(b)) for a, b in folds]

@@ -3,6 +3,7 @@
 Every component — built-in or third-party — arrives through an entry point of group ``fw``
 whose module implements :func:`fw.framework.contract.fw_register`.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -62,10 +63,12 @@ class Component:
         if not isinstance(factory, type):
             problems = contract.method_problems(built, KINDS[self.kind].interface(self.tags), self.tags)
             if problems:
-                raise RegistryError(f"{self.source}: {self.kind} '{self.name}': the factory {_named(factory)} built "
-                                    f"a {type(built).__name__}, which {'; '.join(problems)} (the "
-                                    f"{KINDS[self.kind].interface(self.tags).__name__} interface of "
-                                    "fw.framework.contract)")
+                raise RegistryError(
+                    f"{self.source}: {self.kind} '{self.name}': the factory {_named(factory)} built "
+                    f"a {type(built).__name__}, which {'; '.join(problems)} (the "
+                    f"{KINDS[self.kind].interface(self.tags).__name__} interface of "
+                    "fw.framework.contract)"
+                )
         return built
 
     def tags_for(self, config: BaseModel) -> dict[str, Any]:
@@ -96,16 +99,20 @@ def _imported(component: Component) -> Any:
     try:
         factory = getattr(importlib.import_module(module_name), attr)
     except Exception as exc:  # the plugin's module or name is wrong: that plugin's fault
-        raise RegistryError(f"{component.source}: {what}: its factory {component.target} failed to import: "
-                            f"{type(exc).__name__}: {exc}") from exc
+        raise RegistryError(
+            f"{component.source}: {what}: its factory {component.target} failed to import: {type(exc).__name__}: {exc}"
+        ) from exc
     problem = contract_problem(component.kind, component.name, factory, component.config, component.tags)
     if problem:
         raise RegistryError(f"{component.source}: {problem}")
     own = contract._own(factory, "tags_for") if isinstance(factory, type) else None
-    if own is not None and getattr(own, "__func__", own) is not getattr(getattr(component.config, "tags_for", None),
-                                                                         "__func__", None):
-        raise RegistryError(f"{component.source}: {what}: registered by import path, its config-dependent tags must be "
-                            f"its config's: move tags_for to {component.config.__name__}")
+    if own is not None and getattr(own, "__func__", own) is not getattr(
+        getattr(component.config, "tags_for", None), "__func__", None
+    ):
+        raise RegistryError(
+            f"{component.source}: {what}: registered by import path, its config-dependent tags must be "
+            f"its config's: move tags_for to {component.config.__name__}"
+        )
     return factory
 
 
@@ -139,7 +146,9 @@ _IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
 def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict[str, Any]) -> str | None:
     """What keeps a component from fitting the contract (one sentence that says what to change), or None."""
     if kind not in KINDS:
-        return f"cannot add '{name}' of unknown kind '{kind}'{did_you_mean(kind, list(KINDS))} Kinds: {', '.join(KINDS)}"
+        return (
+            f"cannot add '{name}' of unknown kind '{kind}'{did_you_mean(kind, list(KINDS))} Kinds: {', '.join(KINDS)}"
+        )
     spec = KINDS[kind]
     what = f"{kind} '{name}'"
     for tag, value in tags.items():
@@ -150,8 +159,9 @@ def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict
             return f"{what} has tag {tag}={value!r}; allowed: {', '.join(map(str, allowed))}"
     for tag, default in spec.tags.items():
         if default is REQUIRED_TAG and tag not in tags:
-            ways = " or ".join(f"tags={{'{tag}': '{t}'}} ({i.__name__}: {', '.join(i.required)})"
-                               for t, i in spec.interfaces.items())
+            ways = " or ".join(
+                f"tags={{'{tag}': '{t}'}} ({i.__name__}: {', '.join(i.required)})" for t, i in spec.interfaces.items()
+            )
             return f"{what} has no '{tag}' tag, which every {kind} must give: {ways}"
     if isinstance(factory, str):
         if not _IMPORT_PATH.fullmatch(factory):
@@ -163,14 +173,18 @@ def contract_problem(kind: str, name: str, factory: Any, config: Any, tags: dict
         problems = contract.method_problems(factory, interface, tags)
         if problems:
             trainer = f" (trainer: {tags['trainer']})" if "trainer" in tags else ""
-            return (f"{what}{trainer} {'; '.join(problems)}, required by the {interface.__name__} interface "
-                    "of fw.framework.contract")
+            return (
+                f"{what}{trainer} {'; '.join(problems)}, required by the {interface.__name__} interface "
+                "of fw.framework.contract"
+            )
     if not (isinstance(config, type) and issubclass(config, BaseModel)):
         return f"{what}: config={config!r} is not a pydantic model class"
     if config.model_config.get("extra") != "forbid":
-        return (f"{what}: its config {config.__name__} is not strict, so a misspelt option would be ignored; "
-                "derive it from fw.framework.contract.Config (or set model_config = "
-                "ConfigDict(extra=\"forbid\") on it)")
+        return (
+            f"{what}: its config {config.__name__} is not strict, so a misspelt option would be ignored; "
+            "derive it from fw.framework.contract.Config (or set model_config = "
+            'ConfigDict(extra="forbid") on it)'
+        )
     problem = defaults_problem(config)
     return f"{what}: {problem}" if problem else None
 
@@ -191,8 +205,10 @@ def defaults_problem(config: type[BaseModel]) -> str | None:
             TypeAdapter(field_type).validate_python(default)
         except ValidationError as exc:
             why = exc.errors(include_url=False)[0]["msg"]
-            return (f"{config.__name__}.{fname} defaults to {shown(default, 60)}, which the field itself refuses "
-                    f"({why}); fix the default or the field's type")
+            return (
+                f"{config.__name__}.{fname} defaults to {shown(default, 60)}, which the field itself refuses "
+                f"({why}); fix the default or the field's type"
+            )
         except Exception:  # a type pydantic cannot check alone (a forward reference): model_validate will
             continue
     return None
@@ -205,8 +221,15 @@ class Registry:
     components: dict[tuple[str, str], Component] = field(default_factory=dict)
     _source: str = "?"
 
-    def add(self, kind: str, name: str, factory: Callable[[BaseModel], Any] | str,
-            config: type[BaseModel] = NoConfig, tags: dict[str, Any] | None = None, doc: str | None = None) -> None:
+    def add(
+        self,
+        kind: str,
+        name: str,
+        factory: Callable[[BaseModel], Any] | str,
+        config: type[BaseModel] = NoConfig,
+        tags: dict[str, Any] | None = None,
+        doc: str | None = None,
+    ) -> None:
         """Register one component after checking it against its kind's interface (one line if it does not fit).
         ``factory`` may be an import path ``"module:Name"``, imported (and checked) when first built or checked, so
         that registering does not import what the component needs to run; ``doc``: its one-line description
@@ -214,14 +237,23 @@ class Registry:
         key = (kind, name)
         if key in self.components:
             other = self.components[key].source
-            raise RegistryError(f"{kind} '{name}' is registered twice: by '{other}' and by '{self._source}'; "
-                                "uninstall one of the two packages or rename the component")
+            raise RegistryError(
+                f"{kind} '{name}' is registered twice: by '{other}' and by '{self._source}'; "
+                "uninstall one of the two packages or rename the component"
+            )
         problem = contract_problem(kind, name, factory, config, dict(tags or {}))
         if problem:
             raise RegistryError(f"{self._source}: {problem}")
         lines = (doc if doc is not None else "" if isinstance(factory, str) else factory.__doc__ or "").strip()
-        self.components[key] = Component(kind, name, factory, config, contract.resolved_tags(kind, dict(tags or {})),
-                                         self._source, lines.splitlines()[0] if lines else "")
+        self.components[key] = Component(
+            kind,
+            name,
+            factory,
+            config,
+            contract.resolved_tags(kind, dict(tags or {})),
+            self._source,
+            lines.splitlines()[0] if lines else "",
+        )
 
     def names(self, kind: str) -> list[str]:
         return sorted(n for k, n in self.components if k == kind)
@@ -231,8 +263,10 @@ class Registry:
             return self.components[(kind, name)]
         except KeyError:
             choices = self.names(kind)
-            raise RegistryError(f"unknown {kind} '{name}'{did_you_mean(name, choices)} "
-                                f"Choices: {', '.join(choices) or 'none installed'}") from None
+            raise RegistryError(
+                f"unknown {kind} '{name}'{did_you_mean(name, choices)} "
+                f"Choices: {', '.join(choices) or 'none installed'}"
+            ) from None
 
     def config(self, kind: str, name: str, params: dict[str, Any] | None) -> BaseModel:
         """Validate ``params`` against the component's config model (raises pydantic's ValidationError)."""
@@ -254,8 +288,15 @@ class _ScopedRegistry:
     def __init__(self, registry: Registry, source: str):
         self._registry, self._source = registry, source
 
-    def add(self, kind: str, name: str, factory: Any, config: Any = NoConfig, tags: dict[str, Any] | None = None,
-            doc: str | None = None) -> None:
+    def add(
+        self,
+        kind: str,
+        name: str,
+        factory: Any,
+        config: Any = NoConfig,
+        tags: dict[str, Any] | None = None,
+        doc: str | None = None,
+    ) -> None:
         self._registry._source = self._source
         try:
             self._registry.add(kind, name, factory, config, tags, doc)
@@ -272,8 +313,10 @@ def _plugin_manager() -> tuple[pluggy.PluginManager, dict[str, str]]:
         try:
             module = ep.load()
         except Exception as exc:  # any failure inside a plugin's import is that plugin's fault
-            raise RegistryError(f"plugin '{ep.name}' ({ep.value}, from package '{dist}') failed to import: "
-                                f"{type(exc).__name__}: {exc}. Fix or uninstall that package.") from exc
+            raise RegistryError(
+                f"plugin '{ep.name}' ({ep.value}, from package '{dist}') failed to import: "
+                f"{type(exc).__name__}: {exc}. Fix or uninstall that package."
+            ) from exc
         if pm.is_registered(module):
             continue
         try:
@@ -281,10 +324,21 @@ def _plugin_manager() -> tuple[pluggy.PluginManager, dict[str, str]]:
             pm.check_pending()  # a hook implementation without a spec: a misspelt hook name
         except pluggy.PluginValidationError as exc:
             hooks = [n for n in dir(contract) if n.startswith(f"{contract.PROJECT}_")]
-            unknown = next((n for n in dir(module) if n.startswith(f"{contract.PROJECT}_") and n not in hooks
-                            and pm.parse_hookimpl_opts(module, n) is not None), None)
-            why = (f"implements unknown hook '{unknown}'{did_you_mean(unknown, hooks)} Hooks: {', '.join(hooks)}"
-                   if unknown else f"does not fit the hook spec: {str(exc).splitlines()[0]}")
+            unknown = next(
+                (
+                    n
+                    for n in dir(module)
+                    if n.startswith(f"{contract.PROJECT}_")
+                    and n not in hooks
+                    and pm.parse_hookimpl_opts(module, n) is not None
+                ),
+                None,
+            )
+            why = (
+                f"implements unknown hook '{unknown}'{did_you_mean(unknown, hooks)} Hooks: {', '.join(hooks)}"
+                if unknown
+                else f"does not fit the hook spec: {str(exc).splitlines()[0]}"
+            )
             raise RegistryError(f"plugin '{ep.name}' ({ep.value}, from package '{dist}') {why}") from None
         sources[f"{dist}:{ep.name}"] = dist
     return pm, sources
@@ -316,6 +370,8 @@ def load_registry(refresh: bool = False) -> Registry:
         except RegistryError:
             raise
         except Exception as exc:
-            raise RegistryError(f"plugin '{plugin_name}' failed while registering: {type(exc).__name__}: {exc}") from exc
+            raise RegistryError(
+                f"plugin '{plugin_name}' failed while registering: {type(exc).__name__}: {exc}"
+            ) from exc
     _REGISTRY, _PM = registry, pm
     return registry

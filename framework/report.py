@@ -1,4 +1,5 @@
 """Result tables (terminal, JSON, CSV) and pictures (confusion matrices, learning curves)."""
+
 from __future__ import annotations
 
 import csv
@@ -33,8 +34,13 @@ def result_tables(summary: dict[str, Any], classes: list[str], title: str, n_spl
             pc = res["per_class"][c]
             extra = [f"{pc['mean_steps']['mean']:.1f}" if "mean_steps" in pc else "-"] if steps else []
             t.add_row(c, pm(pc["precision"]), pm(pc["recall"]), pm(pc["f1"]), *extra)
-        t.add_row("[b]weighted[/b]", pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]),
-                  end_section=True)
+        t.add_row(
+            "[b]weighted[/b]",
+            pm(res["precision_weighted"]),
+            pm(res["recall_weighted"]),
+            pm(res["f1_weighted"]),
+            end_section=True,
+        )
         t.caption = f"F1 (weighted) {pm(res['f1_weighted'])} · accuracy {pm(res['accuracy'])}"
         tables.append(t)
     return tables
@@ -47,8 +53,12 @@ def print_results(console: Console, summary: dict[str, Any], classes: list[str],
         console.print(f"{level}: f1_weighted = {res['f1_weighted']['mean']:.4f} ± {res['f1_weighted']['std']:.4f}")
 
 
-TIMING_TITLE = {"features_s": "features (train split)", "train_epoch_s": "train / epoch", "train_s": "train (total)",
-                "test_s": "test (whole test split)"}
+TIMING_TITLE = {
+    "features_s": "features (train split)",
+    "train_epoch_s": "train / epoch",
+    "train_s": "train (total)",
+    "test_s": "test (whole test split)",
+}
 
 
 def print_extras(console: Console, extras: dict[str, Any]) -> None:
@@ -62,22 +72,37 @@ def print_extras(console: Console, extras: dict[str, Any]) -> None:
         for name, row in table.items():
             if name == "false alarms":
                 continue
-            t.add_row(name, str(row["episodes"]), str(row["detected"]), str(row["early"]), fmt(row["delay_median_s"]),
-                      fmt(row["delay_p90_s"]), fmt(row["accuracy_at_detection"], True), fmt(row["onset_error_s"]))
+            t.add_row(
+                name,
+                str(row["episodes"]),
+                str(row["detected"]),
+                str(row["early"]),
+                fmt(row["delay_median_s"]),
+                fmt(row["delay_p90_s"]),
+                fmt(row["accuracy_at_detection"], True),
+                fmt(row["onset_error_s"]),
+            )
         fa = table["false alarms"]
         stat = extras.get("online", {})
         mean = lambda k: stat.get(k, {}).get("mean", float("nan"))
-        t.caption = (f"false alarms: {fa['detected']} of {fa['episodes']} safe episodes; detector AUROC over ticks "
-                     f"{fmt(mean('online_auroc'))}; identification at the detection: weighted F1 "
-                     f"{fmt(mean('online_identification_f1'), True)}; tick latency p99 "
-                     f"{mean('online_latency_p99_ms'):.1f} ms. found: an alarm at or after the true onset; early: "
-                     f"an alarm before it; delay: true onset to detection (median, 90th percentile); right: the class named at the "
-                     f"detection; onset±: error of the estimated onset")
+        t.caption = (
+            f"false alarms: {fa['detected']} of {fa['episodes']} safe episodes; detector AUROC over ticks "
+            f"{fmt(mean('online_auroc'))}; identification at the detection: weighted F1 "
+            f"{fmt(mean('online_identification_f1'), True)}; tick latency p99 "
+            f"{mean('online_latency_p99_ms'):.1f} ms. found: an alarm at or after the true onset; early: "
+            f"an alarm before it; delay: true onset to detection (median, 90th percentile); right: the class named at the "
+            f"detection; onset±: error of the estimated onset"
+        )
         console.print(t)
         curve = {k: v for k, v in extras.get("online", {}).items() if k.startswith("online_f1_at_")}
         if curve:
-            console.print("earliness (weighted F1 at seconds after the onset): " + " · ".join(
-                f"{k[len('online_f1_at_'):]} {v['mean'] * 100:.1f} ± {v['std'] * 100:.1f}" for k, v in curve.items()))
+            console.print(
+                "earliness (weighted F1 at seconds after the onset): "
+                + " · ".join(
+                    f"{k[len('online_f1_at_') :]} {v['mean'] * 100:.1f} ± {v['std'] * 100:.1f}"
+                    for k, v in curve.items()
+                )
+            )
     unknown = extras.get("unknown")
     if unknown:
         console.print(unknown_table(unknown))
@@ -85,14 +110,19 @@ def print_extras(console: Console, extras: dict[str, Any]) -> None:
     if multi:
         console.print(multilabel_table(multi))
     for level, drawn in extras.get("draws", {}).items():
-        console.print(f"{level} f1_weighted per draw (mean ± std over its splits): " + " · ".join(
-            f"draw {d} {v['mean']:.4f} ± {v['std']:.4f}" for d, v in drawn["per_draw"].items()) +
-            f"; spread between draws (std of the draws' means) {drawn['between_draws']['std']:.4f}", highlight=False,
-            soft_wrap=True)
+        console.print(
+            f"{level} f1_weighted per draw (mean ± std over its splits): "
+            + " · ".join(f"draw {d} {v['mean']:.4f} ± {v['std']:.4f}" for d, v in drawn["per_draw"].items())
+            + f"; spread between draws (std of the draws' means) {drawn['between_draws']['std']:.4f}",
+            highlight=False,
+            soft_wrap=True,
+        )
     timing = extras.get("timing")
     if timing:
-        console.print("time (s, mean ± std over splits): " + " · ".join(
-            f"{TIMING_TITLE.get(k, k)} {v['mean']:.2f} ± {v['std']:.2f}" for k, v in timing.items()))
+        console.print(
+            "time (s, mean ± std over splits): "
+            + " · ".join(f"{TIMING_TITLE.get(k, k)} {v['mean']:.2f} ± {v['std']:.2f}" for k, v in timing.items())
+        )
     for k, v in extras.get("components", {}).items():
         console.print(f"{k}: {v['mean']:.4f} ± {v['std']:.4f}")
     noise = extras.get("noise")
@@ -111,20 +141,30 @@ def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "
     t.add_column("setting")
     tested = any("test" in row for row in rows.values())
     sized = any(row.get("parameters") for row in rows.values())
-    for col in ("Precision (µ±σ)", "Recall (µ±σ)", "F-score (µ±σ)", "Train s/epoch", "Test s") + \
-            (("Params (M) fixed + trained",) if sized else ()):
+    for col in ("Precision (µ±σ)", "Recall (µ±σ)", "F-score (µ±σ)", "Train s/epoch", "Test s") + (
+        ("Params (M) fixed + trained",) if sized else ()
+    ):
         t.add_column(col, justify="right")
     if tested:
         t.add_column("vs best (case F): Δ, p, r", justify="right")
     for label, row in rows.items():
         res = row["summary"][level]
         timing = row.get("timing", {})
-        times = [f"{timing[k]['mean']:.2f} ± {timing[k]['std']:.2f}" if k in timing else "-"
-                 for k in ("train_epoch_s", "test_s")]
+        times = [
+            f"{timing[k]['mean']:.2f} ± {timing[k]['std']:.2f}" if k in timing else "-"
+            for k in ("train_epoch_s", "test_s")
+        ]
         extra = [versus(row.get("test"))] if tested else []
         size = [parameters_cell(row.get("parameters", {}))] if sized else []
-        t.add_row(label, pm(res["precision_weighted"]), pm(res["recall_weighted"]), pm(res["f1_weighted"]), *times,
-                  *size, *extra)
+        t.add_row(
+            label,
+            pm(res["precision_weighted"]),
+            pm(res["recall_weighted"]),
+            pm(res["f1_weighted"]),
+            *times,
+            *size,
+            *extra,
+        )
     return t
 
 
@@ -145,35 +185,51 @@ def versus(test: dict[str, Any] | None) -> str:
 
 def significance_note(n: int, tests: dict[str, dict[str, Any]]) -> str:
     p_min = min(t["p_min"] for t in tests.values())
-    return (f"vs best: paired {next(iter(tests.values()))['test']} test (two-sided) of each row's case-level "
-            f"weighted F-score against the best row's over the same {n} splits; Δ in points, p-value, r the "
-            f"matched-pairs rank-biserial effect size; * = p < 0.05 after Holm's correction over "
-            f"{len(tests)} comparison(s)" + (f"; with {n} splits p cannot go below {p_min:.3g}" if p_min > 0.05 else ""))
+    return (
+        f"vs best: paired {next(iter(tests.values()))['test']} test (two-sided) of each row's case-level "
+        f"weighted F-score against the best row's over the same {n} splits; Δ in points, p-value, r the "
+        f"matched-pairs rank-biserial effect size; * = p < 0.05 after Holm's correction over "
+        f"{len(tests)} comparison(s)" + (f"; with {n} splits p cannot go below {p_min:.3g}" if p_min > 0.05 else "")
+    )
 
 
 def comparison_frame(rows: dict[str, dict[str, Any]], level: str = "case") -> Any:
     """The comparison table as a pandas DataFrame (scores in %, the paired test against the best row)."""
     import pandas as pd
+
     records = []
     for label, row in rows.items():
         res, test = row["summary"][level], row.get("test")
         rec = {"setting": label}
-        for key, name in (("precision_weighted", "precision"), ("recall_weighted", "recall"),
-                          ("f1_weighted", "f1"), ("accuracy", "accuracy")):
+        for key, name in (
+            ("precision_weighted", "precision"),
+            ("recall_weighted", "recall"),
+            ("f1_weighted", "f1"),
+            ("accuracy", "accuracy"),
+        ):
             rec[f"{name}_mean"], rec[f"{name}_std"] = 100 * res[key]["mean"], 100 * res[key]["std"]
         for k in ("train_epoch_s", "test_s"):
             if k in row.get("timing", {}):
                 rec[k] = row["timing"][k]["mean"]
         for k, stat in row.get("parameters", {}).items():
             rec[f"params_{k}"] = stat["mean"]
-        rec.update({"vs_best": test["verdict"] if test else "best", "test": test["test"] if test else "",
-                    "delta_f1": 100 * test["delta"] if test else 0.0, "p": test["p"] if test else None,
-                    "effect_r": test["effect"] if test else None, "run_id": row.get("run_id", "")})
+        rec.update(
+            {
+                "vs_best": test["verdict"] if test else "best",
+                "test": test["test"] if test else "",
+                "delta_f1": 100 * test["delta"] if test else 0.0,
+                "p": test["p"] if test else None,
+                "effect_r": test["effect"] if test else None,
+                "run_id": row.get("run_id", ""),
+            }
+        )
         records.append(rec)
     return pd.DataFrame.from_records(records)
 
 
-def per_class_comparison(rows: dict[str, dict[str, Any]], classes: list[str], title: str, level: str = "state") -> Table:
+def per_class_comparison(
+    rows: dict[str, dict[str, Any]], classes: list[str], title: str, level: str = "state"
+) -> Table:
     """Table 5.1's shape: per metric, one row per setting with every class and the overall (weighted) score;
     a last row with the mean sequence length (steps) of each class."""
     t = Table(title=title)
@@ -186,17 +242,27 @@ def per_class_comparison(rows: dict[str, dict[str, Any]], classes: list[str], ti
         short = "f1" if metric == "F-score" else metric
         for i, (label, row) in enumerate(rows.items()):
             res = row["summary"][level]
-            t.add_row(metric if i == 0 else "", label, *[pm(res["per_class"][c][short]) for c in classes], pm(res[key]),
-                      end_section=i == len(rows) - 1)
+            t.add_row(
+                metric if i == 0 else "",
+                label,
+                *[pm(res["per_class"][c][short]) for c in classes],
+                pm(res[key]),
+                end_section=i == len(rows) - 1,
+            )
     first = next(iter(rows.values()))["summary"][level]["per_class"]
     if any("mean_steps" in first[c] for c in classes):
-        t.add_row("length", "mean steps per sequence",
-                  *[f"{first[c]['mean_steps']['mean']:.1f}" if "mean_steps" in first[c] else "-" for c in classes], "")
+        t.add_row(
+            "length",
+            "mean steps per sequence",
+            *[f"{first[c]['mean_steps']['mean']:.1f}" if "mean_steps" in first[c] else "-" for c in classes],
+            "",
+        )
     return t
 
 
-def plot_confusions(rows: dict[str, dict[str, Any]], classes: list[str], title: str, path: Path,
-                    level: str = "case") -> Path:
+def plot_confusions(
+    rows: dict[str, dict[str, Any]], classes: list[str], title: str, path: Path, level: str = "case"
+) -> Path:
     """The mean normalised confusion matrix of every setting side by side (Figs. 5.9 and 5.10)."""
     plt = _plt()
     n = len(rows)
@@ -208,8 +274,15 @@ def plot_confusions(rows: dict[str, dict[str, Any]], classes: list[str], title: 
         ax.set_yticks(range(len(classes)), classes, fontsize=7)
         for i in range(m.shape[0]):
             for j in range(m.shape[1]):
-                ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=6,
-                        color="white" if m[i, j] > 0.5 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{m[i, j]:.2f}",
+                    ha="center",
+                    va="center",
+                    fontsize=6,
+                    color="white" if m[i, j] > 0.5 else "black",
+                )
         ax.set_title(label, fontsize=8)
         ax.set_xlabel("predicted", fontsize=7)
     axes[0][0].set_ylabel("true", fontsize=7)
@@ -250,8 +323,15 @@ def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, lev
         res = rows[label]["summary"][level]
         means = [100 * res[m]["mean"] for m, _ in metrics]
         stds = [100 * res[m]["std"] for m, _ in metrics]
-        ax.bar(np.arange(len(metrics)) + (i - (len(labels) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
-               label=label, color=colours[i])
+        ax.bar(
+            np.arange(len(metrics)) + (i - (len(labels) - 1) / 2) * width,
+            means,
+            width,
+            yerr=stds,
+            capsize=3,
+            label=label,
+            color=colours[i],
+        )
     ax.set_xticks(range(len(metrics)), [name for _, name in metrics])
     ax.set_ylabel("%")
     ax.set_ylim(0, 100)
@@ -305,8 +385,10 @@ def save_results(folder: Path, results: dict[str, Any]) -> tuple[Path, Path]:
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -327,8 +409,15 @@ def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, pa
     ax.set_ylabel("true")
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
-            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", color="white" if m[i, j] > 0.5 else "black",
-                    fontsize=9)
+            ax.text(
+                j,
+                i,
+                f"{m[i, j]:.2f}",
+                ha="center",
+                va="center",
+                color="white" if m[i, j] > 0.5 else "black",
+                fontsize=9,
+            )
     ax.set_title(_fitted(title, fig), fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
@@ -367,10 +456,13 @@ def plot_learning_curves(histories: dict[str, list[dict[str, float]]], title: st
 def episode_of(data: Any, episode_id: str) -> Any:
     """The episode ``episode_id`` of an EpisodeSet (one clear line when it has none of that name)."""
     from .errors import DataError
+
     found = [e for e in data.episodes if e.id == episode_id]
     if not found:
-        raise DataError(f"no episode '{episode_id}' in {data.root or data.name}; it has "
-                        f"{', '.join(e.id for e in data.episodes[:8])}" + (" ..." if len(data.episodes) > 8 else ""))
+        raise DataError(
+            f"no episode '{episode_id}' in {data.root or data.name}; it has "
+            f"{', '.join(e.id for e in data.episodes[:8])}" + (" ..." if len(data.episodes) > 8 else "")
+        )
     return found[0]
 
 
@@ -382,22 +474,27 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
     from .episodes import storage_of
     from .dataformat import open_dataset
     from .errors import DataError
+
     if isinstance(data, (str, Path)):
         data = open_dataset(data, check=False)
     ep = episode_of(data, episode_id)
     beliefs = None
     if model is not None:
         if not model.plan.steps:
-            raise DataError("the model labels whole episodes, not every step: the belief rows of Fig. 5.7 need a "
-                            "per-step head (decision: majority-vote), e.g. a model of saif.yaml")
+            raise DataError(
+                "the model labels whole episodes, not every step: the belief rows of Fig. 5.7 need a "
+                "per-step head (decision: majority-vote), e.g. a model of saif.yaml"
+            )
         beliefs = model.predict([ep])[0]
     plt = _plt()
     known = ("audio", "gripper", "wrench", "symbols")
     panels = [m for m in known if m in ep.streams] + sorted(
-        n for n, s in ep.streams.items() if n not in known and n != "frames" and storage_of(s.modality) == "table")
+        n for n, s in ep.streams.items() if n not in known and n != "frames" and storage_of(s.modality) == "table"
+    )
     panels += ["belief", "state"] if beliefs is not None else []
-    cameras = sorted((n for n, s in ep.streams.items() if storage_of(s.modality) == "images"),
-                     key=lambda n: (n != "frames", n))  # a row of frames for every camera, the first one first
+    cameras = sorted(
+        (n for n, s in ep.streams.items() if storage_of(s.modality) == "images"), key=lambda n: (n != "frames", n)
+    )  # a row of frames for every camera, the first one first
     top = len(cameras)
     fig = plt.figure(figsize=(16, max(4.0, 3.2 * top + 1.0 + 2.0 * len(panels))))
     grid = fig.add_gridspec(top + len(panels), n_frames, height_ratios=[1.6] * top + [1.0] * len(panels))
@@ -414,8 +511,11 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
         for k, i in enumerate(picks):
             ax = fig.add_subplot(grid[r, k])
             ax.imshow(frames.data[i])
-            ax.set_title((f"{name}  " if k == 0 and len(cameras) > 1 else "") + f"{frames.times[i]:.2f} s", fontsize=8,
-                         color="red" if ep.onset is not None and frames.times[i] >= ep.onset else "black")
+            ax.set_title(
+                (f"{name}  " if k == 0 and len(cameras) > 1 else "") + f"{frames.times[i]:.2f} s",
+                fontsize=8,
+                color="red" if ep.onset is not None and frames.times[i] >= ep.onset else "black",
+            )
             ax.axis("off")
     row = top
     for modality in panels:
@@ -435,8 +535,9 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
             ax.legend(fontsize=7, loc="upper right")
             ax.set_ylabel(f"state ({model.classes[beliefs.pred]})")
         elif modality == "audio":
-            ax.specgram(np.asarray(s.data), NFFT=512, Fs=s.rate, noverlap=256, cmap="magma",
-                        xextent=(s.times[0], s.times[-1]))
+            ax.specgram(
+                np.asarray(s.data), NFFT=512, Fs=s.rate, noverlap=256, cmap="magma", xextent=(s.times[0], s.times[-1])
+            )
             ax.set_ylabel("audio Hz")
             for ev in ep.meta.get("sound_events", []):
                 if ev["class"] == "drop":
@@ -450,8 +551,13 @@ def contact_sheet(data: Any, episode_id: str, out: Path | None = None, n_frames:
             for j, obj in enumerate(objects):
                 states = [r.get("objects", {}).get(obj, {}).get("exists", "no") for r in s.data]
                 colours = {"yes": "tab:green", "unknown": "tab:orange", "no": "tab:red"}
-                ax.scatter(s.times, [len(names) + 0.5 + j * 0.4] * len(s.times), c=[colours[x] for x in states],
-                           s=6, marker="s")
+                ax.scatter(
+                    s.times,
+                    [len(names) + 0.5 + j * 0.4] * len(s.times),
+                    c=[colours[x] for x in states],
+                    s=6,
+                    marker="s",
+                )
                 ax.text(t_end, len(names) + 0.5 + j * 0.4, f" {obj}", fontsize=6, va="center")
             ax.set_ylabel("phase / exists")
         elif modality == "wrench" and (s.columns or [])[:6] == ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]:
@@ -493,8 +599,9 @@ def unknown_table(unknown: dict[str, Any]) -> Table:
     if len(rows) > 1:
         rows["mean over held-out classes"] = unknown["all"]
     scores = list(unknown["all"])
-    t = Table(title="unknown anomalies: known vs unknown test episodes, AUROC / FPR at 95 % TPR, mean ± std over "
-                    "splits (%)")
+    t = Table(
+        title="unknown anomalies: known vs unknown test episodes, AUROC / FPR at 95 % TPR, mean ± std over splits (%)"
+    )
     t.add_column("held out")
     for score in scores:
         t.add_column(f"{score} AUROC", justify="right")
@@ -504,9 +611,11 @@ def unknown_table(unknown: dict[str, Any]) -> Table:
     chosen = unknown["chosen"]
     at = unknown["all"][chosen]
     if "tpr_at_threshold" in at:
-        t.caption = (f"threshold of {chosen} (fitted on the training split): {pm(at['tpr_at_threshold'])} % of unknown "
-                     f"and {pm(at['fpr_at_threshold'])} % of known test episodes called unknown. Positive: unknown; "
-                     f"identification F1 above: the known classes only")
+        t.caption = (
+            f"threshold of {chosen} (fitted on the training split): {pm(at['tpr_at_threshold'])} % of unknown "
+            f"and {pm(at['fpr_at_threshold'])} % of known test episodes called unknown. Positive: unknown; "
+            f"identification F1 above: the known classes only"
+        )
     return t
 
 
@@ -518,10 +627,16 @@ def multilabel_table(multi: dict[str, Any]) -> Table:
         t.add_column(col, justify="right")
     for c, res in multi["per_class"].items():
         t.add_row(c, pm(res["precision"]), pm(res["recall"]), pm(res["f1"]))
-    parts = " · ".join(f"{part} episodes: subset accuracy {pm(multi[part]['subset_accuracy'])}, Hamming loss "
-                       f"{pm(multi[part]['hamming_loss'])}" for part in ("single", "combined") if part in multi)
-    t.caption = (f"subset accuracy {pm(multi['subset_accuracy'])} · Hamming loss {pm(multi['hamming_loss'])} · "
-                 f"macro F1 {pm(multi['f1_macro'])}" + (f" · {parts}" if parts else ""))
+    parts = " · ".join(
+        f"{part} episodes: subset accuracy {pm(multi[part]['subset_accuracy'])}, Hamming loss "
+        f"{pm(multi[part]['hamming_loss'])}"
+        for part in ("single", "combined")
+        if part in multi
+    )
+    t.caption = (
+        f"subset accuracy {pm(multi['subset_accuracy'])} · Hamming loss {pm(multi['hamming_loss'])} · "
+        f"macro F1 {pm(multi['f1_macro'])}" + (f" · {parts}" if parts else "")
+    )
     return t
 
 
@@ -530,20 +645,28 @@ def rerun_recording(data: Any, episode: Any, out: Path | None = None) -> Path:
     channel and the audio envelope as scalars, symbols and the label/onset as text, all on the episode's clock."""
     from .episodes import storage_of
     from .errors import DataError
+
     try:
         import rerun as rr
     except ImportError:
         raise DataError("`fw data show --rerun` needs rerun-sdk: pip install -e '.[rerun]'") from None
     out = Path(out) if out else Path.cwd() / f"{episode.id}.rrd"
     import re
-    rec = rr.RecordingStream("fw-" + re.sub(r"[^A-Za-z0-9_-]+", "-", str(data.name)),
-                             recording_id=f"{data.name}/{episode.id}")
+
+    rec = rr.RecordingStream(
+        "fw-" + re.sub(r"[^A-Za-z0-9_-]+", "-", str(data.name)), recording_id=f"{data.name}/{episode.id}"
+    )
     rec.save(str(out))
     clock = "time"
-    rec.log("episode", rr.TextDocument(f"{episode.id}: {episode.label}"
-                                       + (f", onset {episode.onset:.3f} s" if episode.onset is not None else "")
-                                       + (f"; task {episode.meta['task']}" if episode.meta.get("task") else "")),
-            static=True)
+    rec.log(
+        "episode",
+        rr.TextDocument(
+            f"{episode.id}: {episode.label}"
+            + (f", onset {episode.onset:.3f} s" if episode.onset is not None else "")
+            + (f"; task {episode.meta['task']}" if episode.meta.get("task") else "")
+        ),
+        static=True,
+    )
     for name, s in episode.streams.items():
         times = np.asarray(s.times, dtype=np.float64)
         kind = storage_of(s.modality)
@@ -556,9 +679,12 @@ def rerun_recording(data: Any, episode: Any, out: Path | None = None) -> Path:
             hop = max(1, int((s.rate or 16000) / 100))  # a 10 ms RMS envelope: the recording stays small
             n = len(samples) // hop
             if n:
-                rms = np.sqrt(np.mean(samples[:n * hop].reshape(n, hop) ** 2, axis=1))
-                rec.send_columns(f"{name}/rms", indexes=[rr.TimeColumn(clock, duration=times[:n * hop:hop])],
-                                 columns=rr.Scalars.columns(scalars=rms))
+                rms = np.sqrt(np.mean(samples[: n * hop].reshape(n, hop) ** 2, axis=1))
+                rec.send_columns(
+                    f"{name}/rms",
+                    indexes=[rr.TimeColumn(clock, duration=times[: n * hop : hop])],
+                    columns=rr.Scalars.columns(scalars=rms),
+                )
         elif kind == "records":
             for t, record in zip(times, s.data):
                 rec.set_time(clock, duration=float(t))
@@ -567,8 +693,11 @@ def rerun_recording(data: Any, episode: Any, out: Path | None = None) -> Path:
             values = np.asarray(s.data, dtype=np.float64).reshape(len(times), -1)
             for c in range(values.shape[1]):
                 label = (s.columns or [])[c] if s.columns and c < len(s.columns) else f"c{c}"
-                rec.send_columns(f"{name}/{label}", indexes=[rr.TimeColumn(clock, duration=times)],
-                                 columns=rr.Scalars.columns(scalars=values[:, c]))
+                rec.send_columns(
+                    f"{name}/{label}",
+                    indexes=[rr.TimeColumn(clock, duration=times)],
+                    columns=rr.Scalars.columns(scalars=values[:, c]),
+                )
     if episode.onset is not None:
         rec.set_time(clock, duration=float(episode.onset))
         rec.log("episode/onset", rr.TextLog(f"anomaly onset: {episode.label}", level="WARN"))

@@ -3,6 +3,7 @@
 A corrupted episode gets its own id (``<id>~pixel-dropout-<p>-<seed>``), so its frozen features
 are cached apart from the clean ones and reused by every later run with the same noise.
 """
+
 from __future__ import annotations
 
 import dataclasses

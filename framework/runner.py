@@ -4,6 +4,7 @@ A run is an MLflow parent run with one child run per split. An interrupted run i
 KILLED; `fw run --resume` re-opens the newest unfinished run of the same resolved study and
 runs only the splits that have no finished child run.
 """
+
 from __future__ import annotations
 
 import functools
@@ -21,8 +22,18 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from . import report
-from .artifacts import (HISTORY_KEYS, explain_pictures, explain_run, log_explanations, read_rows, resolved_yaml,
-                        run_artifacts, split_artifacts, write_rows, write_split_folder)
+from .artifacts import (
+    HISTORY_KEYS,
+    explain_pictures,
+    explain_run,
+    log_explanations,
+    read_rows,
+    resolved_yaml,
+    run_artifacts,
+    split_artifacts,
+    write_rows,
+    write_split_folder,
+)
 from .compose import Plan, compose, resolved
 from .draws import draws_of, open_draws
 from .episodes import DataPreview, EpisodeSet
@@ -65,8 +76,11 @@ class RunResult:
             level, name = "case", metric
         if name not in SUMMARY_KEYS:
             from .errors import FwError
-            raise FwError(f"unknown metric '{metric}'; choose from "
-                          + ", ".join([*SUMMARY_KEYS, *(f"{lv}_{k}" for lv in self.summary for k in SUMMARY_KEYS)]))
+
+            raise FwError(
+                f"unknown metric '{metric}'; choose from "
+                + ", ".join([*SUMMARY_KEYS, *(f"{lv}_{k}" for lv in self.summary for k in SUMMARY_KEYS)])
+            )
         return float(self.summary[level][name]["mean"])
 
 
@@ -86,8 +100,11 @@ def load_episodes(plan: Plan, skip_bad: bool, console: Console) -> tuple[Episode
     data = open_draws(plan)
     if data.problems:
         if not (skip_bad or plan.study.data.skip_bad):
-            raise DataError(f"{len(data.problems)} bad episode(s) in {data.root or data.name}; fix them, or run with "
-                            "--skip-bad (or data.skip_bad: true) to leave them out:", data.problems)
+            raise DataError(
+                f"{len(data.problems)} bad episode(s) in {data.root or data.name}; fix them, or run with "
+                "--skip-bad (or data.skip_bad: true) to leave them out:",
+                data.problems,
+            )
         console.print(f"[yellow]skipped {len(data.problems)} bad episode(s)[/yellow] (see `fw data check`)")
     missing = [c for c in data.classes if c not in set(data.labels)]
     if missing:
@@ -116,7 +133,9 @@ def _widen(predictions: list[Any], known: list[str], classes: list[str]) -> list
     return predictions
 
 
-def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), lines=None) -> tuple[Pipeline, dict[str, Any]]:
+def run_split(
+    plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), lines=None
+) -> tuple[Pipeline, dict[str, Any]]:
     """Train on the split's train episodes, test on its test episodes. With classes held out (``split.unknown``) the
     model knows the other classes only: identification is scored on the known test episodes, and the
     unknown-anomaly scores on all of them (known versus unknown)."""
@@ -143,8 +162,12 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
         is_unknown = np.array([False] * len(predictions) + [True] * len(unknown_predictions))
         if split.unknown:
             from .metrics import unknown_metrics
-            result["unknown"] = {"held_out": "+".join(split.unknown), "chosen": pipe.detector.chosen,
-                                 "scores": unknown_metrics(scores, is_unknown, pipe.detector.thresholds)}
+
+            result["unknown"] = {
+                "held_out": "+".join(split.unknown),
+                "chosen": pipe.detector.chosen,
+                "scores": unknown_metrics(scores, is_unknown, pipe.detector.thresholds),
+            }
         predictions = both
     result["timing"] = dict(pipe.timing)
     result["parameters"] = pipe.parameters()
@@ -165,7 +188,8 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
         result["noise"] = noise
     if plan.study.multi_label is not None:  # sets of classes: every test episode, and those with one / two labels
         from .metrics import multilabel_scores
-        truth, decided = pipe.label_sets(test), np.stack([p.labels for p in predictions[:len(test)]])
+
+        truth, decided = pipe.label_sets(test), np.stack([p.labels for p in predictions[: len(test)]])
         several = np.array([len(e.label_set) > 1 for e in test])
         result["multi_label"] = multilabel_scores(truth, decided, known)
         for part, keep in (("combined", several), ("single", ~several)):
@@ -174,6 +198,7 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
     result["predictions"] = prediction_rows(predictions, data.classes, split)
     if plan.study.evaluate.online is not None:
         from .online_eval import evaluate_online
+
         result["online"] = evaluate_online(pipe, test, plan.study.evaluate.online)
     return pipe, result
 
@@ -181,13 +206,19 @@ def run_split(plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), li
 def prediction_rows(predictions: list[Any], classes: list[str], split: Split) -> dict[str, list[dict[str, Any]]]:
     """Every test episode (split, seed, episode, true, predicted, each class' probability) and, where the head
     labels steps, every step (with its time) the same way."""
+
     def label(i: int) -> str:
         return classes[i] if 0 <= i < len(classes) else ""
 
     episodes, steps = [], []
     for p in predictions:
-        row = {"split": split.name, "seed": split.seed, "episode": p.episode, "true": label(p.true),
-               "predicted": label(p.pred)}
+        row = {
+            "split": split.name,
+            "seed": split.seed,
+            "episode": p.episode,
+            "true": label(p.true),
+            "predicted": label(p.pred),
+        }
         if p.labels is not None:  # multi-label: the decided set of classes
             row["predicted_set"] = "+".join(c for c, on in zip(classes, p.labels) if on)
         if p.unknown is not None:  # the unknown-anomaly scores, and whether the fitted threshold calls it unknown
@@ -197,11 +228,18 @@ def prediction_rows(predictions: list[Any], classes: list[str], split: Split) ->
             continue
         probs = p.step_probs if p.step_probs is not None else np.eye(len(classes))[p.step_pred]
         for k, pred in enumerate(p.step_pred):
-            steps.append({"split": split.name, "seed": split.seed, "episode": p.episode, "step": k,
-                          "time": float(p.step_times[k]) if p.step_times is not None else float(k),
-                          "true": label(int(p.step_true[k])) if p.step_true is not None else "",
-                          "predicted": label(int(pred)),
-                          **{f"p_{c}": float(v) for c, v in zip(classes, probs[k])}})
+            steps.append(
+                {
+                    "split": split.name,
+                    "seed": split.seed,
+                    "episode": p.episode,
+                    "step": k,
+                    "time": float(p.step_times[k]) if p.step_times is not None else float(k),
+                    "true": label(int(p.step_true[k])) if p.step_true is not None else "",
+                    "predicted": label(int(pred)),
+                    **{f"p_{c}": float(v) for c, v in zip(classes, probs[k])},
+                }
+            )
     return {"episodes": episodes, "steps": steps}
 
 
@@ -217,6 +255,7 @@ def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, floa
             out["detector_calibration_alarm_share"] = float(share)
     if "online" in result:
         from .metrics import online_metrics
+
         out.update(online_metrics(result["online"]))
     for level, res in levels(result).items():
         for k in SUMMARY_KEYS:
@@ -243,6 +282,7 @@ class NullTracker:
 
     def run(self, *a: Any, **k: Any):
         from contextlib import nullcontext
+
         return nullcontext("-")
 
 
@@ -275,7 +315,9 @@ def _finished_splits(tracker: Tracker, parent: str) -> dict[str, tuple[str, dict
 def _resumable_run(tracker: Tracker, study: Study) -> str | None:
     found = tracker.search(
         f"tags.`fw.config` = '{config_hash(study)}' and tags.`fw.kind` = 'run' and attributes.status != 'FINISHED'",
-        order_by=["attributes.start_time DESC"], max_results=1)
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
     return found[0].info.run_id if found else None
 
 
@@ -284,15 +326,40 @@ def _plain(console: Console, verbosity: int) -> bool:
     return not console.quiet and (verbosity > 0 or not console.is_terminal)
 
 
-def run(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
-        tags: dict[str, str] | None = None, parent_run: str | None = None, resume: bool = False,
-        epoch_hook: EpochHook | None = None, on_start: Callable[[str], None] | None = None,
-        name: str | None = None, experiment: str | None = None, verbosity: int = 0,
-        executor: Executor | None = None) -> RunResult:
+def run(
+    study: Study,
+    tracking_uri: str | None = None,
+    skip_bad: bool = False,
+    console: Console | None = None,
+    tags: dict[str, str] | None = None,
+    parent_run: str | None = None,
+    resume: bool = False,
+    epoch_hook: EpochHook | None = None,
+    on_start: Callable[[str], None] | None = None,
+    name: str | None = None,
+    experiment: str | None = None,
+    verbosity: int = 0,
+    executor: Executor | None = None,
+) -> RunResult:
     """``experiment``: the MLflow experiment (default the study's); a comparison puts its rows in its own.
     ``executor``: where the splits run side by side (default: one after another in this process)."""
-    return finish(run_steps(study, tracking_uri, skip_bad, console, tags, parent_run, resume, epoch_hook, on_start,
-                            name, experiment, verbosity, executor))
+    return finish(
+        run_steps(
+            study,
+            tracking_uri,
+            skip_bad,
+            console,
+            tags,
+            parent_run,
+            resume,
+            epoch_hook,
+            on_start,
+            name,
+            experiment,
+            verbosity,
+            executor,
+        )
+    )
 
 
 RunSteps = Generator[None, None, RunResult]
@@ -314,17 +381,29 @@ def finish(steps: RunSteps) -> RunResult:
             return done
 
 
-def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = False, console: Console | None = None,
-              tags: dict[str, str] | None = None, parent_run: str | None = None, resume: bool = False,
-              epoch_hook: EpochHook | None = None, on_start: Callable[[str], None] | None = None,
-              name: str | None = None, experiment: str | None = None, verbosity: int = 0,
-              executor: Executor | None = None) -> RunSteps:
+def run_steps(
+    study: Study,
+    tracking_uri: str | None = None,
+    skip_bad: bool = False,
+    console: Console | None = None,
+    tags: dict[str, str] | None = None,
+    parent_run: str | None = None,
+    resume: bool = False,
+    epoch_hook: EpochHook | None = None,
+    on_start: Callable[[str], None] | None = None,
+    name: str | None = None,
+    experiment: str | None = None,
+    verbosity: int = 0,
+    executor: Executor | None = None,
+) -> RunSteps:
     """:func:`run`, as steps: with an executor it pauses once its splits are submitted, so that a comparison submits
     every row's splits before it waits on any (rows x splits are independent tasks)."""
     main = is_main_process()
     if executor is not None and (study.train.strategy != "auto" or study.train.num_nodes > 1 or epoch_hook):
-        raise FwError("--workers and --executor run the splits side by side, each in one process; this study trains "
-                      "one split on several (train.strategy, train.num_nodes): leave out one or the other")
+        raise FwError(
+            "--workers and --executor run the splits side by side, each in one process; this study trains "
+            "one split on several (train.strategy, train.num_nodes): leave out one or the other"
+        )
     console = console or Console()
     if not main:
         console = Console(quiet=True)
@@ -333,13 +412,19 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
     preflight(plan)
     if study.search is not None:  # what `fw validate` refuses of a search: block, `fw run` refuses too
         from .searchspace import check_space
+
         try:
             check_space(study)
         except StudyError as exc:
-            raise StudyError(None, "", f"{exc} (fw run checks the search block as fw validate and fw tune do: fix it, "
-                                       "or leave it out with --set search=null)") from None
+            raise StudyError(
+                None,
+                "",
+                f"{exc} (fw run checks the search block as fw validate and fw tune do: fix it, "
+                "or leave it out with --set search=null)",
+            ) from None
     if study.train.threads:  # from the start: the frozen features are computed with them too, not only the training
         import torch
+
         torch.set_num_threads(study.train.threads)
     data, skipped = load_episodes(plan, skip_bad, console)
     repeats: list[str] | None = None
@@ -349,30 +434,47 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
     for note in check_data(plan, DataPreview.of(data)):
         console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
     all_splits = splits(study.protocol, data.labels, data.groups, data.safe_class, draws_of(data))
-    tracker: Any = Tracker(resolve_uri(tracking_uri, study.tracking.uri),
-                           experiment or study.tracking.experiment or study.name) if main else NullTracker()
+    tracker: Any = (
+        Tracker(resolve_uri(tracking_uri, study.tracking.uri), experiment or study.tracking.experiment or study.name)
+        if main
+        else NullTracker()
+    )
     previous = _resumable_run(tracker, study) if resume and main else None
     done = _finished_splits(tracker, previous) if previous else {}
     if resume and main:
-        console.print(f"resuming run {previous}: {len(done)} of {len(all_splits)} splits already finished"
-                      if previous else "nothing to resume: no unfinished run of this study; starting a new one")
+        console.print(
+            f"resuming run {previous}: {len(done)} of {len(all_splits)} splits already finished"
+            if previous
+            else "nothing to resume: no unfinished run of this study; starting a new one"
+        )
     per_split: dict[str, dict[str, Any]] = {name: result for name, (_, result, _) in done.items()}
     histories: dict[str, list[dict[str, float]]] = {name: hist for name, (_, _, hist) in done.items()}
-    predictions: dict[str, dict[str, list[dict[str, Any]]]] = {n: r.pop("predictions", {}) for n, r in per_split.items()}
-    console.print(f"[b]{study.name}[/b]: {len(data.episodes)} episodes of {len(data.classes)} classes "
-                  f"({data.name}), {len(all_splits)} splits ({protocol}), head {plan.head.name}, decision "
-                  f"{study.decision}")
+    predictions: dict[str, dict[str, list[dict[str, Any]]]] = {
+        n: r.pop("predictions", {}) for n, r in per_split.items()
+    }
+    console.print(
+        f"[b]{study.name}[/b]: {len(data.episodes)} episodes of {len(data.classes)} classes "
+        f"({data.name}), {len(all_splits)} splits ({protocol}), head {plan.head.name}, decision "
+        f"{study.decision}"
+    )
     if repeats:
         console.print(f"repeated recordings removed (protocol.dedupe): {', '.join(repeats)}", highlight=False)
     env = environment(study, data.fingerprint)
-    run_tags = {"fw.kind": "run", "fw.study": study.name, "fw.config": config_hash(study), "fw.protocol": protocol,
-                **(tags or {}),
-                **{f"fw.env.{k}": str(v) for k, v in env.items()}}
+    run_tags = {
+        "fw.kind": "run",
+        "fw.study": study.name,
+        "fw.config": config_hash(study),
+        "fw.protocol": protocol,
+        **(tags or {}),
+        **{f"fw.env.{k}": str(v) for k, v in env.items()},
+    }
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     plain = _plain(console, verbosity)
     every = 1 if verbosity > 0 else max(1, study.train.epochs // 10)
-    with tracker.run(name or f"{study.name} {started}", parent=parent_run, tags=run_tags, run_id=previous) as run_id, \
-            tempfile.TemporaryDirectory() as tmp:
+    with (
+        tracker.run(name or f"{study.name} {started}", parent=parent_run, tags=run_tags, run_id=previous) as run_id,
+        tempfile.TemporaryDirectory() as tmp,
+    ):
         if on_start:
             on_start(run_id)
         out = Path(tmp)
@@ -382,8 +484,15 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
             (out / "resolved_study.yaml").write_text(resolved_yaml(resolved_doc, env))
             tracker.artifact(run_id, out / "study.yaml")
             tracker.artifact(run_id, out / "resolved_study.yaml")
-        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                            console=console, transient=True, disable=plain)
+        progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+            disable=plain,
+        )
         explained: tuple[Pipeline, list[Any]] | None = None  # the first split's model and test episodes
         failed: dict[str, Failure] = {}
         todo = [split for split in all_splits if split.name not in done]
@@ -401,9 +510,18 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
                 lines = _PlainLines(console, where, every) if plain else None
                 if lines:
                     lines.phase(f"features and training on {len(split.train)} episodes")
-                with tracker.run(split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}) as child:
-                    tracker.params(child, {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test),
-                                           **({"draw": split.draw} if split.draw is not None else {})})
+                with tracker.run(
+                    split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}
+                ) as child:
+                    tracker.params(
+                        child,
+                        {
+                            "seed": split.seed,
+                            "train_size": len(split.train),
+                            "test_size": len(split.test),
+                            **({"draw": split.draw} if split.draw is not None else {}),
+                        },
+                    )
                     pipe, result = run_split(plan, data, split, hooks, lines)
                     predictions[split.name] = result.pop("predictions")
                     if explained is None:
@@ -412,18 +530,31 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
                     histories[split.name] = pipe.history
                     _log_split(tracker, child, result, pipe.history, pipe.world_size, pipe.notes, data.classes)
                     if main:
-                        split_artifacts(tracker, child, out / split.name, study, split.name, result, data.classes,
-                                        pipe if study.tracking.save_models else None, predictions[split.name],
-                                        data.episodes[split.train[0]])
+                        split_artifacts(
+                            tracker,
+                            child,
+                            out / split.name,
+                            study,
+                            split.name,
+                            result,
+                            data.classes,
+                            pipe if study.tracking.save_models else None,
+                            predictions[split.name],
+                            data.episodes[split.train[0]],
+                        )
                 if plain:
                     console.print(_split_line(where, result), highlight=False, soft_wrap=True)
                 progress.advance(task)
             if executor is not None:
                 progress.update(task, description=f"splits ({executor.slots} at once)")
                 index_of = {split.name: i for i, split in enumerate(all_splits)}
+
                 def retried(split_name: str, error: str) -> None:
-                    console.print(f"[yellow]{study.name} {split_name}: {error}; running it once more[/yellow]",
-                                  highlight=False, soft_wrap=True)
+                    console.print(
+                        f"[yellow]{study.name} {split_name}: {error}; running it once more[/yellow]",
+                        highlight=False,
+                        soft_wrap=True,
+                    )
 
                 for split_name, outcome in settle(futures, resubmit, on_retry=retried):
                     split = all_splits[index_of[split_name]]
@@ -431,21 +562,36 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
                     if isinstance(outcome, Failure):
                         failed[split.name] = outcome
                         _log_failure(tracker, run_id, study, split, outcome, out)
-                        console.print(f"[red]{where} failed twice[/red] (the split was run once more after its first "
-                                      f"error): {outcome.error}", highlight=False, soft_wrap=True)
+                        console.print(
+                            f"[red]{where} failed twice[/red] (the split was run once more after its first "
+                            f"error): {outcome.error}",
+                            highlight=False,
+                            soft_wrap=True,
+                        )
                     else:
-                        with tracker.run(split.name, parent=run_id,
-                                         tags={"fw.split": split.name, "fw.study": study.name}) as child:
-                            tracker.params(child, {"seed": split.seed, "train_size": len(split.train),
-                                                   "test_size": len(split.test)})
+                        with tracker.run(
+                            split.name, parent=run_id, tags={"fw.split": split.name, "fw.study": study.name}
+                        ) as child:
+                            tracker.params(
+                                child,
+                                {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test)},
+                            )
                             per_split[split.name], predictions[split.name] = outcome.result, outcome.predictions
                             histories[split.name] = outcome.history
-                            _log_split(tracker, child, outcome.result, outcome.history, outcome.world_size,
-                                       outcome.notes, data.classes)
+                            _log_split(
+                                tracker,
+                                child,
+                                outcome.result,
+                                outcome.history,
+                                outcome.world_size,
+                                outcome.notes,
+                                data.classes,
+                            )
                             tracker.artifact(child, outcome.unpack(out / split.name))
                         if outcome.explain:
-                            log_explanations(tracker, run_id, outcome.unpack_explain(out / "explain"),
-                                             len(outcome.explain), console)
+                            log_explanations(
+                                tracker, run_id, outcome.unpack_explain(out / "explain"), len(outcome.explain), console
+                            )
                         if plain:
                             console.print(_split_line(where, outcome.result), highlight=False, soft_wrap=True)
                     progress.advance(task)
@@ -472,24 +618,49 @@ def run_steps(study: Study, tracking_uri: str | None = None, skip_bad: bool = Fa
         tracker.end(run_id, "FAILED")
     report.print_results(console, summary, data.classes, study.name, len(per_split))
     if failed:
-        console.print(f"[red]{len(failed)} of {len(all_splits)} splits failed[/red] and are not in the table: "
-                      + "; ".join(f"{name}: {f.error}" for name, f in failed.items())
-                      + " (their split runs are FAILED with the error; fw run --resume runs them again)",
-                      highlight=False, soft_wrap=True)
+        console.print(
+            f"[red]{len(failed)} of {len(all_splits)} splits failed[/red] and are not in the table: "
+            + "; ".join(f"{name}: {f.error}" for name, f in failed.items())
+            + " (their split runs are FAILED with the error; fw run --resume runs them again)",
+            highlight=False,
+            soft_wrap=True,
+        )
     report.print_extras(console, extras)
     console.print(f"MLflow run {run_id} in {tracker.uri}\nartifacts: {artifact_uri}", soft_wrap=True)
-    return RunResult(study, data.classes, per_split, summary, run_id, artifact_uri, skipped, sorted(done), extras,
-                     episodes_rows, step_rows, resolved_doc, protocol)
+    return RunResult(
+        study,
+        data.classes,
+        per_split,
+        summary,
+        run_id,
+        artifact_uri,
+        skipped,
+        sorted(done),
+        extras,
+        episodes_rows,
+        step_rows,
+        resolved_doc,
+        protocol,
+    )
 
 
 def _split_line(where: str, result: dict[str, Any]) -> str:
     t = result.get("timing", {})
-    return (f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features {t.get('features_s', 0):.1f} s, "
-            f"train {t.get('train_s', 0):.1f} s, test {t.get('test_s', 0):.2f} s)")
+    return (
+        f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features {t.get('features_s', 0):.1f} s, "
+        f"train {t.get('train_s', 0):.1f} s, test {t.get('test_s', 0):.2f} s)"
+    )
 
 
-def _log_split(tracker: Any, child: str, result: dict[str, Any], history: list[dict[str, float]], world_size: int,
-               notes: dict[str, Any], classes: list[str]) -> None:
+def _log_split(
+    tracker: Any,
+    child: str,
+    result: dict[str, Any],
+    history: list[dict[str, float]],
+    world_size: int,
+    notes: dict[str, Any],
+    classes: list[str],
+) -> None:
     tracker.params(child, {"world_size": world_size, **notes})
     tracker.history(child, history)
     tracker.metrics(child, _split_metrics(result, classes))
@@ -497,8 +668,9 @@ def _log_split(tracker: Any, child: str, result: dict[str, Any], history: list[d
 
 def _log_failure(tracker: Any, run_id: str, study: Study, split: Split, failure: Failure, out: Path) -> None:
     """A split whose task failed twice: a FAILED split run with the error as a tag and the traceback as error.txt."""
-    child = tracker.start(split.name, run_id, {"fw.split": split.name, "fw.study": study.name,
-                                               "fw.error": failure.error[:4000]})
+    child = tracker.start(
+        split.name, run_id, {"fw.split": split.name, "fw.study": study.name, "fw.error": failure.error[:4000]}
+    )
     folder = out / f"{split.name}-error"
     folder.mkdir(exist_ok=True)
     (folder / "error.txt").write_text(failure.details or failure.error)
@@ -510,6 +682,7 @@ def _log_failure(tracker: Any, run_id: str, study: Study, split: Split, failure:
 class SplitOutcome:
     """What the task of one split gives back to the driver, which may be on another machine: the result, the
     predictions and learning curve, and the split run's artifact folder (and the explanation pictures) as bytes."""
+
     result: dict[str, Any]
     predictions: dict[str, list[dict[str, Any]]]
     history: list[dict[str, float]]
@@ -537,30 +710,49 @@ def _unpack(files: dict[str, bytes], folder: Path) -> Path:
     return folder
 
 
-def run_task(doc: dict[str, Any], file: str | None, split: Split, fingerprint: str, skip_bad: bool, threads: int,
-             explain: bool) -> SplitOutcome:
+def run_task(
+    doc: dict[str, Any], file: str | None, split: Split, fingerprint: str, skip_bad: bool, threads: int, explain: bool
+) -> SplitOutcome:
     """One split of a study, in a worker process (of this machine or another): a pure function of its arguments.
     The data set is read where the driver read it (a shared folder; features from the shared cache)."""
     import torch
+
     torch.set_num_threads(threads)
     plan, data = _task_data(json.dumps(doc, sort_keys=True), file, skip_bad)
     study = plan.study
     if data.fingerprint != fingerprint:
-        raise DataError(f"the data set this worker reads ({data.root or data.name}) is not the driver's: every worker "
-                        "must read the same files (a shared folder; FW_CACHE_DIR for simulated sets and features)")
+        raise DataError(
+            f"the data set this worker reads ({data.root or data.name}) is not the driver's: every worker "
+            "must read the same files (a shared folder; FW_CACHE_DIR for simulated sets and features)"
+        )
     pipe, result = run_split(plan, data, split)
     predictions = result.pop("predictions")
     with tempfile.TemporaryDirectory() as tmp:
         folder, pictures = Path(tmp) / split.name, Path(tmp) / "explain"
-        write_split_folder(folder, study, split.name, result, data.classes,
-                           pipe if study.tracking.save_models else None, predictions, data.episodes[split.train[0]])
+        write_split_folder(
+            folder,
+            study,
+            split.name,
+            result,
+            data.classes,
+            pipe if study.tracking.save_models else None,
+            predictions,
+            data.episodes[split.train[0]],
+        )
         if explain:
             try:
                 explain_pictures(pictures, study, (pipe, [data.episodes[i] for i in split.test]), data.classes)
             except FwError:  # a model that cannot be explained: no pictures, as in fw's own process
                 pass
-        return SplitOutcome(result, predictions, pipe.history, pipe.world_size, dict(pipe.notes), _pack(folder),
-                            _pack(pictures) if pictures.is_dir() else {})
+        return SplitOutcome(
+            result,
+            predictions,
+            pipe.history,
+            pipe.world_size,
+            dict(pipe.notes),
+            _pack(folder),
+            _pack(pictures) if pictures.is_dir() else {},
+        )
 
 
 @functools.lru_cache(maxsize=8)
@@ -574,15 +766,17 @@ def _task_data(doc: str, file: str | None, skip_bad: bool) -> tuple[Plan, Episod
     return plan, data
 
 
-def submit_splits(executor: Executor, study: Study, todo: list[Split], fingerprint: str,
-                  skip_bad: bool) -> tuple[dict[str, Any], Callable[[str], Any]]:
+def submit_splits(
+    executor: Executor, study: Study, todo: list[Split], fingerprint: str, skip_bad: bool
+) -> tuple[dict[str, Any], Callable[[str], Any]]:
     """One task per split, each a pure function of the study, the split and the thread count (the first also makes
     the explanation pictures when the study asks for them): their futures, and how to submit one again."""
     doc, file = study.to_dict(), str(study.file) if study.file else None
     threads = study.train.threads or executor.threads or 1
     wants = bool(study.explain.episodes or study.explain.per_class)
-    jobs = {split.name: (doc, file, split, fingerprint, skip_bad, threads, wants and i == 0)
-            for i, split in enumerate(todo)}
+    jobs = {
+        split.name: (doc, file, split, fingerprint, skip_bad, threads, wants and i == 0) for i, split in enumerate(todo)
+    }
 
     def submit(name: str) -> Any:
         return executor.submit(run_task, *jobs[name])
@@ -605,5 +799,3 @@ class _PlainLines:
             return
         shown = " ".join(f"{k} {metrics[k]:.4f}" for k in HISTORY_KEYS if k in metrics)
         self.phase(f"{phase}: epoch {epoch + 1}/{epochs} {shown}")
-
-

@@ -1,5 +1,6 @@
 """A study's ``search:`` space checked before any trial runs (for `fw validate`, `fw run` and `fw tune` alike), and
 one trial's study: the search's configuration applied, and the trials' cheaper protocol."""
+
 from __future__ import annotations
 
 import copy
@@ -33,14 +34,20 @@ def check_space(study: Study) -> int:
     many configurations were checked."""
     from .compose import compose
     from .metrics import LEVELS, SUMMARY_KEYS
+
     if study.search is None:
         return 0
     levels = [lv for lv in LEVELS if lv == "case" or study.decision == "majority-vote"]  # state: per-step heads
     metrics = [*SUMMARY_KEYS, *(f"{lv}_{k}" for lv in levels for k in SUMMARY_KEYS)]
     if study.search.metric not in metrics:
-        raise StudyError(study.file, "search.metric", "not a metric a trial gives" + (
-            " (state_ metrics need decision: majority-vote)" if study.search.metric.startswith("state_") else ""),
-            study.search.metric, metrics)
+        raise StudyError(
+            study.file,
+            "search.metric",
+            "not a metric a trial gives"
+            + (" (state_ metrics need decision: majority-vote)" if study.search.metric.startswith("state_") else ""),
+            study.search.metric,
+            metrics,
+        )
     try:  # the trials' cheaper protocol (search.protocol) alone, before any parameter
         compose(study_from_dict(_configured(study, {}, cheap=True), study.file))
     except (StudyError, CompositionError) as exc:
@@ -56,8 +63,9 @@ def check_space(study: Study) -> int:
                 compose(study_from_dict(_configured(study, {**(dist.when or {}), path: value}, cheap=True), study.file))
             except StudyError as exc:
                 said = "; ".join(line.removeprefix(f"{study.file}: ") for line in str(exc).splitlines())
-                raise StudyError(study.file, f"search.params.{path}", f"{value!r} does not make a valid study: "
-                                 f"{said}") from None
+                raise StudyError(
+                    study.file, f"search.params.{path}", f"{value!r} does not make a valid study: {said}"
+                ) from None
             except CompositionError as exc:
                 raise StudyError(study.file, f"search.params.{path}", f"{value!r} does not compose: {exc}") from None
             checked += 1

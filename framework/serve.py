@@ -7,6 +7,7 @@ gone: at once when fw dies (the kernel's parent-death signal, Linux), and within
 watches its parent). fw itself stops the group on SIGTERM, SIGINT and SIGHUP. So neither Ctrl-C, nor ``kill``, nor
 ``kill -9`` of fw leaves a server listening on the port.
 """
+
 from __future__ import annotations
 
 import os
@@ -23,14 +24,17 @@ def check_port(port: int) -> None:
     import socket
 
     from .errors import FwError
+
     if not 1 <= port <= 65535:
         raise FwError(f"--port {port}: give a port from 1 to 65535, e.g. --port 5000")
     with socket.socket() as s:
         try:
             s.bind(("127.0.0.1", port))
         except OSError as exc:
-            raise FwError(f"--port {port}: cannot listen there ({exc.strerror}); another server uses it: choose "
-                          "another with --port") from None
+            raise FwError(
+                f"--port {port}: cannot listen there ({exc.strerror}); another server uses it: choose "
+                "another with --port"
+            ) from None
 
 
 def check_optuna_sqlite(path: "os.PathLike[str] | str") -> None:
@@ -38,6 +42,7 @@ def check_optuna_sqlite(path: "os.PathLike[str] | str") -> None:
     import sqlite3
 
     from .errors import FwError
+
     if not os.path.isfile(path):
         raise FwError(f"no Optuna storage at {path}: fw tune --storage {path} writes one")
     try:
@@ -99,6 +104,7 @@ def _die_with_parent() -> None:
     its parent does it, half a second later."""
     try:
         import ctypes
+
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):

@@ -5,6 +5,7 @@ and the model (:mod:`fw.framework.steppers`) at every ``tick(t)``, and gives the
 ``finish`` gives the end-of-task decision as offline prediction does. :class:`BackgroundEncoding` runs a heavy
 stream's encoders (a frame CNN) in a worker thread, off the decision tick.
 """
+
 from __future__ import annotations
 
 import time
@@ -16,7 +17,17 @@ import numpy as np
 from .contract import Features, FitEncoder, FitHead, Fusion, optional
 from .decision import majority_vote
 from .messages import Message, chunk_stream
-from .steppers import PrefixEncoder, push_chain, PrefixFusion, PrefixHead, concat_features, model_online, online_of, row_count
+from .steppers import (
+    PrefixEncoder,
+    push_chain,
+    PrefixFusion,
+    PrefixHead,
+    concat_features,
+    model_online,
+    online_of,
+    row_count,
+)
+
 
 class BackgroundEncoding:
     """One stream's fit encoders in a worker thread, off the decision tick (for a stream whose stepper says
@@ -32,6 +43,7 @@ class BackgroundEncoding:
 
     def __init__(self, encode: Callable[[list[Message], bool], Features | None], lag_s: float, wait: bool = True):
         from concurrent.futures import ThreadPoolExecutor
+
         self.encode, self.lag_s, self.wait = encode, lag_s, wait
         self.behind = 0
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="fw-encode")
@@ -84,13 +96,20 @@ class OnlineSession:
         self.steps = plan.steps
         self.modality = {n: p.modality for n, p in plan.streams.items()}
         self.pending: dict[str, list[Message]] = {n: [] for n in plan.streams}
-        self.encoders = {n: [online_of(e, PrefixEncoder, FitEncoder) for e in encs]
-                         for n, encs in pipe.fit_encoders.items()}
-        self.fusion = online_of(pipe.fusion, PrefixFusion, Fusion) if pipe.fusion is not None and plan.fusion_side == "fit" \
+        self.encoders = {
+            n: [online_of(e, PrefixEncoder, FitEncoder) for e in encs] for n, encs in pipe.fit_encoders.items()
+        }
+        self.fusion = (
+            online_of(pipe.fusion, PrefixFusion, Fusion)
+            if pipe.fusion is not None and plan.fusion_side == "fit"
             else None
+        )
         self.model = model_online(pipe.model, window) if plan.neural else None
-        self.head = None if plan.neural else online_of(pipe.head, lambda h: PrefixHead(h, self.steps, len(self.classes),
-                                                                                          window), FitHead)
+        self.head = (
+            None
+            if plan.neural
+            else online_of(pipe.head, lambda h: PrefixHead(h, self.steps, len(self.classes), window), FitHead)
+        )
         self.window = window
         self.step_times: list[float] = []
         self.step_probs: list[np.ndarray] = []
@@ -99,10 +118,13 @@ class OnlineSession:
         for n, m in self.modality.items():
             self._by_modality.setdefault(m, []).append(n)
         # streams whose encoders run off the tick (background_lag 0: every encoder on the tick)
-        self.background = {n: BackgroundEncoding(lambda msgs, final, n=n: self._encode_messages(n, msgs, final),
-                                                 background_lag, background_wait)
-                           for n, steppers in self.encoders.items()
-                           if background_lag > 0 and any(optional(s, "background") for s in steppers)}
+        self.background = {
+            n: BackgroundEncoding(
+                lambda msgs, final, n=n: self._encode_messages(n, msgs, final), background_lag, background_wait
+            )
+            for n, steppers in self.encoders.items()
+            if background_lag > 0 and any(optional(s, "background") for s in steppers)
+        }
 
     @property
     def lags(self) -> dict[str, float]:

@@ -21,6 +21,7 @@ prefix during the episode; at the end of the task they label the whole sequence 
 decision equals what ``fw predict`` gives. Causal steppers are exact on their own: their step outputs never change
 afterwards (``exact_rows``).
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable
@@ -165,11 +166,15 @@ class PrefixHead:
         if item.kind == "vector":
             return np.asarray(self.head.predict_proba([item])[0], dtype=np.float64)
         self.prefix = concat_features(self.prefix, item)
-        seen = self.prefix if self.window is None else tail_rows(self.prefix, max(0, len(self.prefix.values) - self.window))
+        seen = (
+            self.prefix
+            if self.window is None
+            else tail_rows(self.prefix, max(0, len(self.prefix.values) - self.window))
+        )
         if not self.steps:
             return np.asarray(self.head.predict_proba([seen])[0], dtype=np.float64)
         labels = self.head.predict_steps([seen])[0]
-        return np.eye(self.n)[np.asarray(labels[-len(item.values):], dtype=int)]
+        return np.eye(self.n)[np.asarray(labels[-len(item.values) :], dtype=int)]
 
     def whole(self) -> np.ndarray | None:
         """Per-step probabilities of the whole sequence (the end of the task)."""
@@ -216,11 +221,12 @@ class PrefixStepper:
 
     def push(self, x: Any) -> Any:
         import torch
+
         self.rows = x if self.rows is None else torch.cat([self.rows, x])
         if self.window is not None and len(self.rows) > self.window:
-            self.rows = self.rows[-self.window:]
+            self.rows = self.rows[-self.window :]
         out = self.module(self.rows[None], None)[0]
-        return out if out.ndim == 1 else out[-len(x):]
+        return out if out.ndim == 1 else out[-len(x) :]
 
 
 class ConvMaxStepper:
@@ -251,6 +257,7 @@ class ConvMaxStepper:
 
     def push(self, x: Any) -> Any:
         import torch
+
         if len(x):
             self.buffer = x if self.buffer is None else torch.cat([self.buffer, x])
             self.total += len(x)
@@ -263,7 +270,7 @@ class ConvMaxStepper:
         a = min(a, max(0, ((T - R - S) // S) * S))
         a = max(a, self.offset)
         a = self.offset + ((a - self.offset) // S) * S
-        fmap = self.module.feature_map(self.buffer[a - self.offset:][None])  # 1 x C x T' x ...
+        fmap = self.module.feature_map(self.buffer[a - self.offset :][None])  # 1 x C x T' x ...
         flat = fmap.reshape(fmap.shape[0], fmap.shape[1], fmap.shape[2], -1).amax(dim=3)[0]  # C x T'
         base = a // S  # the segment's first output position, in the prefix's numbering
         settled_now = max(0, (T - R + P) // S + 1) if T >= R - P else 0
@@ -282,7 +289,7 @@ class ConvMaxStepper:
         keep = min(keep, max(0, ((T - R - S) // S) * S))
         if keep > self.offset:
             cut = self.offset + ((keep - self.offset) // S) * S
-            self.buffer = self.buffer[cut - self.offset:]
+            self.buffer = self.buffer[cut - self.offset :]
             self.offset = cut
         return self.module.from_pooled(pooled[None])[0]
 
@@ -311,17 +318,22 @@ class ModelOnline:
         self.head = stepper_for(model.head, window)
         self.latest: dict[str, Any] = {}
         self.inputs: dict[str, list[Features]] = {n: [] for n in model.chains}
-        self.exact = all(optional(s, "exact_rows") for chain in self.steppers.values() for s in chain) and \
-            optional(self.head, "exact_rows") and window is None
+        self.exact = (
+            all(optional(s, "exact_rows") for chain in self.steppers.values() for s in chain)
+            and optional(self.head, "exact_rows")
+            and window is None
+        )
 
     def push(self, new: dict[str, Features | None]) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(probabilities of the new steps T x C and their times) for a per-step head, else (vector, None)."""
         import torch
+
         with torch.no_grad():
             return self._push(new)
 
     def _push(self, new: dict[str, Features | None]) -> tuple[np.ndarray | None, np.ndarray | None]:
         import torch
+
         for name, chain in self.model.chains.items():
             f = new.get(name)
             if f is None or (f.kind == "sequence" and len(f.values) == 0):
@@ -343,7 +355,9 @@ class ModelOnline:
         if len(self.latest) < len(self.model.chains):
             return None, None
         if self.model.fusion is not None:
-            fused = self.model.fusion({n: (v if not isinstance(v, _Seq) else v.values)[None] for n, v in self.latest.items()})
+            fused = self.model.fusion(
+                {n: (v if not isinstance(v, _Seq) else v.values)[None] for n, v in self.latest.items()}
+            )
             return torch.softmax(self.model.head(fused, None)[0], dim=-1).numpy(), None
         (x,) = self.latest.values()
         if isinstance(x, _Seq):
@@ -359,6 +373,7 @@ class ModelOnline:
         """The model on everything it was given, once (what offline prediction computes)."""
         import torch
         from .batches import collate
+
         feats = {}
         for name, parts in self.inputs.items():
             if not parts:
@@ -393,4 +408,5 @@ class EnsembleOnline:
 
 def model_online(model: Any, window: int | None = None) -> "ModelOnline | EnsembleOnline":
     from .model import Ensemble
+
     return EnsembleOnline(model, window) if isinstance(model, Ensemble) else ModelOnline(model, window)

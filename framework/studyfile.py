@@ -5,6 +5,7 @@ Paths: in ``data.params``, a string that starts with ``./``, ``../`` or ``~`` is
 relative to the file that writes it (or to the working folder for ``--set``), so a study
 may extend a base from another folder. Other relative paths are relative to the study run.
 """
+
 from __future__ import annotations
 
 import copy
@@ -23,8 +24,8 @@ from .errors import StudyError, cut, shown
 from .study import Study
 
 MAX_STUDY_BYTES = 1 << 20  # a study file is a page of settings, not data
-MAX_NODES = 20_000        # values a study may hold once every alias is expanded
-MAX_DEPTH = 40            # mappings and lists inside each other
+MAX_NODES = 20_000  # values a study may hold once every alias is expanded
+MAX_DEPTH = 40  # mappings and lists inside each other
 
 
 class _YamlLimit(yaml.YAMLError):
@@ -43,7 +44,7 @@ class BoundedLoader(yaml.SafeLoader):
     def __init__(self, stream: Any):
         super().__init__(stream)
         self._sizes: dict[str, int] = {}  # anchor -> values in its node, aliases expanded
-        self._open: set[str] = set()      # anchors whose node is being composed: an alias to one is recursive
+        self._open: set[str] = set()  # anchors whose node is being composed: an alias to one is recursive
         self._depth = 0
         self._total = 0
 
@@ -51,8 +52,9 @@ class BoundedLoader(yaml.SafeLoader):
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent):
             if event.anchor in self._open:
-                raise _YamlLimit(f"the alias *{event.anchor[:40]} is inside the node it names (a recursive "
-                                 "alias)", event.start_mark)
+                raise _YamlLimit(
+                    f"the alias *{event.anchor[:40]} is inside the node it names (a recursive alias)", event.start_mark
+                )
             self._grow(self._sizes.get(event.anchor, 1), event.start_mark)
             return super().compose_node(parent, index)
         self._depth += 1
@@ -74,8 +76,11 @@ class BoundedLoader(yaml.SafeLoader):
     def _grow(self, n: int, mark: Any) -> None:
         self._total += n
         if self._total > MAX_NODES:
-            raise _YamlLimit(f"expands to more than {MAX_NODES} values (aliases that repeat aliases, an "
-                             "\"alias bomb\"?); write the values out or use fewer aliases", mark)
+            raise _YamlLimit(
+                f"expands to more than {MAX_NODES} values (aliases that repeat aliases, an "
+                '"alias bomb"?); write the values out or use fewer aliases',
+                mark,
+            )
 
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         if isinstance(node, yaml.MappingNode):
@@ -86,8 +91,11 @@ class BoundedLoader(yaml.SafeLoader):
                 key = self.construct_object(key_node, deep=True)
                 try:
                     if key in seen:
-                        raise _YamlLimit(f"the key {shown(key, 60)} is written twice in one mapping (first at line "
-                                         f"{seen[key].line + 1}); keep one", key_node.start_mark)
+                        raise _YamlLimit(
+                            f"the key {shown(key, 60)} is written twice in one mapping (first at line "
+                            f"{seen[key].line + 1}); keep one",
+                            key_node.start_mark,
+                        )
                     seen[key] = key_node.start_mark
                 except TypeError:
                     pass  # an unhashable key: SafeLoader itself says so
@@ -132,7 +140,9 @@ def _read_yaml(path: Path, where: str) -> dict[str, Any]:
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
-        raise StudyError(path, "", "a study file must be a mapping of fields (name, data, streams, ...)", type(raw).__name__)
+        raise StudyError(
+            path, "", "a study file must be a mapping of fields (name, data, streams, ...)", type(raw).__name__
+        )
     return raw
 
 
@@ -154,8 +164,12 @@ def _is_component(new: dict[str, Any], old: dict[str, Any]) -> bool:
     with another name, or a ``data`` block with another ``source`` (its params belong to the old one)."""
     if "source" in new and new["source"] != old.get("source"):
         return True
-    return len(new) == 1 and len(old) == 1 and next(iter(new)) != next(iter(old)) and \
-        all(isinstance(v, (dict, type(None))) for v in (*new.values(), *old.values()))
+    return (
+        len(new) == 1
+        and len(old) == 1
+        and next(iter(new)) != next(iter(old))
+        and all(isinstance(v, (dict, type(None))) for v in (*new.values(), *old.values()))
+    )
 
 
 def _anchor(value: Any, base: Path) -> Any:
@@ -171,8 +185,9 @@ def _anchor_written_at(value: Any, below_data: list[str | int], base: Path) -> A
     paths of the ``data.params`` it holds anchored at ``base``."""
     if not below_data:
         params = value.get("params") if isinstance(value, dict) else None
-        return {**value, "params": {k: _anchor(v, base) for k, v in params.items()}} if isinstance(params, dict) \
-            else value
+        return (
+            {**value, "params": {k: _anchor(v, base) for k, v in params.items()}} if isinstance(params, dict) else value
+        )
     if below_data[0] != "params":
         return value
     if len(below_data) == 1:
@@ -278,9 +293,10 @@ def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:
     for i, seg in enumerate(path[:-1]):
         if seg == "*":  # every key of this mapping, e.g. streams.vision.encoders[0].*.weights=none
             if not isinstance(node, dict):
-                raise StudyError(None, dotted, "'*' stands for every key of a mapping, but here is a "
-                                               f"{type(node).__name__}")
-            rest = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path[i + 1:]).lstrip(".")
+                raise StudyError(
+                    None, dotted, f"'*' stands for every key of a mapping, but here is a {type(node).__name__}"
+                )
+            rest = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path[i + 1 :]).lstrip(".")
             for key in list(node):
                 if node[key] is None:
                     node[key] = {}
@@ -364,8 +380,12 @@ def _model_at(model: type[BaseModel], path: str) -> type[BaseModel]:
         args = [a for a in typing.get_args(ann) if a is not type(None)]
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             current, i = ann, i + 1
-        elif typing.get_origin(ann) in (dict, list) and args and isinstance(args[-1], type) \
-                and issubclass(args[-1], BaseModel):
+        elif (
+            typing.get_origin(ann) in (dict, list)
+            and args
+            and isinstance(args[-1], type)
+            and issubclass(args[-1], BaseModel)
+        ):
             current, i = args[-1], i + 2  # the key or index of the entry
         elif len(args) == 1 and isinstance(args[0], type) and issubclass(args[0], BaseModel):  # Model | None
             current, i = args[0], i + 1
@@ -374,8 +394,9 @@ def _model_at(model: type[BaseModel], path: str) -> type[BaseModel]:
     return current
 
 
-def study_error(file: Path | str | None, exc: ValidationError, prefix: str = "",
-                model: type[BaseModel] | None = None) -> StudyError:
+def study_error(
+    file: Path | str | None, exc: ValidationError, prefix: str = "", model: type[BaseModel] | None = None
+) -> StudyError:
     problems = validation_problems(exc)
     lines = []
     for path, msg, value, allowed in problems:
@@ -420,8 +441,15 @@ def attributed(exc: StudyError, overrides: tuple[str, ...] | list[str]) -> Study
             continue
         moved = True
         same = _segments(part.path) == _segments(assignment.split("=", 1)[0].strip())
-        parts.append(StudyError(part.file, f"--set {cut(assignment, 80)}" + ("" if same else f": {part.path}"),
-                                part.problem, part.value, part.allowed))
+        parts.append(
+            StudyError(
+                part.file,
+                f"--set {cut(assignment, 80)}" + ("" if same else f": {part.path}"),
+                part.problem,
+                part.value,
+                part.allowed,
+            )
+        )
     if not moved:
         return exc
     return parts[0] if len(parts) == 1 else _several(exc.file, parts)
@@ -456,6 +484,7 @@ def study_from_dict(raw: dict[str, Any], file: str | Path | None = None, prefix:
 
 
 # ---- what pydantic lets through but a study must not say -----------------------------------
+
 
 def _walk(value: Any, path: str, depth: int = 0) -> Iterator[tuple[str, Any]]:
     yield path, value
@@ -507,8 +536,13 @@ def bool_problems(model: type[BaseModel], data: Any, prefix: str = "") -> list[t
             continue
         value, where = data[name], f"{prefix}.{name}" if prefix else name
         if isinstance(value, bool) and (_wants(info.annotation, int) or _wants(info.annotation, float)):
-            out.append((where, f"a number is meant here, not the boolean {str(value).lower()} (YAML reads yes/no/"
-                               "on/off as booleans)"))
+            out.append(
+                (
+                    where,
+                    f"a number is meant here, not the boolean {str(value).lower()} (YAML reads yes/no/"
+                    "on/off as booleans)",
+                )
+            )
         found = _models(info.annotation)
         if found:
             how, sub = found
@@ -525,8 +559,11 @@ def bool_problems(model: type[BaseModel], data: Any, prefix: str = "") -> list[t
 
 def non_finite_problems(raw: Any, prefix: str = "") -> list[tuple[str, str]]:
     """NaN and infinities anywhere in a study: no setting of fw means "infinitely much"."""
-    return [(path, f"must be a finite number (got {value})") for path, value in _walk(raw, prefix)
-            if isinstance(value, float) and not math.isfinite(value)]
+    return [
+        (path, f"must be a finite number (got {value})")
+        for path, value in _walk(raw, prefix)
+        if isinstance(value, float) and not math.isfinite(value)
+    ]
 
 
 def _unencodable(text: Any) -> bool:
@@ -545,8 +582,12 @@ def text_problems(raw: Any, prefix: str = "") -> list[tuple[str, str]]:
     for path, value in _walk(raw, prefix):
         keys = list(value) if isinstance(value, dict) else []
         if _unencodable(value) or any(_unencodable(k) for k in keys):
-            out.append((path.encode("utf-8", "replace").decode(), "holds text that is not valid Unicode (a lone "
-                                                                   "surrogate escape such as \\ud800)"))
+            out.append(
+                (
+                    path.encode("utf-8", "replace").decode(),
+                    "holds text that is not valid Unicode (a lone surrogate escape such as \\ud800)",
+                )
+            )
     return out
 
 
@@ -574,6 +615,7 @@ def mlflow_key(path: str) -> str:
 def tracking_problems(study: "Study", prefix: str = "") -> None:
     """Parameter names and values MLflow would refuse, found now instead of after the first split."""
     import posixpath
+
     file = study.file
     doc = study.to_dict()
     doc.pop("variants", None)  # each row is checked as a study of its own; the rows are no parameters
@@ -581,19 +623,32 @@ def tracking_problems(study: "Study", prefix: str = "") -> None:
         name = mlflow_key(key)
         where = f"{prefix}.{key}" if prefix else key
         if len(name) > MLFLOW_KEY_LENGTH:
-            raise StudyError(file, cut(where, 80), f"the path is {len(name)} characters; MLflow takes parameter "
-                                                     f"names of at most {MLFLOW_KEY_LENGTH}: use shorter names")
+            raise StudyError(
+                file,
+                cut(where, 80),
+                f"the path is {len(name)} characters; MLflow takes parameter "
+                f"names of at most {MLFLOW_KEY_LENGTH}: use shorter names",
+            )
         if not MLFLOW_KEY.fullmatch(name) or posixpath.normpath(name) != name:
-            raise StudyError(file, cut(where, 80), "MLflow takes parameter names of letters, digits, _ - . / : "
-                                                     "and spaces only (and no '..' or '//'): rename this key")
+            raise StudyError(
+                file,
+                cut(where, 80),
+                "MLflow takes parameter names of letters, digits, _ - . / : "
+                "and spaces only (and no '..' or '//'): rename this key",
+            )
         text = str(value)
         if len(text) > MLFLOW_VALUE_LENGTH:
-            raise StudyError(file, cut(where, 80), f"the value is {len(text)} characters; MLflow keeps at most "
-                                                     f"{MLFLOW_VALUE_LENGTH}: put long data in a file and name it")
+            raise StudyError(
+                file,
+                cut(where, 80),
+                f"the value is {len(text)} characters; MLflow keeps at most "
+                f"{MLFLOW_VALUE_LENGTH}: put long data in a file and name it",
+            )
     for label in study.variants or {}:
         if len(str(label)) > 200:
-            raise StudyError(file, "variants", f"a row label is {len(str(label))} characters; at most 200",
-                             shown(label, 60))
+            raise StudyError(
+                file, "variants", f"a row label is {len(str(label))} characters; at most 200", shown(label, 60)
+            )
 
 
 def _drop_nones(value: Any) -> Any:
@@ -644,8 +699,12 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
         raw = _drop_nones(raw)  # `path: null` in a variant removes that field (e.g. a stream)
         variant = study_from_dict(raw, study.file, prefix=f"variants.{label}")
         if variant.protocol != study.protocol:
-            raise StudyError(study.file, f"variants.{label}.protocol", "a row cannot change the protocol: every row "
-                             "runs on the same splits, which the paired test pairs; give that protocol a study of its own")
+            raise StudyError(
+                study.file,
+                f"variants.{label}.protocol",
+                "a row cannot change the protocol: every row "
+                "runs on the same splits, which the paired test pairs; give that protocol a study of its own",
+            )
         out.append((label, variant))
     return out
 

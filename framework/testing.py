@@ -35,6 +35,7 @@ classes, every modality, episodes of different lengths). What is checked, by kin
 
 In ``example_params()`` the string ``"{example}"`` stands for the folder of the example data set.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,17 +84,18 @@ def seed_all(seed: int) -> None:
     np.random.seed(seed)
     try:
         import torch
+
         torch.manual_seed(seed)
     except ImportError:
         pass
 
 
-
-
 def _sequences(n: int = 6, dim: int = 5, seed: int = 0) -> list[Features]:
     rng = np.random.default_rng(seed)
-    return [Features(rng.normal(i % 2, 1, (12 + 3 * i, dim)).astype(np.float32), np.arange(12 + 3 * i) * 0.1,
-                     "sequence") for i in range(n)]
+    return [
+        Features(rng.normal(i % 2, 1, (12 + 3 * i, dim)).astype(np.float32), np.arange(12 + 3 * i) * 0.1, "sequence")
+        for i in range(n)
+    ]
 
 
 def _vectors(n: int = 6, dim: int = 8, seed: int = 0) -> list[Features]:
@@ -158,7 +160,9 @@ class _Suite:
         except ValidationError as exc:
             first = exc.errors()[0]
             where = ".".join(map(str, first["loc"]))
-            return Check(self.c.kind, self.c.name, what, False, f"config {where}: {first['msg']}; give it example_params()")
+            return Check(
+                self.c.kind, self.c.name, what, False, f"config {where}: {first['msg']}; give it example_params()"
+            )
         except Exception as exc:  # the component raised: that is what the author needs to see
             return Check(self.c.kind, self.c.name, what, False, f"{type(exc).__name__}: {exc}".splitlines()[0])
 
@@ -173,8 +177,13 @@ class _Suite:
         yield self._one("fits its interface (required methods, tags, strict config)", self.fits)
         yield self._one("its config refuses an unknown option", self.strict)
         if self.params is None:
-            yield Check(self.c.kind, self.c.name, "behaviour", None,
-                        "example_params() is None: it cannot be built without the user's data")
+            yield Check(
+                self.c.kind,
+                self.c.name,
+                "behaviour",
+                None,
+                "example_params() is None: it cannot be built without the user's data",
+            )
             return
         built = self._one("builds from its example parameters", self.builds)
         yield built
@@ -186,8 +195,13 @@ class _Suite:
             for what, fn in checks:
                 yield self._one(what, fn)
         except Exception as exc:  # preparing the checks' inputs failed inside the component
-            yield Check(self.c.kind, self.c.name, "prepares the checks' inputs", False,
-                        f"{type(exc).__name__}: {exc}".splitlines()[0])
+            yield Check(
+                self.c.kind,
+                self.c.name,
+                "prepares the checks' inputs",
+                False,
+                f"{type(exc).__name__}: {exc}".splitlines()[0],
+            )
 
     # ---- every kind
     def fits(self) -> None:
@@ -200,7 +214,9 @@ class _Suite:
             self.c.config.model_validate({**(self.params or {}), "no_such_option": 1})
         except ValidationError:
             return
-        raise _Failed("an unknown option 'no_such_option' was accepted; set model_config = ConfigDict(extra=\"forbid\")")
+        raise _Failed(
+            "an unknown option 'no_such_option' was accepted; set model_config = ConfigDict(extra=\"forbid\")"
+        )
 
     def builds(self) -> str:
         instance = self.make()
@@ -211,6 +227,7 @@ class _Suite:
 
     def registry_kind(self):
         from .contract import KINDS
+
         return KINDS[self.c.kind]
 
     # ---- datasets and importers
@@ -227,15 +244,23 @@ class _Suite:
                 wanted = self.tags.get("modality")
                 if isinstance(wanted, tuple):
                     lacking = [(e.id, m) for e in data.episodes for m in wanted if m not in e.streams]
-                    _expect(not lacking, "episode '{}' has no '{}' stream, which its tags promise".format(
-                        *(lacking[0] if lacking else ("", ""))))
+                    _expect(
+                        not lacking,
+                        "episode '{}' has no '{}' stream, which its tags promise".format(
+                            *(lacking[0] if lacking else ("", ""))
+                        ),
+                    )
                 for e in data.episodes:
                     for s in e.streams.values():
-                        _expect(bool(np.all(np.diff(np.asarray(s.times)) > 0)),
-                                f"episode '{e.id}': '{s.modality}' times do not increase")
-                _expect([e.id for e in data.episodes] == [e.id for e in again.episodes],
-                        "two opens gave other episodes")
+                        _expect(
+                            bool(np.all(np.diff(np.asarray(s.times)) > 0)),
+                            f"episode '{e.id}': '{s.modality}' times do not increase",
+                        )
+                _expect(
+                    [e.id for e in data.episodes] == [e.id for e in again.episodes], "two opens gave other episodes"
+                )
                 return f"{len(data.episodes)} episode(s) of {len(data.classes)} classes"
+
         yield "open gives episodes of its classes and modalities, the same each time", opens
 
     def _source(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
@@ -249,6 +274,7 @@ class _Suite:
             times = [m.t for m in got]
             _expect(all(b >= a for a, b in zip(times, times[1:])), "messages do not come in time order")
             return f"{len(got)} messages of {', '.join(sorted({m.modality for m in got}))}"
+
         yield "open gives an episode's messages in time order", messages
 
     def _importer(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
@@ -258,11 +284,13 @@ class _Suite:
             self.make().add_arguments(parser)
             _expect(len(parser._actions) > before, "add_arguments added no option")
             return f"{len(parser._actions) - before} option(s)"
+
         yield "add_arguments adds its options", arguments
 
     def _exporter(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         def exports() -> str:
             from .dataformat import open_dataset
+
             parser = argparse.ArgumentParser()
             exporter = self.make()
             exporter.add_arguments(parser)
@@ -272,6 +300,7 @@ class _Suite:
             files = [p for p in out.rglob("*") if p.is_file()] if out.is_dir() else []
             _expect(bool(files), "export of the example data set wrote no files")
             return f"{len(files)} file(s) for the example data set"
+
         yield "exports the example data set into a new folder", exports
 
     # ---- encoders
@@ -323,7 +352,9 @@ class _Suite:
             fresh.load_state(_through_disk(enc.state()))
             for a, x in zip(outs, inputs):
                 b = fresh.transform(x)
-                _expect(np.allclose(a.values, b.values, atol=1e-5), "a fresh instance given state() transforms otherwise")
+                _expect(
+                    np.allclose(a.values, b.values, atol=1e-5), "a fresh instance given state() transforms otherwise"
+                )
 
         def seeded() -> None:
             _, a = fitted()
@@ -334,15 +365,25 @@ class _Suite:
         yield "state() is arrays and JSON only; a fresh instance given it transforms alike", state
         yield "the same seed gives the same features", seeded
         if self.tags.get("frozen"):
+
             def frozen() -> None:
                 _, a = fitted()
                 _, b = fitted(on=slice(0, 2))
-                _expect(all(np.allclose(x.values, y.values) for x, y in zip(a, b)),
-                        "tagged frozen, but its features depend on the train split")
+                _expect(
+                    all(np.allclose(x.values, y.values) for x, y in zip(a, b)),
+                    "tagged frozen, but its features depend on the train split",
+                )
+
             yield "frozen: its features do not depend on the train split", frozen
 
-    def _module_checks(self, build: Callable[[], Any], batch: Callable[[], tuple[Any, Any]], expect_shape: tuple,
-                       forward: Callable[[Any, Any, Any], Any], sequence_out: bool) -> Iterator[tuple[str, Callable]]:
+    def _module_checks(
+        self,
+        build: Callable[[], Any],
+        batch: Callable[[], tuple[Any, Any]],
+        expect_shape: tuple,
+        forward: Callable[[Any, Any, Any], Any],
+        sequence_out: bool,
+    ) -> Iterator[tuple[str, Callable]]:
         import torch
 
         def out_of(module: Any, x: Any, mask: Any) -> Any:
@@ -383,8 +424,10 @@ class _Suite:
                 seed_all(1)
                 fresh = build()
                 fresh.load_state_dict(torch.load(Path(tmp) / "m.pt", weights_only=True))
-            _expect(torch.allclose(out_of(module, x, mask), out_of(fresh, x, mask), atol=1e-5),
-                    "a freshly built module given the state dict gives another output")
+            _expect(
+                torch.allclose(out_of(module, x, mask), out_of(fresh, x, mask), atol=1e-5),
+                "a freshly built module given the state dict gives another output",
+            )
 
         def seeded() -> None:
             x, mask = batch()
@@ -402,6 +445,7 @@ class _Suite:
 
     def _batch(self, feats: list[Features]) -> tuple[Any, Any]:
         from .batches import collate
+
         x, mask = collate([({"s": f}, 0) for f in feats[:3]])["inputs"]["s"]
         return x, mask
 
@@ -414,8 +458,13 @@ class _Suite:
         in_dim = feats[0].dim
         longest = max(len(f.values) for f in feats)
         shape = (3, longest, "D") if kind == "sequence" else (3, "D")
-        yield from self._module_checks(lambda: self.make().build(in_dim), lambda: self._batch(feats), shape,
-                                       lambda m, x, mask: m(x, mask), kind == "sequence")
+        yield from self._module_checks(
+            lambda: self.make().build(in_dim),
+            lambda: self._batch(feats),
+            shape,
+            lambda m, x, mask: m(x, mask),
+            kind == "sequence",
+        )
 
     # ---- fusions
     def _fusion_inputs(self) -> dict[str, list[Features]]:
@@ -444,6 +493,7 @@ class _Suite:
                 _expect(problem is None, f"combine {problem}")
             _expect(all(np.array_equal(a.values, b.values) for a, b in zip(outs, again)), "combine is not repeatable")
             return f"D = {outs[0].dim}"
+
         yield "combine gives Features of the kind its tags say, the same each time", combines
         if not learns:
             return
@@ -456,10 +506,14 @@ class _Suite:
                 return "fit gives None: the train episodes are combined"
             _expect(len(out) == len(y), f"fit gave {len(out)} fused train episodes for {len(y)}")
             dims = {f.dim for f in out}
-            _expect(all(isinstance(f, Features) and f.kind == expected for f in out),
-                    f"fit gave other than {expected} Features")
-            _expect(dims == {made().combine({n: f[0] for n, f in streams.items()}).dim},
-                    f"fit gave width {sorted(dims)}, combine another")
+            _expect(
+                all(isinstance(f, Features) and f.kind == expected for f in out),
+                f"fit gave other than {expected} Features",
+            )
+            _expect(
+                dims == {made().combine({n: f[0] for n, f in streams.items()}).dim},
+                f"fit gave width {sorted(dims)}, combine another",
+            )
             return f"{len(out)} train episodes"
 
         def state() -> None:
@@ -469,8 +523,11 @@ class _Suite:
             optional(fresh, "load_state", Fusion)(_through_disk(optional(fusion, "state", Fusion)()))
             for i in range(4):
                 one = {n: f[i] for n, f in streams.items()}
-                _expect(np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
-                        "a fresh instance given state() combines otherwise")
+                _expect(
+                    np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
+                    "a fresh instance given state() combines otherwise",
+                )
+
         yield "fit gives one fused Features of the same width per train episode (or None)", fits
         yield "state() is arrays and JSON only; a fresh instance given it combines alike", state
 
@@ -480,6 +537,7 @@ class _Suite:
     def _fusion_lightning(self) -> Iterator[tuple[str, Callable[[], str | None]]]:
         yield from self._combine_check()
         import torch
+
         dims = {"vision": 5, "audio": 3}
         batch = lambda: ({n: torch.randn(3, d) for n, d in dims.items()}, None)  # noqa: E731
         yield from self._module_checks(lambda: self.make().build(dims), batch, (3, "D"), lambda m, x, _: m(x), False)
@@ -508,9 +566,13 @@ class _Suite:
 
         def probabilities() -> str:
             p = np.asarray(fitted().predict_proba(X))
-            _expect(p.shape == (len(X), n_classes), f"predict_proba gave shape {p.shape}, expected {(len(X), n_classes)}")
-            _expect(bool(np.all(p >= -1e-6)) and np.allclose(p.sum(axis=1), 1, atol=1e-4),
-                    "predict_proba rows are not probabilities (>= 0, summing to 1)")
+            _expect(
+                p.shape == (len(X), n_classes), f"predict_proba gave shape {p.shape}, expected {(len(X), n_classes)}"
+            )
+            _expect(
+                bool(np.all(p >= -1e-6)) and np.allclose(p.sum(axis=1), 1, atol=1e-4),
+                "predict_proba rows are not probabilities (>= 0, summing to 1)",
+            )
             return f"{p.shape[0]}x{p.shape[1]}"
 
         def round_trip() -> None:
@@ -520,27 +582,37 @@ class _Suite:
                 fresh = self.make()
                 optional(fresh, "bind", FitHead)(CLASSES, SAFE)
                 fresh.load(Path(tmp))
-                _expect(np.allclose(head.predict_proba(X), fresh.predict_proba(X), atol=1e-6),
-                        "a fresh instance loaded from save() predicts otherwise")
+                _expect(
+                    np.allclose(head.predict_proba(X), fresh.predict_proba(X), atol=1e-6),
+                    "a fresh instance loaded from save() predicts otherwise",
+                )
                 if self.tags.get("steps"):
-                    _expect(all(np.array_equal(a, b) for a, b in zip(head.predict_steps(X), fresh.predict_steps(X))),
-                            "a fresh instance loaded from save() labels the steps otherwise")
+                    _expect(
+                        all(np.array_equal(a, b) for a, b in zip(head.predict_steps(X), fresh.predict_steps(X))),
+                        "a fresh instance loaded from save() labels the steps otherwise",
+                    )
                 pickles = [p.name for p in Path(tmp).rglob("*") if p.suffix in (".pkl", ".pickle", ".joblib")]
                 _expect(not pickles, f"save() wrote pickles ({pickles[0] if pickles else ''})")
 
         def seeded() -> None:
-            _expect(np.array_equal(fitted(4).predict_proba(X), fitted(4).predict_proba(X)),
-                    "the same seed fitted another model")
+            _expect(
+                np.array_equal(fitted(4).predict_proba(X), fitted(4).predict_proba(X)),
+                "the same seed fitted another model",
+            )
 
         yield "predict_proba gives N x C probabilities", probabilities
         if self.tags.get("steps"):
+
             def steps() -> None:
                 out = fitted().predict_steps(X)
                 _expect(len(out) == len(X), f"predict_steps gave {len(out)} sequences for {len(X)} episodes")
                 for f, s in zip(X, out):
                     s = np.asarray(s)
-                    _expect(s.shape == (len(f.values),), f"predict_steps gave shape {s.shape} for {len(f.values)} steps")
+                    _expect(
+                        s.shape == (len(f.values),), f"predict_steps gave shape {s.shape} for {len(f.values)} steps"
+                    )
                     _expect(bool(np.all((s >= 0) & (s < n_classes))), "predict_steps gave a class index out of range")
+
             yield "predict_steps gives a class per step", steps
         yield "save/load into a fresh instance predicts alike (no pickles)", round_trip
         yield "the same seed fits the same model", seeded
@@ -551,10 +623,13 @@ class _Suite:
         sequence = X[0].kind == "sequence"
         longest = max(len(f.values) for f in X[:3])
         shape = (3, longest, len(CLASSES)) if steps else (3, len(CLASSES))
-        yield from self._module_checks(lambda: self.make().build(X[0].dim, len(CLASSES), steps),
-                                       lambda: self._batch(X), shape, lambda m, x, mask: m(x, mask),
-                                       steps and sequence)
-
+        yield from self._module_checks(
+            lambda: self.make().build(X[0].dim, len(CLASSES), steps),
+            lambda: self._batch(X),
+            shape,
+            lambda m, x, mask: m(x, mask),
+            steps and sequence,
+        )
 
     # ---- detectors
     def _detector_data(self) -> tuple[list[np.ndarray], np.ndarray, list[int | None]]:
@@ -601,16 +676,21 @@ class _Suite:
                 s = online_scores(det, rows)
                 _expect(s.shape == (len(rows),), f"the stepper gave {s.shape} scores for {len(rows)} ticks")
                 whole = np.asarray(optional(det, "scores")(rows), dtype=np.float64)
-                _expect(whole.shape == s.shape and bool(np.allclose(whole, s, atol=1e-5, equal_nan=True)),
-                        "scores(X) differs from the stepper's scores tick by tick")
+                _expect(
+                    whole.shape == s.shape and bool(np.allclose(whole, s, atol=1e-5, equal_nan=True)),
+                    "scores(X) differs from the stepper's scores tick by tick",
+                )
             return f"{len(X) - 8} episodes"
 
         def higher_when_anomalous() -> str:
             det = fitted()
             safe = [np.nanmax(online_scores(det, X[i])) for i in range(8, 12) if y[i] == 0]
             bad = [np.nanmax(online_scores(det, X[i])) for i in range(8, 12) if y[i] == 1]
-            _expect(min(bad) > max(safe), f"an anomalous episode's highest score ({min(bad):.3g}) is not above every "
-                                          f"safe one's ({max(safe):.3g}): higher scores must mean more anomalous")
+            _expect(
+                min(bad) > max(safe),
+                f"an anomalous episode's highest score ({min(bad):.3g}) is not above every "
+                f"safe one's ({max(safe):.3g}): higher scores must mean more anomalous",
+            )
             return f"{min(bad):.3g} > {max(safe):.3g}"
 
         def state() -> None:
@@ -618,12 +698,16 @@ class _Suite:
             fresh = self.make()
             optional(fresh, "bind", Detector)(CLASSES, SAFE)
             fresh.load_state(_through_disk(det.state()))
-            _expect(bool(np.allclose(online_scores(det, X[9]), online_scores(fresh, X[9]), atol=1e-6, equal_nan=True)),
-                    "a fresh instance given state() scores otherwise")
+            _expect(
+                bool(np.allclose(online_scores(det, X[9]), online_scores(fresh, X[9]), atol=1e-6, equal_nan=True)),
+                "a fresh instance given state() scores otherwise",
+            )
 
         def seeded() -> None:
-            _expect(bool(np.allclose(online_scores(fitted(), X[10]), online_scores(fitted(), X[10]), equal_nan=True)),
-                    "the same data fitted another detector")
+            _expect(
+                bool(np.allclose(online_scores(fitted(), X[10]), online_scores(fitted(), X[10]), equal_nan=True)),
+                "the same data fitted another detector",
+            )
 
         yield "the stepper gives one score per tick, as scores(X) does", stepwise
         yield "an anomalous execution scores higher than safe ones", higher_when_anomalous

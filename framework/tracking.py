@@ -2,6 +2,7 @@
 seed or trial. The default store is a SQLite file in the working folder and needs no server.
 
 The only module of fw that talks to MLflow: the rest asks a :class:`Tracker`."""
+
 from __future__ import annotations
 
 import logging
@@ -36,15 +37,17 @@ def experiment_problem(name: str) -> str | None:
     """Why ``name`` cannot be an experiment of fw's store: beside a SQLite store its artifacts and models are kept in
     the folder ``mlruns/<name>``, so a name must be one folder name (no path that leads elsewhere)."""
     if "/" in name or "\\" in name or "\x00" in name or name.strip(". ") == "" or name.startswith("~"):
-        return ("not an experiment name: it names the folder of its artifacts, so no '/', '\\' or a name of dots "
-                "only (e.g. my-study_v2)")
+        return (
+            "not an experiment name: it names the folder of its artifacts, so no '/', '\\' or a name of dots "
+            "only (e.g. my-study_v2)"
+        )
     return None
 
 
 def _artifact_root(uri: str) -> str | None:
     """For a local SQLite store, artifacts go beside the database (found from any working folder)."""
     if uri.startswith("sqlite:///"):
-        db = Path(uri[len("sqlite:///"):])
+        db = Path(uri[len("sqlite:///") :])
         return (db.parent / "mlruns").resolve().as_uri()
     return None
 
@@ -57,7 +60,8 @@ def store_lock(uri: str) -> Iterator[None]:
         yield
         return
     import fcntl
-    db = Path(uri[len("sqlite:///"):])
+
+    db = Path(uri[len("sqlite:///") :])
     db.parent.mkdir(parents=True, exist_ok=True)
     with open(db.with_name(db.name + ".fw-lock"), "a") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
@@ -75,9 +79,17 @@ def retry_concurrent(action, what: str, attempts: int = 6):
             return action()
         except Exception as exc:
             text = f"{type(exc).__name__}: {exc}"
-            racing = any(word in text for word in ("IntegrityError", "UniqueViolation", "already exists",
-                                                  "RESOURCE_ALREADY_EXISTS", "database is locked",
-                                                  "duplicate column name"))
+            racing = any(
+                word in text
+                for word in (
+                    "IntegrityError",
+                    "UniqueViolation",
+                    "already exists",
+                    "RESOURCE_ALREADY_EXISTS",
+                    "database is locked",
+                    "duplicate column name",
+                )
+            )
             if not racing or attempt == attempts - 1:
                 raise FwError(f"cannot open {what}: {text.splitlines()[0]}") from None
             time.sleep(0.5 * (attempt + 1))
@@ -96,6 +108,7 @@ def owner_tags() -> dict[str, str]:
     """Which process runs a run: tagged on every run, so that a later start can tell a run whose process died
     (kill -9, power loss) from one that is still going."""
     import socket
+
     pid = os.getpid()
     return {"fw.host": socket.gethostname(), "fw.pid": str(pid), "fw.pid_start": _process_start(pid)}
 
@@ -103,6 +116,7 @@ def owner_tags() -> dict[str, str]:
 def owner_alive(tags: dict[str, str]) -> bool | None:
     """Whether the process that runs a run is alive: True, False, or None when it runs on another machine."""
     import socket
+
     if tags.get("fw.host") != socket.gethostname() or not tags.get("fw.pid", "").isdigit():
         return None
     pid = int(tags["fw.pid"])
@@ -123,6 +137,7 @@ class Tracker:
         if problem:
             raise FwError(f"MLflow experiment {cut(repr(experiment), 80)}: {problem}")
         from mlflow.tracking import MlflowClient
+
         self.uri = uri
         self.experiment = experiment
 
@@ -137,11 +152,15 @@ class Tracker:
                 return client, found.experiment_id
             root = _artifact_root(uri)
             # the MLflow UI opens such an experiment in its model-training view
-            return client, client.create_experiment(experiment, artifact_location=f"{root}/{experiment}" if root else None,
-                                                    tags={"mlflow.experimentKind": "custom_model_development"})
+            return client, client.create_experiment(
+                experiment,
+                artifact_location=f"{root}/{experiment}" if root else None,
+                tags={"mlflow.experimentKind": "custom_model_development"},
+            )
 
         self.client, self.experiment_id = retry_concurrent(
-            open_store, f"the MLflow store {uri} (check --tracking-uri / MLFLOW_TRACKING_URI / tracking.uri)")
+            open_store, f"the MLflow store {uri} (check --tracking-uri / MLFLOW_TRACKING_URI / tracking.uri)"
+        )
         self.reap_dead()
 
     def reap_dead(self) -> list[str]:
@@ -155,8 +174,12 @@ class Tracker:
         for r in running:
             if owner_alive(r.data.tags) is False:
                 try:
-                    self.client.set_tag(r.info.run_id, "fw.end", f"process {r.data.tags.get('fw.pid')} ended without "
-                                                                 "closing the run (killed?); marked FAILED at the next start")
+                    self.client.set_tag(
+                        r.info.run_id,
+                        "fw.end",
+                        f"process {r.data.tags.get('fw.pid')} ended without "
+                        "closing the run (killed?); marked FAILED at the next start",
+                    )
                     self.client.set_terminated(r.info.run_id, status="FAILED")
                     reaped.append(r.info.run_id)
                 except Exception:
@@ -168,10 +191,15 @@ class Tracker:
         run = self.client.get_run(run_id)
         alive = owner_alive(run.data.tags)
         if run.info.status == "RUNNING" and alive is not False:
-            where = f"process {run.data.tags.get('fw.pid')}" if alive else \
-                f"host {run.data.tags.get('fw.host', '?')} (resume it there, where fw can tell whether it still runs)"
-            raise FwError(f"run {run_id} of this study is still running in {where}; --resume would train its splits "
-                          "twice. Wait for it to end, or stop it first")
+            where = (
+                f"process {run.data.tags.get('fw.pid')}"
+                if alive
+                else f"host {run.data.tags.get('fw.host', '?')} (resume it there, where fw can tell whether it still runs)"
+            )
+            raise FwError(
+                f"run {run_id} of this study is still running in {where}; --resume would train its splits "
+                "twice. Wait for it to end, or stop it first"
+            )
         mine = owner_tags()
         for k, v in {**mine, "fw.end": f"resumed by process {mine['fw.pid']}"}.items():
             self.client.set_tag(run_id, k, v)
@@ -185,19 +213,25 @@ class Tracker:
         """A tracker over an experiment that must exist (for reading)."""
         _quiet()
         from mlflow.tracking import MlflowClient
+
         try:
             client = MlflowClient(tracking_uri=uri)  # a URI MLflow cannot open fails here already
             found = client.get_experiment_by_name(experiment)
             names = [e.name for e in client.search_experiments()] if found is None else []
         except Exception as exc:
             if "maintenance mode" in str(exc):  # a plain folder: MLflow's file store, which it no longer opens
-                raise FwError(f"cannot open the MLflow store {uri}: a folder is MLflow's old file store; give "
-                              "sqlite:///PATH.db (what fw run writes by default) or http://HOST:PORT") from None
+                raise FwError(
+                    f"cannot open the MLflow store {uri}: a folder is MLflow's old file store; give "
+                    "sqlite:///PATH.db (what fw run writes by default) or http://HOST:PORT"
+                ) from None
             raise FwError(f"cannot open the MLflow store {uri}: {type(exc).__name__}: {exc}") from None
         if found is None:
             from .registry import did_you_mean
-            raise FwError(f"no experiment '{experiment}' in {uri}{did_you_mean(experiment, names)} "
-                          f"Experiments: {', '.join(names) or 'none'}")
+
+            raise FwError(
+                f"no experiment '{experiment}' in {uri}{did_you_mean(experiment, names)} "
+                f"Experiments: {', '.join(names) or 'none'}"
+            )
         return cls(uri, experiment)
 
     def start(self, name: str, parent: str | None = None, tags: dict[str, str] | None = None) -> str:
@@ -215,8 +249,9 @@ class Tracker:
         self.client.set_terminated(run_id, status=status)
 
     @contextmanager
-    def run(self, name: str, parent: str | None = None, tags: dict[str, str] | None = None,
-            run_id: str | None = None) -> Iterator[str]:
+    def run(
+        self, name: str, parent: str | None = None, tags: dict[str, str] | None = None, run_id: str | None = None
+    ) -> Iterator[str]:
         """A run that ends FINISHED, FAILED on an error, KILLED on Ctrl-C (re-opened when ``run_id`` is given)."""
         if run_id:
             self.claim(run_id)
@@ -238,19 +273,23 @@ class Tracker:
         try:
             self.end(run_id, status)
             # a child whose own ending failed (the disk was full then) ends with its parent
-            for child in self.client.search_runs([self.experiment_id], f"tags.mlflow.parentRunId = '{run_id}' and "
-                                                 "attributes.status = 'RUNNING'"):
+            for child in self.client.search_runs(
+                [self.experiment_id], f"tags.mlflow.parentRunId = '{run_id}' and attributes.status = 'RUNNING'"
+            ):
                 self.end(child.info.run_id, status)
         except Exception:
             pass
 
     def params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
+
         # MLflow names allow no brackets: streams.vision.encoders[2].gru.hidden -> streams.vision.encoders.2.gru.hidden
-        items = [Param(k.replace("[", ".").replace("]", "")[:250], redact(str(v))[:PARAM_VALUE_LIMIT])  # no credential
-                 for k, v in params.items()]
+        items = [
+            Param(k.replace("[", ".").replace("]", "")[:250], redact(str(v))[:PARAM_VALUE_LIMIT])  # no credential
+            for k, v in params.items()
+        ]
         for i in range(0, len(items), BATCH):
-            self.client.log_batch(run_id, params=items[i:i + BATCH])
+            self.client.log_batch(run_id, params=items[i : i + BATCH])
 
     def metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
         self.history(run_id, [{**metrics, "epoch": step}])
@@ -258,10 +297,11 @@ class Tracker:
     def history(self, run_id: str, rows: list[dict[str, float]]) -> None:
         """Per-epoch metrics, each at its epoch as the step (in batches of at most 1000)."""
         from mlflow.entities import Metric
+
         now = int(time.time() * 1000)
         items = [Metric(k, float(v), now, int(r["epoch"])) for r in rows for k, v in r.items() if k != "epoch"]
         for i in range(0, len(items), 1000):
-            self.client.log_batch(run_id, metrics=items[i:i + 1000])
+            self.client.log_batch(run_id, metrics=items[i : i + 1000])
 
     def tags(self, run_id: str, tags: dict[str, str]) -> None:
         for k, v in tags.items():
@@ -303,6 +343,7 @@ class Tracker:
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float]]:
         """(step, value) of every logged value of one metric."""
         return [(m.step, m.value) for m in self.client.get_metric_history(run_id, key)]
+
 
 # ---- `fw compare` ---------------------------------------------------------------------------
 
@@ -365,7 +406,9 @@ def _selection(tracker: Tracker, metric: str) -> tuple[str, list[dict[str, Any]]
         what = f"comparison run {comparison.info.run_id[:8]} ({comparison.info.run_name})"
     elif tune is not None:
         name = tune.data.tags.get("fw.optuna_study")
-        chosen = [r for r in runs if r.data.tags.get("fw.kind") == "trial" and r.data.tags.get("fw.optuna_study") == name]
+        chosen = [
+            r for r in runs if r.data.tags.get("fw.kind") == "trial" and r.data.tags.get("fw.optuna_study") == name
+        ]
         what = f"Optuna study '{name}' (tune run {tune.info.run_id[:8]})"
     else:
         chosen = [r for r in runs if r.data.tags.get("fw.kind") == "run" and "mlflow.parentRunId" not in r.data.tags]
@@ -373,15 +416,21 @@ def _selection(tracker: Tracker, metric: str) -> tuple[str, list[dict[str, Any]]
     records = []
     for r in chosen:
         m = r.data.metrics
-        records.append({
-            "study": tracker.experiment,
-            "row": r.data.tags.get("fw.variant") or (f"trial {r.data.tags['fw.trial']}" if "fw.trial" in r.data.tags
-                                                      else r.info.run_name),
-            "state": r.data.tags.get("fw.trial_state") or r.info.status,
-            metric: m.get(metric), "std": m.get(f"case_{metric}_std"),
-            "delta_vs_best": m.get("vs_best_delta"), "p_vs_best": m.get("vs_best_p"),
-            "effect_vs_best": m.get("vs_best_effect"), "vs_best": r.data.tags.get("fw.vs_best", ""),
-            "run_id": r.info.run_id})
+        records.append(
+            {
+                "study": tracker.experiment,
+                "row": r.data.tags.get("fw.variant")
+                or (f"trial {r.data.tags['fw.trial']}" if "fw.trial" in r.data.tags else r.info.run_name),
+                "state": r.data.tags.get("fw.trial_state") or r.info.status,
+                metric: m.get(metric),
+                "std": m.get(f"case_{metric}_std"),
+                "delta_vs_best": m.get("vs_best_delta"),
+                "p_vs_best": m.get("vs_best_p"),
+                "effect_vs_best": m.get("vs_best_effect"),
+                "vs_best": r.data.tags.get("fw.vs_best", ""),
+                "run_id": r.info.run_id,
+            }
+        )
     return what, records, chosen
 
 
@@ -390,6 +439,7 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
     experiments, with the parameters that differ between them as columns, best first; and a line per experiment
     saying what was listed."""
     import pandas as pd
+
     notes, records, runs = [], [], []
     for name in experiments:
         tracker = Tracker.existing(uri, name)
@@ -400,8 +450,11 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
     logged = sorted({k for r in runs for k in r.data.metrics})
     if runs and metric not in logged:  # else an empty column, sorted on nothing, would still show a best row
         from .registry import did_you_mean
-        raise FwError(f"no row of {', '.join(experiments)} has the metric '{metric}'{did_you_mean(metric, logged)} "
-                      f"Metrics: {cut(', '.join(logged), 600)}")
+
+        raise FwError(
+            f"no row of {', '.join(experiments)} has the metric '{metric}'{did_you_mean(metric, logged)} "
+            f"Metrics: {cut(', '.join(logged), 600)}"
+        )
     components, differing = _differing(runs)
     for i, (rec, r) in enumerate(zip(records, runs)):
         rec.update({slot: names[i] for slot, names in components.items()})
@@ -416,13 +469,17 @@ def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
     """The saved model of a run's best finished split (or of the split run itself), downloaded into ``tmp``."""
     _quiet()
     from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=tracking_uri)
     try:
         run = client.get_run(run_id)
     except Exception:
-        raise FwError(f"'{run_id}' is neither a model folder (with pipeline.json) nor a run in {tracking_uri}") from None
-    children = client.search_runs([run.info.experiment_id], f"tags.mlflow.parentRunId = '{run_id}'",
-                                  order_by=["metrics.f1_weighted DESC"])
+        raise FwError(
+            f"'{run_id}' is neither a model folder (with pipeline.json) nor a run in {tracking_uri}"
+        ) from None
+    children = client.search_runs(
+        [run.info.experiment_id], f"tags.mlflow.parentRunId = '{run_id}'", order_by=["metrics.f1_weighted DESC"]
+    )
     chosen = next((c for c in children if c.info.status == "FINISHED"), run)  # a run's best split
     try:
         return Path(client.download_artifacts(chosen.info.run_id, "model", str(tmp)))
@@ -433,6 +490,7 @@ def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
 def ui_command(uri: str, port: int) -> list[str]:
     """The command that serves the MLflow UI over ``uri`` on 127.0.0.1: one process (:func:`serve_ui`)."""
     import sys
+
     return [sys.executable, "-m", "fw.framework.tracking", "ui", uri, str(port)]
 
 
@@ -445,21 +503,48 @@ def serve_ui(uri: str, port: int, host: str = "127.0.0.1") -> None:
     the FastAPI app (before 3.x) gets its own ``mlflow ui`` command instead."""
     import sys
     import warnings
+
     os.environ["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] = "false"
     warnings.filterwarnings("ignore", message="starlette.middleware.wsgi is deprecated")  # MLflow's, not ours
     try:
         from mlflow.server import _UVICORN_LOG_CONFIG
-        from mlflow.server.constants import (ARTIFACT_ROOT_ENV_VAR, BACKEND_STORE_URI_ENV_VAR,
-                                             REGISTRY_STORE_URI_ENV_VAR, SERVE_ARTIFACTS_ENV_VAR)
+        from mlflow.server.constants import (
+            ARTIFACT_ROOT_ENV_VAR,
+            BACKEND_STORE_URI_ENV_VAR,
+            REGISTRY_STORE_URI_ENV_VAR,
+            SERVE_ARTIFACTS_ENV_VAR,
+        )
         from mlflow.server.handlers import initialize_backend_stores
         import uvicorn
     except ImportError:
-        os.execv(sys.executable, [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", host,
-                                  "--port", str(port), "--workers", "1"])
+        os.execv(
+            sys.executable,
+            [
+                sys.executable,
+                "-m",
+                "mlflow",
+                "ui",
+                "--backend-store-uri",
+                uri,
+                "--host",
+                host,
+                "--port",
+                str(port),
+                "--workers",
+                "1",
+            ],
+        )
     # fw's runs keep their artifacts beside the store (file URIs the UI reads directly), so the UI proxies none
     root = _artifact_root(uri) or "./mlruns"
-    os.environ.update({BACKEND_STORE_URI_ENV_VAR: uri, REGISTRY_STORE_URI_ENV_VAR: uri, ARTIFACT_ROOT_ENV_VAR: root,
-                       SERVE_ARTIFACTS_ENV_VAR: "false", "_MLFLOW_SGI_NAME": "uvicorn"})
+    os.environ.update(
+        {
+            BACKEND_STORE_URI_ENV_VAR: uri,
+            REGISTRY_STORE_URI_ENV_VAR: uri,
+            ARTIFACT_ROOT_ENV_VAR: root,
+            SERVE_ARTIFACTS_ENV_VAR: "false",
+            "_MLFLOW_SGI_NAME": "uvicorn",
+        }
+    )
     with store_lock(uri):  # a new or old SQLite file is created or migrated once, before the first request
         initialize_backend_stores(uri, uri, root)
     uvicorn.run("mlflow.server.fastapi_app:app", host=host, port=port, workers=1, log_config=str(_UVICORN_LOG_CONFIG))
@@ -467,6 +552,7 @@ def serve_ui(uri: str, port: int, host: str = "127.0.0.1") -> None:
 
 if __name__ == "__main__":  # python -m fw.framework.tracking ui URI PORT: what `fw ui` starts (see ui_command)
     import sys
+
     if len(sys.argv) != 4 or sys.argv[1] != "ui":
         raise SystemExit("usage: python -m fw.framework.tracking ui TRACKING_URI PORT")
     serve_ui(sys.argv[2], int(sys.argv[3]))

@@ -16,6 +16,7 @@ DataLoader iterator (``_batches``, the same order and random numbers); the train
 per epoch (``LitModule.epoch_accuracy``); the best weights are copied into the same tensors; and where there is
 no GPU the optimizer's per-step CUDA check does not load NVML (``runtime_cuda_check``).
 """
+
 from __future__ import annotations
 
 import os
@@ -40,15 +41,25 @@ from .errors import FwError
 class LitModule(L.LightningModule):
     """Class-weighted cross-entropy over episodes or (masked) steps, Adam."""
 
-    def __init__(self, model: nn.Module, lr: float, weight_decay: float, class_weights: torch.Tensor | None,
-                 multi_label: str | None = None, stream_loss: float = 0.0):
+    def __init__(
+        self,
+        model: nn.Module,
+        lr: float,
+        weight_decay: float,
+        class_weights: torch.Tensor | None,
+        multi_label: str | None = None,
+        stream_loss: float = 0.0,
+    ):
         super().__init__()
         self.model, self.lr, self.weight_decay = model, lr, weight_decay
         self.stream_loss = stream_loss
         self.multi_label = multi_label
         # class sets (multi_label): one sigmoid per class (binary cross-entropy), or soft targets of one softmax
-        self.loss = nn.BCEWithLogitsLoss() if multi_label == "sigmoid" else \
-            nn.CrossEntropyLoss(weight=class_weights, ignore_index=IGNORE)
+        self.loss = (
+            nn.BCEWithLogitsLoss()
+            if multi_label == "sigmoid"
+            else nn.CrossEntropyLoss(weight=class_weights, ignore_index=IGNORE)
+        )
 
     def _of(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         if y.dtype == torch.float32 or y.ndim == 1:  # class sets, or one class per episode (nothing ignored)
@@ -112,8 +123,9 @@ class LitModule(L.LightningModule):
         objective, loss, logits, y = self._objective(batch)
         n = len(batch["y"])
         self.log("train_loss", loss, on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync)
-        self.log("train_acc", self._accuracy(logits, y), on_step=False, on_epoch=True, batch_size=n,
-                 sync_dist=self._sync)
+        self.log(
+            "train_acc", self._accuracy(logits, y), on_step=False, on_epoch=True, batch_size=n, sync_dist=self._sync
+        )
         return objective
 
     def validation_step(self, batch: dict[str, Any], _: int) -> None:
@@ -141,16 +153,25 @@ def improves(row: dict[str, float], best: dict[str, float] | None, monitor: str,
     if value > best[monitor] + min_delta:
         return True
     loss, best_loss = row.get("val_loss", float("nan")), best.get("val_loss", float("nan"))
-    return bool(np.isclose(value, best[monitor], rtol=1e-6, atol=1e-9)) and np.isfinite(loss) and \
-        (not np.isfinite(best_loss) or loss < best_loss)
+    return (
+        bool(np.isclose(value, best[monitor], rtol=1e-6, atol=1e-9))
+        and np.isfinite(loss)
+        and (not np.isfinite(best_loss) or loss < best_loss)
+    )
 
 
 class History(L.Callback):
     """Per-epoch metrics, early stopping on ``monitor`` (a loss: least is best; an accuracy: most is best, a tie to
     the less validation loss; see ``improves``) and, with ``keep_best``, the best weights (restored after fit)."""
 
-    def __init__(self, monitor: str, patience: int, min_delta: float,
-                 callbacks: list[Callable[[int, dict[str, float]], None]], keep_best: bool = True):
+    def __init__(
+        self,
+        monitor: str,
+        patience: int,
+        min_delta: float,
+        callbacks: list[Callable[[int, dict[str, float]], None]],
+        keep_best: bool = True,
+    ):
         self.monitor, self.patience, self.min_delta, self.callbacks = monitor, patience, min_delta, callbacks
         self.keep_best = keep_best
         self.rows: list[dict[str, float]] = []
@@ -167,16 +188,21 @@ class History(L.Callback):
         metrics["epoch_seconds"] = time.perf_counter() - self._started  # training + validation of the epoch
         epoch = trainer.current_epoch
         if not np.isfinite(metrics.get("train_loss", 0.0)):  # every later epoch and the model would be NaN too
-            raise FwError(f"training diverged: the training loss of epoch {epoch + 1} is {metrics['train_loss']} (the "
-                          "features entering the model were finite); lower train.lr, set train.gradient_clip, or "
-                          "look at the trainable encoders and the head")
+            raise FwError(
+                f"training diverged: the training loss of epoch {epoch + 1} is {metrics['train_loss']} (the "
+                "features entering the model were finite); lower train.lr, set train.gradient_clip, or "
+                "look at the trainable encoders and the head"
+            )
         self.rows.append({"epoch": epoch, **metrics})
         if improves(metrics, self.best, self.monitor, self.min_delta):
             self.best, self.bad_epochs = metrics, 0
             if self.keep_best:  # copied into the same tensors each time (a fresh clone per epoch costs more)
                 state = pl_module.model.state_dict()
-                if self.best_state is None or self.best_state.keys() != state.keys() or \
-                        any(self.best_state[k].shape != v.shape for k, v in state.items()):
+                if (
+                    self.best_state is None
+                    or self.best_state.keys() != state.keys()
+                    or any(self.best_state[k].shape != v.shape for k, v in state.items())
+                ):
                     self.best_state = {k: v.detach().clone() for k, v in state.items()}
                 else:
                     for k, v in state.items():
@@ -234,10 +260,19 @@ def _batches(loader: DataLoader) -> Iterator[dict[str, Any]]:
     permutation and its second, empty-remainder one), so every epoch's order and every later random number are
     the same as through the loader; ``tests/test_training.py`` checks it against the loader, epoch by epoch."""
     data, sampler = loader.dataset, getattr(loader.batch_sampler, "sampler", None)
-    plain = (isinstance(data, EpisodeData) and not loader.num_workers and data.stacked()
-             and type(loader.batch_sampler) is BatchSampler and not loader.batch_sampler.drop_last)
-    shuffled = type(sampler) is RandomSampler and not sampler.replacement and sampler.num_samples == len(data) \
+    plain = (
+        isinstance(data, EpisodeData)
+        and not loader.num_workers
+        and data.stacked()
+        and type(loader.batch_sampler) is BatchSampler
+        and not loader.batch_sampler.drop_last
+    )
+    shuffled = (
+        type(sampler) is RandomSampler
+        and not sampler.replacement
+        and sampler.num_samples == len(data)
         and sampler.generator is not None
+    )
     if not plain or not (shuffled or type(sampler) is SequentialSampler):
         yield from loader
         return
@@ -271,8 +306,9 @@ def runtime_cuda_check() -> Iterator[None]:
         os.environ[NVML_CHECK] = "1"
 
 
-def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_loader: DataLoader | None,
-              epochs: int, spec: Any) -> None:
+def _lean_fit(
+    lit: LitModule, history: History, train_loader: DataLoader, val_loader: DataLoader | None, epochs: int, spec: Any
+) -> None:
     """Lightning's fit loop for one CPU process, without its machinery (see the module's docstring)."""
     torch.use_deterministic_algorithms(True)  # as Trainer(deterministic=True): the setting stays on after fit
     trainer = _LeanTrainer()
@@ -281,6 +317,7 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
     bar = None
     if spec.progress and sys.stderr.isatty():
         from tqdm.auto import tqdm
+
         bar = tqdm(total=epochs, desc="epochs", leave=False, dynamic_ncols=True)
     lit.train()  # (and again after each validation)
     try:
@@ -289,6 +326,7 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
             history.on_train_epoch_start(trainer, lit)  # type: ignore[arg-type]  # the lean loop's stand-in Trainer
             loss_mean, kept = _EpochMean(), []
             for batch in _batches(train_loader):
+
                 def closure(batch: dict[str, Any] = batch) -> torch.Tensor:
                     objective, loss, logits, y = lit._objective(batch)
                     loss_mean.add(loss, y.shape[0])
@@ -298,6 +336,7 @@ def _lean_fit(lit: LitModule, history: History, train_loader: DataLoader, val_lo
                     if spec.gradient_clip:
                         torch.nn.utils.clip_grad_norm_(params, spec.gradient_clip)
                     return objective
+
                 optimizer.step(closure)
             metrics = {"train_loss": loss_mean.value(), "train_acc": lit.epoch_accuracy(kept).value()}
             if val_loader is not None:
@@ -337,8 +376,15 @@ class TrainSettings:
     multi_label: str | None = None  # "sigmoid" or "scores" (study.multi_label.mode), else one class per episode
 
 
-def train_once(run: TrainSettings, tr: np.ndarray, va: np.ndarray, epochs: int, patience: int,
-               callbacks: list[EpochCallback], keep_best: bool) -> tuple[nn.Module, list[dict[str, float]], int]:
+def train_once(
+    run: TrainSettings,
+    tr: np.ndarray,
+    va: np.ndarray,
+    epochs: int,
+    patience: int,
+    callbacks: list[EpochCallback],
+    keep_best: bool,
+) -> tuple[nn.Module, list[dict[str, float]], int]:
     """A fresh model (seeded, from ``run.build``) trained on ``tr`` for up to ``epochs``, watching ``va`` when it is not
     empty; with ``keep_best`` the weights of the best epoch are restored. Returns (model, history, world size)."""
     spec, seed = run.spec, run.seed
@@ -348,8 +394,13 @@ def train_once(run: TrainSettings, tr: np.ndarray, va: np.ndarray, epochs: int, 
     train_loader = make_loader(data.subset(tr), spec.batch_size, shuffle=True, seed=seed)
     val_loader = make_loader(data.subset(va), spec.batch_size) if len(va) else None
     lit = LitModule(model, spec.lr, spec.weight_decay, run.weights, run.multi_label, spec.stream_loss)
-    history = History(monitor=spec.early_stopping.monitor if val_loader else "train_loss", patience=patience,
-                      min_delta=spec.early_stopping.min_delta, callbacks=callbacks, keep_best=keep_best)
+    history = History(
+        monitor=spec.early_stopping.monitor if val_loader else "train_loss",
+        patience=patience,
+        min_delta=spec.early_stopping.min_delta,
+        callbacks=callbacks,
+        keep_best=keep_best,
+    )
     if lean(spec):
         with runtime_cuda_check():
             _lean_fit(lit, history, train_loader, val_loader, epochs, spec)
@@ -357,10 +408,19 @@ def train_once(run: TrainSettings, tr: np.ndarray, va: np.ndarray, epochs: int, 
             model.load_state_dict(history.best_state)
         return model, history.rows, 1
     trainer = L.Trainer(
-        max_epochs=epochs, accelerator=spec.accelerator, devices=spec.devices, strategy=spec.strategy,
-        num_nodes=spec.num_nodes, logger=False, enable_checkpointing=False, enable_model_summary=False,
-        enable_progress_bar=spec.progress and sys.stderr.isatty(), deterministic=True,
-        gradient_clip_val=spec.gradient_clip, callbacks=[history], num_sanity_val_steps=0,
+        max_epochs=epochs,
+        accelerator=spec.accelerator,
+        devices=spec.devices,
+        strategy=spec.strategy,
+        num_nodes=spec.num_nodes,
+        logger=False,
+        enable_checkpointing=False,
+        enable_model_summary=False,
+        enable_progress_bar=spec.progress and sys.stderr.isatty(),
+        deterministic=True,
+        gradient_clip_val=spec.gradient_clip,
+        callbacks=[history],
+        num_sanity_val_steps=0,
     )
     try:
         trainer.fit(lit, train_loader, val_loader)
@@ -372,5 +432,3 @@ def train_once(run: TrainSettings, tr: np.ndarray, va: np.ndarray, epochs: int, 
     if keep_best and history.best_state is not None:
         model.load_state_dict(history.best_state)
     return model, history.rows, trainer.world_size
-
-

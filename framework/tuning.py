@@ -5,6 +5,7 @@ share one search among workers on several machines. Trials carry a heartbeat, so
 whose worker was killed is marked FAIL (in Optuna and in MLflow) when any worker next
 starts a trial, and the search goes on.
 """
+
 from __future__ import annotations
 
 import os
@@ -37,6 +38,7 @@ def _optuna():
     import warnings
 
     import optuna
+
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     return optuna
@@ -57,7 +59,9 @@ def sample(trial: Any, params: dict[str, Distribution]) -> dict[str, Any]:
         if dist.type == "categorical":
             values[path] = trial.suggest_categorical(path, dist.choices)
         elif dist.type == "int":
-            values[path] = trial.suggest_int(path, int(dist.low), int(dist.high), step=int(dist.step or 1), log=dist.log)
+            values[path] = trial.suggest_int(
+                path, int(dist.low), int(dist.high), step=int(dist.step or 1), log=dist.log
+            )
         else:
             values[path] = trial.suggest_float(path, dist.low, dist.high, step=dist.step, log=dist.log)
     return values
@@ -78,7 +82,9 @@ def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
 def _sampler(search: SearchSpec, worker: int):
     optuna = _optuna()
     seed = search.seed + 1000 * worker  # workers of one search must not draw the same values
-    return optuna.samplers.TPESampler(seed=seed) if search.sampler == "tpe" else optuna.samplers.RandomSampler(seed=seed)
+    return (
+        optuna.samplers.TPESampler(seed=seed) if search.sampler == "tpe" else optuna.samplers.RandomSampler(seed=seed)
+    )
 
 
 def _pruner(search: SearchSpec, epochs: int):
@@ -113,7 +119,9 @@ def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
 
     if (existing := oldest()) is not None:
         return existing
-    mine = tracker.start(f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": redact(storage)})
+    mine = tracker.start(
+        f"tune {name}", tags={"fw.kind": "tune", "fw.optuna_study": name, "fw.storage": redact(storage)}
+    )
     # MLflow stamps a run's start time on the client before the run is stored: a worker that started at the same
     # moment may hold an older stamp and not be visible yet. Every run created before ours is taken to be stored by the time
     # ours is _PARENT_SETTLE_S old, so both workers then see both runs and keep the same one.
@@ -126,6 +134,7 @@ def _parent_run(tracker: Tracker, name: str, storage: str) -> str:
 
 def _mark_failed(tracker: Tracker):
     """Optuna's callback for a trial whose heartbeat stopped: its MLflow runs end FAILED too."""
+
     def callback(study: Any, trial: Any) -> None:
         run_id = trial.user_attrs.get("mlflow_run_id")
         if not run_id:
@@ -134,18 +143,35 @@ def _mark_failed(tracker: Tracker):
         for r in [*tracker.children(run_id), tracker.get(run_id)]:
             if r.info.status == "RUNNING":
                 tracker.end(r.info.run_id, "FAILED")
+
     return callback
 
 
-def tune(study: Study, trials: int | None = None, storage: str | None = None, study_name: str | None = None,
-         tracking_uri: str | None = None, out: Path | None = None, console: Console | None = None,
-         heartbeat_s: int = 30, grace_s: int | None = None) -> TuneResult:
+def tune(
+    study: Study,
+    trials: int | None = None,
+    storage: str | None = None,
+    study_name: str | None = None,
+    tracking_uri: str | None = None,
+    out: Path | None = None,
+    console: Console | None = None,
+    heartbeat_s: int = 30,
+    grace_s: int | None = None,
+) -> TuneResult:
     if study.search is None:
-        raise StudyError(study.file, "search", "the study has no search block; add `search: {params: {train.lr: "
-                                              "{type: float, low: 1e-4, high: 1e-2, log: true}}}` to tune it")
-    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS):
-        raise FwError(f"trials {shown(trials)}: give a whole number from 1 to {MAX_TRIALS}, or leave it out for the "
-                      f"study's search.trials ({study.search.trials})")
+        raise StudyError(
+            study.file,
+            "search",
+            "the study has no search block; add `search: {params: {train.lr: "
+            "{type: float, low: 1e-4, high: 1e-2, log: true}}}` to tune it",
+        )
+    if trials is not None and (
+        isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS
+    ):
+        raise FwError(
+            f"trials {shown(trials)}: give a whole number from 1 to {MAX_TRIALS}, or leave it out for the "
+            f"study's search.trials ({study.search.trials})"
+        )
     optuna = _optuna()
     search = study.search
     check_space(study)
@@ -153,18 +179,30 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
     storage = storage or default_storage()
     name = study_name or study.name
     tracker = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name)
+
     def open_storage() -> Any:
         with store_lock(storage):  # two workers creating one SQLite storage would race on its schema
-            rdb = optuna.storages.RDBStorage(storage, heartbeat_interval=heartbeat_s,
-                                             grace_period=grace_s or 2 * heartbeat_s,
-                                             heartbeat_stale_trial_callback=_mark_failed(tracker))
+            rdb = optuna.storages.RDBStorage(
+                storage,
+                heartbeat_interval=heartbeat_s,
+                grace_period=grace_s or 2 * heartbeat_s,
+                heartbeat_stale_trial_callback=_mark_failed(tracker),
+            )
             _sqlite_wal(rdb, storage)
             return rdb
+
     rdb = retry_concurrent(open_storage, f"the Optuna storage {storage}")
-    ostudy = retry_concurrent(lambda: optuna.create_study(
-        storage=rdb, study_name=name, direction=search.direction, load_if_exists=True,
-        sampler=optuna.samplers.RandomSampler(), pruner=_pruner(search, study.train.epochs)),
-        f"the Optuna study '{name}' in {storage}")
+    ostudy = retry_concurrent(
+        lambda: optuna.create_study(
+            storage=rdb,
+            study_name=name,
+            direction=search.direction,
+            load_if_exists=True,
+            sampler=optuna.samplers.RandomSampler(),
+            pruner=_pruner(search, study.train.epochs),
+        ),
+        f"the Optuna study '{name}' in {storage}",
+    )
     worker = sum(1 for k in ostudy.user_attrs if k.startswith("fw.worker:"))
     ostudy.set_user_attr(f"fw.worker:{socket.gethostname()}:{os.getpid()}:{worker}", True)
     ostudy.sampler = _sampler(search, worker)
@@ -177,8 +215,13 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
         try:
             trial_study = configure(study, values, cheap=True)
         except (StudyError, CompositionError) as exc:  # each value is valid alone (check_space), not this mix
-            console.print(f"trial {trial.number}: " + ", ".join(f"{k}={v}" for k, v in values.items()) +
-                          f": no valid study, the trial fails ({exc})", highlight=False, soft_wrap=True)
+            console.print(
+                f"trial {trial.number}: "
+                + ", ".join(f"{k}={v}" for k, v in values.items())
+                + f": no valid study, the trial fails ({exc})",
+                highlight=False,
+                soft_wrap=True,
+            )
             optuna.logging.set_verbosity(optuna.logging.ERROR)  # said above; Optuna's "nan" lines would repeat it
             return float("nan")
         epochs = trial_study.train.epochs
@@ -198,8 +241,16 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
         tags = {"fw.kind": "trial", "fw.optuna_study": name, "fw.trial": str(trial.number)}
         console.print(f"trial {trial.number}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
         try:
-            result: RunResult = run(trial_study, tracking_uri=tracker.uri, console=quiet, tags=tags, parent_run=parent,
-                                    epoch_hook=report, on_start=started, name=f"trial {trial.number}")
+            result: RunResult = run(
+                trial_study,
+                tracking_uri=tracker.uri,
+                console=quiet,
+                tags=tags,
+                parent_run=parent,
+                epoch_hook=report,
+                on_start=started,
+                name=f"trial {trial.number}",
+            )
         except Pruned:
             tracker.tags(trial.user_attrs["mlflow_run_id"], {"fw.trial_state": "PRUNED"})
             raise optuna.TrialPruned() from None
@@ -223,8 +274,9 @@ def tune(study: Study, trials: int | None = None, storage: str | None = None, st
     tracker.tags(parent, owner_tags())  # this worker runs the shared parent now (a dead owner's run is reaped)
     tracker.reopen(parent)
     try:
-        ostudy.optimize(objective, n_trials=n, catch=(),
-                        callbacks=[lambda *_: optuna.logging.set_verbosity(optuna.logging.WARNING)])
+        ostudy.optimize(
+            objective, n_trials=n, catch=(), callbacks=[lambda *_: optuna.logging.set_verbosity(optuna.logging.WARNING)]
+        )
         result = _finish(ostudy, study, tracker, parent, name, out or Path.cwd(), console)
     except (KeyboardInterrupt, SystemExit):
         tracker.end(parent, "KILLED")
@@ -271,8 +323,9 @@ def importance_min_trials(search: SearchSpec) -> int:
     return max(5, 2 * len(search.params))
 
 
-def _finish(ostudy: Any, study: Study, tracker: Tracker, parent: str, name: str, out: Path,
-            console: Console) -> TuneResult:
+def _finish(
+    ostudy: Any, study: Study, tracker: Tracker, parent: str, name: str, out: Path, console: Console
+) -> TuneResult:
     optuna = _optuna()
     search = study.search
     complete = [t for t in ostudy.trials if t.state == optuna.trial.TrialState.COMPLETE]
@@ -284,8 +337,10 @@ def _finish(ostudy: Any, study: Study, tracker: Tracker, parent: str, name: str,
     doc.pop("search", None)
     out.mkdir(parents=True, exist_ok=True)
     best_file = out / f"{study.name}-best.yaml"
-    best_file.write_text(f"# best of Optuna study '{name}': trial {best.number}, {search.metric} = "
-                         f"{best.value:.4f}\n" + yaml.safe_dump(doc, sort_keys=False))
+    best_file.write_text(
+        f"# best of Optuna study '{name}': trial {best.number}, {search.metric} = "
+        f"{best.value:.4f}\n" + yaml.safe_dump(doc, sort_keys=False)
+    )
     table = Table(title=f"Optuna study '{name}': {len(ostudy.trials)} trials, {len(complete)} complete")
     for col in ("trial", "state", search.metric, "params"):
         table.add_column(col, overflow="fold")
@@ -298,11 +353,16 @@ def _finish(ostudy: Any, study: Study, tracker: Tracker, parent: str, name: str,
     for t in sorted(ostudy.trials, key=order):
         # only a complete trial has an objective (Optuna stores a pruned trial's last intermediate value)
         value = f"{t.value:.4f}" if t.state == optuna.trial.TrialState.COMPLETE else "-"
-        table.add_row(str(t.number), t.state.name, value,
-                      ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items()))
+        table.add_row(
+            str(t.number),
+            t.state.name,
+            value,
+            ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items()),
+        )
     console.print(table)
-    console.print(f"best: trial {best.number}, {search.metric} = {best.value:.4f}; study file: {best_file}",
-                  soft_wrap=True)
+    console.print(
+        f"best: trial {best.number}, {search.metric} = {best.value:.4f}; study file: {best_file}", soft_wrap=True
+    )
     with tempfile.TemporaryDirectory() as tmp:
         pngs, note = _plots(ostudy, Path(tmp), search.metric, len(complete), importance_min_trials(search))
         for png in pngs:
@@ -321,6 +381,7 @@ def _best_trial_pictures(tracker: Tracker, best: Any, name: str) -> None:
     import json
 
     from . import report
+
     run_id = best.user_attrs.get("mlflow_run_id")
     if not run_id:
         return
@@ -331,8 +392,12 @@ def _best_trial_pictures(tracker: Tracker, best: Any, name: str) -> None:
             return
         for level, res in results.get("summary", {}).items():
             png = Path(tmp) / f"confusion_{level}.png"
-            report.plot_confusion(res["confusion_normalized"], results["classes"],
-                                  f"{name} trial {best.number}: mean normalised confusion ({level})", png)
+            report.plot_confusion(
+                res["confusion_normalized"],
+                results["classes"],
+                f"{name} trial {best.number}: mean normalised confusion ({level})",
+                png,
+            )
             tracker.artifact(run_id, png)
 
 
@@ -340,18 +405,27 @@ def _plots(ostudy: Any, folder: Path, metric: str, n_complete: int, min_trials: 
     """Optuna's optimisation history and (given enough complete trials) parameter importances as PNGs, both
     naming the metric; and a sentence saying whether importances were computed, over how many trials."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from optuna.visualization import matplotlib as ovm
+
     out = []
     plots = [("optimization_history", ovm.plot_optimization_history, f"{metric}: optimisation history")]
     if n_complete >= min_trials:
-        plots.append(("param_importances", ovm.plot_param_importances,
-                      f"importance for {metric} (fANOVA over {n_complete} complete trials)"))
+        plots.append(
+            (
+                "param_importances",
+                ovm.plot_param_importances,
+                f"importance for {metric} (fANOVA over {n_complete} complete trials)",
+            )
+        )
         note = f"parameter importances over {n_complete} complete trials (param_importances.png)"
     else:
-        note = (f"parameter importances not computed: {n_complete} complete trial(s), they need at least "
-                f"{min_trials} (2 per parameter, at least 5)")
+        note = (
+            f"parameter importances not computed: {n_complete} complete trial(s), they need at least "
+            f"{min_trials} (2 per parameter, at least 5)"
+        )
     for name, plot, title in plots:
         try:
             ax = plot(ostudy, target_name=metric)

@@ -1,4 +1,5 @@
 """Shared fixtures: the real data beside the project, small written data sets, the CLI."""
+
 from __future__ import annotations
 
 import os
@@ -31,18 +32,26 @@ def _isolated(tmp_path, monkeypatch):
 @pytest.fixture
 def fw(capsys):
     """Run the CLI in-process: returns (exit code, stdout, stderr)."""
+
     def run(*args: str) -> tuple[int, str, str]:
         code = main([str(a) for a in args])
         out, err = capsys.readouterr()
         return code, out, err
+
     return run
 
 
 def fw_subprocess(*args: str, env: dict | None = None, cwd: Path | None = None, timeout: float = 300):
     """Run the installed `fw` console script as a user would."""
     exe = Path(sys.executable).with_name("fw")
-    return subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, **(env or {})}, cwd=cwd)
+    return subprocess.run(
+        [str(exe), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+        cwd=cwd,
+    )
 
 
 def install_fake_distribution(site: Path, dist: str, entry_points: dict[str, str], package: Path | None = None) -> Path:
@@ -64,8 +73,9 @@ def make_episode(i: int, label: str, onset: float | None, rng: np.random.Generat
         "symbols": Stream("symbols", t_sym, [{"phase": "pick-started", "exists": {"cube": "yes"}} for _ in t_sym]),
     }
     if frames:
-        streams["frames"] = Stream("frames", np.arange(4) * 0.75,
-                                   [rng.integers(0, 255, (16, 16, 3), dtype=np.uint8) for _ in range(4)])
+        streams["frames"] = Stream(
+            "frames", np.arange(4) * 0.75, [rng.integers(0, 255, (16, 16, 3), dtype=np.uint8) for _ in range(4)]
+        )
     return Episode(f"ep{i:03d}", label, streams, onset=onset, group=f"g{i // 2}", meta={"task": "pick"})
 
 

@@ -1,4 +1,5 @@
 """The benchmark: development and test draws, the guard on the test draws, `fw benchmark` and its leaderboard page."""
+
 from __future__ import annotations
 
 import json
@@ -24,10 +25,15 @@ def test_the_test_draws_are_no_development_draws_and_no_study_reads_them():
 
 
 def _on_test_draw(tmp_path, **protocol):
-    doc = {**DRAWS_STUDY, "data": {**DRAWS_STUDY["data"], "params": {**DRAWS_STUDY["data"]["params"],
-                                                                     "seed": BENCH.levels["standard"].test[0]}},
-           "protocol": {"split": "kfold", "folds": 2, "seeds": 1, **protocol},
-           "variants": {"a": {}, "b": {"head": {"mlp": {"hidden": [4]}}}}}
+    doc = {
+        **DRAWS_STUDY,
+        "data": {
+            **DRAWS_STUDY["data"],
+            "params": {**DRAWS_STUDY["data"]["params"], "seed": BENCH.levels["standard"].test[0]},
+        },
+        "protocol": {"split": "kfold", "folds": 2, "seeds": 1, **protocol},
+        "variants": {"a": {}, "b": {"head": {"mlp": {"hidden": [4]}}}},
+    }
     return write(tmp_path, doc)
 
 
@@ -49,8 +55,10 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--level", "extreme")
     assert code == 3 and "no level 'extreme'" in err and "easy, standard, hard" in err
     write_dataset(tmp_path / "data", n=6)
-    code, _, err = fw("benchmark", write(tmp_path, {**DRAWS_STUDY, "data": {"source": "episodes", "params": {
-        "path": str(tmp_path / "data")}}}))
+    code, _, err = fw(
+        "benchmark",
+        write(tmp_path, {**DRAWS_STUDY, "data": {"source": "episodes", "params": {"path": str(tmp_path / "data")}}}),
+    )
     assert code == 3 and "the benchmark's draws are of sim-tabletop" in err and "Traceback" not in err
     code, _, err = fw("benchmark")
     assert code == 3 and "--render" in err
@@ -59,8 +67,16 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
 def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
     board = tmp_path / "board.json"
     doc = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1}}
-    code, out, err = fw("benchmark", write(tmp_path, doc), "--level", "standard", "--leaderboard", board,
-                        "--tracking-uri", f"sqlite:///{tmp_path / 'b.db'}")
+    code, out, err = fw(
+        "benchmark",
+        write(tmp_path, doc),
+        "--level",
+        "standard",
+        "--leaderboard",
+        board,
+        "--tracking-uri",
+        f"sqlite:///{tmp_path / 'b.db'}",
+    )
     assert code == 0, err
     rows = json.loads(board.read_text())
     assert len(rows) == 1
@@ -78,8 +94,10 @@ def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
 
 
 def test_the_page_ranks_rows_best_first():
-    rows = [{"method": m, "level": "hard", "case": {"f1_weighted": f, "std": 0.01, "per_class": {}}}
-            for m, f in (("worse", 0.5), ("better", 0.8))]
+    rows = [
+        {"method": m, "level": "hard", "case": {"f1_weighted": f, "std": 0.01, "per_class": {}}}
+        for m, f in (("worse", 0.5), ("better", 0.8))
+    ]
     page = render(rows, BENCH)
     assert page.index("| better |") < page.index("| worse |")
 
@@ -92,7 +110,8 @@ def test_shipped_leaderboard_page_is_the_render_of_its_json():
 
 @pytest.mark.parametrize("level", list(BENCH.levels))
 def test_methods_study_validates_at_every_level(fw, level):
-    code, _, err = fw("validate", ROOT / "studies" / "benchmark" / "methods.yaml", "--set",
-                      f"data.params.difficulty={level}")
+    code, _, err = fw(
+        "validate", ROOT / "studies" / "benchmark" / "methods.yaml", "--set", f"data.params.difficulty={level}"
+    )
     assert code == 0, err
     assert yaml.safe_load((ROOT / "studies" / "benchmark" / "methods.yaml").read_text())["variants"]

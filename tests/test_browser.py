@@ -1,6 +1,7 @@
 """The MLflow UI, as `fw ui` serves it, in headless Chromium (Debian's chromium driven by Playwright).
 
 The screenshots stay in test-artifacts/ at the project root."""
+
 from __future__ import annotations
 
 import os
@@ -20,8 +21,15 @@ from test_ui import free_port, wait_for
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
-FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync"]
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @pytest.fixture
@@ -31,6 +39,7 @@ def chromium():
             pytest.fail("Chromium is not installed (apt-get install chromium)")
         pytest.skip("Chromium is not installed")
     from playwright.sync_api import sync_playwright
+
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         yield browser
@@ -45,9 +54,15 @@ def fw_ui(tmp_path):
 
     def start() -> str:
         port = free_port()
-        procs.append(subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)],
-                                      cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      start_new_session=True))
+        procs.append(
+            subprocess.Popen(
+                [str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)],
+                cwd=tmp_path,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        )
         base = f"http://127.0.0.1:{port}"
         wait_for(base + "/")
         return base
@@ -60,9 +75,16 @@ def fw_ui(tmp_path):
 
 
 def test_the_ui_shows_the_experiment_and_both_runs_with_their_f_scores(tmp_path, chromium, fw_ui):
-    results = [run(load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
-                              ["protocol.seeds=1", "train.epochs=4", "train.progress=false", f"train.lr={lr}"]),
-                   console=None) for lr in (1e-3, 1e-2)]
+    results = [
+        run(
+            load_study(
+                ROOT / "studies" / "uci_lp1_lstm.yaml",
+                ["protocol.seeds=1", "train.epochs=4", "train.progress=false", f"train.lr={lr}"],
+            ),
+            console=None,
+        )
+        for lr in (1e-3, 1e-2)
+    ]
     c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     base = fw_ui()
     page = chromium.new_page(viewport={"width": 1400, "height": 900})
@@ -94,9 +116,14 @@ EXPAND = 'button[data-component-id$="runnamecellrenderer.tsx_46"]'
 
 def test_the_ui_shows_a_comparison_as_one_tree_and_its_table(tmp_path, chromium, fw_ui):
     from fw.framework.comparison import run_variants
-    result = run_variants(load_study(ROOT / "studies" / "uci_lp1_methods.yaml",
-                                     ["protocol.seeds=1", "train.epochs=2", "train.progress=false",
-                                      "train.threads=1"]), rows=["LSTM", "logistic"])
+
+    result = run_variants(
+        load_study(
+            ROOT / "studies" / "uci_lp1_methods.yaml",
+            ["protocol.seeds=1", "train.epochs=2", "train.progress=false", "train.threads=1"],
+        ),
+        rows=["LSTM", "logistic"],
+    )
     c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = c.get_experiment_by_name("uci-lp1-methods")
     parent = c.get_run(result.run_id).info.run_name
@@ -113,8 +140,10 @@ def test_the_ui_shows_a_comparison_as_one_tree_and_its_table(tmp_path, chromium,
     page.get_by_text("seed0").first.wait_for(timeout=60000)
     page.screenshot(path=str(ARTIFACTS / "mlflow-ui-comparison-tree.png"))
     # the comparison table, an MLflow table artifact of the comparison run
-    page.goto(f"{base}/#/experiments/{exp.experiment_id}/runs/{result.run_id}/artifacts/comparison_table.json",
-              wait_until="load")
+    page.goto(
+        f"{base}/#/experiments/{exp.experiment_id}/runs/{result.run_id}/artifacts/comparison_table.json",
+        wait_until="load",
+    )
     page.get_by_text("Wilcoxon signed-rank").first.wait_for(timeout=60000)
     text = page.inner_text("body")
     for label in result.rows:

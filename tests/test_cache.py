@@ -1,4 +1,5 @@
 """Frozen features are computed once, cached atomically, and reused by every later split."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,8 +14,10 @@ from fw.framework.studyfile import load_study
 
 
 def pooled_pipeline(cache):
-    study = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
-                       ["streams.wrench.encoders=[pool, standardize]", "head={mlp: {hidden: [8]}}", "train.epochs=1"])
+    study = load_study(
+        ROOT / "studies" / "uci_lp1_lstm.yaml",
+        ["streams.wrench.encoders=[pool, standardize]", "head={mlp: {hidden: [8]}}", "train.epochs=1"],
+    )
     plan = compose(study)
     data = plan.dataset.make().open(study.base_dir)
     return Pipeline(plan, data.classes, data.safe_class, 0, data.fingerprint, cache), data
@@ -34,8 +37,10 @@ def test_a_second_pass_reads_every_frozen_feature_from_the_cache(tmp_path):
 
 def test_a_failed_write_leaves_no_entry(tmp_path, monkeypatch):
     cache = FeatureCache(tmp_path / "c")
+
     def boom(*a, **k):
         raise OSError("disk full")
+
     monkeypatch.setattr(np, "savez", boom)
     with pytest.raises(OSError):
         cache.put("ab" * 32, Features.vector(np.ones(3)))

@@ -1,5 +1,6 @@
 """CLUE-AI components: frame CNNs, their cache, the audio and gripper CNNs, attention, the transformer,
 stream switches (variants), test-time noise, Grad-CAM."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -29,13 +30,22 @@ FINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "fino-net-clips
 
 def frames_stream(n: int = 3, size: int = 40, seed: int = 0) -> Stream:
     rng = np.random.default_rng(seed)
-    return Stream("frames", np.arange(n) * 0.1, [rng.integers(0, 255, (size, size + 8, 3), dtype=np.uint8)
-                                                  for _ in range(n)])
+    return Stream(
+        "frames", np.arange(n) * 0.1, [rng.integers(0, 255, (size, size + 8, 3), dtype=np.uint8) for _ in range(n)]
+    )
 
 
-@pytest.mark.parametrize("name, pool, dim", [("vgg16", None, 512 * 2 * 2), ("alexnet", None, 256),
-                                             ("resnet18", None, 512), ("resnet18", False, 512 * 2 * 2),
-                                             ("resnet101", None, 2048), ("efficientnet-lite0", None, 1280)])
+@pytest.mark.parametrize(
+    "name, pool, dim",
+    [
+        ("vgg16", None, 512 * 2 * 2),
+        ("alexnet", None, 256),
+        ("resnet18", None, 512),
+        ("resnet18", False, 512 * 2 * 2),
+        ("resnet101", None, 2048),
+        ("efficientnet-lite0", None, 1280),
+    ],
+)
 def test_frame_cnn_output_shapes(name, pool, dim):
     params = {"weights": "none", "image_size": 64}
     if pool is not None:
@@ -66,6 +76,7 @@ def test_preprocessing_crops_the_centre_square_and_normalises():
 def test_efficientnet_lite0_ships_real_imagenet_weights():
     from sklearn.datasets import load_sample_image
     from torchvision.models import ResNet18_Weights
+
     enc = load_registry().build("encoder", "efficientnet-lite0", {})
     x = torch.from_numpy(enc.preprocess([load_sample_image("flower.jpg")]))
     with torch.no_grad():
@@ -77,6 +88,7 @@ def test_efficientnet_lite0_ships_real_imagenet_weights():
 
 def test_weights_from_a_state_dict_file(tmp_path):
     import torchvision
+
     torch.manual_seed(123)
     model = torchvision.models.resnet18(weights=None)
     path = tmp_path / "my-resnet18.pth"
@@ -97,6 +109,7 @@ def test_weights_from_a_state_dict_file(tmp_path):
 
 def test_imagenet_weights_offline_fail_fast_saying_which_file_goes_where(tmp_path, monkeypatch):
     import time
+
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
     enc = load_registry().build("encoder", "vgg16", {})
     start = time.monotonic()
@@ -115,6 +128,7 @@ def test_imagenet_weights_offline_fail_fast_saying_which_file_goes_where(tmp_pat
 
 # ---- a tiny multimodal data set ----------------------------------------------------------------
 
+
 def clue_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
     """Frames whose colour, audio whose loudness and a gripper whose force tell the class."""
     k = {"safe": 0, "LOC": 1, "DIS": 2}[label]
@@ -124,11 +138,14 @@ def clue_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
         f[8:24, 8:24, k] = 250
         frames.append(f)
     audio = rng.normal(0, 0.02 + 0.2 * k, 8000).astype(np.float32)
-    grip = np.stack([np.full(20, 0.08 - 0.03 * k), np.full(20, 10.0 * k) + rng.normal(0, 0.5, 20),
-                     np.full(20, 0.3)], axis=1)
-    streams = {"frames": Stream("frames", np.arange(4) * 0.25, frames),
-               "audio": Stream.audio(audio, 16000),
-               "gripper": Stream("gripper", np.arange(20) * 0.05, grip, columns=["opening", "force", "laser"])}
+    grip = np.stack(
+        [np.full(20, 0.08 - 0.03 * k), np.full(20, 10.0 * k) + rng.normal(0, 0.5, 20), np.full(20, 0.3)], axis=1
+    )
+    streams = {
+        "frames": Stream("frames", np.arange(4) * 0.25, frames),
+        "audio": Stream.audio(audio, 16000),
+        "gripper": Stream("gripper", np.arange(20) * 0.05, grip, columns=["opening", "force", "laser"]),
+    }
     return Episode(f"ep{i:03d}", label, streams, onset=None if label == "safe" else 0.3, meta={})
 
 
@@ -151,17 +168,29 @@ def clue_study(root: Path, **extra) -> dict:
         "name": "tiny-clue",
         "data": {"source": "episodes", "params": {"path": str(root)}},
         "streams": {
-            "vision": {"modality": "frames", "encoders": [{"resnet18": {"weights": "none", "image_size": 32}},
-                                                          {"lstm": {"hidden": 16, "layers": 1, "attention": True,
-                                                                    "input_dropout": 0.4}}]},
+            "vision": {
+                "modality": "frames",
+                "encoders": [
+                    {"resnet18": {"weights": "none", "image_size": 32}},
+                    {"lstm": {"hidden": 16, "layers": 1, "attention": True, "input_dropout": 0.4}},
+                ],
+            },
             "audio": {"modality": "audio", "encoders": ["mfcc", {"mfcc-cnn": {"channels": [4, 4, 8, 8], "out": 8}}]},
-            "gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
-                                                            "standardize", {"gripper-cnn": {"out": 8}}]},
+            "gripper": {
+                "modality": "gripper",
+                "encoders": [{"channels": {"names": ["opening", "force"]}}, "standardize", {"gripper-cnn": {"out": 8}}],
+            },
         },
         "fusion": "late-concat",
         "head": {"mlp": {"hidden": [16], "dropout": 0.4}},
-        "train": {"epochs": 40, "lr": 3e-3, "batch_size": 4, "val_fraction": 0.0, "progress": False,
-                  "early_stopping": {"patience": 0}},
+        "train": {
+            "epochs": 40,
+            "lr": 3e-3,
+            "batch_size": 4,
+            "val_fraction": 0.0,
+            "progress": False,
+            "early_stopping": {"patience": 0},
+        },
         "protocol": {"seeds": 1, "test_size": 0.5},
     }
     raw.update(extra)
@@ -170,6 +199,7 @@ def clue_study(root: Path, **extra) -> dict:
 
 def test_a_second_run_does_not_call_the_frozen_cnn_again(clue_data, tmp_path, monkeypatch):
     from fw.plugins.encoders import cnn
+
     calls = []
     original = cnn.FrameCnn.transform
     monkeypatch.setattr(cnn.FrameCnn, "transform", lambda self, s: calls.append(1) or original(self, s))
@@ -180,15 +210,22 @@ def test_a_second_run_does_not_call_the_frozen_cnn_again(clue_data, tmp_path, mo
     Pipeline(plan, data.classes, data.safe_class, 0, data.fingerprint, cache).fit(data.episodes)
     assert len(calls) == len(data.episodes)
     calls.clear()
-    Pipeline(plan, data.classes, data.safe_class, 1, data.fingerprint, FeatureCache(tmp_path / "cache")) \
-        .fit(data.episodes)
+    Pipeline(plan, data.classes, data.safe_class, 1, data.fingerprint, FeatureCache(tmp_path / "cache")).fit(
+        data.episodes
+    )
     assert calls == []  # every frame feature came from the cache
     # another config of the CNN is another cache entry
     other = clue_study(clue_data)
     other["streams"]["vision"]["encoders"][0] = {"resnet18": {"weights": "none", "image_size": 32, "pool": False}}
     other["train"] = {"epochs": 1, "val_fraction": 0.0, "progress": False}
-    Pipeline(compose(study_from_dict(other)), data.classes, data.safe_class, 0, data.fingerprint,
-             FeatureCache(tmp_path / "cache")).fit(data.episodes[:2])
+    Pipeline(
+        compose(study_from_dict(other)),
+        data.classes,
+        data.safe_class,
+        0,
+        data.fingerprint,
+        FeatureCache(tmp_path / "cache"),
+    ).fit(data.episodes[:2])
     assert len(calls) == 2
 
 
@@ -222,7 +259,10 @@ def test_attention_concatenates_and_can_be_switched_off():
     assert weights.shape == (2, 6) and torch.allclose(weights[1, 3:], torch.zeros(3))
     assert torch.allclose(weights.sum(1), torch.ones(2), atol=1e-5)
     for cell in ("gru", "rnn"):
-        assert reg.build("encoder", cell, {"hidden": 8, "layers": 1, "attention": True}).build(5)(x, mask).shape == (2, 16)
+        assert reg.build("encoder", cell, {"hidden": 8, "layers": 1, "attention": True}).build(5)(x, mask).shape == (
+            2,
+            16,
+        )
 
 
 def test_transformer_encoder_and_step_head():
@@ -254,8 +294,9 @@ def test_mfcc_cnn_kernel_shapes(kernel, stride):
 
 def test_mfcc_frames_are_32_ms_at_16_khz():
     enc = load_registry().build("encoder", "mfcc", {})
-    feats = enc.transform(Stream.audio(np.random.default_rng(0).normal(0, 0.1, 16000).astype(np.float32), 16000,
-                                       start=0.5))
+    feats = enc.transform(
+        Stream.audio(np.random.default_rng(0).normal(0, 0.1, 16000).astype(np.float32), 16000, start=0.5)
+    )
     assert feats.values.shape[1] == 20
     assert np.allclose(np.diff(feats.times), 0.016) and feats.times[0] == pytest.approx(0.516)
     resampled = enc.transform(Stream.audio(np.zeros(8000, np.float32), 8000))
@@ -272,25 +313,34 @@ def test_gripper_cnn_pools_over_valid_steps_only():
 
 
 def test_stream_switches_and_attention_rows_of_table_6_8():
-    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "table_6_8_modalities.yaml",
-                       ["streams.vision.encoders[0]=efficientnet-lite0"])
+    study = load_study(
+        Path(__file__).resolve().parents[1] / "studies" / "table_6_8_modalities.yaml",
+        ["streams.vision.encoders[0]=efficientnet-lite0"],
+    )
     rows = dict(variant_studies(study))
     assert set(rows["sp"].streams) == {"gripper"}
     assert set(rows["sa"].streams) == {"audio"}
     assert set(rows["sv+sa (attention)"].streams) == {"vision", "audio"}
     assert rows["sv+sa+sp (no attention)"].streams["vision"].encoders[1].params["attention"] is False
-    assert all(r.streams["vision"].encoders[0].name == "efficientnet-lite0" for r in rows.values() if "vision" in r.streams)
+    assert all(
+        r.streams["vision"].encoders[0].name == "efficientnet-lite0" for r in rows.values() if "vision" in r.streams
+    )
     for variant in rows.values():
         compose(variant)
 
 
 def test_set_with_a_wildcard_reaches_every_row(tmp_path):
-    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "table_6_4_feature_extractors.yaml",
-                       ["streams.vision.encoders[0].*.weights=none", "protocol.seeds=1"])
+    study = load_study(
+        Path(__file__).resolve().parents[1] / "studies" / "table_6_4_feature_extractors.yaml",
+        ["streams.vision.encoders[0].*.weights=none", "protocol.seeds=1"],
+    )
     rows = variant_studies(study)
     assert len(rows) == 7
     assert all(v.streams["vision"].encoders[0].params["weights"] == "none" for _, v in rows)
-    assert {v.streams["vision"].encoders[0].params.get("pool") for label, v in rows if "ResNet" in label} == {True, False}
+    assert {v.streams["vision"].encoders[0].params.get("pool") for label, v in rows if "ResNet" in label} == {
+        True,
+        False,
+    }
 
 
 def test_a_comparison_study_runs_every_row_and_prints_one_table(clue_data, capsys):
@@ -319,8 +369,10 @@ def test_pixel_dropout_zeroes_that_share_of_pixels():
     assert pixel_dropout(ep, 0.0, seed=4) is ep
     # a second camera is noised as much, with its own draw; the head camera's noise stays what it was
     frames = ep.streams["frames"]
-    two = dataclasses.replace(ep, streams={**ep.streams, "frames.wrist": Stream("frames.wrist", frames.times,
-                                                                                 [f.copy() for f in frames.data])})
+    two = dataclasses.replace(
+        ep,
+        streams={**ep.streams, "frames.wrist": Stream("frames.wrist", frames.times, [f.copy() for f in frames.data])},
+    )
     both = pixel_dropout(two, 0.3, seed=4)
     assert np.array_equal(both.streams["frames"].data[2], noisy.streams["frames"].data[2])
     wrist = [np.all(np.asarray(f) == 0, axis=2) for f in both.streams["frames.wrist"].data]
@@ -340,8 +392,10 @@ def test_noise_curve_and_explanations_are_logged(clue_data, tmp_path):
     pngs = sorted(p.name for p in (art / "explain").glob("*.png"))
     cams = [p for p in pngs if p.startswith("gradcam_")]
     assert len(cams) == 3 and len([p for p in pngs if p.startswith("attention_")]) == 3  # one episode per class
-    labels = {json.loads((clue_data / "episodes" / p[len("gradcam_"):-4] / "episode.json").read_text())["label"]
-              for p in cams}
+    labels = {
+        json.loads((clue_data / "episodes" / p[len("gradcam_") : -4] / "episode.json").read_text())["label"]
+        for p in cams
+    }
     assert labels == {"safe", "LOC", "DIS"}
     heat = np.load(next((art / "explain").glob("gradcam_*.npz")))["heatmaps"]
     assert heat.shape[1:] == (96, 96) and heat.max() > heat.min()
@@ -357,8 +411,9 @@ def test_grad_cam_on_the_real_fino_net_clip(clue_data, tmp_path, fw):
     result = run(study_from_dict(raw))
     code, out, err = fw("data", "import", "files", "--out", str(tmp_path / "fino"), str(FINO), "--label", "safe")
     assert code == 0, err
-    code, out, err = fw("explain", result.run_id, str(tmp_path / "fino"), "--out", str(tmp_path / "cam"),
-                        "--frames", "3")
+    code, out, err = fw(
+        "explain", result.run_id, str(tmp_path / "fino"), "--out", str(tmp_path / "cam"), "--frames", "3"
+    )
     assert code == 0, err
     pictures = sorted((tmp_path / "cam").glob("*.png"))
     assert [p.name.split("_")[0] for p in pictures] == ["attention", "gradcam"]
@@ -420,15 +475,17 @@ def test_spatial_grid_features_keep_where_things_are():
 
 def test_delta_adds_the_change_since_the_first_step_offline_and_online():
     from fw.framework.contract import Features
+
     enc = load_registry().build("encoder", "delta", {})
     f = Features(np.array([[1.0, 2.0], [3.0, 5.0], [0.0, 2.0]], np.float32), np.array([0.0, 0.5, 1.0]), "sequence")
     out = enc.transform(f)
     assert np.allclose(out.values, [[1, 2, 0, 0], [3, 5, 2, 3], [0, 2, -1, 0]]) and np.allclose(out.times, f.times)
     online = enc.online()
-    rows = [online.push(Features(f.values[i:i + 1], f.times[i:i + 1], "sequence")).values for i in range(3)]
+    rows = [online.push(Features(f.values[i : i + 1], f.times[i : i + 1], "sequence")).values for i in range(3)]
     assert np.allclose(np.concatenate(rows), out.values)
-    assert np.allclose(load_registry().build("encoder", "delta", {"keep": False}).transform(f).values,
-                       [[0, 0], [2, 3], [-1, 0]])
+    assert np.allclose(
+        load_registry().build("encoder", "delta", {"keep": False}).transform(f).values, [[0, 0], [2, 3], [-1, 0]]
+    )
 
 
 @pytest.mark.parametrize("name, millions", [("vgg16", 14.7), ("alexnet", 2.4), ("resnet18", 11.1), ("resnet101", 42.5)])
@@ -439,12 +496,13 @@ def test_table_6_3_parameter_counts_of_the_feature_networks(name, millions):
 
 def test_delta_after_s_takes_its_reference_once_the_scene_is_set():
     from fw.framework.contract import Features
+
     enc = load_registry().build("encoder", "delta", {"keep": False, "after_s": 0.5})
     f = Features(np.array([[9.0], [1.0], [3.0], [4.0]], np.float32), np.array([0.0, 0.5, 1.0, 1.5]), "sequence")
     assert np.allclose(enc.transform(f).values[:, 0], [8, 0, 2, 3])
     online = enc.online()
     assert online.push(Features(f.values[:1], f.times[:1], "sequence")) is None  # waits for its reference
-    rows = [online.push(Features(f.values[i:i + 1], f.times[i:i + 1], "sequence")) for i in range(1, 4)]
+    rows = [online.push(Features(f.values[i : i + 1], f.times[i : i + 1], "sequence")) for i in range(1, 4)]
     assert np.allclose(np.concatenate([r.values for r in rows])[:, 0], [8, 0, 2, 3])
     assert np.allclose(np.concatenate([r.times for r in rows]), f.times)
     short = enc.online()
@@ -456,12 +514,13 @@ def _scene(spots: list[tuple[int, int]], size: int = 64) -> np.ndarray:
     """A grey table with a red 8 px square at each (row, column)."""
     img = np.full((size, size, 3), 120, np.uint8)
     for r, c in spots:
-        img[r:r + 8, c:c + 8] = (200, 30, 30)
+        img[r : r + 8, c : c + 8] = (200, 30, 30)
     return img
 
 
 def test_difference_frames_show_what_changed_since_the_scene_was_set_offline_and_online():
     from fw.plugins.encoders.cnn import changed
+
     # 0.0 s: before the scene is set (the block still in the air), 0.5 s: the reference, later: slid (two patches:
     # where it was, where it is), then taken away (one patch)
     frames = [_scene([(4, 4)]), _scene([(30, 10)]), _scene([(30, 10)]), _scene([(30, 40)]), _scene([])]
@@ -478,7 +537,7 @@ def test_difference_frames_show_what_changed_since_the_scene_was_set_offline_and
     assert not np.allclose(offline.values, plain.values)
     online = enc.online()
     assert online.push(Stream("frames", stream.times[:1], frames[:1])) is None  # waits for its reference frame
-    rows = [online.push(Stream("frames", stream.times[i:i + 1], frames[i:i + 1])) for i in range(1, 5)]
+    rows = [online.push(Stream("frames", stream.times[i : i + 1], frames[i : i + 1])) for i in range(1, 5)]
     assert np.allclose(np.concatenate([r.values for r in rows]), offline.values, atol=1e-5)
     assert np.allclose(np.concatenate([r.times for r in rows]), stream.times)
     short = enc.online()  # a stream that ends before the reference: its last frame is it, as offline
@@ -516,12 +575,18 @@ def test_stream_dropout_zeroes_whole_streams_while_training_only():
 
 def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_saved():
     from fw.framework.contract import Features
+
     rng = np.random.default_rng(0)
     # rows that vary along two directions only, plus a little noise, in 40 dimensions
     basis = rng.normal(size=(2, 40))
+
     def episode(n):
-        return Features((rng.normal(size=(n, 2)) * [5.0, 2.0] @ basis + 0.01 * rng.normal(size=(n, 40))).astype(
-            np.float32), np.arange(n) * 0.5, "sequence")
+        return Features(
+            (rng.normal(size=(n, 2)) * [5.0, 2.0] @ basis + 0.01 * rng.normal(size=(n, 40))).astype(np.float32),
+            np.arange(n) * 0.5,
+            "sequence",
+        )
+
     train = [episode(n) for n in (7, 9, 11)]
     enc = load_registry().build("encoder", "pca", {"components": 2})
     enc.fit(train, [None] * 3)
@@ -533,7 +598,7 @@ def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_sav
     assert np.abs(back - test.values).max() < 0.1
     assert out.values[:, 0].std() > out.values[:, 1].std()  # the first component is the wider one
     online = enc.online()
-    rows = [online.push(Features(test.values[i:i + 1], test.times[i:i + 1], "sequence")).values for i in range(5)]
+    rows = [online.push(Features(test.values[i : i + 1], test.times[i : i + 1], "sequence")).values for i in range(5)]
     assert np.allclose(np.concatenate(rows), out.values, atol=1e-5)
     again = load_registry().build("encoder", "pca", {"components": 2})
     again.load_state(enc.state())
@@ -564,10 +629,12 @@ def test_pca_projects_rows_on_the_train_splits_components_offline_online_and_sav
 
 def test_a_learned_projection_before_the_cell_shrinks_its_input_weights_offline_and_online():
     from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+
     torch.manual_seed(0)
     full = RecurrentModule("lstm", 600, RecurrentConfig(hidden=16, layers=1, attention=True), None, steps=False)
-    thin = RecurrentModule("lstm", 600, RecurrentConfig(hidden=16, layers=1, attention=True, project=8), None,
-                           steps=False)
+    thin = RecurrentModule(
+        "lstm", 600, RecurrentConfig(hidden=16, layers=1, attention=True, project=8), None, steps=False
+    )
     assert thin.rnn.input_size == 8 and thin.project.weight.shape == (8, 600)
     count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
     assert count(thin) < count(full) / 4
@@ -577,7 +644,7 @@ def test_a_learned_projection_before_the_cell_shrinks_its_input_weights_offline_
     assert offline.shape == (2, 32)
     stepper = thin.online()
     for t in range(4):
-        online = stepper.push(x[1, t:t + 1])
+        online = stepper.push(x[1, t : t + 1])
     assert torch.allclose(online, offline[1], atol=1e-5)
     with pytest.raises(ValueError):
         RecurrentConfig(project=0)
@@ -588,6 +655,7 @@ def test_a_projection_shared_by_the_grid_cells_reads_each_cells_channels_and_its
     their change (the layout the grid pooling and delta give), offline and online."""
     from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
     from fw.plugins.encoders.cnn import _FeatureNet
+
     torch.manual_seed(0)
     channels, grid = 6, 2
     net = _FeatureNet(nn.Identity(), pool=True, grid=grid)
@@ -595,8 +663,9 @@ def test_a_projection_shared_by_the_grid_cells_reads_each_cells_channels_and_its
     rows = net(maps).numpy()
     stepped = load_registry().build("encoder", "delta", {}).transform(Features(rows, np.arange(5.0), "sequence"))
     x = torch.from_numpy(stepped.values)[None]  # 1 x 5 x (2 * C * cells)
-    m = RecurrentModule("lstm", x.shape[-1], RecurrentConfig(hidden=4, layers=1, project=3, cells=grid * grid),
-                        None, steps=False)
+    m = RecurrentModule(
+        "lstm", x.shape[-1], RecurrentConfig(hidden=4, layers=1, project=3, cells=grid * grid), None, steps=False
+    )
     assert m.rnn.input_size == 3 * grid * grid and m.project.linear.weight.shape == (3, 2 * channels)
     m.eval()
     entered = m.enter(x)[0]  # 5 x (cells * 3)
@@ -604,11 +673,11 @@ def test_a_projection_shared_by_the_grid_cells_reads_each_cells_channels_and_its
     for cell in range(grid * grid):
         own = pooled[:, :, cell // grid, cell % grid]  # this cell's channels at every step
         expect = m.project.linear(torch.cat([own, own - own[0]], dim=1))
-        assert torch.allclose(entered[:, cell * 3:(cell + 1) * 3], expect, atol=1e-5)
+        assert torch.allclose(entered[:, cell * 3 : (cell + 1) * 3], expect, atol=1e-5)
     offline = m(x, None)
     stepper = m.online()
     for t in range(5):
-        online = stepper.push(x[0, t:t + 1])
+        online = stepper.push(x[0, t : t + 1])
     assert torch.allclose(online, offline[0], atol=1e-5)
     with pytest.raises(ValueError, match="cells needs project"):
         RecurrentConfig(cells=4)
@@ -620,6 +689,7 @@ def test_delta_over_cells_gives_what_appeared_and_what_vanished_anywhere():
     """``delta: {cells: N}`` on a grid's layout: per channel, the cells' mean, the largest rise and the largest fall
     since the reference; a slid object (down in one cell, up in another) and a removed one (only down) differ."""
     from fw.plugins.encoders.cnn import _FeatureNet
+
     channels, grid = 3, 2
     net = _FeatureNet(nn.Identity(), pool=True, grid=grid)
     before = torch.zeros(1, channels, 4, 4)
@@ -636,8 +706,9 @@ def test_delta_over_cells_gives_what_appeared_and_what_vanished_anywhere():
     assert np.allclose(mean, [0, 0, 0]) and np.allclose(rise, [0, 0, 0]) and np.allclose(fall, [0, -4, 0])
     assert np.allclose(out["slid"][0], [0, 1, 0, 0, 0, 0, 0, 0, 0])  # the reference step: no change
     online = enc.online()
-    pushed = [online.push(Features(rows["slid"][i:i + 1], np.arange(2.0)[i:i + 1], "sequence")).values
-              for i in range(2)]
+    pushed = [
+        online.push(Features(rows["slid"][i : i + 1], np.arange(2.0)[i : i + 1], "sequence")).values for i in range(2)
+    ]
     assert np.allclose(np.concatenate(pushed), out["slid"])
     only_change = load_registry().build("encoder", "delta", {"cells": 4, "keep": False})
     assert only_change.transform(Features(rows["slid"], np.arange(2.0), "sequence")).values.shape == (2, 2 * channels)
@@ -648,24 +719,53 @@ def test_delta_over_cells_gives_what_appeared_and_what_vanished_anywhere():
 def test_cells_must_match_the_frame_cnns_grid_at_validation():
     """``cells: N`` (delta, or a recurrent encoder's projection) needs the g x g cells of a CNN's ``grid: g`` before
     it, through layout-keeping encoders only: a wrong N or a missing grid is one error at composition."""
+
     def study(vision):
-        return study_from_dict({"name": "c", "data": {"source": "sim-tabletop", "params": {"episodes": 14}},
-                                "streams": {"vision": {"modality": "frames", "encoders": vision}},
-                                "head": {"mlp": {}}})
+        return study_from_dict(
+            {
+                "name": "c",
+                "data": {"source": "sim-tabletop", "params": {"episodes": 14}},
+                "streams": {"vision": {"modality": "frames", "encoders": vision}},
+                "head": {"mlp": {}},
+            }
+        )
+
     lstm = {"lstm": {"hidden": 8}}
     compose(study([{"efficientnet-lite0": {"grid": 4}}, {"delta": {"cells": 16}}, "standardize", lstm]))
-    compose(study([{"efficientnet-lite0": {"grid": 2}}, "delta", "standardize",
-                   {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+    compose(
+        study(
+            [
+                {"efficientnet-lite0": {"grid": 2}},
+                "delta",
+                "standardize",
+                {"lstm": {"hidden": 8, "project": 4, "cells": 4}},
+            ]
+        )
+    )
     with pytest.raises(FwError, match="cells: 16, but the frame CNN before it gives 4 grid cells .* set cells: 4"):
         compose(study([{"efficientnet-lite0": {"grid": 2}}, {"delta": {"cells": 16}}, lstm]))
     with pytest.raises(FwError, match="no encoder before it gives grid cells"):
         compose(study([{"efficientnet-lite0": {}}, {"delta": {"cells": 16}}, lstm]))
     with pytest.raises(FwError, match="no encoder before it gives grid cells"):  # pca mixes the cells
-        compose(study([{"efficientnet-lite0": {"grid": 2}}, {"pca": {"components": 8}},
-                       {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+        compose(
+            study(
+                [
+                    {"efficientnet-lite0": {"grid": 2}},
+                    {"pca": {"components": 8}},
+                    {"lstm": {"hidden": 8, "project": 4, "cells": 4}},
+                ]
+            )
+        )
     with pytest.raises(FwError, match="no encoder before it gives grid cells"):  # delta's cells summary drops them
-        compose(study([{"efficientnet-lite0": {"grid": 2}}, {"delta": {"cells": 4}},
-                       {"lstm": {"hidden": 8, "project": 4, "cells": 4}}]))
+        compose(
+            study(
+                [
+                    {"efficientnet-lite0": {"grid": 2}},
+                    {"delta": {"cells": 4}},
+                    {"lstm": {"hidden": 8, "project": 4, "cells": 4}},
+                ]
+            )
+        )
     empty = Features(np.zeros((0, 8), np.float32), np.zeros(0), "sequence")
     assert load_registry().build("encoder", "delta", {"cells": 4}).transform(empty).values.shape == (0, 6)
     assert load_registry().build("encoder", "delta", {}).online().push(empty) is None

@@ -1,6 +1,7 @@
 """Comparisons a researcher can trust: one MLflow experiment per comparison (comparison -> rows -> splits), the
 paired test of each row against the best, `fw compare`, per-episode predictions, `fw ablate`, the Python API,
 provenance and the resolved study."""
+
 from __future__ import annotations
 
 import json
@@ -26,7 +27,7 @@ SMALL = ["protocol.seeds=2", "train.epochs=2", "train.threads=1", "train.progres
 def test_the_paired_test_names_itself_and_gives_p_and_effect_size():
     better = paired_test([0.9, 0.8, 0.85, 0.7, 0.95, 0.9], [0.5, 0.6, 0.55, 0.5, 0.6, 0.4])
     assert better["test"] == "Wilcoxon signed-rank" and better["n"] == 6
-    assert better["p"] == pytest.approx(2 / 2 ** 6) and better["effect"] == 1.0
+    assert better["p"] == pytest.approx(2 / 2**6) and better["effect"] == 1.0
     assert better["delta"] == pytest.approx(0.325)
     same = paired_test([0.5, 0.6], [0.5, 0.6])
     assert same["p"] == 1.0 and same["effect"] == 0.0
@@ -41,8 +42,9 @@ def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(
     c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exps = c.search_experiments()
     assert [e.name for e in exps if e.name != "Default"] == ["uci-lp1-methods"]
-    runs = c.search_runs([exps[0].experiment_id if exps[0].name != "Default" else exps[1].experiment_id],
-                         max_results=100)
+    runs = c.search_runs(
+        [exps[0].experiment_id if exps[0].name != "Default" else exps[1].experiment_id], max_results=100
+    )
     by_id = {r.info.run_id: r for r in runs}
     parent = by_id[result.run_id]
     rows = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == result.run_id]
@@ -53,8 +55,9 @@ def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(
         assert row.data.tags["fw.vs_best"] in ("best", "differs", "n.s.")
     assert len(runs) == 1 + 3 + 3 * 2 and parent.info.status == "FINISHED"
     # the comparison table is an MLflow table with the test against the best row
-    table = json.loads((tmp_path / "mlruns" / "uci-lp1-methods" / result.run_id / "artifacts" /
-                        "comparison_table.json").read_text())
+    table = json.loads(
+        (tmp_path / "mlruns" / "uci-lp1-methods" / result.run_id / "artifacts" / "comparison_table.json").read_text()
+    )
     frame = pd.DataFrame(table["data"], columns=table["columns"])
     assert set(frame["setting"]) == set(result.rows)
     assert (frame["vs_best"] == "best").sum() == 1 and set(frame["test"]) - {""} == {"Wilcoxon signed-rank"}
@@ -64,8 +67,9 @@ def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(
     preds = pd.DataFrame(lstm.predictions)
     assert list(preds.columns[:5]) == ["split", "seed", "episode", "true", "predicted"]
     assert {f"p_{c}" for c in lstm.classes} <= set(preds.columns)
-    assert len(preds) == sum(r["case"]["per_class"][c]["support"] for r in lstm.per_split.values()
-                             for c in lstm.classes)
+    assert len(preds) == sum(
+        r["case"]["per_class"][c]["support"] for r in lstm.per_split.values() for c in lstm.classes
+    )
     assert preds[[f"p_{c}" for c in lstm.classes]].sum(axis=1).round(5).eq(1).all()
     # a head that labels steps gives one row per step too
     hmm = result.rows["HMM (per-class, Viterbi + vote)"]
@@ -87,8 +91,10 @@ def test_fw_compare_lists_rows_best_first_with_what_differs_and_across_studies(f
     code, out, err = fw("compare", "uci-lp1-methods", "--csv")
     assert code == 0, err
     frame = pd.read_csv(__import__("io").StringIO(out))
-    assert list(frame["row"]) == ["logistic regression on pooled stats (classical)", "LSTM (2 x 128)"] or \
-        frame["f1_weighted"].is_monotonic_decreasing
+    assert (
+        list(frame["row"]) == ["logistic regression on pooled stats (classical)", "LSTM (2 x 128)"]
+        or frame["f1_weighted"].is_monotonic_decreasing
+    )
     assert frame["f1_weighted"].is_monotonic_decreasing
     assert "head" in frame.columns and set(frame["head"]) == {"lstm", "logreg"}
     assert "comparison run" in err
@@ -121,14 +127,24 @@ def test_ablate_builds_every_subset_of_streams_with_attention_on_and_off():
 def test_fw_ablate_says_how_many_rows_and_refuses_above_max_rows(fw, tmp_path):
     quick = ROOT / "studies" / "quickstart.yaml"  # 3 streams, vision with attention: 11 rows
     code, _, err = fw("ablate", quick, "--max-rows", "10")
-    assert code == 3 and "fw ablate would run 11 rows (every subset of 3 streams, attention on and off), more " \
-                         "than --max-rows 10: pick rows with --rows TEXT, or raise --max-rows" in err
+    assert (
+        code == 3
+        and "fw ablate would run 11 rows (every subset of 3 streams, attention on and off), more "
+        "than --max-rows 10: pick rows with --rows TEXT, or raise --max-rows"
+        in err
+    )
     code, _, err = fw("ablate", quick, "--max-rows", "0")
     assert code == 3 and "--max-rows 0: give a number of rows, 1 or more" in err
-    many = {"name": "many", "data": {"source": "uci-robot-failures", "params": {
-                "root": str(ROOT.parent / "shared/data/uci-robot-execution-failures"), "problems": ["lp1"]}},
-            "streams": {f"s{i}": {"modality": "wrench", "encoders": ["standardize", {"pool": {}}]} for i in range(40)},
-            "fusion": "late-stack", "head": "logreg"}
+    many = {
+        "name": "many",
+        "data": {
+            "source": "uci-robot-failures",
+            "params": {"root": str(ROOT.parent / "shared/data/uci-robot-execution-failures"), "problems": ["lp1"]},
+        },
+        "streams": {f"s{i}": {"modality": "wrench", "encoders": ["standardize", {"pool": {}}]} for i in range(40)},
+        "fusion": "late-stack",
+        "head": "logreg",
+    }
     study = tmp_path / "many.yaml"
     study.write_text(__import__("yaml").safe_dump(many))
     code, _, err = fw("ablate", study)  # 2^40 - 1 subsets: refused before they are planned (planning them would hang)
@@ -138,8 +154,14 @@ def test_fw_ablate_says_how_many_rows_and_refuses_above_max_rows(fw, tmp_path):
 def test_fw_ablate_runs_the_rows_as_one_comparison(fw, tmp_path):
     code, _, err = fw("ablate", GRU)
     assert code == 3 and "nothing to ablate" in err
-    code, out, err = fw("ablate", GRU, "--set", "head.gru.attention=true", "-q",
-                        *[a for s in ["protocol.seeds=1", "train.epochs=2", "train.threads=1"] for a in ("--set", s)])
+    code, out, err = fw(
+        "ablate",
+        GRU,
+        "--set",
+        "head.gru.attention=true",
+        "-q",
+        *[a for s in ["protocol.seeds=1", "train.epochs=2", "train.threads=1"] for a in ("--set", s)],
+    )
     assert code == 0, err
     assert [l.split(":")[0] for l in out.splitlines()] == ["wrench, attention on", "wrench, attention off"]
     c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -153,8 +175,18 @@ def test_validate_print_is_the_resolved_study_as_pure_yaml(tmp_path):
     assert done.returncode == 0, done.stderr
     doc = yaml.safe_load(done.stdout)
     assert doc["train"]["weight_decay"] == 0.0 and doc["train"]["lr"] == 0.002
-    assert doc["head"] == {"gru": {"hidden": 128, "layers": 2, "dropout": 0.0, "bidirectional": False,
-                                   "attention": False, "input_dropout": 0.0, "project": None, "cells": None}}
+    assert doc["head"] == {
+        "gru": {
+            "hidden": 128,
+            "layers": 2,
+            "dropout": 0.0,
+            "bidirectional": False,
+            "attention": False,
+            "input_dropout": 0.0,
+            "project": None,
+            "cells": None,
+        }
+    }
     assert "valid study" in done.stderr and "valid study" not in done.stdout
     again = tmp_path / "resolved.yaml"
     again.write_text(done.stdout)
@@ -164,29 +196,47 @@ def test_validate_print_is_the_resolved_study_as_pure_yaml(tmp_path):
 def test_version_flag_and_plain_progress_lines_when_not_a_terminal(tmp_path):
     version = fw_subprocess("--version")
     assert version.returncode == 0 and version.stdout.startswith("fw 0.")
-    done = fw_subprocess("run", GRU, *[a for s in ["protocol.seeds=1", "train.epochs=3", "train.threads=1"]
-                                       for a in ("--set", s)], cwd=tmp_path, timeout=900)  # 4 trainings
+    done = fw_subprocess(
+        "run",
+        GRU,
+        *[a for s in ["protocol.seeds=1", "train.epochs=3", "train.threads=1"] for a in ("--set", s)],
+        cwd=tmp_path,
+        timeout=900,
+    )  # 4 trainings
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
+
     def first(text: str) -> int:
         return next(i for i, l in enumerate(lines) if text in l)
 
     assert any(l.startswith("uci-lp1-gru [1/1] seed0: features and training on") for l in lines)
     # the validation part is small: inner cross-validation, each of its folds and phases as it happens
-    order = [first("seed0: features of"), first("seed0: inner fold 1/3: training on"),
-             first("seed0: inner fold 1/3: epoch 3/3 train_loss"), first("seed0: inner fold 1/3: best epoch"),
-             first("seed0: inner fold 3/3: best epoch"), first("seed0: final training: inner-cv: 3 folds"),
-             first("seed0: final training: epoch"), first("seed0: test f1_weighted")]
+    order = [
+        first("seed0: features of"),
+        first("seed0: inner fold 1/3: training on"),
+        first("seed0: inner fold 1/3: epoch 3/3 train_loss"),
+        first("seed0: inner fold 1/3: best epoch"),
+        first("seed0: inner fold 3/3: best epoch"),
+        first("seed0: final training: inner-cv: 3 folds"),
+        first("seed0: final training: epoch"),
+        first("seed0: test f1_weighted"),
+    ]
     assert order == sorted(order), lines
     artifacts = [l for l in lines if l.startswith("artifacts: ")]
     assert artifacts and artifacts[0].endswith("/artifacts")  # a path is one unbroken line
-    quiet = fw_subprocess("run", GRU, "-q", *[a for s in ["protocol.seeds=1", "train.epochs=2", "train.threads=1"]
-                                             for a in ("--set", s)], cwd=tmp_path)
+    quiet = fw_subprocess(
+        "run",
+        GRU,
+        "-q",
+        *[a for s in ["protocol.seeds=1", "train.epochs=2", "train.threads=1"] for a in ("--set", s)],
+        cwd=tmp_path,
+    )
     assert quiet.returncode == 0 and len(quiet.stdout.splitlines()) == 1 and "f1_weighted" in quiet.stdout
 
 
 def test_every_run_records_what_repeating_it_needs(tmp_path):
     import fw
+
     r = fw.run(GRU, set=["protocol.seeds=1", "train.epochs=2", "train.threads=1"], quiet=True)
     run = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(r.run_id)
     tags = run.data.tags
@@ -199,6 +249,7 @@ def test_every_run_records_what_repeating_it_needs(tmp_path):
 
 def test_the_python_api_returns_dataframes_and_the_run_id(tmp_path):
     import fw
+
     assert fw.__version__.count(".") >= 1
     r = fw.run(GRU, set=["protocol.seeds=2", "train.epochs=2", "train.threads=1"], quiet=True)
     assert isinstance(r.metrics, pd.DataFrame) and list(r.metrics["split"]) == ["seed0", "seed1"]
@@ -213,10 +264,17 @@ def test_the_python_api_returns_dataframes_and_the_run_id(tmp_path):
         fw.compare("no-such-study")
 
 
-@pytest.mark.parametrize("setting, rule", [([], "inner-cv"), (["train.early_stopping.small=fixed"], "fixed"),
-                                           (["train.early_stopping.min_val_episodes=0"], "early stopping")])
+@pytest.mark.parametrize(
+    "setting, rule",
+    [
+        ([], "inner-cv"),
+        (["train.early_stopping.small=fixed"], "fixed"),
+        (["train.early_stopping.min_val_episodes=0"], "early stopping"),
+    ],
+)
 def test_a_small_validation_part_does_not_decide_when_to_stop(tmp_path, setting, rule):
     import fw
+
     r = fw.run(GRU, set=["protocol.seeds=1", "train.epochs=5", "train.threads=1", *setting], quiet=True)
     c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     split = c.search_runs([c.get_run(r.run_id).info.experiment_id], f"tags.mlflow.parentRunId = '{r.run_id}'")[0]

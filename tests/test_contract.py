@@ -1,5 +1,6 @@
 """The plugin contract: the three mistakes a plugin author makes are refused at `fw plugins` with one line,
 the conformance suite holds for every built-in and for the out-of-tree package, and it can fail."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,26 +17,32 @@ from fw.framework.testing import assert_conforms, check_component
 
 HEADER = "from pydantic import BaseModel, ConfigDict\nfrom fw.framework.contract import hookimpl\n"
 MISTAKES = {
-    "misspelt": ("@hookimpl\ndef fw_regster(registry):\n    pass\n",
-                 "plugin 'misspelt' (misspelt_pkg, from package 'misspelt-pkg') implements unknown hook 'fw_regster'; "
-                 "did you mean 'fw_register'? Hooks: fw_data_commands, fw_register"),
-    "notrainer": ("class Cfg(BaseModel):\n    model_config = ConfigDict(extra='forbid')\n"
-                  "class NoTrainerHead:\n    def __init__(self, config): self.config = config\n"
-                  "@hookimpl\ndef fw_register(registry):\n"
-                  "    registry.add('head', 'no-trainer-head', NoTrainerHead, config=Cfg, tags={'input': 'vector'})\n",
-                  "notrainer-pkg: head 'no-trainer-head' has no 'trainer' tag, which every head must give: "
-                  "tags={'trainer': 'fit'} (FitHead: fit, predict_proba, save, load) or "
-                  "tags={'trainer': 'lightning'} (NeuralHead: build)"),
-    "loose": ("class LooseCfg(BaseModel):\n    factor: float = 1.0\n"
-              "class Loose:\n    def __init__(self, config): self.config = config\n"
-              "    def fit(self, inputs, episodes): pass\n    def transform(self, item): return item\n"
-              "    def state(self): return {}\n    def load_state(self, state): pass\n"
-              "@hookimpl\ndef fw_register(registry):\n"
-              "    registry.add('encoder', 'loose-enc', Loose, config=LooseCfg,\n"
-              "                 tags={'input': 'sequence', 'output': 'same', 'trainer': 'fit'})\n",
-              "loose-pkg: encoder 'loose-enc': its config LooseCfg is not strict, so a misspelt option would be "
-              "ignored; derive it from fw.framework.contract.Config (or set model_config = "
-              "ConfigDict(extra=\"forbid\") on it)"),
+    "misspelt": (
+        "@hookimpl\ndef fw_regster(registry):\n    pass\n",
+        "plugin 'misspelt' (misspelt_pkg, from package 'misspelt-pkg') implements unknown hook 'fw_regster'; "
+        "did you mean 'fw_register'? Hooks: fw_data_commands, fw_register",
+    ),
+    "notrainer": (
+        "class Cfg(BaseModel):\n    model_config = ConfigDict(extra='forbid')\n"
+        "class NoTrainerHead:\n    def __init__(self, config): self.config = config\n"
+        "@hookimpl\ndef fw_register(registry):\n"
+        "    registry.add('head', 'no-trainer-head', NoTrainerHead, config=Cfg, tags={'input': 'vector'})\n",
+        "notrainer-pkg: head 'no-trainer-head' has no 'trainer' tag, which every head must give: "
+        "tags={'trainer': 'fit'} (FitHead: fit, predict_proba, save, load) or "
+        "tags={'trainer': 'lightning'} (NeuralHead: build)",
+    ),
+    "loose": (
+        "class LooseCfg(BaseModel):\n    factor: float = 1.0\n"
+        "class Loose:\n    def __init__(self, config): self.config = config\n"
+        "    def fit(self, inputs, episodes): pass\n    def transform(self, item): return item\n"
+        "    def state(self): return {}\n    def load_state(self, state): pass\n"
+        "@hookimpl\ndef fw_register(registry):\n"
+        "    registry.add('encoder', 'loose-enc', Loose, config=LooseCfg,\n"
+        "                 tags={'input': 'sequence', 'output': 'same', 'trainer': 'fit'})\n",
+        "loose-pkg: encoder 'loose-enc': its config LooseCfg is not strict, so a misspelt option would be "
+        "ignored; derive it from fw.framework.contract.Config (or set model_config = "
+        'ConfigDict(extra="forbid") on it)',
+    ),
 }
 
 
@@ -62,10 +69,14 @@ def test_a_missing_method_is_refused_naming_the_interface():
 
         def fit(self, inputs, episodes): ...
 
-    with pytest.raises(RegistryError, match="pkg: encoder 'half' \\(trainer: fit\\) lacks transform, state, load_state, "
-                                            "required by the FitEncoder interface"):
-        _ScopedRegistry(Registry(), "pkg").add("encoder", "half", HalfEncoder, config=StrictConfig,
-                                               tags={"trainer": "fit"})
+    with pytest.raises(
+        RegistryError,
+        match="pkg: encoder 'half' \\(trainer: fit\\) lacks transform, state, load_state, "
+        "required by the FitEncoder interface",
+    ):
+        _ScopedRegistry(Registry(), "pkg").add(
+            "encoder", "half", HalfEncoder, config=StrictConfig, tags={"trainer": "fit"}
+        )
 
 
 def test_a_subclass_of_the_interface_must_define_the_required_methods_itself():
@@ -76,7 +87,8 @@ def test_a_subclass_of_the_interface_must_define_the_required_methods_itself():
 
         def fit(self, inputs, episodes): ...
 
-        def state(self): return {}
+        def state(self):
+            return {}
 
         def load_state(self, state): ...
 
@@ -84,7 +96,9 @@ def test_a_subclass_of_the_interface_must_define_the_required_methods_itself():
         _ScopedRegistry(Registry(), "pkg").add("encoder", "half", Half, config=StrictConfig, tags={"trainer": "fit"})
 
     class Whole(Half):
-        def transform(self, item): return item
+        def transform(self, item):
+            return item
+
     _ScopedRegistry(Registry(), "pkg").add("encoder", "whole", Whole, config=StrictConfig, tags={"trainer": "fit"})
 
 
@@ -95,8 +109,11 @@ def test_a_required_method_that_cannot_take_the_interfaces_arguments_is_refused(
         def build(self, in_dim):  # the interface calls build(in_dim, n_classes, steps)
             ...
 
-    with pytest.raises(RegistryError, match=r"head 'h' \(trainer: lightning\) has build\(self, in_dim\), which "
-                                            r"cannot be called as build\(in_dim, n_classes, steps\)"):
+    with pytest.raises(
+        RegistryError,
+        match=r"head 'h' \(trainer: lightning\) has build\(self, in_dim\), which "
+        r"cannot be called as build\(in_dim, n_classes, steps\)",
+    ):
         _ScopedRegistry(Registry(), "pkg").add("head", "h", Head, config=StrictConfig, tags={"trainer": "lightning"})
 
 
@@ -105,23 +122,36 @@ def test_a_function_factory_is_checked_on_what_it_builds():
         def fit(self, inputs, episodes): ...
 
     registry = Registry()
-    _ScopedRegistry(registry, "pkg").add("encoder", "made", lambda config: Built(), config=StrictConfig,
-                                         tags={"trainer": "fit"})
-    with pytest.raises(RegistryError, match="pkg: encoder 'made': the factory .* built a Built, which lacks transform, "
-                                            "state, load_state"):
+    _ScopedRegistry(registry, "pkg").add(
+        "encoder", "made", lambda config: Built(), config=StrictConfig, tags={"trainer": "fit"}
+    )
+    with pytest.raises(
+        RegistryError,
+        match="pkg: encoder 'made': the factory .* built a Built, which lacks transform, state, load_state",
+    ):
         registry.build("encoder", "made")
 
 
 def test_an_import_path_factory_is_imported_and_checked_only_when_needed():
     registry = Registry()
-    _ScopedRegistry(registry, "pkg").add("encoder", "lazy", "fw.plugins.encoders.signal:Standardize",
-                                         config=StrictConfig, tags={"trainer": "fit"}, doc="standardised channels")
-    _ScopedRegistry(registry, "pkg").add("encoder", "wrong", "fw.plugins.encoders.signal:Standardise",
-                                         config=StrictConfig, tags={"trainer": "fit"})
+    _ScopedRegistry(registry, "pkg").add(
+        "encoder",
+        "lazy",
+        "fw.plugins.encoders.signal:Standardize",
+        config=StrictConfig,
+        tags={"trainer": "fit"},
+        doc="standardised channels",
+    )
+    _ScopedRegistry(registry, "pkg").add(
+        "encoder", "wrong", "fw.plugins.encoders.signal:Standardise", config=StrictConfig, tags={"trainer": "fit"}
+    )
     assert registry.get("encoder", "lazy").doc == "standardised channels"
     assert registry.get("encoder", "lazy").factory.__name__ == "Standardize"
-    with pytest.raises(RegistryError, match="pkg: encoder 'wrong': its factory fw.plugins.encoders.signal:Standardise "
-                                            "failed to import: AttributeError"):
+    with pytest.raises(
+        RegistryError,
+        match="pkg: encoder 'wrong': its factory fw.plugins.encoders.signal:Standardise "
+        "failed to import: AttributeError",
+    ):
         registry.build("encoder", "wrong")
 
 
@@ -130,6 +160,7 @@ def test_defaults_are_the_interfaces_own_and_a_name_several_document_needs_the_i
 
     class Bare:
         pass
+
     assert optional(Bare(), "fit", Fusion)({}, np.zeros(0)) is None  # a fusion that learns nothing
     with pytest.raises(TypeError, match="optional\\('fit'\\): documented by FitEncoder, Fusion"):
         optional(Bare(), "fit")
@@ -145,8 +176,9 @@ def test_whether_a_fusion_learns_is_its_declared_tag():
         def combine(self, features): ...
 
     with pytest.raises(RegistryError, match="fusion 'stacked' \\(trainer: fit\\) lacks fit, state, load_state"):
-        _ScopedRegistry(Registry(), "pkg").add("fusion", "stacked", Learner, config=StrictConfig,
-                                               tags={"trainer": "fit", "learns": True})
+        _ScopedRegistry(Registry(), "pkg").add(
+            "fusion", "stacked", Learner, config=StrictConfig, tags={"trainer": "fit", "learns": True}
+        )
     registry = Registry()
     _ScopedRegistry(registry, "pkg").add("fusion", "plain", Learner, config=StrictConfig, tags={"trainer": "fit"})
     assert registry.get("fusion", "plain").tags["learns"] is False
@@ -161,6 +193,7 @@ def test_a_misspelt_tag_is_refused_with_a_suggestion():
 def test_an_optional_method_falls_back_to_the_documented_default():
     class Bare:
         pass
+
     assert optional(Bare(), "cache_token")() == ""
     assert optional(Bare(), "score")([]) == {}
     assert optional(Bare, "tags_for")(None) == {}
@@ -171,6 +204,7 @@ def test_an_optional_method_falls_back_to_the_documented_default():
 
     class Own:
         exact_rows, lag_s = True, 2.0
+
     assert optional(Own(), "exact_rows") is True and optional(Own(), "lag_s") == 2.0
 
 
@@ -225,25 +259,37 @@ class Listy:
 
 def test_the_suite_catches_a_module_that_reads_padded_steps_and_a_transform_without_features():
     registry = Registry()
-    registry.add("encoder", "leaky", Leaky, config=StrictConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
-    registry.add("encoder", "listy", Listy, config=StrictConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
+    registry.add(
+        "encoder",
+        "leaky",
+        Leaky,
+        config=StrictConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
+    )
+    registry.add(
+        "encoder",
+        "listy",
+        Listy,
+        config=StrictConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit"},
+    )
     failed = {c.what: c.detail for c in check_component(registry, "encoder", "leaky") if c.ok is False}
-    assert failed == {"padded steps (mask False) do not change the output":
-                      "values on padded steps (mask False) changed the output"}
+    assert failed == {
+        "padded steps (mask False) do not change the output": "values on padded steps (mask False) changed the output"
+    }
     failed = {c.what: c.detail for c in check_component(registry, "encoder", "listy") if c.ok is False}
-    assert failed["fit/transform give Features of the kind its tags say"] == \
-        "transform gave a ndarray, not Features"
+    assert failed["fit/transform give Features of the kind its tags say"] == "transform gave a ndarray, not Features"
     with pytest.raises(AssertionError, match="FAIL encoder leaky: padded steps"):
         assert_conforms(registry, "encoder", "leaky")
 
 
 def test_the_out_of_tree_encoder_head_and_fusion_pass_fw_plugins_check(tmp_path):
-    site = install_fake_distribution(tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"},
-                                     TESTS / "plugin_pkg" / "fw_extra_plugin")
-    result = fw_subprocess("plugins", "--check", "extra-scale", "extra-centroid", "extra-gated-concat",
-                           env={"PYTHONPATH": str(site)})
+    site = install_fake_distribution(
+        tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"}, TESTS / "plugin_pkg" / "fw_extra_plugin"
+    )
+    result = fw_subprocess(
+        "plugins", "--check", "extra-scale", "extra-centroid", "extra-gated-concat", env={"PYTHONPATH": str(site)}
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.splitlines()
     assert lines[-1] == "19 checks of 3 components: 19 hold, 0 fail, 0 skipped"
@@ -263,12 +309,15 @@ def test_fw_plugins_check_fails_with_the_failing_line(tmp_path):
         "class Leaky:\n    def __init__(self, config): pass\n    def build(self, in_dim): return M(in_dim)\n"
         "@hookimpl\ndef fw_register(registry):\n"
         "    registry.add('encoder', 'leaky', Leaky, config=Cfg, "
-        "tags={'input': 'sequence', 'output': 'vector', 'trainer': 'lightning'})\n")
+        "tags={'input': 'sequence', 'output': 'vector', 'trainer': 'lightning'})\n"
+    )
     site = install_fake_distribution(tmp_path / "site", "leaky-pkg", {"leaky": "leaky_pkg"}, pkg)
     result = fw_subprocess("plugins", "--check", "leaky", env={"PYTHONPATH": str(site)})
     assert result.returncode == 1
-    assert "FAIL encoder leaky: padded steps (mask False) do not change the output (values on padded steps " \
-           "(mask False) changed the output)" in result.stdout
+    assert (
+        "FAIL encoder leaky: padded steps (mask False) do not change the output (values on padded steps "
+        "(mask False) changed the output)" in result.stdout
+    )
     assert "Traceback" not in result.stdout + result.stderr
 
 

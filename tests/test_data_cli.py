@@ -1,4 +1,5 @@
 """`fw data info` and `fw data check`, and runs over data sets with bad episodes."""
+
 from __future__ import annotations
 
 
@@ -23,8 +24,15 @@ def test_data_check_lists_every_bad_episode_and_fails(fw):
     code, out, _ = fw("data", "check", BROKEN)
     assert code == 1
     assert "7 bad episode(s) of 8" in out
-    for name in ("missing-stream", "unreadable-image", "unreadable-wav", "times-not-increasing", "nan-values",
-                 "unknown-label", "checksum-mismatch"):
+    for name in (
+        "missing-stream",
+        "unreadable-image",
+        "unreadable-wav",
+        "times-not-increasing",
+        "nan-values",
+        "unknown-label",
+        "checksum-mismatch",
+    ):
         assert f"  {name}: " in out
 
 

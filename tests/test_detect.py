@@ -1,6 +1,7 @@
 """The detector kind: each built-in detector fits, scores online as offline, saves and reloads; the calibration
 keeps its false-alarm budget on safe episodes it never saw; an out-of-tree detector passes the conformance suite;
 the monitor stops the simulated arm at a detection."""
+
 from __future__ import annotations
 
 import json
@@ -37,8 +38,9 @@ def gripper_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
         opening[after] = 0.005 + rng.normal(0, 0.004, after.sum())
         force[after] = rng.normal(0, 0.8, after.sum())
     data = np.stack([opening, force, np.full(len(t), 0.3)], axis=1)
-    return Episode(f"g{i:03d}", label, {"gripper": Stream("gripper", t, data, columns=["opening", "force", "laser"])},
-                   onset=onset)
+    return Episode(
+        f"g{i:03d}", label, {"gripper": Stream("gripper", t, data, columns=["opening", "force", "laser"])}, onset=onset
+    )
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +54,31 @@ def grip_set(tmp_path_factory) -> Path:
 
 
 def _study(root: Path, detector, budget: float = 0.1) -> dict:
-    return {"name": "grip-detect", "data": {"source": "episodes", "params": {"path": str(root)}},
-            "streams": {"gripper": {"modality": "gripper", "encoders": [
-                {"channels": {"names": ["opening", "force"]}}, "standardize", {"pool": {"stats": ["mean", "min"]}}]}},
-            "head": "logreg", "detect": {"detector": detector, "false_alarms": budget, "folds": 4},
-            "evaluate": {"online": {"tick": 0.1}}}
+    return {
+        "name": "grip-detect",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {
+            "gripper": {
+                "modality": "gripper",
+                "encoders": [
+                    {"channels": {"names": ["opening", "force"]}},
+                    "standardize",
+                    {"pool": {"stats": ["mean", "min"]}},
+                ],
+            }
+        },
+        "head": "logreg",
+        "detect": {"detector": detector, "false_alarms": budget, "folds": 4},
+        "evaluate": {"online": {"tick": 0.1}},
+    }
 
 
-DETECTORS = ["hmm-monitor", {"phase-knn": {"tolerance": 5}}, "onset-classifier",
-             {"lstm-vae": {"window": 5, "hidden": 8, "latent": 2, "epochs": 8}}]
+DETECTORS = [
+    "hmm-monitor",
+    {"phase-knn": {"tolerance": 5}},
+    "onset-classifier",
+    {"lstm-vae": {"window": 5, "hidden": 8, "latent": 2, "epochs": 8}},
+]
 
 
 def _fitted(root: Path, detector, budget: float = 0.1) -> tuple[Pipeline, list[Episode]]:
@@ -110,8 +128,12 @@ def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_ep
             w.add(gripper_episode(i, "DIS" if i % 8 == 7 else "safe", rng))
     data = open_dataset(root)
     budget = 0.05
-    pipe = Pipeline(compose(study_from_dict(_study(root, {"phase-knn": {"tolerance": 5}}, budget))), data.classes,
-                    data.safe_class, seed=0)
+    pipe = Pipeline(
+        compose(study_from_dict(_study(root, {"phase-knn": {"tolerance": 5}}, budget))),
+        data.classes,
+        data.safe_class,
+        seed=0,
+    )
     pipe.fit(data.episodes)
     cal = pipe.detection.calibration
     assert cal["held_out_episodes"] == 70 and cal["method"] == "empirical"  # 70 >= 1 / 0.05 - 1
@@ -121,9 +143,11 @@ def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_ep
     assert alarms <= 11, alarms
 
 
-def test_a_held_out_safe_episode_reaches_neither_the_detector_nor_its_encoders_before_it_is_scored(grip_set,
-                                                                                                   monkeypatch):
+def test_a_held_out_safe_episode_reaches_neither_the_detector_nor_its_encoders_before_it_is_scored(
+    grip_set, monkeypatch
+):
     import fw.framework.detection as detection
+
     fits: list[set[str]] = []
     real = detection._fit_encoders
 
@@ -143,9 +167,9 @@ def test_a_held_out_safe_episode_reaches_neither_the_detector_nor_its_encoders_b
     assert pipe.detection.calibration["held_out_episodes"] == len(safe)
 
 
-def test_a_fold_reuses_the_outputs_of_encoders_it_fits_alike_and_gets_the_rows_it_would_compute(grip_set,
-                                                                                                monkeypatch):
+def test_a_fold_reuses_the_outputs_of_encoders_it_fits_alike_and_gets_the_rows_it_would_compute(grip_set, monkeypatch):
     import fw.framework.detection as detection
+
     reused, _ = _fitted(grip_set, "onset-classifier")  # channels comes out alike in every fold, standardize not
     monkeypatch.setattr(detection, "_same_state", lambda a, b: False)  # every fold computes every output itself
     computed, _ = _fitted(grip_set, "onset-classifier")
@@ -178,16 +202,21 @@ def test_a_probability_detector_without_a_threshold_of_its_own_is_refused(grip_s
     assert pipe.detection.threshold == 0.8 and pipe.detection.calibration["method"] == "own"
     registry = load_registry()
     if "silent-rule" not in {c.name for c in registry}:
-        registry.add("detector", "silent-rule", Silent, config=RuleConfig,
-                     tags={"input": "probabilities", "fit_on": "all"})
+        registry.add(
+            "detector", "silent-rule", Silent, config=RuleConfig, tags={"input": "probabilities", "fit_on": "all"}
+        )
     plan = compose(study_from_dict({**_study(grip_set, "probability-rule"), "detect": "silent-rule"}), registry)
     with pytest.raises(FwError, match="gives no threshold"):
         Pipeline(plan, data.classes, data.safe_class).fit(data.episodes[:40])
 
 
 def test_an_out_of_tree_detector_passes_fw_plugins_check(tmp_path):
-    site = install_fake_distribution(tmp_path / "site", "fw-extra-detector", {"extra-det": "fw_extra_detector"},
-                                     TESTS / "plugin_pkg" / "fw_extra_detector")
+    site = install_fake_distribution(
+        tmp_path / "site",
+        "fw-extra-detector",
+        {"extra-det": "fw_extra_detector"},
+        TESTS / "plugin_pkg" / "fw_extra_detector",
+    )
     result = fw_subprocess("plugins", "--check", "extra-cusum", env={"PYTHONPATH": str(site)})
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.splitlines()
@@ -199,18 +228,44 @@ def test_the_monitor_stops_the_simulated_arm_at_the_detection(tmp_path):
     """A model trained on a small simulated set; its detector's threshold set so low that the first tick alarms:
     the sim source halts the arm there and the summary and the PNG say so."""
     sim = tmp_path / "sim"
-    out = fw_subprocess("data", "simulate", "--out", sim, "--episodes", "6", "--classes", "safe", "DIS", "--seed", "4",
-                        "--image-size", "16", "--workers", "1")
+    out = fw_subprocess(
+        "data",
+        "simulate",
+        "--out",
+        sim,
+        "--episodes",
+        "6",
+        "--classes",
+        "safe",
+        "DIS",
+        "--seed",
+        "4",
+        "--image-size",
+        "16",
+        "--workers",
+        "1",
+    )
     assert out.returncode == 0, out.stderr
     data = open_dataset(sim)
-    study = study_from_dict({"name": "sim-detect", "data": {"source": "episodes", "params": {"path": str(sim)}},
-                             "streams": {"gripper": {"modality": "gripper", "encoders": [
-                                 {"channels": {"names": ["opening", "force"]}}, "standardize", "pool"]}},
-                             "head": "logreg", "detect": {"detector": {"phase-knn": {"tolerance": 5}}, "folds": 2}})
+    study = study_from_dict(
+        {
+            "name": "sim-detect",
+            "data": {"source": "episodes", "params": {"path": str(sim)}},
+            "streams": {
+                "gripper": {
+                    "modality": "gripper",
+                    "encoders": [{"channels": {"names": ["opening", "force"]}}, "standardize", "pool"],
+                }
+            },
+            "head": "logreg",
+            "detect": {"detector": {"phase-knn": {"tolerance": 5}}, "folds": 2},
+        }
+    )
     pipe = Pipeline(compose(study), data.classes, data.safe_class)
     pipe.fit(data.episodes)
     pipe.detection.threshold = -1.0  # every tick alarms: the first one stops the arm
     from fw.framework.registry import load_registry
+
     source = load_registry().build("source", "sim", {"seed": 2, "label": "safe", "image_size": 16, "attempt": 0})
     live = source.open({"classes": pipe.classes, "modalities": ["gripper"], "data": study.data.model_dump()})
     result = run_online(pipe, live, OnlineSettings(tick=0.1))
@@ -220,12 +275,14 @@ def test_the_monitor_stops_the_simulated_arm_at_the_detection(tmp_path):
     assert halted["halted_at"] is not None and halted["halted_at"] >= 0.1
     assert halted["joint_speed_after"] < 0.05  # the arm stands still
     from fw.framework.monitor import timeline_png
+
     png = timeline_png(result["ticks"], summary, pipe.classes, tmp_path / "t.png")
     assert png.stat().st_size > 1000
 
 
 def test_a_detector_whose_tick_gives_no_number_is_named_in_one_line(grip_set):
     from fw.framework.errors import ComponentError
+
     pipe, test = _fitted(grip_set, "onset-classifier")
 
     class Broken:

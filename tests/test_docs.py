@@ -1,6 +1,7 @@
 """The documentation cannot drift from the code: its plugin examples keep the contract, its commands parse with
 fw's own parser, its imports resolve, the studies it names exist, and the generated reference covers every
 command, study field and component."""
+
 from __future__ import annotations
 
 import copy
@@ -95,7 +96,9 @@ def _extended_registry() -> Registry:
     return extended
 
 
-DOC_COMMANDS = sorted({(page.relative_to(ROOT).as_posix(), c) for page in PAGES for c in _fw_commands(page.read_text())})
+DOC_COMMANDS = sorted(
+    {(page.relative_to(ROOT).as_posix(), c) for page in PAGES for c in _fw_commands(page.read_text())}
+)
 
 
 def test_the_docs_show_commands():
@@ -118,9 +121,11 @@ def test_every_fw_import_in_the_docs_resolves():
         for lang, body in _blocks(page.read_text()):
             for module, names in re.findall(r"^\s*from\s+(fw(?:\.\w+)*)\s+import\s+([\w, ]+)", body, re.M):
                 imported = importlib.import_module(module)
-                bad += [f"{page.name}: from {module} import {n}" for n in map(str.strip, names.split(","))
-                        if n and not hasattr(imported, n)
-                        and importlib.util.find_spec(f"{module}.{n}") is None]
+                bad += [
+                    f"{page.name}: from {module} import {n}"
+                    for n in map(str.strip, names.split(","))
+                    if n and not hasattr(imported, n) and importlib.util.find_spec(f"{module}.{n}") is None
+                ]
             for module in re.findall(r"^\s*import\s+(fw(?:\.\w+)*)", body, re.M):
                 importlib.import_module(module)
     assert not bad, "\n".join(bad)
@@ -151,6 +156,7 @@ def test_the_generated_reference_covers_every_command_study_field_and_component(
             for flag in action.option_strings if action.dest != "help" else []:
                 assert f"`{flag}" in cli or f", {flag}" in cli, f"fw {name} {flag}"
     from fw.framework.study import Study
+
     for field in Study.model_fields:
         assert f"| `{field}` |" in study, field
     assert "| `early_stopping` |" in study and "| `patience` |" in study  # nested models too
@@ -184,8 +190,12 @@ def test_every_study_field_and_component_option_has_a_description():
         seen.add(model)
         bare += [f"{model.__name__}.{n}" for n, info in model.model_fields.items() if not info.description]
         queue += [m for info in model.model_fields.values() for m in models(info.annotation)]
-    bare += [f"{c.kind} {c.name}: {n}" for c in load_registry() for n, info in c.config.model_fields.items()
-             if not info.description]
+    bare += [
+        f"{c.kind} {c.name}: {n}"
+        for c in load_registry()
+        for n, info in c.config.model_fields.items()
+        if not info.description
+    ]
     assert not bare, "fields without a description (Field(..., description=...)):\n" + "\n".join(bare)
 
 
@@ -194,14 +204,19 @@ def test_the_python_blocks_call_fw_functions_that_exist_with_arguments_they_take
     import inspect
 
     import fw
+
     calls = 0
     for page in PAGES:
         for lang, body in _blocks(page.read_text()):
             if lang != "python":
                 continue
             for node in ast.walk(ast.parse(body)):
-                if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
-                        and isinstance(node.func.value, ast.Name) and node.func.value.id == "fw":
+                if (
+                    isinstance(node, ast.Call)
+                    and isinstance(node.func, ast.Attribute)
+                    and isinstance(node.func.value, ast.Name)
+                    and node.func.value.id == "fw"
+                ):
                     function = getattr(fw, node.func.attr, None)
                     assert callable(function), f"{page.name}: fw.{node.func.attr} does not exist"
                     inspect.signature(function).bind(*node.args, **{k.arg: None for k in node.keywords if k.arg})
@@ -214,6 +229,7 @@ def test_the_own_data_tutorials_study_validates_on_an_imported_set(tmp_path, mon
 
     import fw
     from fw.framework.examples import write_example_dataset
+
     text = (DOCS / "tutorials" / "own-data.md").read_text()
     study = next(body for lang, body in _blocks(text) if lang == "yaml" and "my-robot" in body)
     write_example_dataset(tmp_path / "my-data")
@@ -229,10 +245,15 @@ def test_the_first_hours_own_set_runs_at_a_tiny_size(tmp_path, monkeypatch):
     """The first hour's "simulate a set of your own" block, executed: 6 episodes of 3 classes at 32 px instead of 28, and
     `fw run` checked by `fw validate` (the training is what the smoke tests run)."""
     from fw.framework.cli import main
+
     text = (DOCS / "tutorials" / "first-hour.md").read_text()
     block = next(body for lang, body in _blocks(text) if lang == "bash" and "fw data simulate --out sim28" in body)
-    tiny = {"--episodes 28": "--episodes 6 --classes safe LOC DIS", "--image-size 64": "--image-size 32",
-            "--workers 2": "--workers 1", "protocol.folds=4": "protocol.folds=2"}
+    tiny = {
+        "--episodes 28": "--episodes 6 --classes safe LOC DIS",
+        "--image-size 64": "--image-size 32",
+        "--workers 2": "--workers 1",
+        "protocol.folds=4": "protocol.folds=2",
+    }
     for big, small in tiny.items():
         block = block.replace(big, small)
     commands = _fw_commands("```bash\n" + block + "```\n")
@@ -250,6 +271,7 @@ def test_the_first_hours_own_set_runs_at_a_tiny_size(tmp_path, monkeypatch):
 def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
     from fw.framework.comparison import picked_rows
     from fw.framework.studyfile import load_study
+
     missed = []
     for page, command in DOC_COMMANDS:
         argv = shlex.split(command)[1:]
@@ -265,11 +287,16 @@ def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
 
 def test_the_comparison_how_tos_study_validates(tmp_path, monkeypatch):
     import fw
+
     text = (DOCS / "how-to" / "compare.md").read_text()
     study = next(body for lang, body in _blocks(text) if lang == "yaml" and "variants:" in body)
     (tmp_path / "my_methods.yaml").write_text(study)
     monkeypatch.chdir(tmp_path)
-    assert set(fw.validate("my_methods.yaml")["variants"]) == {"LSTM", "GRU", "logistic regression on pooled statistics"}
+    assert set(fw.validate("my_methods.yaml")["variants"]) == {
+        "LSTM",
+        "GRU",
+        "logistic regression on pooled statistics",
+    }
 
 
 def test_framework_imports_go_one_way_and_a_cycle_would_be_caught(tmp_path):
@@ -292,8 +319,10 @@ def test_the_readmes_plugin_block_registers_two_heads_that_pass_the_conformance_
     (plugin,) = [b for b in blocks if "def fw_register" in b]
     (tmp_path / "readme_components.py").write_text(plugin)
     registry = _registered(tmp_path / "readme_components.py")
-    assert {(c.kind, c.name, c.tags["trainer"]) for c in registry} == {("head", "my-centroid", "fit"),
-                                                                       ("head", "my-mean-linear", "lightning")}
+    assert {(c.kind, c.name, c.tags["trainer"]) for c in registry} == {
+        ("head", "my-centroid", "fit"),
+        ("head", "my-mean-linear", "lightning"),
+    }
     for component in registry:
         checks = check_component(registry, component.kind, component.name)
         failed = [c.line() for c in checks if c.ok is False]

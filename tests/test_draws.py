@@ -1,4 +1,5 @@
 """protocol.draws: independent simulated draws, split draw by draw, reported over draws x splits and between draws."""
+
 from __future__ import annotations
 
 import json
@@ -15,8 +16,17 @@ from fw.framework.study import ProtocolSpec
 
 DRAWS_STUDY = {
     "name": "mini-draws",
-    "data": {"source": "sim-tabletop", "params": {"episodes": 6, "classes": ["safe", "DIS"], "proportions": "uniform",
-                                                   "image_size": 32, "audio_rate": 8000, "workers": 1}},
+    "data": {
+        "source": "sim-tabletop",
+        "params": {
+            "episodes": 6,
+            "classes": ["safe", "DIS"],
+            "proportions": "uniform",
+            "image_size": 32,
+            "audio_rate": 8000,
+            "workers": 1,
+        },
+    },
     "streams": {"gripper": {"modality": "gripper", "encoders": ["standardize", {"gru": {"hidden": 8, "layers": 1}}]}},
     "head": {"mlp": {"hidden": [8]}},
     "decision": "episode",
@@ -54,8 +64,16 @@ def test_between_draws_is_the_spread_of_the_draws_means():
     assert between_draws([{"case": {"f1_weighted": 0.5}}]) == {}
 
 
-@pytest.mark.parametrize("draws, says", [([], "at least one draw"), ([1, 1], "draw 1 is listed twice"),
-                                         (["a"], "valid integer"), ([True], "valid integer"), ([-3], "greater than")])
+@pytest.mark.parametrize(
+    "draws, says",
+    [
+        ([], "at least one draw"),
+        ([1, 1], "draw 1 is listed twice"),
+        (["a"], "valid integer"),
+        ([True], "valid integer"),
+        ([-3], "greater than"),
+    ],
+)
 def test_bad_draws_are_one_line(fw, tmp_path, draws, says):
     doc = {**DRAWS_STUDY, "protocol": {**DRAWS_STUDY["protocol"], "draws": draws}}
     code, out, err = fw("validate", write(tmp_path, doc))
@@ -79,8 +97,11 @@ def test_a_run_over_two_draws_reports_each_and_the_spread(fw, tmp_path):
     runs = client.search_runs([client.get_experiment_by_name("mini-draws").experiment_id])
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
     assert sorted((r.info.run_name, r.data.params["draw"]) for r in children) == [
-        ("draw101-seed0-fold0", "101"), ("draw101-seed0-fold1", "101"),
-        ("draw102-seed0-fold0", "102"), ("draw102-seed0-fold1", "102")]
+        ("draw101-seed0-fold0", "101"),
+        ("draw101-seed0-fold1", "101"),
+        ("draw102-seed0-fold0", "102"),
+        ("draw102-seed0-fold1", "102"),
+    ]
     parent = next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
     assert "case_f1_weighted_between_draws_std" in parent.data.metrics
     results = json.loads(next(tmp_path.rglob("results.json")).read_text())  # the run's artifact

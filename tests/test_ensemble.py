@@ -1,5 +1,6 @@
 """train.early_stopping.final: ensemble — the inner folds' models, each at its best epoch, answer together
 (their probabilities averaged) instead of one model refitted on the whole train split."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -29,8 +30,7 @@ def _study(root, vision=None, final="ensemble") -> dict:
     if vision is not None:
         raw["streams"]["vision"]["encoders"] = vision
     # 12 episodes: a validation part of 2 is too small to decide, so the epochs come from 3 inner folds
-    raw["train"].update(epochs=5, val_fraction=0.15, threads=1,
-                        early_stopping={"patience": 2, "final": final})
+    raw["train"].update(epochs=5, val_fraction=0.15, threads=1, early_stopping={"patience": 2, "final": final})
     return raw
 
 
@@ -49,8 +49,14 @@ def test_the_folds_models_at_their_best_epochs_answer_with_their_mean_probabilit
 
     def watched(*args, **kw):
         trained, rows, world = original(*args, **kw)
-        calls.append({"keep_best": kw["keep_best"], "watched": len(args[2]), "rows": rows,
-                      "state": {k: v.clone() for k, v in trained.state_dict().items()}})
+        calls.append(
+            {
+                "keep_best": kw["keep_best"],
+                "watched": len(args[2]),
+                "rows": rows,
+                "state": {k: v.clone() for k, v in trained.state_dict().items()},
+            }
+        )
         return trained, rows, world
 
     monkeypatch.setattr(epochs, "train_once", watched)
@@ -97,13 +103,16 @@ def test_an_ensemble_online_agrees_with_offline_at_the_end(clue_data):
 
 
 def test_grad_cam_of_an_ensemble_weighs_every_members_cnn(clue_data, tmp_path, monkeypatch):
-    vision = [{"resnet18": {"weights": "none", "image_size": 32, "frozen": False}},
-              {"lstm": {"hidden": 8, "layers": 1, "attention": True}}]
+    vision = [
+        {"resnet18": {"weights": "none", "image_size": 32, "frozen": False}},
+        {"lstm": {"hidden": 8, "layers": 1, "attention": True}},
+    ]
     raw = _study(clue_data, vision)
     raw["streams"] = {"vision": raw["streams"]["vision"]}
     raw["train"]["epochs"] = 2
     pipe, episodes = _fit(raw, clue_data)
     import pytorch_grad_cam
+
     layers = []
     original = pytorch_grad_cam.GradCAM.__init__
 
@@ -120,23 +129,37 @@ def test_grad_cam_of_an_ensemble_weighs_every_members_cnn(clue_data, tmp_path, m
     assert heat.shape[1:] == (32, 32) and np.isfinite(heat).all()
 
 
-@pytest.mark.parametrize("train, says", [
-    ({"early_stopping": {"small": "fixed", "final": "ensemble"}}, "it needs small: inner-cv"),
-    ({"early_stopping": {"patience": 0, "final": "ensemble"}}, "it needs patience >= 1 and min_val_episodes >= 1"),
-    ({"early_stopping": {"min_val_episodes": 0, "final": "ensemble"}}, "it needs patience >= 1 and min_val_episodes"),
-    ({"val_fraction": 0, "early_stopping": {"final": "ensemble"}}, "it needs val_fraction > 0"),
-], ids=["fixed", "patience-0", "min-val-0", "no-validation-part"])
+@pytest.mark.parametrize(
+    "train, says",
+    [
+        ({"early_stopping": {"small": "fixed", "final": "ensemble"}}, "it needs small: inner-cv"),
+        ({"early_stopping": {"patience": 0, "final": "ensemble"}}, "it needs patience >= 1 and min_val_episodes >= 1"),
+        (
+            {"early_stopping": {"min_val_episodes": 0, "final": "ensemble"}},
+            "it needs patience >= 1 and min_val_episodes",
+        ),
+        ({"val_fraction": 0, "early_stopping": {"final": "ensemble"}}, "it needs val_fraction > 0"),
+    ],
+    ids=["fixed", "patience-0", "min-val-0", "no-validation-part"],
+)
 def test_an_ensemble_that_could_never_be_built_is_refused(train, says):
     with pytest.raises(StudyError, match=says):
-        study_from_dict({"name": "x", "data": {"source": "episodes", "params": {"path": "."}},
-                         "streams": {"g": {"modality": "gripper", "encoders": ["standardize"]}},
-                         "head": {"lstm": {"hidden": 4}}, "train": train})
+        study_from_dict(
+            {
+                "name": "x",
+                "data": {"source": "episodes", "params": {"path": "."}},
+                "streams": {"g": {"modality": "gripper", "encoders": ["standardize"]}},
+                "head": {"lstm": {"hidden": 4}},
+                "train": train,
+            }
+        )
 
 
 def test_a_fitted_head_cannot_be_an_ensemble(clue_data):
     raw = _study(clue_data)
-    raw["streams"] = {"gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
-                                                                      "standardize"]}}
+    raw["streams"] = {
+        "gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}}, "standardize"]}
+    }
     raw["head"], raw["fusion"] = "hmm", None
     with pytest.raises(FwError, match="an ensemble of the inner folds' models needs a neural head; 'hmm'"):
         compose(study_from_dict(raw))

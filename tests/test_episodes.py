@@ -1,4 +1,5 @@
 """The on-disk episode format: round trip, laziness, step labels, atomic writes, and every check."""
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,14 @@ def test_a_second_camera_is_a_frames_stream_and_odd_modality_names_are_refused(t
         w.add(side)
     back = read_episode(tmp_path / "ds" / "episodes" / "e0", lazy=False).streams["frames.left"]
     assert isinstance(back.data, FrameSequence) and back.data[2].tolist() == frames[2].tolist()
-    for name, word in (("frames.a/b", "KIND.QUALIFIER"), (".frames", "KIND.QUALIFIER"), ("frames.", "KIND.QUALIFIER"),
-                       ("frames/../x", "KIND.QUALIFIER"), ("Frames.x", "lower case"), ("images", "not a table")):
+    for name, word in (
+        ("frames.a/b", "KIND.QUALIFIER"),
+        (".frames", "KIND.QUALIFIER"),
+        ("frames.", "KIND.QUALIFIER"),
+        ("frames/../x", "KIND.QUALIFIER"),
+        ("Frames.x", "lower case"),
+        ("images", "not a table"),
+    ):
         w = DatasetWriter(tmp_path / f"bad{len(word)}{name.count('.')}", "x", ["safe"], "safe")
         with pytest.raises(DataError, match=word):
             w.add(Episode("e0", "safe", {name: Stream(name, np.arange(3.0), frames)}))
@@ -83,6 +90,7 @@ def test_a_failing_write_leaves_no_partial_episode(tmp_path):
         def __iter__(self):
             yield np.zeros((4, 4, 3), np.uint8)
             raise OSError("disk full")
+
     ep = Episode("bad", "safe", {"frames": Stream("frames", np.arange(2.0), Exploding([None, None]))})
     writer = DatasetWriter(tmp_path / "ds", "x", ["safe"], "safe")
     with pytest.raises(OSError):
@@ -93,9 +101,11 @@ def test_a_failing_write_leaves_no_partial_episode(tmp_path):
 def test_the_writer_refuses_frames_it_would_store_wrong(tmp_path):
     writer = DatasetWriter(tmp_path / "ds", "x", ["safe"], "safe")
     frames = [np.zeros((4, 4, 3), np.uint8)] * 3
-    for data, times, phrase in ((frames, np.arange(2.0), "3 frames and 2 times"),
-                                ([np.full((4, 4, 3), 0.5)] * 2, np.arange(2.0), "float64 pixels"),
-                                ([np.full((4, 4, 3), 300, np.int32)] * 2, np.arange(2.0), "from 300 to 300")):
+    for data, times, phrase in (
+        (frames, np.arange(2.0), "3 frames and 2 times"),
+        ([np.full((4, 4, 3), 0.5)] * 2, np.arange(2.0), "float64 pixels"),
+        ([np.full((4, 4, 3), 300, np.int32)] * 2, np.arange(2.0), "from 300 to 300"),
+    ):
         with pytest.raises(DataError, match=phrase):
             writer.add(Episode("e", "safe", {"frames": Stream("frames", times, data)}))
     with pytest.raises(DataError, match="stored under its modality's name"):

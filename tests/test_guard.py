@@ -1,5 +1,6 @@
 """Every boundary guarded (issue 37): what a component returns at run time, what a caller passes, what an importer
 reads. Each case is one line and a nonzero exit, never a traceback."""
+
 from __future__ import annotations
 
 import copy
@@ -22,7 +23,7 @@ def refused(fw, *args, phrase: str | tuple[str, ...] | None = None) -> str:
     assert "Traceback" not in err and err.startswith("error:"), err
     assert len(err.strip().splitlines()) == 1, err
     flat = " ".join(err.split())
-    for p in ([phrase] if isinstance(phrase, str) else phrase or ()):
+    for p in [phrase] if isinstance(phrase, str) else phrase or ():
         assert p in flat, err
     return flat
 
@@ -40,6 +41,7 @@ def component(monkeypatch):
         scratch = Registry()
         _ScopedRegistry(scratch, "test-plugin").add(kind, name, factory, config=config, tags=tags)
         monkeypatch.setitem(registry.components, (kind, name), scratch.components[(kind, name)])
+
     return add
 
 
@@ -48,14 +50,17 @@ def study(tmp_path: Path, encoders: str, head: str = "logreg", extra: str = "") 
     if not data.exists():
         write_dataset(data, n=9, frames=False)
     path = tmp_path / "study.yaml"
-    path.write_text(f"name: guard\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
-                    f"streams: {{gripper: {{modality: gripper, encoders: {encoders}}}}}\n"
-                    f"head: {head}\nprotocol: {{seeds: 1, test_size: 0.34, groups: off}}\n"
-                    "train: {progress: false, epochs: 2, threads: 1, val_fraction: 0.0}\n" + extra)
+    path.write_text(
+        f"name: guard\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+        f"streams: {{gripper: {{modality: gripper, encoders: {encoders}}}}}\n"
+        f"head: {head}\nprotocol: {{seeds: 1, test_size: 0.34, groups: off}}\n"
+        "train: {progress: false, epochs: 2, threads: 1, val_fraction: 0.0}\n" + extra
+    )
     return path
 
 
 # ---- components at run time ---------------------------------------------------------------------------
+
 
 class _Rewrites:
     """A fit encoder that passes its input on after ``change`` (a plugin author's mistake)."""
@@ -99,23 +104,35 @@ def _vector(f):
     return Features.vector(f.values.mean(axis=0))
 
 
-@pytest.mark.parametrize("change, phrase", [
-    (_with_nan, "gave 1 NaN or infinite value(s) (first in row 1)"),
-    (_one_row_short, "gave 29 rows and 30 times; a sequence has one time per row"),
-    (_flat, "gave values of shape (60,) for a sequence, which is T x D (2-D)"),
-    (_vector, "gave a vector where a sequence is due"),
-])
-def test_run_refuses_what_a_plugin_encoder_returns_naming_it_stream_and_episode(fw, tmp_path, component, change,
-                                                                                  phrase):
-    component("encoder", "bad-enc", type("BadEnc", (_Rewrites,), {"change": staticmethod(change)}),
-              tags={"input": "sequence", "output": "same", "trainer": "fit"})
+@pytest.mark.parametrize(
+    "change, phrase",
+    [
+        (_with_nan, "gave 1 NaN or infinite value(s) (first in row 1)"),
+        (_one_row_short, "gave 29 rows and 30 times; a sequence has one time per row"),
+        (_flat, "gave values of shape (60,) for a sequence, which is T x D (2-D)"),
+        (_vector, "gave a vector where a sequence is due"),
+    ],
+)
+def test_run_refuses_what_a_plugin_encoder_returns_naming_it_stream_and_episode(
+    fw, tmp_path, component, change, phrase
+):
+    component(
+        "encoder",
+        "bad-enc",
+        type("BadEnc", (_Rewrites,), {"change": staticmethod(change)}),
+        tags={"input": "sequence", "output": "same", "trainer": "fit"},
+    )
     path = study(tmp_path, "[standardize, bad-enc, {pool: {stats: [mean]}}]")
     refused(fw, "run", path, phrase=("encoder 'bad-enc' (stream 'gripper', encoders[1])", phrase, "for episode 'ep0"))
 
 
 def test_a_frozen_encoders_bad_output_never_reaches_the_feature_cache(fw, tmp_path, component):
-    component("encoder", "bad-frozen", type("BadFrozen", (_Rewrites,), {"change": staticmethod(_with_nan)}),
-              tags={"input": "sequence", "output": "same", "trainer": "fit", "frozen": True})
+    component(
+        "encoder",
+        "bad-frozen",
+        type("BadFrozen", (_Rewrites,), {"change": staticmethod(_with_nan)}),
+        tags={"input": "sequence", "output": "same", "trainer": "fit", "frozen": True},
+    )
     path = study(tmp_path, "[bad-frozen, {pool: {stats: [mean]}}]")
     for _ in range(2):  # the second run computes it again (and refuses again) rather than reading a cached NaN
         refused(fw, "run", path, phrase="encoder 'bad-frozen'")
@@ -137,7 +154,9 @@ class _NanFusion:
 def test_run_refuses_a_fusion_that_gives_inf(fw, tmp_path, component):
     component("fusion", "inf-fusion", _NanFusion, tags={"input": "vector", "output": "vector", "trainer": "fit"})
     path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra="fusion: inf-fusion\n")
-    refused(fw, "run", path, phrase=("fusion 'inf-fusion' gave 1 NaN or infinite value(s) for episode", "streams gripper"))
+    refused(
+        fw, "run", path, phrase=("fusion 'inf-fusion' gave 1 NaN or infinite value(s) for episode", "streams gripper")
+    )
 
 
 class _NanHead:
@@ -186,8 +205,9 @@ class _NanTrainable:
 
 
 def test_a_nan_training_loss_stops_the_run_in_one_line(fw, tmp_path, component):
-    component("encoder", "nan-module", _NanTrainable, tags={"input": "sequence", "output": "sequence",
-                                                            "trainer": "lightning"})
+    component(
+        "encoder", "nan-module", _NanTrainable, tags={"input": "sequence", "output": "sequence", "trainer": "lightning"}
+    )
     path = study(tmp_path, "[standardize, nan-module]", head="{gru: {hidden: 4}}")
     refused(fw, "run", path, phrase="training diverged: the training loss of epoch 1 is nan")
 
@@ -202,32 +222,43 @@ def test_a_config_default_of_the_wrong_type_is_refused_at_registration():
         hidden: int = "many"
 
     with pytest.raises(RegistryError, match=r"WrongDefault.hidden defaults to 'many', which the field itself refuses"):
-        _ScopedRegistry(Registry(), "pkg").add("encoder", "x", _Enc, config=WrongDefault,
-                                               tags={"input": "sequence", "output": "same", "trainer": "fit"})
+        _ScopedRegistry(Registry(), "pkg").add(
+            "encoder", "x", _Enc, config=WrongDefault, tags={"input": "sequence", "output": "same", "trainer": "fit"}
+        )
 
     class RightDefaults(BaseModel):  # a required field beside a good default is no problem
         model_config = ConfigDict(extra="forbid")
         path: str
         hidden: int = 3
 
-    _ScopedRegistry(Registry(), "pkg").add("encoder", "y", _Enc, config=RightDefaults,
-                                           tags={"input": "sequence", "output": "same", "trainer": "fit"})
+    _ScopedRegistry(Registry(), "pkg").add(
+        "encoder", "y", _Enc, config=RightDefaults, tags={"input": "sequence", "output": "same", "trainer": "fit"}
+    )
 
 
 # ---- callers ------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("call, phrase", [
-    (lambda fw: fw.run(123), "study= takes a study file's path (str or pathlib.Path) or a Study; got int 123"),
-    (lambda fw: fw.run(None), "study= takes a study file's path (str or pathlib.Path) or a Study; got NoneType None"),
-    (lambda fw: fw.run({"name": "x"}), "for a mapping, pass fw.framework.studyfile.study_from_dict(mapping)"),
-    (lambda fw: fw.validate(UCI_STUDY, set="train.lr=1e-3"), "set= takes a list of strings, e.g. set=['train.lr"),
-    (lambda fw: fw.run(UCI_STUDY, quiet="yes"), "quiet= takes True or False; got str 'yes'"),
-    (lambda fw: fw.run(UCI_STUDY, rows="lstm"), "rows= takes a list of strings"),
-    (lambda fw: fw.tune(UCI_STUDY, trials="3"), "trials= takes a whole number of trials"),
-    (lambda fw: fw.compare("uci-lp1", 3), "fw.compare takes study (MLflow experiment) names as strings"),
-], ids=["number", "none", "dict", "set-string", "quiet-string", "rows-string", "trials-string", "compare-number"])
+
+@pytest.mark.parametrize(
+    "call, phrase",
+    [
+        (lambda fw: fw.run(123), "study= takes a study file's path (str or pathlib.Path) or a Study; got int 123"),
+        (
+            lambda fw: fw.run(None),
+            "study= takes a study file's path (str or pathlib.Path) or a Study; got NoneType None",
+        ),
+        (lambda fw: fw.run({"name": "x"}), "for a mapping, pass fw.framework.studyfile.study_from_dict(mapping)"),
+        (lambda fw: fw.validate(UCI_STUDY, set="train.lr=1e-3"), "set= takes a list of strings, e.g. set=['train.lr"),
+        (lambda fw: fw.run(UCI_STUDY, quiet="yes"), "quiet= takes True or False; got str 'yes'"),
+        (lambda fw: fw.run(UCI_STUDY, rows="lstm"), "rows= takes a list of strings"),
+        (lambda fw: fw.tune(UCI_STUDY, trials="3"), "trials= takes a whole number of trials"),
+        (lambda fw: fw.compare("uci-lp1", 3), "fw.compare takes study (MLflow experiment) names as strings"),
+    ],
+    ids=["number", "none", "dict", "set-string", "quiet-string", "rows-string", "trials-string", "compare-number"],
+)
 def test_the_python_api_refuses_arguments_of_the_wrong_type_in_one_line(call, phrase):
     import fw
+
     with pytest.raises(fw.FwError) as info:
         call(fw)
     assert isinstance(info.value, TypeError)  # what Python code expects of a wrong type, too
@@ -239,11 +270,20 @@ UCI_STUDY = str(Path(__file__).resolve().parents[1] / "studies" / "uci_lp1_lstm.
 
 @pytest.mark.parametrize("trials", ["0", "-1"])
 def test_fw_tune_refuses_a_trial_count_below_one_before_any_trial(fw, tmp_path, trials):
-    refused(fw, "tune", UCI_STUDY, "--trials", trials, "--storage", f"sqlite:///{tmp_path / 'o.db'}",
-            phrase=f"trials {trials}: give a whole number from 1 to 100000, or leave it out for the study's "
-                   "search.trials (20)")
+    refused(
+        fw,
+        "tune",
+        UCI_STUDY,
+        "--trials",
+        trials,
+        "--storage",
+        f"sqlite:///{tmp_path / 'o.db'}",
+        phrase=f"trials {trials}: give a whole number from 1 to 100000, or leave it out for the study's "
+        "search.trials (20)",
+    )
     assert not (tmp_path / "o.db").exists()
     import fw as api
+
     with pytest.raises(api.FwError, match="trials 0: give a whole number"):
         api.tune(UCI_STUDY, trials=0)
 
@@ -254,19 +294,28 @@ def test_fw_compare_refuses_a_metric_no_row_has_and_lists_the_metrics(fw, tmp_pa
     assert code == 0, err
     code, out, err = fw("compare", "guard", "--metric", "f1_weighted")
     assert code == 0 and "best f1_weighted first" in " ".join(out.split()), err
-    flat = refused(fw, "compare", "guard", "--metric", "no_such_metric",
-                   phrase="no row of guard has the metric 'no_such_metric' Metrics: ")
+    flat = refused(
+        fw,
+        "compare",
+        "guard",
+        "--metric",
+        "no_such_metric",
+        phrase="no row of guard has the metric 'no_such_metric' Metrics: ",
+    )
     assert "f1_weighted" in flat
     assert "did you mean 'f1_weighted'?" in refused(fw, "compare", "guard", "--metric", "f1_weigted")
 
 
-@pytest.mark.parametrize("assignment, phrase", [
-    ("train.lr=abc", "--set train.lr=abc: Input should be a valid number"),
-    ("train={lrr: 1}", "--set train={lrr: 1}: train.lrr: unknown field"),
-    ("head=lstn", "--set head=lstn: unknown head 'lstn'; did you mean 'lstm'?"),
-    ("head.lstm.hidden=abc", "--set head.lstm.hidden=abc: Input should be a valid integer"),
-    ("streams.wrench.encoders[0]=nosuch", "--set streams.wrench.encoders[0]=nosuch: unknown encoder 'nosuch'"),
-])
+@pytest.mark.parametrize(
+    "assignment, phrase",
+    [
+        ("train.lr=abc", "--set train.lr=abc: Input should be a valid number"),
+        ("train={lrr: 1}", "--set train={lrr: 1}: train.lrr: unknown field"),
+        ("head=lstn", "--set head=lstn: unknown head 'lstn'; did you mean 'lstm'?"),
+        ("head.lstm.hidden=abc", "--set head.lstm.hidden=abc: Input should be a valid integer"),
+        ("streams.wrench.encoders[0]=nosuch", "--set streams.wrench.encoders[0]=nosuch: unknown encoder 'nosuch'"),
+    ],
+)
 def test_a_set_error_is_reported_as_the_sets(fw, assignment, phrase):
     refused(fw, "validate", UCI_STUDY, "--set", assignment, phrase=phrase)
 
@@ -278,35 +327,54 @@ def test_an_error_in_the_file_stays_the_files_beside_an_unrelated_set(fw, tmp_pa
     assert "--set" not in flat
 
 
-@pytest.mark.parametrize("search, phrase", [
-    ("{params: {head: {type: categorical, choices: [logreg, nosuch]}}}",
-     "search.params.head: 'nosuch' does not make a valid study"),
-    ("{params: {train.lr: {type: float, low: 0.001, high: 0.01}}, metric: f1_wieghted}",
-     "search.metric: not a metric a trial gives (got 'f1_wieghted'); allowed: precision_weighted"),
-    ("{params: {}, protocol: {seedz: 3}}", "search.protocol: the trials' protocol is not valid: protocol.seedz"),
-])
+@pytest.mark.parametrize(
+    "search, phrase",
+    [
+        (
+            "{params: {head: {type: categorical, choices: [logreg, nosuch]}}}",
+            "search.params.head: 'nosuch' does not make a valid study",
+        ),
+        (
+            "{params: {train.lr: {type: float, low: 0.001, high: 0.01}}, metric: f1_wieghted}",
+            "search.metric: not a metric a trial gives (got 'f1_wieghted'); allowed: precision_weighted",
+        ),
+        ("{params: {}, protocol: {seedz: 3}}", "search.protocol: the trials' protocol is not valid: protocol.seedz"),
+    ],
+)
 def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, phrase):
     path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", extra=f"search: {search}\n")
     said = refused(fw, "validate", path, phrase=phrase)
-    assert refused(fw, "run", path, phrase=phrase) == said.removesuffix(".") + \
-        " (fw run checks the search block as fw validate and fw tune do: fix it, or leave it out with --set search=null)"
+    assert (
+        refused(fw, "run", path, phrase=phrase)
+        == said.removesuffix(".")
+        + " (fw run checks the search block as fw validate and fw tune do: fix it, or leave it out with --set search=null)"
+    )
     import fw as api
+
     with pytest.raises(api.FwError, match="search"):
         api.validate(str(path))
 
 
 # ---- importers and paths ------------------------------------------------------------------------------
 
+
 def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", "safe", "LOC")) -> Path:
     """A small set exported to LeRobot (numeric streams only: no video to decode)."""
     from fw.framework.dataformat import DatasetWriter
     from fw.framework.episodes import Episode, Stream
+
     src = tmp_path / "src"
     with DatasetWriter(src, "toy", list(classes), "safe") as w:
         for i, label in enumerate(labels):
             t = np.arange(20) / 10.0
-            w.add(Episode(f"e{i}", label, {"gripper": Stream("gripper", t, np.stack([t, -t], 1), columns=["w", "f"])},
-                          onset=None if label == "safe" else 0.5))
+            w.add(
+                Episode(
+                    f"e{i}",
+                    label,
+                    {"gripper": Stream("gripper", t, np.stack([t, -t], 1), columns=["w", "f"])},
+                    onset=None if label == "safe" else 0.5,
+                )
+            )
     code, _, err = fw("data", "export", "lerobot", src, "--out", tmp_path / "lr")
     assert code == 0, err
     return tmp_path / "lr"
@@ -314,25 +382,37 @@ def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", 
 
 def test_a_lerobot_export_and_import_keeps_the_order_of_the_classes(fw, tmp_path):
     from fw.framework.dataformat import open_dataset
+
     lr = _lerobot(fw, tmp_path)
     code, _, err = fw("data", "import", "lerobot", lr, "--out", tmp_path / "back")
     assert code == 0, err
     back = open_dataset(tmp_path / "back")
     assert back.classes == ["LOC", "safe", "DIS"]  # as exported, not as the episodes came (DIS, safe, LOC)
-    assert [(e.id, e.label, e.onset) for e in back.episodes] == [("e0", "DIS", 0.5), ("e1", "safe", None),
-                                                                 ("e2", "LOC", 0.5)]
+    assert [(e.id, e.label, e.onset) for e in back.episodes] == [
+        ("e0", "DIS", 0.5),
+        ("e1", "safe", None),
+        ("e2", "LOC", 0.5),
+    ]
 
 
-@pytest.mark.parametrize("data_path, phrase", [
-    ("/etc/{chunk_index}{file_index}.parquet", "is an absolute path; it must be a path inside the dataset"),
-    ("../other/data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "resolves outside the dataset"),
-    ("data/chunk-{chunk_index:03d}/nothing-{file_index:03d}.parquet", "data/chunk-000/nothing-000.parquet is missing"),
-])
+@pytest.mark.parametrize(
+    "data_path, phrase",
+    [
+        ("/etc/{chunk_index}{file_index}.parquet", "is an absolute path; it must be a path inside the dataset"),
+        ("../other/data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "resolves outside the dataset"),
+        (
+            "data/chunk-{chunk_index:03d}/nothing-{file_index:03d}.parquet",
+            "data/chunk-000/nothing-000.parquet is missing",
+        ),
+    ],
+)
 def test_a_lerobot_data_path_stays_inside_the_dataset(fw, tmp_path, data_path, phrase):
     import json
+
     lr = _lerobot(fw, tmp_path)
     other = tmp_path / "other"  # another dataset's table, which the path would otherwise import
     import shutil
+
     shutil.copytree(lr, other)
     info = json.loads((lr / "meta" / "info.json").read_text())
     info["data_path"] = data_path
@@ -343,6 +423,7 @@ def test_a_lerobot_data_path_stays_inside_the_dataset(fw, tmp_path, data_path, p
 
 def _robomimic(path: Path, frames: np.ndarray) -> Path:
     import h5py
+
     with h5py.File(path, "w") as f:
         demo = f.create_group("data").create_group("demo_0")
         demo.attrs["label"] = "safe"
@@ -350,25 +431,51 @@ def _robomimic(path: Path, frames: np.ndarray) -> Path:
     return path
 
 
-@pytest.mark.parametrize("frames, phrase", [
-    (np.where(np.arange(4 * 8 * 8 * 3).reshape(4, 8, 8, 3) == 200, np.nan, 0.5).astype(np.float32),
-     "1 pixel value(s) are NaN or infinite (first in frame 1); a frame would store them as black pixels"),
-    (np.zeros((0, 8, 8, 3), np.uint8), "holds no frames"),
-])
+@pytest.mark.parametrize(
+    "frames, phrase",
+    [
+        (
+            np.where(np.arange(4 * 8 * 8 * 3).reshape(4, 8, 8, 3) == 200, np.nan, 0.5).astype(np.float32),
+            "1 pixel value(s) are NaN or infinite (first in frame 1); a frame would store them as black pixels",
+        ),
+        (np.zeros((0, 8, 8, 3), np.uint8), "holds no frames"),
+    ],
+)
 def test_hdf5_frames_with_nan_or_none_are_refused(fw, tmp_path, frames, phrase):
     h5 = _robomimic(tmp_path / "d.hdf5", frames)
     (tmp_path / "map.yaml").write_text("rate: 10\nstreams: {frames: {key: obs/image}}\nlabels: {attribute: label}\n")
-    refused(fw, "data", "import", "hdf5", h5, "--map", tmp_path / "map.yaml", "--out", tmp_path / "x",
-            phrase=("d.hdf5:data/demo_0/obs/image", phrase))
+    refused(
+        fw,
+        "data",
+        "import",
+        "hdf5",
+        h5,
+        "--map",
+        tmp_path / "map.yaml",
+        "--out",
+        tmp_path / "x",
+        phrase=("d.hdf5:data/demo_0/obs/image", phrase),
+    )
     assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.parametrize("label", ["../escape", "a/b", "..", "a\\b"])
 def test_a_label_that_is_a_path_is_refused_at_import(fw, tmp_path, label):
     from test_reliability import write_wav as write_wav_file
+
     write_wav_file(tmp_path / "a.wav")
-    refused(fw, "data", "import", "files", "--out", tmp_path / "x", "--label", label, tmp_path / "a.wav",
-            phrase="is not a class name")
+    refused(
+        fw,
+        "data",
+        "import",
+        "files",
+        "--out",
+        tmp_path / "x",
+        "--label",
+        label,
+        tmp_path / "a.wav",
+        phrase="is not a class name",
+    )
     assert not (tmp_path / "x").exists()
 
 
@@ -380,21 +487,31 @@ def test_a_tracking_experiment_with_a_path_is_refused_and_nothing_is_written_out
     assert not (tmp_path.parent / "escape").exists() and not list(tmp_path.rglob("mlruns"))
     from fw.framework.errors import FwError
     from fw.framework.tracking import Tracker
+
     with pytest.raises(FwError, match="MLflow experiment '../x': not an experiment name"):
         Tracker(f"sqlite:///{tmp_path / 'm.db'}", "../x")
 
 
 def test_a_uci_file_that_is_not_utf8_is_one_line(fw, tmp_path):
     from conftest import UCI
+
     root = tmp_path / "uci"
     root.mkdir()
     (root / "lp1.data.txt").write_bytes((UCI / "lp1.data.txt").read_bytes()[:300] + b"\nnormal\xe9\n")
-    refused(fw, "data", "info", "uci-robot-failures", "--param", f"root={root}",
-            phrase=f"{root / 'lp1.data.txt'}: is not UTF-8 text (byte 307, line")
+    refused(
+        fw,
+        "data",
+        "info",
+        "uci-robot-failures",
+        "--param",
+        f"root={root}",
+        phrase=f"{root / 'lp1.data.txt'}: is not UTF-8 text (byte 307, line",
+    )
 
 
 def _set_with(tmp_path: Path, onset=None, safe_class=None) -> Path:
     import json
+
     data = write_dataset(tmp_path / "ds", n=3, frames=False)
     if onset is not None:
         doc_path = data / "episodes" / "ep001" / "episode.json"
@@ -402,6 +519,7 @@ def _set_with(tmp_path: Path, onset=None, safe_class=None) -> Path:
         doc["onset"] = onset
         doc_path.write_text(json.dumps(doc))
         from test_reliability import refresh_checksums
+
         refresh_checksums(data)
     if safe_class is not None:
         manifest = json.loads((data / "dataset.json").read_text())
@@ -426,20 +544,28 @@ def test_data_check_refuses_a_safe_class_that_is_no_class(fw, tmp_path):
 def test_an_import_without_safe_episodes_still_has_the_safe_class(fw, tmp_path):
     from test_reliability import write_wav as write_wav_file
     from fw.framework.dataformat import open_dataset
+
     write_wav_file(tmp_path / "a.wav")
     code, _, err = fw("data", "import", "files", "--out", tmp_path / "x", "--label", "DIS", tmp_path / "a.wav")
     assert code == 0, err
     assert open_dataset(tmp_path / "x").classes == ["safe", "DIS"] and fw("data", "check", tmp_path / "x")[0] == 0
 
 
-@pytest.mark.parametrize("text, shown", [
-    ("postgresql://fw:hunter2@db:5432/optuna", "postgresql://fw:***@db:5432/optuna"),
-    ("cannot open mysql+pymysql://root:s3cr%40t@10.0.0.1/x: refused", "cannot open mysql+pymysql://root:***@10.0.0.1/x: refused"),
-    ("host=db user=fw password=hunter2 dbname=x", "host=db user=fw password=*** dbname=x"),
-    ("sqlite:////tmp/a.db and http://user@host/", "sqlite:////tmp/a.db and http://user@host/"),
-])
+@pytest.mark.parametrize(
+    "text, shown",
+    [
+        ("postgresql://fw:hunter2@db:5432/optuna", "postgresql://fw:***@db:5432/optuna"),
+        (
+            "cannot open mysql+pymysql://root:s3cr%40t@10.0.0.1/x: refused",
+            "cannot open mysql+pymysql://root:***@10.0.0.1/x: refused",
+        ),
+        ("host=db user=fw password=hunter2 dbname=x", "host=db user=fw password=*** dbname=x"),
+        ("sqlite:////tmp/a.db and http://user@host/", "sqlite:////tmp/a.db and http://user@host/"),
+    ],
+)
 def test_no_message_shows_a_credential(text, shown):
     from fw.framework.errors import FwError, redact
+
     assert redact(text) == shown and str(FwError(text)) == shown
 
 
@@ -452,26 +578,38 @@ def test_a_storage_that_cannot_be_opened_is_named_without_its_password(fw, tmp_p
 
 def test_an_episodes_set_keeps_the_classes_asked_for_and_the_split_error_says_how(tmp_path, fw):
     import yaml
+
     root = write_dataset(tmp_path / "set", n=7, classes=("safe", "LOC", "DIS"), frames=False)  # 3 safe, 2 LOC, 2 DIS
-    study = {"name": "keep-classes", "data": {"source": "episodes", "params": {"path": str(root)}},
-             "streams": {"gripper": {"modality": "gripper", "encoders": ["standardize", {"pool": {}}]}},
-             "head": "logreg", "protocol": {"split": "kfold", "folds": 3, "seeds": 1}}
+    study = {
+        "name": "keep-classes",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {"gripper": {"modality": "gripper", "encoders": ["standardize", {"pool": {}}]}},
+        "head": "logreg",
+        "protocol": {"split": "kfold", "folds": 3, "seeds": 1},
+    }
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(study))
     code, _, err = fw("validate", path)
     assert code == EXIT_ERROR and "data.params.classes: the classes to keep" in err and "LOC (2)" in err
     from fw.framework.compose import compose
     from fw.framework.studyfile import load_study
-    kept = compose(load_study(path, ["data.params.classes=[safe, LOC]", "protocol.folds=2"])).dataset.make().open(tmp_path)
+
+    kept = (
+        compose(load_study(path, ["data.params.classes=[safe, LOC]", "protocol.folds=2"])).dataset.make().open(tmp_path)
+    )
     assert kept.classes == ["safe", "LOC"] and sorted(set(kept.labels)) == ["LOC", "safe"] and len(kept.episodes) == 5
-    for bad, says in [("[safe, LOC, NOPE]", "has no class 'NOPE' (its classes: safe, LOC, DIS)"),
-                      ("[LOC, DIS]", "must keep the safe class 'safe'"), ("[safe, safe]", "a class is named twice")]:
+    for bad, says in [
+        ("[safe, LOC, NOPE]", "has no class 'NOPE' (its classes: safe, LOC, DIS)"),
+        ("[LOC, DIS]", "must keep the safe class 'safe'"),
+        ("[safe, safe]", "a class is named twice"),
+    ]:
         code, _, err = fw("validate", path, "--set", f"data.params.classes={bad}")
         assert code == EXIT_ERROR and says in err and "Traceback" not in err, (bad, err)
 
 
 def test_a_small_simulated_set_says_which_classes_the_default_split_would_refuse():
     from fw.plugins.datasets.sim import SimConfig, _too_few
+
     few = _too_few(SimConfig(episodes=14))  # Table 6.1's shares over 14 episodes
     assert few is not None and "14 episodes in table-6.1 shares give" in few and "OTA 1" in few
     assert _too_few(SimConfig(episodes=14, proportions="uniform")) is None
@@ -480,6 +618,7 @@ def test_a_small_simulated_set_says_which_classes_the_default_split_would_refuse
 
 def test_fw_ui_refuses_a_port_it_cannot_listen_on_and_a_file_that_is_no_optuna_storage(fw, tmp_path):
     import socket
+
     for port in ("0", "-1", "70000"):
         code, _, err = fw("ui", "--port", port)
         assert code == EXIT_ERROR and "give a port from 1 to 65535" in err, (port, err)
@@ -499,6 +638,7 @@ def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_gi
     import fw as api
     from fw.framework.comparison import picked_rows
     from fw.framework.errors import FwError
+
     with pytest.raises(FwError, match="an empty text picks every row"):
         picked_rows(["  "], ["a", "b"])
     with pytest.raises(FwError, match="a folder is MLflow's old file store; give sqlite:///PATH.db"):

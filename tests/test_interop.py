@@ -1,5 +1,6 @@
 """Robot data in and out: audio of any soundfile format, LeRobot v3 import/export, HDF5 (robomimic) import,
 `fw data show/info` on dataset plugins, rerun recordings."""
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,17 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 TONE = (0.3 * np.sin(np.arange(16000) / 8)).astype("float32")
 
 
-@pytest.mark.parametrize("name,subtype", [("f32.wav", "FLOAT"), ("s24.wav", "PCM_24"), ("s32.wav", "PCM_32"),
-                                          ("s16.wav", "PCM_16"), ("a.flac", None), ("d.wav", "DOUBLE")])
+@pytest.mark.parametrize(
+    "name,subtype",
+    [
+        ("f32.wav", "FLOAT"),
+        ("s24.wav", "PCM_24"),
+        ("s32.wav", "PCM_32"),
+        ("s16.wav", "PCM_16"),
+        ("a.flac", None),
+        ("d.wav", "DOUBLE"),
+    ],
+)
 def test_audio_import_reads_what_soundfile_reads(fw, tmp_path, name, subtype):
     sf.write(tmp_path / name, TONE, 16000, **({"subtype": subtype} if subtype else {}))
     code, out, err = fw("data", "import", "files", "--out", tmp_path / "ds", "--label", "safe", tmp_path / name)
@@ -69,12 +79,23 @@ def test_bad_audio_is_one_line_and_leaves_out_alone(fw, tmp_path):
     (tmp_path / "bad.flac").write_bytes(b"fLaC not really")
     write_dataset(tmp_path / "ds", n=2)
     before = snapshot(tmp_path / "ds")
-    refused(fw, "data", "import", "files", "--out", tmp_path / "ds", "--id", "new", tmp_path / "bad.flac",
-            phrase="not a readable audio file")
+    refused(
+        fw,
+        "data",
+        "import",
+        "files",
+        "--out",
+        tmp_path / "ds",
+        "--id",
+        "new",
+        tmp_path / "bad.flac",
+        phrase="not a readable audio file",
+    )
     assert snapshot(tmp_path / "ds") == before
 
 
 # ---- LeRobot ----------------------------------------------------------------------------------
+
 
 def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False, prefix: str = "run") -> Path:
     """Episodes as a robot records them: a 10 Hz camera, 16 kHz audio, gripper at 50 Hz, wrench at 100 Hz,
@@ -85,24 +106,38 @@ def robot_set(root: Path, n: int = 3, size: int = 32, wrist: bool = False, prefi
     with DatasetWriter(root, "robot", classes, "safe") as w:
         for i in range(n):
             t0 = 0.02 * i
-            frames = [np.full((size, size, 3), 20 * k, np.uint8) + rng.integers(0, 20, (size, size, 3), dtype=np.uint8)
-                      for k in range(12)]
+            frames = [
+                np.full((size, size, 3), 20 * k, np.uint8) + rng.integers(0, 20, (size, size, 3), dtype=np.uint8)
+                for k in range(12)
+            ]
             tg = t0 + np.arange(60) / 50.0
             tw = t0 + np.arange(120) / 100.0
             streams = {
                 "frames": Stream("frames", t0 + np.arange(12) / 10.0, frames),
                 "audio": Stream.audio(0.2 * np.sin(np.arange(19200) / 5.0).astype(np.float32), 16000, start=t0),
                 "gripper": Stream("gripper", tg, np.stack([np.sin(tg), np.cos(tg)], 1), columns=["width", "force"]),
-                "wrench": Stream("wrench", tw, np.stack([tw * k for k in range(6)], 1),
-                                 columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]),
+                "wrench": Stream(
+                    "wrench", tw, np.stack([tw * k for k in range(6)], 1), columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
+                ),
                 "symbols": Stream("symbols", t0 + np.arange(3) * 0.4, [{"phase": "pick"}] * 3),
             }
             if wrist:
-                streams["frames.wrist"] = Stream("frames.wrist", streams["frames"].times,
-                                                 [np.ascontiguousarray(f[:24, ::-1][:, :24] // 2) for f in frames])
+                streams["frames.wrist"] = Stream(
+                    "frames.wrist",
+                    streams["frames"].times,
+                    [np.ascontiguousarray(f[:24, ::-1][:, :24] // 2) for f in frames],
+                )
             label = classes[i % 3]
-            w.add(Episode(f"{prefix}{i}", label, streams, onset=None if label == "safe" else 0.55, group=f"g{i}",
-                          meta={"task": "pick the cube"}))
+            w.add(
+                Episode(
+                    f"{prefix}{i}",
+                    label,
+                    streams,
+                    onset=None if label == "safe" else 0.55,
+                    group=f"g{i}",
+                    meta={"task": "pick the cube"},
+                )
+            )
     return root
 
 
@@ -119,8 +154,9 @@ def test_lerobot_round_trip_keeps_episodes_labels_frames_state_and_audio(fw, tmp
     assert code == 0, err
     assert fw("data", "check", tmp_path / "back")[0] == 0
     a, b = open_dataset(src), open_dataset(tmp_path / "back")
-    assert [(e.id, e.label, e.onset, e.group) for e in a.episodes] == [(e.id, e.label, e.onset, e.group)
-                                                                        for e in b.episodes]
+    assert [(e.id, e.label, e.onset, e.group) for e in a.episodes] == [
+        (e.id, e.label, e.onset, e.group) for e in b.episodes
+    ]
     for ea, eb in zip(a.episodes, b.episodes):
         fa, fb = ea.streams["frames"], eb.streams["frames"]
         assert len(fa) == len(fb) and np.allclose(fa.times, fb.times, atol=1e-6)
@@ -164,18 +200,51 @@ def test_a_second_camera_goes_to_lerobot_and_back_and_a_foreign_one_imports_when
         code, out, err = fw("data", "import", "lerobot", foreign, "--out", tmp_path / asked, "--extra-camera", asked)
         assert code == 0, err
         assert open_dataset(tmp_path / asked).episodes[0].streams["frames.wrist"].data[0].shape == (24, 24, 3)
-    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera", "observation.images.top",
-            phrase="not a video feature")
-    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera",
-            "observation.images.camera", phrase="imported as frames already")
-    refused(fw, "data", "import", "lerobot", foreign, "--out", tmp_path / "x", "--extra-camera", "all",
-            "--extra-camera", "observation.images.top", phrase="not a video feature")  # 'all' hides no mistake
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        foreign,
+        "--out",
+        tmp_path / "x",
+        "--extra-camera",
+        "observation.images.top",
+        phrase="not a video feature",
+    )
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        foreign,
+        "--out",
+        tmp_path / "x",
+        "--extra-camera",
+        "observation.images.camera",
+        phrase="imported as frames already",
+    )
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        foreign,
+        "--out",
+        tmp_path / "x",
+        "--extra-camera",
+        "all",
+        "--extra-camera",
+        "observation.images.top",
+        phrase="not a video feature",
+    )  # 'all' hides no mistake
     assert not (tmp_path / "x").exists()
     # the one set is added to only by episodes with its streams (else fw data check calls the old ones bad)
     refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "one", phrase="the same streams")
 
     def damaged(name: str, info=None, episodes=None) -> Path:
         import pyarrow.parquet as pq
+
         copy = tmp_path / name
         shutil.copytree(tmp_path / "lr", copy)
         if info:
@@ -194,20 +263,37 @@ def test_a_second_camera_goes_to_lerobot_and_back_and_a_foreign_one_imports_when
     def two_names(doc):
         doc["features"]["observation.images.b"] = doc["features"]["observation.images.wrist"]
         doc["fw"]["cameras"] = {"observation.images.wrist": "frames.z", "observation.images.b": "frames.z"}
-    nulled = lambda t: t.set_column(t.column_names.index("videos/observation.images.wrist/chunk_index"),
-                                    "videos/observation.images.wrist/chunk_index", pa_nulls(len(t)))
+
+    nulled = lambda t: t.set_column(
+        t.column_names.index("videos/observation.images.wrist/chunk_index"),
+        "videos/observation.images.wrist/chunk_index",
+        pa_nulls(len(t)),
+    )
     dropped = lambda t: t.drop_columns([c for c in t.column_names if c.startswith("videos/observation.images.wrist/")])
-    for root, phrase in ((damaged("dup", info=two_names), "the one stream frames.z"),
-                         (damaged("null", episodes=nulled), "no videos/observation.images.wrist/chunk_index"),
-                         (damaged("nocols", episodes=dropped), "no videos/observation.images.wrist/chunk_index")):
+    for root, phrase in (
+        (damaged("dup", info=two_names), "the one stream frames.z"),
+        (damaged("null", episodes=nulled), "no videos/observation.images.wrist/chunk_index"),
+        (damaged("nocols", episodes=dropped), "no videos/observation.images.wrist/chunk_index"),
+    ):
         refused(fw, "data", "import", "lerobot", root, "--out", tmp_path / "x", phrase=phrase)
-    refused(fw, "data", "import", "lerobot", damaged("trav", info=rename), "--out", tmp_path / "x", "--extra-camera",
-            "all", phrase="outside the dataset")
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        damaged("trav", info=rename),
+        "--out",
+        tmp_path / "x",
+        "--extra-camera",
+        "all",
+        phrase="outside the dataset",
+    )
     assert not (tmp_path / "x").exists()
 
 
 def pa_nulls(n: int):
     import pyarrow as pa
+
     return pa.nulls(n, pa.int64())
 
 
@@ -215,9 +301,16 @@ def test_a_set_whose_only_camera_is_a_further_one_keeps_its_name_and_its_sound_i
     with DatasetWriter(tmp_path / "ds", "top", ["safe"], "safe") as w:
         for i in range(2):
             frames = [np.full((16, 16, 3), 30 * k, np.uint8) for k in range(6)]
-            w.add(Episode(f"e{i}", "safe", {
-                "frames.top": Stream("frames.top", np.arange(6) / 10, frames),
-                "audio": Stream.audio(0.2 * np.sin(np.arange(9600) / 5.0).astype(np.float32), 16000)}))
+            w.add(
+                Episode(
+                    f"e{i}",
+                    "safe",
+                    {
+                        "frames.top": Stream("frames.top", np.arange(6) / 10, frames),
+                        "audio": Stream.audio(0.2 * np.sin(np.arange(9600) / 5.0).astype(np.float32), 16000),
+                    },
+                )
+            )
     code, out, err = fw("data", "export", "lerobot", tmp_path / "ds", "--out", tmp_path / "lr")
     assert code == 0, err
     info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
@@ -233,8 +326,10 @@ def test_without_a_main_camera_the_export_clock_is_the_first_camera_by_name_in_w
 
     rate = {"frames.top": 10, "frames.side": 5}
     for order in (("frames.top", "frames.side"), ("frames.side", "frames.top")):  # an in-memory set keeps its order
-        streams = {n: Stream(n, np.arange(6) / rate[n], [np.full((16, 16, 3), 30 * k, np.uint8) for k in range(6)])
-                   for n in order}
+        streams = {
+            n: Stream(n, np.arange(6) / rate[n], [np.full((16, 16, 3), 30 * k, np.uint8) for k in range(6)])
+            for n in order
+        }
         streams["audio"] = Stream.audio(0.2 * np.sin(np.arange(9600) / 5.0).astype(np.float32), 16000)
         out = tmp_path / "-".join(order)
         export_lerobot(EpisodeSet("two", ["safe"], "safe", [Episode("e0", "safe", streams)], "f"), out)
@@ -246,16 +341,30 @@ def test_without_a_main_camera_the_export_clock_is_the_first_camera_by_name_in_w
 def test_lerobot_labels_from_a_column_a_task_or_a_csv(fw, tmp_path):
     src = robot_set(tmp_path / "ds")
     assert fw("data", "export", "lerobot", src, "--out", tmp_path / "lr", "--task", "stack")[0] == 0
-    code, _, err = fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "col",
-                      "--label-column", "annotation.label")
+    code, _, err = fw(
+        "data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "col", "--label-column", "annotation.label"
+    )
     assert code == 0, err
     got = [(e.label, e.onset) for e in open_dataset(tmp_path / "col").episodes]
     assert got[0] == ("safe", None) and got[1][0] == "DIS" and abs(got[1][1] - 0.62) < 1e-6  # frames at 0.02 + k / 10
     assert fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "task", "--label-from-task")[0] == 0
     assert {e.label for e in open_dataset(tmp_path / "task").episodes} == {"stack"}
     (tmp_path / "labels.csv").write_text("episode_index,label,onset\n0,OTA,0.3\n1,safe,\n2,FCA,\n")
-    assert fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "csv", "--labels",
-              tmp_path / "labels.csv", "--episodes", "0-1")[0] == 0
+    assert (
+        fw(
+            "data",
+            "import",
+            "lerobot",
+            tmp_path / "lr",
+            "--out",
+            tmp_path / "csv",
+            "--labels",
+            tmp_path / "labels.csv",
+            "--episodes",
+            "0-1",
+        )[0]
+        == 0
+    )
     assert [(e.label, e.onset) for e in open_dataset(tmp_path / "csv").episodes] == [("OTA", 0.3), ("safe", None)]
 
 
@@ -269,8 +378,17 @@ def test_the_gif_clip_survives_lerobot_and_back(fw, tmp_path):
 @pytest.mark.skipif(not LEROBOT_FIXTURE.is_dir(), reason="the LeRobot-written fixture is not in tests/data")
 def test_a_set_lerobot_wrote_imports(fw, tmp_path):
     info = json.loads((LEROBOT_FIXTURE / "meta" / "info.json").read_text())
-    code, out, err = fw("data", "import", "lerobot", LEROBOT_FIXTURE, "--out", tmp_path / "ds",
-                        "--stream", "observation.state=gripper", "--label-from-task")
+    code, out, err = fw(
+        "data",
+        "import",
+        "lerobot",
+        LEROBOT_FIXTURE,
+        "--out",
+        tmp_path / "ds",
+        "--stream",
+        "observation.state=gripper",
+        "--label-from-task",
+    )
     assert code == 0, err
     assert fw("data", "check", tmp_path / "ds")[0] == 0
     data = open_dataset(tmp_path / "ds")
@@ -282,14 +400,23 @@ def test_a_set_lerobot_wrote_imports(fw, tmp_path):
     for ep, want in zip(data.episodes, expected["episodes"]):
         assert ep.label == want["task"]
         assert np.allclose(ep.streams["gripper"].data, want["state"], atol=1e-6)
-        assert np.allclose(np.asarray(ep.streams["frames"].data[0], float).mean(axis=(0, 1)), want["first_frame_mean"],
-                           atol=6)
+        assert np.allclose(
+            np.asarray(ep.streams["frames"].data[0], float).mean(axis=(0, 1)), want["first_frame_mean"], atol=6
+        )
 
 
 def test_a_set_lerobot_wrote_without_videos_imports(fw, tmp_path):
     """LeRobot's use_videos=False: the frames are PNG bytes in the parquet rows."""
-    code, out, err = fw("data", "import", "lerobot", TESTS / "data" / "lerobot-v3-images", "--out", tmp_path / "ds",
-                        "--stream", "observation.state=gripper")
+    code, out, err = fw(
+        "data",
+        "import",
+        "lerobot",
+        TESTS / "data" / "lerobot-v3-images",
+        "--out",
+        tmp_path / "ds",
+        "--stream",
+        "observation.state=gripper",
+    )
     assert code == 0, err
     assert "every episode is 'unlabeled'" in err
     (ep,) = open_dataset(tmp_path / "ds").episodes
@@ -310,8 +437,10 @@ def test_hostile_lerobot_sets_fail_in_one_line_and_never_touch_out(fw, tmp_path)
     src = robot_set(tmp_path / "ds", n=2)
     assert fw("data", "export", "lerobot", src, "--out", tmp_path / "lr")[0] == 0
     # a set the user has, with the streams an import of these adds (and other ids)
-    assert fw("data", "export", "lerobot", robot_set(tmp_path / "ds2", n=2, prefix="other"), "--out",
-              tmp_path / "lr2")[0] == 0
+    assert (
+        fw("data", "export", "lerobot", robot_set(tmp_path / "ds2", n=2, prefix="other"), "--out", tmp_path / "lr2")[0]
+        == 0
+    )
     out = tmp_path / "out"
     assert fw("data", "import", "lerobot", tmp_path / "lr2", "--out", out)[0] == 0
     before = snapshot(out)
@@ -324,10 +453,24 @@ def test_hostile_lerobot_sets_fail_in_one_line_and_never_touch_out(fw, tmp_path)
 
     cases = [
         (broken("noinfo", lambda p: (p / "meta" / "info.json").unlink()), "has no meta/info.json"),
-        (broken("v21", lambda p: (p / "meta" / "info.json").write_text(json.dumps(
-            {**json.loads((p / "meta" / "info.json").read_text()), "codebase_version": "v2.1"}))), "convert_dataset_v21"),
-        (broken("cut", lambda p: (p / "data" / "chunk-000" / "file-001.parquet").write_bytes(
-            (p / "data" / "chunk-000" / "file-001.parquet").read_bytes()[:200])), "not a readable parquet file"),
+        (
+            broken(
+                "v21",
+                lambda p: (p / "meta" / "info.json").write_text(
+                    json.dumps({**json.loads((p / "meta" / "info.json").read_text()), "codebase_version": "v2.1"})
+                ),
+            ),
+            "convert_dataset_v21",
+        ),
+        (
+            broken(
+                "cut",
+                lambda p: (p / "data" / "chunk-000" / "file-001.parquet").write_bytes(
+                    (p / "data" / "chunk-000" / "file-001.parquet").read_bytes()[:200]
+                ),
+            ),
+            "not a readable parquet file",
+        ),
         (broken("noeps", lambda p: shutil.rmtree(p / "meta" / "episodes")), "no episodes table"),
         (broken("novideo", lambda p: shutil.rmtree(p / "videos")), "is missing"),
         (broken("badjson", lambda p: (p / "meta" / "info.json").write_text("{")), "not valid JSON"),
@@ -335,12 +478,31 @@ def test_hostile_lerobot_sets_fail_in_one_line_and_never_touch_out(fw, tmp_path)
     for root, phrase in cases:
         refused(fw, "data", "import", "lerobot", root, "--out", out, phrase=phrase)
         assert snapshot(out) == before, root.name
-    refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", out, "--camera", "observation.images.top",
-            phrase="not a video feature")
-    refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", out, "--label-column", "nope",
-            phrase="has no such feature")
-    refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", out, "--episodes", "7",
-            phrase="no episode 7")
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        tmp_path / "lr",
+        "--out",
+        out,
+        "--camera",
+        "observation.images.top",
+        phrase="not a video feature",
+    )
+    refused(
+        fw,
+        "data",
+        "import",
+        "lerobot",
+        tmp_path / "lr",
+        "--out",
+        out,
+        "--label-column",
+        "nope",
+        phrase="has no such feature",
+    )
+    refused(fw, "data", "import", "lerobot", tmp_path / "lr", "--out", out, "--episodes", "7", phrase="no episode 7")
     assert snapshot(out) == before
     refused(fw, "data", "export", "lerobot", src, "--out", out, phrase="not an empty folder")
     assert snapshot(out) == before
@@ -348,16 +510,39 @@ def test_hostile_lerobot_sets_fail_in_one_line_and_never_touch_out(fw, tmp_path)
     mixed = tmp_path / "mixed"
     with DatasetWriter(mixed, "mixed", ["safe"], "safe") as w:
         for i, size in enumerate((32, 16)):
-            w.add(Episode(f"e{i}", "safe", {"frames": Stream("frames", np.arange(3) / 10,
-                                                             [np.zeros((size, size, 3), np.uint8)] * 3)}))
-    refused(fw, "data", "export", "lerobot", mixed, "--out", tmp_path / "lr-mixed", phrase="a LeRobot feature has one shape")
+            w.add(
+                Episode(
+                    f"e{i}",
+                    "safe",
+                    {"frames": Stream("frames", np.arange(3) / 10, [np.zeros((size, size, 3), np.uint8)] * 3)},
+                )
+            )
+    refused(
+        fw, "data", "export", "lerobot", mixed, "--out", tmp_path / "lr-mixed", phrase="a LeRobot feature has one shape"
+    )
     assert not (tmp_path / "lr-mixed").exists() and not list(tmp_path.glob(".lr-mixed.tmp-*"))
 
 
 def test_a_simulated_set_exports(fw, tmp_path):
     pytest.importorskip("pybullet")
-    assert fw("data", "simulate", "--out", tmp_path / "sim", "--episodes", "2", "--seed", "5", "--image-size", "32",
-              "--classes", "safe", "DIS")[0] == 0
+    assert (
+        fw(
+            "data",
+            "simulate",
+            "--out",
+            tmp_path / "sim",
+            "--episodes",
+            "2",
+            "--seed",
+            "5",
+            "--image-size",
+            "32",
+            "--classes",
+            "safe",
+            "DIS",
+        )[0]
+        == 0
+    )
     code, _, err = fw("data", "export", "lerobot", tmp_path / "sim", "--out", tmp_path / "lr")
     assert code == 0, err
     assert fw("data", "import", "lerobot", tmp_path / "lr", "--out", tmp_path / "back")[0] == 0
@@ -369,8 +554,10 @@ def test_a_simulated_set_exports(fw, tmp_path):
 
 # ---- HDF5 -------------------------------------------------------------------------------------
 
+
 def robomimic_file(path: Path) -> Path:
     import h5py
+
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
@@ -409,14 +596,18 @@ def test_hdf5_robomimic_import(fw, tmp_path):
     assert code == 0, err
     assert fw("data", "check", tmp_path / "ds")[0] == 0
     data = open_dataset(tmp_path / "ds")
-    assert [(e.id, e.label, e.onset) for e in data.episodes] == [("demo_0", "safe", None), ("demo_1", "DIS", 0.2),
-                                                                 ("demo_2", "safe", None)]
+    assert [(e.id, e.label, e.onset) for e in data.episodes] == [
+        ("demo_0", "safe", None),
+        ("demo_1", "DIS", 0.2),
+        ("demo_2", "safe", None),
+    ]
     e = data.episodes[1]
     assert len(e.streams["frames"]) == 9 and np.asarray(e.streams["frames"].data[0]).shape == (12, 16, 3)
     assert np.allclose(e.streams["frames"].times, np.arange(9) / 20)
     assert e.streams["gripper"].columns == ["left", "right"] and e.streams["wrench"].columns[0] == "Fx"
     assert e.streams["action"].data.shape == (9, 7) and e.streams["audio"].rate == 16000
     import h5py
+
     with h5py.File(h5) as f:
         assert np.allclose(e.streams["gripper"].data, f["data/demo_1/obs/robot0_gripper_qpos"][()])
 
@@ -436,16 +627,38 @@ def test_hdf5_mistakes_are_one_line(fw, tmp_path):
     ]
     for text, phrase in cases:
         (tmp_path / "map.yaml").write_text(text)
-        refused(fw, "data", "import", "hdf5", h5, "--map", tmp_path / "map.yaml", "--out", out, phrase=phrase,
-                mistakes=2 if "unknown field" in phrase else 1)  # the misspelt key, and the one then missing
+        refused(
+            fw,
+            "data",
+            "import",
+            "hdf5",
+            h5,
+            "--map",
+            tmp_path / "map.yaml",
+            "--out",
+            out,
+            phrase=phrase,
+            mistakes=2 if "unknown field" in phrase else 1,
+        )  # the misspelt key, and the one then missing
     (tmp_path / "map.yaml").write_text(MAP)
     (tmp_path / "bad.h5").write_bytes(b"\x89HDF\r\n\x1a\n garbage")
-    refused(fw, "data", "import", "hdf5", tmp_path / "bad.h5", "--map", tmp_path / "map.yaml", "--out", out,
-            phrase="not a readable HDF5 file")
+    refused(
+        fw,
+        "data",
+        "import",
+        "hdf5",
+        tmp_path / "bad.h5",
+        "--map",
+        tmp_path / "map.yaml",
+        "--out",
+        out,
+        phrase="not a readable HDF5 file",
+    )
     assert snapshot(out) == before
 
 
 # ---- looking at episodes of any data set plugin -------------------------------------------------
+
 
 def test_show_and_info_work_on_dataset_plugins(fw, tmp_path):
     code, out, err = fw("data", "info", "uci-robot-failures", "--param", f"root={UCI}", "--json")
@@ -455,9 +668,12 @@ def test_show_and_info_work_on_dataset_plugins(fw, tmp_path):
     code, out, err = fw("data", "show", ROOT / "studies" / "uci_base.yaml", "lp1-003", "--out", tmp_path / "uci.png")
     assert code == 0, err
     from PIL import Image
+
     with Image.open(tmp_path / "uci.png") as img:
         assert img.size[0] > 800 and img.size[1] > 250
-    refused(fw, "data", "show", "uci-robot-failures", "lp1-999", "--param", f"root={UCI}", phrase="no episode 'lp1-999'")
+    refused(
+        fw, "data", "show", "uci-robot-failures", "lp1-999", "--param", f"root={UCI}", phrase="no episode 'lp1-999'"
+    )
     refused(fw, "data", "info", "uci-robot-failures", "--param", "problems=[lp9]", phrase="unknown problem")
     refused(fw, "data", "info", "no-such-source", phrase="neither a data set folder")
 
@@ -469,6 +685,7 @@ def test_show_rerun_writes_a_recording(fw, tmp_path):
     assert code == 0, err
     assert (tmp_path / "run0.rrd").stat().st_size > 1000
     from rerun.chunk import RrdReader
+
     paths = {str(chunk.entity_path) for chunk in RrdReader(tmp_path / "run0.rrd").stream()}
     assert {"/frames", "/gripper/width", "/wrench/Fx", "/audio/rms", "/symbols"} <= paths, paths
 
@@ -517,6 +734,7 @@ def fw_register(registry):
 
 def test_a_third_party_adds_a_format_the_same_way(tmp_path):
     from conftest import fw_subprocess, install_fake_distribution
+
     pkg = tmp_path / "src" / "fw_npz"
     pkg.mkdir(parents=True)
     (pkg / "__init__.py").write_text(THIRD_PARTY)
@@ -525,8 +743,9 @@ def test_a_third_party_adds_a_format_the_same_way(tmp_path):
     src = write_dataset(tmp_path / "ds", n=2, frames=False)
     result = fw_subprocess("data", "export", "npz", src, "--out", tmp_path / "npz", env=env)
     assert result.returncode == 0 and "note: only the gripper stream" in result.stderr, result.stderr
-    result = fw_subprocess("data", "import", "npz", *sorted((tmp_path / "npz").glob("*.npz")), "--out",
-                           tmp_path / "back", env=env)
+    result = fw_subprocess(
+        "data", "import", "npz", *sorted((tmp_path / "npz").glob("*.npz")), "--out", tmp_path / "back", env=env
+    )
     assert result.returncode == 0, result.stderr
     assert [e.label for e in open_dataset(tmp_path / "back").episodes] == [e.label for e in open_dataset(src).episodes]
     result = fw_subprocess("plugins", "--check", "npz", env=env)

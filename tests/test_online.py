@@ -1,4 +1,5 @@
 """Online identification: sources, incremental inference equal to offline at the end, detection and onset."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -41,8 +42,9 @@ def test_a_conv_max_stack_online_equals_the_prefix_at_every_tick(layers):
     class Stack(torch.nn.Module):
         def __init__(self):
             super().__init__()
-            self.convs = torch.nn.ModuleList(torch.nn.Conv1d(3 if i == 0 else 4, 4, k, stride=s, padding=p)
-                                             for i, (k, s, p) in enumerate(layers))
+            self.convs = torch.nn.ModuleList(
+                torch.nn.Conv1d(3 if i == 0 else 4, 4, k, stride=s, padding=p) for i, (k, s, p) in enumerate(layers)
+            )
 
         def time_layers(self):
             return layers
@@ -63,10 +65,11 @@ def test_a_conv_max_stack_online_equals_the_prefix_at_every_tick(layers):
     t, rng = 15, np.random.default_rng(0)
     while t < len(x):
         n = int(rng.integers(1, 6))
-        out = stepper.push(x[t:t + n])
+        out = stepper.push(x[t : t + n])
         t = min(len(x), t + n)
-        np.testing.assert_allclose(out.detach().numpy(), m.feature_map(x[None, :t]).amax(dim=2)[0].detach().numpy(),
-                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            out.detach().numpy(), m.feature_map(x[None, :t]).amax(dim=2)[0].detach().numpy(), rtol=1e-5, atol=1e-6
+        )
     assert len(stepper.buffer) < 40  # only a tail is kept
 
 
@@ -94,12 +97,20 @@ def _online(pipe, ep, **kw):
     return run_online(pipe, live, OnlineSettings(tick=0.1, threshold=0.8, persistence=2), stop_at_detection=False, **kw)
 
 
-STEP_HEADS = [{"lstm": {"hidden": 16, "layers": 2}}, {"gru": {"hidden": 16, "layers": 1}}, {"rnn": {"hidden": 16, "layers": 1}},
-              {"transformer": {"layers": 1, "heads": 2, "d_model": 16, "dropout": 0.0}},
-              {"lstm": {"hidden": 16, "layers": 1, "attention": True}}, "hmm", {"crf": {"max_iterations": 30}}]
+STEP_HEADS = [
+    {"lstm": {"hidden": 16, "layers": 2}},
+    {"gru": {"hidden": 16, "layers": 1}},
+    {"rnn": {"hidden": 16, "layers": 1}},
+    {"transformer": {"layers": 1, "heads": 2, "d_model": 16, "dropout": 0.0}},
+    {"lstm": {"hidden": 16, "layers": 1, "attention": True}},
+    "hmm",
+    {"crf": {"max_iterations": 30}},
+]
 
 
-@pytest.mark.parametrize("head", STEP_HEADS, ids=lambda h: h if isinstance(h, str) else next(iter(h)) + str(len(h[next(iter(h))])))
+@pytest.mark.parametrize(
+    "head", STEP_HEADS, ids=lambda h: h if isinstance(h, str) else next(iter(h)) + str(len(h[next(iter(h))]))
+)
 def test_per_step_heads_online_agree_with_offline_at_the_end(saif_set, head):
     raw = saif_study(saif_set, head)
     raw["train"].update(epochs=15, threads=1)
@@ -116,21 +127,36 @@ def test_per_step_heads_online_agree_with_offline_at_the_end(saif_set, head):
 
 
 def _clue_like(root, vision: list, head: dict | None = None) -> dict:
-    return {"name": "clue-online", "data": {"source": "episodes", "params": {"path": str(root)}},
-            "streams": {"vision": {"modality": "frames", "encoders": vision},
-                        "audio": {"modality": "audio", "encoders": [{"mfcc": {"hop_ms": 32}},
-                                                                    {"mfcc-cnn": {"channels": [4, 4], "stride": [2, 1]}}]},
-                        "gripper": {"modality": "gripper", "encoders": [{"channels": {"names": ["opening", "force"]}},
-                                                                        "standardize", {"gripper-cnn": {"out": 8}}]}},
-            "fusion": "late-concat", "head": head or {"mlp": {"hidden": [8]}}, "decision": "episode",
-            "train": {"epochs": 3, "batch_size": 4, "val_fraction": 0.0, "threads": 1, "progress": False}}
+    return {
+        "name": "clue-online",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {
+            "vision": {"modality": "frames", "encoders": vision},
+            "audio": {
+                "modality": "audio",
+                "encoders": [{"mfcc": {"hop_ms": 32}}, {"mfcc-cnn": {"channels": [4, 4], "stride": [2, 1]}}],
+            },
+            "gripper": {
+                "modality": "gripper",
+                "encoders": [{"channels": {"names": ["opening", "force"]}}, "standardize", {"gripper-cnn": {"out": 8}}],
+            },
+        },
+        "fusion": "late-concat",
+        "head": head or {"mlp": {"hidden": [8]}},
+        "decision": "episode",
+        "train": {"epochs": 3, "batch_size": 4, "val_fraction": 0.0, "threads": 1, "progress": False},
+    }
 
 
-@pytest.mark.parametrize("vision", [
-    [{"frame-pixels": {"size": 6}}, "standardize", {"lstm": {"hidden": 8, "layers": 1, "attention": True}}],
-    [{"efficientnet-lite0": {"weights": "none", "image_size": 32, "fps": 2}}, {"gru": {"hidden": 8, "layers": 1}}],
-    [{"frame-pixels": {"size": 6}}, {"transformer": {"layers": 1, "heads": 2, "d_model": 8}}],
-], ids=["pixels-lstm-attention", "cnn-gru", "pixels-transformer"])
+@pytest.mark.parametrize(
+    "vision",
+    [
+        [{"frame-pixels": {"size": 6}}, "standardize", {"lstm": {"hidden": 8, "layers": 1, "attention": True}}],
+        [{"efficientnet-lite0": {"weights": "none", "image_size": 32, "fps": 2}}, {"gru": {"hidden": 8, "layers": 1}}],
+        [{"frame-pixels": {"size": 6}}, {"transformer": {"layers": 1, "heads": 2, "d_model": 8}}],
+    ],
+    ids=["pixels-lstm-attention", "cnn-gru", "pixels-transformer"],
+)
 def test_episode_heads_online_agree_with_offline_at_the_end(tmp_path, vision):
     root = write_dataset(tmp_path / "set", n=8)
     pipe, test = _trained(_clue_like(root, vision), root)
@@ -144,16 +170,22 @@ def test_episode_heads_online_agree_with_offline_at_the_end(tmp_path, vision):
 
 def test_a_frame_cnn_runs_off_the_tick_with_its_stated_lag_and_the_same_end(tmp_path):
     root = write_dataset(tmp_path / "set", n=8)
-    raw = _clue_like(root, [{"efficientnet-lite0": {"weights": "none", "image_size": 32, "fps": 2}},
-                            {"gru": {"hidden": 8, "layers": 1}}])
+    raw = _clue_like(
+        root,
+        [{"efficientnet-lite0": {"weights": "none", "image_size": 32, "fps": 2}}, {"gru": {"hidden": 8, "layers": 1}}],
+    )
     raw["streams"] = {"vision": raw["streams"]["vision"]}
     pipe, _ = _trained(raw, root)
     ep = open_dataset(root).episodes[0]
 
     def watch(lag, wait=True):
         live = LiveEpisode(ep.id, episode_messages(ep), label=ep.label, onset=ep.onset)
-        return run_online(pipe, live, OnlineSettings(tick=0.1, threshold=0.8, persistence=2, background_lag=lag,
-                                                     background_wait=wait), stop_at_detection=False)
+        return run_online(
+            pipe,
+            live,
+            OnlineSettings(tick=0.1, threshold=0.8, persistence=2, background_lag=lag, background_wait=wait),
+            stop_at_detection=False,
+        )
 
     inline, off, again = watch(0.0), watch(0.3), watch(0.3)
     assert inline["summary"]["background"] == [] and off["summary"]["background"] == ["vision"]
@@ -175,8 +207,12 @@ def test_a_frame_cnn_runs_off_the_tick_with_its_stated_lag_and_the_same_end(tmp_
 @pytest.mark.parametrize("head,encoders", [("logreg", ["standardize", "pool"]), ({"minirocket": {"kernels": 84}}, [])])
 def test_fit_episode_heads_online_agree_with_offline(tmp_path, head, encoders):
     root = write_dataset(tmp_path / "set", n=9, frames=False)
-    raw = {"name": "fit-online", "data": {"source": "episodes", "params": {"path": str(root)}},
-           "streams": {"gripper": {"modality": "gripper", "encoders": encoders}}, "head": head}
+    raw = {
+        "name": "fit-online",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {"gripper": {"modality": "gripper", "encoders": encoders}},
+        "head": head,
+    }
     pipe, _ = _trained(raw, root)
     for ep in open_dataset(root).episodes[:3]:
         (offline,) = pipe.predict([ep])
@@ -186,6 +222,7 @@ def test_fit_episode_heads_online_agree_with_offline(tmp_path, head, encoders):
 
 def test_detection_needs_the_threshold_on_consecutive_ticks():
     from fw.plugins.detectors.rule import ProbabilityRule, RuleConfig
+
     rule = ProbabilityRule(RuleConfig(threshold=0.8, persistence=3))
     rule.bind(["safe", "DIS"], "safe")
     stepper = rule.online()
@@ -222,8 +259,19 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
     model = pipe.save(tmp_path / "model")
     ep = next(e for e in test if e.label == "DIS")
     folder = saif_set / "episodes" / ep.id
-    code, out, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "mon", "--speed", "max",
-                        "--persistence", "2")
+    code, out, err = fw(
+        "monitor",
+        model,
+        "--source",
+        "replay",
+        folder,
+        "--out",
+        tmp_path / "mon",
+        "--speed",
+        "max",
+        "--persistence",
+        "2",
+    )
     assert code == 0, err
     rows = [json.loads(line) for line in (tmp_path / "mon" / f"{ep.id}.jsonl").read_text().splitlines()]
     assert rows and all({"t", "probs", "detected", "class"} <= set(r) for r in rows)
@@ -242,17 +290,32 @@ def test_fw_monitor_replays_an_episode_and_writes_log_summary_and_picture(saif_s
         assert "invalid choice: 'ceiling' (choose from 'head', 'workspace')" in capsys.readouterr().err
     # the live view in rerun: a recording file (rerun-sdk is optional: without it, one clear line)
     rrd = tmp_path / "view" / "watch.rrd"
-    code, out, err = fw("monitor", model, "--source", "replay", folder, "--out", tmp_path / "mon2", "--speed", "max",
-                        "--persistence", "2", "--rerun", rrd)
+    code, out, err = fw(
+        "monitor",
+        model,
+        "--source",
+        "replay",
+        folder,
+        "--out",
+        tmp_path / "mon2",
+        "--speed",
+        "max",
+        "--persistence",
+        "2",
+        "--rerun",
+        rrd,
+    )
     if importlib.util.find_spec("rerun") is None:
         assert code == 3 and "needs the package rerun-sdk" in err
     else:
         assert code == 0, err
         import subprocess
         import sys
+
         cli = Path(sys.executable).parent / "rerun"
-        shown = subprocess.run([str(cli), "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True,
-                               timeout=120)
+        shown = subprocess.run(
+            [str(cli), "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True, timeout=120
+        )
         assert shown.returncode == 0, shown.stderr
         assert "/probability/DIS" in shown.stdout and "/events" in shown.stdout
 
@@ -264,6 +327,7 @@ def test_the_live_view_shows_each_camera_as_its_own_image(tmp_path):
 
     from fw.framework.liveview import RerunView
     from fw.framework.messages import Message
+
     rrd = tmp_path / "two.rrd"
     view = RerunView(str(rrd), "ep", ["safe", "DIS"], 0.5)
     for k in range(3):
@@ -271,14 +335,19 @@ def test_the_live_view_shows_each_camera_as_its_own_image(tmp_path):
         view.message(Message(0.1 * k, "frames.wrist", np.full((6, 6, 3), 50 * k, np.uint8)))
         view.message(Message(0.1 * k, "gripper", np.zeros(2)))
     view.close({"detected_at": None})
-    shown = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "print", "--verbose", str(rrd)],
-                           capture_output=True, text=True, timeout=120)
+    shown = subprocess.run(
+        [str(Path(sys.executable).parent / "rerun"), "rrd", "print", "--verbose", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert shown.returncode == 0, shown.stderr
     assert "/camera_wrist" in shown.stdout and "/camera" in shown.stdout.replace("/camera_wrist", "")
 
 
 def test_a_study_reports_delay_false_alarms_onset_error_and_earliness(saif_set, tmp_path):
     from fw.framework.runner import run
+
     raw = saif_study(saif_set, {"gru": {"hidden": 16, "layers": 1}})
     raw["train"].update(epochs=40, threads=1)
     raw["evaluate"] = {"online": {"persistence": 2, "after_onset": [0.0, 0.5, 1.0]}}
@@ -312,7 +381,9 @@ def test_training_on_random_prefixes_labels_the_part_before_the_onset_safe(saif_
     for cut in out[4:]:
         whole = next(e for e in data.episodes if cut.id.startswith(e.id + "@"))
         end = float(cut.id.split("@")[1])
-        assert all(s.times[-1] <= end + 1e-9 or len(s.times) == 1 for s in cut.streams.values() if s.modality != "audio")
+        assert all(
+            s.times[-1] <= end + 1e-9 or len(s.times) == 1 for s in cut.streams.values() if s.modality != "audio"
+        )
         assert cut.label == (whole.label if whole.onset is None or end >= whole.onset else "safe")
     assert [c.id for c in out[4:]] == [c.id for c in pipe.with_prefixes(data.episodes[:4])[4:]]
 
@@ -333,6 +404,7 @@ def test_a_rosbag_source_gives_the_bags_messages_in_time_order_to_fw_monitor(fw,
     from test_import import recording, write_bag, write_map
     from fw.framework.episodes import Episode, Stream
     from fw.framework.registry import load_registry
+
     rec = recording(np.random.default_rng(3))
     bag = write_bag(tmp_path / "run07.bag", 1, rec)
     bag_map = write_map(tmp_path)
@@ -351,29 +423,63 @@ def test_a_rosbag_source_gives_the_bags_messages_in_time_order_to_fw_monitor(fw,
         for i in range(8):
             label = ["safe", "DIS"][i % 2]
             values = rng.normal(size=(40, 6)) + (2.0 if label == "DIS" else 0.0)
-            w.add(Episode(f"e{i}", label, {"wrench": Stream("wrench", np.arange(40) * 0.01, values,
-                                                             columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"])}))
-    raw = {"name": "ft", "data": {"source": "episodes", "params": {"path": str(tmp_path / "ft")}},
-           "streams": {"ft": {"modality": "wrench", "encoders": ["pool"]}}, "head": "logreg"}
+            w.add(
+                Episode(
+                    f"e{i}",
+                    label,
+                    {
+                        "wrench": Stream(
+                            "wrench", np.arange(40) * 0.01, values, columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
+                        )
+                    },
+                )
+            )
+    raw = {
+        "name": "ft",
+        "data": {"source": "episodes", "params": {"path": str(tmp_path / "ft")}},
+        "streams": {"ft": {"modality": "wrench", "encoders": ["pool"]}},
+        "head": "logreg",
+    }
     pipe, _ = _trained(raw, tmp_path / "ft")
     model = pipe.save(tmp_path / "model")
-    code, out, err = fw("monitor", model, "--source", "rosbag", bag, "--map", bag_map, "--out", tmp_path / "mon",
-                        "--speed", "max", "--tick", "0.05")
+    code, out, err = fw(
+        "monitor",
+        model,
+        "--source",
+        "rosbag",
+        bag,
+        "--map",
+        bag_map,
+        "--out",
+        tmp_path / "mon",
+        "--speed",
+        "max",
+        "--tick",
+        "0.05",
+    )
     assert code == 0, err
     rows = [json.loads(line) for line in (tmp_path / "mon" / "run07.jsonl").read_text().splitlines()]
     assert len(rows) >= 5 and all("probs" in r for r in rows)
 
 
-@pytest.mark.parametrize("seed,label,first_fails,camera,extra", [
-    (4, "DIS", False, None, {}), (1, "OTA", True, None, {}), (4, "DIS", False, "workspace", {}),
-    (4, "DIS", False, None, {"workspace": 24})])  # a second camera, as the model's training set had
-def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_and_class(seed, label, first_fails,
-                                                                                        camera, extra, monkeypatch):
+@pytest.mark.parametrize(
+    "seed,label,first_fails,camera,extra",
+    [
+        (4, "DIS", False, None, {}),
+        (1, "OTA", True, None, {}),
+        (4, "DIS", False, "workspace", {}),
+        (4, "DIS", False, None, {"workspace": 24}),
+    ],
+)  # a second camera, as the model's training set had
+def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_and_class(
+    seed, label, first_fails, camera, extra, monkeypatch
+):
     from dataclasses import replace
 
     from fw.framework.registry import load_registry
     from fw.plugins.datasets import sim
     from fw.plugins.datasets.sim import tasks
+
     made = []  # the rehearsal is the simulator's own attempt loop: what it made is the offline episode
     real = sim.simulate_episode
     configs = []
@@ -386,10 +492,13 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
             calls.append(1)
             outcome = act(world, rng, intent)
             return replace(outcome, label="safe", onset=None) if len(calls) == 1 else outcome
+
         monkeypatch.setitem(tasks.TASKS, task, once_wrong)
     params = {"seed": seed, "label": label, "image_size": 32, **({"camera": camera} if camera else {})}
-    hints = {"classes": ["safe", "DIS", "OTA"],
-             **({"data": {"source": "sim-tabletop", "params": {"extra_cameras": extra}}} if extra else {})}
+    hints = {
+        "classes": ["safe", "DIS", "OTA"],
+        **({"data": {"source": "sim-tabletop", "params": {"extra_cameras": extra}}} if extra else {}),
+    }
     live = load_registry().build("source", "sim", params).open(hints)
     msgs = list(live.messages)
     ((offline, info),) = made
@@ -398,16 +507,22 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
     assert live.meta["attempt"] == info["attempts"] - 1
     assert live.label == offline.label == label and live.onset == pytest.approx(offline.onset)
     assert [m.t for m in msgs] == sorted(m.t for m in msgs)
-    assert {m.modality for m in msgs} == set(offline.streams) == {"frames", "audio", "gripper", "symbols",
-                                                                  *(f"frames.{c}" for c in extra)}
+    assert (
+        {m.modality for m in msgs}
+        == set(offline.streams)
+        == {"frames", "audio", "gripper", "symbols", *(f"frames.{c}" for c in extra)}
+    )
     for modality in ("frames", "gripper", "symbols", *(f"frames.{c}" for c in extra)):
         got = [m for m in msgs if m.modality == modality]
         want = offline.streams[modality]
         np.testing.assert_allclose([m.t for m in got], want.times)
     for modality in ("frames", *(f"frames.{c}" for c in extra)):
-        np.testing.assert_array_equal(np.stack([m.data for m in msgs if m.modality == modality]), np.stack(list(
-            offline.streams[modality].data)))
-    np.testing.assert_allclose(np.stack([m.data for m in msgs if m.modality == "gripper"]), offline.streams["gripper"].data)
+        np.testing.assert_array_equal(
+            np.stack([m.data for m in msgs if m.modality == modality]), np.stack(list(offline.streams[modality].data))
+        )
+    np.testing.assert_allclose(
+        np.stack([m.data for m in msgs if m.modality == "gripper"]), offline.streams["gripper"].data
+    )
     assert [m.data for m in msgs if m.modality == "symbols"] == list(offline.streams["symbols"].data)
     audio = np.concatenate([m.data for m in msgs if m.modality == "audio"])
     want = np.asarray(offline.streams["audio"].data)
@@ -419,6 +534,7 @@ def test_the_live_sim_acts_out_the_episode_fw_data_simulate_gives_for_its_seed_a
 def test_the_live_sim_refuses_a_model_that_reads_what_it_does_not_record():
     from fw.framework.errors import DataError
     from fw.framework.registry import load_registry
+
     two = {"data": {"source": "sim-tabletop", "params": {"extra_cameras": {"workspace": 24}}}}
     sim = load_registry().build("source", "sim", {"seed": 4, "image_size": 16})
     assert sim.sim_config({**two, "modalities": ["frames", "frames.workspace"]}).extra_cameras == {"workspace": 24}
@@ -431,6 +547,7 @@ def test_the_live_sim_refuses_a_model_that_reads_what_it_does_not_record():
 def test_the_live_sim_with_a_named_attempt_needs_no_rehearsal(monkeypatch):
     from fw.framework.registry import load_registry
     from fw.plugins.datasets import sim
+
     monkeypatch.setattr(sim, "simulate_episode", lambda *a: pytest.fail("rehearsed"))
     source = load_registry().build("source", "sim", {"seed": 4, "label": "DIS", "image_size": 16, "attempt": 0})
     live = source.open({"classes": ["safe", "DIS"]})

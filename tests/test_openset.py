@@ -1,5 +1,6 @@
 """Unknown anomalies: the scores, the hold-out protocol (one set and leave-one-class-out), fw run's known-vs-unknown
 metrics and fw predict's "unknown anomaly"; and the multi-label metrics of simultaneous anomalies."""
+
 from __future__ import annotations
 
 import json
@@ -88,8 +89,10 @@ def test_leave_one_class_out_holds_out_every_anomaly_class_in_turn():
     assert [s.unknown for s in out] == [(c,) for c in "ABC" for _ in (0, 1)]
 
 
-@pytest.mark.parametrize("unknown, message", [
-    (["safe"], "is the safe class"), (["Z"], "has no class Z"), (["A", "B", "C"], "fewer than two known classes")])
+@pytest.mark.parametrize(
+    "unknown, message",
+    [(["safe"], "is the safe class"), (["Z"], "has no class Z"), (["A", "B", "C"], "fewer than two known classes")],
+)
 def test_a_hold_out_the_data_cannot_give_is_refused(unknown, message):
     with pytest.raises(FwError, match=message):
         splits(ProtocolSpec(unknown=unknown), LABELS, None, "safe")
@@ -103,24 +106,40 @@ def _write_set(folder, n=10, seed=0):
         for c, m in shift.items():
             for i in range(n):
                 t = np.arange(15) * 0.1
-                w.add(Episode(f"{c}{i}", c, {"wrench": Stream("wrench", t, rng.normal(m, 1.0, (15, 6)),
-                                                              columns=list("abcdef"))}, onset=0.0, group=f"{c}{i}"))
+                w.add(
+                    Episode(
+                        f"{c}{i}",
+                        c,
+                        {"wrench": Stream("wrench", t, rng.normal(m, 1.0, (15, 6)), columns=list("abcdef"))},
+                        onset=0.0,
+                        group=f"{c}{i}",
+                    )
+                )
     return folder
 
 
 def _study(folder, **protocol):
-    return study_from_dict({
-        "name": "toy-unknown", "data": {"source": "episodes", "params": {"path": str(folder)}},
-        "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}}, "head": "logreg",
-        "protocol": {"seeds": 2, "test_size": 0.3, "groups": "off", **protocol}})
+    return study_from_dict(
+        {
+            "name": "toy-unknown",
+            "data": {"source": "episodes", "params": {"path": str(folder)}},
+            "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}},
+            "head": "logreg",
+            "protocol": {"seeds": 2, "test_size": 0.3, "groups": "off", **protocol},
+        }
+    )
 
 
 def test_run_reports_known_vs_unknown_and_identification_on_the_known_classes(tmp_path):
     from fw.framework.runner import run
     from rich.console import Console
+
     data = _write_set(tmp_path / "toy")
-    result = run(_study(data, unknown="leave-one-class-out", unknown_score="mahalanobis"),
-                 tracking_uri=f"sqlite:///{tmp_path / 'm.db'}", console=Console(quiet=True))
+    result = run(
+        _study(data, unknown="leave-one-class-out", unknown_score="mahalanobis"),
+        tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
+        console=Console(quiet=True),
+    )
     assert len(result.per_split) == 6  # 2 seeds x 3 anomaly classes
     table = result.extras["unknown"]["per_held_out"]
     assert list(table) == ["A", "B", "C"]
@@ -140,6 +159,7 @@ def test_predict_says_unknown_anomaly_above_the_training_threshold(tmp_path, fw)
     from fw.framework.pipeline import Pipeline
     from fw.framework.compose import compose
     from fw.framework.dataformat import open_dataset
+
     data = _write_set(tmp_path / "toy")
     study = _study(data, unknown=["C"], unknown_score="mahalanobis")
     eps = open_dataset(data)
@@ -184,9 +204,16 @@ def _write_multi(folder, n=12, seed=0):
                 x[:, 0] += a
                 x[:, 1] += b
                 labels = kind.split("+") if "+" in kind else None
-                w.add(Episode(f"{kind.replace('+', '_')}{i}", kind.split("+")[0],
-                              {"wrench": Stream("wrench", np.arange(12) * 0.1, x, columns=list("abcd"))},
-                              onset=0.0, group=f"{kind}{i}", labels=labels))
+                w.add(
+                    Episode(
+                        f"{kind.replace('+', '_')}{i}",
+                        kind.split("+")[0],
+                        {"wrench": Stream("wrench", np.arange(12) * 0.1, x, columns=list("abcd"))},
+                        onset=0.0,
+                        group=f"{kind}{i}",
+                        labels=labels,
+                    )
+                )
     return folder
 
 
@@ -194,12 +221,19 @@ def _write_multi(folder, n=12, seed=0):
 def test_multi_label_heads_decide_sets_and_report_subset_accuracy_and_hamming_loss(tmp_path, mode):
     from fw.framework.runner import run
     from rich.console import Console
+
     data = _write_multi(tmp_path / "toy")
-    study = study_from_dict({
-        "name": f"toy-multi-{mode}", "data": {"source": "episodes", "params": {"path": str(data)}},
-        "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}}, "head": {"mlp": {"hidden": [16]}},
-        "multi_label": {"mode": mode}, "train": {"epochs": 150, "lr": 0.01, "val_fraction": 0.0, "threads": 1},
-        "protocol": {"seeds": 1, "test_size": 0.34, "groups": "off"}})
+    study = study_from_dict(
+        {
+            "name": f"toy-multi-{mode}",
+            "data": {"source": "episodes", "params": {"path": str(data)}},
+            "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}},
+            "head": {"mlp": {"hidden": [16]}},
+            "multi_label": {"mode": mode},
+            "train": {"epochs": 150, "lr": 0.01, "val_fraction": 0.0, "threads": 1},
+            "protocol": {"seeds": 1, "test_size": 0.34, "groups": "off"},
+        }
+    )
     result = run(study, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}", console=Console(quiet=True))
     multi = result.extras["multi_label"]
     assert set(multi["per_class"]) == {"safe", "A", "B"}
@@ -212,25 +246,44 @@ def test_multi_label_heads_decide_sets_and_report_subset_accuracy_and_hamming_lo
 def test_episode_labels_round_trip_and_a_multi_label_fit_head_is_refused(tmp_path):
     from fw.framework.compose import compose
     from fw.framework.dataformat import open_dataset
+
     data = _write_multi(tmp_path / "toy", n=2)
     eps = {e.id: e for e in open_dataset(data).episodes}
     assert eps["A_B0"].label_set == ["A", "B"] and eps["A0"].label_set == ["A"] and eps["A0"].labels is None
     with pytest.raises(FwError, match="multi_label"):
-        compose(study_from_dict({"name": "x", "data": {"source": "episodes", "params": {"path": str(data)}},
-                                 "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}},
-                                 "head": "logreg", "multi_label": {"mode": "scores"}}))
+        compose(
+            study_from_dict(
+                {
+                    "name": "x",
+                    "data": {"source": "episodes", "params": {"path": str(data)}},
+                    "streams": {"wrench": {"modality": "wrench", "encoders": ["pool"]}},
+                    "head": "logreg",
+                    "multi_label": {"mode": "scores"},
+                }
+            )
+        )
 
 
 def test_monitor_gives_the_unknown_anomaly_verdict_of_the_decided_tick(tmp_path, fw):
     from fw.framework.compose import compose
     from fw.framework.dataformat import open_dataset
     from fw.framework.pipeline import Pipeline
+
     data = _write_set(tmp_path / "toy")
     pipe = Pipeline(compose(_study(data, unknown=["C"])), ["safe", "A", "B"], "safe")
     pipe.fit([e for e in open_dataset(data).episodes if e.label != "C"])
     pipe.save(tmp_path / "model")
-    code, out, err = fw("monitor", tmp_path / "model", "--source", "replay", data / "episodes" / "C3",
-                        "--out", tmp_path / "mon", "--speed", "max")
+    code, out, err = fw(
+        "monitor",
+        tmp_path / "model",
+        "--source",
+        "replay",
+        data / "episodes" / "C3",
+        "--out",
+        tmp_path / "mon",
+        "--speed",
+        "max",
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "mon" / "C3.summary.json").read_text())
     u = summary["unknown"]
@@ -242,8 +295,16 @@ def test_monitor_gives_the_unknown_anomaly_verdict_of_the_decided_tick(tmp_path,
 def test_the_simulator_puts_two_anomalies_in_one_episode_and_labels_it_with_both(tmp_path):
     from fw.framework.dataformat import open_dataset
     from fw.plugins.datasets.sim import SimConfig, generate, intents
-    config = SimConfig(episodes=1, classes=["safe", "DIS", "FCA"], image_size=16, audio_rate=8000, attempts=3,
-                       combined=["FCA+DIS"], combined_episodes=1)
+
+    config = SimConfig(
+        episodes=1,
+        classes=["safe", "DIS", "FCA"],
+        image_size=16,
+        audio_rate=8000,
+        attempts=3,
+        combined=["FCA+DIS"],
+        combined_episodes=1,
+    )
     assert config.combined == ["DIS+FCA"] and intents(config) == ["safe", "DIS+FCA"]
     data = open_dataset(generate(tmp_path / "set", config, progress=False))
     ep = data.episodes[1]
@@ -254,10 +315,23 @@ def test_the_simulator_puts_two_anomalies_in_one_episode_and_labels_it_with_both
     # a set without simultaneous anomalies keeps the key it had before the option existed
     import hashlib
     from fw.plugins.datasets.sim import VERSION
+
     plain = SimConfig(episodes=1, classes=["safe", "DIS", "SPC"])
-    before = plain.model_dump(exclude={"workers", "combined", "combined_episodes", "interpreter", "interpreter_noise",
-                                       "camera", "extra_cameras", "difficulty"})
-    assert plain.content_key() == hashlib.sha256(json.dumps([VERSION, before], sort_keys=True).encode()).hexdigest()[:16]
+    before = plain.model_dump(
+        exclude={
+            "workers",
+            "combined",
+            "combined_episodes",
+            "interpreter",
+            "interpreter_noise",
+            "camera",
+            "extra_cameras",
+            "difficulty",
+        }
+    )
+    assert (
+        plain.content_key() == hashlib.sha256(json.dumps([VERSION, before], sort_keys=True).encode()).hexdigest()[:16]
+    )
     assert plain.content_key() != config.content_key()
     for bad in (["DIS+LOC"], ["SPC+FCA"], ["DIS"]):
         with pytest.raises(ValueError, match="DIS\\+X"):

@@ -1,6 +1,7 @@
 """The peers inside fw: the tree heads (random-forest, gradient-boosting) and aeon's kernel heads (minirocket,
 multirocket, hydra) on the real UCI force/torque data — fitted, saved, reloaded, seeded by the split, conforming to
 the contract — and the protocol that removes repeated recordings before stratified splits."""
+
 from __future__ import annotations
 
 
@@ -25,7 +26,11 @@ from fw.plugins.datasets.uci import UciConfig, UciRobotFailures
 from fw.plugins.encoders.signal import Pool, PoolConfig
 
 VECTOR_HEADS = {"random-forest": {"n_estimators": 100}, "gradient-boosting": {"max_iter": 50}}
-SEQUENCE_HEADS = {"minirocket": {"kernels": 840}, "multirocket": {"kernels": 168}, "hydra": {"kernels": 8, "groups": 16}}
+SEQUENCE_HEADS = {
+    "minirocket": {"kernels": 840},
+    "multirocket": {"kernels": 168},
+    "hydra": {"kernels": 8, "groups": 16},
+}
 PEER_HEADS = {**VECTOR_HEADS, **SEQUENCE_HEADS}
 
 
@@ -84,15 +89,23 @@ def test_the_split_seed_fixes_each_peer_head(name, lp1):
 
 def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
     from sklearn.ensemble import HistGradientBoostingClassifier, RandomForestClassifier
+
     _, y, _, vectors, train, test = lp1
     V = np.stack([v.values for v in vectors])
     forest, _ = fitted("random-forest", {"n_estimators": 100, "max_features": 0.5, "min_samples_leaf": 2}, lp1, seed=3)
     ref = RandomForestClassifier(100, max_features=0.5, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
     assert np.allclose(forest.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-12)
-    boost, _ = fitted("gradient-boosting", {"max_iter": 50, "learning_rate": 0.2, "max_leaf_nodes": 7,
-                                            "l2_regularization": 0.5}, lp1)
-    ref = HistGradientBoostingClassifier(max_iter=50, learning_rate=0.2, max_leaf_nodes=7, l2_regularization=0.5,
-                                         min_samples_leaf=5, early_stopping=False).fit(V[train], y[train])
+    boost, _ = fitted(
+        "gradient-boosting", {"max_iter": 50, "learning_rate": 0.2, "max_leaf_nodes": 7, "l2_regularization": 0.5}, lp1
+    )
+    ref = HistGradientBoostingClassifier(
+        max_iter=50,
+        learning_rate=0.2,
+        max_leaf_nodes=7,
+        l2_regularization=0.5,
+        min_samples_leaf=5,
+        early_stopping=False,
+    ).fit(V[train], y[train])
     assert np.allclose(boost.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-9)
 
 
@@ -112,12 +125,15 @@ def test_each_peer_head_passes_the_conformance_suite(name):
     assert not failed, "\n".join(failed)
 
 
-@pytest.mark.parametrize("params, says", [
-    ({"random-forest": {"max_features": 1.5}}, "max_features 1.5: give a share in (0, 1]"),
-    ({"random-forest": {"n_trees": 10}}, "n_trees"),
-    ({"gradient-boosting": {"learning_rate": 0}}, "learning_rate"),
-    ({"hydra": {"groups": 1}}, "groups"),
-])
+@pytest.mark.parametrize(
+    "params, says",
+    [
+        ({"random-forest": {"max_features": 1.5}}, "max_features 1.5: give a share in (0, 1]"),
+        ({"random-forest": {"n_trees": 10}}, "n_trees"),
+        ({"gradient-boosting": {"learning_rate": 0}}, "learning_rate"),
+        ({"hydra": {"groups": 1}}, "groups"),
+    ],
+)
 def test_a_bad_peer_config_is_refused_in_one_line(params, says, tmp_path):
     raw = yaml.safe_load((ROOT / "studies" / "uci_lp1_methods.yaml").read_text())
     raw.pop("variants")
@@ -155,16 +171,19 @@ def test_dedupe_keeps_the_first_copy_whatever_its_id_label_or_group():
     t = np.linspace(0, 1, 5)
     rng = np.random.default_rng(0)
     values = [rng.normal(size=(5, 2)) for _ in range(3)]
-    episodes = [Episode(f"e{i}", label, {"wrench": Stream("wrench", t, values[k].copy())}, group=f"g{i}")
-                for i, (label, k) in enumerate([("a", 0), ("b", 1), ("a", 0), ("b", 2), ("b", 0)])]
+    episodes = [
+        Episode(f"e{i}", label, {"wrench": Stream("wrench", t, values[k].copy())}, group=f"g{i}")
+        for i, (label, k) in enumerate([("a", 0), ("b", 1), ("a", 0), ("b", 2), ("b", 0)])
+    ]
     distinct, dropped = EpisodeSet("x", ["a", "b"], "a", episodes, "f").without_repeats()
     assert [e.id for e in distinct.episodes] == ["e0", "e1", "e3"] and dropped == ["e2", "e4"]
 
 
 def test_a_dedupe_run_splits_only_distinct_recordings_and_says_so(tmp_path):
-    study = load_study(ROOT / "studies" / "uci_lp4_methods.yaml",
-                       ["protocol.seeds=2", "protocol.dedupe=true", "protocol.groups=off"])
-    (label, row), = [(label, v) for label, v in variant_studies(study) if label.startswith("logistic")]
+    study = load_study(
+        ROOT / "studies" / "uci_lp4_methods.yaml", ["protocol.seeds=2", "protocol.dedupe=true", "protocol.groups=off"]
+    )
+    ((label, row),) = [(label, v) for label, v in variant_studies(study) if label.startswith("logistic")]
     result = run(row, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}")
     assert result.protocol == "stratified 80/20 holdout, 2 seeds, 1 repeated recording removed"
     tested = [r["episode"] for r in result.predictions]
@@ -174,8 +193,11 @@ def test_a_dedupe_run_splits_only_distinct_recordings_and_says_so(tmp_path):
     plain = load_study(ROOT / "studies" / "uci_lp4_methods.yaml", ["protocol.seeds=2"])
     groups = data.groups
     assert described(plain.protocol, groups) == "group-aware stratified 80/20 holdout, 2 seeds"
-    assert len(splits(plain.protocol, data.labels, groups)[0].test) + \
-        len(splits(plain.protocol, data.labels, groups)[0].train) == 117
+    assert (
+        len(splits(plain.protocol, data.labels, groups)[0].test)
+        + len(splits(plain.protocol, data.labels, groups)[0].train)
+        == 117
+    )
 
 
 def test_a_comparison_row_cannot_change_the_protocol(tmp_path):
@@ -191,14 +213,19 @@ def test_a_comparison_row_cannot_change_the_protocol(tmp_path):
 def test_every_peer_row_of_a_methods_study_runs_on_the_same_splits_and_is_paired(tmp_path):
     raw = yaml.safe_load((ROOT / "studies" / "uci_lp1_methods.yaml").read_text())
     raw["extends"] = str(ROOT / "studies" / "uci_base.yaml")
-    smaller = {"forest": {"random-forest": {"n_estimators": 50}}, "MultiRocket": {"multirocket": {"kernels": 168}},
-               "MiniRocket": {"minirocket": {"kernels": 840}}}
+    smaller = {
+        "forest": {"random-forest": {"n_estimators": 50}},
+        "MultiRocket": {"multirocket": {"kernels": 168}},
+        "MiniRocket": {"minirocket": {"kernels": 840}},
+    }
     for label, row in raw["variants"].items():
         row.update({"head": head for key, head in smaller.items() if key in label})
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(raw))
-    result = run_variants(load_study(tmp_path / "s.yaml", ["protocol.seeds=2"]),
-                          tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
-                          rows=["forest", "boosting", "rocket", "HYDRA", "logistic"])
+    result = run_variants(
+        load_study(tmp_path / "s.yaml", ["protocol.seeds=2"]),
+        tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
+        rows=["forest", "boosting", "rocket", "HYDRA", "logistic"],
+    )
     assert len(result.rows) == 6
     assert {tuple(r.per_split) for r in result.rows.values()} == {("seed0", "seed1")}
     assert set(result.tests) == set(result.rows) - {result.best}
@@ -209,6 +236,7 @@ def test_every_peer_row_of_a_methods_study_runs_on_the_same_splits_and_is_paired
 
 def test_the_trees_search_tunes_forest_and_boosting_parameters(tmp_path):
     from fw.framework.tuning import tune
+
     study = load_study(ROOT / "studies" / "uci_lp1_trees.yaml", ["search.protocol.seeds=1", "protocol.seeds=1"])
     result = tune(study, trials=3, out=tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}")
     best = load_study(result.best_file)

@@ -1,4 +1,5 @@
 """Splits and scores."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,6 +26,7 @@ def test_holdout_is_stratified_80_20_and_seeded():
 def test_a_holdout_too_small_for_a_test_episode_of_every_class_is_refused_with_the_share_that_works():
     import pytest
     from fw.framework.errors import FwError
+
     labels = [c for c in "abcdefg" for _ in range(2)] + ["a"]  # 15 episodes of 7 classes: 3 test at 0.2
     with pytest.raises(FwError, match="puts 3 in its test part.*at least 0.47"):
         splits(ProtocolSpec(seeds=1, test_size=0.2), labels, None)
@@ -104,6 +106,7 @@ def test_prefix_cuts_stay_on_their_episodes_side_of_the_validation_split():
     from fw.framework.episodes import Episode
     from fw.framework.pipeline import fold_groups
     from fw.framework.protocol import validation_split
+
     episodes, labels = [], []
     for i in range(24):
         label = ["safe", "LOC", "DIS"][i % 3]

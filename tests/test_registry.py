@@ -1,4 +1,5 @@
 """The plugin system: entry-point discovery, the registry's errors, `fw plugins`, third-party plugins."""
+
 from __future__ import annotations
 
 import pytest
@@ -11,8 +12,15 @@ from fw.framework.registry import Registry, _ScopedRegistry, load_registry
 
 def test_builtins_come_through_entry_points():
     registry = load_registry()
-    for kind, name in [("head", "lstm"), ("head", "gru"), ("head", "rnn"), ("head", "mlp"),
-                       ("dataset", "uci-robot-failures"), ("dataset", "episodes"), ("fusion", "late-concat")]:
+    for kind, name in [
+        ("head", "lstm"),
+        ("head", "gru"),
+        ("head", "rnn"),
+        ("head", "mlp"),
+        ("dataset", "uci-robot-failures"),
+        ("dataset", "episodes"),
+        ("fusion", "late-concat"),
+    ]:
         assert registry.get(kind, name).source == "fw"
 
 
@@ -20,7 +28,11 @@ def test_unknown_name_lists_choices_and_suggests():
     with pytest.raises(RegistryError) as info:
         load_registry().get("head", "lstn")
     message = str(info.value)
-    assert "did you mean 'lstm'?" in message and "Choices: crf, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer" in message
+    assert (
+        "did you mean 'lstm'?" in message
+        and "Choices: crf, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer"
+        in message
+    )
 
 
 class StrictConfig(BaseModel):
@@ -63,15 +75,16 @@ def test_fw_plugins_prints_kind_name_source_and_defaults(fw):
 
 
 def test_an_out_of_tree_plugin_is_listed_and_usable_from_a_study(tmp_path):
-    site = install_fake_distribution(tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"},
-                                     TESTS / "plugin_pkg" / "fw_extra_plugin")
+    site = install_fake_distribution(
+        tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"}, TESTS / "plugin_pkg" / "fw_extra_plugin"
+    )
     env = {"PYTHONPATH": str(site)}
     listed = fw_subprocess("plugins", "--kind", "encoder", env=env)
     assert listed.returncode == 0, listed.stderr
     assert "extra-scale" in listed.stdout and "fw-extra-plugin" in listed.stdout
     study = tmp_path / "study.yaml"
     study.write_text(f"""
-extends: {ROOT / 'studies' / 'uci_lp1_lstm.yaml'}
+extends: {ROOT / "studies" / "uci_lp1_lstm.yaml"}
 name: with-extra
 streams:
   wrench: {{modality: wrench, encoders: [standardize, {{extra-scale: {{factor: 2.0}}}}, pool]}}
@@ -100,7 +113,8 @@ def test_a_plugin_registering_a_taken_name_is_refused_naming_both(tmp_path):
     pkg.mkdir(parents=True)
     (pkg / "__init__.py").write_text(
         "from fw.framework.contract import hookimpl\n"
-        "@hookimpl\ndef fw_register(registry):\n    registry.add('head', 'lstm', object)\n")
+        "@hookimpl\ndef fw_register(registry):\n    registry.add('head', 'lstm', object)\n"
+    )
     site = install_fake_distribution(tmp_path / "site", "dup-fw-plugin", {"dup": "dup_fw_plugin"}, pkg)
     result = fw_subprocess("plugins", env={"PYTHONPATH": str(site)})
     assert result.returncode == EXIT_ERROR
@@ -113,6 +127,7 @@ def test_parameters_come_from_the_config_model():
         model_config = ConfigDict(extra="forbid")
         a: int = 3
         b: str
+
     registry = Registry()
     registry.add("head", "h", TinyHead, config=Cfg, tags={"trainer": "lightning"})
     rows = {n: d for n, _, d in registry.get("head", "h").parameters()}
@@ -123,11 +138,18 @@ def test_a_command_that_trains_nothing_imports_no_torch():
     """`fw validate` reads the entry points and the study; the components' heavy modules stay unimported."""
     import subprocess
     import sys
-    code = ("import sys\nfrom fw.framework.cli import main\n"
-            "try:\n    main(['validate', sys.argv[1]])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
-            "print(sorted(m for m in ('torch', 'lightning', 'mlflow', 'pybullet', 'librosa') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "studies" / "uci_lp1_gru.yaml")],
-                         capture_output=True, text=True, timeout=300)
+
+    code = (
+        "import sys\nfrom fw.framework.cli import main\n"
+        "try:\n    main(['validate', sys.argv[1]])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "print(sorted(m for m in ('torch', 'lightning', 'mlflow', 'pybullet', 'librosa') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(ROOT / "studies" / "uci_lp1_gru.yaml")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]"
 

@@ -1,5 +1,6 @@
 """Bad, damaged and hostile input: every case ends in one clear error (exit 3), never a traceback, a hang or a
 silently wrong result; nothing the user had is deleted."""
+
 from __future__ import annotations
 
 import hashlib
@@ -30,6 +31,7 @@ def refused(fw, *args, phrase: str | None = None) -> str:
 
 
 # ---- study files ----------------------------------------------------------------------------
+
 
 def bomb(levels: int = 10) -> str:
     lines = ['    a: &a ["x","x","x","x","x","x","x","x","x","x"]']
@@ -112,6 +114,7 @@ def test_bad_set_values_are_refused(fw, assignment):
 
 def test_a_gpu_this_machine_lacks_is_refused_by_validate(fw):
     import torch
+
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
     refused(fw, "validate", UCI_STUDY, "--set", "train.accelerator=gpu", phrase="this machine has none")
@@ -124,8 +127,11 @@ def test_a_parameter_value_mlflow_cannot_keep_is_refused(fw, tmp_path):
 
 
 def test_an_alias_bomb_in_a_set_value_is_refused(fw):
-    value = "[&a [1,1,1,1,1,1,1,1,1,1], " + ", ".join(f"&{n} [" + ",".join([f"*{p}"] * 10) + "]"
-                                                     for p, n in zip("abcdefg", "bcdefgh")) + "]"
+    value = (
+        "[&a [1,1,1,1,1,1,1,1,1,1], "
+        + ", ".join(f"&{n} [" + ",".join([f"*{p}"] * 10) + "]" for p, n in zip("abcdefg", "bcdefgh"))
+        + "]"
+    )
     refused(fw, "validate", UCI_STUDY, "--set", f"data.params.x={value}", phrase="alias bomb")
 
 
@@ -134,20 +140,25 @@ def test_aliases_within_bounds_still_work(fw, tmp_path):
     path.write_text(f"extends: {UCI_STUDY}\nx-common: &common {{epochs: 3, lr: 0.01}}\n")
     # an unknown top-level field is still refused, but the anchors themselves parse
     refused(fw, "validate", path, phrase="unknown field")
-    path.write_text(f"extends: {UCI_STUDY}\ntrain: &t {{epochs: 3, lr: 0.01}}\n"
-                    "search: {params: {train.lr: {type: float, low: 0.001, high: 0.1}}, protocol: {seeds: 1}}\n")
+    path.write_text(
+        f"extends: {UCI_STUDY}\ntrain: &t {{epochs: 3, lr: 0.01}}\n"
+        "search: {params: {train.lr: {type: float, low: 0.001, high: 0.1}}, protocol: {seeds: 1}}\n"
+    )
     code, out, err = fw("validate", path)
     assert code == 0, err
 
 
 # ---- fw validate checks what fw run would refuse --------------------------------------------
 
+
 def episodes_study(tmp_path: Path, data: Path, extra: str = "") -> Path:
     path = tmp_path / "study.yaml"
-    path.write_text(f"name: tiny\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
-                    "streams: {gripper: {modality: gripper, encoders: [standardize, {pool: {stats: [mean, std]}}]}}\n"
-                    "head: logreg\nprotocol: {seeds: 1, test_size: 0.34, groups: off}\n"
-                    "train: {progress: false}\n" + extra)
+    path.write_text(
+        f"name: tiny\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+        "streams: {gripper: {modality: gripper, encoders: [standardize, {pool: {stats: [mean, std]}}]}}\n"
+        "head: logreg\nprotocol: {seeds: 1, test_size: 0.34, groups: off}\n"
+        "train: {progress: false}\n" + extra
+    )
     return path
 
 
@@ -175,9 +186,10 @@ def test_validate_refuses_data_without_episodes_or_with_one_class(fw, tmp_path):
 def test_validate_refuses_a_modality_the_data_lacks(fw, tmp_path):
     data = write_dataset(tmp_path / "ds", n=6, frames=False)
     study = episodes_study(tmp_path, data, "")
-    text = study.read_text().replace("streams: {gripper: {modality: gripper, encoders: [standardize, {pool: {stats: "
-                                     "[mean, std]}}]}}", "streams: {wrench: {modality: wrench, encoders: [standardize, "
-                                     "{pool: {stats: [mean]}}]}}")
+    text = study.read_text().replace(
+        "streams: {gripper: {modality: gripper, encoders: [standardize, {pool: {stats: [mean, std]}}]}}",
+        "streams: {wrench: {modality: wrench, encoders: [standardize, {pool: {stats: [mean]}}]}}",
+    )
     study.write_text(text)
     refused(fw, "validate", study, phrase="reads 'wrench', which the episodes")
 
@@ -191,10 +203,28 @@ def test_validate_refuses_more_folds_or_test_shares_than_groups(fw, tmp_path):
     data = write_dataset(tmp_path / "ds", n=24)
     edit_manifest(data, lambda m: [e.update(group=f"g{i // 6}") for i, e in enumerate(m["episodes"])])  # 4 groups
     study = episodes_study(tmp_path, data)
-    refused(fw, "validate", study, "--set", "protocol.groups=auto", "--set", "protocol.split=kfold",
-            "--set", "protocol.folds=5", phrase="needs at least 5 recording groups")
-    refused(fw, "validate", study, "--set", "protocol.groups=auto", "--set", "protocol.test_size=0.1",
-            phrase="needs at least 10 recording groups")
+    refused(
+        fw,
+        "validate",
+        study,
+        "--set",
+        "protocol.groups=auto",
+        "--set",
+        "protocol.split=kfold",
+        "--set",
+        "protocol.folds=5",
+        phrase="needs at least 5 recording groups",
+    )
+    refused(
+        fw,
+        "validate",
+        study,
+        "--set",
+        "protocol.groups=auto",
+        "--set",
+        "protocol.test_size=0.1",
+        phrase="needs at least 10 recording groups",
+    )
 
 
 def test_validate_and_run_agree_on_a_good_tiny_study(fw, tmp_path):
@@ -206,12 +236,16 @@ def test_validate_and_run_agree_on_a_good_tiny_study(fw, tmp_path):
 
 # ---- one episode check for every reader ------------------------------------------------------
 
+
 def refresh_checksums(root: Path) -> None:
     manifest = json.loads((root / "dataset.json").read_text())
     for e in manifest["episodes"]:
         folder = root / "episodes" / e["id"]
-        e["files"] = {k: hashlib.sha256((folder / k).read_bytes()).hexdigest() for k in e.get("files", {})
-                      if (folder / k).is_file()}
+        e["files"] = {
+            k: hashlib.sha256((folder / k).read_bytes()).hexdigest()
+            for k in e.get("files", {})
+            if (folder / k).is_file()
+        }
     (root / "dataset.json").write_text(json.dumps(manifest, indent=1))
 
 
@@ -305,6 +339,7 @@ def damage_header_vs_doc(root: Path) -> None:
 
 def damage_big_image(root: Path) -> None:
     from PIL import Image
+
     Image.new("L", (4200, 4200)).save(root / "episodes" / "ep000" / "frames" / "000000.png")
     refresh_checksums(root)
 
@@ -387,6 +422,7 @@ def test_a_manifest_that_is_not_an_object_or_not_utf8(fw, tmp_path):
 
 # ---- nothing the user had is deleted ----------------------------------------------------------
 
+
 def test_a_failed_import_into_a_foreign_folder_keeps_every_file(fw, tmp_path):
     keep = tmp_path / "keep"
     (keep / "sub").mkdir(parents=True)
@@ -407,8 +443,16 @@ def test_a_failed_import_into_the_working_folder_deletes_nothing(fw, tmp_path):
 def test_a_failed_import_removes_only_the_folders_it_made(fw, tmp_path):
     write_wav(tmp_path / "a.wav")
     (tmp_path / "bad.wav").write_bytes(b"RIFF....not a wav")
-    refused(fw, "data", "import", "files", "--out", tmp_path / "new" / "deeper" / "ds", tmp_path / "a.wav",
-            tmp_path / "bad.wav")
+    refused(
+        fw,
+        "data",
+        "import",
+        "files",
+        "--out",
+        tmp_path / "new" / "deeper" / "ds",
+        tmp_path / "a.wav",
+        tmp_path / "bad.wav",
+    )
     assert not (tmp_path / "new").exists()
     (tmp_path / "empty").mkdir()
     refused(fw, "data", "import", "files", "--out", tmp_path / "empty", tmp_path / "a.wav", tmp_path / "bad.wav")
@@ -442,11 +486,13 @@ def test_simulate_refuses_a_foreign_non_empty_folder(fw, tmp_path):
 
 # ---- fw predict and saved models ---------------------------------------------------------------
 
+
 @pytest.fixture
 def tiny_model(tmp_path, capsys):
     """A logistic-regression model (no training loop) saved by fw run on a tiny written set."""
     from fw.framework.runner import run
     from fw.framework.studyfile import load_study
+
     data = write_dataset(tmp_path / "train", n=9, frames=False)
     result = run(load_study(episodes_study(tmp_path, data)), console=None)
     root = Path(result.artifact_uri.removeprefix("file://")).parent.parent
@@ -505,6 +551,7 @@ def test_predict_matches_csv_columns_by_name(fw, tmp_path, tiny_model):
 
 def test_a_tampered_model_folder_names_the_file_and_loads_no_pickle(fw, tmp_path, tiny_model):
     import pickle
+
     model, data = tiny_model
     episode = data / "episodes" / "ep000"
 
@@ -530,13 +577,14 @@ def test_a_tampered_model_folder_names_the_file_and_loads_no_pickle(fw, tmp_path
 def test_a_foreign_folder_is_no_model(fw, tmp_path, tiny_model):
     _, data = tiny_model
     (tmp_path / "foreign").mkdir()
-    (tmp_path / "foreign" / "pipeline.json").write_text(json.dumps({"study": {"name": "x"}, "classes": ["a"],
-                                                                     "safe_class": "a", "seed": 0,
-                                                                     "encoder_states": {}}))
+    (tmp_path / "foreign" / "pipeline.json").write_text(
+        json.dumps({"study": {"name": "x"}, "classes": ["a"], "safe_class": "a", "seed": 0, "encoder_states": {}})
+    )
     refused(fw, "predict", tmp_path / "foreign", data / "episodes" / "ep000", phrase="encoders.npz")
 
 
 # ---- exit codes -----------------------------------------------------------------------------------
+
 
 def test_fw_errors_exit_3_and_usage_errors_exit_2(fw, tmp_path):
     with pytest.raises(SystemExit) as usage:
@@ -568,13 +616,18 @@ with tracker.run("held", tags={"fw.kind": "run", "fw.config": config}) as parent
 
 def hold_a_run(tmp_path: Path, experiment: str, config: str, how: str) -> tuple[subprocess.Popen, str]:
     """A process that opens a parent and a split run, then dies by kill -9 (how=kill9) or stays (how=stay)."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, f"sqlite:///{tmp_path / 'mlflow.db'}", experiment, config,
-                             how], stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, f"sqlite:///{tmp_path / 'mlflow.db'}", experiment, config, how],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
     return proc, proc.stdout.readline().strip()
 
 
 def statuses(tmp_path: Path, experiment: str) -> dict[str, str]:
     from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name(experiment)
     return {r.info.run_name: r.info.status for r in client.search_runs([exp.experiment_id])}
@@ -582,6 +635,7 @@ def statuses(tmp_path: Path, experiment: str) -> dict[str, str]:
 
 def test_runs_of_a_process_killed_with_kill_9_are_failed_at_the_next_start(tmp_path):
     from fw.framework.tracking import Tracker
+
     proc, parent = hold_a_run(tmp_path, "exp", "c0ffee", "kill9")
     assert proc.wait(timeout=120) == -signal.SIGKILL and parent
     assert statuses(tmp_path, "exp") == {"held": "RUNNING", "seed0": "RUNNING"}  # what kill -9 leaves
@@ -592,6 +646,7 @@ def test_runs_of_a_process_killed_with_kill_9_are_failed_at_the_next_start(tmp_p
 def test_resume_refuses_while_the_first_run_is_alive_and_resumes_after_it_died(fw, tmp_path):
     from fw.framework.runner import config_hash
     from fw.framework.studyfile import load_study
+
     data = write_dataset(tmp_path / "ds", n=9, frames=False)
     study = episodes_study(tmp_path, data)
     loaded = load_study(study)
@@ -607,22 +662,31 @@ def test_resume_refuses_while_the_first_run_is_alive_and_resumes_after_it_died(f
     assert code == 0, err
     assert f"resuming run {parent}" in " ".join(out.split())
     from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name(loaded.name).experiment_id])
     # the killed split is FAILED, the resumed parent FINISHED with the split run again
     assert sorted((r.info.run_name, r.info.status) for r in runs) == [
-        ("held", "FINISHED"), ("seed0", "FAILED"), ("seed0", "FINISHED")]
+        ("held", "FINISHED"),
+        ("seed0", "FAILED"),
+        ("seed0", "FINISHED"),
+    ]
 
 
 def test_two_runs_at_once_in_a_fresh_folder_both_succeed(tmp_path):
     data = write_dataset(tmp_path / "ds", n=9, frames=False)
     study = episodes_study(tmp_path, data)
     exe = str(Path(sys.executable).with_name("fw"))
-    procs = [subprocess.Popen([exe, "run", str(study)], cwd=tmp_path, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [exe, "run", str(study)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
     outputs = [p.communicate(timeout=600) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [err for _, err in outputs]
     from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("tiny").experiment_id])
     assert [r.info.status for r in runs] == ["FINISHED"] * 4  # two parents, one split each
@@ -631,10 +695,12 @@ def test_two_runs_at_once_in_a_fresh_folder_both_succeed(tmp_path):
 def test_a_full_disk_ends_with_a_clear_message_and_the_run_failed(fw, tmp_path, monkeypatch):
     import errno
     from fw.framework import runner
+
     data = write_dataset(tmp_path / "ds", n=9, frames=False)
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "mlruns" / "x.npz"))
+
     monkeypatch.setattr(runner, "run_split", full)
     err = refused(fw, "run", episodes_study(tmp_path, data), phrase="No space left on device")
     assert "x.npz" in err
@@ -644,10 +710,12 @@ def test_a_full_disk_ends_with_a_clear_message_and_the_run_failed(fw, tmp_path, 
 def test_a_validation_share_the_groups_cannot_give_is_said_with_its_share(fw, tmp_path):
     data = write_dataset(tmp_path / "ds", n=12)  # 6 recording groups of 2
     study = tmp_path / "gru.yaml"
-    study.write_text(f"name: tiny-gru\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
-                     "streams: {gripper: {modality: gripper, encoders: [standardize]}}\nhead: {gru: {hidden: 4}}\n"
-                     "protocol: {seeds: 1, test_size: 0.34, groups: auto}\n"
-                     "train: {epochs: 1, val_fraction: 0.15, progress: false}\n")
+    study.write_text(
+        f"name: tiny-gru\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+        "streams: {gripper: {modality: gripper, encoders: [standardize]}}\nhead: {gru: {hidden: 4}}\n"
+        "protocol: {seeds: 1, test_size: 0.34, groups: auto}\n"
+        "train: {epochs: 1, val_fraction: 0.15, progress: false}\n"
+    )
     code, out, err = fw("validate", study)
     assert code == 0, err
     flat = " ".join(out.split())
@@ -659,9 +727,14 @@ def test_output_read_by_a_pipe_that_closes_early_ends_quietly(tmp_path):
     disk space (before, it said "cannot read or write: Broken pipe (free some space ...)")."""
     import subprocess
     import sys
+
     study = Path(__file__).resolve().parents[1] / "studies" / "clue_ai_steps.yaml"
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "validate", str(study)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), "validate", str(study)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )
     proc.stdout.close()  # before fw has written anything
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) != 0
@@ -671,10 +744,12 @@ def test_output_read_by_a_pipe_that_closes_early_ends_quietly(tmp_path):
 def test_a_layer_larger_than_the_memory_is_one_clear_line_and_the_run_failed(fw, tmp_path):
     data = write_dataset(tmp_path / "ds", n=9, frames=False)
     study = tmp_path / "huge.yaml"
-    study.write_text(f"name: tiny\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
-                     "streams: {gripper: {modality: gripper, encoders: [standardize]}}\n"
-                     "head: {gru: {hidden: 4, project: 1000000000000}}\n"  # a 1e12-wide projection: terabytes
-                     "protocol: {seeds: 1, test_size: 0.34, groups: off}\ntrain: {epochs: 1, progress: false}\n")
+    study.write_text(
+        f"name: tiny\ndata: {{source: episodes, params: {{path: {data}}}}}\n"
+        "streams: {gripper: {modality: gripper, encoders: [standardize]}}\n"
+        "head: {gru: {hidden: 4, project: 1000000000000}}\n"  # a 1e12-wide projection: terabytes
+        "protocol: {seeds: 1, test_size: 0.34, groups: off}\ntrain: {epochs: 1, progress: false}\n"
+    )
     err = refused(fw, "run", study, phrase="out of memory")
     assert "GiB asked for at once" in err and "project" in err and "Traceback" not in err
     assert set(statuses(tmp_path, "tiny").values()) == {"FAILED"}

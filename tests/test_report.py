@@ -1,4 +1,5 @@
 """Pictures: a long study or row name fits the figure it titles."""
+
 from __future__ import annotations
 
 from fw.framework.report import _fitted, _plt
@@ -6,8 +7,7 @@ from fw.framework.report import _fitted, _plt
 
 def test_a_long_title_is_broken_into_lines_that_fit_the_figure():
     plt = _plt()
-    title = ("clue-ai-steps.the-inner-folds-models-as-an-ensemble-instead-of-a-refit: mean normalised confusion "
-             "(case)")
+    title = "clue-ai-steps.the-inner-folds-models-as-an-ensemble-instead-of-a-refit: mean normalised confusion (case)"
     fig, ax = plt.subplots(figsize=(6.9, 6.2))
     try:
         text = ax.set_title(_fitted(title, fig), fontsize=10)

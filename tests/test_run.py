@@ -1,4 +1,5 @@
 """`fw run` end to end on the real UCI LP1 data: results, MLflow tracking, determinism, models."""
+
 from __future__ import annotations
 
 import json
@@ -66,6 +67,7 @@ def test_the_same_study_twice_gives_identical_metrics():
 
 def test_group_aware_splits_never_share_a_recording():
     from fw.framework.protocol import splits
+
     study = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["data.params.problems=[lp1, lp4]"])
     data = compose(study).dataset.make().open(study.base_dir)
     groups = np.array(data.groups)
@@ -83,13 +85,23 @@ def test_majority_vote_gives_state_and_case_levels():
 
 @pytest.mark.parametrize("head", ["gru", "rnn"])
 def test_other_recurrent_heads_run(head):
-    result = run(uci_study(f"head={head}", "search=null", name="uci_lp1_lstm.yaml"), console=None)  # its search is the lstm's
+    result = run(
+        uci_study(f"head={head}", "search=null", name="uci_lp1_lstm.yaml"), console=None
+    )  # its search is the lstm's
     assert 0 <= result.summary["case"]["f1_weighted"]["mean"] <= 1
 
 
 def test_mlp_on_pooled_statistics_runs_and_learns():
-    result = run(uci_study("streams.wrench.encoders=[standardize, pool]", "head={mlp: {hidden: [64]}}", "search=null",
-                           "train.epochs=60", "train.lr=3e-3"), console=None)
+    result = run(
+        uci_study(
+            "streams.wrench.encoders=[standardize, pool]",
+            "head={mlp: {hidden: [64]}}",
+            "search=null",
+            "train.epochs=60",
+            "train.lr=3e-3",
+        ),
+        console=None,
+    )
     # four classes: chance is about 0.25; pooled force/torque statistics separate LP1 well
     assert result.summary["case"]["f1_weighted"]["mean"] > 0.5
 
@@ -109,8 +121,10 @@ def test_a_saved_pipeline_predicts_the_same_after_loading(tmp_path):
 
 def test_an_interrupted_run_is_marked_killed(tmp_path, monkeypatch):
     from fw.framework import runner
+
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
+
     monkeypatch.setattr(runner, "run_split", interrupt)
     with pytest.raises(KeyboardInterrupt):
         run(uci_study(), console=None)
@@ -122,8 +136,13 @@ def test_an_interrupted_run_is_marked_killed(tmp_path, monkeypatch):
 
 def test_tracking_uri_from_the_command_line(fw, tmp_path):
     uri = f"sqlite:///{tmp_path / 'elsewhere.db'}"
-    code, _, err = fw("run", ROOT / "studies" / "uci_lp1_lstm.yaml", "--tracking-uri", uri,
-                      *sum((["--set", o] for o in FAST + ["protocol.seeds=1"]), []))
+    code, _, err = fw(
+        "run",
+        ROOT / "studies" / "uci_lp1_lstm.yaml",
+        "--tracking-uri",
+        uri,
+        *sum((["--set", o] for o in FAST + ["protocol.seeds=1"]), []),
+    )
     assert code == 0, err
     assert (tmp_path / "elsewhere.db").exists() and not (tmp_path / "mlflow.db").exists()
 

@@ -1,5 +1,6 @@
 """The symbol-based framework: symbolic encoders, the sound SVM, early-window fusion (Fig. 5.5),
 the step heads (LSTM/GRU/RNN/transformer/HMM/CRF), safe save/load, and the UCI peer baseline."""
+
 from __future__ import annotations
 
 import json
@@ -50,11 +51,21 @@ def test_early_window_complements_each_visual_step_with_sound_and_the_closest_gr
 
 def test_symbolic_maps_objects_to_slots_by_role_whatever_their_names():
     enc = load_registry().build("encoder", "symbolic", {"slots_per_role": 1})
-    rec_a = {"phase": "pick-started", "skill": "pick-up", "on": [["cup_red", "plate", 0.01]],
-             "objects": {"cup_red": {"role": "target", "exists": "yes", "moved": True, "displacement": 0.2, "tilt": 45},
-                         "plate": {"role": "support", "exists": "unknown"}}}
-    rec_b = {"phase": "pick-started", "skill": "pick-up", "on": [],
-             "objects": {"fruit_green": {"role": "target", "exists": "no"}}}
+    rec_a = {
+        "phase": "pick-started",
+        "skill": "pick-up",
+        "on": [["cup_red", "plate", 0.01]],
+        "objects": {
+            "cup_red": {"role": "target", "exists": "yes", "moved": True, "displacement": 0.2, "tilt": 45},
+            "plate": {"role": "support", "exists": "unknown"},
+        },
+    }
+    rec_b = {
+        "phase": "pick-started",
+        "skill": "pick-up",
+        "on": [],
+        "objects": {"fruit_green": {"role": "target", "exists": "no"}},
+    }
     stream = Stream("symbols", np.array([0.0, 0.1]), [rec_a, rec_b])
     enc.fit([stream], [])
     names = enc.feature_names()
@@ -73,14 +84,19 @@ def test_symbolic_maps_objects_to_slots_by_role_whatever_their_names():
 
 def test_gripper_symbols_threshold_and_ranges():
     enc = load_registry().build("encoder", "gripper-symbols", {})
-    stream = Stream("gripper", np.array([0.0, 0.02]), np.array([[0.08, 0.0, 0.3], [0.02, 35.0, 0.1]]),
-                    columns=["opening", "force", "laser"])
+    stream = Stream(
+        "gripper",
+        np.array([0.0, 0.02]),
+        np.array([[0.08, 0.0, 0.3], [0.02, 35.0, 0.1]]),
+        columns=["opening", "force", "laser"],
+    )
     v = enc.transform(stream).values
     assert list(v[:, 0]) == [0.0, 1.0]  # closed below 5 cm
     assert np.allclose(v[:, 1], [1.0, 0.25]) and np.allclose(v[:, 2], [0.0, 1.0]) and np.allclose(v[:, 3], [0.3, 0.1])
 
 
 # ---- a small symbolic data set with sounds -------------------------------------------------------
+
 
 def sound(kind: str, seconds: float, rng: np.random.Generator) -> np.ndarray:
     n = int(seconds * 16000)
@@ -99,20 +115,34 @@ def saif_episode(i: int, label: str, rng: np.random.Generator) -> Episode:
     records, times = [], np.arange(10) * 0.1
     for t in times:
         after = onset is not None and t >= onset
-        obj = {"role": "target", "exists": "no" if (after and label == "DIS") else "yes",
-               "moved": bool(after and label in ("LOC", "EUA")), "tilt": 80.0 if (after and label == "EUA") else 0.0,
-               "displacement": 0.1 if (after and label == "LOC") else 0.0}
-        records.append({"phase": "push-started" if t < 0.5 else "pushing", "skill": "push",
-                        "objects": {f"obj{i}": obj}, "on": []})
+        obj = {
+            "role": "target",
+            "exists": "no" if (after and label == "DIS") else "yes",
+            "moved": bool(after and label in ("LOC", "EUA")),
+            "tilt": 80.0 if (after and label == "EUA") else 0.0,
+            "displacement": 0.1 if (after and label == "LOC") else 0.0,
+        }
+        records.append(
+            {"phase": "push-started" if t < 0.5 else "pushing", "skill": "push", "objects": {f"obj{i}": obj}, "on": []}
+        )
     pieces, events, t0 = [], [], 0.0
     for kind, length in (("ego-noise", 0.4), ("drop" if label == "EUA" else "no-sound", 0.3), ("ego-noise", 0.3)):
         pieces.append(sound(kind, length, rng))
         events.append({"start": t0, "end": t0 + length, "class": kind})
         t0 += length
-    grip = np.stack([np.where(np.arange(20) * 0.05 >= 0.5, 0.02 if label == "DIS" else 0.08, 0.08),
-                     rng.normal(5, 0.3, 20), np.full(20, 0.3)], axis=1)
-    streams = {"symbols": Stream("symbols", times, records), "audio": Stream.audio(np.concatenate(pieces), 16000),
-               "gripper": Stream("gripper", np.arange(20) * 0.05, grip, columns=["opening", "force", "laser"])}
+    grip = np.stack(
+        [
+            np.where(np.arange(20) * 0.05 >= 0.5, 0.02 if label == "DIS" else 0.08, 0.08),
+            rng.normal(5, 0.3, 20),
+            np.full(20, 0.3),
+        ],
+        axis=1,
+    )
+    streams = {
+        "symbols": Stream("symbols", times, records),
+        "audio": Stream.audio(np.concatenate(pieces), 16000),
+        "gripper": Stream("gripper", np.arange(20) * 0.05, grip, columns=["opening", "force", "laser"]),
+    }
     return Episode(f"s{i:03d}", label, streams, onset=onset, meta={"sound_events": events})
 
 
@@ -130,23 +160,43 @@ def saif_data(tmp_path_factory) -> Path:
 
 
 def saif_study(root: Path, head, **extra) -> dict:
-    raw = {"name": "tiny-saif", "data": {"source": "episodes", "params": {"path": str(root)}},
-           "streams": {"vision": {"modality": "symbols", "encoders": ["symbolic"]},
-                       "audio": {"modality": "audio", "encoders": [{"sound-classes": {"window": 0.2, "hop": 0.1}}]},
-                       "gripper": {"modality": "gripper", "encoders": ["gripper-symbols"]}},
-           "fusion": {"early-window": {"ws": 0.2, "base": "vision", "events": ["audio"]}},
-           "head": head, "decision": "majority-vote",
-           "train": {"epochs": 60, "lr": 1e-2, "batch_size": 8, "val_fraction": 0.0, "progress": False,
-                     "early_stopping": {"patience": 0}},
-           "protocol": {"seeds": 1, "test_size": 0.25}}
+    raw = {
+        "name": "tiny-saif",
+        "data": {"source": "episodes", "params": {"path": str(root)}},
+        "streams": {
+            "vision": {"modality": "symbols", "encoders": ["symbolic"]},
+            "audio": {"modality": "audio", "encoders": [{"sound-classes": {"window": 0.2, "hop": 0.1}}]},
+            "gripper": {"modality": "gripper", "encoders": ["gripper-symbols"]},
+        },
+        "fusion": {"early-window": {"ws": 0.2, "base": "vision", "events": ["audio"]}},
+        "head": head,
+        "decision": "majority-vote",
+        "train": {
+            "epochs": 60,
+            "lr": 1e-2,
+            "batch_size": 8,
+            "val_fraction": 0.0,
+            "progress": False,
+            "early_stopping": {"patience": 0},
+        },
+        "protocol": {"seeds": 1, "test_size": 0.25},
+    }
     raw.update(extra)
     return raw
 
 
-@pytest.mark.parametrize("head", [
-    {"lstm": {"hidden": 32, "layers": 2}}, {"gru": {"hidden": 32, "layers": 2}}, {"rnn": {"hidden": 32, "layers": 1}},
-    {"transformer": {"layers": 1, "heads": 2, "d_model": 32, "dropout": 0.0}},
-    "hmm", {"crf": {"algorithm": "lbfgs"}}, {"crf": {"algorithm": "arow"}}])
+@pytest.mark.parametrize(
+    "head",
+    [
+        {"lstm": {"hidden": 32, "layers": 2}},
+        {"gru": {"hidden": 32, "layers": 2}},
+        {"rnn": {"hidden": 32, "layers": 1}},
+        {"transformer": {"layers": 1, "heads": 2, "d_model": 32, "dropout": 0.0}},
+        "hmm",
+        {"crf": {"algorithm": "lbfgs"}},
+        {"crf": {"algorithm": "arow"}},
+    ],
+)
 def test_each_step_head_learns_the_separable_task(saif_data, head):
     result = run(study_from_dict(saif_study(saif_data, head)))
     assert result.summary["case"]["f1_weighted"]["mean"] >= 0.8, head
@@ -157,10 +207,12 @@ def test_each_step_head_learns_the_separable_task(saif_data, head):
 
 def test_the_sound_svm_learns_only_from_the_train_split(saif_data, monkeypatch):
     from fw.plugins.encoders.audio import SoundClasses
+
     seen: list[list[str]] = []
     original = SoundClasses.fit
-    monkeypatch.setattr(SoundClasses, "fit", lambda self, inputs, eps: seen.append([e.id for e in eps])
-                        or original(self, inputs, eps))
+    monkeypatch.setattr(
+        SoundClasses, "fit", lambda self, inputs, eps: seen.append([e.id for e in eps]) or original(self, inputs, eps)
+    )
     study = study_from_dict(saif_study(saif_data, "hmm", protocol={"seeds": 2, "test_size": 0.25}))
     plan = compose(study)
     data = open_dataset(saif_data)
@@ -211,8 +263,15 @@ def toy_sequences(n: int = 30, seed: int = 0):
     return X, np.array(y), steps
 
 
-@pytest.mark.parametrize("head, params", [("hmm", {}), ("ipca-hmm", {"components": 2, "passthrough": 1}),
-                                          ("crf", {"algorithm": "lbfgs"}), ("crf", {"algorithm": "arow"})])
+@pytest.mark.parametrize(
+    "head, params",
+    [
+        ("hmm", {}),
+        ("ipca-hmm", {"components": 2, "passthrough": 1}),
+        ("crf", {"algorithm": "lbfgs"}),
+        ("crf", {"algorithm": "arow"}),
+    ],
+)
 def test_graphical_heads_save_and_load_without_pickles(tmp_path, head, params):
     X, y, steps = toy_sequences()
     h = fitted(head, params, X, y, steps)
@@ -261,6 +320,7 @@ def test_a_saved_hmm_pipeline_predicts_the_same_after_loading(saif_data, tmp_pat
     # Fig. 5.7: the contact sheet with the model's belief in every class at each step and each step's label
     from PIL import Image
     from fw.framework.report import contact_sheet
+
     ep = data.episodes[16]
     plain = contact_sheet(saif_data, ep.id, tmp_path / "plain.png")
     sheet = contact_sheet(saif_data, ep.id, tmp_path / "belief.png", model=loaded)
@@ -270,6 +330,7 @@ def test_a_saved_hmm_pipeline_predicts_the_same_after_loading(saif_data, tmp_pat
 
 def test_table_5_1_prints_per_class_rows_and_the_sequence_length(saif_data, capsys):
     from fw.framework.comparison import run_variants
+
     raw = saif_study(saif_data, "hmm", variants={"HMM": {}, "CRF (AROW)": {"head": {"crf": {"algorithm": "arow"}}}})
     result = run_variants(study_from_dict(raw))
     out = capsys.readouterr().out
@@ -280,6 +341,7 @@ def test_table_5_1_prints_per_class_rows_and_the_sequence_length(saif_data, caps
 def test_uci_methods_study_puts_the_peer_on_the_same_splits(tmp_path):
     from fw.framework.comparison import run_variants
     from fw.framework.studyfile import load_study
+
     root = Path(__file__).resolve().parents[1]
     study = load_study(root / "studies" / "uci_lp1_methods.yaml", ["protocol.seeds=1"])
     raw = study.to_dict()
@@ -287,8 +349,10 @@ def test_uci_methods_study_puts_the_peer_on_the_same_splits(tmp_path):
     raw["tracking"] = {"uri": f"sqlite:///{tmp_path / 'm.db'}"}
     raw["variants"]["MiniRocket + ridge (aeon peer)"]["head"] = {"minirocket": {"kernels": 840}}
     result = run_variants(study_from_dict(raw, root / "studies" / "uci_lp1_methods.yaml"))
-    supports = [[{c: v["support"] for c, v in split["case"]["per_class"].items()} for split in r.per_split.values()]
-                for r in result.rows.values()]
+    supports = [
+        [{c: v["support"] for c, v in split["case"]["per_class"].items()} for split in r.per_split.values()]
+        for r in result.rows.values()
+    ]
     assert supports[0] == supports[1]  # the same test episodes, class by class
     peer = next(r for k, r in result.rows.items() if "MiniRocket" in k)
     assert peer.summary["case"]["f1_weighted"]["mean"] > 0.6

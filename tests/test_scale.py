@@ -1,6 +1,7 @@
 """fw run's splits and fw data simulate's episodes as independent tasks: in one process, in a local pool of worker
 processes and on a Ray cluster of two nodes this test starts on this machine — the same figures, the same set; a
 failed task retried once and then reported, a killed driver resumed, the shared feature cache written safely."""
+
 from __future__ import annotations
 
 import multiprocessing
@@ -39,6 +40,7 @@ def ray_cluster(tmp_path_factory):
     pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]'; the test extra has it)")
     import ray
     from ray.cluster_utils import Cluster
+
     saved = os.environ.get("RAY_AUTH_TOKEN_PATH")
     if saved is None:
         token = tmp_path_factory.mktemp("ray") / "token"
@@ -63,13 +65,15 @@ def one_process(tmp_path_factory):
 
 def test_one_process_two_workers_and_a_ray_cluster_give_the_same_figures(one_process, pool, ray_cluster, tmp_path):
     import ray
+
     two = figures(run(tiny_study(), console=None, executor=pool))
     assert two == one_process
     executor = RayExecutor(ray_cluster, 1, {"FW_CACHE_DIR": os.environ["FW_CACHE_DIR"]})
     try:
         assert executor.slots == 2 and "2 node(s)" in executor.describe()
-        on_ray = figures(run(tiny_study(), tracking_uri=f"sqlite:///{tmp_path / 'ray.db'}", console=None,
-                             executor=executor))
+        on_ray = figures(
+            run(tiny_study(), tracking_uri=f"sqlite:///{tmp_path / 'ray.db'}", console=None, executor=executor)
+        )
         # the workers read and write the driver's cache folder (FW_CACHE_DIR goes with the tasks)
         assert executor.submit(os.environ.get, "FW_CACHE_DIR").result(timeout=60) == os.environ["FW_CACHE_DIR"]
     finally:
@@ -119,6 +123,7 @@ def test_a_failed_task_is_retried_once(one_process, pool):
 
 def test_a_task_that_fails_twice_is_a_failed_split_run_and_resume_runs_it_again(one_process, pool, tmp_path, capsys):
     from rich.console import Console
+
     result = run(tiny_study(), console=Console(width=200), executor=Flaky(pool, "seed1", times=2))
     assert sorted(result.per_split) == ["seed0", "seed2", "seed3"]
     out = " ".join(capsys.readouterr().out.split())
@@ -137,12 +142,15 @@ def _children_finished(db: Path) -> int:
     """Finished split runs in the store, read without MLflow (whose client would create or migrate the store the
     driver is creating)."""
     import sqlite3
+
     if not db.exists():
         return 0
     try:
         with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1) as con:
-            return con.execute("select count(*) from runs join tags on tags.run_uuid = runs.run_uuid where "
-                               "tags.key = 'fw.split' and runs.status = 'FINISHED'").fetchone()[0]
+            return con.execute(
+                "select count(*) from runs join tags on tags.run_uuid = runs.run_uuid where "
+                "tags.key = 'fw.split' and runs.status = 'FINISHED'"
+            ).fetchone()[0]
     except sqlite3.Error:  # not created yet
         return 0
 
@@ -150,8 +158,13 @@ def _children_finished(db: Path) -> int:
 def test_a_killed_driver_resumes_without_redoing_its_finished_splits(tmp_path):
     args = [STUDY, "--workers", "2", *sum((["--set", o] for o in [*TINY, "protocol.seeds=4", "train.epochs=15"]), [])]
     exe = Path(sys.executable).with_name("fw")
-    driver = subprocess.Popen([str(exe), "run", *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              cwd=tmp_path, env=os.environ.copy())
+    driver = subprocess.Popen(
+        [str(exe), "run", *map(str, args)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+        env=os.environ.copy(),
+    )
     deadline = time.time() + 240
     while _children_finished(tmp_path / "mlflow.db") < 2 and driver.poll() is None and time.time() < deadline:
         time.sleep(0.3)
@@ -167,14 +180,18 @@ def test_a_killed_driver_resumes_without_redoing_its_finished_splits(tmp_path):
     assert f"{finished} of 4 splits already finished" in " ".join(resumed.stdout.split())
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("uci-lp1-gru")
-    names = [r.info.run_name for r in client.search_runs([exp.experiment_id])
-             if "fw.split" in r.data.tags and r.info.status == "FINISHED"]
+    names = [
+        r.info.run_name
+        for r in client.search_runs([exp.experiment_id])
+        if "fw.split" in r.data.tags and r.info.status == "FINISHED"
+    ]
     assert sorted(names) == sorted(f"seed{i}" for i in range(4))  # each split once: none run twice
 
 
 def test_a_worker_killed_mid_task_is_retried(one_process, pool, capsys):
     import threading
     from rich.console import Console
+
     deadline = time.time() + 60
     while len(workers := multiprocessing.active_children()) < 2 and time.time() < deadline:
         time.sleep(0.1)  # the module's pool starts its two workers at once
@@ -210,6 +227,7 @@ def test_a_worker_killed_mid_task_is_retried(one_process, pool, capsys):
 def _hammer(root: str, value: float, rounds: int) -> None:
     from fw.framework.cache import FeatureCache
     from fw.framework.contract import Features
+
     cache = FeatureCache(Path(root))
     for _ in range(rounds):
         cache.put("ab" + "0" * 62, Features(np.full((400, 64), value), np.arange(400.0), "sequence"))
@@ -217,6 +235,7 @@ def _hammer(root: str, value: float, rounds: int) -> None:
 
 def test_two_processes_writing_one_cache_entry_never_leave_it_damaged(tmp_path):
     from fw.framework.cache import FeatureCache
+
     context = multiprocessing.get_context("spawn")
     writers = [context.Process(target=_hammer, args=(str(tmp_path), v, 60)) for v in (1.0, 2.0)]
     for w in writers:
@@ -248,15 +267,18 @@ def test_simulate_gives_the_same_set_with_workers_and_on_ray(tmp_path, ray_clust
     assert diff.returncode == 0
 
 
-@pytest.mark.parametrize("option, says", [
-    (["--workers", "0"], "--workers 0: give a number of worker processes from 1"),
-    (["--workers", "-3"], "--workers -3: give a number of worker processes from 1"),
-    (["--workers", "abc"], "--workers abc: give a number of worker processes from 1"),
-    (["--executor", "dask"], "--executor dask: unknown executor; choose local (--workers N) or ray"),
-    (["--executor", "ray:127.0.0.1:9"], "--executor ray: no Ray cluster at 127.0.0.1:9"),
-    (["--executor", "ray:nowhere"], "write the cluster's address as HOST:PORT"),
-    (["--executor", "ray", "--workers", "2"], "leave --workers out"),
-])
+@pytest.mark.parametrize(
+    "option, says",
+    [
+        (["--workers", "0"], "--workers 0: give a number of worker processes from 1"),
+        (["--workers", "-3"], "--workers -3: give a number of worker processes from 1"),
+        (["--workers", "abc"], "--workers abc: give a number of worker processes from 1"),
+        (["--executor", "dask"], "--executor dask: unknown executor; choose local (--workers N) or ray"),
+        (["--executor", "ray:127.0.0.1:9"], "--executor ray: no Ray cluster at 127.0.0.1:9"),
+        (["--executor", "ray:nowhere"], "write the cluster's address as HOST:PORT"),
+        (["--executor", "ray", "--workers", "2"], "leave --workers out"),
+    ],
+)
 def test_a_bad_executor_option_is_one_line(fw, option, says):
     code, out, err = fw("run", STUDY, *option)
     assert code == 3 and "Traceback" not in err
@@ -272,6 +294,7 @@ def test_ray_missing_is_one_line_saying_what_to_install(fw, monkeypatch):
 
 def test_threads_per_task_never_oversubscribe_the_cores(monkeypatch):
     from fw.framework import executor as executors
+
     monkeypatch.setattr(executors, "machine_cores", lambda: 4)
     notes: list[str] = []
     pool = make_executor(2, None, None, notes.append)  # the study fixes no threads: cores / workers

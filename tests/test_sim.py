@@ -1,5 +1,6 @@
 """The simulated tabletop: every class's anomaly really happens, sensors have their rates and ranges,
 generation is deterministic (any number of workers, shards, interrupted runs), studies can name it."""
+
 from __future__ import annotations
 
 import shutil
@@ -29,12 +30,17 @@ def final(ep, stream="symbols"):
 
 def last_seen(ep, name):
     """The scene interpreter's last sighting of an object."""
-    return next(r["objects"][name] for r in reversed(ep.streams["symbols"].data)
-                if r["objects"].get(name, {}).get("exists") == "yes")
+    return next(
+        r["objects"][name]
+        for r in reversed(ep.streams["symbols"].data)
+        if r["objects"].get(name, {}).get("exists") == "yes"
+    )
 
 
 def target_of(ep, kind=None):
-    return next(n for n, o in ep.meta["objects"].items() if o["role"] == "target" and (kind is None or o["kind"] == kind))
+    return next(
+        n for n, o in ep.meta["objects"].items() if o["role"] == "target" and (kind is None or o["kind"] == kind)
+    )
 
 
 def test_the_set_has_one_episode_of_every_class_and_is_clean(every_class):
@@ -52,8 +58,11 @@ def test_the_physics_outcome_matches_the_label(every_class):
         if ep.label == "DIS":
             assert last[target_of(ep)]["exists"] == "no"
         elif ep.label == "LOC":
-            first = next(r["objects"][target_of(ep)]["pos"] for r in ep.streams["symbols"].data
-                         if r["objects"].get(target_of(ep), {}).get("exists") == "yes")
+            first = next(
+                r["objects"][target_of(ep)]["pos"]
+                for r in ep.streams["symbols"].data
+                if r["objects"].get(target_of(ep), {}).get("exists") == "yes"
+            )
             assert np.linalg.norm(np.subtract(last_seen(ep, target_of(ep))["pos"][:2], first[:2])) > 0.08
         elif ep.label == "OTA":
             assert last_seen(ep, target_of(ep, "bottle"))["tilt"] > 55
@@ -118,7 +127,9 @@ def test_interrupted_generation_completes_the_same_set(tmp_path):
     shutil.rmtree(part / "episodes" / "ep00002")  # one episode never finished,
     (part / "episodes" / ".tmp-ep00002-123").mkdir()  # another was half-written
     generate(part, config, progress=False)
-    assert [e["files"] for e in read_manifest(part)["episodes"]] == [e["files"] for e in read_manifest(whole)["episodes"]]
+    assert [e["files"] for e in read_manifest(part)["episodes"]] == [
+        e["files"] for e in read_manifest(whole)["episodes"]
+    ]
     assert not list((part / "episodes").glob(".tmp-*"))
 
 
@@ -126,22 +137,47 @@ def test_shards_merge_into_the_whole_set(tmp_path, fw):
     config = SimConfig(episodes=3, classes=["LOC", "OTA"], **SMALL)
     whole = generate(tmp_path / "whole", config, progress=False)
     for i in (0, 1):
-        code, _, err = fw("data", "simulate", "--out", tmp_path / f"s{i}", "--episodes", 3, "--classes", "LOC", "OTA",
-                          "--image-size", 32, "--proportions", "uniform", "--seed", 11, "--shard", f"{i}/2")
+        code, _, err = fw(
+            "data",
+            "simulate",
+            "--out",
+            tmp_path / f"s{i}",
+            "--episodes",
+            3,
+            "--classes",
+            "LOC",
+            "OTA",
+            "--image-size",
+            32,
+            "--proportions",
+            "uniform",
+            "--seed",
+            11,
+            "--shard",
+            f"{i}/2",
+        )
         assert code == 0, err
     assert len(read_manifest(tmp_path / "s0")["episodes"]) == 2
     code, _, err = fw("data", "merge", tmp_path / "merged", tmp_path / "s0", tmp_path / "s1")
     assert code == 0, err
-    assert [e["files"] for e in read_manifest(tmp_path / "merged")["episodes"]] == \
-        [e["files"] for e in read_manifest(whole)["episodes"]]
+    assert [e["files"] for e in read_manifest(tmp_path / "merged")["episodes"]] == [
+        e["files"] for e in read_manifest(whole)["episodes"]
+    ]
     code, _, err = fw("data", "merge", tmp_path / "bad", tmp_path / "s0")
     assert code == EXIT_ERROR and "do not make a whole set" in err
 
 
 def test_class_shares_follow_table_6_1():
     order = intents(SimConfig(episodes=249))
-    assert {c: order.count(c) for c in CLASSES} == {"safe": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18,
-                                                     "SPC": 43, "FCA": 24}
+    assert {c: order.count(c) for c in CLASSES} == {
+        "safe": 68,
+        "LOC": 22,
+        "DIS": 41,
+        "EUA": 33,
+        "OTA": 18,
+        "SPC": 43,
+        "FCA": 24,
+    }
     assert order == intents(SimConfig(episodes=249)) and order != intents(SimConfig(episodes=249, seed=1))
     assert sorted(intents(SimConfig(episodes=7, proportions="uniform"))) == sorted(CLASSES)
 
@@ -168,6 +204,7 @@ def test_contact_sheet(fw, every_class, tmp_path):
     code, out, err = fw("data", "show", every_class, ep.id, "--out", tmp_path / "sheet.png")
     assert code == 0, err
     from PIL import Image
+
     with Image.open(tmp_path / "sheet.png") as img:
         assert img.size[0] > 800 and img.size[1] > 400
     code, _, err = fw("data", "show", every_class, "nope")
@@ -198,12 +235,16 @@ def test_too_few_episodes_per_class_is_a_clear_error(tmp_path, fw, every_class):
 
 # ---- the scene interpreter's noise model -------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def interpreters():
     """One OTA episode seen by the perfect and by the realistic interpreter (the same physics)."""
     from fw.plugins.datasets.sim import simulate_episode
-    return {mode: simulate_episode(SimConfig(image_size=48, interpreter=mode, seed=5), 0, "OTA")[0]
-            for mode in ("perfect", "realistic")}
+
+    return {
+        mode: simulate_episode(SimConfig(image_size=48, interpreter=mode, seed=5), 0, "OTA")[0]
+        for mode in ("perfect", "realistic")
+    }
 
 
 def test_the_interpreter_changes_only_the_symbols(interpreters):
@@ -218,11 +259,14 @@ def test_the_interpreter_changes_only_the_symbols(interpreters):
 
 def test_the_realistic_interpreter_is_late_noisy_and_unsure(interpreters):
     from fw.plugins.datasets.sim.interpreter import InterpreterNoise
+
     noise = InterpreterNoise()
     a, b = interpreters["perfect"], interpreters["realistic"]
     times = b.streams["symbols"].times
     early = [r for t, r in zip(times, b.streams["symbols"].data) if t < noise.latency - noise.latency_jitter]
-    assert early and all(o["exists"] == "unknown" for r in early for o in r["objects"].values())  # nothing delivered yet
+    assert early and all(
+        o["exists"] == "unknown" for r in early for o in r["objects"].values()
+    )  # nothing delivered yet
     # the bottle's pose as reported: the realistic one strays further from the true (perfect, 4 mm noise) one
     name = target_of(a, "bottle")
     errs = {mode: [] for mode in ("perfect", "realistic")}
@@ -243,8 +287,10 @@ def test_a_perfect_interpreter_keeps_the_sets_made_before_it_had_a_noise_model()
     # the perfect interpreter's key leaves the noise figures out (a set made before they existed keeps its key)
     assert SimConfig(interpreter_noise={"latency": 0.3}).content_key() == SimConfig().content_key()
     assert SimConfig(interpreter="realistic").content_key() != SimConfig().content_key()
-    assert SimConfig(interpreter="realistic", interpreter_noise={"latency": 0.3}).content_key() != \
-        SimConfig(interpreter="realistic").content_key()
+    assert (
+        SimConfig(interpreter="realistic", interpreter_noise={"latency": 0.3}).content_key()
+        != SimConfig(interpreter="realistic").content_key()
+    )
 
 
 def test_the_interpreter_option_is_listed_and_checked(fw, tmp_path):
@@ -260,6 +306,7 @@ def _full_scan(rec, w, t):
     """The impact scan of sim version 5, every contact point of every step: the reference."""
     import pybullet as p
     from fw.plugins.datasets.sim.sensors import SETTLE_S
+
     now = {}
     for cp in p.getContactPoints(physicsClientId=w.client):
         a, b = cp[1], cp[2]
@@ -279,6 +326,7 @@ def test_the_cheaper_contact_scan_hears_every_impact_the_full_scan_heard(monkeyp
     """The scan skips the settling time and loops faster; the impacts, so the audio, are those of the full scan
     (a pour: beads in piles that sleep and wake, the most contacts of any task)."""
     from fw.plugins.datasets.sim import sensors, simulate_episode
+
     made = []
 
     class Checked(sensors.Recorder):
@@ -307,12 +355,19 @@ def test_two_processes_simulating_one_set_at_once_both_get_it(tmp_path):
     """The shared cache's race: the second process waits for the first and reuses its set (no 'already exists')."""
     import subprocess
     import sys
-    code = ("import sys; from pathlib import Path; from fw.plugins.datasets.sim import SimConfig, generate; "
-            "generate(Path(sys.argv[1]), SimConfig(episodes=2, classes=['OTA'], image_size=16, attempts=1, "
-            "audio_rate=8000, seed=4), progress=False); print('done')")
+
+    code = (
+        "import sys; from pathlib import Path; from fw.plugins.datasets.sim import SimConfig, generate; "
+        "generate(Path(sys.argv[1]), SimConfig(episodes=2, classes=['OTA'], image_size=16, attempts=1, "
+        "audio_rate=8000, seed=4), progress=False); print('done')"
+    )
     out = tmp_path / "shared" / "set"
-    runs = [subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True) for _ in range(2)]
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
     results = [r.communicate(timeout=600) for r in runs]
     assert [r.returncode for r in runs] == [0, 0], results
     assert all("done" in o for o, _ in results)
@@ -335,6 +390,7 @@ def _db(x):
 
 def test_the_microphone_hears_the_measured_levels_and_decays():
     from fw.plugins.datasets.sim.sensors import ACOUSTICS, MATERIALS, MIC_AT, Microphone
+
     rate = 16000
 
     def hear(rec, seconds=2.0, seed=0):
@@ -349,10 +405,12 @@ def test_the_microphone_hears_the_measured_levels_and_decays():
     assert 16 < _db(fast) - _db(slow) < 22 and _db(fast) > mic.room_db + 15
     # an impact: louder for a larger impulse, and a glass bead rings longer than a wooden table top
     at = [list(MIC_AT + [0.6, 0.0, -0.15])]
+
     def ring(material):
         audio, _ = hear(_Heard(impacts=[(0.5, 0.05, material, 0.05, False)], at=at))
-        env = np.abs(audio[int(0.5 * rate):int(0.9 * rate)])
-        return np.array([env[i:i + 160].max() for i in range(0, len(env) - 160, 160)])
+        env = np.abs(audio[int(0.5 * rate) : int(0.9 * rate)])
+        return np.array([env[i : i + 160].max() for i in range(0, len(env) - 160, 160)])
+
     glass, wood = ring("sphere"), ring("table")
     assert glass[5] / glass[0] > wood[5] / wood[0]  # 50 ms after the strike
     assert MATERIALS["sphere"][1] < MATERIALS["table"][1]
@@ -363,23 +421,23 @@ def test_the_microphone_hears_the_measured_levels_and_decays():
     # scraping: band-limited friction noise while something slides, louder when faster
     scrape = [(t, 0.2, 2.0, False) for t in np.arange(0.6, 1.4, 1 / 60)]
     sliding, _ = hear(_Heard(scrapes=scrape))
-    assert _db(sliding[int(0.7 * rate):int(1.3 * rate)]) > _db(quiet[int(0.7 * rate):int(1.3 * rate)]) + 6
-    spectrum = np.abs(np.fft.rfft(sliding[int(0.7 * rate):int(1.3 * rate)]))
+    assert _db(sliding[int(0.7 * rate) : int(1.3 * rate)]) > _db(quiet[int(0.7 * rate) : int(1.3 * rate)]) + 6
+    spectrum = np.abs(np.fft.rfft(sliding[int(0.7 * rate) : int(1.3 * rate)]))
     freqs = np.fft.rfftfreq(int(0.6 * rate), 1 / rate)
     band = (freqs > 400) & (freqs < 4000)
     assert spectrum[band].mean() > 3 * spectrum[freqs > 6500].mean()
     # the gripper's motor is heard while the fingers move
     closing, _ = hear(_Heard(gripper=[(t, max(0.0, 0.08 - 0.1 * max(0.0, t - 0.5))) for t in np.arange(0, 2, 0.02)]))
-    assert _db(closing[int(0.6 * rate):int(1.2 * rate)]) > _db(quiet[int(0.6 * rate):int(1.2 * rate)]) + 6
+    assert _db(closing[int(0.6 * rate) : int(1.2 * rate)]) > _db(quiet[int(0.6 * rate) : int(1.2 * rate)]) + 6
     assert ACOUSTICS["drop_audible_db"] > ACOUSTICS["room_db"]
 
 
 def test_live_audio_is_the_data_sets_microphone():
     from fw.plugins.datasets.sim.live import LiveAudio
     from fw.plugins.datasets.sim.sensors import Microphone
+
     assert isinstance(LiveAudio(16000, np.random.default_rng(0)), Microphone)
-    rec = _Heard(speed=[(0, 1.0), (2, 1.0)], impacts=[(0.3, 0.1, "block", 0.05, False)],
-                 at=[[0.5, 0.0, 0.65]])
+    rec = _Heard(speed=[(0, 1.0), (2, 1.0)], impacts=[(0.3, 0.1, "block", 0.05, False)], at=[[0.5, 0.0, 0.65]])
     mic = Microphone(16000, np.random.default_rng(1))
     parts = [mic.chunk(rec, t)[0] for t in (0.25, 0.5, 1.0)]  # chunk by chunk, the impact's tail carried over
     assert sum(len(x) for x in parts) == 16000 and np.max(np.abs(parts[1])) > 4 * np.max(np.abs(parts[0]))
@@ -393,6 +451,7 @@ def test_the_workspace_camera_frames_the_whole_table_the_head_camera_does_not():
     from fw.plugins.datasets.sim import Camera
     from fw.plugins.datasets.sim.sensors import CAMERAS, Recorder
     from fw.plugins.datasets.sim.world import TABLE_Z, World
+
     assert set(get_args(Camera)) == set(CAMERAS)  # what a study may name is what the recorder can place
     corners = [(x, y, TABLE_Z) for x in (0.36, 0.70) for y in (-0.34, 0.34)]
     inside = {}
@@ -415,22 +474,27 @@ def test_a_placed_cameras_detections_do_not_shift_the_rest_of_the_run(monkeypatc
     """The perfect interpreter's misses draw from their own generator for a placed camera: how many objects are
     detected leaves the run, the gripper and the audio as they were. The head camera keeps sim v7's shared draws."""
     from fw.plugins.datasets.sim import sensors, simulate_episode
+
     runs, placed, recorder = {}, [], sensors.Recorder
     for camera in ("head", "workspace"):
         for miss in (0.0, 0.5):
+
             class Missing(recorder):
                 miss_rate: float = miss
 
                 def __post_init__(self):
                     placed.append(self.placement)
                     super().__post_init__()
+
             monkeypatch.setattr(sensors, "Recorder", dataclass(Missing))
             ep, _ = simulate_episode(SimConfig(image_size=16, camera=camera, seed=3, attempts=1), 0, "DIS")
             runs[camera, miss] = ep
     assert placed == ["head", "head", "workspace", "workspace"]  # the set's camera is the recorder's
-    same = {camera: np.array_equal(runs[camera, 0.0].streams["audio"].data, runs[camera, 0.5].streams["audio"].data)
-            and np.array_equal(runs[camera, 0.0].streams["gripper"].data, runs[camera, 0.5].streams["gripper"].data)
-            for camera in ("head", "workspace")}
+    same = {
+        camera: np.array_equal(runs[camera, 0.0].streams["audio"].data, runs[camera, 0.5].streams["audio"].data)
+        and np.array_equal(runs[camera, 0.0].streams["gripper"].data, runs[camera, 0.5].streams["gripper"].data)
+        for camera in ("head", "workspace")
+    }
     assert same == {"head": False, "workspace": True}
     assert runs["workspace", 0.0].streams["symbols"].data != runs["workspace", 0.5].streams["symbols"].data
 
@@ -442,8 +506,20 @@ def test_the_head_camera_keeps_the_sets_made_before_the_camera_could_be_placed(f
     study.write_text("extends: saif.yaml\nname: x\n")
     code, out, err = fw("validate", study, "--set", "data.params.camera=ceiling")
     assert code == EXIT_ERROR and "head" in err + out and "workspace" in err + out
-    code, out, err = fw("data", "simulate", "--out", tmp_path / "ws", "--episodes", "1", "--classes", "safe",
-                        "--image-size", "16", "--camera", "workspace")
+    code, out, err = fw(
+        "data",
+        "simulate",
+        "--out",
+        tmp_path / "ws",
+        "--episodes",
+        "1",
+        "--classes",
+        "safe",
+        "--image-size",
+        "16",
+        "--camera",
+        "workspace",
+    )
     assert code == 0, err
     assert read_manifest(tmp_path / "ws")["sim"]["params"]["camera"] == "workspace"
 
@@ -453,6 +529,7 @@ def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_p
     draws: every stream of the set without them is the same, so a two-camera row compares with the one-camera rows
     on the same episodes; a one-camera set keeps its key."""
     from fw.plugins.datasets.sim import simulate_episode
+
     assert SimConfig(extra_cameras={}).content_key() == SimConfig().content_key()
     assert SimConfig(extra_cameras={"workspace": 24}).content_key() != SimConfig().content_key()
     one, _ = simulate_episode(SimConfig(image_size=16, seed=3, attempts=1), 0, "DIS")
@@ -468,18 +545,38 @@ def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_p
     side = two.streams["frames.workspace"]
     np.testing.assert_array_equal(side.times, one.streams["frames"].times)
     assert side.data[0].shape == (24, 24, 3) and side.data[-1].std() > 0
-    for bad, word in (({"camera": "workspace", "extra_cameras": {"workspace": 24}}, "the camera itself"),
-                      ({"extra_cameras": {"ceiling": 24}}, "workspace"), ({"extra_cameras": {"workspace": 8}}, "16")):
+    for bad, word in (
+        ({"camera": "workspace", "extra_cameras": {"workspace": 24}}, "the camera itself"),
+        ({"extra_cameras": {"ceiling": 24}}, "workspace"),
+        ({"extra_cameras": {"workspace": 8}}, "16"),
+    ):
         with pytest.raises(ValueError, match=word):
             SimConfig(**bad)
-    code, out, err = fw("data", "simulate", "--out", tmp_path / "two", "--episodes", "2", "--classes", "safe", "DIS",
-                        "--proportions", "uniform", "--image-size", "16", "--extra-camera", "workspace:20")
+    code, out, err = fw(
+        "data",
+        "simulate",
+        "--out",
+        tmp_path / "two",
+        "--episodes",
+        "2",
+        "--classes",
+        "safe",
+        "DIS",
+        "--proportions",
+        "uniform",
+        "--image-size",
+        "16",
+        "--extra-camera",
+        "workspace:20",
+    )
     assert code == 0, err
     assert "frames.workspace" in read_manifest(tmp_path / "two")["modalities"]  # what every episode has
     ep = open_dataset(tmp_path / "two").episodes[0]
     study = tmp_path / "two.yaml"
-    study.write_text(f"extends: saif.yaml\nname: two\ndata: {{source: episodes, params: {{path: {tmp_path / 'two'}}}}}\n"
-                     "streams:\n  side: {modality: frames.workspace, encoders: [frame-pixels, standardize]}\n")
+    study.write_text(
+        f"extends: saif.yaml\nname: two\ndata: {{source: episodes, params: {{path: {tmp_path / 'two'}}}}}\n"
+        "streams:\n  side: {modality: frames.workspace, encoders: [frame-pixels, standardize]}\n"
+    )
     code, out, err = fw("validate", study)  # a study reads the second camera: refused for its two episodes only
     assert "stratified holdout splits need at least 2 episodes" in err and "frames.workspace" not in err, err
     assert ep.streams["frames.workspace"].data[0].shape == (20, 20, 3)  # stored and read back as frames
@@ -487,6 +584,16 @@ def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_p
     assert code == 0 and (tmp_path / "sheet.png").stat().st_size > 0, err  # a row of frames for each camera
     code, out, err = fw("data", "simulate", "--out", tmp_path / "bad", "--episodes", "1", "--extra-camera", "workspace")
     assert code == EXIT_ERROR and "PLACEMENT:SIZE" in err and "Traceback" not in err
-    code, out, err = fw("data", "simulate", "--out", tmp_path / "bad", "--episodes", "1", "--extra-camera",
-                        "workspace:20", "--extra-camera", "workspace:30")
+    code, out, err = fw(
+        "data",
+        "simulate",
+        "--out",
+        tmp_path / "bad",
+        "--episodes",
+        "1",
+        "--extra-camera",
+        "workspace:20",
+        "--extra-camera",
+        "workspace:30",
+    )
     assert code == EXIT_ERROR and "given twice" in err and not (tmp_path / "bad").exists()

@@ -1,4 +1,5 @@
 """sim-tabletop's difficulty levels: standard is sim v7 unchanged, hard builds other scenes."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,10 +15,23 @@ SMALL = {"image_size": 32, "audio_rate": 8000, "interpreter": "realistic"}
 
 def test_standard_keeps_the_cache_keys_of_sim_v7():
     # the 249-episode set of the chapter 6 studies, simulated before the levels existed
-    assert SimConfig(episodes=249, seed=0, proportions="table-6.1", image_size=128, interpreter="realistic",
-                     workers=2).content_key() == "fb1612533b0ba9d0"
-    assert SimConfig(episodes=249, seed=0, proportions="table-6.1", image_size=128, interpreter="realistic",
-                     difficulty="standard").content_key() == "fb1612533b0ba9d0"
+    assert (
+        SimConfig(
+            episodes=249, seed=0, proportions="table-6.1", image_size=128, interpreter="realistic", workers=2
+        ).content_key()
+        == "fb1612533b0ba9d0"
+    )
+    assert (
+        SimConfig(
+            episodes=249,
+            seed=0,
+            proportions="table-6.1",
+            image_size=128,
+            interpreter="realistic",
+            difficulty="standard",
+        ).content_key()
+        == "fb1612533b0ba9d0"
+    )
     keys = {SimConfig(episodes=249, difficulty=level).content_key() for level in LEVELS}
     assert len(keys) == 3
 

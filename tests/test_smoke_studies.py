@@ -5,6 +5,7 @@ only its size shrunk: a tiny simulated set (9 episodes of 3 classes, 32 x 32 fra
 camera, so two sets) shared by all studies through one session cache, one seed, 2 epochs, one thread, frame CNNs at 32 px and 1 frame/s
 with weights that exist offline (torchvision's ImageNet files are not on every machine: those CNNs
 get `weights: none`; EfficientNet-Lite0 keeps the ImageNet weights its wheel ships)."""
+
 from __future__ import annotations
 
 import copy
@@ -22,8 +23,14 @@ from fw.framework.studyfile import load_raw, study_from_dict, variant_studies
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 FILES = sorted(STUDIES.glob("*.yaml"))
 CNNS = {"vgg16", "alexnet", "resnet18", "resnet101", "efficientnet-lite0"}
-TINY_SIM = {"episodes": 9, "seed": 0, "classes": ["safe", "LOC", "OTA"], "proportions": "uniform",
-            "image_size": 32, "workers": 2}
+TINY_SIM = {
+    "episodes": 9,
+    "seed": 0,
+    "classes": ["safe", "LOC", "OTA"],
+    "proportions": "uniform",
+    "image_size": 32,
+    "workers": 2,
+}
 
 
 def _shrink_encoder(ref):
@@ -55,8 +62,13 @@ def shrink(raw: dict) -> dict:
     # no validation part: a train split of 6 episodes cannot spare one per fold; but a row of the inner folds' ensemble
     # keeps a validation part too small to decide, so that its folds run (3 folds of the 6 episodes)
     ensemble = raw.get("train", {}).get("early_stopping", {}).get("final") == "ensemble"
-    raw["train"] = {**raw.get("train", {}), "epochs": 2, "threads": 1, "progress": False,
-                    "val_fraction": 0.34 if ensemble else 0.0}
+    raw["train"] = {
+        **raw.get("train", {}),
+        "epochs": 2,
+        "threads": 1,
+        "progress": False,
+        "val_fraction": 0.34 if ensemble else 0.0,
+    }
     for stream in (raw.get("streams") or {}).values():
         if stream:
             stream["encoders"] = [_shrink_encoder(e) for e in stream.get("encoders", [])]
@@ -124,5 +136,6 @@ def test_smoke_shrinking_keeps_what_a_study_composes():
         assert b.protocol.seeds == 1 and b.train.epochs == 2 and b.data.params["episodes"] == 9
     cnn = variant_studies(small)[-1][1].streams["vision"].encoders[0]
     assert cnn.name == "efficientnet-lite0" and cnn.params["image_size"] == 32 and "weights" not in cnn.params
-    assert _shrink_encoder({"vgg16": {"weights": "imagenet", "fps": 2}}) == \
-        {"vgg16": {"weights": "none", "image_size": 32, "fps": 1.0}}  # torchvision's ImageNet files may be missing
+    assert _shrink_encoder({"vgg16": {"weights": "imagenet", "fps": 2}}) == {
+        "vgg16": {"weights": "none", "image_size": 32, "fps": 1.0}
+    }  # torchvision's ImageNet files may be missing

@@ -1,4 +1,5 @@
 """late-stack: a classifier per stream, their out-of-fold class log-probabilities as the fused vector."""
+
 from __future__ import annotations
 
 import json
@@ -24,18 +25,34 @@ def _write(folder, n=20, seed=0, wide=400):
         for k, c in enumerate(CLASSES):
             for i in range(n):
                 t = np.arange(10) * 0.1
-                w.add(Episode(f"{c}{i}", c, {"wide": Stream("wide", t, rng.normal(0, 1, (10, wide))),
-                                             "narrow": Stream("narrow", t, rng.normal([k * 1.0, 0], 1.0, (10, 2)))},
-                              group=f"{c}{i}"))
+                w.add(
+                    Episode(
+                        f"{c}{i}",
+                        c,
+                        {
+                            "wide": Stream("wide", t, rng.normal(0, 1, (10, wide))),
+                            "narrow": Stream("narrow", t, rng.normal([k * 1.0, 0], 1.0, (10, 2))),
+                        },
+                        group=f"{c}{i}",
+                    )
+                )
     return folder
 
 
 def _study(folder, fusion="late-stack", wide_encoders=({"pool": {"stats": ["mean"]}},)):
-    return study_from_dict({
-        "name": "toy-stack", "data": {"source": "episodes", "params": {"path": str(folder)}},
-        "streams": {"wide": {"modality": "wide", "encoders": list(wide_encoders)},
-                    "narrow": {"modality": "narrow", "encoders": [{"pool": {"stats": ["mean"]}}]}},
-        "fusion": fusion, "head": "logreg", "protocol": {"seeds": 1, "test_size": 0.3}})
+    return study_from_dict(
+        {
+            "name": "toy-stack",
+            "data": {"source": "episodes", "params": {"path": str(folder)}},
+            "streams": {
+                "wide": {"modality": "wide", "encoders": list(wide_encoders)},
+                "narrow": {"modality": "narrow", "encoders": [{"pool": {"stats": ["mean"]}}]},
+            },
+            "fusion": fusion,
+            "head": "logreg",
+            "protocol": {"seeds": 1, "test_size": 0.3},
+        }
+    )
 
 
 def _halves(folder):
@@ -57,6 +74,7 @@ def test_each_stream_gets_its_own_say_where_concatenation_drowns_the_narrow_stre
 
 def test_the_train_episodes_fused_vectors_are_out_of_fold_not_what_the_fit_remembers():
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
     rng = np.random.default_rng(0)
     y = np.array([0, 1] * 20)
     noise = [Features.vector(rng.normal(0, 1, 300)) for _ in y]  # nothing to learn, 300 numbers to learn it by heart
@@ -73,6 +91,7 @@ def test_the_train_episodes_fused_vectors_are_out_of_fold_not_what_the_fit_remem
 def test_out_of_fold_keeps_a_group_and_an_episodes_prefix_cuts_in_one_fold():
     """Noise with a fingerprint per recording: folds that split a recording let a stream seem to know the class."""
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
     rng = np.random.default_rng(0)
     recordings = rng.normal(0, 1, (20, 50))  # 20 recordings, nothing in them tells the class
     labels = rng.integers(0, 2, 20)
@@ -91,6 +110,7 @@ def test_out_of_fold_keeps_a_group_and_an_episodes_prefix_cuts_in_one_fold():
 def test_a_tiny_train_split_still_fits_or_says_why():
     from fw.framework.errors import DataError
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
     one_each = [Features.vector(np.array([float(k), 1.0])) for k in range(3)]
     stack = LateStack(LateStackConfig())
     stack.bind(CLASSES, "safe")
@@ -102,6 +122,7 @@ def test_a_tiny_train_split_still_fits_or_says_why():
 
 def test_each_stream_keeps_the_C_of_least_out_of_fold_loss():
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
     rng = np.random.default_rng(0)
     y = np.array([0, 1, 2] * 20)
     clean = [Features.vector(np.r_[rng.normal(k * 3.0, 0.3, 2)]) for k in y]  # separable: little regularisation
@@ -125,8 +146,18 @@ def test_a_saved_pipeline_reloads_its_stream_classifiers_and_predicts_and_monito
     rows = {r["episode"]: r for r in json.loads(out)}
     for p, ep in zip(pipe.predict(test), test):
         assert rows[ep.id]["class"] == CLASSES[p.pred]
-    code, out, err = fw("monitor", tmp_path / "model", "--source", "replay", folder / "episodes" / "A3",
-                        "--out", tmp_path / "mon", "--speed", "max", "--no-stop")
+    code, out, err = fw(
+        "monitor",
+        tmp_path / "model",
+        "--source",
+        "replay",
+        folder / "episodes" / "A3",
+        "--out",
+        tmp_path / "mon",
+        "--speed",
+        "max",
+        "--no-stop",
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "mon" / "A3.summary.json").read_text())
     whole = [p for p in pipe.predict([e for e in open_dataset(folder).episodes if e.id == "A3"])][0]
@@ -146,10 +177,13 @@ def test_a_damaged_saved_state_is_refused_in_one_line_not_used(tmp_path, fw):
         code, out, err = fw("predict", tmp_path / "model", folder)
         assert code != 0 and "Traceback" not in err, err
         return err
+
     assert "fitted on the streams narrow, wide in that order, given wide, narrow" in predict_with(
-        lambda st: st["@fusion"].update(order=["narrow", "wide"]))
-    assert "saved state is damaged" in predict_with(lambda st: st["@fusion"].update(order=["narrow"]) or
-                                                   st["@fusion"].update(n_classes=5))
+        lambda st: st["@fusion"].update(order=["narrow", "wide"])
+    )
+    assert "saved state is damaged" in predict_with(
+        lambda st: st["@fusion"].update(order=["narrow"]) or st["@fusion"].update(n_classes=5)
+    )
     assert "no state of the fusion 'late-stack'" in predict_with(lambda st: st.pop("@fusion"))
 
 
@@ -160,5 +194,6 @@ def test_what_late_stack_cannot_fuse_is_refused_in_one_line(tmp_path):
     with pytest.raises(FwError, match="every C must be a finite number > 0"):
         compose(_study(folder, fusion={"late-stack": {"C": [0.1, 0]}}))
     from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
     with pytest.raises(FwError, match="combine before fit"):
         LateStack(LateStackConfig()).combine({"wide": Features.vector(np.zeros(3))})

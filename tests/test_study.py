@@ -1,4 +1,5 @@
 """Study files: schema errors, extends, --set, and the broken files under tests/broken_studies."""
+
 from __future__ import annotations
 
 import re
@@ -46,8 +47,10 @@ def test_extends_merges_mappings_and_replaces_lists():
     assert deep_merge(base, child) == {"train": {"lr": 1e-4, "epochs": 5}, "head": {"gru": {}}, "l": [3]}
     assert deep_merge(base, {"head": {"lstm": {"layers": 1}}})["head"] == {"lstm": {"hidden": 8, "layers": 1}}
     data = {"data": {"source": "sim-tabletop", "params": {"episodes": 70}}}
-    assert deep_merge(data, {"data": {"source": "episodes", "params": {"path": "x"}}})["data"] == \
-        {"source": "episodes", "params": {"path": "x"}}
+    assert deep_merge(data, {"data": {"source": "episodes", "params": {"path": "x"}}})["data"] == {
+        "source": "episodes",
+        "params": {"path": "x"},
+    }
     assert deep_merge(data, {"data": {"params": {"seed": 1}}})["data"]["params"] == {"episodes": 70, "seed": 1}
 
 
@@ -59,17 +62,23 @@ def test_uci_studies_extend_one_base():
 
 
 def test_set_overrides_any_field():
-    study = load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
-                       ["train.lr=3e-4", "protocol.seeds=3", "head.lstm.hidden=32",
-                        "streams.wrench.encoders[0].standardize.eps=0.01", "data.params.problems=[lp4]"])
+    study = load_study(
+        ROOT / "studies" / "uci_lp1_lstm.yaml",
+        [
+            "train.lr=3e-4",
+            "protocol.seeds=3",
+            "head.lstm.hidden=32",
+            "streams.wrench.encoders[0].standardize.eps=0.01",
+            "data.params.problems=[lp4]",
+        ],
+    )
     assert study.train.lr == 3e-4 and study.protocol.seeds == 3 and study.head.params["hidden"] == 32
     assert study.streams["wrench"].encoders[0].params == {"eps": 0.01}
     assert study.data.params["problems"] == ["lp4"]
 
 
 def test_set_null_removes_a_field_as_in_a_variant():
-    study = load_study(ROOT / "studies" / "clue_ai.yaml", ["streams.vision=null", "streams.audio=null",
-                                                           "explain=null"])
+    study = load_study(ROOT / "studies" / "clue_ai.yaml", ["streams.vision=null", "streams.audio=null", "explain=null"])
     assert list(study.streams) == ["gripper"] and study.explain.episodes == 0 and not study.explain.per_class
     row = dict(variant_studies(load_study(ROOT / "studies" / "table_6_8_modalities.yaml")))["sp"]
     assert study.streams == row.streams
@@ -112,8 +121,10 @@ def test_a_study_copied_elsewhere_still_finds_its_base_among_the_ready_studies(t
     copy.write_text((ROOT / "studies" / "uci_lp1_gru.yaml").read_text())
     study = load_study(copy)
     assert study.head.name == "gru" and study.data.source == "uci-robot-failures"
-    assert Path(study.data.params["root"]).resolve() == (ROOT / ".." / "shared" / "data" /
-                                                         "uci-robot-execution-failures").resolve()
+    assert (
+        Path(study.data.params["root"]).resolve()
+        == (ROOT / ".." / "shared" / "data" / "uci-robot-execution-failures").resolve()
+    )
 
 
 def test_fw_study_path_is_searched(tmp_path, monkeypatch):
@@ -126,16 +137,22 @@ def test_fw_study_path_is_searched(tmp_path, monkeypatch):
 
 def test_rows_pick_a_whole_label_exactly_else_by_text():
     from fw.framework.comparison import picked_rows
+
     labels = ["sp", "sa", "sv+sp (attention)", "sv+sa+sp (attention)"]
     picked = lambda text: picked_rows([text], labels)  # noqa: E731
     assert picked("sp") == ["sp"] and picked("SA") == ["sa"]
-    assert picked("attention") == ["sv+sp (attention)", "sv+sa+sp (attention)"] and picked("sv+sa") == ["sv+sa+sp (attention)"]
+    assert picked("attention") == ["sv+sp (attention)", "sv+sa+sp (attention)"] and picked("sv+sa") == [
+        "sv+sa+sp (attention)"
+    ]
 
 
-@pytest.mark.parametrize("assignment", ["data.params.path=./sim28", "data.params={path: ./sim28}",
-                                        "data={source: episodes, params: {path: ./sim28}}"])
-def test_a_relative_data_path_given_with_set_is_the_working_folders_however_it_is_written(assignment, tmp_path,
-                                                                                          monkeypatch):
+@pytest.mark.parametrize(
+    "assignment",
+    ["data.params.path=./sim28", "data.params={path: ./sim28}", "data={source: episodes, params: {path: ./sim28}}"],
+)
+def test_a_relative_data_path_given_with_set_is_the_working_folders_however_it_is_written(
+    assignment, tmp_path, monkeypatch
+):
     monkeypatch.chdir(tmp_path)
     raw = {"data": {"source": "episodes", "params": {"path": "/elsewhere"}}}
     apply_override(raw, assignment)

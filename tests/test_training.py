@@ -1,4 +1,5 @@
 """The lean CPU loop trains exactly as Lightning's Trainer does: same weights, same per-epoch history."""
+
 from __future__ import annotations
 
 import pytest
@@ -12,35 +13,64 @@ from fw.framework.studyfile import study_from_dict
 
 CASES = {
     # episode head, a validation part large enough to decide (early stopping restores the best epoch)
-    "lstm-early-stopping": ({"lstm": {"hidden": 16, "layers": 2, "dropout": 0.3}}, "episode",
-                            {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0}}),
+    "lstm-early-stopping": (
+        {"lstm": {"hidden": 16, "layers": 2, "dropout": 0.3}},
+        "episode",
+        {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0}},
+    ),
     # per-step head with majority vote, a small validation part (inner-cv), gradient clipping, class weights
-    "gru-steps-inner-cv": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
-                           {"val_fraction": 0.15, "gradient_clip": 0.5, "early_stopping": {"patience": 2}}),
+    "gru-steps-inner-cv": (
+        {"gru": {"hidden": 8, "layers": 1}},
+        "majority-vote",
+        {"val_fraction": 0.15, "gradient_clip": 0.5, "early_stopping": {"patience": 2}},
+    ),
     # the same deciding by validation accuracy (most is best)
-    "gru-steps-inner-cv-by-accuracy": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
-                                       {"val_fraction": 0.15, "early_stopping": {"patience": 2, "monitor": "val_acc"}}),
+    "gru-steps-inner-cv-by-accuracy": (
+        {"gru": {"hidden": 8, "layers": 1}},
+        "majority-vote",
+        {"val_fraction": 0.15, "early_stopping": {"patience": 2, "monitor": "val_acc"}},
+    ),
     # the inner folds' models at their best epochs as an ensemble, no refit
-    "gru-steps-inner-cv-ensemble": ({"gru": {"hidden": 8, "layers": 1}}, "majority-vote",
-                                    {"val_fraction": 0.15, "early_stopping": {"patience": 2, "final": "ensemble"}}),
-    "lstm-early-stopping-by-accuracy": ({"lstm": {"hidden": 16, "layers": 1}}, "episode",
-                                        {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0,
-                                                                                 "monitor": "val_acc"}}),
+    "gru-steps-inner-cv-ensemble": (
+        {"gru": {"hidden": 8, "layers": 1}},
+        "majority-vote",
+        {"val_fraction": 0.15, "early_stopping": {"patience": 2, "final": "ensemble"}},
+    ),
+    "lstm-early-stopping-by-accuracy": (
+        {"lstm": {"hidden": 16, "layers": 1}},
+        "episode",
+        {"val_fraction": 0.4, "early_stopping": {"patience": 2, "min_val_episodes": 0, "monitor": "val_acc"}},
+    ),
     # no validation part: early stopping on the training loss, the last weights kept
-    "lstm-no-validation": ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
-                           {"val_fraction": 0, "early_stopping": {"patience": 2}}),
+    "lstm-no-validation": (
+        {"lstm": {"hidden": 8, "layers": 1}},
+        "episode",
+        {"val_fraction": 0, "early_stopping": {"patience": 2}},
+    ),
 }
 
 
 def _fit(case: str, lean: bool, monkeypatch) -> Pipeline:
     head, decision, train = CASES[case]
-    study = study_from_dict({
-        "name": "lean-vs-lightning",
-        "data": {"source": "uci-robot-failures", "params": {"root": str(UCI), "problems": ["lp1"]}},
-        "streams": {"wrench": {"modality": "wrench", "encoders": ["standardize"]}},
-        "head": head, "decision": decision, "vote": "all",
-        "train": {"epochs": 6, "batch_size": 16, "lr": 3e-3, "class_weights": "balanced", "progress": False,
-                  "threads": 1, **train}})
+    study = study_from_dict(
+        {
+            "name": "lean-vs-lightning",
+            "data": {"source": "uci-robot-failures", "params": {"root": str(UCI), "problems": ["lp1"]}},
+            "streams": {"wrench": {"modality": "wrench", "encoders": ["standardize"]}},
+            "head": head,
+            "decision": decision,
+            "vote": "all",
+            "train": {
+                "epochs": 6,
+                "batch_size": 16,
+                "lr": 3e-3,
+                "class_weights": "balanced",
+                "progress": False,
+                "threads": 1,
+                **train,
+            },
+        }
+    )
     plan = compose(study)
     data = plan.dataset.make().open(study.base_dir)
     monkeypatch.setattr(training, "lean", lambda spec: lean)
@@ -65,13 +95,18 @@ def test_lean_loop_gives_lightnings_weights_and_history(case, monkeypatch):
 
 def _watch(monitor: str, accuracies: list[float], losses: list[float], patience: int = 3) -> training.History:
     """A History fed these epochs (the weight holds the epoch's index), stopped where it says."""
+
     class Trainer:
         current_epoch, should_stop, callback_metrics = 0, False, {}
 
     class Module:
         model = torch.nn.Linear(1, 1)
 
-    history, trainer, module = training.History(monitor, patience=patience, min_delta=0.0, callbacks=[]), Trainer(), Module()
+    history, trainer, module = (
+        training.History(monitor, patience=patience, min_delta=0.0, callbacks=[]),
+        Trainer(),
+        Module(),
+    )
     for epoch, (acc, loss) in enumerate(zip(accuracies, losses)):
         trainer.current_epoch, trainer.callback_metrics = epoch, {"val_acc": acc, "val_loss": loss}
         module.model.weight.data.fill_(epoch)
@@ -106,8 +141,11 @@ def test_an_accuracy_that_never_moves_leaves_the_choice_to_the_loss_not_to_the_f
 
 
 def test_patience_0_trains_every_epoch_and_keeps_the_last_weights(monkeypatch):
-    CASES["patience-0"] = ({"lstm": {"hidden": 8, "layers": 1}}, "episode",
-                           {"val_fraction": 0.4, "early_stopping": {"patience": 0, "monitor": "val_acc"}})
+    CASES["patience-0"] = (
+        {"lstm": {"hidden": 8, "layers": 1}},
+        "episode",
+        {"val_fraction": 0.4, "early_stopping": {"patience": 0, "monitor": "val_acc"}},
+    )
     kept, train_once = [], epochs.train_once
     monkeypatch.setattr(epochs, "train_once", lambda *a, **k: kept.append(k["keep_best"]) or train_once(*a, **k))
     try:
@@ -119,8 +157,14 @@ def test_patience_0_trains_every_epoch_and_keeps_the_last_weights(monkeypatch):
 
 
 def test_only_one_cpu_process_takes_the_lean_loop():
-    spec = study_from_dict({"name": "x", "data": {"source": "episodes", "params": {"path": "."}},
-                            "streams": {"s": {"modality": "wrench"}}, "head": "lstm"}).train
+    spec = study_from_dict(
+        {
+            "name": "x",
+            "data": {"source": "episodes", "params": {"path": "."}},
+            "streams": {"s": {"modality": "wrench"}},
+            "head": "lstm",
+        }
+    ).train
     assert training.lean(spec)
     assert not training.lean(spec.model_copy(update={"strategy": "ddp", "devices": 2}))
     assert not training.lean(spec.model_copy(update={"num_nodes": 2}))
@@ -130,6 +174,7 @@ def test_only_one_cpu_process_takes_the_lean_loop():
 def test_full_length_batches_skip_packing_with_the_same_numbers(cell):
     from torch import nn
     from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+
     torch.manual_seed(0)
     module = RecurrentModule(cell, 6, RecurrentConfig(hidden=16, layers=2), 4, steps=False)
     x = torch.randn(5, 15, 6)
@@ -155,12 +200,17 @@ def _equal_batches(a: dict, b: dict) -> None:
 def _episodes(lengths: list[int], targets: str):
     import numpy as np
     from fw.framework.contract import Features
+
     rng = np.random.default_rng(0)
-    feats = {"seq": [Features(rng.normal(size=(t, 3)).astype(np.float64)) for t in lengths],
-             "vec": [Features.vector(rng.normal(size=4)) for _ in lengths]}
-    ys = {"episode": [int(i % 3) for i in range(len(lengths))],
-          "steps": [rng.integers(0, 3, t) for t in lengths],
-          "sets": [rng.integers(0, 2, 3).astype(np.float64) for _ in lengths]}[targets]
+    feats = {
+        "seq": [Features(rng.normal(size=(t, 3)).astype(np.float64)) for t in lengths],
+        "vec": [Features.vector(rng.normal(size=4)) for _ in lengths],
+    }
+    ys = {
+        "episode": [int(i % 3) for i in range(len(lengths))],
+        "steps": [rng.integers(0, 3, t) for t in lengths],
+        "sets": [rng.integers(0, 2, 3).astype(np.float64) for _ in lengths],
+    }[targets]
     return batches.EpisodeData(feats, ys)
 
 
@@ -194,6 +244,7 @@ def test_the_lean_loops_batches_are_the_loaders_with_the_same_random_numbers(shu
 
 def test_epoch_accuracy_is_the_mean_of_the_batches_accuracies():
     import numpy as np
+
     lit = training.LitModule(torch.nn.Identity(), 1e-3, 0.0, None)
     gen = torch.Generator().manual_seed(0)
     for sizes in ([16, 16, 16, 16, 16, 8], [3, 7, 1, 13], [64] * 3 + [5]):
@@ -210,6 +261,7 @@ def test_epoch_accuracy_is_the_mean_of_the_batches_accuracies():
 
 def test_the_optimizer_step_does_not_load_nvml_where_there_is_no_gpu(monkeypatch):
     import os
+
     if torch.cuda.device_count():
         pytest.skip("a GPU is here: the NVML-based check stays")
     monkeypatch.setenv(training.NVML_CHECK, "1")
@@ -227,28 +279,45 @@ def test_the_optimizer_step_does_not_load_nvml_where_there_is_no_gpu(monkeypatch
 
 
 def _two_streams(stream_loss: float, streams: int = 2) -> dict:
-    both = {"a": {"modality": "wrench", "encoders": ["standardize", {"lstm": {"hidden": 8, "layers": 1}}]},
-            "b": {"modality": "wrench", "encoders": ["standardize", {"gru": {"hidden": 4, "layers": 1}}]}}
-    return {"name": "stream-heads",
-            "data": {"source": "uci-robot-failures", "params": {"root": str(UCI), "problems": ["lp1"]}},
-            "streams": dict(list(both.items())[:streams]), "fusion": "late-concat" if streams > 1 else None,
-            "head": {"mlp": {"hidden": [8]}}, "decision": "episode", "vote": "all",
-            "train": {"epochs": 3, "batch_size": 16, "lr": 3e-3, "val_fraction": 0, "progress": False, "threads": 1,
-                      "stream_loss": stream_loss}}
+    both = {
+        "a": {"modality": "wrench", "encoders": ["standardize", {"lstm": {"hidden": 8, "layers": 1}}]},
+        "b": {"modality": "wrench", "encoders": ["standardize", {"gru": {"hidden": 4, "layers": 1}}]},
+    }
+    return {
+        "name": "stream-heads",
+        "data": {"source": "uci-robot-failures", "params": {"root": str(UCI), "problems": ["lp1"]}},
+        "streams": dict(list(both.items())[:streams]),
+        "fusion": "late-concat" if streams > 1 else None,
+        "head": {"mlp": {"hidden": [8]}},
+        "decision": "episode",
+        "vote": "all",
+        "train": {
+            "epochs": 3,
+            "batch_size": 16,
+            "lr": 3e-3,
+            "val_fraction": 0,
+            "progress": False,
+            "threads": 1,
+            "stream_loss": stream_loss,
+        },
+    }
 
 
 def test_stream_loss_trains_a_classifier_per_stream_beside_the_head_that_never_answers(tmp_path, monkeypatch):
     import numpy as np
     from fw.framework.ablation import ablation_study
     from fw.framework.errors import CompositionError
+
     study = study_from_dict(_two_streams(0.5))
     plan = compose(study)
     data = plan.dataset.make().open(study.base_dir)
     weights = []  # what fit hands the training module
     made = training.LitModule.__init__
-    monkeypatch.setattr(training.LitModule, "__init__",
-                        lambda self, *a, **k: (weights.append(a[5] if len(a) > 5 else k.get("stream_loss")),
-                                               made(self, *a, **k))[1])
+    monkeypatch.setattr(
+        training.LitModule,
+        "__init__",
+        lambda self, *a, **k: (weights.append(a[5] if len(a) > 5 else k.get("stream_loss")), made(self, *a, **k))[1],
+    )
     pipe = Pipeline(plan, data.classes, data.safe_class, seed=3).fit(data.episodes[:40])
     assert weights == [0.5]
     model = pipe.model
@@ -284,8 +353,9 @@ def test_stream_loss_trains_a_classifier_per_stream_beside_the_head_that_never_a
     pipe.save(tmp_path / "model")
     loaded = Pipeline.load(tmp_path / "model", lambda doc: compose(study_from_dict(doc)))
     assert set(loaded.model.stream_heads) == {"a", "b"}
-    assert np.allclose([p.probs for p in loaded.predict(data.episodes[40:50])],
-                       [p.probs for p in pipe.predict(data.episodes[40:50])])
+    assert np.allclose(
+        [p.probs for p in loaded.predict(data.episodes[40:50])], [p.probs for p in pipe.predict(data.episodes[40:50])]
+    )
     # off (the default): no stream heads, the model as before
     off = compose(study_from_dict(_two_streams(0.0)))
     assert Pipeline(off, data.classes, data.safe_class).build_model(feats).stream_heads is None
@@ -310,6 +380,7 @@ def test_the_logged_training_loss_is_the_fused_heads_not_what_the_stream_heads_a
     """One epoch at a learning rate too small to move the weights: the logged train_loss is the fused head's loss of
     the training episodes, not the larger objective (through the lean loop and through Lightning's Trainer)."""
     import numpy as np
+
     raw = _two_streams(2.0)
     raw["head"] = {"mlp": {"hidden": [8], "dropout": 0.0}}
     raw["train"].update(epochs=1, lr=1e-12, early_stopping={"patience": 0})

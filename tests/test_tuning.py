@@ -1,5 +1,6 @@
 """`fw tune`: search spaces, pruning, MLflow parent/trial runs, best study file, kill and resume,
 several workers on one PostgreSQL study; and `fw run --resume`, `fw compare`."""
+
 from __future__ import annotations
 
 import os
@@ -49,24 +50,41 @@ def test_conditional_parameters_are_sampled_only_when_their_condition_holds():
     params = study.search.params
     one = sample(optuna.trial.FixedTrial({"train.lr": 1e-3, "head.lstm.hidden": 32, "head.lstm.layers": 1}), params)
     assert "head.lstm.dropout" not in one
-    two = sample(optuna.trial.FixedTrial({"train.lr": 1e-3, "head.lstm.hidden": 32, "head.lstm.layers": 2,
-                                          "head.lstm.dropout": 0.3}), params)
+    two = sample(
+        optuna.trial.FixedTrial(
+            {"train.lr": 1e-3, "head.lstm.hidden": 32, "head.lstm.layers": 2, "head.lstm.dropout": 0.3}
+        ),
+        params,
+    )
     assert two["head.lstm.dropout"] == 0.3
 
 
 def test_a_search_choice_or_bound_that_makes_no_valid_study_stops_fw_validate_and_fw_tune_before_any_trial(tmp_path):
     bad = tmp_path / "bad.yaml"
-    bad.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
-                   "    train.lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}\n"
-                   "    train.early_stopping.monitor: {type: categorical, choices: [val_loss, val_f1]}\n")
-    for command in (["validate", str(bad)], ["tune", str(bad), "--tracking-uri", f"sqlite:///{tmp_path / 'm.db'}",
-                                             "--storage", f"sqlite:///{tmp_path / 'o.db'}"]):
+    bad.write_text(
+        f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
+        "    train.lr: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}\n"
+        "    train.early_stopping.monitor: {type: categorical, choices: [val_loss, val_f1]}\n"
+    )
+    for command in (
+        ["validate", str(bad)],
+        [
+            "tune",
+            str(bad),
+            "--tracking-uri",
+            f"sqlite:///{tmp_path / 'm.db'}",
+            "--storage",
+            f"sqlite:///{tmp_path / 'o.db'}",
+        ],
+    ):
         result = fw_subprocess(*command, cwd=tmp_path)
         assert result.returncode == EXIT_ERROR, result.stderr
         lines = [line for line in result.stderr.splitlines() if line.strip()]
-        assert lines[-1] == (f"error: {bad}: search.params.train.early_stopping.monitor: 'val_f1' does not make a "
-                             "valid study: train.early_stopping.monitor: Input should be 'val_loss' or 'val_acc' "
-                             "(got 'val_f1')"), result.stderr
+        assert lines[-1] == (
+            f"error: {bad}: search.params.train.early_stopping.monitor: 'val_f1' does not make a "
+            "valid study: train.early_stopping.monitor: Input should be 'val_loss' or 'val_acc' "
+            "(got 'val_f1')"
+        ), result.stderr
         assert "Traceback" not in result.stderr
     assert not (tmp_path / "o.db").exists()  # stopped before the Optuna storage was opened: no trial ran
     ok = fw_subprocess("validate", str(STUDY), cwd=tmp_path)
@@ -74,9 +92,11 @@ def test_a_search_choice_or_bound_that_makes_no_valid_study_stops_fw_validate_an
 
 
 def test_a_mix_of_valid_values_that_makes_no_valid_study_fails_its_trial_in_one_line_and_the_search_goes_on(
-        tmp_path, monkeypatch, capfd):
+    tmp_path, monkeypatch, capfd
+):
     from rich.console import Console
     from fw.framework import tuning
+
     drawn = tuning.sample
 
     def sample(trial, params):  # each value alone passes check_space; together they make no study
@@ -88,17 +108,22 @@ def test_a_mix_of_valid_values_that_makes_no_valid_study_fails_its_trial_in_one_
     monkeypatch.setattr(tuning, "sample", sample)
     monkeypatch.setattr(tuning, "importance_min_trials", lambda search: 3)
     console = Console(record=True, width=300)
-    result = tune(load_study(STUDY, FAST), trials=3, out=tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
-                  console=console)
+    result = tune(
+        load_study(STUDY, FAST), trials=3, out=tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}", console=console
+    )
     assert result.n_complete == 2
     said = [line for line in console.export_text().splitlines() if line.startswith("trial 0:")]
-    assert len(said) == 1 and "small=fixed, train.early_stopping.final=ensemble: no valid study, the trial fails (" in \
-        said[0] and said[0].endswith("final: ensemble averages the inner folds' models: it needs small: inner-cv)"), said
+    assert (
+        len(said) == 1
+        and "small=fixed, train.early_stopping.final=ensemble: no valid study, the trial fails (" in said[0]
+        and said[0].endswith("final: ensemble averages the inner folds' models: it needs small: inner-cv)")
+    ), said
     assert "nan" not in capfd.readouterr().err  # Optuna's own lines about the failed trial are not added
 
 
 def test_configure_gives_each_trial_a_fresh_copy_and_never_changes_the_study():
     from fw.framework.tuning import configure
+
     study = load_study(STUDY)
     before = study.to_dict()
     two = configure(study, {"head.lstm.layers": 2, "head.lstm.dropout": 0.45}, cheap=True)
@@ -113,6 +138,7 @@ def test_configure_gives_each_trial_a_fresh_copy_and_never_changes_the_study():
 
 def test_tune_writes_a_runnable_best_study_and_tracks_every_trial(tmp_path, monkeypatch):
     from fw.framework import tuning
+
     monkeypatch.setattr(tuning, "importance_min_trials", lambda search: 3)
     result = tune(load_study(STUDY, FAST), trials=3, out=tmp_path)
     best = load_study(result.best_file)
@@ -135,9 +161,10 @@ def test_tune_writes_a_runnable_best_study_and_tracks_every_trial(tmp_path, monk
     assert parent[0].data.tags["fw.importance"].startswith("parameter importances over 3 complete trials")
     # the best file holds exactly the best trial's configuration: the head of that trial's own run, no more
     best_run = [r for r in trials if r.data.tags["fw.trial"] == str(ostudy.best_trial.number)][0]
-    logged = {k[len("head.lstm."):]: v for k, v in best_run.data.params.items() if k.startswith("head.lstm.")}
-    assert {k: str(v) for k, v in best.head.params.items()} == {k: v for k, v in logged.items()
-                                                                if k in best.head.params}
+    logged = {k[len("head.lstm.") :]: v for k, v in best_run.data.params.items() if k.startswith("head.lstm.")}
+    assert {k: str(v) for k, v in best.head.params.items()} == {
+        k: v for k, v in logged.items() if k in best.head.params
+    }
     assert ("dropout" in best.head.params) == (best.head.params["layers"] == 2)
     assert {r.data.tags["mlflow.parentRunId"] for r in trials} == {parent[0].info.run_id}
     assert sorted(r.data.tags["fw.trial"] for r in trials) == ["0", "1", "2"]
@@ -166,6 +193,7 @@ def test_a_pruned_trial_is_pruned_in_optuna_and_killed_in_mlflow(tmp_path, monke
 
 def test_the_tune_table_shows_no_objective_for_a_pruned_trial(tmp_path, monkeypatch, capsys):
     from rich.console import Console
+
     monkeypatch.setattr(optuna.trial.Trial, "should_prune", lambda self: self.number == 1)
     tune(load_study(STUDY, FAST), trials=2, out=tmp_path, console=Console(width=200))
     rows = [l for l in capsys.readouterr().out.splitlines() if "PRUNED" in l]
@@ -180,6 +208,7 @@ def test_fw_tune_and_fw_compare_on_the_command_line(fw, tmp_path):
     assert code == 0 and "Optuna study 'uci-lp1-lstm'" in err
     import io
     import pandas as pd
+
     frame = pd.read_csv(io.StringIO(out))
     assert sorted(frame["row"]) == ["trial 0", "trial 1"] and set(frame["state"]) == {"COMPLETE"}
     assert frame["f1_weighted"].is_monotonic_decreasing  # best first
@@ -212,15 +241,20 @@ def _wait_for_running_trial(c: MlflowClient, timeout: float = 120) -> None:
 def test_a_killed_tune_continues_and_its_trial_is_failed_everywhere(tmp_path, how):
     slow = ["train.epochs=400", "train.early_stopping.patience=0", "train.progress=false", "search.protocol.seeds=1"]
     args = ["tune", STUDY, "--trials", "1", "--heartbeat", "1", "--grace", "2", *fw_argv(*slow)]
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), *map(str, args)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), *map(str, args)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     _wait_for_running_trial(client(tmp_path))
     time.sleep(1.0)
     proc.send_signal(how)
     proc.wait(timeout=60)
     time.sleep(3)  # past the grace period: the killed trial's heartbeat has stopped
-    again = fw_subprocess("tune", STUDY, "--trials", "1", "--heartbeat", "1", "--grace", "2", *fw_argv(*FAST),
-                          cwd=tmp_path)
+    again = fw_subprocess(
+        "tune", STUDY, "--trials", "1", "--heartbeat", "1", "--grace", "2", *fw_argv(*FAST), cwd=tmp_path
+    )
     assert again.returncode == 0, again.stdout + again.stderr
     ostudy = optuna.load_study(study_name="uci-lp1-lstm", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
     assert [t.state.name for t in ostudy.trials] == ["FAIL", "COMPLETE"]
@@ -257,8 +291,12 @@ def test_run_resume_finishes_only_the_missing_splits(tmp_path, monkeypatch):
 
 
 def test_ddp_with_two_cpu_processes(tmp_path):
-    result = fw_subprocess("run", STUDY, *fw_argv("protocol.seeds=1", "train.epochs=2", "train.strategy=ddp",
-                                                  "train.devices=2", "train.progress=false"), cwd=tmp_path)
+    result = fw_subprocess(
+        "run",
+        STUDY,
+        *fw_argv("protocol.seeds=1", "train.epochs=2", "train.strategy=ddp", "train.devices=2", "train.progress=false"),
+        cwd=tmp_path,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.count("f1_weighted =") == 1  # one process reports
     runs = runs_of(client(tmp_path))
@@ -268,6 +306,7 @@ def test_ddp_with_two_cpu_processes(tmp_path):
 
 
 # ---- several workers on one PostgreSQL study ------------------------------------------------
+
 
 def _pg_bin() -> Path | None:
     found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
@@ -288,31 +327,78 @@ def postgres():
         shutil.chown(data, "postgres")
         as_user = ["runuser", "-u", "postgres", "--"]
     import socket
+
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data / "db"), "-U", "postgres", "--auth=trust"],
-                   check=True, capture_output=True)
-    subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data / "db"), "-w", "-l", str(data / "log"),
-                    "-o", f"-p {port} -k {data} -c listen_addresses=127.0.0.1", "start"], check=True, capture_output=True)
+    subprocess.run(
+        [*as_user, str(bindir / "initdb"), "-D", str(data / "db"), "-U", "postgres", "--auth=trust"],
+        check=True,
+        capture_output=True,
+    )
+    subprocess.run(
+        [
+            *as_user,
+            str(bindir / "pg_ctl"),
+            "-D",
+            str(data / "db"),
+            "-w",
+            "-l",
+            str(data / "log"),
+            "-o",
+            f"-p {port} -k {data} -c listen_addresses=127.0.0.1",
+            "start",
+        ],
+        check=True,
+        capture_output=True,
+    )
     try:
         for db in ("optuna", "mlflow"):
-            subprocess.run([str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-c",
-                            f"create database {db}"], check=True, capture_output=True)
+            subprocess.run(
+                [
+                    str(bindir / "psql"),
+                    "-h",
+                    "127.0.0.1",
+                    "-p",
+                    str(port),
+                    "-U",
+                    "postgres",
+                    "-c",
+                    f"create database {db}",
+                ],
+                check=True,
+                capture_output=True,
+            )
         yield f"postgresql://postgres@127.0.0.1:{port}"
     finally:
-        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data / "db"), "-m", "fast", "stop"],
-                       capture_output=True)
+        subprocess.run(
+            [*as_user, str(bindir / "pg_ctl"), "-D", str(data / "db"), "-m", "fast", "stop"], capture_output=True
+        )
         shutil.rmtree(data, ignore_errors=True)
 
 
 def test_two_workers_share_one_study_on_postgresql(tmp_path, postgres):
     storage, tracking = f"{postgres}/optuna", f"{postgres}/mlflow"
-    args = ["tune", STUDY, "--trials", "2", "--storage", storage, "--study-name", "shared", "--tracking-uri", tracking,
-            *fw_argv(*FAST)]
+    args = [
+        "tune",
+        STUDY,
+        "--trials",
+        "2",
+        "--storage",
+        storage,
+        "--study-name",
+        "shared",
+        "--tracking-uri",
+        tracking,
+        *fw_argv(*FAST),
+    ]
     exe = str(Path(sys.executable).with_name("fw"))
-    workers = [subprocess.Popen([exe, *map(str, args)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True) for _ in range(2)]
+    workers = [
+        subprocess.Popen(
+            [exe, *map(str, args)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        for _ in range(2)
+    ]
     outputs = [w.communicate(timeout=600)[0] for w in workers]
     assert [w.returncode for w in workers] == [0, 0], "\n".join(o[-2000:] for o in outputs)
     ostudy = optuna.load_study(study_name="shared", storage=storage)
@@ -330,18 +416,24 @@ def test_two_workers_share_one_study_on_postgresql(tmp_path, postgres):
 
 def test_param_names_with_list_indices_are_logged(tmp_path):
     from fw.framework.tracking import Tracker
+
     tracker = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "names")
     run_id = tracker.start("r")
     tracker.params(run_id, {"search.params.streams.vision.encoders[2].gru.hidden.type": "categorical"})
-    assert tracker.client.get_run(run_id).data.params == {"search.params.streams.vision.encoders.2.gru.hidden.type":
-                                                          "categorical"}
+    assert tracker.client.get_run(run_id).data.params == {
+        "search.params.streams.vision.encoders.2.gru.hidden.type": "categorical"
+    }
 
 
-@pytest.mark.parametrize("dist, says", [
-    ("{type: float, low: 0, high: 2, log: true}", "a log float distribution needs 'low' > 0 (got 0"),
-    ("{type: int, low: -1, high: 8, log: true}", "a log int distribution needs 'low' > 0 (got -1"),
-    ("{type: float, low: 0.1, high: 2, log: true, step: 0.1}", "a log float distribution takes no 'step'"),
-    ("{type: int, low: 1, high: 8, log: true, step: 2}", "a log int distribution takes no 'step'")])
+@pytest.mark.parametrize(
+    "dist, says",
+    [
+        ("{type: float, low: 0, high: 2, log: true}", "a log float distribution needs 'low' > 0 (got 0"),
+        ("{type: int, low: -1, high: 8, log: true}", "a log int distribution needs 'low' > 0 (got -1"),
+        ("{type: float, low: 0.1, high: 2, log: true, step: 0.1}", "a log float distribution takes no 'step'"),
+        ("{type: int, low: 1, high: 8, log: true, step: 2}", "a log int distribution takes no 'step'"),
+    ],
+)
 def test_a_log_scale_optuna_cannot_sample_is_refused_by_fw_validate_in_one_line(fw, tmp_path, dist, says):
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n    train.lr: {dist}\n")
@@ -349,6 +441,8 @@ def test_a_log_scale_optuna_cannot_sample_is_refused_by_fw_validate_in_one_line(
     assert code == EXIT_ERROR and says in err and "Traceback" not in err, err
     assert len([line for line in err.splitlines() if line.strip()]) == 1, err
     good = tmp_path / "good.yaml"  # a log int with step 1 is what Optuna takes
-    good.write_text(f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
-                    "    train.batch_size: {type: int, low: 4, high: 32, log: true, step: 1}\n")
+    good.write_text(
+        f"extends: {STUDY}\nsearch:\n  trials: 3\n  params:\n"
+        "    train.batch_size: {type: int, low: 4, high: 32, log: true, step: 1}\n"
+    )
     assert fw("validate", str(good))[0] == 0

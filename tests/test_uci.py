@@ -1,4 +1,5 @@
 """The UCI Robot Execution Failures plugin reads any of LP1-LP5 and groups repeated recordings."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,8 +36,11 @@ def test_lp4_counts_and_the_repeated_recording():
 def test_any_of_the_five_files_parses(tmp_path):
     # LP2, LP3 and LP5 are not at hand; write files in the original format with their class names
     rng = np.random.default_rng(0)
-    names = {"lp2": ["normal", "front_col", "back_col"], "lp3": ["ok", "slightly_moved", "lost"],
-             "lp5": ["normal", "bottom_collision", "collision_in_part", "right_collision"]}
+    names = {
+        "lp2": ["normal", "front_col", "back_col"],
+        "lp3": ["ok", "slightly_moved", "lost"],
+        "lp5": ["normal", "bottom_collision", "collision_in_part", "right_collision"],
+    }
     for problem, classes in names.items():
         with open(tmp_path / f"{problem}.data.txt", "w") as f:
             for c in classes * 2:

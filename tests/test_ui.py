@@ -1,4 +1,5 @@
 """`fw ui` serves the MLflow UI on 127.0.0.1 over a study's store."""
+
 from __future__ import annotations
 
 import json
@@ -35,17 +36,28 @@ def wait_for(url: str, timeout: float = 90) -> bytes:
 
 
 def test_fw_ui_serves_the_study_store(tmp_path):
-    run(load_study(ROOT / "studies" / "uci_lp1_lstm.yaml",
-                   ["protocol.seeds=1", "train.epochs=2", "train.progress=false"]), console=None)
+    run(
+        load_study(
+            ROOT / "studies" / "uci_lp1_lstm.yaml", ["protocol.seeds=1", "train.epochs=2", "train.progress=false"]
+        ),
+        console=None,
+    )
     port = free_port()
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         page = wait_for(f"http://127.0.0.1:{port}/")
         assert b"<html" in page.lower()
-        req = urllib.request.Request(f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search",
-                                     data=json.dumps({"max_results": 10}).encode(),
-                                     headers={"Content-Type": "application/json"})
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search",
+            data=json.dumps({"max_results": 10}).encode(),
+            headers={"Content-Type": "application/json"},
+        )
         with urllib.request.urlopen(req, timeout=10) as r:
             names = [e["name"] for e in json.load(r)["experiments"]]
         assert "uci-lp1-lstm" in names
@@ -56,13 +68,19 @@ def test_fw_ui_serves_the_study_store(tmp_path):
 
 def test_fw_ui_opens_the_optuna_dashboard_over_a_tune_storage(tmp_path):
     import optuna
-    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 'optuna.db'}", study_name="uci-lp1-lstm",
-                                direction="maximize")
+
+    study = optuna.create_study(
+        storage=f"sqlite:///{tmp_path / 'optuna.db'}", study_name="uci-lp1-lstm", direction="maximize"
+    )
     study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=2)
     port = free_port()
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--optuna", "optuna.db", "--port",
-                             str(port)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), "ui", "--optuna", "optuna.db", "--port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         studies = json.loads(wait_for(f"http://127.0.0.1:{port}/api/studies"))
         found = studies["studies"] if isinstance(studies, dict) and "studies" in studies else studies
@@ -74,6 +92,7 @@ def test_fw_ui_opens_the_optuna_dashboard_over_a_tune_storage(tmp_path):
 
 def test_fw_ui_turns_mlflow_job_execution_off(monkeypatch):
     from fw.framework import cli, serve
+
     seen = {}
     monkeypatch.setattr(serve, "serve_until_stopped", lambda cmd, env: seen.update(cmd=cmd, env=env))
     cli.main(["ui", "--port", "5999"])
@@ -89,10 +108,17 @@ def test_the_ui_server_sets_up_mlflow_as_mlflow_ui_does_in_one_process(tmp_path,
     import uvicorn
 
     from fw.framework import tracking
+
     seen = {}
     monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(app=app, **kw))
-    for key in ("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "_MLFLOW_SERVER_FILE_STORE", "_MLFLOW_SERVER_ARTIFACT_ROOT",
-                "_MLFLOW_SERVER_REGISTRY_STORE", "_MLFLOW_SERVER_SERVE_ARTIFACTS", "_MLFLOW_SGI_NAME"):
+    for key in (
+        "MLFLOW_SERVER_ENABLE_JOB_EXECUTION",
+        "_MLFLOW_SERVER_FILE_STORE",
+        "_MLFLOW_SERVER_ARTIFACT_ROOT",
+        "_MLFLOW_SERVER_REGISTRY_STORE",
+        "_MLFLOW_SERVER_SERVE_ARTIFACTS",
+        "_MLFLOW_SGI_NAME",
+    ):
         monkeypatch.delenv(key, raising=False)
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracking.serve_ui(uri, 5998)
@@ -116,12 +142,17 @@ def test_sigterm_to_fw_ui_alone_stops_the_server_and_its_workers(tmp_path):
     """Only fw's own pid gets the signal (as a service manager or `kill PID` sends it): the whole MLflow
     process group it started must go, and nothing may stay listening."""
     port = free_port()
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         wait_for(f"http://127.0.0.1:{port}/")
-        children = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True,
-                                  text=True).stdout.split()
+        children = subprocess.run(
+            ["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True
+        ).stdout.split()
         assert children  # the server runs in a process of its own
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == 0
@@ -149,12 +180,17 @@ def _group_alive(pgid: int) -> bool:
 def test_kill_9_of_fw_ui_takes_its_server_and_workers_with_it(tmp_path):
     """SIGKILL cannot be caught: the keeper in the server's group sees fw gone and stops the group."""
     port = free_port()
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("fw")), "ui", "--port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         wait_for(f"http://127.0.0.1:{port}/")
-        (keeper,) = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True,
-                                   text=True).stdout.split()
+        (keeper,) = subprocess.run(
+            ["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True
+        ).stdout.split()
         assert _group_alive(int(keeper))
         proc.kill()
         proc.wait(timeout=10)

@@ -1,4 +1,5 @@
 """A detector: Page's CUSUM (Biometrika 1954) of each tick's distance from the normal executions' mean."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -2,6 +2,7 @@
 
 Registered through the `fw` entry-point group of your package (see the how-to guide "Write an encoder").
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -73,7 +74,17 @@ class LinearPool:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("encoder", "my-center", Center, config=CenterConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
-    registry.add("encoder", "my-linear-pool", LinearPool, config=LinearPoolConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"})
+    registry.add(
+        "encoder",
+        "my-center",
+        Center,
+        config=CenterConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit"},
+    )
+    registry.add(
+        "encoder",
+        "my-linear-pool",
+        LinearPool,
+        config=LinearPoolConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
+    )

@@ -1,4 +1,5 @@
 """A fusion: stream vectors side by side, each scaled by a learnt gate (a ModuleFusion: combine and build)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,5 +42,10 @@ class GatedConcat:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("fusion", "my-gated-concat", GatedConcat, config=GatedConcatConfig,
-                 tags={"input": "vector", "output": "vector", "trainer": "lightning"})
+    registry.add(
+        "fusion",
+        "my-gated-concat",
+        GatedConcat,
+        config=GatedConcatConfig,
+        tags={"input": "vector", "output": "vector", "trainer": "lightning"},
+    )

@@ -1,4 +1,5 @@
 """Two heads: a fit head (scikit-learn style, on fixed features) and a neural head (a torch module)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,8 +30,9 @@ class Centroid:
     def fit(self, X, y, y_steps):
         values = np.stack([f.values for f in X])
         far = np.full(values.shape[1], 1e6, np.float32)  # a class without train episodes is never the nearest
-        self.centroids = np.stack([values[y == c].mean(0) if np.any(y == c) else far
-                                   for c in range(max(self.n_classes, int(y.max()) + 1))]).astype(np.float32)
+        self.centroids = np.stack(
+            [values[y == c].mean(0) if np.any(y == c) else far for c in range(max(self.n_classes, int(y.max()) + 1))]
+        ).astype(np.float32)
 
     def predict_proba(self, X):
         d = np.linalg.norm(np.stack([f.values for f in X])[:, None] - self.centroids[None], axis=-1)
@@ -75,7 +77,17 @@ class LinearHead:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("head", "my-centroid", Centroid, config=CentroidConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "fit"})
-    registry.add("head", "my-linear", LinearHead, config=LinearHeadConfig,
-                 tags={"input": "any", "steps": True, "trainer": "lightning"})
+    registry.add(
+        "head",
+        "my-centroid",
+        Centroid,
+        config=CentroidConfig,
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )
+    registry.add(
+        "head",
+        "my-linear",
+        LinearHead,
+        config=LinearHeadConfig,
+        tags={"input": "any", "steps": True, "trainer": "lightning"},
+    )

@@ -3,6 +3,7 @@
 Swap the reading loop for your robot's middleware (a ROS 2 subscription, a socket): a source only has to give
 ``Message``s in time order and, where it can, stop the robot at a detection.
 """
+
 from __future__ import annotations
 
 import csv
@@ -46,8 +47,12 @@ class GripperCsv:
                     t = float(row["t"])
                     if t > self.config.seconds or stopped:
                         return
-                    yield Message(t, "gripper", np.array([float(row["opening"]), float(row["force"])]),
-                                  columns=["opening", "force"])
+                    yield Message(
+                        t,
+                        "gripper",
+                        np.array([float(row["opening"]), float(row["force"])]),
+                        columns=["opening", "force"],
+                    )
                 seen += len(rows)
                 if not self.config.follow or time.monotonic() - start > self.config.seconds:
                     return

@@ -11,6 +11,7 @@
 ``fw.validate``, ``fw.tune``, ``fw.compare`` and ``fw.ablate`` work the same way. This package is the
 ``fw`` import name itself (pyproject maps it to this folder); the framework is ``fw.framework``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -24,8 +25,18 @@ if TYPE_CHECKING:  # pandas is imported where a DataFrame is made: every `fw` co
     import pandas as pd
 
 __version__ = fw_version()
-__all__ = ["run", "validate", "tune", "compare", "ablate", "Result", "Comparison", "TuneResult", "FwError",
-           "__version__"]
+__all__ = [
+    "run",
+    "validate",
+    "tune",
+    "compare",
+    "ablate",
+    "Result",
+    "Comparison",
+    "TuneResult",
+    "FwError",
+    "__version__",
+]
 
 
 @dataclass
@@ -67,12 +78,14 @@ class TuneResult:
 
 def _console(quiet: bool):
     from rich.console import Console
+
     return Console(quiet=quiet)
 
 
 def _expect(name: str, value: Any, types: tuple[type, ...], what: str) -> None:
     """A caller's argument of the wrong type: one line saying what to pass (an ArgumentError is a TypeError too)."""
     from fw.framework.errors import ArgumentError, shown
+
     if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
         raise ArgumentError(f"{name}= takes {what}; got {type(value).__name__} {shown(value, 60)}")
 
@@ -80,18 +93,24 @@ def _expect(name: str, value: Any, types: tuple[type, ...], what: str) -> None:
 def _strings(name: str, value: Any, example: str, optional: bool = True) -> list[str]:
     """A list of strings (a single string is refused: it would be read letter by letter)."""
     from fw.framework.errors import ArgumentError, shown
+
     if value is None and optional:
         return []
-    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or \
-            not all(isinstance(v, str) for v in value):
-        raise ArgumentError(f"{name}= takes a list of strings, e.g. {name}={example}; got {type(value).__name__} "
-                            f"{shown(value, 60)}")
+    if (
+        isinstance(value, (str, bytes))
+        or not isinstance(value, (list, tuple))
+        or not all(isinstance(v, str) for v in value)
+    ):
+        raise ArgumentError(
+            f"{name}= takes a list of strings, e.g. {name}={example}; got {type(value).__name__} {shown(value, 60)}"
+        )
     return list(value)
 
 
 def _load(study: Any, set: list[str] | None):
     from fw.framework.study import Study
     from fw.framework.studyfile import load_study
+
     overrides = _strings("set", set, "['train.lr=3e-4', 'protocol.seeds=3']")
     if isinstance(study, Study):
         if overrides:
@@ -99,8 +118,11 @@ def _load(study: Any, set: list[str] | None):
         return study
     if isinstance(study, dict):
         from fw.framework.errors import ArgumentError
-        raise ArgumentError("a study is a study file's path (str or pathlib.Path) or a Study; for a mapping, "
-                            "pass fw.framework.studyfile.study_from_dict(mapping)")
+
+        raise ArgumentError(
+            "a study is a study file's path (str or pathlib.Path) or a Study; for a mapping, "
+            "pass fw.framework.studyfile.study_from_dict(mapping)"
+        )
     _expect("study", study, (str, Path), "a study file's path (str or pathlib.Path) or a Study")
     if not str(study).strip():
         raise FwError("study= is empty; pass a study file's path")
@@ -116,23 +138,49 @@ def _result(r: Any) -> Result:
     import pandas as pd
 
     from fw.framework.metrics import SUMMARY_KEYS, levels
+
     metric_rows = []
     for name, res in r.per_split.items():
         seed = next((p["seed"] for p in r.predictions if p["split"] == name), None)
         for level, scores in levels(res).items():
-            metric_rows.append({"split": name, "seed": seed, "level": level, **{k: scores[k] for k in SUMMARY_KEYS},
-                                **{f"time_{k}": v for k, v in res.get("timing", {}).items()}})
-    summary = [{"level": level, "metric": k, "mean": res[k]["mean"], "std": res[k]["std"]}
-               for level, res in r.summary.items() for k in SUMMARY_KEYS]
-    return Result(r.run_id, pd.DataFrame(metric_rows), pd.DataFrame(summary), pd.DataFrame(r.predictions),
-                  pd.DataFrame(r.step_predictions), list(r.classes), r.resolved)
+            metric_rows.append(
+                {
+                    "split": name,
+                    "seed": seed,
+                    "level": level,
+                    **{k: scores[k] for k in SUMMARY_KEYS},
+                    **{f"time_{k}": v for k, v in res.get("timing", {}).items()},
+                }
+            )
+    summary = [
+        {"level": level, "metric": k, "mean": res[k]["mean"], "std": res[k]["std"]}
+        for level, res in r.summary.items()
+        for k in SUMMARY_KEYS
+    ]
+    return Result(
+        r.run_id,
+        pd.DataFrame(metric_rows),
+        pd.DataFrame(summary),
+        pd.DataFrame(r.predictions),
+        pd.DataFrame(r.step_predictions),
+        list(r.classes),
+        r.resolved,
+    )
 
 
-def run(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_uri: str | None = None,
-        rows: list[str] | None = None, resume: bool = False, skip_bad: bool = False) -> Result | Comparison:
+def run(
+    study: Any,
+    set: list[str] | None = None,
+    quiet: bool = False,
+    tracking_uri: str | None = None,
+    rows: list[str] | None = None,
+    resume: bool = False,
+    skip_bad: bool = False,
+) -> Result | Comparison:
     """`fw run`: a study file (or a Study); a study with ``variants`` gives a Comparison."""
     from fw.framework import comparison, runner
     from fw.framework.report import comparison_frame
+
     _common(quiet, tracking_uri)
     _expect("resume", resume, (bool,), "True or False")
     _expect("skip_bad", skip_bad, (bool,), "True or False")
@@ -140,28 +188,49 @@ def run(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_
     s = _load(study, set)
     console = _console(quiet)
     if s.variants:
-        c = comparison.run_variants(s, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console, resume=resume,
-                                    rows=rows)
-        table_rows = {label: {"summary": r.summary, "timing": r.extras.get("timing", {}), "run_id": r.run_id,
-                              **({"test": c.tests[label]} if label in c.tests else {})} for label, r in c.rows.items()}
+        c = comparison.run_variants(
+            s, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console, resume=resume, rows=rows
+        )
+        table_rows = {
+            label: {
+                "summary": r.summary,
+                "timing": r.extras.get("timing", {}),
+                "run_id": r.run_id,
+                **({"test": c.tests[label]} if label in c.tests else {}),
+            }
+            for label, r in c.rows.items()
+        }
         return Comparison(c.run_id, comparison_frame(table_rows), {k: _result(v) for k, v in c.rows.items()}, c.best)
     if rows:
         raise FwError(f"rows= picks rows of a study with variants; {s.name} has none")
     return _result(runner.run(s, tracking_uri=tracking_uri, skip_bad=skip_bad, console=console, resume=resume))
 
 
-def ablate(study: Any, set: list[str] | None = None, quiet: bool = False, tracking_uri: str | None = None,
-           attention: bool = True, rows: list[str] | None = None, max_rows: int = 64) -> Comparison:
+def ablate(
+    study: Any,
+    set: list[str] | None = None,
+    quiet: bool = False,
+    tracking_uri: str | None = None,
+    attention: bool = True,
+    rows: list[str] | None = None,
+    max_rows: int = 64,
+) -> Comparison:
     """`fw ablate`: every subset of the study's streams (and attention on and off) as one comparison; more than
     ``max_rows`` rows are refused (FwError) unless ``rows`` picks some."""
     from fw.framework.ablation import ablation_study
+
     _common(quiet, tracking_uri)
     _expect("attention", attention, (bool,), "True or False")
     if isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 1:
         from fw.framework.errors import ArgumentError
+
         raise ArgumentError(f"fw.ablate: max_rows must be a whole number >= 1, got {max_rows!r}")
-    return run(ablation_study(_load(study, set), attention=attention, max_rows=None if rows else max_rows),
-               quiet=quiet, tracking_uri=tracking_uri, rows=rows)
+    return run(
+        ablation_study(_load(study, set), attention=attention, max_rows=None if rows else max_rows),
+        quiet=quiet,
+        tracking_uri=tracking_uri,
+        rows=rows,
+    )
 
 
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
@@ -170,6 +239,7 @@ def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     from fw.framework.preflight import check_before_work
     from fw.framework.studyfile import variant_studies
     from fw.framework.searchspace import check_space
+
     s = _load(study, set)
     plan = compose(s)  # what `fw validate` checks, in its order
     check_before_work(plan)
@@ -179,20 +249,35 @@ def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
     return resolved(s, plan)
 
 
-def tune(study: Any, set: list[str] | None = None, trials: int | None = None, storage: str | None = None,
-         study_name: str | None = None, tracking_uri: str | None = None, out: str | Path | None = None,
-         quiet: bool = False) -> TuneResult:
+def tune(
+    study: Any,
+    set: list[str] | None = None,
+    trials: int | None = None,
+    storage: str | None = None,
+    study_name: str | None = None,
+    tracking_uri: str | None = None,
+    out: str | Path | None = None,
+    quiet: bool = False,
+) -> TuneResult:
     """`fw tune`: the Optuna search of the study's ``search:`` block; ``trials`` is Optuna's trials table."""
     import optuna
     from fw.framework import tuning
+
     _common(quiet, tracking_uri)
     _expect("trials", trials, (int, type(None)), "a whole number of trials (at least 1) or None")
     for name, value in (("storage", storage), ("study_name", study_name)):
         _expect(name, value, (str, type(None)), "a str or None")
     _expect("out", out, (str, Path, type(None)), "a folder (str or pathlib.Path) or None")
     s = _load(study, set)
-    r = tuning.tune(s, trials=trials, storage=storage, study_name=study_name, tracking_uri=tracking_uri,
-                    out=Path(out) if out else None, console=_console(quiet))
+    r = tuning.tune(
+        s,
+        trials=trials,
+        storage=storage,
+        study_name=study_name,
+        tracking_uri=tracking_uri,
+        out=Path(out) if out else None,
+        console=_console(quiet),
+    )
     frame = optuna.load_study(study_name=r.study_name, storage=storage or tuning.default_storage()).trials_dataframe()
     return TuneResult(r.parent_run, frame, r.best_params, r.best_value, r.best_file)
 
@@ -200,14 +285,18 @@ def tune(study: Any, set: list[str] | None = None, trials: int | None = None, st
 def compare(*names: str, tracking_uri: str | None = None, metric: str = "f1_weighted") -> pd.DataFrame:
     """`fw compare NAME ...`: rows of comparisons, trials of tunes or runs, differing parameters as columns."""
     from fw.framework.tracking import compare as _compare, resolve_uri
+
     if not names:
         raise FwError("fw.compare needs at least one study (MLflow experiment) name")
     wrong = [n for n in names if not isinstance(n, str)]  # (a None among the names is one too)
     if wrong:
         bad = wrong[0]
         from fw.framework.errors import ArgumentError, shown
-        raise ArgumentError(f"fw.compare takes study (MLflow experiment) names as strings, e.g. "
-                            f"fw.compare('uci-lp1', 'saif'); got {type(bad).__name__} {shown(bad, 60)}")
+
+        raise ArgumentError(
+            f"fw.compare takes study (MLflow experiment) names as strings, e.g. "
+            f"fw.compare('uci-lp1', 'saif'); got {type(bad).__name__} {shown(bad, 60)}"
+        )
     _common(False, tracking_uri)
     _expect("metric", metric, (str,), "a metric name, e.g. 'f1_weighted'")
     frame, _ = _compare(resolve_uri(tracking_uri), list(names), metric)

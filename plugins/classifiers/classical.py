@@ -7,6 +7,7 @@
 ridge classifiers of the rocket heads): it saves plain arrays (npz) and JSON, the scaler and the linear weights;
 nothing is pickled. The tree ensembles are ``trees.py``, aeon's kernel classifiers ``rocket.py``.
 """
+
 from __future__ import annotations
 
 import json
@@ -64,8 +65,9 @@ class LinearHead:
         return softmax(self._logits(Z))
 
     def _save_arrays(self, folder: Path, name: str, **extra: np.ndarray) -> None:
-        np.savez(folder / f"{name}.npz", mean=self.mean, std=self.std, coef=self.coef, intercept=self.intercept,
-                 **extra)
+        np.savez(
+            folder / f"{name}.npz", mean=self.mean, std=self.std, coef=self.coef, intercept=self.intercept, **extra
+        )
         (folder / f"{name}.json").write_text(json.dumps({"n_classes": self.n_classes}))
 
     def _load_arrays(self, folder: Path, name: str) -> dict[str, np.ndarray]:
@@ -87,10 +89,14 @@ class Logreg(LinearHead):
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         from sklearn.linear_model import LogisticRegression
+
         V = np.stack([f.values for f in X]).astype(np.float64)
         self.mean, self.std = V.mean(0), V.std(0) + 1e-9
-        model = LogisticRegression(C=self.config.C, max_iter=self.config.max_iter,
-                                   class_weight="balanced" if self.config.class_weight else None)
+        model = LogisticRegression(
+            C=self.config.C,
+            max_iter=self.config.max_iter,
+            class_weight="balanced" if self.config.class_weight else None,
+        )
         model.fit((V - self.mean) / self.std, y)
         self._store(model, V.shape[1])
 
@@ -110,5 +116,6 @@ class Logreg(LinearHead):
 
 @hookimpl
 def fw_register(registry):
-    registry.add("head", "logreg", Logreg, config=LogregConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "fit"})
+    registry.add(
+        "head", "logreg", Logreg, config=LogregConfig, tags={"input": "vector", "steps": False, "trainer": "fit"}
+    )

@@ -16,6 +16,7 @@
 
 Every head saves its parameters as numpy arrays and JSON, or crfsuite's own model file: no pickles.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,16 +33,23 @@ from fw.framework.errors import DataError
 
 
 class HmmConfig(Config):
-    covariance: Literal["diag", "spherical"] = Field("diag", description="the Gaussian emissions' covariance per "
-                                                     "state")
+    covariance: Literal["diag", "spherical"] = Field("diag", description="the Gaussian emissions' covariance per state")
     em_iter: int = Field(5, ge=0, description="Baum-Welch iterations after the supervised start (0: none)")
     min_covar: float = Field(1e-3, gt=0, description="floor on the covariances' diagonal")
 
 
 def _gaussian_hmm(config: HmmConfig, n_iter: int):
     from hmmlearn.hmm import GaussianHMM
-    return GaussianHMM(n_components=2, covariance_type=config.covariance, n_iter=max(n_iter, 1),
-                       min_covar=config.min_covar, init_params="", params="stmc", random_state=0)
+
+    return GaussianHMM(
+        n_components=2,
+        covariance_type=config.covariance,
+        n_iter=max(n_iter, 1),
+        min_covar=config.min_covar,
+        init_params="",
+        params="stmc",
+        random_state=0,
+    )
 
 
 class Hmm:
@@ -127,14 +135,21 @@ class Hmm:
     def _arrays(self) -> dict[str, np.ndarray]:
         arrays = {}
         for k, m in enumerate(self.models):
-            arrays.update({f"m{k}.startprob": m.startprob_, f"m{k}.transmat": m.transmat_, f"m{k}.means": m.means_,
-                           f"m{k}.covars": m._covars_})
+            arrays.update(
+                {
+                    f"m{k}.startprob": m.startprob_,
+                    f"m{k}.transmat": m.transmat_,
+                    f"m{k}.means": m.means_,
+                    f"m{k}.covars": m._covars_,
+                }
+            )
         return arrays
 
     def save(self, folder: Path) -> None:
         np.savez(folder / "hmm.npz", **self._arrays())
-        (folder / "hmm.json").write_text(json.dumps({"classes": self.classes, "safe": self.safe,
-                                                     "n_classes": self.n_classes}))
+        (folder / "hmm.json").write_text(
+            json.dumps({"classes": self.classes, "safe": self.safe, "n_classes": self.n_classes})
+        )
 
     def load(self, folder: Path) -> None:
         doc = json.loads((folder / "hmm.json").read_text())
@@ -164,6 +179,7 @@ class OnlineHmm:
 
     def push(self, item: Features) -> np.ndarray | None:
         from scipy.special import logsumexp
+
         if item.kind == "vector" or len(item.values) == 0:
             return None
         self.prefix.append(np.asarray(item.values))
@@ -171,7 +187,7 @@ class OnlineHmm:
         labels = []
         for t in range(len(obs)):
             for j, m in enumerate(self.hmm.models):
-                logb = m._compute_log_likelihood(obs[t:t + 1])[0]
+                logb = m._compute_log_likelihood(obs[t : t + 1])[0]
                 log_a = np.log(np.maximum(m.transmat_, 1e-300))
                 if self.alpha[j] is None:
                     start = np.log(np.maximum(m.startprob_, 1e-300))
@@ -204,9 +220,10 @@ class IpcaHmm(Hmm):
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         from sklearn.decomposition import IncrementalPCA
+
         keep = self.config.passthrough
         rows = np.concatenate([f.values for f in X])
-        reduce = rows[:, :rows.shape[1] - keep] if keep else rows
+        reduce = rows[:, : rows.shape[1] - keep] if keep else rows
         k = min(self.config.components, reduce.shape[1], len(reduce))
         ipca = IncrementalPCA(n_components=k, batch_size=max(self.config.batch_size, k))
         ipca.fit(reduce)
@@ -216,8 +233,11 @@ class IpcaHmm(Hmm):
 
     def _obs(self, values: np.ndarray) -> np.ndarray:
         keep = self.config.passthrough
-        reduce, rest = (values[:, :values.shape[1] - keep], values[:, values.shape[1] - keep:]) if keep \
+        reduce, rest = (
+            (values[:, : values.shape[1] - keep], values[:, values.shape[1] - keep :])
+            if keep
             else (values, values[:, :0])
+        )
         z = (np.asarray(reduce, np.float64) - self.mean) @ self.basis.T / self.scale
         return np.concatenate([z, rest], axis=1)
 
@@ -269,6 +289,7 @@ class Crf:
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         import pycrfsuite
+
         if y_steps is None:
             y_steps = [np.full(len(f.values), label) for f, label in zip(X, y)]
         trainer = pycrfsuite.Trainer(algorithm=self.config.algorithm, verbose=False)
@@ -290,6 +311,7 @@ class Crf:
     def _open(self) -> Any:
         if self._tagger is None:
             import pycrfsuite
+
             self._tmp = tempfile.TemporaryDirectory()
             path = Path(self._tmp.name) / "model.crfsuite"
             path.write_bytes(self._model_bytes)
@@ -322,4 +344,3 @@ def fw_register(registry):
     registry.add("head", "hmm", Hmm, config=HmmConfig, tags=tags)
     registry.add("head", "ipca-hmm", IpcaHmm, config=IpcaHmmConfig, tags=tags)
     registry.add("head", "crf", Crf, config=CrfConfig, tags=tags)
-

@@ -1,4 +1,5 @@
 """A multilayer perceptron head for one vector per episode (CLUE-AI's dense -> dropout -> dense)."""
+
 from __future__ import annotations
 
 import torch

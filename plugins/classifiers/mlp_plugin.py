@@ -2,6 +2,7 @@
 
 Registering imports no torch: each factory is an import path, imported when the component is first built or
 checked, so that `fw plugins` and `fw validate` start at once."""
+
 from __future__ import annotations
 
 from pydantic import Field
@@ -16,6 +17,11 @@ class MlpConfig(Config):
 
 @hookimpl
 def fw_register(registry: Registrar) -> None:
-    registry.add("head", "mlp", "fw.plugins.classifiers.mlp:Mlp", config=MlpConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "lightning"},
-                 doc="Dense layers with ReLU and dropout, then a linear layer to the classes.")
+    registry.add(
+        "head",
+        "mlp",
+        "fw.plugins.classifiers.mlp:Mlp",
+        config=MlpConfig,
+        tags={"input": "vector", "steps": False, "trainer": "lightning"},
+        doc="Dense layers with ReLU and dropout, then a linear layer to the classes.",
+    )

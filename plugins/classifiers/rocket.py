@@ -13,6 +13,7 @@ Sequences of unequal length are resampled to the median length (at least 9 steps
 draw from the split's seed unless the config names one. Each saves plain arrays (npz) and JSON: the fitted kernels'
 parameters, the scaler and the linear weights; nothing is pickled.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -42,8 +43,10 @@ def _aeon(what: str) -> Any:
     """A class of aeon's convolution-based transforms, or a one-line error when aeon is missing."""
     try:
         from aeon.transformations.collection import convolution_based
+
         if what == "hydra":
             from aeon.transformations.collection.convolution_based._hydra import _HydraInternal
+
             return _HydraInternal
         return getattr(convolution_based, what)
     except ImportError:
@@ -94,6 +97,7 @@ class _Rocket(LinearHead, ABC):
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         from sklearn.linear_model import RidgeClassifierCV
+
         self.length = max(KERNEL_LENGTH, int(np.median([len(f.values) for f in X])))
         panel = self._panel(X)
         state = np.random.get_state()  # aeon seeds NumPy's global generator: leave it as it was
@@ -146,8 +150,12 @@ class MiniRocket(_Rocket):
         return {"kernels": 84, "max_dilations": 4}
 
     def _new(self) -> Any:
-        return _aeon("MiniRocket")(n_kernels=self.config.kernels, max_dilations_per_kernel=self.config.max_dilations,
-                                   random_state=self._seed(), n_jobs=1)
+        return _aeon("MiniRocket")(
+            n_kernels=self.config.kernels,
+            max_dilations_per_kernel=self.config.max_dilations,
+            random_state=self._seed(),
+            n_jobs=1,
+        )
 
     def _fit_kernels(self, panel: np.ndarray) -> None:
         self.transform = self._new()
@@ -167,8 +175,9 @@ class MiniRocket(_Rocket):
 
 
 class MultiRocketConfig(Config):
-    kernels: int = Field(1000, ge=84, description="MultiRocket's n_kernels (aeon's default 6250; features are about "
-                                                  "8 times as many)")
+    kernels: int = Field(
+        1000, ge=84, description="MultiRocket's n_kernels (aeon's default 6250; features are about 8 times as many)"
+    )
     max_dilations: int = Field(32, ge=1, description="max dilations per kernel")
     features_per_kernel: int = Field(4, ge=1, le=4, description="pooling operators per kernel (PPV, MPV, MIPV, LSPV)")
     seed: int | None = Field(None, description="none: the split's seed")
@@ -185,8 +194,13 @@ class MultiRocket(_Rocket):
 
     def _new(self, seed: int | None) -> Any:
         c = self.config
-        return _aeon("MultiRocket")(n_kernels=c.kernels, max_dilations_per_kernel=c.max_dilations,
-                                    n_features_per_kernel=c.features_per_kernel, random_state=seed, n_jobs=1)
+        return _aeon("MultiRocket")(
+            n_kernels=c.kernels,
+            max_dilations_per_kernel=c.max_dilations,
+            n_features_per_kernel=c.features_per_kernel,
+            random_state=seed,
+            n_jobs=1,
+        )
 
     def _fit_kernels(self, panel: np.ndarray) -> None:
         self.transform = self._new(self._seed())
@@ -197,8 +211,11 @@ class MultiRocket(_Rocket):
 
     def _kernel_arrays(self) -> dict[str, np.ndarray]:
         t = self.transform
-        return _tuple_arrays("param", t.parameter) | _tuple_arrays("diff", t.parameter1) | \
-            {"seed": np.array(-1 if t.random_state_ is None else t.random_state_)}
+        return (
+            _tuple_arrays("param", t.parameter)
+            | _tuple_arrays("diff", t.parameter1)
+            | {"seed": np.array(-1 if t.random_state_ is None else t.random_state_)}
+        )
 
     def _load_kernels(self, arrays: dict[str, np.ndarray]) -> None:
         seed = int(arrays["seed"])
@@ -211,8 +228,9 @@ class MultiRocket(_Rocket):
 
 class HydraConfig(Config):
     kernels: int = Field(8, ge=1, description="kernels per group (aeon's n_kernels)")
-    groups: int = Field(64, ge=2, description="competing groups (aeon's n_groups); features are 4 x kernels x groups "
-                                              "per dilation")
+    groups: int = Field(
+        64, ge=2, description="competing groups (aeon's n_groups); features are 4 x kernels x groups per dilation"
+    )
     max_channels: int = Field(8, ge=1, description="most channels summed into one kernel's input")
     seed: int | None = Field(None, description="none: the split's seed")
 
@@ -228,6 +246,7 @@ class Hydra(_Rocket):
 
     def _new(self, n_timepoints: int, n_channels: int) -> Any:
         import torch
+
         c = self.config
         with torch.random.fork_rng():  # the kernels draw from the seed, not from (nor into) torch's global generator
             torch.manual_seed(self._seed())
@@ -239,6 +258,7 @@ class Hydra(_Rocket):
 
     def _features(self, panel: np.ndarray) -> np.ndarray:
         import torch
+
         with torch.no_grad():
             F = self.hydra(torch.from_numpy(np.ascontiguousarray(panel, np.float32))).numpy()
         return np.sqrt(np.clip(F.astype(np.float64), 0, None))
@@ -256,16 +276,22 @@ class Hydra(_Rocket):
         return self._scaled(F) @ self.coef.T + self.intercept
 
     def _kernel_arrays(self) -> dict[str, np.ndarray]:
-        return {"W": self.hydra.W.numpy(), "channels": np.stack([i.numpy() for i in self.hydra.idx]),
-                "shape": np.array(self.shape)}
+        return {
+            "W": self.hydra.W.numpy(),
+            "channels": np.stack([i.numpy() for i in self.hydra.idx]),
+            "shape": np.array(self.shape),
+        }
 
     def _load_kernels(self, arrays: dict[str, np.ndarray]) -> None:
         import torch
+
         self.shape = tuple(int(v) for v in arrays["shape"])
         self.hydra = self._new(self.shape[1], self.shape[0])
         if tuple(self.hydra.W.shape) != arrays["W"].shape:
-            raise FwError(f"hydra: the saved kernels {arrays['W'].shape} do not fit this config's "
-                          f"{tuple(self.hydra.W.shape)} (kernels, groups): load with the study the model was saved with")
+            raise FwError(
+                f"hydra: the saved kernels {arrays['W'].shape} do not fit this config's "
+                f"{tuple(self.hydra.W.shape)} (kernels, groups): load with the study the model was saved with"
+            )
         self.hydra.W = torch.from_numpy(arrays["W"])
         self.hydra.idx = [torch.from_numpy(a) for a in arrays["channels"]]
 

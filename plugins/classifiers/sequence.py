@@ -19,6 +19,7 @@ It assumes the step comes from ``grid`` through ``delta`` and ``standardize`` wi
 between: composing a study checks that (framework/compose.py ``_check_cells``: a CNN's ``grid: g`` with g x g = N
 before it, only encoders tagged ``cells: keep`` between); the module checks the width when it is built.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -42,8 +43,10 @@ class CellProjection(nn.Module):
     def __init__(self, in_dim: int, cells: int, out: int):
         super().__init__()
         if in_dim % cells:
-            raise FwError(f"cells: {cells}: the step's {in_dim} features are not a whole number of channels for each "
-                          f"of {cells} cells; set cells to the grid's cells (grid g gives g x g)")
+            raise FwError(
+                f"cells: {cells}: the step's {in_dim} features are not a whole number of channels for each "
+                f"of {cells} cells; set cells to the grid's cells (grid g gives g x g)"
+            )
         self.cells = cells
         self.linear = nn.Linear(in_dim // cells, out)
 
@@ -67,9 +70,14 @@ class RecurrentModule(nn.Module):
         else:
             self.project = nn.Linear(in_dim, config.project) if config.project else None
         width_in = config.project * (config.cells or 1) if config.project else in_dim
-        self.rnn = CELLS[cell](width_in, config.hidden, num_layers=config.layers, batch_first=True,
-                               dropout=config.dropout if config.layers > 1 else 0.0,
-                               bidirectional=config.bidirectional)
+        self.rnn = CELLS[cell](
+            width_in,
+            config.hidden,
+            num_layers=config.layers,
+            batch_first=True,
+            dropout=config.dropout if config.layers > 1 else 0.0,
+            bidirectional=config.bidirectional,
+        )
         width = config.hidden * (2 if config.bidirectional else 1)
         self.in_drop = nn.Dropout(config.input_dropout)
         self.attend = nn.Linear(width, width) if config.attention else None
@@ -103,6 +111,7 @@ class RecurrentModule(nn.Module):
         the prefix instead)."""
         if self.rnn.bidirectional:
             from fw.framework.steppers import PrefixStepper
+
             return PrefixStepper(self)
         return RecurrentStepper(self)
 

@@ -6,6 +6,7 @@ it labels every step (causal attention, so a step's label only sees the past, as
 head does) or the episode (mean over valid steps); as the last **encoder** of a chain it gives the
 mean of the valid outputs.
 """
+
 from __future__ import annotations
 
 import math
@@ -64,8 +65,9 @@ class TransformerModule(nn.Module):
     def __init__(self, in_dim: int, config: TransformerConfig, n_classes: int | None, steps: bool):
         super().__init__()
         self.proj = nn.Linear(in_dim, config.d_model)
-        layer = nn.TransformerEncoderLayer(config.d_model, config.heads, config.feedforward, config.dropout,
-                                           batch_first=True)
+        layer = nn.TransformerEncoderLayer(
+            config.d_model, config.heads, config.feedforward, config.dropout, batch_first=True
+        )
         self.encoder = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
         self.steps = steps
         self.causal = steps if config.causal is None else config.causal
@@ -76,6 +78,7 @@ class TransformerModule(nn.Module):
         """A causal head labelling steps: the keys and values cached (:class:`CausalStepper`); otherwise (pooled
         over the episode, or attending both ways) the transformer runs on the prefix every tick."""
         from fw.framework.steppers import PrefixStepper
+
         norm_first = any(layer.norm_first for layer in self.encoder.layers)
         if self.causal and self.steps and self.out is not None and not norm_first:
             return CausalStepper(self)

@@ -3,6 +3,7 @@ when built).
 
 Registering imports no torch: each factory is an import path, imported when the component is first built or
 checked, so that `fw plugins` and `fw validate` start at once."""
+
 from __future__ import annotations
 
 from pydantic import Field, model_validator
@@ -27,9 +28,19 @@ class TransformerConfig(Config):
 
 @hookimpl
 def fw_register(registry: Registrar) -> None:
-    registry.add("head", "transformer", "fw.plugins.classifiers.transformer:Transformer", config=TransformerConfig,
-                 tags={"input": "sequence", "steps": True, "trainer": "lightning"},
-                 doc="Transformer encoder layers (multi-head self-attention) over the sequence.")
-    registry.add("encoder", "transformer", "fw.plugins.classifiers.transformer:Transformer", config=TransformerConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-                 doc="Transformer encoder layers (multi-head self-attention) over the sequence.")
+    registry.add(
+        "head",
+        "transformer",
+        "fw.plugins.classifiers.transformer:Transformer",
+        config=TransformerConfig,
+        tags={"input": "sequence", "steps": True, "trainer": "lightning"},
+        doc="Transformer encoder layers (multi-head self-attention) over the sequence.",
+    )
+    registry.add(
+        "encoder",
+        "transformer",
+        "fw.plugins.classifiers.transformer:Transformer",
+        config=TransformerConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
+        doc="Transformer encoder layers (multi-head self-attention) over the sequence.",
+    )

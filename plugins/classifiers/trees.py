@@ -9,6 +9,7 @@ practitioner tries first on small tabular sets, one label per episode:
 Both are fitted by scikit-learn and saved as plain arrays (npz) and JSON, every tree's nodes: split feature,
 threshold, children and leaf values; nothing is pickled. They predict from those arrays, fitted or loaded alike.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,16 @@ class Trees:
     """Every tree of an ensemble as flat node arrays (``left``/``right`` child positions, -1 at a leaf), stacked
     tree after tree; ``roots`` gives each tree's first node. Predicts by walking all trees at once."""
 
-    def __init__(self, feature: np.ndarray, threshold: np.ndarray, left: np.ndarray, right: np.ndarray,
-                 value: np.ndarray, roots: np.ndarray, nan_left: np.ndarray | None = None):
+    def __init__(
+        self,
+        feature: np.ndarray,
+        threshold: np.ndarray,
+        left: np.ndarray,
+        right: np.ndarray,
+        value: np.ndarray,
+        roots: np.ndarray,
+        nan_left: np.ndarray | None = None,
+    ):
         self.feature, self.threshold = feature.astype(np.int64), threshold.astype(np.float64)
         self.left, self.right = left.astype(np.int64), right.astype(np.int64)
         self.value, self.roots = value.astype(np.float64), roots.astype(np.int64)
@@ -45,8 +54,11 @@ class Trees:
             for key in ("left", "right"):
                 parts[key].append(np.where(tree[key] >= 0, tree[key] + offset, -1))
             offset += len(tree["feature"])
-        return Trees(*(np.concatenate(parts[k]) for k in ("feature", "threshold", "left", "right", "value")),
-                     np.array(roots), np.concatenate(parts["nan_left"]))
+        return Trees(
+            *(np.concatenate(parts[k]) for k in ("feature", "threshold", "left", "right", "value")),
+            np.array(roots),
+            np.concatenate(parts["nan_left"]),
+        )
 
     def leaves(self, X: np.ndarray) -> np.ndarray:
         """N x trees: the leaf each episode reaches in each tree."""
@@ -61,8 +73,15 @@ class Trees:
             node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"feature": self.feature, "threshold": self.threshold, "left": self.left, "right": self.right,
-                "value": self.value, "roots": self.roots, "nan_left": self.nan_left}
+        return {
+            "feature": self.feature,
+            "threshold": self.threshold,
+            "left": self.left,
+            "right": self.right,
+            "value": self.value,
+            "roots": self.roots,
+            "nan_left": self.nan_left,
+        }
 
 
 class _TreeHead:
@@ -103,8 +122,9 @@ class _TreeHead:
         self.n_classes = json.loads((folder / f"{self.name}.json").read_text())["n_classes"]
         with np.load(folder / f"{self.name}.npz", allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        self.trees = Trees(*(arrays.pop(k) for k in ("feature", "threshold", "left", "right", "value", "roots",
-                                                     "nan_left")))
+        self.trees = Trees(
+            *(arrays.pop(k) for k in ("feature", "threshold", "left", "right", "value", "roots", "nan_left"))
+        )
         self._restore(arrays)
 
     def _extra(self) -> dict[str, np.ndarray]:
@@ -119,13 +139,16 @@ MaxFeatures = Literal["sqrt", "log2", "all"] | float
 
 class ForestConfig(Config):
     n_estimators: int = Field(500, ge=1, le=5000, description="trees")
-    max_features: MaxFeatures = Field("sqrt", description="features tried at each split: sqrt, log2, all, or a share "
-                                                          "in (0, 1]")
+    max_features: MaxFeatures = Field(
+        "sqrt", description="features tried at each split: sqrt, log2, all, or a share in (0, 1]"
+    )
     min_samples_leaf: int = Field(1, ge=1, description="fewest episodes in a leaf")
     max_depth: int | None = Field(None, ge=1, description="deepest a tree grows (none: until the leaves are pure)")
     class_weight: Literal["balanced", "balanced_subsample"] | None = Field(
-        None, description="weigh classes by their inverse frequency (in the whole train split, or in each tree's "
-                          "bootstrap sample)")
+        None,
+        description="weigh classes by their inverse frequency (in the whole train split, or in each tree's "
+        "bootstrap sample)",
+    )
     seed: int | None = Field(None, description="none: the split's seed")
 
     @field_validator("max_features")
@@ -150,10 +173,17 @@ class RandomForest(_TreeHead):
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         from sklearn.ensemble import RandomForestClassifier
+
         c = self.config
-        model = RandomForestClassifier(n_estimators=c.n_estimators, max_features=None if c.max_features == "all" else c.max_features,
-                                       min_samples_leaf=c.min_samples_leaf, max_depth=c.max_depth,
-                                       class_weight=c.class_weight, random_state=self._seed(), n_jobs=1)
+        model = RandomForestClassifier(
+            n_estimators=c.n_estimators,
+            max_features=None if c.max_features == "all" else c.max_features,
+            min_samples_leaf=c.min_samples_leaf,
+            max_depth=c.max_depth,
+            class_weight=c.class_weight,
+            random_state=self._seed(),
+            n_jobs=1,
+        )
         model.fit(self._matrix(X), y)
         n = self._classes(y)
         trees = []
@@ -162,8 +192,16 @@ class RandomForest(_TreeHead):
             fractions = t.value[:, 0, :] / np.clip(t.value[:, 0, :].sum(axis=1, keepdims=True), 1e-12, None)
             value = np.zeros((t.node_count, n))
             value[:, model.classes_] = fractions
-            trees.append({"feature": np.maximum(t.feature, 0), "threshold": t.threshold, "left": t.children_left,
-                          "right": t.children_right, "value": value, "nan_left": np.zeros(t.node_count, bool)})
+            trees.append(
+                {
+                    "feature": np.maximum(t.feature, 0),
+                    "threshold": t.threshold,
+                    "left": t.children_left,
+                    "right": t.children_right,
+                    "value": value,
+                    "nan_left": np.zeros(t.node_count, bool),
+                }
+            )
         self.trees = Trees.stack(trees)
 
     def predict_proba(self, X: list[Features]) -> np.ndarray:
@@ -177,12 +215,16 @@ class BoostingConfig(Config):
     max_iter: int = Field(200, ge=1, le=10000, description="boosting rounds (trees per class)")
     max_leaf_nodes: int | None = Field(15, ge=2, description="leaves of each tree (none: unbounded)")
     max_depth: int | None = Field(None, ge=1, description="depth of each tree (none: bounded by max_leaf_nodes)")
-    min_samples_leaf: int = Field(5, ge=1, description="fewest episodes in a leaf (scikit-learn's default, 20, "
-                                                       "is a quarter of a small train split)")
+    min_samples_leaf: int = Field(
+        5,
+        ge=1,
+        description="fewest episodes in a leaf (scikit-learn's default, 20, is a quarter of a small train split)",
+    )
     l2_regularization: float = Field(0.0, ge=0, description="L2 penalty on the leaves' values")
     max_features: float = Field(1.0, gt=0, le=1, description="share of features tried at each split")
-    class_weight: Literal["balanced"] | None = Field(None, description="balanced: weigh each class inversely to its "
-                                                     "share")
+    class_weight: Literal["balanced"] | None = Field(
+        None, description="balanced: weigh each class inversely to its share"
+    )
     early_stopping: bool = Field(False, description="stop on a held-out part of the train split")
     validation_fraction: float = Field(0.1, gt=0, lt=1, description="that part's share (with early_stopping)")
     seed: int | None = Field(None, description="none: the split's seed")
@@ -193,7 +235,7 @@ class GradientBoosting(_TreeHead):
 
     name = "gradient-boosting"
     baseline: np.ndarray | None = None  # the raw score before any tree, per class (one for a binary fit)
-    classes: np.ndarray | None = None   # the class indices the fit saw
+    classes: np.ndarray | None = None  # the class indices the fit saw
 
     def __init__(self, config: BoostingConfig):
         self.config = config
@@ -204,12 +246,21 @@ class GradientBoosting(_TreeHead):
 
     def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         from sklearn.ensemble import HistGradientBoostingClassifier
+
         c = self.config
         model = HistGradientBoostingClassifier(
-            learning_rate=c.learning_rate, max_iter=c.max_iter, max_leaf_nodes=c.max_leaf_nodes,
-            max_depth=c.max_depth, min_samples_leaf=c.min_samples_leaf, l2_regularization=c.l2_regularization,
-            max_features=c.max_features, class_weight=c.class_weight, early_stopping=c.early_stopping,
-            validation_fraction=c.validation_fraction if c.early_stopping else None, random_state=self._seed())
+            learning_rate=c.learning_rate,
+            max_iter=c.max_iter,
+            max_leaf_nodes=c.max_leaf_nodes,
+            max_depth=c.max_depth,
+            min_samples_leaf=c.min_samples_leaf,
+            l2_regularization=c.l2_regularization,
+            max_features=c.max_features,
+            class_weight=c.class_weight,
+            early_stopping=c.early_stopping,
+            validation_fraction=c.validation_fraction if c.early_stopping else None,
+            random_state=self._seed(),
+        )
         model.fit(self._matrix(X), y)
         per_round = len(model._predictors[0])  # 1 for two classes, else one tree per class
         trees = []
@@ -220,10 +271,16 @@ class GradientBoosting(_TreeHead):
                     raise FwError("gradient-boosting: a categorical split cannot be saved as arrays")
                 value = np.zeros((len(nodes), per_round))
                 value[:, k] = np.where(nodes["is_leaf"], nodes["value"], 0.0)
-                trees.append({"feature": nodes["feature_idx"], "threshold": nodes["num_threshold"],
-                              "left": np.where(nodes["is_leaf"], -1, nodes["left"].astype(np.int64)),
-                              "right": np.where(nodes["is_leaf"], -1, nodes["right"].astype(np.int64)),
-                              "value": value, "nan_left": nodes["missing_go_to_left"]})
+                trees.append(
+                    {
+                        "feature": nodes["feature_idx"],
+                        "threshold": nodes["num_threshold"],
+                        "left": np.where(nodes["is_leaf"], -1, nodes["left"].astype(np.int64)),
+                        "right": np.where(nodes["is_leaf"], -1, nodes["right"].astype(np.int64)),
+                        "value": value,
+                        "nan_left": nodes["missing_go_to_left"],
+                    }
+                )
         self.trees = Trees.stack(trees)
         self.baseline = np.asarray(model._baseline_prediction, np.float64).reshape(-1)
         self.classes = np.asarray(model.classes_, np.int64)
@@ -250,7 +307,17 @@ class GradientBoosting(_TreeHead):
 
 @hookimpl
 def fw_register(registry):
-    registry.add("head", "random-forest", RandomForest, config=ForestConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "fit"})
-    registry.add("head", "gradient-boosting", GradientBoosting, config=BoostingConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "fit"})
+    registry.add(
+        "head",
+        "random-forest",
+        RandomForest,
+        config=ForestConfig,
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )
+    registry.add(
+        "head",
+        "gradient-boosting",
+        GradientBoosting,
+        config=BoostingConfig,
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )

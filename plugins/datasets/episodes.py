@@ -1,4 +1,5 @@
 """The on-disk episode format as a data source: ``data: {source: episodes, params: {path: DIR}}``."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,8 +15,12 @@ from fw.framework.errors import DataError
 
 class EpisodesConfig(Config):
     path: str = Field(description="folder with dataset.json (relative to the study file)")
-    classes: list[str] | None = Field(None, min_length=2, description="only the episodes of these classes (the safe "
-                                      "class among them: it labels the steps before an onset); none: every class")
+    classes: list[str] | None = Field(
+        None,
+        min_length=2,
+        description="only the episodes of these classes (the safe "
+        "class among them: it labels the steps before an onset); none: every class",
+    )
 
     @field_validator("classes")
     @classmethod
@@ -46,11 +51,13 @@ class EpisodesSource:
             return None
         unknown = [c for c in wanted if c not in classes]
         if unknown:
-            raise DataError(f"data.params.classes: {where} has no class '{unknown[0]}' (its classes: "
-                            f"{', '.join(classes)})")
+            raise DataError(
+                f"data.params.classes: {where} has no class '{unknown[0]}' (its classes: {', '.join(classes)})"
+            )
         if safe_class is not None and safe_class not in wanted:
-            raise DataError(f"data.params.classes must keep the safe class '{safe_class}': it labels every step "
-                            "before an onset")
+            raise DataError(
+                f"data.params.classes must keep the safe class '{safe_class}': it labels every step before an onset"
+            )
         return [c for c in classes if c in wanted]
 
     def open(self, base_dir: Path) -> EpisodeSet:
@@ -68,9 +75,11 @@ class EpisodesSource:
         if kept is None:
             return found
         keep = [label in kept for label in found.labels]
-        return dataclasses.replace(found, labels=[x for x, k in zip(found.labels, keep) if k],
-                                   groups=None if found.groups is None else
-                                   [g for g, k in zip(found.groups, keep) if k])
+        return dataclasses.replace(
+            found,
+            labels=[x for x, k in zip(found.labels, keep) if k],
+            groups=None if found.groups is None else [g for g, k in zip(found.groups, keep) if k],
+        )
 
 
 @hookimpl

@@ -18,6 +18,7 @@ absolute clocks are shifted to start at 0), the other columns are its channels. 
 modality is its column name in the labels CSV, or the file name (``gripper.csv``,
 ``wrench_left.csv``), or ``--csv MODALITY=FILE``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,6 +47,7 @@ def read_frames(path: Path) -> Stream:
         raise DataError(f"{path}: no such file")
     if path.suffix.lower() == ".gif":
         from PIL import Image, ImageSequence
+
         try:
             with Image.open(path) as img:
                 frames, times, t = [], [], 0.0
@@ -87,12 +89,15 @@ def read_audio(path: Path, rate: int | None = AUDIO_RATE, notes: list[str] | Non
     """Any file soundfile reads (WAV of 8/16/24/32-bit integers or floats, FLAC, OGG, AIFF, ...) as one mono
     stream at ``rate`` (None: the file's own rate). Folding channels and resampling are told in ``notes``."""
     import soundfile
+
     if not path.is_file():
         raise DataError(f"{path}: no such file")
     try:
         samples, file_rate = soundfile.read(str(path), dtype="float32", always_2d=True)
     except Exception as exc:  # soundfile raises LibsndfileError, RuntimeError or TypeError for bad files
-        raise DataError(f"{path}: not a readable audio file: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}") from None
+        raise DataError(
+            f"{path}: not a readable audio file: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}"
+        ) from None
     if not len(samples):
         raise DataError(f"{path}: the audio file has no samples")
     if samples.shape[1] > 1:
@@ -104,6 +109,7 @@ def read_audio(path: Path, rate: int | None = AUDIO_RATE, notes: list[str] | Non
         raise DataError(f"{path}: the audio has NaN or infinite samples")
     if rate and int(file_rate) != int(rate):
         import librosa
+
         mono = librosa.resample(mono, orig_sr=int(file_rate), target_sr=int(rate)).astype(np.float32)
         if notes is not None:
             notes.append(f"{path.name}: resampled from {int(file_rate)} Hz to {int(rate)} Hz")
@@ -146,8 +152,14 @@ def modality_of(path: Path) -> str:
     return episode_id(path.stem).replace("-", "_")
 
 
-def build(files: list[Path], csv_modalities: dict[str, Path], eid: str, label: str, onset: float | None,
-          audio_rate: int | None = AUDIO_RATE) -> Episode:
+def build(
+    files: list[Path],
+    csv_modalities: dict[str, Path],
+    eid: str,
+    label: str,
+    onset: float | None,
+    audio_rate: int | None = AUDIO_RATE,
+) -> Episode:
     streams: dict[str, Stream] = {}
     notes: list[str] = []
 
@@ -165,8 +177,10 @@ def build(files: list[Path], csv_modalities: dict[str, Path], eid: str, label: s
         elif suffix == ".csv":
             put(read_csv(path, modality_of(path)), path)
         else:
-            raise DataError(f"{path}: unknown kind of file; give a video or GIF ({', '.join(sorted(VIDEO))}), "
-                            "an audio file (.wav, .flac, .ogg, .aiff, ...) or a .csv")
+            raise DataError(
+                f"{path}: unknown kind of file; give a video or GIF ({', '.join(sorted(VIDEO))}), "
+                "an audio file (.wav, .flac, .ogg, .aiff, ...) or a .csv"
+            )
     for modality, path in csv_modalities.items():
         put(read_csv(path, modality), path)
     if not streams:
@@ -191,11 +205,21 @@ class FilesImporter:
         parser.add_argument("--label", default="unlabeled", help="episode label (default: unlabeled)")
         parser.add_argument("--onset", help="anomaly onset in seconds from the episode start")
         parser.add_argument("--safe-class", default="safe", help="the class of episodes without anomaly")
-        parser.add_argument("--csv", action="append", default=[], metavar="MODALITY=FILE",
-                            help="a numeric CSV as the stream of MODALITY")
-        parser.add_argument("--audio-rate", type=int, default=AUDIO_RATE, metavar="HZ",
-                            help=f"resample audio to this rate, the one the study's audio encoders use "
-                                 f"(default {AUDIO_RATE}; 0 keeps each file's rate)")
+        parser.add_argument(
+            "--csv",
+            action="append",
+            default=[],
+            metavar="MODALITY=FILE",
+            help="a numeric CSV as the stream of MODALITY",
+        )
+        parser.add_argument(
+            "--audio-rate",
+            type=int,
+            default=AUDIO_RATE,
+            metavar="HZ",
+            help=f"resample audio to this rate, the one the study's audio encoders use "
+            f"(default {AUDIO_RATE}; 0 keeps each file's rate)",
+        )
 
     def episodes(self, args: argparse.Namespace) -> Iterator[Episode]:
         self.safe_class = args.safe_class
@@ -218,16 +242,25 @@ class FilesImporter:
                 raise DataError(f"--csv {item}: write MODALITY=FILE, e.g. --csv gripper=grip.csv")
             extra[modality] = Path(file)
         first = (args.files or list(extra.values()))[0]
-        yield build(list(args.files), extra, episode_id(args.id or first.stem), args.label,
-                    onset_seconds(args.onset, "--onset"), args.audio_rate or None)
+        yield build(
+            list(args.files),
+            extra,
+            episode_id(args.id or first.stem),
+            args.label,
+            onset_seconds(args.onset, "--onset"),
+            args.audio_rate or None,
+        )
 
     def _from_labels(self, labels: Path, audio_rate: int | None) -> Iterable[Episode]:
         rows = read_labels(labels, ("id", "episode"), need_label=False)
         base = labels.parent
         for row in rows:
             files = [base / row.cells[c] for c in MEDIA_COLUMNS if row.cells.get(c)]
-            csvs = {c: base / v for c, v in row.cells.items()
-                    if v and c not in (*MEDIA_COLUMNS, "id", "episode", "label", "onset")}
+            csvs = {
+                c: base / v
+                for c, v in row.cells.items()
+                if v and c not in (*MEDIA_COLUMNS, "id", "episode", "label", "onset")
+            }
             eid = row.key or (files[0].stem if files else f"row{row.line}")
             try:
                 yield build(files, csvs, episode_id(eid), row.label or "unlabeled", row.onset, audio_rate)

@@ -20,6 +20,7 @@ the clock and where labels come from::
       default: safe                  # the label of an episode nothing else names (else an error)
     safe_class: safe
 """
+
 from __future__ import annotations
 
 import argparse
@@ -99,9 +100,11 @@ def _frames(values: np.ndarray, where: str) -> list[np.ndarray]:
         raise DataError(f"{where}: images must be numbers (uint8, or floats in [0, 1]), got {values.dtype}")
     if values.dtype.kind == "f" and not np.isfinite(values).all():
         bad = int(values.size - np.isfinite(values).sum())
-        raise DataError(f"{where}: {bad} pixel value(s) are NaN or infinite (first in frame "
-                        f"{int(np.argmin(np.isfinite(values).reshape(len(values), -1).all(axis=1)))}); a frame "
-                        "would store them as black pixels")
+        raise DataError(
+            f"{where}: {bad} pixel value(s) are NaN or infinite (first in frame "
+            f"{int(np.argmin(np.isfinite(values).reshape(len(values), -1).all(axis=1)))}); a frame "
+            "would store them as black pixels"
+        )
     if values.dtype != np.uint8:
         values = np.clip(np.asarray(values, dtype=np.float64) * (255.0 if values.max() <= 1.0 else 1.0), 0, 255)
         values = values.astype(np.uint8)
@@ -149,9 +152,15 @@ class Hdf5Importer:
                 raise DataError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
             with handle:
                 groups: list[str] = []
-                handle.visit(lambda name: groups.append(name) if isinstance(handle[name], h5py.Group)
-                             and name.count("/") == mapping.episodes.count("/") and fnmatch.fnmatchcase(name, mapping.episodes)
-                             else None)
+                handle.visit(
+                    lambda name: (
+                        groups.append(name)
+                        if isinstance(handle[name], h5py.Group)
+                        and name.count("/") == mapping.episodes.count("/")
+                        and fnmatch.fnmatchcase(name, mapping.episodes)
+                        else None
+                    )
+                )
                 if not groups:
                     raise DataError(f"{path.name}: no group matches episodes: {mapping.episodes}")
                 for name in sorted(groups, key=_natural):
@@ -169,8 +178,9 @@ class Hdf5Importer:
             modality = spec.modality or key
             values = _array(group, spec.key, where)
             if storage_of(modality) == "wav":
-                streams[modality] = Stream.audio(np.asarray(values, dtype=np.float32).reshape(-1), spec.sample_rate,
-                                                 modality=modality)
+                streams[modality] = Stream.audio(
+                    np.asarray(values, dtype=np.float32).reshape(-1), spec.sample_rate, modality=modality
+                )
                 continue
             n = len(values)
             t = times if times is not None else np.arange(n) / mapping.rate
@@ -184,19 +194,27 @@ class Hdf5Importer:
             if values.dtype.kind not in "fiub":
                 raise DataError(f"{where}: {spec.key} is not numeric ({values.dtype})")
             table = np.asarray(values, dtype=np.float64).reshape(n, -1)
-            columns = spec.columns or (["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"] if modality == "wrench" and table.shape[1] == 6
-                                       else [f"{spec.key.split('/')[-1]}{i}" for i in range(table.shape[1])])
+            columns = spec.columns or (
+                ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
+                if modality == "wrench" and table.shape[1] == 6
+                else [f"{spec.key.split('/')[-1]}{i}" for i in range(table.shape[1])]
+            )
             if len(columns) != table.shape[1]:
-                raise DataError(f"{where}: streams.{key}.columns names {len(columns)} columns, {spec.key} has "
-                                f"{table.shape[1]}")
+                raise DataError(
+                    f"{where}: streams.{key}.columns names {len(columns)} columns, {spec.key} has {table.shape[1]}"
+                )
             streams[modality] = Stream(modality, t, table, columns=list(columns))
         label, onset = self._label(group, name, where, mapping, annotations)
-        attrs = {k: v.item() if hasattr(v, "item") and np.ndim(v) == 0 else str(v) for k, v in group.attrs.items()
-                 if np.ndim(v) == 0}
+        attrs = {
+            k: v.item() if hasattr(v, "item") and np.ndim(v) == 0 else str(v)
+            for k, v in group.attrs.items()
+            if np.ndim(v) == 0
+        }
         return Episode(eid, label, streams, onset=onset, meta={"hdf5": {"file": path.name, "group": name, **attrs}})
 
-    def _label(self, group: Any, name: str, where: str, mapping: Hdf5Map,
-               annotations: dict) -> tuple[str, float | None]:
+    def _label(
+        self, group: Any, name: str, where: str, mapping: Hdf5Map, annotations: dict
+    ) -> tuple[str, float | None]:
         short = name.split("/")[-1]
         if short in annotations or name in annotations:
             return annotations.get(name) or annotations[short]
@@ -208,13 +226,19 @@ class Hdf5Importer:
             return label, None if onset is None or not np.isfinite(float(onset)) else float(onset)
         if labels.default is not None:
             return labels.default, None
-        source = f"attribute '{labels.attribute}'" if labels.attribute else f"annotations {labels.csv}" if labels.csv \
+        source = (
+            f"attribute '{labels.attribute}'"
+            if labels.attribute
+            else f"annotations {labels.csv}"
+            if labels.csv
             else "the map (labels: attribute, csv or default)"
+        )
         raise DataError(f"{where}: no label in {source}; add one or set labels.default")
 
 
 def _natural(name: str) -> tuple:
     import re
+
     return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name))
 
 

@@ -25,6 +25,7 @@ an AAC track of the camera's video, each numeric stream -> ``observation.<modali
 onto the camera clock), the per-frame class -> ``annotation.label`` (its index into ``info.json``'s
 ``fw.classes``); every conversion that loses something is told as a note.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -72,11 +73,13 @@ def _read_parquet(path: Path, root: Path):
     try:
         return pq.read_table(path)
     except Exception as exc:
-        raise DataError(f"{root.name}: {path.relative_to(root)} is not a readable parquet file "
-                        f"({str(exc).splitlines()[0][:120]})") from None
+        raise DataError(
+            f"{root.name}: {path.relative_to(root)} is not a readable parquet file ({str(exc).splitlines()[0][:120]})"
+        ) from None
 
 
 # ---- reading ---------------------------------------------------------------------------------
+
 
 def read_info(root: Path) -> dict[str, Any]:
     if not root.is_dir():
@@ -93,16 +96,20 @@ def read_info(root: Path) -> dict[str, Any]:
         raise DataError(f"{path}: has no 'features' mapping; not a LeRobot info.json")
     version = str(info.get("codebase_version", "?"))
     if not version.startswith("v3"):
-        raise DataError(f"{root}: LeRobot codebase_version {version}; fw reads the v3 layout. Convert it with "
-                        "LeRobot's `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`")
+        raise DataError(
+            f"{root}: LeRobot codebase_version {version}; fw reads the v3 layout. Convert it with "
+            "LeRobot's `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`"
+        )
     fps = info.get("fps")
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0:
         raise DataError(f"{path}: 'fps' must be a positive number, got {fps!r}")
     for key, ft in info["features"].items():
         if not isinstance(ft, dict) or "dtype" not in ft or "shape" not in ft:
             raise DataError(f"{path}: feature '{key}' needs a 'dtype' and a 'shape'")
-    for name, fields in (("data_path", ("chunk_index", "file_index")), ("video_path", ("video_key", "chunk_index",
-                                                                                         "file_index"))):
+    for name, fields in (
+        ("data_path", ("chunk_index", "file_index")),
+        ("video_path", ("video_key", "chunk_index", "file_index")),
+    ):
         pattern = info.get(name)
         if pattern is None:
             continue
@@ -111,8 +118,10 @@ def read_info(root: Path) -> dict[str, Any]:
         except (KeyError, IndexError, AttributeError, ValueError):
             probe = None
         if not isinstance(pattern, str) or probe is None or "{" in probe:
-            raise DataError(f"{path}: '{name}' {str(pattern)[:80]!r} is not a path pattern of "
-                            f"{', '.join('{' + f + '}' for f in fields)}")
+            raise DataError(
+                f"{path}: '{name}' {str(pattern)[:80]!r} is not a path pattern of "
+                f"{', '.join('{' + f + '}' for f in fields)}"
+            )
     return info
 
 
@@ -149,8 +158,9 @@ def _tasks(root: Path) -> dict[int, str]:
     return {int(i): str(t) for t, i in zip(names, table["task_index"])}
 
 
-def decode_video(path: Path, start: float, end: float, fps: float, audio: bool) -> tuple[list[np.ndarray], np.ndarray,
-                                                                                        tuple[np.ndarray, int] | None]:
+def decode_video(
+    path: Path, start: float, end: float, fps: float, audio: bool
+) -> tuple[list[np.ndarray], np.ndarray, tuple[np.ndarray, int] | None]:
     """RGB frames with presentation time in [start, end) (times relative to start), and the audio track's
     samples over the same span (mono, with its rate) when ``audio`` and the file has one."""
     av = _av()
@@ -210,11 +220,21 @@ class LeRobotImporter:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("root", type=Path, help="the LeRobot dataset folder (with meta/info.json)")
         parser.add_argument("--camera", help="the video feature that becomes the frames stream (default: the first)")
-        parser.add_argument("--extra-camera", action="append", default=[], metavar="KEY",
-                            help="a further video feature, imported as the stream frames.NAME (NAME: the key's last "
-                                 "part); repeat it, or give 'all' for every other camera")
-        parser.add_argument("--stream", action="append", default=[], metavar="KEY=MODALITY",
-                            help="a numeric feature as the stream MODALITY, e.g. observation.state=gripper")
+        parser.add_argument(
+            "--extra-camera",
+            action="append",
+            default=[],
+            metavar="KEY",
+            help="a further video feature, imported as the stream frames.NAME (NAME: the key's last "
+            "part); repeat it, or give 'all' for every other camera",
+        )
+        parser.add_argument(
+            "--stream",
+            action="append",
+            default=[],
+            metavar="KEY=MODALITY",
+            help="a numeric feature as the stream MODALITY, e.g. observation.state=gripper",
+        )
         parser.add_argument("--episodes", help="episode indices to import, e.g. 0,3,5-9 (default: all)")
         labels = parser.add_mutually_exclusive_group()
         labels.add_argument("--labels", type=Path, help="CSV with columns episode_index,label,onset")
@@ -222,8 +242,13 @@ class LeRobotImporter:
         labels.add_argument("--label-from-task", action="store_true", help="the episode's task string is its label")
         labels.add_argument("--label", help="one label for every episode")
         parser.add_argument("--safe-class", help="the class of episodes without anomaly (default: safe)")
-        parser.add_argument("--audio-rate", type=int, default=AUDIO_RATE, metavar="HZ",
-                            help=f"resample audio to this rate (default {AUDIO_RATE}; 0 keeps the file's)")
+        parser.add_argument(
+            "--audio-rate",
+            type=int,
+            default=AUDIO_RATE,
+            metavar="HZ",
+            help=f"resample audio to this rate (default {AUDIO_RATE}; 0 keeps the file's)",
+        )
 
     def episodes(self, args: argparse.Namespace) -> Iterator[Episode]:
         root = Path(args.root)
@@ -234,8 +259,10 @@ class LeRobotImporter:
         videos = [k for k, ft in features.items() if ft["dtype"] == "video"]
         images = [k for k, ft in features.items() if ft["dtype"] == "image"]
         if args.camera and args.camera not in videos + images:
-            raise DataError(f"--camera {args.camera}: not a video feature of {root.name} "
-                            f"(it has {', '.join(videos + images) or 'none'})")
+            raise DataError(
+                f"--camera {args.camera}: not a video feature of {root.name} "
+                f"(it has {', '.join(videos + images) or 'none'})"
+            )
         camera = args.camera or (videos + images or [None])[0]
         notes = []
         own = _own_cameras(fwinfo, videos + images, root.name, notes)
@@ -248,40 +275,67 @@ class LeRobotImporter:
         for item in args.stream:
             key, _, modality = item.partition("=")
             if not modality or key not in features:
-                raise DataError(f"--stream {item}: write KEY=MODALITY with KEY one of the numeric features "
-                                f"({', '.join(self._numeric(features))})")
+                raise DataError(
+                    f"--stream {item}: write KEY=MODALITY with KEY one of the numeric features "
+                    f"({', '.join(self._numeric(features))})"
+                )
             renames[key] = modality
         rows = _episode_rows(root)
         wanted = _selection(args.episodes, [r["episode_index"] for r in rows])
         rows = [r for r in rows if r["episode_index"] in wanted]
         annotations = _annotations(args.labels, {r["episode_index"] for r in rows}) if args.labels else {}
         if args.label_column and args.label_column not in features:
-            raise DataError(f"--label-column {args.label_column}: {root.name} has no such feature "
-                            f"(it has {', '.join(k for k in features if k not in videos)})")
-        label_column = args.label_column or (fwinfo.get("label_feature") if not (
-            args.labels or args.label_from_task or args.label) else None)
+            raise DataError(
+                f"--label-column {args.label_column}: {root.name} has no such feature "
+                f"(it has {', '.join(k for k in features if k not in videos)})"
+            )
+        label_column = args.label_column or (
+            fwinfo.get("label_feature") if not (args.labels or args.label_from_task or args.label) else None
+        )
         declared = fwinfo.get("classes")
-        if not (args.labels or args.label_from_task or args.label or args.label_column) and isinstance(declared, list) \
-                and all(isinstance(c, str) for c in declared):
+        if (
+            not (args.labels or args.label_from_task or args.label or args.label_column)
+            and isinstance(declared, list)
+            and all(isinstance(c, str) for c in declared)
+        ):
             self.classes = tuple(declared)  # a set fw exported keeps its classes in their order
         if args.audio_rate < 0 or 0 < args.audio_rate < 1000:
             raise DataError(f"--audio-rate {args.audio_rate}: give at least 1000 Hz, or 0 to keep the file's rate")
         left = [v for v in videos + images if v != camera and v not in extra]
         if left:
-            notes.append(f"{root.name}: camera {camera} imported as frames; {', '.join(left)} left out (import them "
-                         "as further cameras with --extra-camera KEY or --extra-camera all)")
+            notes.append(
+                f"{root.name}: camera {camera} imported as frames; {', '.join(left)} left out (import them "
+                "as further cameras with --extra-camera KEY or --extra-camera all)"
+            )
         if not (args.labels or label_column or args.label_from_task or args.label or "fw/label" in rows[0]):
-            notes.append(f"{root.name}: no labels given, every episode is 'unlabeled' (use --label-column, "
-                         "--label-from-task, --labels CSV or --label)")
-        context = dict(root=root, info=info, camera=camera, main=main, extra=extra, renames=renames, tasks=_tasks(root),
-                       label_column=label_column, annotations=annotations, args=args, fwinfo=fwinfo,
-                       notes=notes, tables={})
+            notes.append(
+                f"{root.name}: no labels given, every episode is 'unlabeled' (use --label-column, "
+                "--label-from-task, --labels CSV or --label)"
+            )
+        context = dict(
+            root=root,
+            info=info,
+            camera=camera,
+            main=main,
+            extra=extra,
+            renames=renames,
+            tasks=_tasks(root),
+            label_column=label_column,
+            annotations=annotations,
+            args=args,
+            fwinfo=fwinfo,
+            notes=notes,
+            tables={},
+        )
         return (self._episode(row, context) for row in rows)
 
     @staticmethod
     def _numeric(features: dict[str, Any]) -> list[str]:
-        return [k for k, ft in features.items() if k not in INDEX_KEYS and ft["dtype"] not in ("video", "image", "string")
-                and len(ft["shape"]) == 1]
+        return [
+            k
+            for k, ft in features.items()
+            if k not in INDEX_KEYS and ft["dtype"] not in ("video", "image", "string") and len(ft["shape"]) == 1
+        ]
 
     def _rows_of(self, c: dict[str, Any], row: dict[str, Any]):
         root, info = c["root"], c["info"]
@@ -291,8 +345,9 @@ class LeRobotImporter:
         rel = str(info.get("data_path") or DATA_PATH).format(chunk_index=chunk, file_index=file)
         if rel not in c["tables"]:
             c["tables"].clear()  # one data file at a time in memory
-            path = inside(root, rel, f"{root.name}: info.json's data_path for episode {row['episode_index']}",
-                          "the dataset")
+            path = inside(
+                root, rel, f"{root.name}: info.json's data_path for episode {row['episode_index']}", "the dataset"
+            )
             c["tables"][rel] = _read_parquet(path, root)
         table = c["tables"][rel]
         if "episode_index" not in table.column_names:
@@ -302,8 +357,10 @@ class LeRobotImporter:
         if "frame_index" in part.column_names:
             part = part.sort_by("frame_index")
         if part.num_rows != row["length"]:
-            raise DataError(f"{root.name}: episode {row['episode_index']} has {part.num_rows} rows in {rel}, its "
-                            f"length is {row['length']}")
+            raise DataError(
+                f"{root.name}: episode {row['episode_index']} has {part.num_rows} rows in {rel}, its "
+                f"length is {row['length']}"
+            )
         return part
 
     def _episode(self, row: dict[str, Any], c: dict[str, Any]) -> Episode:
@@ -313,23 +370,32 @@ class LeRobotImporter:
         part = self._rows_of(c, row)
         if part.num_rows == 0:
             raise DataError(f"{root.name}: episode {index} has no frames")
-        times = np.asarray(part["timestamp"].to_numpy(), dtype=np.float64) if "timestamp" in part.column_names \
+        times = (
+            np.asarray(part["timestamp"].to_numpy(), dtype=np.float64)
+            if "timestamp" in part.column_names
             else np.arange(part.num_rows) / fps
+        )
         offset = float(row.get("fw/time_offset") or 0.0)
         streams: dict[str, Stream] = {}
         for key in self._numeric(info["features"]):
             if key not in part.column_names or key == c["label_column"]:
                 continue
             values = np.asarray(part[key].to_pylist(), dtype=np.float64).reshape(part.num_rows, -1)
-            modality = c["renames"].get(key) or ("state" if key == "observation.state" else
-                                                 key.split(".", 1)[1] if key.startswith("observation.") else key)
+            modality = c["renames"].get(key) or (
+                "state"
+                if key == "observation.state"
+                else key.split(".", 1)[1]
+                if key.startswith("observation.")
+                else key
+            )
             modality = episode_id(modality).replace("-", "_").replace(".", "_")
             if modality in streams:
                 raise DataError(f"{root.name}: two features become the stream '{modality}'; rename one with --stream")
             if storage_of(modality) != "table":
                 raise DataError(f"{root.name}: feature {key} cannot be the '{modality}' stream (not numeric storage)")
-            streams[modality] = Stream(modality, times + offset, values,
-                                       columns=_names(info["features"][key], key, values.shape[1]))
+            streams[modality] = Stream(
+                modality, times + offset, values, columns=_names(info["features"][key], key, values.shape[1])
+            )
         camera = c["camera"]
         sound = None
         if camera:
@@ -341,6 +407,7 @@ class LeRobotImporter:
             target = args.audio_rate or rate
             if target != rate:
                 import librosa
+
                 samples = librosa.resample(samples, orig_sr=rate, target_sr=target).astype(np.float32)
                 if index == int(row["episode_index"]) and f"audio{rate}" not in c:
                     c[f"audio{rate}"] = True
@@ -349,8 +416,10 @@ class LeRobotImporter:
         if not streams:
             raise DataError(f"{root.name}: episode {index} has no camera and no numeric feature to import")
         label, onset = self._label(row, part, times + offset, c)
-        tasks = [c["tasks"].get(int(t)) for t in (part["task_index"].to_pylist()[:1] if "task_index"
-                                                   in part.column_names else [])]
+        tasks = [
+            c["tasks"].get(int(t))
+            for t in (part["task_index"].to_pylist()[:1] if "task_index" in part.column_names else [])
+        ]
         meta = {"lerobot": {"root": str(root), "episode_index": index}}
         if tasks and tasks[0]:
             meta["task"] = tasks[0]
@@ -375,8 +444,12 @@ class LeRobotImporter:
         if args.label_column or (column and "fw/label" not in row):  # fw's own export: its exact label and onset
             classes = c["fwinfo"].get("classes") or []
             values = [v[0] if isinstance(v, list) else v for v in part[column].to_pylist()]
-            labels = [classes[int(v)] if classes and isinstance(v, (int, float)) and 0 <= int(v) < len(classes)
-                      else str(int(v) if isinstance(v, float) and float(v).is_integer() else v) for v in values]
+            labels = [
+                classes[int(v)]
+                if classes and isinstance(v, (int, float)) and 0 <= int(v) < len(classes)
+                else str(int(v) if isinstance(v, float) and float(v).is_integer() else v)
+                for v in values
+            ]
             anomalies = [(t, lab) for t, lab in zip(times, labels) if lab != safe]
             if not anomalies:
                 return safe, None
@@ -391,6 +464,7 @@ def _own_cameras(fwinfo: dict[str, Any], cameras: list[str], name: str, notes: l
     """The stream names a set fw exported gives its cameras (info.json's fw.cameras: video key -> frames.NAME);
     entries that are not that are left out with a note, two keys under one name are refused."""
     from fw.framework.episodes import modality_problem
+
     given = fwinfo.get("cameras")
     if given is None:
         return {}
@@ -399,20 +473,29 @@ def _own_cameras(fwinfo: dict[str, Any], cameras: list[str], name: str, notes: l
         return {}
     own: dict[str, str] = {}
     for key, modality in given.items():
-        if key not in cameras or not isinstance(modality, str) or not modality.startswith("frames.") or \
-                modality_problem(modality):
-            notes.append(f"{name}: info.json's fw.cameras entry {key}: {modality!r} is not a video feature and a "
-                         "frames.NAME stream; ignored")
+        if (
+            key not in cameras
+            or not isinstance(modality, str)
+            or not modality.startswith("frames.")
+            or modality_problem(modality)
+        ):
+            notes.append(
+                f"{name}: info.json's fw.cameras entry {key}: {modality!r} is not a video feature and a "
+                "frames.NAME stream; ignored"
+            )
             continue
         if modality in own.values():
-            raise DataError(f"{name}: info.json's fw.cameras gives {next(k for k, v in own.items() if v == modality)} "
-                            f"and {key} the one stream {modality}; give each camera its own name there")
+            raise DataError(
+                f"{name}: info.json's fw.cameras gives {next(k for k, v in own.items() if v == modality)} "
+                f"and {key} the one stream {modality}; give each camera its own name there"
+            )
         own[key] = modality
     return own
 
 
-def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, own: dict[str, str],
-                   name: str) -> dict[str, str]:
+def _extra_cameras(
+    asked: list[str], cameras: list[str], camera: str | None, own: dict[str, str], name: str
+) -> dict[str, str]:
     """The further cameras to import: video key -> stream name (``frames.NAME``). ``asked`` from --extra-camera
     (keys, and/or 'all'); without it the cameras the set's fw.cameras names (``own``)."""
     if not asked:
@@ -421,17 +504,23 @@ def _extra_cameras(asked: list[str], cameras: list[str], camera: str | None, own
         if key == "all":
             continue
         if key not in cameras:
-            raise DataError(f"--extra-camera {key}: not a video feature of {name} (it has {', '.join(cameras) or 'none'})")
+            raise DataError(
+                f"--extra-camera {key}: not a video feature of {name} (it has {', '.join(cameras) or 'none'})"
+            )
         if key == camera:
             raise DataError(f"--extra-camera {key}: it is the camera imported as frames already; give another one")
     keys = [k for k in cameras if k != camera] if "all" in asked else list(dict.fromkeys(asked))
     out: dict[str, str] = {}
     for key in keys:
-        modality = own.get(key) or \
-            "frames." + (re.sub(r"[^A-Za-z0-9_]+", "_", key.rsplit(".", 1)[-1]).strip("_") or "camera")[:50]
+        modality = (
+            own.get(key)
+            or "frames." + (re.sub(r"[^A-Za-z0-9_]+", "_", key.rsplit(".", 1)[-1]).strip("_") or "camera")[:50]
+        )
         if modality in out.values():
-            raise DataError(f"--extra-camera: {key} and {next(k for k, v in out.items() if v == modality)} both "
-                            f"become the stream {modality}; import one of them")
+            raise DataError(
+                f"--extra-camera: {key} and {next(k for k, v in out.items() if v == modality)} both "
+                f"become the stream {modality}; import one of them"
+            )
         out[key] = modality
     return out
 
@@ -440,12 +529,25 @@ def _videos_inside(root: Path, info: dict[str, Any], key: str) -> None:
     """Refuse a video feature whose files the path pattern puts outside the dataset (a key with ``../``): its
     chunk and file indices are whole numbers, so the pattern at 0, 0 tells where every one of its files is."""
     pattern = str(info.get("video_path") or VIDEO_PATH)
-    inside(root, pattern.format(video_key=key, chunk_index=0, file_index=0),
-           f"{root.name}: the videos of {key} (a video feature's key and video_path)", "the dataset")
+    inside(
+        root,
+        pattern.format(video_key=key, chunk_index=0, file_index=0),
+        f"{root.name}: the videos of {key} (a video feature's key and video_path)",
+        "the dataset",
+    )
 
 
-def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: str, modality: str,
-            times: np.ndarray, offset: float, audio: bool) -> tuple[Stream, tuple[np.ndarray, int] | None]:
+def _camera(
+    root: Path,
+    info: dict[str, Any],
+    row: dict[str, Any],
+    part,
+    key: str,
+    modality: str,
+    times: np.ndarray,
+    offset: float,
+    audio: bool,
+) -> tuple[Stream, tuple[np.ndarray, int] | None]:
     """One camera's frames of an episode as the stream ``modality`` (its times from the data table's ``times``,
     or the video's, shifted by ``offset``) and, with ``audio``, the sound track of its video (None if it has none)."""
     index, fps = int(row["episode_index"]), float(info["fps"])
@@ -453,16 +555,19 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
         frames = [_image(v, root, key, index) for v in part[key].to_pylist()]
         sizes = _sizes(frames)
         if sizes:
-            raise DataError(f"{root.name}: the {key} images of episode {index} have {sizes}; a camera's frames have "
-                            "one size")
+            raise DataError(
+                f"{root.name}: the {key} images of episode {index} have {sizes}; a camera's frames have one size"
+            )
         return Stream(modality, times + offset, frames), None
     pattern = str(info.get("video_path") or VIDEO_PATH)
     where = {}
     for field in ("chunk_index", "file_index"):
         value = row.get(f"videos/{key}/{field}")
         if not isinstance(value, (int, np.integer)) or value < 0:
-            raise DataError(f"{root.name}: meta/episodes gives episode {index} no videos/{key}/{field} (it has "
-                            f"{value!r}); the episodes table says where each camera's video of an episode is")
+            raise DataError(
+                f"{root.name}: meta/episodes gives episode {index} no videos/{key}/{field} (it has "
+                f"{value!r}); the episodes table says where each camera's video of an episode is"
+            )
         where[field] = int(value)
     rel = pattern.format(video_key=key, **where)
     path = inside(root, rel, f"{root.name}: video of {key} for episode {index}", "the dataset")
@@ -475,8 +580,9 @@ def _camera(root: Path, info: dict[str, Any], row: dict[str, Any], part, key: st
     except DataError as exc:
         raise DataError(f"{root.name}: {rel}: {str(exc).split(': ', 1)[-1]}") from None
     if len(frames) != part.num_rows:
-        raise DataError(f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data "
-                        f"table {part.num_rows} rows")
+        raise DataError(
+            f"{root.name}: {rel} has {len(frames)} frames for episode {index}, its data table {part.num_rows} rows"
+        )
     return Stream(modality, ftimes + offset, frames), sound
 
 
@@ -489,6 +595,7 @@ def _sizes(frames: list[np.ndarray]) -> str | None:
 def _image(value: Any, root: Path, key: str, index: int) -> np.ndarray:
     """One frame of an ``image`` feature: a struct of PNG/JPEG ``bytes`` (or a ``path`` inside the dataset)."""
     from PIL import Image
+
     try:
         if isinstance(value, dict) and value.get("bytes"):
             source: Any = io.BytesIO(value["bytes"])
@@ -516,8 +623,9 @@ def _selection(text: str | None, available: list[int]) -> set[int]:
         raise DataError(f"--episodes {text}: write indices and ranges, e.g. 0,3,5-9") from None
     missing = sorted(chosen - set(available))
     if missing:
-        raise DataError(f"--episodes: no episode {missing[0]} (the set has {len(available)}: "
-                        f"{min(available)}..{max(available)})")
+        raise DataError(
+            f"--episodes: no episode {missing[0]} (the set has {len(available)}: {min(available)}..{max(available)})"
+        )
     return chosen
 
 
@@ -535,6 +643,7 @@ def _annotations(path: Path, indices: set[int]) -> dict[int, tuple[str, float | 
 
 
 # ---- writing ---------------------------------------------------------------------------------
+
 
 def _uniform(times: np.ndarray, fps: float) -> bool:
     return len(times) < 2 or bool(np.max(np.abs(np.diff(times) - 1.0 / fps)) < 0.25 / fps)
@@ -555,8 +664,9 @@ def _encode_video(path: Path, frames: list[np.ndarray], fps: int, audio: tuple[n
             sound = container.add_stream("aac", rate=audio[1])
             sound.layout = "mono"
         for i, img in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(np.asarray(img, dtype=np.uint8)[:video.height, :video.width, :3]),
-                                               format="rgb24")
+            frame = av.VideoFrame.from_ndarray(
+                np.ascontiguousarray(np.asarray(img, dtype=np.uint8)[: video.height, : video.width, :3]), format="rgb24"
+            )
             frame.pts = i
             frame.time_base = Fraction(1, fps)
             for packet in video.encode(frame):
@@ -565,8 +675,9 @@ def _encode_video(path: Path, frames: list[np.ndarray], fps: int, audio: tuple[n
             container.mux(packet)
         if sound is not None:
             samples, rate = audio
-            frame = av.AudioFrame.from_ndarray(np.asarray(samples, dtype=np.float32).reshape(1, -1), format="fltp",
-                                               layout="mono")
+            frame = av.AudioFrame.from_ndarray(
+                np.asarray(samples, dtype=np.float32).reshape(1, -1), format="fltp", layout="mono"
+            )
             frame.sample_rate, frame.pts, frame.time_base = rate, 0, Fraction(1, rate)
             for packet in sound.encode(frame):
                 container.mux(packet)
@@ -576,11 +687,20 @@ def _encode_video(path: Path, frames: list[np.ndarray], fps: int, audio: tuple[n
 
 def _video_info(frames: list[np.ndarray], fps: int, audio: tuple[np.ndarray, int] | None) -> dict[str, Any]:
     h, w = frames[0].shape[:2]
-    info = {"video.height": h - h % 2, "video.width": w - w % 2, "video.codec": "h264", "video.pix_fmt": "yuv420p",
-            "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": audio is not None}
+    info = {
+        "video.height": h - h % 2,
+        "video.width": w - w % 2,
+        "video.codec": "h264",
+        "video.pix_fmt": "yuv420p",
+        "video.is_depth_map": False,
+        "video.fps": fps,
+        "video.channels": 3,
+        "has_audio": audio is not None,
+    }
     if audio is not None:
-        info.update({"audio.channels": 1, "audio.codec": "aac", "audio.sample_rate": audio[1],
-                     "audio.channel_layout": "mono"})
+        info.update(
+            {"audio.channels": 1, "audio.codec": "aac", "audio.sample_rate": audio[1], "audio.channel_layout": "mono"}
+        )
     return info
 
 
@@ -592,24 +712,36 @@ class _Stats:
 
     def add(self, key: str, values: np.ndarray) -> None:
         values = np.asarray(values, dtype=np.float64)
-        got = [values.min(axis=0), values.max(axis=0), values.sum(axis=0), (values ** 2).sum(axis=0),
-               np.array(len(values))]
+        got = [
+            values.min(axis=0),
+            values.max(axis=0),
+            values.sum(axis=0),
+            (values**2).sum(axis=0),
+            np.array(len(values)),
+        ]
         if key not in self.acc:
             self.acc[key] = got
         else:
             a = self.acc[key]
-            self.acc[key] = [np.minimum(a[0], got[0]), np.maximum(a[1], got[1]), a[2] + got[2], a[3] + got[3],
-                             a[4] + got[4]]
+            self.acc[key] = [
+                np.minimum(a[0], got[0]),
+                np.maximum(a[1], got[1]),
+                a[2] + got[2],
+                a[3] + got[3],
+                a[4] + got[4],
+            ]
 
     def doc(self, image_keys: set[str]) -> dict[str, Any]:
         out = {}
         for key, (lo, hi, s, sq, n) in self.acc.items():
             mean = s / n
-            std = np.sqrt(np.maximum(sq / n - mean ** 2, 0))
-            shape = (lambda v: np.asarray(v).reshape(3, 1, 1).tolist()) if key in image_keys else \
-                (lambda v: np.atleast_1d(v).tolist())
-            out[key] = {"min": shape(lo), "max": shape(hi), "mean": shape(mean), "std": shape(std),
-                        "count": [int(n)]}
+            std = np.sqrt(np.maximum(sq / n - mean**2, 0))
+            shape = (
+                (lambda v: np.asarray(v).reshape(3, 1, 1).tolist())
+                if key in image_keys
+                else (lambda v: np.atleast_1d(v).tolist())
+            )
+            out[key] = {"min": shape(lo), "max": shape(hi), "mean": shape(mean), "std": shape(std), "count": [int(n)]}
         return out
 
 
@@ -635,12 +767,14 @@ def _video_keys(names: list[str]) -> dict[str, str]:
     return out
 
 
-def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: str | None = None,
-                   robot_type: str | None = None) -> list[str]:
+def export_lerobot(
+    data: EpisodeSet, out: Path, fps: float | None = None, task: str | None = None, robot_type: str | None = None
+) -> list[str]:
     """Write ``data`` as a LeRobot v3 dataset at ``out`` (a new or empty folder; written beside it and moved in
     at the end, so a failure leaves ``out`` as it was). Returns the notes on what was converted."""
     pa, pq = _pa()
     import pandas as pd
+
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DataError(f"{out} exists and is not an empty folder; choose a new folder for the LeRobot dataset")
@@ -649,7 +783,8 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     notes: list[str] = []
     first = data.episodes[0]
     clock = next(iter(camera_streams(first.streams)), None) or next(  # the main camera, else the first by name
-        (n for n, s in first.streams.items() if storage_of(s.modality) == "table"), None)
+        (n for n, s in first.streams.items() if storage_of(s.modality) == "table"), None
+    )
     if clock is None:
         raise DataError(f"{data.name}: episode '{first.id}' has neither frames nor a numeric stream to put on a clock")
     if fps is None:
@@ -665,8 +800,14 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
     cameras_audio = clock if clock in cameras else None  # the audio rides in the clock camera's video
     if not cameras and any("audio" in e.streams for e in data.episodes):
         notes.append("not exported: audio (LeRobot keeps sound in a camera's video, and this set has no camera)")
-    skipped = sorted({f"{n} ({storage_of(s.modality)})" for e in data.episodes for n, s in e.streams.items()
-                      if storage_of(s.modality) == "records"})
+    skipped = sorted(
+        {
+            f"{n} ({storage_of(s.modality)})"
+            for e in data.episodes
+            for n, s in e.streams.items()
+            if storage_of(s.modality) == "records"
+        }
+    )
     if skipped:
         notes.append(f"not exported (LeRobot has no type for them): {', '.join(skipped)}")
     classes = list(dict.fromkeys([*data.classes, data.safe_class]))
@@ -697,8 +838,10 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                 n = int(round((ref_times[-1] - t0) * fps)) + 1
                 grid = t0 + np.arange(n) / fps
                 picks = closest(grid, ref_times)
-                notes.append(f"the {clock} rows are not evenly spaced at {fps} fps: the nearest row to each tick is "
-                             "exported (some rows may repeat or drop)")
+                notes.append(
+                    f"the {clock} rows are not evenly spaced at {fps} fps: the nearest row to each tick is "
+                    "exported (some rows may repeat or drop)"
+                )
             n = len(picks)
             grid = t0 + np.arange(n) / fps
             chunk, file = index // CHUNKS_SIZE, index % CHUNKS_SIZE
@@ -713,37 +856,55 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
             }
             for name in tables:
                 if name not in ep.streams:
-                    raise DataError(f"episode '{ep.id}' has no '{name}' stream; every episode of a LeRobot set has "
-                                    "the same features")
+                    raise DataError(
+                        f"episode '{ep.id}' has no '{name}' stream; every episode of a LeRobot set has "
+                        "the same features"
+                    )
                 s = ep.streams[name]
                 values = np.asarray(s.data, dtype=np.float64).reshape(len(s.times), -1)
                 st = np.asarray(s.times, dtype=np.float64)
                 columns = s.columns or [f"{name}{i}" for i in range(values.shape[1])]
                 if columns_of.setdefault(name, columns) != columns:
-                    raise DataError(f"episode '{ep.id}': stream '{name}' has the columns {columns}, the first "
-                                    f"episode {columns_of[name]}")
+                    raise DataError(
+                        f"episode '{ep.id}': stream '{name}' has the columns {columns}, the first "
+                        f"episode {columns_of[name]}"
+                    )
                 if name != clock and name not in resampled:
                     resampled.add(name)
                     notes.append(f"stream '{name}' resampled onto the {fps} fps {clock} clock (linear)")
-                on_grid = np.stack([np.interp(grid, st, values[:, j]) for j in range(values.shape[1])], axis=1) \
-                    if name != clock else values[picks]
+                on_grid = (
+                    np.stack([np.interp(grid, st, values[:, j]) for j in range(values.shape[1])], axis=1)
+                    if name != clock
+                    else values[picks]
+                )
                 key = f"observation.{name}"
                 features[key] = {"dtype": "float32", "shape": [values.shape[1]], "names": columns}
-                cols[key] = pa.FixedSizeListArray.from_arrays(pa.array(on_grid.astype(np.float32).reshape(-1)),
-                                                              values.shape[1])
+                cols[key] = pa.FixedSizeListArray.from_arrays(
+                    pa.array(on_grid.astype(np.float32).reshape(-1)), values.shape[1]
+                )
                 stats.add(key, on_grid)
             steps = ep.step_labels(grid, data.safe_class)
             cols[LABEL_KEY] = pa.array(np.array([classes.index(s) for s in steps], dtype=np.int64))
-            row: dict[str, Any] = {"episode_index": index, "tasks": [str(text)], "length": n,
-                                   "data/chunk_index": chunk, "data/file_index": file,
-                                   "dataset_from_index": total, "dataset_to_index": total + n,
-                                   "fw/id": ep.id, "fw/label": ep.label,
-                                   "fw/onset": float("nan") if ep.onset is None else float(ep.onset),
-                                   "fw/time_offset": t0, "fw/group": ep.group}
+            row: dict[str, Any] = {
+                "episode_index": index,
+                "tasks": [str(text)],
+                "length": n,
+                "data/chunk_index": chunk,
+                "data/file_index": file,
+                "dataset_from_index": total,
+                "dataset_to_index": total + n,
+                "fw/id": ep.id,
+                "fw/label": ep.label,
+                "fw/onset": float("nan") if ep.onset is None else float(ep.onset),
+                "fw/time_offset": t0,
+                "fw/group": ep.group,
+            }
             for name, key in cameras.items():
                 if name not in ep.streams:
-                    raise DataError(f"episode '{ep.id}' has no '{name}' stream; every episode of a LeRobot set has "
-                                    "the same features")
+                    raise DataError(
+                        f"episode '{ep.id}' has no '{name}' stream; every episode of a LeRobot set has "
+                        "the same features"
+                    )
                 s = ep.streams[name]
                 if name == clock:
                     mine = picks
@@ -753,11 +914,15 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                         raise DataError(f"episode '{ep.id}': stream '{name}' has no frames")
                     mine = closest(grid, st)
                     if not np.allclose(st[mine], grid, atol=0.5 / fps):
-                        notes.append(f"stream '{name}' is not on the {fps} fps {clock} clock: its frame nearest each "
-                                     "tick is exported")
-                    if (grid[0] < st[0] - 0.5 / fps or grid[-1] > st[-1] + 0.5 / fps):
-                        notes.append(f"stream '{name}' starts later or ends earlier than the {clock} clock: the ticks "
-                                     "before its first frame or after its last repeat that frame")
+                        notes.append(
+                            f"stream '{name}' is not on the {fps} fps {clock} clock: its frame nearest each "
+                            "tick is exported"
+                        )
+                    if grid[0] < st[0] - 0.5 / fps or grid[-1] > st[-1] + 0.5 / fps:
+                        notes.append(
+                            f"stream '{name}' starts later or ends earlier than the {clock} clock: the ticks "
+                            "before its first frame or after its last repeat that frame"
+                        )
                 frames = [np.asarray(s.data[int(i)]) for i in mine]
                 sizes = _sizes(frames)
                 if sizes:
@@ -768,11 +933,12 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                     rate = int(a.rate or AUDIO_RATE)
                     samples = np.asarray(a.data, dtype=np.float32)
                     lead = int(round((float(a.times[0]) - t0) * rate))  # the microphone's own start on the camera clock
-                    samples = np.concatenate([np.zeros(max(lead, 0), np.float32), samples[max(-lead, 0):]])
-                    audio = (samples[:int(round(n / fps * rate))], rate)
+                    samples = np.concatenate([np.zeros(max(lead, 0), np.float32), samples[max(-lead, 0) :]])
+                    audio = (samples[: int(round(n / fps * rate))], rate)
                     if index == 0:
-                        notes.append(f"audio exported as an AAC track of {key}'s video (lossy), "
-                                     "aligned to the camera clock")
+                        notes.append(
+                            f"audio exported as an AAC track of {key}'s video (lossy), aligned to the camera clock"
+                        )
                 if frames[0].shape[0] % 2 or frames[0].shape[1] % 2:
                     if index == 0:
                         notes.append("odd frame size: the last row/column is cut for H.264")
@@ -781,12 +947,25 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
                 info = _video_info(frames, fps, audio)
                 shape = [info["video.height"], info["video.width"], 3]
                 if key in features and features[key]["shape"] != shape:
-                    raise DataError(f"episode '{ep.id}': {name} of {frames[0].shape[1]} x {frames[0].shape[0]} "
-                                    f"pixels, the episodes before {features[key]['shape'][1]} x "
-                                    f"{features[key]['shape'][0]}; a LeRobot feature has one shape")
-                features[key] = {"dtype": "video", "shape": shape, "names": ["height", "width", "channels"], "info": info}
-                row.update({f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
-                            f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": n / fps})
+                    raise DataError(
+                        f"episode '{ep.id}': {name} of {frames[0].shape[1]} x {frames[0].shape[0]} "
+                        f"pixels, the episodes before {features[key]['shape'][1]} x "
+                        f"{features[key]['shape'][0]}; a LeRobot feature has one shape"
+                    )
+                features[key] = {
+                    "dtype": "video",
+                    "shape": shape,
+                    "names": ["height", "width", "channels"],
+                    "info": info,
+                }
+                row.update(
+                    {
+                        f"videos/{key}/chunk_index": chunk,
+                        f"videos/{key}/file_index": file,
+                        f"videos/{key}/from_timestamp": 0.0,
+                        f"videos/{key}/to_timestamp": n / fps,
+                    }
+                )
                 stats.add(key, np.stack([f[..., :3].reshape(-1, 3).mean(axis=0) / 255.0 for f in frames]))
             path = tmp / DATA_PATH.format(chunk_index=chunk, file_index=file)
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -794,26 +973,44 @@ def export_lerobot(data: EpisodeSet, out: Path, fps: float | None = None, task: 
             row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = 0, 0
             episodes_meta.append(row)
             total += n
-        features.update({
-            "timestamp": {"dtype": "float32", "shape": [1], "names": None},
-            "frame_index": {"dtype": "int64", "shape": [1], "names": None},
-            "episode_index": {"dtype": "int64", "shape": [1], "names": None},
-            "index": {"dtype": "int64", "shape": [1], "names": None},
-            "task_index": {"dtype": "int64", "shape": [1], "names": None},
-            LABEL_KEY: {"dtype": "int64", "shape": [1], "names": None},
-        })
-        info = {"codebase_version": CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": len(episodes_meta),
-                "total_frames": total, "total_tasks": len(task_index), "chunks_size": CHUNKS_SIZE,
-                "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": fps,
-                "splits": {"train": f"0:{len(episodes_meta)}"}, "data_path": DATA_PATH,
-                "video_path": VIDEO_PATH if cameras else None, "features": features,
-                "fw": {"classes": classes, "safe_class": data.safe_class, "label_feature": LABEL_KEY,
-                       "source": data.name, "cameras": {k: n for n, k in cameras.items() if n != "frames"}}}
+        features.update(
+            {
+                "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+                "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+                "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+                "index": {"dtype": "int64", "shape": [1], "names": None},
+                "task_index": {"dtype": "int64", "shape": [1], "names": None},
+                LABEL_KEY: {"dtype": "int64", "shape": [1], "names": None},
+            }
+        )
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": robot_type,
+            "total_episodes": len(episodes_meta),
+            "total_frames": total,
+            "total_tasks": len(task_index),
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200,
+            "fps": fps,
+            "splits": {"train": f"0:{len(episodes_meta)}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH if cameras else None,
+            "features": features,
+            "fw": {
+                "classes": classes,
+                "safe_class": data.safe_class,
+                "label_feature": LABEL_KEY,
+                "source": data.name,
+                "cameras": {k: n for n, k in cameras.items() if n != "frames"},
+            },
+        }
         (tmp / "meta").mkdir(exist_ok=True)
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats.doc(set(cameras.values())), indent=4))
-        pd.DataFrame({"task_index": list(task_index.values())}, index=pd.Index(list(task_index), name="task")) \
-            .to_parquet(tmp / "meta" / "tasks.parquet")
+        pd.DataFrame(
+            {"task_index": list(task_index.values())}, index=pd.Index(list(task_index), name="task")
+        ).to_parquet(tmp / "meta" / "tasks.parquet")
         path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
         path.parent.mkdir(parents=True)
         pq.write_table(pa.Table.from_pylist(episodes_meta), path)
@@ -833,9 +1030,12 @@ class LeRobotExporter:
         self.config = config
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--fps", type=int, help="frames per second of the LeRobot clock (default: the frames' rate)")
-        parser.add_argument("--task", help="the task string of every episode (default: the episode's task, else the "
-                                           "data set's name)")
+        parser.add_argument(
+            "--fps", type=int, help="frames per second of the LeRobot clock (default: the frames' rate)"
+        )
+        parser.add_argument(
+            "--task", help="the task string of every episode (default: the episode's task, else the data set's name)"
+        )
         parser.add_argument("--robot-type", help="info.json's robot_type")
 
     def export(self, data: EpisodeSet, out: Path, args: argparse.Namespace) -> list[str]:

@@ -17,6 +17,7 @@ The map file names the topic of each stream and where labels come from::
 
 Every stream keeps its own message timestamps, as seconds from the bag's first mapped message.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -98,6 +99,7 @@ def _stamp(msg: Any, receive_ns: int, use_header: bool) -> int:
 def decode_image(msg: Any, msgtype: str) -> np.ndarray:
     if msgtype.endswith("CompressedImage"):
         from PIL import Image
+
         with Image.open(io.BytesIO(bytes(msg.data))) as img:
             return np.asarray(img.convert("RGB"))
     enc = msg.encoding.lower()
@@ -107,7 +109,7 @@ def decode_image(msg: Any, msgtype: str) -> np.ndarray:
     data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
     if data.size != msg.step * msg.height:
         raise ValueError(f"{data.size} bytes for a {msg.width}x{msg.height} image with step {msg.step}")
-    img = data.reshape(msg.height, msg.step)[:, :msg.width * channels].reshape(msg.height, msg.width, channels)
+    img = data.reshape(msg.height, msg.step)[:, : msg.width * channels].reshape(msg.height, msg.width, channels)
     if enc.startswith("bgr"):
         img = img[..., [2, 1, 0]]
     elif channels == 1:
@@ -142,8 +144,10 @@ class RosbagImporter:
         out: dict[str, tuple[str, float | None]] = {}
         for row in read_labels(path, ("bag", "episode")):
             if row.key not in names:
-                raise DataError(f"{path.name} line {row.line}: an annotation for '{row.key}', which is not among the "
-                                f"bags given ({', '.join(sorted(b.name for b in bags))})")
+                raise DataError(
+                    f"{path.name} line {row.line}: an annotation for '{row.key}', which is not among the "
+                    f"bags given ({', '.join(sorted(b.name for b in bags))})"
+                )
             out[names[row.key].name] = (row.label, row.onset)
         return out
 
@@ -168,16 +172,28 @@ class RosbagImporter:
         for key, spec in bag_map.streams.items():
             modality = spec.modality or key
             kind = kind_of(modality)  # frames.left: a second camera
-            allowed = IMAGE_TYPES if kind == "frames" else AUDIO_TYPES if kind == "audio" else \
-                JOINT_TYPES if kind == "gripper" else WRENCH_TYPES if kind == "wrench" else \
-                IMAGE_TYPES | JOINT_TYPES | WRENCH_TYPES
+            allowed = (
+                IMAGE_TYPES
+                if kind == "frames"
+                else AUDIO_TYPES
+                if kind == "audio"
+                else JOINT_TYPES
+                if kind == "gripper"
+                else WRENCH_TYPES
+                if kind == "wrench"
+                else IMAGE_TYPES | JOINT_TYPES | WRENCH_TYPES
+            )
             conn = topics.get(spec.topic)
             if conn is None:
-                raise DataError(f"{bag.name}: no topic {spec.topic} (for '{key}'); the bag has: "
-                                + ", ".join(f"{t} [{c.msgtype}]" for t, c in sorted(topics.items())))
+                raise DataError(
+                    f"{bag.name}: no topic {spec.topic} (for '{key}'); the bag has: "
+                    + ", ".join(f"{t} [{c.msgtype}]" for t, c in sorted(topics.items()))
+                )
             if conn.msgtype not in allowed:
-                raise DataError(f"{bag.name}: topic {spec.topic} is {conn.msgtype}, but '{key}' needs one of "
-                                + ", ".join(sorted(allowed)))
+                raise DataError(
+                    f"{bag.name}: topic {spec.topic} is {conn.msgtype}, but '{key}' needs one of "
+                    + ", ".join(sorted(allowed))
+                )
             if kind == "audio" and not spec.sample_rate:
                 raise DataError(f"map: streams.{key}.sample_rate is required for audio (AudioData has no rate)")
             wanted[spec.topic] = (modality, spec, allowed)
@@ -206,12 +222,16 @@ class RosbagImporter:
             msgs.sort(key=lambda m: m[0])
             streams[modality] = self._stream(bag, modality, spec, topics[topic].msgtype, msgs, t0)
         label, onset = self._label(bag, bag_map, annotations, label_msgs, t0)
-        meta = {"bag": bag.name, "start_ns": int(t0), "topics": {m: s.topic for m, s in
-                                                                 ((w[0], w[1]) for w in wanted.values())}}
+        meta = {
+            "bag": bag.name,
+            "start_ns": int(t0),
+            "topics": {m: s.topic for m, s in ((w[0], w[1]) for w in wanted.values())},
+        }
         return Episode(episode_id(bag.stem if bag.suffix else bag.name), label, streams, onset=onset, meta=meta)
 
-    def _stream(self, bag: Path, modality: str, spec: TopicMap, msgtype: str, msgs: list[tuple[int, Any]],
-                t0: int) -> Stream:
+    def _stream(
+        self, bag: Path, modality: str, spec: TopicMap, msgtype: str, msgs: list[tuple[int, Any]], t0: int
+    ) -> Stream:
         times = relative([ns for ns, _ in msgs], t0)
         if msgtype in IMAGE_TYPES:
             frames = []
@@ -231,12 +251,19 @@ class RosbagImporter:
             joints = spec.joints or names
             missing = [j for j in joints if j not in names]
             if missing:
-                raise DataError(f"{bag.name}: {spec.topic} has no joint {', '.join(missing)}; it has {', '.join(names)}")
+                raise DataError(
+                    f"{bag.name}: {spec.topic} has no joint {', '.join(missing)}; it has {', '.join(names)}"
+                )
             rows = []
             for _, m in msgs:
                 index = {n: i for i, n in enumerate(m.name)}
-                rows.append([float(getattr(m, f)[index[j]]) if len(getattr(m, f)) else np.nan
-                             for j in joints for f in spec.fields])
+                rows.append(
+                    [
+                        float(getattr(m, f)[index[j]]) if len(getattr(m, f)) else np.nan
+                        for j in joints
+                        for f in spec.fields
+                    ]
+                )
             return Stream(modality, times, np.array(rows), columns=[f"{j}.{f}" for j in joints for f in spec.fields])
         rows = []
         for _, m in msgs:
@@ -244,8 +271,9 @@ class RosbagImporter:
             rows.append([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])
         return Stream(modality, times, np.array(rows), columns=["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"])
 
-    def _label(self, bag: Path, bag_map: BagMap, annotations: dict, label_msgs: list[tuple[int, str]],
-               t0: int) -> tuple[str, float | None]:
+    def _label(
+        self, bag: Path, bag_map: BagMap, annotations: dict, label_msgs: list[tuple[int, str]], t0: int
+    ) -> tuple[str, float | None]:
         if bag.name in annotations:
             return annotations[bag.name]
         if label_msgs:
@@ -253,8 +281,13 @@ class RosbagImporter:
             return label, float(relative([ns], t0)[0])
         if bag_map.labels.default is not None:
             return bag_map.labels.default, None
-        source = f"annotations {bag_map.labels.csv}" if bag_map.labels.csv else \
-            f"label topic {bag_map.labels.topic}" if bag_map.labels.topic else "the map (labels: csv, topic or default)"
+        source = (
+            f"annotations {bag_map.labels.csv}"
+            if bag_map.labels.csv
+            else f"label topic {bag_map.labels.topic}"
+            if bag_map.labels.topic
+            else "the map (labels: csv, topic or default)"
+        )
         raise DataError(f"{bag.name}: no label in {source}; add one or set labels.default")
 
 
@@ -265,8 +298,9 @@ class RosbagSourceConfig(_Strict):
 
 
 class _Unlabelled(RosbagImporter):
-    def _label(self, bag: Path, bag_map: BagMap, annotations: dict, label_msgs: list[tuple[int, str]],
-               t0: int) -> tuple[str, float | None]:
+    def _label(
+        self, bag: Path, bag_map: BagMap, annotations: dict, label_msgs: list[tuple[int, str]], t0: int
+    ) -> tuple[str, float | None]:
         try:
             return super()._label(bag, bag_map, annotations, label_msgs, t0)
         except DataError:  # a bag to watch need not say what happened in it
@@ -285,18 +319,27 @@ class RosbagSource:
 
     def open(self, hints: dict[str, Any]) -> Any:
         from fw.framework.messages import LiveEpisode, episode_messages
+
         map_path, bag = Path(self.config.map).expanduser(), Path(self.config.path).expanduser()
         bag_map = load_map(map_path)
         reader = _Unlabelled()
-        episode = reader._episode(bag, bag_map, _typestore(bag_map.types),
-                                  reader._annotations(bag_map, map_path.parent, [bag]))
+        episode = reader._episode(
+            bag, bag_map, _typestore(bag_map.types), reader._annotations(bag_map, map_path.parent, [bag])
+        )
         wanted = hints.get("modalities")
         missing = [m for m in wanted or [] if m not in episode.streams]
         if missing:
-            raise DataError(f"{bag.name}: the map gives no {', '.join(missing)} stream, which the model reads "
-                            f"(it maps {', '.join(episode.streams)})")
-        return LiveEpisode(episode.id, episode_messages(episode, wanted, self.config.audio_chunk_s),
-                           label=episode.label, onset=episode.onset, meta={"source": "rosbag", "bag": bag.name})
+            raise DataError(
+                f"{bag.name}: the map gives no {', '.join(missing)} stream, which the model reads "
+                f"(it maps {', '.join(episode.streams)})"
+            )
+        return LiveEpisode(
+            episode.id,
+            episode_messages(episode, wanted, self.config.audio_chunk_s),
+            label=episode.label,
+            onset=episode.onset,
+            meta={"source": "rosbag", "bag": bag.name},
+        )
 
 
 @hookimpl

@@ -7,6 +7,7 @@ detected; examples are separated by blank lines. Every example becomes an episod
 is a digest of its measurements: identical recordings share a group and never straddle a
 train/test split.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -26,8 +27,10 @@ PROBLEMS = ("lp1", "lp2", "lp3", "lp4", "lp5")
 
 
 class UciConfig(Config):
-    root: str = Field("../../shared/data/uci-robot-execution-failures",
-                      description="folder holding lpN.data.txt (relative to the study file)")
+    root: str = Field(
+        "../../shared/data/uci-robot-execution-failures",
+        description="folder holding lpN.data.txt (relative to the study file)",
+    )
     problems: list[str] = Field(default_factory=lambda: ["lp1"], description="any of lp1..lp5")
     safe_class: str = Field("normal", description="the class that counts as no anomaly")
 
@@ -73,7 +76,9 @@ def parse(text: str, source: str) -> list[tuple[str, np.ndarray]]:
         if label is None:
             raise DataError(f"{source}: line {lineno}: measurements before any class line")
         if len(values) != len(CHANNELS):
-            raise DataError(f"{source}: line {lineno}: expected {len(CHANNELS)} values (Fx Fy Fz Tx Ty Tz), got {len(values)}")
+            raise DataError(
+                f"{source}: line {lineno}: expected {len(CHANNELS)} values (Fx Fy Fz Tx Ty Tz), got {len(values)}"
+            )
         if not np.isfinite(values).all():
             raise DataError(f"{source}: line {lineno}: a measurement is NaN or infinite ({line.strip()!r})")
         rows.append(values)
@@ -99,21 +104,31 @@ class UciRobotFailures:
         for problem in self.config.problems:
             path = root / f"{problem}.data.txt"
             if not path.is_file():
-                raise DataError(f"UCI file {path} not found; set data.params.root to the folder that holds "
-                                f"{problem}.data.txt (relative paths are relative to the study file)")
+                raise DataError(
+                    f"UCI file {path} not found; set data.params.root to the folder that holds "
+                    f"{problem}.data.txt (relative paths are relative to the study file)"
+                )
             text = read_text(path)
             digest.update(text.encode())
             for i, (label, values) in enumerate(parse(text, path.name)):
                 times = np.linspace(0.0, WINDOW_S, len(values))
                 group = hashlib.sha1(values.tobytes()).hexdigest()[:12]
-                episodes.append(Episode(f"{problem}-{i:03d}", label,
-                                        {"wrench": Stream("wrench", times, values, columns=list(CHANNELS))},
-                                        onset=0.0, group=group, meta={"problem": problem}))
+                episodes.append(
+                    Episode(
+                        f"{problem}-{i:03d}",
+                        label,
+                        {"wrench": Stream("wrench", times, values, columns=list(CHANNELS))},
+                        onset=0.0,
+                        group=group,
+                        meta={"problem": problem},
+                    )
+                )
         labels = sorted({e.label for e in episodes})
         safe = self.config.safe_class
         classes = ([safe] if safe in labels else []) + [c for c in labels if c != safe]
-        return EpisodeSet("uci-" + "+".join(self.config.problems), classes, safe, episodes,
-                          digest.hexdigest()[:16], root=root)
+        return EpisodeSet(
+            "uci-" + "+".join(self.config.problems), classes, safe, episodes, digest.hexdigest()[:16], root=root
+        )
 
     def preview(self, base_dir: Path) -> DataPreview:
         return DataPreview.of(self.open(base_dir))  # five small text files: reading them is the preview

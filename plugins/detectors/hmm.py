@@ -11,6 +11,7 @@ the episode's log-likelihood lies below the mean of its progress bin. The alarm 
 constant c) is calibrated on held-out safe episodes for the study's false-alarm budget.
 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder)."""
+
 from __future__ import annotations
 
 import logging
@@ -30,8 +31,12 @@ class HmmMonitorConfig(Config):
     em_iter: int = Field(20, ge=1, le=500, description="Baum-Welch iterations")
     min_covar: float = Field(0.05, gt=0, description="smallest variance of a feature in a state (scaled rows)")
     bins: int = Field(2, ge=1, le=10, description="progress bins per hidden state for the expected log-likelihood")
-    min_std: float = Field(0.05, gt=0, description="smallest scale of a feature (a feature constant in normal "
-                                                   "executions counts its changes in units of this)")
+    min_std: float = Field(
+        0.05,
+        gt=0,
+        description="smallest scale of a feature (a feature constant in normal "
+        "executions counts its changes in units of this)",
+    )
     seed: int = Field(0, description="the seed of the HMM's initialisation")
 
 
@@ -86,6 +91,7 @@ class HmmMonitor:
 
     def fit(self, X: list[np.ndarray], y: np.ndarray, onsets: list[int | None]) -> None:
         from hmmlearn.hmm import GaussianHMM
+
         rows = safe_rows(X, y, onsets, self.safe)
         self.scaler.fit(rows)
         z = [self.scaler(r) for r in rows]
@@ -97,8 +103,15 @@ class HmmMonitor:
             trans[i, i] = 0.5 if i < k - 1 else 1.0
             if i < k - 1:
                 trans[i, i + 1] = 0.5
-        hmm = GaussianHMM(k, covariance_type="diag", n_iter=self.config.em_iter, min_covar=self.config.min_covar,
-                          init_params="mc", params="tmc", random_state=self.config.seed)
+        hmm = GaussianHMM(
+            k,
+            covariance_type="diag",
+            n_iter=self.config.em_iter,
+            min_covar=self.config.min_covar,
+            init_params="mc",
+            params="tmc",
+            random_state=self.config.seed,
+        )
         hmm.startprob_, hmm.transmat_ = start, trans
         quiet = logging.getLogger("hmmlearn.base")
         level = quiet.level
@@ -161,13 +174,22 @@ class HmmMonitor:
 
     def state(self) -> dict[str, Any]:
         m = self.model
-        return {**self.scaler.state(), "log_start": m.log_start, "log_trans": m.log_trans, "means": m.means,
-                "var": m.var, "mu": self.mu, "sd": self.sd, "safe": self.safe}
+        return {
+            **self.scaler.state(),
+            "log_start": m.log_start,
+            "log_trans": m.log_trans,
+            "means": m.means,
+            "var": m.var,
+            "mu": self.mu,
+            "sd": self.sd,
+            "safe": self.safe,
+        }
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.scaler.load_state(state)
-        self.model = _Model(np.exp(state["log_start"]), np.exp(state["log_trans"]), np.asarray(state["means"]),
-                            np.asarray(state["var"]))
+        self.model = _Model(
+            np.exp(state["log_start"]), np.exp(state["log_trans"]), np.asarray(state["means"]), np.asarray(state["var"])
+        )
         self.mu, self.sd, self.safe = np.asarray(state["mu"]), np.asarray(state["sd"]), state.get("safe")
 
     @classmethod
@@ -177,5 +199,6 @@ class HmmMonitor:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("detector", "hmm-monitor", HmmMonitor, config=HmmMonitorConfig,
-                 tags={"input": "streams", "fit_on": "all"})
+    registry.add(
+        "detector", "hmm-monitor", HmmMonitor, config=HmmMonitorConfig, tags={"input": "streams", "fit_on": "all"}
+    )

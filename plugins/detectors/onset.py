@@ -13,6 +13,7 @@ episodes for the study's false-alarm budget.
 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder);
 fitted on every training episode (``fit_on: all``) — the anomalous ones need their onset."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -27,8 +28,13 @@ from .scaling import Scaler
 
 class OnsetConfig(Config):
     C: float = Field(0.05, gt=0, description="inverse L2 strength of the logistic regression")
-    baseline: int = Field(10, ge=1, le=1000, description="ticks whose mean is the episode's start (the change is "
-                                                          "measured from it; 10: the first second at 0.1 s)")
+    baseline: int = Field(
+        10,
+        ge=1,
+        le=1000,
+        description="ticks whose mean is the episode's start (the change is "
+        "measured from it; 10: the first second at 0.1 s)",
+    )
     every: int = Field(2, ge=1, le=100, description="train on every N-th tick of each episode")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature")
     max_iter: int = Field(300, ge=10, le=10000, description="iterations of the logistic regression's solver")
@@ -78,6 +84,7 @@ class OnsetClassifier:
 
     def fit(self, X: list[np.ndarray], y: np.ndarray, onsets: list[int | None]) -> None:
         from sklearn.linear_model import LogisticRegression
+
         self.scaler.fit([np.asarray(x) for x in X])
         feats, labels = [], []
         for rows, label, onset in zip(X, y, onsets):
@@ -88,12 +95,14 @@ class OnsetClassifier:
                 if onset is None:  # an anomaly without a known onset: no tick of it is taken as normal or not
                     continue
                 begun[onset:] = 1
-            feats.append(f[::self.config.every])
-            labels.append(begun[::self.config.every])
+            feats.append(f[:: self.config.every])
+            labels.append(begun[:: self.config.every])
         F, L = np.concatenate(feats), np.concatenate(labels)
         if len(set(L.tolist())) < 2:
-            raise ValueError("the training episodes hold no tick after an anomaly's onset (or none before): the "
-                             "onset classifier needs both; give it anomalous episodes with onsets")
+            raise ValueError(
+                "the training episodes hold no tick after an anomaly's onset (or none before): the "
+                "onset classifier needs both; give it anomalous episodes with onsets"
+            )
         self.mean, self.scale = F.mean(axis=0), np.maximum(F.std(axis=0), 1e-6)
         model = LogisticRegression(C=self.config.C, class_weight="balanced", max_iter=self.config.max_iter)
         model.fit((F - self.mean) / self.scale, L)
@@ -108,8 +117,14 @@ class OnsetClassifier:
         return _Stepper(self)
 
     def state(self) -> dict[str, Any]:
-        return {**self.scaler.state(), "coef": self.coef, "mean": self.mean, "scale": self.scale,
-                "intercept": self.intercept, "safe": self.safe}
+        return {
+            **self.scaler.state(),
+            "coef": self.coef,
+            "mean": self.mean,
+            "scale": self.scale,
+            "intercept": self.intercept,
+            "safe": self.safe,
+        }
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.scaler.load_state(state)
@@ -119,5 +134,6 @@ class OnsetClassifier:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("detector", "onset-classifier", OnsetClassifier, config=OnsetConfig,
-                 tags={"input": "streams", "fit_on": "all"})
+    registry.add(
+        "detector", "onset-classifier", OnsetClassifier, config=OnsetConfig, tags={"input": "streams", "fit_on": "all"}
+    )

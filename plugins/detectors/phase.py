@@ -11,6 +11,7 @@ spilt), one tick's reading may be noise: the score is the smallest distance of t
 per tick does not grow with the episode: the references within the tolerance of one tick.
 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder)."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -25,8 +26,13 @@ from .scaling import Scaler, safe_rows
 
 
 class PhaseKnnConfig(Config):
-    tolerance: int = Field(10, ge=0, le=10000, description="how many ticks a normal execution's row may lie from "
-                                                           "the tick to count as the same phase (10: 1 s at 0.1 s)")
+    tolerance: int = Field(
+        10,
+        ge=0,
+        le=10000,
+        description="how many ticks a normal execution's row may lie from "
+        "the tick to count as the same phase (10: 1 s at 0.1 s)",
+    )
     smooth: int = Field(3, ge=1, le=100, description="the score is the smallest distance of the last N ticks")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature")
     max_rows: int = Field(20000, ge=100, description="rows kept of the normal executions (evenly thinned beyond)")

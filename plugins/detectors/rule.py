@@ -4,6 +4,7 @@ gives it the highest probability, at least ``threshold``, on ``persistence`` con
 Reads the identifier's class probabilities (every modality the identifier reads). The score of a tick is the lowest
 probability of the current most probable class over the last ``persistence`` ticks when that class is the same
 anomaly class on all of them, else 0; an alarm is a score at or above ``threshold``."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -62,5 +63,10 @@ class ProbabilityRule:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("detector", "probability-rule", ProbabilityRule, config=RuleConfig,
-                 tags={"input": "probabilities", "fit_on": "all"})
+    registry.add(
+        "detector",
+        "probability-rule",
+        ProbabilityRule,
+        config=RuleConfig,
+        tags={"input": "probabilities", "fit_on": "all"},
+    )

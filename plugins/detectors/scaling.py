@@ -1,4 +1,5 @@
 """What the stream detectors share: each feature centred and scaled on the rows they are fitted on."""
+
 from __future__ import annotations
 
 from typing import Any

@@ -11,6 +11,7 @@ false-alarm budget). A network trained again from another start scores on anothe
 the one fitted without the calibration fold (tag ``refit: False``). One forward over a fixed window per tick: the cost does not grow with the episode.
 
 Reads the detector's streams (by default each of the study's streams up to its first vector or trained encoder)."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -62,15 +63,17 @@ def _module(dim: int, config: LstmVaeConfig) -> Any:
 def _windows(rows: np.ndarray, w: int) -> np.ndarray:
     """T x w x D: the window ending at each row (the first row repeated before the start)."""
     padded = np.concatenate([np.repeat(rows[:1], w - 1, axis=0), rows])
-    return np.stack([padded[i:i + w] for i in range(len(rows))])
+    return np.stack([padded[i : i + w] for i in range(len(rows))])
 
 
 def _nll(out_mu: Any, out_logvar: Any, x: Any) -> Any:
     """Per window: the Gaussian negative log-likelihood of its newest row, per feature."""
     import math
+
     last = x[:, -1]
-    return 0.5 * (out_logvar[:, -1] + (last - out_mu[:, -1]) ** 2 / out_logvar[:, -1].exp()
-                  + math.log(2 * math.pi)).mean(dim=1)
+    return 0.5 * (
+        out_logvar[:, -1] + (last - out_mu[:, -1]) ** 2 / out_logvar[:, -1].exp() + math.log(2 * math.pi)
+    ).mean(dim=1)
 
 
 class _Stepper:
@@ -99,10 +102,12 @@ class LstmVae:
 
     def fit(self, X: list[np.ndarray], y: np.ndarray, onsets: list[int | None]) -> None:
         import torch
+
         rows = safe_rows(X, y, onsets, self.safe)
         self.scaler.fit(rows)
-        data = torch.as_tensor(np.concatenate([_windows(self.scaler(r), self.config.window) for r in rows]),
-                               dtype=torch.float32)
+        data = torch.as_tensor(
+            np.concatenate([_windows(self.scaler(r), self.config.window) for r in rows]), dtype=torch.float32
+        )
         self.dim = int(data.shape[-1])
         threads = torch.get_num_threads()
         torch.set_num_threads(self.config.threads)
@@ -117,7 +122,7 @@ class LstmVae:
                     x = data[idx]
                     out_mu, out_logvar, mu, logvar = self.module(x, sample=True)
                     rec = 0.5 * (out_logvar + (x - out_mu) ** 2 / out_logvar.exp()).mean(dim=(1, 2))
-                    kl = -0.5 * (1 + logvar - mu ** 2 - logvar.exp()).sum(dim=1) / (self.dim * self.config.window)
+                    kl = -0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(dim=1) / (self.dim * self.config.window)
                     loss = (rec + self.config.beta * kl).mean()
                     opt.zero_grad()
                     loss.backward()
@@ -128,6 +133,7 @@ class LstmVae:
 
     def score_windows(self, windows: np.ndarray) -> np.ndarray:
         import torch
+
         if self.module is None:
             raise RuntimeError("lstm-vae is not fitted")
         with torch.no_grad():
@@ -143,22 +149,28 @@ class LstmVae:
         rows = np.asarray(X, dtype=np.float64)
         if len(rows) == 0:
             return np.zeros(0)
-        return np.concatenate([self.score_windows(w) for w in np.array_split(_windows(self.scaler(rows),
-                               self.config.window), max(1, len(rows) // 512))])
+        return np.concatenate(
+            [
+                self.score_windows(w)
+                for w in np.array_split(_windows(self.scaler(rows), self.config.window), max(1, len(rows) // 512))
+            ]
+        )
 
     def state(self) -> dict[str, Any]:
         out: dict[str, Any] = {**self.scaler.state(), "dim": self.dim, "safe": self.safe}
-        for k, v in (self.module.state_dict().items() if self.module is not None else ()):
+        for k, v in self.module.state_dict().items() if self.module is not None else ():
             out[f"w.{k}"] = v.detach().cpu().numpy()
         return out
 
     def load_state(self, state: dict[str, Any]) -> None:
         import torch
+
         self.scaler.load_state(state)
         self.dim, self.safe = int(state["dim"]), state.get("safe")
         self.module = _module(self.dim, self.config)
-        self.module.load_state_dict({k[2:]: torch.as_tensor(np.asarray(v)) for k, v in state.items()
-                                     if k.startswith("w.")})
+        self.module.load_state_dict(
+            {k[2:]: torch.as_tensor(np.asarray(v)) for k, v in state.items() if k.startswith("w.")}
+        )
         self.module.eval()
 
     @classmethod
@@ -168,4 +180,10 @@ class LstmVae:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("detector", "lstm-vae", LstmVae, config=LstmVaeConfig, tags={"input": "streams", "fit_on": "all", "refit": False})
+    registry.add(
+        "detector",
+        "lstm-vae",
+        LstmVae,
+        config=LstmVaeConfig,
+        tags={"input": "streams", "fit_on": "all", "refit": False},
+    )

@@ -7,6 +7,7 @@
   values. ``kernel``/``stride`` choose square kernels (3 x 3, stride 1) or the rectangular ones of
   Fig. 6.18 ((16, 4) or (16, 5) with strides of the same size).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -25,6 +26,7 @@ from fw.plugins.encoders.audio_plugin import SOUND_CLASSES, MfccCnnConfig, MfccC
 def audio_samples(stream: Any, rate: int) -> np.ndarray:
     """The stream's samples as float32 mono at ``rate``."""
     import librosa
+
     x = np.asarray(stream.data, dtype=np.float32)
     if x.ndim > 1:
         x = x.mean(axis=1)
@@ -39,12 +41,20 @@ def audio_samples(stream: Any, rate: int) -> np.ndarray:
 def mfcc_frames(samples: np.ndarray, config: MfccConfig) -> tuple[np.ndarray, float]:
     """MFCC of every frame (frames x n_mfcc) and the hop in seconds."""
     import librosa
+
     n_fft = int(round(config.sample_rate * config.frame_ms / 1000))
     hop = int(round(config.sample_rate * (config.hop_ms or config.frame_ms / 2) / 1000))
     if len(samples) < n_fft:
         samples = np.pad(samples, (0, n_fft - len(samples)))
-    m = librosa.feature.mfcc(y=samples, sr=config.sample_rate, n_mfcc=config.n_mfcc, n_fft=n_fft, hop_length=hop,
-                             n_mels=config.n_mels, center=False)
+    m = librosa.feature.mfcc(
+        y=samples,
+        sr=config.sample_rate,
+        n_mfcc=config.n_mfcc,
+        n_fft=n_fft,
+        hop_length=hop,
+        n_mels=config.n_mels,
+        center=False,
+    )
     return m.T.astype(np.float32), hop / config.sample_rate
 
 
@@ -75,9 +85,11 @@ class OnlineMfcc:
 
     def _rows(self, samples: np.ndarray) -> np.ndarray:
         import librosa
+
         c = self.config
-        mel = librosa.feature.melspectrogram(y=samples, sr=c.sample_rate, n_fft=self.n_fft, hop_length=self.hop,
-                                             n_mels=c.n_mels, center=False)
+        mel = librosa.feature.melspectrogram(
+            y=samples, sr=c.sample_rate, n_fft=self.n_fft, hop_length=self.hop, n_mels=c.n_mels, center=False
+        )
         db = librosa.power_to_db(mel, top_db=None)
         self.loudest = max(self.loudest, float(db.max()))
         db = np.maximum(db, self.loudest - TOP_DB)
@@ -97,10 +109,10 @@ class OnlineMfcc:
         n = 0 if len(self.buffer) < self.n_fft else 1 + (len(self.buffer) - self.n_fft) // self.hop
         if n == 0:
             return None
-        rows = self._rows(self.buffer[:(n - 1) * self.hop + self.n_fft])
+        rows = self._rows(self.buffer[: (n - 1) * self.hop + self.n_fft])
         first = self.frame
         self.frame += n
-        self.buffer = self.buffer[n * self.hop:]
+        self.buffer = self.buffer[n * self.hop :]
         return self._features(rows, first)
 
     def finish(self) -> Features | None:
@@ -229,11 +241,14 @@ class SoundClasses:
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
         from sklearn.model_selection import cross_val_score
         from sklearn.svm import LinearSVC
+
         X, y = self._labelled(episodes)
         if len(np.unique(y)) < 2:
-            raise DataError(f"sound-classes learns from ground-truth sound events (episode meta "
-                            f"'{self.config.events_key}': [{{start, end, class}}]) of at least two classes; the train "
-                            f"split has {len(y)} event(s) of {len(np.unique(y))} class(es)")
+            raise DataError(
+                f"sound-classes learns from ground-truth sound events (episode meta "
+                f"'{self.config.events_key}': [{{start, end, class}}]) of at least two classes; the train "
+                f"split has {len(y)} event(s) of {len(np.unique(y))} class(es)"
+            )
         self.trained_on = [ep.id for ep in episodes]
         self.mean, self.std = X.mean(0), X.std(0) + 1e-6
         Z = (X - self.mean) / self.std
@@ -279,8 +294,14 @@ class SoundClasses:
         return out
 
     def state(self) -> dict[str, Any]:
-        return {"mean": self.mean, "std": self.std, "coef": self.coef, "intercept": self.intercept,
-                "classes": self.classes, "cv_accuracy": self.cv_accuracy}
+        return {
+            "mean": self.mean,
+            "std": self.std,
+            "coef": self.coef,
+            "intercept": self.intercept,
+            "classes": self.classes,
+            "cv_accuracy": self.cv_accuracy,
+        }
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.mean, self.std, self.coef, self.intercept = state["mean"], state["std"], state["coef"], state["intercept"]
@@ -318,16 +339,18 @@ class OnlineSoundClasses:
         keep = t >= self.t0 + self.k * c.hop
         self.rows = Features(v[keep], t[keep], "sequence")
         labels = self.encoder.classify(feats)
-        return Features(np.eye(len(self.encoder.classes), dtype=np.float32)[labels],
-                        np.asarray(starts) + c.window / 2, "sequence")
+        return Features(
+            np.eye(len(self.encoder.classes), dtype=np.float32)[labels], np.asarray(starts) + c.window / 2, "sequence"
+        )
 
     def _add(self, f: Features | None) -> None:
         if f is not None and len(f.values):
             if self.rows is None:
                 self.rows = f
             else:
-                self.rows = Features(np.concatenate([self.rows.values, f.values]),
-                                     np.concatenate([self.rows.times, f.times]), "sequence")
+                self.rows = Features(
+                    np.concatenate([self.rows.values, f.values]), np.concatenate([self.rows.times, f.times]), "sequence"
+                )
 
     def push(self, stream: Any) -> Features | None:
         self._add(self.mfcc.push(stream))

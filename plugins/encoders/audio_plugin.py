@@ -3,6 +3,7 @@
 
 Registering imports no torch: each factory is an import path, imported when the component is first built or
 checked, so that `fw plugins` and `fw validate` start at once."""
+
 from __future__ import annotations
 
 from pydantic import Field, model_validator
@@ -22,12 +23,20 @@ class MfccConfig(Config):
 
 
 class MfccCnnConfig(Config):
-    channels: list[int] = Field(default_factory=lambda: [16, 32, 32, 64], min_length=1,
-                                description="output channels of the convolution layers (4 in the thesis)")
-    kernel: list[int] = Field(default_factory=lambda: [3, 3], min_length=2, max_length=2,
-                              description="(time, coefficient) kernel, e.g. [3, 3] or [16, 4]")
-    stride: list[int] | None = Field(None, min_length=2, max_length=2,
-                                     description="(time, coefficient) stride; default 1 x 1")
+    channels: list[int] = Field(
+        default_factory=lambda: [16, 32, 32, 64],
+        min_length=1,
+        description="output channels of the convolution layers (4 in the thesis)",
+    )
+    kernel: list[int] = Field(
+        default_factory=lambda: [3, 3],
+        min_length=2,
+        max_length=2,
+        description="(time, coefficient) kernel, e.g. [3, 3] or [16, 4]",
+    )
+    stride: list[int] | None = Field(
+        None, min_length=2, max_length=2, description="(time, coefficient) stride; default 1 x 1"
+    )
     out: int = Field(64, ge=1, description="size of the audio vector")
     dropout: float = Field(0.0, ge=0, lt=1, description="dropout before the output layer")
 
@@ -43,18 +52,35 @@ class SoundClassesConfig(Config):
     window: float = Field(0.3, gt=0.02, description="length of the audio fragments classified at test time (s)")
     hop: float = Field(0.15, gt=0.01, description="step between fragments (s)")
     C: float = Field(1.0, gt=0, description="SVM regularisation")
-    events_key: str = Field("sound_events", description="episode meta key of the ground-truth sound events "
-                                                        "[{start, end, class}] used for training")
+    events_key: str = Field(
+        "sound_events",
+        description="episode meta key of the ground-truth sound events [{start, end, class}] used for training",
+    )
 
 
 @hookimpl
 def fw_register(registry: Registrar) -> None:
-    registry.add("encoder", "sound-classes", "fw.plugins.encoders.audio:SoundClasses", config=SoundClassesConfig,
-                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit"},
-                 doc="A linear SVM on MFCC statistics of audio fragments: drop / ego-noise / no-sound events with their times.")
-    registry.add("encoder", "mfcc", "fw.plugins.encoders.audio:Mfcc", config=MfccConfig,
-                 tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "frozen": True},
-                 doc="MFCC (librosa) of the audio: one row of coefficients every hop, on the stream's clock.")
-    registry.add("encoder", "mfcc-cnn", "fw.plugins.encoders.audio:MfccCnn", config=MfccCnnConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-                 doc="Four conv layers with ReLU over the MFCC matrix, max pool, dense: a 64-d audio vector (CLUE-AI).")
+    registry.add(
+        "encoder",
+        "sound-classes",
+        "fw.plugins.encoders.audio:SoundClasses",
+        config=SoundClassesConfig,
+        tags={"modality": ("audio",), "output": "sequence", "trainer": "fit"},
+        doc="A linear SVM on MFCC statistics of audio fragments: drop / ego-noise / no-sound events with their times.",
+    )
+    registry.add(
+        "encoder",
+        "mfcc",
+        "fw.plugins.encoders.audio:Mfcc",
+        config=MfccConfig,
+        tags={"modality": ("audio",), "output": "sequence", "trainer": "fit", "frozen": True},
+        doc="MFCC (librosa) of the audio: one row of coefficients every hop, on the stream's clock.",
+    )
+    registry.add(
+        "encoder",
+        "mfcc-cnn",
+        "fw.plugins.encoders.audio:MfccCnn",
+        config=MfccCnnConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
+        doc="Four conv layers with ReLU over the MFCC matrix, max pool, dense: a 64-d audio vector (CLUE-AI).",
+    )

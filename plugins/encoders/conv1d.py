@@ -1,5 +1,6 @@
 """CLUE-AI's gripper stream encoder: a small 1-D CNN over a table stream's channels, max pool over time, dense,
 dropout (trained with the model)."""
+
 from __future__ import annotations
 
 import torch

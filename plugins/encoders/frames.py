@@ -1,4 +1,5 @@
 """Classical frame encoders: no network, no weights (the CNN encoders live in their own module)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -23,6 +24,7 @@ class FramePixels(StatelessRowwise):
 
     def transform(self, stream: Any) -> Features:
         from PIL import Image
+
         size, gray = self.config.size, self.config.grayscale
         rows = []
         for frame in stream.data:
@@ -33,5 +35,10 @@ class FramePixels(StatelessRowwise):
 
 @hookimpl
 def fw_register(registry):
-    registry.add("encoder", "frame-pixels", FramePixels, config=FramePixelsConfig,
-                 tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True})
+    registry.add(
+        "encoder",
+        "frame-pixels",
+        FramePixels,
+        config=FramePixelsConfig,
+        tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True},
+    )

@@ -1,4 +1,5 @@
 """Encoders for numeric signals (force/torque, gripper readings, any table stream)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -26,8 +27,10 @@ class Channels(StatelessRowwise):
         columns = list(getattr(stream, "columns", None) or [])
         missing = [n for n in self.config.names if n not in columns]
         if missing:
-            raise DataError(f"the '{stream.modality}' stream has no column {missing[0]!r}; it has "
-                            f"{', '.join(columns) or 'no named columns'}")
+            raise DataError(
+                f"the '{stream.modality}' stream has no column {missing[0]!r}; it has "
+                f"{', '.join(columns) or 'no named columns'}"
+            )
         f = Features.from_stream(stream)
         return Features(f.values[:, [columns.index(n) for n in self.config.names]], f.times, "sequence")
 
@@ -94,13 +97,16 @@ class Pca:
 
     def fit(self, inputs: list[Any], episodes: list[Any]) -> None:
         from sklearn.decomposition import PCA
+
         rows = np.concatenate([self._rows(x)[1] for x in inputs])
         if len(rows) < 2:
             raise DataError(f"pca needs at least 2 rows in the train split to find components; it has {len(rows)}")
         if not np.isfinite(rows).all():
             bad = int((~np.isfinite(rows)).sum())
-            raise DataError(f"pca: {bad} of the train split's feature values are NaN or infinite; they come from "
-                            "the episodes or the encoder before pca (`fw data check` shows bad episodes)")
+            raise DataError(
+                f"pca: {bad} of the train split's feature values are NaN or infinite; they come from "
+                "the episodes or the encoder before pca (`fw data check` shows bad episodes)"
+            )
         k = min(self.config.components, len(rows) - 1, rows.shape[1])
         solver = "randomized" if k < 0.8 * min(rows.shape) else "full"
         pca = PCA(n_components=k, svd_solver=solver, random_state=0).fit(rows)
@@ -108,8 +114,11 @@ class Pca:
         self.components = pca.components_.astype(np.float32)
         spread = np.sqrt(pca.explained_variance_)
         # a component without spread on the train split (rows fewer or flatter than asked for) is not blown up
-        self.scale = np.where(spread > 1e-6 * spread.max(), spread, 1.0).astype(np.float32) if self.config.whiten \
+        self.scale = (
+            np.where(spread > 1e-6 * spread.max(), spread, 1.0).astype(np.float32)
+            if self.config.whiten
             else np.ones(k, np.float32)
+        )
 
     def transform(self, item: Any) -> Features:
         f, v = self._rows(item)
@@ -144,8 +153,12 @@ class Pool:
             raise DataError("pool: a sequence of no steps has no statistics (an empty stream in this episode?)")
         t = np.arange(len(v)) if f.times is None else f.times - f.times[0]
         parts = {
-            "mean": lambda: v.mean(0), "std": lambda: v.std(0), "min": lambda: v.min(0), "max": lambda: v.max(0),
-            "first": lambda: v[0], "last": lambda: v[-1],
+            "mean": lambda: v.mean(0),
+            "std": lambda: v.std(0),
+            "min": lambda: v.min(0),
+            "max": lambda: v.max(0),
+            "first": lambda: v[0],
+            "last": lambda: v[-1],
             "slope": lambda: np.polyfit(t, v, 1)[0] if len(v) > 1 else np.zeros(v.shape[1]),
         }
         return Features.vector(np.concatenate([parts[s]() for s in self.config.stats]))
@@ -178,8 +191,16 @@ class RunningPool:
         if self.t0 is None:
             self.t0 = float(t[0])
             z = np.zeros(v.shape[1])
-            self.sums = {"v": z.copy(), "vv": z.copy(), "tv": z.copy(), "min": v[0].copy(), "max": v[0].copy(),
-                         "first": v[0].copy(), "t": np.zeros(1), "tt": np.zeros(1)}
+            self.sums = {
+                "v": z.copy(),
+                "vv": z.copy(),
+                "tv": z.copy(),
+                "min": v[0].copy(),
+                "max": v[0].copy(),
+                "first": v[0].copy(),
+                "t": np.zeros(1),
+                "tt": np.zeros(1),
+            }
         t = t - self.t0
         s = self.sums
         s["v"] += v.sum(0)
@@ -194,9 +215,15 @@ class RunningPool:
         n = self.n
         mean = s["v"] / n
         denom = n * s["tt"][0] - s["t"][0] ** 2
-        parts = {"mean": mean, "std": np.sqrt(np.maximum(s["vv"] / n - mean * mean, 0.0)), "min": s["min"],
-                 "max": s["max"], "first": s["first"], "last": s["last"],
-                 "slope": (n * s["tv"] - s["t"][0] * s["v"]) / denom if n > 1 and denom > 0 else np.zeros(len(mean))}
+        parts = {
+            "mean": mean,
+            "std": np.sqrt(np.maximum(s["vv"] / n - mean * mean, 0.0)),
+            "min": s["min"],
+            "max": s["max"],
+            "first": s["first"],
+            "last": s["last"],
+            "slope": (n * s["tv"] - s["t"][0] * s["v"]) / denom if n > 1 and denom > 0 else np.zeros(len(mean)),
+        }
         return Features.vector(np.concatenate([parts[k] for k in self.stats]))
 
     def finish(self) -> Features | None:
@@ -224,8 +251,10 @@ class Delta:
         if n is None:
             return width * (2 if self.config.keep else 1)
         if width % n:
-            raise CompositionError(f"delta: cells: {n} needs steps of channels x {n} cells, but a step has {width} "
-                                   f"values (not a multiple of {n}); set cells to the frame CNN's grid squared")
+            raise CompositionError(
+                f"delta: cells: {n} needs steps of channels x {n} cells, but a step has {width} "
+                f"values (not a multiple of {n}); set cells to the frame CNN's grid squared"
+            )
         return width // n * (3 if self.config.keep else 2)
 
     def _rows(self, v: np.ndarray, first: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@ when built).
 
 Registering imports no torch: each factory is an import path, imported when the component is first built or
 checked, so that `fw plugins` and `fw validate` start at once."""
+
 from __future__ import annotations
 
 from typing import Literal
@@ -21,27 +22,39 @@ class StandardizeConfig(Config):
 
 
 class PcaConfig(Config):
-    components: int = Field(256, ge=1, description="principal components kept (at most the train split's rows and "
-                            "the input's features)")
+    components: int = Field(
+        256, ge=1, description="principal components kept (at most the train split's rows and the input's features)"
+    )
     whiten: bool = Field(False, description="scale every component to unit variance on the train split")
 
 
 class PoolConfig(Config):
     stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
         default_factory=lambda: ["mean", "std", "min", "max", "last"],
-        description="the statistics of every channel over the steps, side by side")
+        description="the statistics of every channel over the steps, side by side",
+    )
 
 
 class DeltaConfig(Config):
     keep: bool = Field(True, description="keep each step's features beside their change")
-    after_s: float = Field(0.0, ge=0, description="the reference is the first step this many seconds into the stream "
-                           "(a camera's first frames may come before the scene is set or its exposure has settled); "
-                           "earlier steps are compared with it too")
-    cells: int | None = Field(None, ge=4, le=49, description=(
-        "read each step as the N = g x g cells of a frame CNN's grid: g (channels, cells fastest within each, the "
-        "layout `grid` gives) and give per channel the largest and the smallest change over the cells since the "
-        "reference (what appeared anywhere, what vanished anywhere), after the cells' mean if keep: 3 x channels a "
-        "step instead of 2 x N x channels (2 x channels instead of N x channels without keep)"))
+    after_s: float = Field(
+        0.0,
+        ge=0,
+        description="the reference is the first step this many seconds into the stream "
+        "(a camera's first frames may come before the scene is set or its exposure has settled); "
+        "earlier steps are compared with it too",
+    )
+    cells: int | None = Field(
+        None,
+        ge=4,
+        le=49,
+        description=(
+            "read each step as the N = g x g cells of a frame CNN's grid: g (channels, cells fastest within each, the "
+            "layout `grid` gives) and give per channel the largest and the smallest change over the cells since the "
+            "reference (what appeared anywhere, what vanished anywhere), after the cells' mean if keep: 3 x channels a "
+            "step instead of 2 x N x channels (2 x channels instead of N x channels without keep)"
+        ),
+    )
 
 
 class Conv1dConfig(Config):
@@ -53,21 +66,51 @@ class Conv1dConfig(Config):
 
 @hookimpl
 def fw_register(registry: Registrar) -> None:
-    registry.add("encoder", "channels", "fw.plugins.encoders.signal:Channels", config=ChannelsConfig,
-                 tags={"input": "raw", "output": "sequence", "trainer": "fit"},
-                 doc="Some named columns of a table stream (e.g. the gripper's opening and force, as in CLUE-AI).")
-    registry.add("encoder", "gripper-cnn", "fw.plugins.encoders.conv1d:Conv1d", config=Conv1dConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-                 doc="A small 1-D CNN over the channels, max pool over time, dense, dropout (CLUE-AI's gripper stream).")
-    registry.add("encoder", "standardize", "fw.plugins.encoders.signal:Standardize", config=StandardizeConfig,
-                 tags={"input": "any", "output": "same", "trainer": "fit", "cells": "keep"},
-                 doc="Per-channel (or per-feature, on vectors) z-score with the mean and std of the train split.")
-    registry.add("encoder", "pca", "fw.plugins.encoders.signal:Pca", config=PcaConfig,
-                 tags={"input": "any", "output": "same", "trainer": "fit"},
-                 doc="Each row projected on the principal components of the train split's rows: a wide per-step vector (frame")
-    registry.add("encoder", "delta", "fw.plugins.encoders.signal:Delta", config=DeltaConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"},
-                 doc="Each step's features and their change since the reference step (the first, or the first ``after_s`` into")
-    registry.add("encoder", "pool", "fw.plugins.encoders.signal:Pool", config=PoolConfig,
-                 tags={"input": "sequence", "output": "vector", "trainer": "fit", "frozen": True},
-                 doc="Summary statistics of every channel over the sequence: one vector per episode.")
+    registry.add(
+        "encoder",
+        "channels",
+        "fw.plugins.encoders.signal:Channels",
+        config=ChannelsConfig,
+        tags={"input": "raw", "output": "sequence", "trainer": "fit"},
+        doc="Some named columns of a table stream (e.g. the gripper's opening and force, as in CLUE-AI).",
+    )
+    registry.add(
+        "encoder",
+        "gripper-cnn",
+        "fw.plugins.encoders.conv1d:Conv1d",
+        config=Conv1dConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
+        doc="A small 1-D CNN over the channels, max pool over time, dense, dropout (CLUE-AI's gripper stream).",
+    )
+    registry.add(
+        "encoder",
+        "standardize",
+        "fw.plugins.encoders.signal:Standardize",
+        config=StandardizeConfig,
+        tags={"input": "any", "output": "same", "trainer": "fit", "cells": "keep"},
+        doc="Per-channel (or per-feature, on vectors) z-score with the mean and std of the train split.",
+    )
+    registry.add(
+        "encoder",
+        "pca",
+        "fw.plugins.encoders.signal:Pca",
+        config=PcaConfig,
+        tags={"input": "any", "output": "same", "trainer": "fit"},
+        doc="Each row projected on the principal components of the train split's rows: a wide per-step vector (frame",
+    )
+    registry.add(
+        "encoder",
+        "delta",
+        "fw.plugins.encoders.signal:Delta",
+        config=DeltaConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"},
+        doc="Each step's features and their change since the reference step (the first, or the first ``after_s`` into",
+    )
+    registry.add(
+        "encoder",
+        "pool",
+        "fw.plugins.encoders.signal:Pool",
+        config=PoolConfig,
+        tags={"input": "sequence", "output": "vector", "trainer": "fit", "frozen": True},
+        doc="Summary statistics of every channel over the sequence: one vector per episode.",
+    )

@@ -20,6 +20,7 @@ features whatever it is called. Records without roles fall back to role ``other`
 of a ``range`` wide gripper: 5 cm of 8 cm), the opening as a fraction of the range, the force as a
 fraction of ``force_max`` (35 N) and the laser distance, at the gripper's rate.
 """
+
 from __future__ import annotations
 
 from collections import Counter
@@ -33,8 +34,18 @@ from fw.framework.errors import DataError
 from fw.framework.steppers import RowwiseEncoder, StatelessRowwise
 
 EXISTS = ("yes", "no", "unknown")
-SLOT_FEATURES = ("present", "exists_yes", "exists_no", "exists_unknown", "moved", "displacement", "tilt", "on_top",
-                 "on_offset", "below")
+SLOT_FEATURES = (
+    "present",
+    "exists_yes",
+    "exists_no",
+    "exists_unknown",
+    "moved",
+    "displacement",
+    "tilt",
+    "on_top",
+    "on_offset",
+    "below",
+)
 
 
 class SymbolicConfig(Config):
@@ -60,7 +71,7 @@ class Symbolic:
                 for obj in (rec.get("objects") or {}).values():
                     roles[str(obj.get("role", "other"))] += 1
         self.phases, self.skills = sorted(phases), sorted(skills)
-        self.roles = [r for r, _ in sorted(roles.items(), key=lambda kv: (-kv[1], kv[0]))][:self.config.max_roles]
+        self.roles = [r for r, _ in sorted(roles.items(), key=lambda kv: (-kv[1], kv[0]))][: self.config.max_roles]
 
     def feature_names(self) -> list[str]:
         names = [f"phase={p}" for p in (*self.phases, "other")] + [f"skill={s}" for s in (*self.skills, "other")]
@@ -74,7 +85,7 @@ class Symbolic:
         out: dict[str, int] = {}
         for r, role in enumerate(self.roles):
             names = sorted(n for n, o in objects.items() if str(o.get("role", "other")) == role)
-            for k, name in enumerate(names[:self.config.slots_per_role]):
+            for k, name in enumerate(names[: self.config.slots_per_role]):
                 out[name] = r * self.config.slots_per_role + k
         return out
 
@@ -147,13 +158,18 @@ class GripperSymbols(StatelessRowwise):
         wanted = [c.opening, c.force] + ([c.laser] if c.laser else [])
         missing = [n for n in wanted if n not in columns]
         if missing:
-            raise DataError(f"gripper-symbols needs column {missing[0]!r} in the '{stream.modality}' stream "
-                            f"(it has {', '.join(columns) or 'no named columns'}); set opening/force/laser")
+            raise DataError(
+                f"gripper-symbols needs column {missing[0]!r} in the '{stream.modality}' stream "
+                f"(it has {', '.join(columns) or 'no named columns'}); set opening/force/laser"
+            )
         data = np.asarray(stream.data, dtype=np.float32).reshape(len(stream.times), -1)
         opening = data[:, columns.index(c.opening)]
         force = data[:, columns.index(c.force)]
-        parts = [(opening < c.threshold).astype(np.float32), np.clip(opening / c.range, 0, 1.5),
-                 np.clip(force / c.force_max, 0, 2)]
+        parts = [
+            (opening < c.threshold).astype(np.float32),
+            np.clip(opening / c.range, 0, 1.5),
+            np.clip(force / c.force_max, 0, 2),
+        ]
         if c.laser:
             parts.append(data[:, columns.index(c.laser)])
         return Features(np.stack(parts, axis=1).astype(np.float32), np.asarray(stream.times, np.float64), "sequence")
@@ -161,7 +177,17 @@ class GripperSymbols(StatelessRowwise):
 
 @hookimpl
 def fw_register(registry):
-    registry.add("encoder", "symbolic", Symbolic, config=SymbolicConfig,
-                 tags={"modality": ("symbols",), "output": "sequence", "trainer": "fit"})
-    registry.add("encoder", "gripper-symbols", GripperSymbols, config=GripperSymbolsConfig,
-                 tags={"modality": ("gripper",), "output": "sequence", "trainer": "fit"})
+    registry.add(
+        "encoder",
+        "symbolic",
+        Symbolic,
+        config=SymbolicConfig,
+        tags={"modality": ("symbols",), "output": "sequence", "trainer": "fit"},
+    )
+    registry.add(
+        "encoder",
+        "gripper-symbols",
+        GripperSymbols,
+        config=GripperSymbolsConfig,
+        tags={"modality": ("gripper",), "output": "sequence", "trainer": "fit"},
+    )

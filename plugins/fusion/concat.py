@@ -1,4 +1,5 @@
 """Late fusion: the streams' vectors side by side (thesis ch. 6: 1024 + 64 + 64 = 1152)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,7 +26,7 @@ class _ConcatModule(nn.Module):
             none = ~keep.any(dim=1)
             if none.any():
                 keep[none, torch.randint(len(parts), (int(none.sum()),), device=keep.device)] = True
-            parts = [p * keep[:, i:i + 1].to(p.dtype) for i, p in enumerate(parts)]
+            parts = [p * keep[:, i : i + 1].to(p.dtype) for i, p in enumerate(parts)]
         return torch.cat(parts, dim=-1)
 
 

@@ -12,6 +12,7 @@ far each stream can be trusted on episodes it has not seen, not how well it reme
 Where late-concat puts 20 000 vision numbers beside 80 audio and 14 gripper ones before one classifier, which then
 leans on the widest stream, this gives each stream the same say: its own seven probabilities.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,14 +31,24 @@ FLOOR = 1e-4
 
 
 class LateStackConfig(Config):
-    C: list[float] = Field([0.01, 0.1, 1.0], min_length=1, max_length=20,
-                           description="inverse regularisation strengths tried for each stream's logistic regression; "
-                                       "each stream keeps the one with the least out-of-fold log-loss on the train split")
-    folds: int = Field(5, ge=2, le=20, description="folds of the train split for the out-of-fold probabilities "
-                                                   "(stratified, groups kept whole; fewer when it has fewer groups)")
+    C: list[float] = Field(
+        [0.01, 0.1, 1.0],
+        min_length=1,
+        max_length=20,
+        description="inverse regularisation strengths tried for each stream's logistic regression; "
+        "each stream keeps the one with the least out-of-fold log-loss on the train split",
+    )
+    folds: int = Field(
+        5,
+        ge=2,
+        le=20,
+        description="folds of the train split for the out-of-fold probabilities "
+        "(stratified, groups kept whole; fewer when it has fewer groups)",
+    )
     class_weight: bool = Field(True, description="balanced class weights in each stream's classifier")
-    max_iter: int = Field(3000, ge=10, le=100_000, description="iterations of each stream's logistic regression "
-                          "(lbfgs)")
+    max_iter: int = Field(
+        3000, ge=10, le=100_000, description="iterations of each stream's logistic regression (lbfgs)"
+    )
 
     @field_validator("C")
     @classmethod
@@ -65,13 +76,15 @@ class LateStack:
     # ---- one stream's classifier
     def _fit_one(self, Z: np.ndarray, y: np.ndarray, C: float) -> tuple[np.ndarray, np.ndarray]:
         from sklearn.linear_model import LogisticRegression
+
         present = np.unique(y)
         if len(present) == 1:  # nothing to fit: that class always (scikit-learn refuses one class)
             intercept = np.full(self.n_classes, -1e9)
             intercept[present[0]] = 0.0
             return np.zeros((self.n_classes, Z.shape[1])), intercept
-        model = LogisticRegression(C=C, max_iter=self.config.max_iter,
-                                   class_weight="balanced" if self.config.class_weight else None)
+        model = LogisticRegression(
+            C=C, max_iter=self.config.max_iter, class_weight="balanced" if self.config.class_weight else None
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # lbfgs' ConvergenceWarning: max_iter is the user's to raise
             model.fit(Z, y)
@@ -84,26 +97,32 @@ class LateStack:
     @staticmethod
     def _matrix(name: str, feats: list[Features]) -> np.ndarray:
         if any(f.kind != "vector" for f in feats):
-            raise FwError(f"late-stack: stream '{name}' gives sequences; end its chain with an encoder that gives one "
-                          f"vector per episode from fixed features (pool)")
+            raise FwError(
+                f"late-stack: stream '{name}' gives sequences; end its chain with an encoder that gives one "
+                f"vector per episode from fixed features (pool)"
+            )
         dims = {f.dim for f in feats}
         if len(dims) != 1:
             raise DataError(f"late-stack: stream '{name}' gave vectors of different widths {sorted(dims)}")
         V = np.stack([np.asarray(f.values, np.float64) for f in feats])
         if not np.all(np.isfinite(V)):
-            raise DataError(f"late-stack: stream '{name}' holds NaN or inf in {int((~np.isfinite(V)).any(1).sum())} "
-                            f"episode(s)")
+            raise DataError(
+                f"late-stack: stream '{name}' holds NaN or inf in {int((~np.isfinite(V)).any(1).sum())} episode(s)"
+            )
         return V
 
     def _folds(self, y: np.ndarray, groups: list[str] | None) -> list[tuple[np.ndarray, np.ndarray]]:
         """Stratified folds that keep a group (a recording, or an episode with its prefix cuts) in one fold."""
         from sklearn.model_selection import GroupKFold, StratifiedGroupKFold
+
         n = len(y)
         g = np.asarray(groups if groups is not None else [str(i) for i in range(n)])
         n_groups = len(np.unique(g))
         if n_groups < 2:
-            raise DataError(f"late-stack: out-of-fold probabilities need at least 2 train episodes in 2 groups (got "
-                            f"{n} episode(s) in {n_groups} group(s))")
+            raise DataError(
+                f"late-stack: out-of-fold probabilities need at least 2 train episodes in 2 groups (got "
+                f"{n} episode(s) in {n_groups} group(s))"
+            )
         k = int(min(self.config.folds, n_groups))
         stratified = np.bincount(y).max() >= k  # else no class can be spread over the folds
         splitter = StratifiedGroupKFold(k, shuffle=True, random_state=0) if stratified else GroupKFold(k)
@@ -122,8 +141,9 @@ class LateStack:
     def _scale(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return V.mean(0), V.std(0) + 1e-9
 
-    def fit(self, features: dict[str, list[Features]], y: np.ndarray,
-            groups: list[str] | None = None) -> list[Features]:
+    def fit(
+        self, features: dict[str, list[Features]], y: np.ndarray, groups: list[str] | None = None
+    ) -> list[Features]:
         """Fit every stream's classifier on the train split; return its episodes' out-of-fold log-probabilities
         (each fold's classifier standardised and fitted without the fold; ``groups`` kept whole in a fold)."""
         y = np.asarray(y, int)
@@ -139,8 +159,9 @@ class LateStack:
                 oof = np.zeros((n, self.n_classes))
                 for train, held in folds:
                     mean, std = self._scale(V[train])
-                    oof[held] = self._log_proba((V[held] - mean) / std,
-                                                *self._fit_one((V[train] - mean) / std, y[train], C))
+                    oof[held] = self._log_proba(
+                        (V[held] - mean) / std, *self._fit_one((V[train] - mean) / std, y[train], C)
+                    )
                 loss = self._loss(oof, y)
                 if best is None or loss < best[0] - 1e-12:
                     best = (loss, C, oof)
@@ -157,15 +178,18 @@ class LateStack:
         if not self.models:
             raise FwError("late-stack: combine before fit (it learns a classifier per stream on the train split)")
         if list(features) != self.order:
-            raise DataError(f"late-stack: fitted on the streams {', '.join(self.order)} in that order, given "
-                            f"{', '.join(features) or 'none'} (a saved model of another study, or a damaged one?)")
+            raise DataError(
+                f"late-stack: fitted on the streams {', '.join(self.order)} in that order, given "
+                f"{', '.join(features) or 'none'} (a saved model of another study, or a damaged one?)"
+            )
         parts = []
         for name in self.order:
             m = self.models[name]
             v = self._matrix(name, [features[name]])
             if v.shape[1] != len(m["mean"]):
-                raise DataError(f"late-stack: stream '{name}' gives {v.shape[1]} numbers; it was fitted on "
-                                f"{len(m['mean'])}")
+                raise DataError(
+                    f"late-stack: stream '{name}' gives {v.shape[1]} numbers; it was fitted on {len(m['mean'])}"
+                )
             parts.append(self._log_proba((v - m["mean"]) / m["std"], m["coef"], m["intercept"])[0])
         return Features.vector(np.concatenate(parts))
 
@@ -177,20 +201,28 @@ class LateStack:
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore what ``state`` gave; a state whose arrays do not fit together is refused (a damaged file)."""
+
         def damaged(why: str) -> DataError:
             return DataError(f"late-stack: the saved state is damaged ({why}); train the model again with fw run")
+
         try:
             order, n_classes = [str(n) for n in state["order"]], int(state["n_classes"])
-            models = {n: {k: np.asarray(state[f"{n}.{k}"], np.float64) for k in ("mean", "std", "coef", "intercept")}
-                      for n in order}
+            models = {
+                n: {k: np.asarray(state[f"{n}.{k}"], np.float64) for k in ("mean", "std", "coef", "intercept")}
+                for n in order
+            }
         except (KeyError, TypeError, ValueError) as exc:
             raise damaged(f"{type(exc).__name__}: {exc}") from None
         if not order or n_classes < 1:
             raise damaged("no streams or no classes")
         for n, m in models.items():
             d = m["mean"].shape
-            if len(d) != 1 or m["std"].shape != d or m["coef"].shape != (n_classes, d[0]) \
-                    or m["intercept"].shape != (n_classes,):
+            if (
+                len(d) != 1
+                or m["std"].shape != d
+                or m["coef"].shape != (n_classes, d[0])
+                or m["intercept"].shape != (n_classes,)
+            ):
                 raise damaged(f"stream '{n}': arrays of shapes {[m[k].shape for k in m]} do not fit together")
             if not all(np.all(np.isfinite(v)) for v in m.values()) or np.any(m["std"] <= 0):
                 raise damaged(f"stream '{n}': NaN, inf or a scale <= 0")
@@ -200,5 +232,10 @@ class LateStack:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("fusion", "late-stack", LateStack, config=LateStackConfig,
-                 tags={"input": "vector", "output": "vector", "trainer": "fit", "learns": True})
+    registry.add(
+        "fusion",
+        "late-stack",
+        LateStack,
+        config=LateStackConfig,
+        tags={"input": "vector", "output": "vector", "trainer": "fit", "learns": True},
+    )

@@ -10,6 +10,7 @@ Every observation of the ``base`` stream (the visual one) becomes one fused step
 
 The fused step is [base features, event one-hots, closest readings] in the order of the streams.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,12 +24,14 @@ from fw.framework.errors import CompositionError
 class EarlyWindowConfig(Config):
     ws: float = Field(2.0, ge=0, description="window size (s): an event reaches observations within +-ws")
     base: str | None = Field(None, description="stream whose observations are the steps (default: the first)")
-    events: list[str] | None = Field(None, description="streams of class events spread by priority "
-                                                       "(default: streams named audio or sound)")
+    events: list[str] | None = Field(
+        None, description="streams of class events spread by priority (default: streams named audio or sound)"
+    )
 
 
-def spread_events(base_times: np.ndarray, event_times: np.ndarray, event_classes: np.ndarray, n_classes: int,
-                  ws: float) -> np.ndarray:
+def spread_events(
+    base_times: np.ndarray, event_times: np.ndarray, event_classes: np.ndarray, n_classes: int, ws: float
+) -> np.ndarray:
     """Algorithm 2, lines 1-9, for one event stream: the class index of every base observation.
 
     ``event_classes`` are indices with 0 the highest priority; ``n_classes - 1`` (the lowest) fills
@@ -52,14 +55,18 @@ class EarlyWindow:
     def _roles(self, names: list[str]) -> tuple[str, list[str]]:
         base = self.config.base or names[0]
         if base not in names:
-            raise CompositionError(f"early-window: base stream '{base}' is not a stream of the study ({', '.join(names)})")
+            raise CompositionError(
+                f"early-window: base stream '{base}' is not a stream of the study ({', '.join(names)})"
+            )
         events = self.config.events
         if events is None:
             events = [n for n in names if n != base and n in ("audio", "sound", "sounds")]
         bad = [e for e in events if e not in names or e == base]
         if bad:
-            raise CompositionError(f"early-window: event stream '{bad[0]}' is not another stream of the study "
-                                   f"({', '.join(n for n in names if n != base)}); fix fusion.early-window.events")
+            raise CompositionError(
+                f"early-window: event stream '{bad[0]}' is not another stream of the study "
+                f"({', '.join(n for n in names if n != base)}); fix fusion.early-window.events"
+            )
         return base, events
 
     def check_streams(self, names: list[str]) -> None:
@@ -113,8 +120,9 @@ class OnlineEarlyWindow:
         if old is None or len(old.values) == 0:
             self.prefix[name] = f
         else:
-            self.prefix[name] = Features(np.concatenate([old.values, f.values]), np.concatenate([old.times, f.times]),
-                                         "sequence")
+            self.prefix[name] = Features(
+                np.concatenate([old.values, f.values]), np.concatenate([old.times, f.times]), "sequence"
+            )
 
     def _fuse(self, final: bool) -> Features | None:
         names = self.names or []
@@ -122,7 +130,7 @@ class OnlineEarlyWindow:
         b = self.prefix.get(base)
         if b is None or len(b.values) <= self.emitted:
             return None
-        times = b.times[self.emitted:]
+        times = b.times[self.emitted :]
         ws = self.fusion.config.ws
         ready = len(times)
         if not final:
@@ -134,13 +142,16 @@ class OnlineEarlyWindow:
                     return None
                 latest = float(f.times[-1])
                 # an event after t + ws settles t; a reading at or after t settles its closest reading
-                count = np.searchsorted(times, latest - ws, side="left") if n in events else \
-                    np.searchsorted(times, latest, side="right")
+                count = (
+                    np.searchsorted(times, latest - ws, side="left")
+                    if n in events
+                    else np.searchsorted(times, latest, side="right")
+                )
                 ready = min(ready, int(count))
         if ready <= 0:
             return None
         part = {n: self.prefix[n] for n in names if n != base}
-        part = {base: Features(b.values[self.emitted:self.emitted + ready], times[:ready], "sequence"), **part}
+        part = {base: Features(b.values[self.emitted : self.emitted + ready], times[:ready], "sequence"), **part}
         out = self.fusion.combine({n: part[n] for n in names})
         self.emitted += ready
         self._trim(base, events)
@@ -151,7 +162,7 @@ class OnlineEarlyWindow:
         b = self.prefix[base]
         # the next base observation comes at or after this one
         nxt = float(b.times[self.emitted]) if self.emitted < len(b.values) else float(b.times[-1])
-        b = Features(b.values[self.emitted:], b.times[self.emitted:], "sequence")
+        b = Features(b.values[self.emitted :], b.times[self.emitted :], "sequence")
         self.prefix[base], self.emitted = b, 0
         for n, f in self.prefix.items():
             if n == base or f is None or len(f.values) == 0:
@@ -176,5 +187,10 @@ class OnlineEarlyWindow:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("fusion", "early-window", EarlyWindow, config=EarlyWindowConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
+    registry.add(
+        "fusion",
+        "early-window",
+        EarlyWindow,
+        config=EarlyWindowConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit"},
+    )

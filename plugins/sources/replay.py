@@ -2,6 +2,7 @@
 
 Frames, gripper rows and symbol records arrive one message each at their timestamps, audio in chunks of
 ``audio_chunk_s``. The pace is `fw monitor`'s ``--speed`` (recorded pace by default)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -39,8 +40,9 @@ class Replay:
             ids = [e["id"] for e in read_manifest(path)["episodes"]]
             wanted = self.config.episode or (ids[0] if ids else None)
             if wanted not in ids:
-                raise DataError(f"{path} has no episode '{wanted}'; it has {', '.join(ids[:8])}"
-                                f"{' ...' if len(ids) > 8 else ''}")
+                raise DataError(
+                    f"{path} has no episode '{wanted}'; it has {', '.join(ids[:8])}{' ...' if len(ids) > 8 else ''}"
+                )
             return path / "episodes" / wanted
         raise DataError(f"{path} is neither an episode folder (episode.json) nor a data set (dataset.json)")
 
@@ -50,8 +52,13 @@ class Replay:
         missing = [m for m in modalities or [] if m not in {s.modality for s in episode.streams.values()}]
         if missing:
             raise DataError(f"episode '{episode.id}' has no {', '.join(missing)} stream, which the model reads")
-        return LiveEpisode(episode.id, episode_messages(episode, modalities, self.config.audio_chunk_s),
-                           label=episode.label, onset=episode.onset, meta={"source": "replay"})
+        return LiveEpisode(
+            episode.id,
+            episode_messages(episode, modalities, self.config.audio_chunk_s),
+            label=episode.label,
+            onset=episode.onset,
+            meta={"source": "replay"},
+        )
 
 
 @hookimpl

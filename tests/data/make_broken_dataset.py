@@ -4,6 +4,7 @@ Run once (python tests/data/make_broken_dataset.py); the folder is committed, an
 test_episodes.py asserts the reason `fw data check` gives for each episode. EXPECTED maps
 each episode to a phrase of its reason.
 """
+
 from __future__ import annotations
 
 import json
@@ -61,11 +62,14 @@ def main() -> None:
     # refresh those files' checksums so that each episode shows its own, deeper damage
     manifest = json.loads((out / "dataset.json").read_text())
     from fw.framework.dataformat import _sha256
+
     for entry in manifest["episodes"]:
         if entry["id"] == "checksum-mismatch":
             continue
         folder = eps / entry["id"]
-        entry["files"] = {p.relative_to(folder).as_posix(): _sha256(p) for p in sorted(folder.rglob("*")) if p.is_file()}
+        entry["files"] = {
+            p.relative_to(folder).as_posix(): _sha256(p) for p in sorted(folder.rglob("*")) if p.is_file()
+        }
     manifest["created"] = "2026-12-13T00:00:00Z"
     (out / "dataset.json").write_text(json.dumps(manifest, indent=1))
 

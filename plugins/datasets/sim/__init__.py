@@ -6,6 +6,7 @@ episodes with any number of workers or shards. The label follows the physics out
 whose outcome contradicts its intended class is simulated again with a new attempt seed (up to
 ``attempts`` times) and otherwise relabelled; the manifest says which.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -21,8 +22,17 @@ from pydantic import Field, field_validator, model_validator
 
 from fw.framework.cache import cache_root
 from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
-from fw.framework.dataformat import (EPISODE_FILE, MANIFEST, DatasetWriter, _sha256, check_out_folder, open_dataset,
-                                     preview_dataset, read_manifest, write_episode)
+from fw.framework.dataformat import (
+    EPISODE_FILE,
+    MANIFEST,
+    DatasetWriter,
+    _sha256,
+    check_out_folder,
+    open_dataset,
+    preview_dataset,
+    read_manifest,
+    write_episode,
+)
 from fw.framework.errors import DataError
 from fw.framework.executor import Executor, Failure, make_executor, parse_workers, settle
 from fw.framework.contract import Config, hookimpl
@@ -46,38 +56,56 @@ Proportions = Literal["table-6.1", "table-5.1", "uniform"]
 
 
 class SimConfig(Config):
-    episodes: int = Field(70, ge=1, description="episodes in the set; with fewer than about 50, proportions: uniform "
-                          "(Table 6.1's shares leave the rarest classes one or two episodes, which a stratified split "
-                          "refuses)")
+    episodes: int = Field(
+        70,
+        ge=1,
+        description="episodes in the set; with fewer than about 50, proportions: uniform "
+        "(Table 6.1's shares leave the rarest classes one or two episodes, which a stratified split "
+        "refuses)",
+    )
     seed: int = Field(0, description="the set's seed: the same seed and parameters give byte-identical episodes")
-    classes: list[str] = Field(default_factory=lambda: list(CLASSES), description="the classes to simulate, a subset "
-                               "of safe LOC DIS EUA OTA SPC FCA")
+    classes: list[str] = Field(
+        default_factory=lambda: list(CLASSES),
+        description="the classes to simulate, a subset of safe LOC DIS EUA OTA SPC FCA",
+    )
     proportions: Proportions = Field(
-        "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal")
+        "table-6.1", description="class shares of the set: Table 6.1 (ch. 6), §5.4.2 (ch. 5) or equal"
+    )
     image_size: int = Field(224, ge=16, le=512, description="the camera frames' width and height (px)")
     camera_hz: float = Field(10.0, gt=0, le=60, description="camera frames per second")
     camera: Camera = Field(
-        "head", description="where the camera stands: head (sim v7: off to the robot's left; an object slid to the "
+        "head",
+        description="where the camera stands: head (sim v7: off to the robot's left; an object slid to the "
         "table's side can leave the view) or workspace (centred and higher: the whole table the tasks use in view, "
         "objects ~20 % smaller). A placed camera's detections draw from their own generator, so the runs, audio and "
-        "gripper of a workspace set do not depend on what it sees (the head camera's do, as in sim v7)")
+        "gripper of a workspace set do not depend on what it sees (the head camera's do, as in sim v7)",
+    )
     extra_cameras: dict[Camera, Annotated[int, Field(strict=True, ge=16, le=512)]] = Field(
-        default_factory=dict, description="further cameras, placement: image size, taking frames at the camera's "
+        default_factory=dict,
+        description="further cameras, placement: image size, taking frames at the camera's "
         "instants (stream frames.PLACEMENT) and detecting nothing; the set is the one without them plus their frames "
-        "(e.g. {workspace: 160} beside the head camera)")
+        "(e.g. {workspace: 160} beside the head camera)",
+    )
     symbol_hz: float = Field(10.0, gt=0, le=60, description="scene interpreter records per second")
     gripper_hz: float = Field(50.0, gt=0, le=500, description="gripper readings (opening, force, laser) per second")
     audio_rate: int = Field(16000, ge=8000, le=48000, description="microphone samples per second")
     interpreter: Interpreter = Field(
-        "perfect", description="scene interpreter of the symbols stream: realistic (misses, arm occlusion -> "
-        "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)")
-    interpreter_noise: InterpreterNoise = Field(default_factory=InterpreterNoise,
-                                                description="the realistic interpreter's figures (and their sources)")
-    difficulty: Difficulty = Field("standard", description="the scenes' difficulty (docs: the simulated benchmark); "
-                                   + levels_described())
-    combined: list[str] = Field(default_factory=list, description="simultaneous anomalies: pairs DIS+EUA, DIS+OTA, "
-                                "DIS+SPC, DIS+FCA (the hand takes a bystander object away while the task's own "
-                                "anomaly happens), each episode labelled with both")
+        "perfect",
+        description="scene interpreter of the symbols stream: realistic (misses, arm occlusion -> "
+        "unknown, pose noise, spurious unknown, latency: a template-matching detector's figures) or perfect (sim v5)",
+    )
+    interpreter_noise: InterpreterNoise = Field(
+        default_factory=InterpreterNoise, description="the realistic interpreter's figures (and their sources)"
+    )
+    difficulty: Difficulty = Field(
+        "standard", description="the scenes' difficulty (docs: the simulated benchmark); " + levels_described()
+    )
+    combined: list[str] = Field(
+        default_factory=list,
+        description="simultaneous anomalies: pairs DIS+EUA, DIS+OTA, "
+        "DIS+SPC, DIS+FCA (the hand takes a bystander object away while the task's own "
+        "anomaly happens), each episode labelled with both",
+    )
     combined_episodes: int = Field(0, ge=0, description="episodes of every combined pair, after the single-class ones")
     attempts: int = Field(6, ge=1, le=20, description="simulations per episode before it is relabelled")
     workers: int = Field(1, ge=1, description="processes (the set does not depend on it)")
@@ -96,12 +124,15 @@ class SimConfig(Config):
     @classmethod
     def _pairs(cls, value: list[str]) -> list[str]:
         from .tasks import COMBINABLE
+
         out = []
         for pair in value:
             parts = sorted(set(pair.split("+")), key=lambda c: CLASSES.index(c) if c in CLASSES else 99)
             if len(parts) != 2 or "DIS" not in parts or not set(parts) - {"DIS"} <= set(COMBINABLE):
-                raise ValueError(f"combined pair {pair!r}: write DIS+X with X one of {', '.join(COMBINABLE)} (the hand "
-                                 "takes a bystander object away while X happens)")
+                raise ValueError(
+                    f"combined pair {pair!r}: write DIS+X with X one of {', '.join(COMBINABLE)} (the hand "
+                    "takes a bystander object away while X happens)"
+                )
             out.append("+".join(parts))
         return list(dict.fromkeys(out))
 
@@ -139,7 +170,9 @@ def intents(config: SimConfig) -> list[str]:
     total = sum(shares.values())
     exact = {c: config.episodes * s / total for c, s in shares.items()}
     counts = {c: int(np.floor(v)) for c, v in exact.items()}
-    for c in sorted(exact, key=lambda c: (-(exact[c] - counts[c]), CLASSES.index(c)))[:config.episodes - sum(counts.values())]:
+    for c in sorted(exact, key=lambda c: (-(exact[c] - counts[c]), CLASSES.index(c)))[
+        : config.episodes - sum(counts.values())
+    ]:
         counts[c] += 1
     order = [c for c in config.classes for _ in range(counts[c])]
     np.random.default_rng([config.seed, 7]).shuffle(order)
@@ -162,13 +195,15 @@ def recorder_options(config: SimConfig, index: int, attempt: int) -> dict[str, A
     sets stay what they were."""
     noisy = config.interpreter == "realistic"
     level = LEVELS[config.difficulty]
-    return {"interpreter": noise_at(config.interpreter_noise, level) if noisy else None,
-            "camera_jitter": level.camera_jitter,
-            "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
-            "placement": config.camera,
-            "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23]),
-            "extra_cameras": tuple(config.extra_cameras.items()),
-            "extra_rng": np.random.default_rng([config.seed, index, attempt, 31]) if config.extra_cameras else None}
+    return {
+        "interpreter": noise_at(config.interpreter_noise, level) if noisy else None,
+        "camera_jitter": level.camera_jitter,
+        "noise_rng": np.random.default_rng([config.seed, index, attempt, 17]) if noisy else None,
+        "placement": config.camera,
+        "perception_rng": None if config.camera == "head" else np.random.default_rng([config.seed, index, attempt, 23]),
+        "extra_cameras": tuple(config.extra_cameras.items()),
+        "extra_rng": np.random.default_rng([config.seed, index, attempt, 31]) if config.extra_cameras else None,
+    }
 
 
 def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episode, dict[str, Any]]:
@@ -176,10 +211,12 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
     from .sensors import Recorder, synthesise_audio
     from .tasks import SAFE_TASKS, TASK_OF, TASKS
     from .world import World
+
     tried = []
     result = None
     steps = frames = 0  # the physics steps and camera frames of all attempts (the floor of bench/sim_rate.py)
     from .tasks import BystanderTaken, combined_outcome, near_miss
+
     pair = intent.split("+") if "+" in intent else None
     own = next(c for c in pair if c != "DIS") if pair else intent  # the task's own anomaly
     for attempt in range(config.attempts):
@@ -187,8 +224,15 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
         task = TASK_OF.get(own) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
         world = World.create(rng, LEVELS[config.difficulty])
         try:
-            rec = Recorder(world, rng, config.image_size, config.camera_hz, config.symbol_hz, config.gripper_hz,
-                           **recorder_options(config, index, attempt))
+            rec = Recorder(
+                world,
+                rng,
+                config.image_size,
+                config.camera_hz,
+                config.symbol_hz,
+                config.gripper_hz,
+                **recorder_options(config, index, attempt),
+            )
             world.hooks.append(rec)
             world.wait(0.3)
             bystander = None
@@ -214,24 +258,40 @@ def simulate_episode(config: SimConfig, index: int, intent: str) -> tuple[Episod
             break
     rng, rec, outcome, duration, attempt, task, world = result
     if outcome.label not in config.classes and outcome.label not in config.combined:
-        raise DataError(f"episode {index}: {config.attempts} simulations of a {intent} episode all ended "
-                        f"'{outcome.label}' ({outcome.note}); raise attempts")
+        raise DataError(
+            f"episode {index}: {config.attempts} simulations of a {intent} episode all ended "
+            f"'{outcome.label}' ({outcome.note}); raise attempts"
+        )
     audio, sound_events = synthesise_audio(rec, duration, config.audio_rate, rng)
     skip = int(rng.integers(0, int(0.03 * config.audio_rate)))  # the microphone starts on its own clock
     streams = {
         "frames": Stream("frames", np.array(rec.frame_times), rec.frames),
         "audio": Stream.audio(audio[skip:], config.audio_rate, start=skip / config.audio_rate),
-        "gripper": Stream("gripper", np.array(rec.gripper_times), np.array(rec.gripper),
-                          columns=["opening", "force", "laser"]),
+        "gripper": Stream(
+            "gripper", np.array(rec.gripper_times), np.array(rec.gripper), columns=["opening", "force", "laser"]
+        ),
         "symbols": Stream("symbols", np.array(rec.symbol_times), rec.symbols),
-        **{f"frames.{placement}": Stream(f"frames.{placement}", np.array(rec.frame_times), frames)
-           for placement, frames in rec.extra_frames.items()},
+        **{
+            f"frames.{placement}": Stream(f"frames.{placement}", np.array(rec.frame_times), frames)
+            for placement, frames in rec.extra_frames.items()
+        },
     }
-    info = {"intended": intent, "attempts": attempt + 1, "outcomes": tried,
-            "relabelled": outcome.label != intent, "task": task, "steps": steps, "frames": frames}
-    meta = {"task": task, "note": outcome.note, "sound_events": sound_events, "sim": info,
-            "objects": {n: {"kind": o.kind, "role": o.role, "size": round(o.size, 4)}
-                        for n, o in world.objects.items()}}
+    info = {
+        "intended": intent,
+        "attempts": attempt + 1,
+        "outcomes": tried,
+        "relabelled": outcome.label != intent,
+        "task": task,
+        "steps": steps,
+        "frames": frames,
+    }
+    meta = {
+        "task": task,
+        "note": outcome.note,
+        "sound_events": sound_events,
+        "sim": info,
+        "objects": {n: {"kind": o.kind, "role": o.role, "size": round(o.size, 4)} for n, o in world.objects.items()},
+    }
     onset = None if outcome.label == "safe" else round(float(outcome.onset if outcome.onset is not None else 0.0), 4)
     labels = outcome.label.split("+") if "+" in outcome.label else None
     # two anomalies: ``label`` (what single-label studies read) is the task's own one, ``labels`` both; the onset
@@ -292,8 +352,13 @@ def _one_writer(out: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def generate(out: Path, config: SimConfig, shard: tuple[int, int] = (0, 1), progress: bool = True,
-             executor: Executor | None = None) -> Path:
+def generate(
+    out: Path,
+    config: SimConfig,
+    shard: tuple[int, int] = (0, 1),
+    progress: bool = True,
+    executor: Executor | None = None,
+) -> Path:
     """Write (or complete) the data set at ``out``; with a shard I/N only the episodes with index % N == I.
     One process at a time writes a folder; another one asking for the same set waits and reuses it. The episodes
     are simulated by ``executor`` when given (a Ray cluster: ``out`` must be a folder every node writes to), else
@@ -318,8 +383,9 @@ def _note(text: str) -> None:
     print(f"note: {text}", file=sys.stderr, flush=True)
 
 
-def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bool,
-              executor: Executor | None = None) -> Path:
+def _generate(
+    out: Path, config: SimConfig, shard: tuple[int, int], progress: bool, executor: Executor | None = None
+) -> Path:
     check_out_folder(out)
     plan = [(i, c) for i, c in enumerate(intents(config)) if i % shard[1] == shard[0]]
     done = _done(out)
@@ -328,9 +394,24 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
     (out / "episodes").mkdir(exist_ok=True)
     results = {eid: v for eid, v in done.items()}
     jobs = [(str(out), config.model_dump(), i, c) for i, c in todo]
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-    bar = Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   TimeRemainingColumn(), disable=not progress, transient=False)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    bar = Progress(
+        TextColumn("simulating"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        disable=not progress,
+        transient=False,
+    )
     with bar:
         task = bar.add_task("episodes", total=len(plan), completed=len(plan) - len(todo))
         pool = executor or (make_executor(config.workers, None, threads=1, note=_note) if len(jobs) > 1 else None)
@@ -338,8 +419,11 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
             futures = {job[2]: pool.submit(_write_one, job) for job in jobs}
             by_index = {job[2]: job for job in jobs}
             try:
-                for i, done in settle(futures, lambda i: pool.submit(_write_one, by_index[i]),
-                                      on_retry=lambda i, error: _note(f"episode {i}: {error}; simulating it again")):
+                for i, done in settle(
+                    futures,
+                    lambda i: pool.submit(_write_one, by_index[i]),
+                    on_retry=lambda i, error: _note(f"episode {i}: {error}; simulating it again"),
+                ):
                     if isinstance(done, Failure):  # a set has no holes: the episode failed twice
                         raise DataError(f"episode {i} could not be simulated (tried twice): {done.error}")
                     index, sums, info, label = done
@@ -355,10 +439,17 @@ def _generate(out: Path, config: SimConfig, shard: tuple[int, int], progress: bo
                 bar.advance(task)
     # the safe class labels the steps before an anomaly's onset even in a set of anomaly episodes only
     classes = list(config.classes) if "safe" in config.classes else ["safe", *config.classes]
-    writer = DatasetWriter(out, f"sim-tabletop-{config.content_key()}", classes, "safe",
-                           info={"sim": {"key": config.content_key(), "version": VERSION,
-                                         "params": config.model_dump(exclude={"workers"})},
-                                 "shard": list(shard)}, append=False)
+    writer = DatasetWriter(
+        out,
+        f"sim-tabletop-{config.content_key()}",
+        classes,
+        "safe",
+        info={
+            "sim": {"key": config.content_key(), "version": VERSION, "params": config.model_dump(exclude={"workers"})},
+            "shard": list(shard),
+        },
+        append=False,
+    )
     for eid in sorted(results):
         label, sums, info = results[eid]
         labels = {"labels": info["labels"]} if info.get("labels") else {}
@@ -383,8 +474,9 @@ def merge(out: Path, parts: list[Path]) -> Path:
         raise DataError(f"{out} is not empty")
     (out / "episodes").mkdir(parents=True)
     first = manifests[0]
-    writer = DatasetWriter(out, first["name"], first["classes"], first["safe_class"],
-                           info={"sim": first["sim"], "shard": [0, 1]})
+    writer = DatasetWriter(
+        out, first["name"], first["classes"], first["safe_class"], info={"sim": first["sim"], "shard": [0, 1]}
+    )
     for part, manifest in zip(parts, manifests):
         for entry in manifest["episodes"]:
             shutil.copytree(part / "episodes" / entry["id"], out / "episodes" / entry["id"])
@@ -417,8 +509,13 @@ class SimTabletop:
         if (folder / MANIFEST).exists():
             return preview_dataset(folder)
         labels = intents(self.config)  # the intended classes (an episode the physics does not give is relabelled)
-        return DataPreview(f"sim-tabletop (not simulated yet: {folder})", labels, [f"ep{i:05d}" for i in range(len(labels))],
-                           recorded(self.config), "safe")
+        return DataPreview(
+            f"sim-tabletop (not simulated yet: {folder})",
+            labels,
+            [f"ep{i:05d}" for i in range(len(labels))],
+            recorded(self.config),
+            "safe",
+        )
 
 
 def _simulate_command(args: Any) -> int:
@@ -426,18 +523,33 @@ def _simulate_command(args: Any) -> int:
 
     from fw.framework.errors import FwError
     from fw.framework.studyfile import study_error
-    params = {k: v for k, v in {"episodes": args.episodes, "seed": args.seed, "classes": args.classes,
-                                "image_size": args.image_size, "workers": parse_workers(args.workers),
-                                "proportions": args.proportions, "camera_hz": args.camera_hz, "camera": args.camera,
-                                "interpreter": args.interpreter, "combined": args.combined,
-                                "combined_episodes": args.combined_episodes}.items() if v is not None}
+
+    params = {
+        k: v
+        for k, v in {
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "classes": args.classes,
+            "image_size": args.image_size,
+            "workers": parse_workers(args.workers),
+            "proportions": args.proportions,
+            "camera_hz": args.camera_hz,
+            "camera": args.camera,
+            "interpreter": args.interpreter,
+            "combined": args.combined,
+            "combined_episodes": args.combined_episodes,
+        }.items()
+        if v is not None
+    }
     if args.extra_camera:
         extra = {}
         for item in args.extra_camera:
             placement, _, size = item.partition(":")
             if not size.isdigit():
-                raise FwError(f"--extra-camera {item}: write PLACEMENT:SIZE with SIZE the frames' side in pixels, "
-                              "e.g. --extra-camera workspace:160")
+                raise FwError(
+                    f"--extra-camera {item}: write PLACEMENT:SIZE with SIZE the frames' side in pixels, "
+                    "e.g. --extra-camera workspace:160"
+                )
             if placement in extra:
                 raise FwError(f"--extra-camera {item}: {placement} is given twice; give each placement once")
             extra[placement] = int(size)
@@ -455,15 +567,19 @@ def _simulate_command(args: Any) -> int:
             raise FwError(f"--shard {args.shard}: write I/N with 0 <= I < N, e.g. --shard 0/4") from None
         shard = (i, n)
     if args.executor and args.workers:
-        raise FwError("--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
-                      "once as its CPUs hold: leave --workers out")
+        raise FwError(
+            "--workers is the local pool's size; with --executor ray the cluster runs as many episodes at "
+            "once as its CPUs hold: leave --workers out"
+        )
     with make_executor(None, args.executor, threads=1) if args.executor else nullcontext(None) as executor:
         print(f"wrote {generate(Path(args.out), config, shard, executor=executor)}")
     few = _too_few(config)
     if few:  # said once the set is there (a refused folder or plan is the only line)
         hint = "" if config.proportions == "uniform" else ", or --proportions uniform"
-        print(f"note: {few}; the default stratified split needs 2 of each: pass more --episodes, fewer --classes"
-              f"{hint}", file=sys.stderr)
+        print(
+            f"note: {few}; the default stratified split needs 2 of each: pass more --episodes, fewer --classes{hint}",
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -476,8 +592,9 @@ def _too_few(config: SimConfig) -> str | None:
     few = [f"{c} {n}" for c, n in counts.items() if n < 2]
     if not few:
         return None
-    return (f"{config.episodes} episodes in {config.proportions} shares give {', '.join(few)} episode(s)"
-            + ("" if len(few) < len(counts) else " (every class)"))
+    return f"{config.episodes} episodes in {config.proportions} shares give {', '.join(few)} episode(s)" + (
+        "" if len(few) < len(counts) else " (every class)"
+    )
 
 
 def _merge_command(args: Any) -> int:
@@ -489,6 +606,7 @@ def _merge_command(args: Any) -> int:
 @hookimpl
 def fw_data_commands(commands, registry):
     sp = commands.add_parser("simulate", help="write a simulated data set (PyBullet tabletop) in the episode format")
+
     def described(field: str) -> str:  # the option's help: its config field's description and default
         info = SimConfig.model_fields[field]
         return f"{info.description} (default: {info.get_default(call_default_factory=True)})"
@@ -500,21 +618,39 @@ def fw_data_commands(commands, registry):
     sp.add_argument("--proportions", choices=get_args(Proportions), help=described("proportions"))
     sp.add_argument("--image-size", type=int, help=described("image_size"))
     sp.add_argument("--camera-hz", type=float, help=described("camera_hz"))
-    sp.add_argument("--camera", choices=get_args(Camera),
-                    help="where the camera stands: head (default) or workspace (the whole table in view)")
-    sp.add_argument("--extra-camera", action="append", metavar="PLACEMENT:SIZE",
-                    help="a further camera that takes frames at the camera's instants (stream frames.PLACEMENT), "
-                         f"e.g. workspace:160; placements: {', '.join(get_args(Camera))}")
-    sp.add_argument("--interpreter", choices=get_args(Interpreter),
-                    help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
-                         "misses, arm occlusion, pose noise, spurious unknowns, latency)")
-    sp.add_argument("--combined", nargs="+", metavar="DIS+X",
-                    help="simultaneous anomalies: two anomalies in one episode, labelled with both (the hand takes a "
-                         "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)")
+    sp.add_argument(
+        "--camera",
+        choices=get_args(Camera),
+        help="where the camera stands: head (default) or workspace (the whole table in view)",
+    )
+    sp.add_argument(
+        "--extra-camera",
+        action="append",
+        metavar="PLACEMENT:SIZE",
+        help="a further camera that takes frames at the camera's instants (stream frames.PLACEMENT), "
+        f"e.g. workspace:160; placements: {', '.join(get_args(Camera))}",
+    )
+    sp.add_argument(
+        "--interpreter",
+        choices=get_args(Interpreter),
+        help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
+        "misses, arm occlusion, pose noise, spurious unknowns, latency)",
+    )
+    sp.add_argument(
+        "--combined",
+        nargs="+",
+        metavar="DIS+X",
+        help="simultaneous anomalies: two anomalies in one episode, labelled with both (the hand takes a "
+        "bystander object away, DIS, while the task's own anomaly X of EUA OTA SPC FCA happens)",
+    )
     sp.add_argument("--combined-episodes", type=int, help="episodes of every --combined pair (multi-label sets)")
     sp.add_argument("--workers", metavar="N", help=described("workers"))
-    sp.add_argument("--executor", metavar="ray[:ADDRESS]", help="simulate the episodes on a Ray cluster (pip install "
-                    "'fw[ray]'; --out a folder every node writes to); the set is the same as with one process")
+    sp.add_argument(
+        "--executor",
+        metavar="ray[:ADDRESS]",
+        help="simulate the episodes on a Ray cluster (pip install "
+        "'fw[ray]'; --out a folder every node writes to); the set is the same as with one process",
+    )
     sp.add_argument("--shard", help="I/N: write only this machine's part of the set (join them with fw data merge)")
     sp.set_defaults(func=_simulate_command)
     sp = commands.add_parser("merge", help="join the shards of one simulated set into one data set")
@@ -525,9 +661,15 @@ def fw_data_commands(commands, registry):
 
 @hookimpl
 def fw_register(registry):
-    registry.add("dataset", "sim-tabletop", SimTabletop, config=SimConfig,
-                 tags={"modality": ("frames", "audio", "gripper", "symbols")})
+    registry.add(
+        "dataset",
+        "sim-tabletop",
+        SimTabletop,
+        config=SimConfig,
+        tags={"modality": ("frames", "audio", "gripper", "symbols")},
+    )
     from .live import LiveSim, LiveSimConfig
+
     registry.add("source", "sim", LiveSim, config=LiveSimConfig)
 
 

@@ -1,5 +1,6 @@
 """The realistic scene interpreter's figures: what a detector of the thesis' kind gets wrong, with sources.
 (No PyBullet here: the data set's config imports it.)"""
+
 from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field

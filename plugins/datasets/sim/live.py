@@ -12,6 +12,7 @@ physics gives another class than intended, the live run acts out the first attem
 the class asked for. Finding it takes a rehearsal before the live run starts (the simulator's own
 attempts, without messages: one simulation per attempt tried); ``attempt`` names one and skips it.
 """
+
 from __future__ import annotations
 
 import queue
@@ -34,23 +35,40 @@ CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
 class LiveSimConfig(Config):
     seed: int = Field(0, description="the seed of `fw data simulate --seed SEED` whose scene to act out")
-    label: str | None = Field(None, description="the class to act out (default: drawn by the seed from the model's "
-                                                "classes)")
+    label: str | None = Field(
+        None, description="the class to act out (default: drawn by the seed from the model's classes)"
+    )
     image_size: int | None = Field(None, ge=16, le=512, description="default: the model's training set's, else 64")
-    camera_hz: float | None = Field(None, gt=0, le=60, description="camera frames per second (default: the model's "
-                                    "training set's, else 10)")
-    symbol_hz: float | None = Field(None, gt=0, le=60, description="scene interpreter records per second (default: "
-                                    "the model's training set's, else 10)")
-    gripper_hz: float | None = Field(None, gt=0, le=500, description="gripper readings per second (default: the "
-                                     "model's training set's, else 50)")
-    audio_rate: int | None = Field(None, ge=8000, le=48000, description="microphone samples per second (default: the "
-                                   "model's training set's, else 16000)")
-    camera: Camera | None = Field(None, description="where the camera stands (default: the "
-                                                          "model's training set's, else head)")
+    camera_hz: float | None = Field(
+        None, gt=0, le=60, description="camera frames per second (default: the model's training set's, else 10)"
+    )
+    symbol_hz: float | None = Field(
+        None,
+        gt=0,
+        le=60,
+        description="scene interpreter records per second (default: the model's training set's, else 10)",
+    )
+    gripper_hz: float | None = Field(
+        None, gt=0, le=500, description="gripper readings per second (default: the model's training set's, else 50)"
+    )
+    audio_rate: int | None = Field(
+        None,
+        ge=8000,
+        le=48000,
+        description="microphone samples per second (default: the model's training set's, else 16000)",
+    )
+    camera: Camera | None = Field(
+        None, description="where the camera stands (default: the model's training set's, else head)"
+    )
     audio_chunk_s: float = Field(0.05, gt=0, le=1.0, description="audio arrives in chunks of this length (s)")
     episode: int = Field(0, ge=0, description="the episode of `fw data simulate --seed SEED` whose scene to act out")
-    attempt: int | None = Field(None, ge=0, lt=20, description="the attempt seed (default: the first attempt whose "
-                                "physics gives the class asked for, found by a rehearsal before the live run)")
+    attempt: int | None = Field(
+        None,
+        ge=0,
+        lt=20,
+        description="the attempt seed (default: the first attempt whose "
+        "physics gives the class asked for, found by a rehearsal before the live run)",
+    )
     attempts: int = Field(6, ge=1, le=20, description="attempts the rehearsal may try (fw data simulate's attempts)")
 
     @field_validator("label")
@@ -76,6 +94,7 @@ def LiveAudio(rate: int, rng: np.random.Generator) -> Any:
     """The microphone of the data sets (sensors.Microphone), chunk by chunk: the same sources and levels, its
     own noise draws; impact tails are carried into the next chunks."""
     from .sensors import Microphone
+
     return Microphone(rate, rng)
 
 
@@ -110,14 +129,23 @@ def live_recorder(*args: Any, **kwargs: Any) -> Any:
             if t >= self.next_audio:  # first: the chunk ends at or before the readings of this step
                 self.flush_audio(t)
                 self.next_audio = t + self.chunk_s
-            for name, times, data in (("frames", self.frame_times, self.frames),
-                                      *((f"frames.{c}", self.frame_times, f) for c, f in self.extra_frames.items()),
-                                      ("symbols", self.symbol_times, self.symbols), ("gripper", self.gripper_times, self.gripper)):
+            for name, times, data in (
+                ("frames", self.frame_times, self.frames),
+                *((f"frames.{c}", self.frame_times, f) for c, f in self.extra_frames.items()),
+                ("symbols", self.symbol_times, self.symbols),
+                ("gripper", self.gripper_times, self.gripper),
+            ):
                 while self.sent[name] < len(times):
                     i = self.sent[name]
                     item = np.asarray(data[i], dtype=np.float64) if name == "gripper" else data[i]
-                    self._put(Message(float(times[i]), name, item,
-                                      columns=["opening", "force", "laser"] if name == "gripper" else None))
+                    self._put(
+                        Message(
+                            float(times[i]),
+                            name,
+                            item,
+                            columns=["opening", "force", "laser"] if name == "gripper" else None,
+                        )
+                    )
                     self.sent[name] += 1
 
         def flush_audio(self, t: float) -> None:
@@ -160,35 +188,63 @@ class LiveSim:
     def sim_config(self, hints: dict[str, Any]) -> Any:
         """The simulator's parameters for this run: the options given, else those of the model's training set."""
         from . import SimConfig
+
         c = self.config
         trained = _defaults(hints)
-        params = {k: v for k, v in trained.items() if k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz",
-                                                             "audio_rate", "interpreter", "interpreter_noise", "camera",
-                                                             "extra_cameras", "difficulty")}
-        params.update({k: getattr(c, k) for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate",
-                                                        "camera") if getattr(c, k) is not None})
+        params = {
+            k: v
+            for k, v in trained.items()
+            if k
+            in (
+                "image_size",
+                "camera_hz",
+                "symbol_hz",
+                "gripper_hz",
+                "audio_rate",
+                "interpreter",
+                "interpreter_noise",
+                "camera",
+                "extra_cameras",
+                "difficulty",
+            )
+        }
+        params.update(
+            {
+                k: getattr(c, k)
+                for k in ("image_size", "camera_hz", "symbol_hz", "gripper_hz", "audio_rate", "camera")
+                if getattr(c, k) is not None
+            }
+        )
         params.setdefault("image_size", 64)
         if c.camera is not None and c.camera in (params.get("extra_cameras") or {}):
-            raise DataError(f"sim source: --camera {c.camera}: the model's training set has its second camera there "
-                            f"(extra_cameras); leave --camera out, or name the camera it had ({trained.get('camera', 'head')})")
+            raise DataError(
+                f"sim source: --camera {c.camera}: the model's training set has its second camera there "
+                f"(extra_cameras); leave --camera out, or name the camera it had ({trained.get('camera', 'head')})"
+            )
         classes = [k for k in hints.get("classes") or CLASSES if k in CLASSES] or list(CLASSES)
         try:
             sim = SimConfig.model_validate({**params, "seed": c.seed, "classes": classes, "attempts": c.attempts})
         except ValidationError as exc:
             from fw.framework.studyfile import first_problem
-            raise DataError(f"sim source: the training set's simulator parameters do not fit: {first_problem(exc)}") from None
+
+            raise DataError(
+                f"sim source: the training set's simulator parameters do not fit: {first_problem(exc)}"
+            ) from None
         sends = recorded(sim)
         lacking = [m for m in hints.get("modalities") or () if m not in sends]
         if lacking:
-            raise DataError(f"sim source: the model reads {', '.join(lacking)}, which the simulator does not record "
-                            f"here (it sends {', '.join(sorted(sends))}); a second camera's frames come from a model "
-                            "trained on a simulated set with extra_cameras")
+            raise DataError(
+                f"sim source: the model reads {', '.join(lacking)}, which the simulator does not record "
+                f"here (it sends {', '.join(sorted(sends))}); a second camera's frames come from a model "
+                "trained on a simulated set with extra_cameras"
+            )
         return sim
 
     def rehearse(self, config: Any, intent: str) -> tuple[int, list[str], tuple[str, float | None]]:
         """The attempt `fw data simulate` keeps for this episode and class, the outcomes of those it tried, and the kept
         attempt's class and onset (the live run acts out the same physics)."""
         from . import simulate_episode
+
         episode, info = simulate_episode(config, self.config.episode, intent)
         return info["attempts"] - 1, list(info["outcomes"]), (episode.label, episode.onset)
 
@@ -196,6 +252,7 @@ class LiveSim:
         from . import LEVELS, recorder_options
         from .tasks import SAFE_TASKS, TASK_OF, TASKS, near_miss
         from .world import DT, World
+
         c = self.config
         sim = self.sim_config(hints)
         image_size, camera_hz, symbol_hz, gripper_hz = sim.image_size, sim.camera_hz, sim.symbol_hz, sim.gripper_hz
@@ -209,8 +266,9 @@ class LiveSim:
         halt_asked, halt_done = threading.Event(), threading.Event()
         halt_info: dict[str, Any] = {}
         name = f"sim-seed{c.seed}" + (f"-ep{c.episode}" if c.episode else "") + f"-{intent}"
-        live = LiveEpisode(name, iter(()), meta={"source": "sim", "intended": intent, "seed": c.seed,
-                                                 "episode": c.episode})
+        live = LiveEpisode(
+            name, iter(()), meta={"source": "sim", "intended": intent, "seed": c.seed, "episode": c.episode}
+        )
 
         if c.attempt is None:  # before the live run's clock starts
             attempt, tried, truth = self.rehearse(sim, intent)
@@ -227,9 +285,12 @@ class LiveSim:
                 rng = np.random.default_rng([c.seed, index, attempt])
                 task = TASK_OF.get(intent) or SAFE_TASKS[int(rng.integers(len(SAFE_TASKS)))]
                 world = World.create(rng, LEVELS[sim.difficulty])
-                rec = live_recorder(world, rng, image_size, camera_hz, symbol_hz, gripper_hz,
-                                    **recorder_options(sim, index, attempt))
-                rec.attach(out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s)
+                rec = live_recorder(
+                    world, rng, image_size, camera_hz, symbol_hz, gripper_hz, **recorder_options(sim, index, attempt)
+                )
+                rec.attach(
+                    out, stop, LiveAudio(rate, np.random.default_rng([c.seed, index, attempt, 1])), c.audio_chunk_s
+                )
                 world.hooks.append(rec)
 
                 def halt_hook(w: Any) -> None:
@@ -254,7 +315,7 @@ class LiveSim:
                     for _ in range(int(round(HOLD_S / DT))):
                         world.step()
                         speeds.append(world.joint_speed())
-                    halt_info["joint_speed_after"] = round(float(np.mean(speeds[-max(1, len(speeds) // 5):])), 4)
+                    halt_info["joint_speed_after"] = round(float(np.mean(speeds[-max(1, len(speeds) // 5) :])), 4)
                     halt_info["held_s"] = HOLD_S
                     halt_done.set()
                     return

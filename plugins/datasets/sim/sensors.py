@@ -1,6 +1,7 @@
 """The robot's sensors, each on its own clock with jitter: a head camera (RGB + segmentation), a scene
 interpreter's symbols, the gripper (opening, force, laser), and 16 kHz audio synthesised from the
 simulation (impacts from contact events, ego-noise from joint velocities, background noise)."""
+
 from __future__ import annotations
 
 import math
@@ -22,7 +23,8 @@ from .world import DT, TABLE_Z, World
 ACOUSTICS = {
     # the room: a quiet lab. Assumed: 40 dB SPL, the background level of a quiet office or laboratory (room
     # noise criteria NC-35..40, ANSI/ASA S12.2), pink (-3 dB/octave) as ventilation noise roughly is
-    "room_db": 40.0, "hum_db": 25.0,
+    "room_db": 40.0,
+    "hum_db": 25.0,
     "self_noise_db": 28.0,  # assumed: an electret capsule's self-noise, 25-30 dB(A) in data sheets
     # ego-noise: the joints' motors and gears. Its level and spectrum follow the joint velocities, the
     # motor-state dependence ego-noise suppression builds on (Ince, Nakadai et al., "Ego noise suppression of a
@@ -32,23 +34,34 @@ ACOUSTICS = {
     # Brendel, Haubner & Kellermann, EURASIP J. Audio Speech Music Process. 2020:11). Assumed: 58 dB SPL at the
     # torso microphone at 1 rad/s joint-speed norm, +20 dB per decade of speed; 30 % of it a gear whine
     # whose pitch rises with speed, the rest broadband gear/motor noise below 3 kHz
-    "ego_db": 58.0, "ego_ref_speed": 1.0, "ego_min_speed": 0.02, "whine_hz": (150.0, 250.0), "whine_share": 0.3,
-    "grip_db": 50.0, "grip_hz": 1300.0, "grip_min_speed": 0.01,  # assumed: the gripper motor while fingers move
+    "ego_db": 58.0,
+    "ego_ref_speed": 1.0,
+    "ego_min_speed": 0.02,
+    "whine_hz": (150.0, 250.0),
+    "whine_share": 0.3,
+    "grip_db": 50.0,
+    "grip_hz": 1300.0,
+    "grip_min_speed": 0.01,  # assumed: the gripper motor while fingers move
     # impacts: modal synthesis (van den Doel & Pai, "The sounds of physical shapes", Presence 1998; material
     # heard from the decay, Klatzky, Pai & Krotkov, Presence 9(4) 2000). Assumed: 75 dB SPL peak at 1 m for
     # an impulse of 0.1 N s (a 100 g block landing at 1 m/s), +20 dB per decade of impulse, 1/r to the mic
-    "impact_db": 75.0, "impact_ref_ns": 0.1, "click_share": 0.5,
+    "impact_db": 75.0,
+    "impact_ref_ns": 0.1,
+    "click_share": 0.5,
     "drop_audible_db": 55.0,  # an annotator marks a drop 15 dB above the room (assumed)
     # scraping and rolling: friction noise driven by the contact's speed and force through a band of the
     # object's response (van den Doel, Kry & Pai, "FoleyAutomatic", SIGGRAPH 2001). Assumed: 48 dB SPL at
     # 0.1 m/s and 1 N, +20 dB per decade of speed, +10 per decade of force; rolling beads 10 dB below
-    "scrape_db": 48.0, "rolling_below_db": 10.0,
+    "scrape_db": 48.0,
+    "rolling_below_db": 10.0,
     # the room's reverberation on impact sounds: an exponentially decaying noise tail. Assumed: reverberation
     # times of 0.3-0.6 s, usual for offices and labs (ISO 3382-2 measures them; DIN 18041 asks for about
     # 0.5 s in rooms of this size), the tail 6 dB below the direct sound (the microphone is ~0.7 m away)
-    "rt60_s": (0.3, 0.6), "reverb_db": -6.0,
+    "rt60_s": (0.3, 0.6),
+    "reverb_db": -6.0,
     # rooms, robots and days differ: per episode, the room noise and the ego-noise vary by this many dB (assumed)
-    "room_spread_db": 5.0, "ego_spread_db": 3.0,
+    "room_spread_db": 5.0,
+    "ego_spread_db": 3.0,
 }
 # modes per material: (lowest mode in Hz for a 5 cm object, loss factor eta, partial ratios). A mode at f rings
 # as exp(-pi f eta t). Loss factors (measured): glass 0.006, ceramic 0.04, wood 0.1, rubber 1.0 as collected
@@ -57,15 +70,15 @@ ACOUSTICS = {
 # for acrylic glass (Cremer, Heckl & Petersson, "Structure-Borne Sound", loss-factor table); cardboard taken as
 # wood. The frequencies are assumed (small hollow and solid objects of this size ring at 0.4-3 kHz).
 MATERIALS = {
-    "block": (1400.0, 0.03, (1.0, 2.32, 4.1)),      # plastic toy block
-    "box": (650.0, 0.1, (1.0, 1.9, 3.3)),           # cardboard box
-    "fruit": (420.0, 0.03, (1.0, 2.7)),             # plastic fruit (the thesis' grapes)
+    "block": (1400.0, 0.03, (1.0, 2.32, 4.1)),  # plastic toy block
+    "box": (650.0, 0.1, (1.0, 1.9, 3.3)),  # cardboard box
+    "fruit": (420.0, 0.03, (1.0, 2.7)),  # plastic fruit (the thesis' grapes)
     "bottle": (900.0, 0.03, (1.0, 2.1, 3.9, 5.2)),  # plastic bottle
-    "sphere": (3200.0, 0.006, (1.0, 2.6)),          # glass beads
-    "container": (520.0, 0.03, (1.0, 1.6, 2.9)),    # plastic bin
-    "cup": (1100.0, 0.04, (1.0, 2.2, 3.6)),         # ceramic cup
-    "hand": (180.0, 1.0, (1.0,)),                   # a hand: rubber-like
-    "table": (260.0, 0.1, (1.0, 2.4)),              # wooden table top
+    "sphere": (3200.0, 0.006, (1.0, 2.6)),  # glass beads
+    "container": (520.0, 0.03, (1.0, 1.6, 2.9)),  # plastic bin
+    "cup": (1100.0, 0.04, (1.0, 2.2, 3.6)),  # ceramic cup
+    "hand": (180.0, 1.0, (1.0,)),  # a hand: rubber-like
+    "table": (260.0, 0.1, (1.0, 2.4)),  # wooden table top
 }
 MIC_AT = np.array([0.0, 0.0, TABLE_Z + 0.15])  # on the robot's torso, above its base
 SCRAPE_EVERY = 4  # physics steps between looks for sliding objects (60 Hz)
@@ -77,6 +90,7 @@ PINK_A = (1.0, -2.494956002, 2.017265875, -0.522189400)
 def _noise_gain(b, a) -> float:
     """RMS of a filter's output for unit white noise (from its impulse response)."""
     from scipy.signal import lfilter
+
     impulse = np.zeros(8192)
     impulse[0] = 1.0
     return float(np.sqrt(np.sum(lfilter(b, a, impulse) ** 2)))
@@ -112,8 +126,10 @@ class Clock:
 # surface the tasks use (x 0.36-0.70 m, y +-0.34 m) for every draw of the jitter (12 cm above its near corners
 # can leave the frame by a few pixels) — objects are ~20 % smaller in it (a 4.4 cm fruit at the centre: 6.3 px
 # instead of 7.7 at 128 px), the price of the wider view.
-CAMERAS = {"head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04), "fov": 0.0},
-           "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0}}
+CAMERAS = {
+    "head": {"eye": (0.98, 0.2, 1.08), "look": (0.47, 0.0, TABLE_Z + 0.04), "fov": 0.0},
+    "workspace": {"eye": (0.98, 0.0, 1.5), "look": (0.53, 0.0, TABLE_Z), "fov": -6.0},
+}
 
 
 def _pose(placement: str, r: np.random.Generator, jitter: float = 1.0) -> tuple[np.ndarray, Any, Any]:
@@ -171,9 +187,13 @@ class Recorder:
         # a camera facing the robot across the table, above it, as a head camera sees its workspace; every
         # placement takes the same draws here (what it then sees, see perception_rng: the same scenes, not runs)
         self.eye, self.view, self.proj = _pose(self.placement, r, self.camera_jitter)
-        self.light = {"lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
-                      "lightColor": r.uniform(0.85, 1.0, 3).tolist(), "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
-                      "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)), "lightSpecularCoeff": float(r.uniform(0.1, 0.4))}
+        self.light = {
+            "lightDirection": (r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(1.5, 3.0)),
+            "lightColor": r.uniform(0.85, 1.0, 3).tolist(),
+            "lightAmbientCoeff": float(r.uniform(0.4, 0.7)),
+            "lightDiffuseCoeff": float(r.uniform(0.4, 0.7)),
+            "lightSpecularCoeff": float(r.uniform(0.1, 0.4)),
+        }
         self.extra: list[tuple[str, int, Any, Any]] = []
         if self.extra_cameras and self.extra_rng is None:
             raise ValueError("further cameras need their own extra_rng")
@@ -214,9 +234,12 @@ class Recorder:
     # ---- camera ---------------------------------------------------------------------------
     def _shot(self, w: World, size: int, view: Any, proj: Any) -> tuple[np.ndarray, np.ndarray]:
         """One frame (size x size RGB) of the camera at ``view``, ``proj`` in this scene's light, and its segmentation."""
-        _, _, rgb, _, seg = p.getCameraImage(size, size, view, proj, renderer=p.ER_TINY_RENDERER,
-                                             shadow=1, physicsClientId=w.client, **self.light)
-        return np.asarray(rgb, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy(), np.asarray(seg).reshape(size, size)
+        _, _, rgb, _, seg = p.getCameraImage(
+            size, size, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1, physicsClientId=w.client, **self.light
+        )
+        return np.asarray(rgb, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy(), np.asarray(seg).reshape(
+            size, size
+        )
 
     def _render(self, w: World, t: float) -> None:
         frame, self.seg = self._shot(w, self.image_size, self.view, self.proj)
@@ -258,7 +281,7 @@ class Recorder:
                 px = self._pixel(pos)
                 if px is not None:
                     r, c = px
-                    patch = seg[max(0, r - 1):r + 2, max(0, c - 1):c + 2]
+                    patch = seg[max(0, r - 1) : r + 2, max(0, c - 1) : c + 2]
                     if patch.size and any(int(v) not in background for v in np.unique(patch)):
                         exists = "unknown"  # something (the arm, the hand, another object) hides it
             if exists == "yes" and seen_rng.random() < self.miss_rate:
@@ -270,8 +293,12 @@ class Recorder:
                 moved = bool(np.linalg.norm((seen - self.last_pos.get(name, seen))[:2]) > 0.03)
                 self.last_pos[name] = seen
                 tilt = w.tilt(name) + seen_rng.normal(0, 2.0)
-                record.update(pos=[round(float(v), 4) for v in seen], moved=moved, tilt=round(float(abs(tilt)), 1),
-                              displacement=round(float(np.linalg.norm((seen - self.first_pos[name])[:2])), 4))
+                record.update(
+                    pos=[round(float(v), 4) for v in seen],
+                    moved=moved,
+                    tilt=round(float(abs(tilt)), 1),
+                    displacement=round(float(np.linalg.norm((seen - self.first_pos[name])[:2])), 4),
+                )
             objects[name] = record
         on = self._on(w, objects, poses)
         if self.interpreter is not None:  # the draws above happen in both modes: the audio stays the same
@@ -309,7 +336,7 @@ class Recorder:
         r, c = (1 - clip[1] / clip[3]) / 2 * s, (clip[0] / clip[3] + 1) / 2 * s
         radius = max(1.0, proj[1, 1] * (size / 2) / clip[3] * s / 2)
         rows, cols = np.ogrid[:s, :s]
-        disc = (rows - r) ** 2 + (cols - c) ** 2 <= radius ** 2
+        disc = (rows - r) ** 2 + (cols - c) ** 2 <= radius**2
         return disc, float(np.linalg.norm(pos - self.eye))
 
     def _interpreted(self, w: World, t: float, poses: dict) -> tuple[dict, list]:
@@ -349,8 +376,12 @@ class Recorder:
                 moved = bool(np.linalg.norm((seen - self.seen_last.get(name, seen))[:2]) > 0.03)
                 self.seen_last[name] = seen
                 tilt = w.tilt(name) + rng.normal(0, noise.tilt_noise)
-                record.update(pos=[round(float(v), 4) for v in seen], moved=moved, tilt=round(float(abs(tilt)), 1),
-                              displacement=round(float(np.linalg.norm((seen - self.seen_first[name])[:2])), 4))
+                record.update(
+                    pos=[round(float(v), 4) for v in seen],
+                    moved=moved,
+                    tilt=round(float(abs(tilt)), 1),
+                    displacement=round(float(np.linalg.norm((seen - self.seen_first[name])[:2])), 4),
+                )
                 seen_poses[name] = seen
             objects[name] = record
         on = self._on(w, objects, {**poses, **seen_poses})
@@ -360,11 +391,14 @@ class Recorder:
         if ready:
             last = ready[-1]
             self.delivered = self.pending[last][1:]
-            del self.pending[:last + 1]
+            del self.pending[: last + 1]
         objects, on = self.delivered
         if not objects:  # nothing delivered yet: the interpreter has not reported the scene
-            objects = {n: {"kind": o.kind, "role": o.role, "exists": "unknown"}
-                       for n, o in w.objects.items() if o.kind != "hand"}
+            objects = {
+                n: {"kind": o.kind, "role": o.role, "exists": "unknown"}
+                for n, o in w.objects.items()
+                if o.kind != "hand"
+            }
         return objects, on
 
     # ---- contacts -> impacts --------------------------------------------------------------
@@ -417,8 +451,10 @@ class Recorder:
 
     def _scrapes(self, w: World, t: float) -> None:
         """Objects and beads moving while they touch the table: they scrape (or roll) and are heard."""
-        for body, rolling in [*((o.body, o.kind == "fruit") for o in w.objects.values() if o.kind != "hand"),
-                              *((b, True) for b in w.spheres)]:
+        for body, rolling in [
+            *((o.body, o.kind == "fruit") for o in w.objects.values() if o.kind != "hand"),
+            *((b, True) for b in w.spheres),
+        ]:
             force = self.contacts.get((min(body, w.table), max(body, w.table)), 0.0)
             if force < 0.05:
                 continue
@@ -444,6 +480,7 @@ class Microphone:
 
     def __init__(self, rate: int, rng: np.random.Generator):
         from scipy.signal import butter
+
         self.rate, self.rng = rate, rng
         self.done = 0  # samples emitted
         self.ahead = np.zeros(0)  # impact sound from sample `done` on
@@ -463,11 +500,12 @@ class Microphone:
         rt60 = rng.uniform(*a["rt60_s"])
         tail = np.arange(int(rt60 * rate)) / rate
         self.reverb = rng.normal(0, 1, len(tail)) * np.exp(-6.91 * tail / rt60)  # -60 dB at rt60
-        self.reverb *= 10 ** (a["reverb_db"] / 20) / math.sqrt(np.sum(self.reverb ** 2))
+        self.reverb *= 10 ** (a["reverb_db"] / 20) / math.sqrt(np.sum(self.reverb**2))
 
     def _filtered(self, name: str, x: np.ndarray) -> np.ndarray:
         """``x`` through one of the microphone's filters, its state carried to the next chunk."""
         from scipy.signal import lfilter
+
         b, a, zi = getattr(self, name)
         y, zi = lfilter(b, a, x, zi=zi)
         setattr(self, name, (b, a, zi))
@@ -517,7 +555,7 @@ class Microphone:
                 if i1 <= 0 or i0 >= m:
                     continue
                 db = a["scrape_db"] + 20 * math.log10(max(speed, 1e-4) / 0.1) + 10 * math.log10(max(force, 1e-3))
-                env[max(0, i0):min(m, i1)] += rms(db - (a["rolling_below_db"] if rolling else 0.0))
+                env[max(0, i0) : min(m, i1)] += rms(db - (a["rolling_below_db"] if rolling else 0.0))
             audio += self._filtered("scrape", rng.normal(0, 1, m)) * env / self.gains["scrape"]
         # impacts: a contact click and the object's modes
         for k in range(self.impacts, len(rec.impacts)):
@@ -530,7 +568,7 @@ class Microphone:
             i = max(0, int(when * rate) - self.done)
             if len(self.ahead) < i + len(sound):
                 self.ahead = np.pad(self.ahead, (0, i + len(sound) - len(self.ahead)))
-            self.ahead[i:i + len(sound)] += sound
+            self.ahead[i : i + len(sound)] += sound
         self.impacts = len(rec.impacts)
         if len(self.ahead):
             k = min(m, len(self.ahead))
@@ -550,11 +588,14 @@ def impact_level(impulse: float, at) -> float:
     """Peak level (dB SPL) at the microphone of an impact with this impulse (N s) at ``at`` (m, or None)."""
     a = ACOUSTICS
     distance = float(np.linalg.norm(np.asarray(at) - MIC_AT)) if at is not None else 1.0
-    return a["impact_db"] + 20 * math.log10(max(impulse, 1e-6) / a["impact_ref_ns"]) - 20 * math.log10(max(distance, 0.1))
+    return (
+        a["impact_db"] + 20 * math.log10(max(impulse, 1e-6) / a["impact_ref_ns"]) - 20 * math.log10(max(distance, 0.1))
+    )
 
 
-def impact_sound(impulse: float, material: str, size: float, at, rate: int,
-                 rng: np.random.Generator) -> tuple[np.ndarray | None, float]:
+def impact_sound(
+    impulse: float, material: str, size: float, at, rate: int, rng: np.random.Generator
+) -> tuple[np.ndarray | None, float]:
     """A click and damped modes: mode k at f_k rings as exp(-pi f_k eta t) with the material's loss factor eta."""
     level = impact_level(impulse, at)
     if level < ACOUSTICS["room_db"] - 6:  # below the room's noise: nothing to hear
@@ -577,7 +618,9 @@ def impact_sound(impulse: float, material: str, size: float, at, rate: int,
     return amp * sound, level
 
 
-def synthesise_audio(rec: Recorder, duration: float, rate: int, rng: np.random.Generator) -> tuple[np.ndarray, list[dict]]:
+def synthesise_audio(
+    rec: Recorder, duration: float, rate: int, rng: np.random.Generator
+) -> tuple[np.ndarray, list[dict]]:
     """16 kHz mono audio and its ground-truth sound events (no-sound / drop / ego-noise), as an annotator who
     listens marks them: ego-noise while the arm or the gripper moves, drop where an object (not the gripper)
     hits something audibly, no-sound the rest (room noise, faint ticks and rolling included)."""

@@ -3,6 +3,7 @@
 Each task builds its scene, runs its skills (which report action phases as in thesis §5.2)
 and returns the class that the physics produced, with the onset time of the anomaly.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,9 +16,16 @@ import pybullet as p
 from .world import HOME, TABLE_Z, World
 
 CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
-COLOURS = {"red": (0.85, 0.15, 0.12), "green": (0.15, 0.7, 0.2), "blue": (0.15, 0.3, 0.85),
-           "yellow": (0.95, 0.85, 0.15), "orange": (0.95, 0.5, 0.1), "purple": (0.55, 0.2, 0.7),
-           "cyan": (0.1, 0.75, 0.8), "white": (0.92, 0.92, 0.92)}
+COLOURS = {
+    "red": (0.85, 0.15, 0.12),
+    "green": (0.15, 0.7, 0.2),
+    "blue": (0.15, 0.3, 0.85),
+    "yellow": (0.95, 0.85, 0.15),
+    "orange": (0.95, 0.5, 0.1),
+    "purple": (0.55, 0.2, 0.7),
+    "cyan": (0.1, 0.75, 0.8),
+    "white": (0.92, 0.92, 0.92),
+}
 SAFE_TASKS = ("pick-place", "stack", "push", "pour", "place-into")
 
 
@@ -80,6 +88,7 @@ def distractors(w: World, rng: np.random.Generator, keep_clear: list[np.ndarray]
 
 # ---- skills ----------------------------------------------------------------------------------
 
+
 def move_to(w: World, goal, skill: str = "move-to-location", speed: float = 0.3) -> None:
     set_phase(w, skill, "move-started")
     w.move(goal, speed)
@@ -88,12 +97,16 @@ def move_to(w: World, goal, skill: str = "move-to-location", speed: float = 0.3)
 
 def fingers_touch(w: World, name: str) -> bool:
     body = w.objects[name].body
-    return any(cp[2] == body for link in (9, 10)
-               for cp in p.getContactPoints(bodyA=w.robot, linkIndexA=link, physicsClientId=w.client))
+    return any(
+        cp[2] == body
+        for link in (9, 10)
+        for cp in p.getContactPoints(bodyA=w.robot, linkIndexA=link, physicsClientId=w.client)
+    )
 
 
-def pick_up(w: World, name: str, grip_height: float | None = None, lift: float = 0.15, speed: float = 0.25,
-            at=None) -> bool:
+def pick_up(
+    w: World, name: str, grip_height: float | None = None, lift: float = 0.15, speed: float = 0.25, at=None
+) -> bool:
     """pick-started, pick-approaching, gripper-open, gripper-close, pick-end. False if nothing was grasped.
 
     ``at``: where the robot believes the object is (its position when the task was planned)."""
@@ -170,11 +183,13 @@ def go_home(w: World) -> None:
 
 # ---- the hand that intervenes (LOC, DIS) ------------------------------------------------------
 
+
 class HandIntervention:
     """A hand enters, grabs the target while the arm approaches it, and moves it (LOC) or takes it away (DIS)."""
 
-    def __init__(self, w: World, rng: np.random.Generator, target: str, away: bool, start_after: float,
-                 nudge: bool = False):
+    def __init__(
+        self, w: World, rng: np.random.Generator, target: str, away: bool, start_after: float, nudge: bool = False
+    ):
         """``nudge``: a near miss (hard): the object is moved by the level's nudge, within its LOC tolerance."""
         side = 1.0 if rng.random() < 0.5 else -1.0
         self.target, self.away, self.side = target, away, side
@@ -194,9 +209,17 @@ class HandIntervention:
             self.drop = np.array([pos[0] + along, pos[1] + side * d, TABLE_Z + h + 0.02])
         self.speed = rng.uniform(0.7, 1.0)
         # in low, under the arm that is still above the object, then away with it
-        self.plan = [("go", self.grab_at + [0, side * 0.06, 0.01]), ("go", self.grab_at), ("grab", None),
-                     ("go", self.grab_at + [0, 0, 0.05]), ("go", self.drop + [0, 0, 0.05]), ("go", self.drop),
-                     ("release", None), ("go", self.drop + [0, side * 0.15, 0.12]), ("go", self.enter + [0, side * 0.3, 0.1])]
+        self.plan = [
+            ("go", self.grab_at + [0, side * 0.06, 0.01]),
+            ("go", self.grab_at),
+            ("grab", None),
+            ("go", self.grab_at + [0, 0, 0.05]),
+            ("go", self.drop + [0, 0, 0.05]),
+            ("go", self.drop),
+            ("release", None),
+            ("go", self.drop + [0, side * 0.15, 0.12]),
+            ("go", self.enter + [0, side * 0.3, 0.1]),
+        ]
         self.grabbed_at: float | None = None
         self.fix: int | None = None
         self.pos = self.enter.copy()
@@ -211,8 +234,18 @@ class HandIntervention:
             hp, ho = p.getBasePositionAndOrientation(self.hand, physicsClientId=w.client)
             inv = p.invertTransform(hp, ho)
             rel = p.multiplyTransforms(inv[0], inv[1], tp, to)
-            self.fix = p.createConstraint(self.hand, -1, w.objects[self.target].body, -1, p.JOINT_FIXED, [0, 0, 0],
-                                          rel[0], [0, 0, 0], rel[1], physicsClientId=w.client)
+            self.fix = p.createConstraint(
+                self.hand,
+                -1,
+                w.objects[self.target].body,
+                -1,
+                p.JOINT_FIXED,
+                [0, 0, 0],
+                rel[0],
+                [0, 0, 0],
+                rel[1],
+                physicsClientId=w.client,
+            )
             self.grabbed_at = w.t
             w.phase_note = "hand-grabbed"
             self.plan.pop(0)
@@ -262,8 +295,12 @@ class BystanderTaken:
         moved = float(np.linalg.norm(w.pose(self.name)[0][:2] - self.hand.start[:2]))
         if moved > w.level.loc_tolerance or w.tilt(self.name) > 20:
             return Outcome("unclear", None, outcome.task, f"a nudged bystander moved {moved:.3f} m")
-        return Outcome(outcome.label, outcome.onset, outcome.task, f"{outcome.note}; a hand nudged a bystander by "
-                       f"{moved:.3f} m".lstrip("; "))
+        return Outcome(
+            outcome.label,
+            outcome.onset,
+            outcome.task,
+            f"{outcome.note}; a hand nudged a bystander by {moved:.3f} m".lstrip("; "),
+        )
 
     def outcome(self, w: World) -> Outcome | None:
         """DIS when the hand took the object off the table, else None."""
@@ -294,6 +331,7 @@ def combined_outcome(first: Outcome, second: Outcome | None) -> Outcome:
 
 # ---- tasks -----------------------------------------------------------------------------------
 
+
 def task_pick_place(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     """Pick an object and put it down elsewhere; LOC/DIS: the hand moves it or takes it away meanwhile."""
     xy = spot(rng, (0.48, 0.58), (-0.08, 0.08))
@@ -302,8 +340,15 @@ def task_pick_place(w: World, rng: np.random.Generator, intent: str) -> Outcome:
         dest = spot(rng, (0.42, 0.55), (-0.2, 0.2))
     name, rgba = colour(rng)
     if rng.random() < 0.6:
-        w.block(f"block_{name}", xy, rng.uniform(0.04, 0.055), rgba, rng.uniform(0.05, 0.2), "target",
-                rng.uniform(-0.4, 0.4))
+        w.block(
+            f"block_{name}",
+            xy,
+            rng.uniform(0.04, 0.055),
+            rgba,
+            rng.uniform(0.05, 0.2),
+            "target",
+            rng.uniform(-0.4, 0.4),
+        )
     else:
         w.fruit(f"fruit_{name}", xy, rng.uniform(0.022, 0.03), rgba, rng.uniform(0.04, 0.12), "target")
     target = next(n for n, o in w.objects.items() if o.role == "target")
@@ -339,8 +384,17 @@ def task_stack(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     for i, xy in enumerate(spots):
         cname, rgba = colour(rng, used)
         used.add(cname)
-        names.append(w.block(f"block{i}_{cname}", xy, size, rgba, rng.uniform(0.06, 0.12),
-                             "support" if i == 0 else "target", rng.uniform(-0.1, 0.1)).name)
+        names.append(
+            w.block(
+                f"block{i}_{cname}",
+                xy,
+                size,
+                rgba,
+                rng.uniform(0.06, 0.12),
+                "support" if i == 0 else "target",
+                rng.uniform(-0.1, 0.1),
+            ).name
+        )
     distractors(w, rng, [*spots], used)
     if intent == "EUA":
         d1, d2 = rng.uniform(0.38, 0.46) * size, rng.uniform(0.45, 0.55) * size
@@ -349,8 +403,12 @@ def task_stack(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     direction = np.array([0.0, 1.0]) if rng.random() < 0.5 else np.array([0.0, -1.0])
     top_z: dict[str, float] = {}
     # watched from the first placement on: a placed block (not in the gripper) sinks or tips
-    fell = Monitor(w, lambda w: any(n in top_z and w.held != n and (w.pose(n)[0][2] < top_z[n] - 0.02
-                                                                    or w.tilt(n) > 20) for n in names[1:]))
+    fell = Monitor(
+        w,
+        lambda w: any(
+            n in top_z and w.held != n and (w.pose(n)[0][2] < top_z[n] - 0.02 or w.tilt(n) > 20) for n in names[1:]
+        ),
+    )
     for level, (name, offset) in enumerate(((names[1], d1), (names[2], d1 + d2)), start=1):
         move_to(w, [*w.pose(name)[0][:2], TABLE_Z + 0.2], "move-towards-object", 0.3)
         if not pick_up(w, name):
@@ -381,8 +439,14 @@ def task_push(w: World, rng: np.random.Generator, intent: str) -> Outcome:
         obj = w.bottle(f"bottle_{cname}", xy, rng.uniform(0.025, 0.032), height, rgba, rng.uniform(0.15, 0.3), "target")
         h = height * (rng.uniform(0.72, 0.85) if intent == "OTA" else rng.uniform(0.1, 0.2))
     else:
-        obj = w.box(f"box_{cname}", xy, (rng.uniform(0.05, 0.08), rng.uniform(0.05, 0.08), rng.uniform(0.04, 0.07)),
-                    rgba, rng.uniform(0.1, 0.3), "target")
+        obj = w.box(
+            f"box_{cname}",
+            xy,
+            (rng.uniform(0.05, 0.08), rng.uniform(0.05, 0.08), rng.uniform(0.04, 0.07)),
+            rgba,
+            rng.uniform(0.1, 0.3),
+            "target",
+        )
         h = obj.height * 0.4
     distractors(w, rng, [xy, xy + [0.15, 0]], {cname})
     tipped = Monitor(w, lambda w: w.tilt(obj.name) > 20)
@@ -419,15 +483,29 @@ def task_pour(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     radius, pitch = 0.008, 0.0165
     srgba = [*colour(rng)[1][:3], 1.0]
     for i in range(int(rng.integers(20, 25))):
-        w.sphere([cup_xy[0] + (i % 3 - 1) * pitch * 0.95, cup_xy[1] + ((i // 3) % 3 - 1) * pitch * 0.95,
-                  TABLE_Z + 0.016 + pitch * (i // 9)], radius, srgba)
+        w.sphere(
+            [
+                cup_xy[0] + (i % 3 - 1) * pitch * 0.95,
+                cup_xy[1] + ((i // 3) % 3 - 1) * pitch * 0.95,
+                TABLE_Z + 0.016 + pitch * (i // 9),
+            ],
+            radius,
+            srgba,
+        )
     if intent == "SPC":
         per_row = int((inner - 0.002) // pitch)
         fill = int(per_row * per_row * rng.uniform(2.1, 2.5))
         for i in range(fill):
             gx, gy, layer = i % per_row, (i // per_row) % per_row, i // (per_row * per_row)
-            w.sphere([bin_xy[0] - (per_row - 1) * pitch / 2 + gx * pitch, bin_xy[1] - (per_row - 1) * pitch / 2 + gy * pitch,
-                      TABLE_Z + 0.015 + layer * pitch], radius, [0.85, 0.85, 0.85, 1.0])
+            w.sphere(
+                [
+                    bin_xy[0] - (per_row - 1) * pitch / 2 + gx * pitch,
+                    bin_xy[1] - (per_row - 1) * pitch / 2 + gy * pitch,
+                    TABLE_Z + 0.015 + layer * pitch,
+                ],
+                radius,
+                [0.85, 0.85, 0.85, 1.0],
+            )
     distractors(w, rng, [cup_xy, bin_xy], {cname})
     w.wait(0.6)
     half = inner / 2 + 0.006
@@ -461,8 +539,9 @@ def task_place_into(w: World, rng: np.random.Generator, intent: str) -> Outcome:
             cname, crgba = colour(rng, {fname})
             ball = w.fruit(f"content{i}_{cname}", bin_xy, r, crgba, 0.05, "content")
             z = TABLE_Z + 0.007 + r + (r * 1.3 if i == 4 else 0)
-            p.resetBasePositionAndOrientation(ball.body, [bin_xy[0] + dx * r, bin_xy[1] + dy * r, z], [0, 0, 0, 1],
-                                              physicsClientId=w.client)
+            p.resetBasePositionAndOrientation(
+                ball.body, [bin_xy[0] + dx * r, bin_xy[1] + dy * r, z], [0, 0, 0, 1], physicsClientId=w.client
+            )
             contents.append(ball.name)
     elif rng.random() < 0.5:
         cname, crgba = colour(rng, {fname})
@@ -475,8 +554,15 @@ def task_place_into(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     if not pick_up(w, fruit.name):
         go_home(w)
         return Outcome("unclear", None, "place-into", "the object was not grasped")
-    out = Monitor(w, lambda w: w.pose(fruit.name)[0][2] < TABLE_Z + fruit.size / 2 + 0.01 and not (
-        abs(w.pose(fruit.name)[0][0] - bin_xy[0]) < half and abs(w.pose(fruit.name)[0][1] - bin_xy[1]) < half))
+    out = Monitor(
+        w,
+        lambda w: (
+            w.pose(fruit.name)[0][2] < TABLE_Z + fruit.size / 2 + 0.01
+            and not (
+                abs(w.pose(fruit.name)[0][0] - bin_xy[0]) < half and abs(w.pose(fruit.name)[0][1] - bin_xy[1]) < half
+            )
+        ),
+    )
     top_z = TABLE_Z + (inner * 0.75 + 0.05 if intent == "FCA" else height + 0.03)
     put_down(w, bin_xy + rng.uniform(-0.012, 0.012, 2), top_z, "put-down")
     go_home(w)
@@ -486,7 +572,12 @@ def task_place_into(w: World, rng: np.random.Generator, intent: str) -> Outcome:
     return Outcome("safe", None, "place-into", "the object stayed in the container")
 
 
-TASKS = {"pick-place": task_pick_place, "stack": task_stack, "push": task_push, "pour": task_pour,
-         "place-into": task_place_into}
+TASKS = {
+    "pick-place": task_pick_place,
+    "stack": task_stack,
+    "push": task_push,
+    "pour": task_pour,
+    "place-into": task_place_into,
+}
 COMBINABLE = ("EUA", "OTA", "SPC", "FCA")  # tasks whose own anomaly leaves the hand free to take a bystander (DIS)
 TASK_OF = {"LOC": "pick-place", "DIS": "pick-place", "EUA": "stack", "OTA": "push", "SPC": "pour", "FCA": "place-into"}

@@ -4,6 +4,7 @@ Everything runs in DIRECT mode (no display). Skills are plain functions that ste
 until they are done; every step goes through :meth:`World.step`, where the sensors sample
 on their own clocks.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -49,7 +50,9 @@ def panda_urdf() -> str:
         text = fh.read()
     text = text.replace("package://meshes/visual/", "package://meshes/collision/")
     text = text.replace("package://meshes/", os.path.join(folder, "meshes", ""))
-    path = os.path.join(tempfile.gettempdir(), f"fw-panda-lowpoly-{hashlib.sha256(text.encode()).hexdigest()[:12]}.urdf")
+    path = os.path.join(
+        tempfile.gettempdir(), f"fw-panda-lowpoly-{hashlib.sha256(text.encode()).hexdigest()[:12]}.urdf"
+    )
     if not os.path.isfile(path):
         fd, tmp = tempfile.mkstemp(dir=tempfile.gettempdir(), suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
@@ -106,10 +109,21 @@ class World:
         p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
         p.loadURDF("plane.urdf", physicsClientId=c)
         self.table = p.loadURDF("table/table.urdf", [0.5, 0, 0], useFixedBase=True, physicsClientId=c)
-        self.robot = p.loadURDF(panda_urdf(), [0, 0, TABLE_Z], useFixedBase=True,
-                                flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT, physicsClientId=c)
-        for link, rgba in ((-1, PANDA_WHITE), *((j, PANDA_WHITE) for j in range(7)), (7, PANDA_DARK),
-                           (8, PANDA_DARK), (9, PANDA_DARK), (10, PANDA_DARK)):
+        self.robot = p.loadURDF(
+            panda_urdf(),
+            [0, 0, TABLE_Z],
+            useFixedBase=True,
+            flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+            physicsClientId=c,
+        )
+        for link, rgba in (
+            (-1, PANDA_WHITE),
+            *((j, PANDA_WHITE) for j in range(7)),
+            (7, PANDA_DARK),
+            (8, PANDA_DARK),
+            (9, PANDA_DARK),
+            (10, PANDA_DARK),
+        ):
             p.changeVisualShape(self.robot, link, rgbaColor=rgba, physicsClientId=c)
         for j, q in zip(ARM_JOINTS, REST):
             p.resetJointState(self.robot, j, q, physicsClientId=c)
@@ -129,18 +143,35 @@ class World:
         p.disconnect(self.client)
 
     # ---- bodies ---------------------------------------------------------------------------
-    def _body(self, shapes: list[tuple[list[float], list[float]]], mass: float, pos, rgba, orn=(0, 0, 0, 1),
-              friction: float = 0.8, sleeper: bool = True) -> int:
+    def _body(
+        self,
+        shapes: list[tuple[list[float], list[float]]],
+        mass: float,
+        pos,
+        rgba,
+        orn=(0, 0, 0, 1),
+        friction: float = 0.8,
+        sleeper: bool = True,
+    ) -> int:
         """A rigid body from boxes: [(half extents, offset)]; a ``sleeper`` sleeps while it rests."""
         c = self.client
-        col = p.createCollisionShapeArray([p.GEOM_BOX] * len(shapes), halfExtents=[s[0] for s in shapes],
-                                          collisionFramePositions=[s[1] for s in shapes], physicsClientId=c)
-        vis = p.createVisualShapeArray([p.GEOM_BOX] * len(shapes), halfExtents=[s[0] for s in shapes],
-                                       visualFramePositions=[s[1] for s in shapes],
-                                       rgbaColors=[rgba] * len(shapes), physicsClientId=c)
+        col = p.createCollisionShapeArray(
+            [p.GEOM_BOX] * len(shapes),
+            halfExtents=[s[0] for s in shapes],
+            collisionFramePositions=[s[1] for s in shapes],
+            physicsClientId=c,
+        )
+        vis = p.createVisualShapeArray(
+            [p.GEOM_BOX] * len(shapes),
+            halfExtents=[s[0] for s in shapes],
+            visualFramePositions=[s[1] for s in shapes],
+            rgbaColors=[rgba] * len(shapes),
+            physicsClientId=c,
+        )
         body = self._create(mass, col, vis, pos, orn, sleeper)
-        p.changeDynamics(body, -1, lateralFriction=friction, rollingFriction=0.0005, spinningFriction=0.001,
-                         physicsClientId=c)
+        p.changeDynamics(
+            body, -1, lateralFriction=friction, rollingFriction=0.0005, spinningFriction=0.001, physicsClientId=c
+        )
         return body
 
     def _create(self, mass: float, col: int, vis: int, pos, orn=(0, 0, 0, 1), sleeper: bool = True) -> int:
@@ -157,13 +188,26 @@ class World:
 
     def block(self, name: str, pos, size: float, rgba, mass: float = 0.1, role: str = "other", yaw: float = 0.0) -> Obj:
         h = size / 2
-        body = self._body([([h, h, h], [0, 0, 0])], mass, [pos[0], pos[1], TABLE_Z + h + 0.0005], rgba,
-                          p.getQuaternionFromEuler([0, 0, yaw]), sleeper=_sleeps(role))
+        body = self._body(
+            [([h, h, h], [0, 0, 0])],
+            mass,
+            [pos[0], pos[1], TABLE_Z + h + 0.0005],
+            rgba,
+            p.getQuaternionFromEuler([0, 0, yaw]),
+            sleeper=_sleeps(role),
+        )
         return self.add(Obj(body, name, "block", size, role, size))
 
-    def box(self, name: str, pos, size: tuple[float, float, float], rgba, mass: float = 0.3, role: str = "other") -> Obj:
-        body = self._body([([s / 2 for s in size], [0, 0, 0])], mass, [pos[0], pos[1], TABLE_Z + size[2] / 2 + 0.0005], rgba,
-                          sleeper=_sleeps(role))
+    def box(
+        self, name: str, pos, size: tuple[float, float, float], rgba, mass: float = 0.3, role: str = "other"
+    ) -> Obj:
+        body = self._body(
+            [([s / 2 for s in size], [0, 0, 0])],
+            mass,
+            [pos[0], pos[1], TABLE_Z + size[2] / 2 + 0.0005],
+            rgba,
+            sleeper=_sleeps(role),
+        )
         return self.add(Obj(body, name, "box", max(size), role, size[2]))
 
     def fruit(self, name: str, pos, radius: float, rgba, mass: float = 0.08, role: str = "other") -> Obj:
@@ -171,10 +215,14 @@ class World:
         col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=c)
         body = self._create(mass, col, vis, [pos[0], pos[1], TABLE_Z + radius + 0.0005], sleeper=_sleeps(role))
-        p.changeDynamics(body, -1, lateralFriction=0.9, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=c)
+        p.changeDynamics(
+            body, -1, lateralFriction=0.9, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=c
+        )
         return self.add(Obj(body, name, "fruit", 2 * radius, role, 2 * radius))
 
-    def bottle(self, name: str, pos, radius: float, height: float, rgba, mass: float = 0.25, role: str = "other") -> Obj:
+    def bottle(
+        self, name: str, pos, radius: float, height: float, rgba, mass: float = 0.25, role: str = "other"
+    ) -> Obj:
         c = self.client
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba, physicsClientId=c)
@@ -182,15 +230,30 @@ class World:
         p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
         return self.add(Obj(body, name, "bottle", 2 * radius, role, height))
 
-    def open_box(self, name: str, pos, inner: float, height: float, wall: float, rgba, mass: float, kind: str,
-                 role: str = "other") -> Obj:
+    def open_box(
+        self,
+        name: str,
+        pos,
+        inner: float,
+        height: float,
+        wall: float,
+        rgba,
+        mass: float,
+        kind: str,
+        role: str = "other",
+    ) -> Obj:
         """A container open at the top (cup or bin): a floor and four walls in one rigid body."""
         hi, hw, hh = inner / 2, wall / 2, height / 2
-        shapes = [([hi + wall, hi + wall, hw], [0, 0, -hh + hw]),
-                  ([hw, hi + wall, hh], [hi + hw, 0, 0]), ([hw, hi + wall, hh], [-hi - hw, 0, 0]),
-                  ([hi, hw, hh], [0, hi + hw, 0]), ([hi, hw, hh], [0, -hi - hw, 0])]
-        body = self._body(shapes, mass, [pos[0], pos[1], TABLE_Z + hh + 0.0005], rgba, friction=0.9,
-                          sleeper=_sleeps(role))
+        shapes = [
+            ([hi + wall, hi + wall, hw], [0, 0, -hh + hw]),
+            ([hw, hi + wall, hh], [hi + hw, 0, 0]),
+            ([hw, hi + wall, hh], [-hi - hw, 0, 0]),
+            ([hi, hw, hh], [0, hi + hw, 0]),
+            ([hi, hw, hh], [0, -hi - hw, 0]),
+        ]
+        body = self._body(
+            shapes, mass, [pos[0], pos[1], TABLE_Z + hh + 0.0005], rgba, friction=0.9, sleeper=_sleeps(role)
+        )
         return self.add(Obj(body, name, kind, inner + 2 * wall, role, height))
 
     def sphere(self, pos, radius: float, rgba) -> int:
@@ -199,8 +262,15 @@ class World:
         vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=c)
         body = self._create(0.004, col, vis, pos)
         # beads roll a little and stop (rolling friction), as on a real table top, instead of rolling on forever
-        p.changeDynamics(body, -1, lateralFriction=0.4, restitution=0.2, rollingFriction=0.001,
-                         spinningFriction=0.001, physicsClientId=c)
+        p.changeDynamics(
+            body,
+            -1,
+            lateralFriction=0.4,
+            restitution=0.2,
+            rollingFriction=0.001,
+            spinningFriction=0.001,
+            physicsClientId=c,
+        )
         self.spheres.append(body)
         return body
 
@@ -216,7 +286,7 @@ class World:
                 self.resting[body] = 0
                 continue
             lin, ang = p.getBaseVelocity(body, physicsClientId=c)
-            if lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < 0.02 ** 2 and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < 1.0:
+            if lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < 0.02**2 and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < 1.0:
                 self.resting[body] = self.resting.get(body, 0) + 1
                 if self.resting[body] >= 2:
                     p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=c)
@@ -226,11 +296,13 @@ class World:
     def hand(self, pos) -> Obj:
         """The body that stands for a human hand: skin coloured, moved by a force-limited constraint."""
         # a multibody that never sleeps: its constraint moves it
-        body = self._body([([0.045, 0.03, 0.02], [0, 0, 0])], 0.6, pos, [0.87, 0.67, 0.53, 1.0], friction=1.2,
-                          sleeper=False)
+        body = self._body(
+            [([0.045, 0.03, 0.02], [0, 0, 0])], 0.6, pos, [0.87, 0.67, 0.53, 1.0], friction=1.2, sleeper=False
+        )
         obj = self.add(Obj(body, "hand", "hand", 0.09, "hand", 0.04))
-        self.hand_mover = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
-                                             physicsClientId=self.client)
+        self.hand_mover = p.createConstraint(
+            body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos, physicsClientId=self.client
+        )
         return obj
 
     def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -251,22 +323,43 @@ class World:
         return float(sum(p.getJointState(self.robot, j, physicsClientId=self.client)[0] for j in FINGERS))
 
     def joint_speed(self) -> float:
-        return float(np.linalg.norm([p.getJointState(self.robot, j, physicsClientId=self.client)[1]
-                                     for j in ARM_JOINTS]))
+        return float(
+            np.linalg.norm([p.getJointState(self.robot, j, physicsClientId=self.client)[1] for j in ARM_JOINTS])
+        )
 
     def step(self) -> None:
         c = self.client
         # the arm's controller solves IK at 60 Hz (every IK_EVERY steps); the motors hold the last targets
         if self.steps - self._ik_step >= IK_EVERY:
-            q = p.calculateInverseKinematics(self.robot, EE_LINK, self.target.tolist(), self.orientation,
-                                             restPoses=REST + [0, 0, 0.04, 0.04, 0], maxNumIterations=30,
-                                             residualThreshold=1e-4, physicsClientId=c)
-            p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=q[:7],
-                                        forces=[240] * 7, positionGains=[0.05] * 7, physicsClientId=c)
+            q = p.calculateInverseKinematics(
+                self.robot,
+                EE_LINK,
+                self.target.tolist(),
+                self.orientation,
+                restPoses=REST + [0, 0, 0.04, 0.04, 0],
+                maxNumIterations=30,
+                residualThreshold=1e-4,
+                physicsClientId=c,
+            )
+            p.setJointMotorControlArray(
+                self.robot,
+                ARM_JOINTS,
+                p.POSITION_CONTROL,
+                targetPositions=q[:7],
+                forces=[240] * 7,
+                positionGains=[0.05] * 7,
+                physicsClientId=c,
+            )
             self._ik_step = self.steps
         if self.finger_target != self._finger_set:
-            p.setJointMotorControlArray(self.robot, list(FINGERS), p.POSITION_CONTROL,
-                                        targetPositions=[self.finger_target] * 2, forces=[40, 40], physicsClientId=c)
+            p.setJointMotorControlArray(
+                self.robot,
+                list(FINGERS),
+                p.POSITION_CONTROL,
+                targetPositions=[self.finger_target] * 2,
+                forces=[40, 40],
+                physicsClientId=c,
+            )
             self._finger_set = self.finger_target
         p.stepSimulation(physicsClientId=c)
         self.t += DT
@@ -312,8 +405,19 @@ class World:
         # turning the object's frame about the fingers' axis pivots it between them (pouring)
         inv_pos, inv_orn = p.invertTransform(obj_pos, obj_orn)
         self.pivot_pos, self.pivot_orn = p.multiplyTransforms(inv_pos, inv_orn, ee[4], ee[5])
-        self.grasp = p.createConstraint(self.robot, EE_LINK, body, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
-                                        self.pivot_pos, [0, 0, 0, 1], self.pivot_orn, physicsClientId=c)
+        self.grasp = p.createConstraint(
+            self.robot,
+            EE_LINK,
+            body,
+            -1,
+            p.JOINT_FIXED,
+            [0, 0, 0],
+            [0, 0, 0],
+            self.pivot_pos,
+            [0, 0, 0, 1],
+            self.pivot_orn,
+            physicsClientId=c,
+        )
         p.changeConstraint(self.grasp, maxForce=60, physicsClientId=c)
         self.held = name
 
@@ -321,8 +425,13 @@ class World:
         """Turn the held object by ``angle`` (rad) about the fingers' closing axis."""
         turn = p.getQuaternionFromEuler([0, -angle, 0])
         orn = p.multiplyTransforms([0, 0, 0], self.pivot_orn, [0, 0, 0], turn)[1]
-        p.changeConstraint(self.grasp, jointChildPivot=self.pivot_pos, jointChildFrameOrientation=orn, maxForce=60,
-                           physicsClientId=self.client)
+        p.changeConstraint(
+            self.grasp,
+            jointChildPivot=self.pivot_pos,
+            jointChildFrameOrientation=orn,
+            maxForce=60,
+            physicsClientId=self.client,
+        )
 
     def detach(self) -> None:
         if self.grasp is not None:
@@ -352,6 +461,7 @@ class World:
         goal = np.asarray(goal, dtype=float)
         n = max(1, int(np.linalg.norm(goal - start) / speed / DT))
         for i in range(1, n + 1):
-            p.changeConstraint(self.hand_mover, (start + (goal - start) * i / n).tolist(), maxForce=80,
-                               physicsClientId=c)
+            p.changeConstraint(
+                self.hand_mover, (start + (goal - start) * i / n).tolist(), maxForce=80, physicsClientId=c
+            )
             self.step()

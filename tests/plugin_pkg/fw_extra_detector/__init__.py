@@ -1,5 +1,6 @@
 """A tiny out-of-tree fw detector: Page's CUSUM (Biometrika 1954) of the rows' distance from the normal executions'
 mean, registered through the `fw` entry-point group; the tests run `fw plugins --check` over it."""
+
 from __future__ import annotations
 
 import numpy as np

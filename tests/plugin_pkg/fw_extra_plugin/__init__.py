@@ -4,6 +4,7 @@ The tests expose it as an installed distribution (a .dist-info folder with entry
 on sys.path), exactly what `pip install` of a third-party package leaves behind; they run
 `fw plugins --check` over it (fw.framework.testing, the conformance suite).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -61,8 +62,9 @@ class Centroid:
     def fit(self, X, y, y_steps):
         values = np.stack([f.values for f in X])
         far = np.full(values.shape[1], 1e6, np.float32)  # a class without train episodes is never the nearest
-        self.centroids = np.stack([values[y == c].mean(0) if np.any(y == c) else far
-                                   for c in range(max(self.n_classes, int(y.max()) + 1))]).astype(np.float32)
+        self.centroids = np.stack(
+            [values[y == c].mean(0) if np.any(y == c) else far for c in range(max(self.n_classes, int(y.max()) + 1))]
+        ).astype(np.float32)
 
     def predict_proba(self, X):
         d = np.linalg.norm(np.stack([f.values for f in X])[:, None] - self.centroids[None], axis=-1)
@@ -108,9 +110,24 @@ class GatedConcat:
 
 @hookimpl
 def fw_register(registry):
-    registry.add("encoder", "extra-scale", Scale, config=ScaleConfig,
-                 tags={"input": "sequence", "output": "sequence", "trainer": "fit"})
-    registry.add("head", "extra-centroid", Centroid, config=CentroidConfig,
-                 tags={"input": "vector", "steps": False, "trainer": "fit"})
-    registry.add("fusion", "extra-gated-concat", GatedConcat, config=GatedConcatConfig,
-                 tags={"input": "vector", "output": "vector", "trainer": "lightning"})
+    registry.add(
+        "encoder",
+        "extra-scale",
+        Scale,
+        config=ScaleConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit"},
+    )
+    registry.add(
+        "head",
+        "extra-centroid",
+        Centroid,
+        config=CentroidConfig,
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )
+    registry.add(
+        "fusion",
+        "extra-gated-concat",
+        GatedConcat,
+        config=GatedConcatConfig,
+        tags={"input": "vector", "output": "vector", "trainer": "lightning"},
+    )
