@@ -9,6 +9,11 @@ repos:
         entry: .venv/bin/ruff check --force-exclude
         language: system
         types: [python]
+      - id: ruff-format
+        name: ruff format (the layout, configured in pyproject.toml)
+        entry: .venv/bin/ruff format --force-exclude --check
+        language: system
+        types: [python]
       - id: mypy
         name: mypy (framework/, configured in pyproject.toml)
         entry: .venv/bin/mypy
