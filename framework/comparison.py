@@ -15,7 +15,7 @@ from rich.console import Console
 from . import report
 from .compose import compose
 from .errors import FwError
-from .metrics import holm, paired_test
+from .metrics import holm, mcnemar, paired_test
 from .executor import Executor
 from .runner import NullTracker, RunResult, advance, config_hash, finish, is_main_process, preflight, run_steps
 from .study import Study
@@ -30,6 +30,7 @@ class ComparisonResult:
     run_id: str | None = None
     best: str = ""
     tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> paired test against the best row
+    episode_tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> the same over the test episodes
 
 
 def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
@@ -115,6 +116,9 @@ def run_variants(
         best, tests = significance(results, level)
         for label, test in tests.items():
             rows[label]["test"] = test
+        by_episode = episode_significance(results, best)
+        for label, test in by_episode.items():
+            rows[label]["episode_test"] = test
         n = len(next(iter(results.values())).per_split) if results else 0
         tables = [
             report.comparison_table(
@@ -174,6 +178,9 @@ def run_variants(
                     {"vs_best_p": test["p"], "vs_best_effect": test["effect"], "vs_best_delta": test["delta"]},
                 )
                 tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
+            for label, test in by_episode.items():
+                tracker.metrics(rows[label]["run_id"], {"vs_best_episodes_p": test["p"]})
+                tracker.tags(rows[label]["run_id"], {"fw.vs_best_episodes": test["verdict"]})
             tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
             tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
             tracker.tags(parent, {"fw.best": best, "fw.protocol": next(iter(results.values())).protocol})
@@ -219,10 +226,12 @@ def run_variants(
         console.print(f"protocol: {next(iter(results.values())).protocol}", highlight=False, soft_wrap=True)
     if tests:
         console.print(report.significance_note(n, tests), soft_wrap=True)
+    if by_episode:
+        console.print(report.episode_significance_note(best, by_episode), soft_wrap=True, highlight=False)
     console.print(
         f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)", soft_wrap=True
     )
-    return ComparisonResult(study, results, parent, best, tests)
+    return ComparisonResult(study, results, parent, best, tests, by_episode)
 
 
 def online_significance(
@@ -253,6 +262,37 @@ def online_significance(
     for label, t in tests.items():
         t["verdict"] = "differs" if keep[label] else "n.s."
     return best, tests
+
+
+def episode_significance(results: dict[str, RunResult], best: str) -> dict[str, dict[str, Any]]:
+    """Where the splits test every episode once (k folds of one seed), the paired test over the test episodes of each
+    row against the best row (:func:`metrics.mcnemar`, Holm-corrected): n episodes say more than n / folds splits.
+    Empty where an episode is tested more than once (repeated holdout: its pairs are not independent) or the rows
+    were not tested on the same episodes."""
+    if best not in results or len(results) < 2:
+        return {}
+
+    def right(r: RunResult) -> dict[str, bool] | None:
+        rows = [p for p in r.predictions if "episode" in p]
+        marks = {str(p["episode"]): p["true"] == p["predicted"] for p in rows}
+        return marks if rows and len(marks) == len(rows) else None
+
+    ref = right(results[best])
+    if ref is None:
+        return {}
+    tests = {}
+    for label, r in results.items():
+        if label == best:
+            continue
+        mine = right(r)
+        if mine is None or set(mine) != set(ref):
+            return {}
+        order = sorted(ref)
+        tests[label] = mcnemar([mine[e] for e in order], [ref[e] for e in order])
+    keep = holm({k: t["p"] for k, t in tests.items()})
+    for label, t in tests.items():
+        t["verdict"] = "differs" if keep[label] else "n.s."
+    return tests
 
 
 def significance(results: dict[str, RunResult], level: str = "case") -> tuple[str, dict[str, dict[str, Any]]]:

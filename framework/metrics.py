@@ -165,6 +165,23 @@ def paired_test(a: list[float], b: list[float]) -> dict[str, Any]:
     return {**out, "p": p, "effect": float((plus - minus) / (plus + minus))}
 
 
+EPISODE_TEST = "exact McNemar"
+
+
+def mcnemar(a_right: list[bool], b_right: list[bool]) -> dict[str, Any]:
+    """Whether two classifiers tested on the same episodes differ in how often they are right: the exact (binomial)
+    two-sided McNemar test on the discordant episodes, ``a_only`` (``a`` right where ``b`` is wrong) against
+    ``b_only``; the concordant ones carry no information. Pairs must be independent: each episode once."""
+    a, b = np.asarray(a_right, bool), np.asarray(b_right, bool)
+    a_only, b_only = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    out: dict[str, Any] = {"test": EPISODE_TEST, "n": int(len(a)), "a_only": a_only, "b_only": b_only}
+    if a_only + b_only == 0:
+        return {**out, "p": 1.0}
+    from scipy.stats import binomtest
+
+    return {**out, "p": float(binomtest(min(a_only, b_only), a_only + b_only, 0.5).pvalue)}
+
+
 def holm(pvalues: dict[str, float], alpha: float = 0.05) -> dict[str, bool]:
     """Holm-Bonferroni: which of several p-values stay significant at ``alpha`` together."""
     out, order = {}, sorted(pvalues, key=pvalues.get)

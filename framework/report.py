@@ -193,6 +193,21 @@ def significance_note(n: int, tests: dict[str, dict[str, Any]]) -> str:
     )
 
 
+def episode_significance_note(best: str, tests: dict[str, dict[str, Any]]) -> str:
+    """The per-episode paired tests of :func:`comparison.episode_significance`, in one paragraph."""
+    n = next(iter(tests.values()))["n"]
+    return (
+        f"vs best, per episode: paired {next(iter(tests.values()))['test']} test (two-sided) over the {n} test episodes "
+        f"(each tested once), against '{best}': "
+        + "; ".join(
+            f"'{label}' right where the best is wrong on {t['a_only']}, wrong where it is right on {t['b_only']} "
+            f"(p = {t['p']:.3g}, {t['verdict']})"
+            for label, t in tests.items()
+        )
+        + (" (Holm's correction over the rows)" if len(tests) > 1 else "")
+    )
+
+
 def comparison_frame(rows: dict[str, dict[str, Any]], level: str = "case") -> Any:
     """The comparison table as a pandas DataFrame (scores in %, the paired test against the best row)."""
     import pandas as pd
@@ -220,6 +235,7 @@ def comparison_frame(rows: dict[str, dict[str, Any]], level: str = "case") -> An
                 "delta_f1": 100 * test["delta"] if test else 0.0,
                 "p": test["p"] if test else None,
                 "effect_r": test["effect"] if test else None,
+                "p_episodes": row["episode_test"]["p"] if "episode_test" in row else None,
                 "run_id": row.get("run_id", ""),
             }
         )

@@ -15,7 +15,7 @@ from mlflow.tracking import MlflowClient
 from conftest import ROOT, fw_subprocess
 from fw.framework.ablation import ablation_study
 from fw.framework.compose import compose
-from fw.framework.metrics import holm, paired_test
+from fw.framework.metrics import holm, mcnemar, paired_test
 from fw.framework.comparison import run_variants
 from fw.framework.studyfile import load_study, variant_studies
 
@@ -35,6 +35,32 @@ def test_the_paired_test_names_itself_and_gives_p_and_effect_size():
     assert mixed["p"] > 0.5 and -1 < mixed["effect"] < 1
     assert holm({"a": 0.01, "b": 0.04, "c": 0.03}) == {"a": True, "b": False, "c": False}
     assert holm({"a": 0.01, "b": 0.02}) == {"a": True, "b": True}
+
+
+def test_the_per_episode_test_counts_the_discordant_episodes_only():
+    a = [True] * 10 + [True] * 8 + [False] * 2  # right on the 10 both get, and on 8 of the 10 where they differ
+    b = [True] * 10 + [False] * 8 + [True] * 2
+    t = mcnemar(a, b)
+    assert (t["test"], t["n"], t["a_only"], t["b_only"]) == ("exact McNemar", 20, 8, 2)
+    assert t["p"] == pytest.approx(0.109375)  # 2 * P(X <= 2), X ~ Binomial(10, 1/2)
+    assert mcnemar([True, False], [True, False])["p"] == 1.0  # no discordant episode: nothing to tell
+    assert mcnemar([True] * 9, [False] * 9)["p"] == pytest.approx(2 / 2**9)
+
+
+def test_k_folds_of_one_seed_add_the_paired_test_over_the_test_episodes(tmp_path):
+    over = ["protocol.split=kfold", "protocol.folds=3", "protocol.seeds=1", *SMALL[1:]]
+    result = run_variants(load_study(METHODS, over), rows=["logistic", "HMM"])
+    assert set(result.episode_tests) == set(result.rows) - {result.best}
+    t = next(iter(result.episode_tests.values()))
+    assert t["n"] == 88 and t["a_only"] + t["b_only"] <= 88 and 0 < t["p"] <= 1  # every UCI LP1 episode once
+    best = {p["episode"]: p["true"] == p["predicted"] for p in result.rows[result.best].predictions}
+    other = {
+        p["episode"]: p["true"] == p["predicted"] for p in result.rows[next(iter(result.episode_tests))].predictions
+    }
+    assert t["a_only"] == sum(other[e] and not best[e] for e in best)
+    c = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    row = c.get_run(result.rows[next(iter(result.episode_tests))].run_id)
+    assert row.data.tags["fw.vs_best_episodes"] in ("differs", "n.s.") and "vs_best_episodes_p" in row.data.metrics
 
 
 def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(tmp_path):
@@ -62,6 +88,7 @@ def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(
     assert set(frame["setting"]) == set(result.rows)
     assert (frame["vs_best"] == "best").sum() == 1 and set(frame["test"]) - {""} == {"Wilcoxon signed-rank"}
     assert set(result.tests) == set(result.rows) - {result.best}
+    assert result.episode_tests == {}  # 2 holdout seeds test some episodes twice: no per-episode test
     # every run has its predictions: every test episode of every split, with every class probability
     lstm = result.rows["LSTM (2 x 128)"]
     preds = pd.DataFrame(lstm.predictions)
