@@ -197,3 +197,33 @@ def test_what_late_stack_cannot_fuse_is_refused_in_one_line(tmp_path):
 
     with pytest.raises(FwError, match="combine before fit"):
         LateStack(LateStackConfig()).combine({"wide": Features.vector(np.zeros(3))})
+
+
+def test_a_stream_wider_than_its_episodes_is_fitted_in_their_span_to_the_same_model():
+    """More numbers than episodes: the classifier is fitted on the rows' coordinates in their span (fast) and gives
+    the model the full fit gives (the L2 optimum lies in that span), to the solver's tolerance."""
+    import warnings
+
+    from sklearn.linear_model import LogisticRegression
+
+    from fw.plugins.classifiers.classical import linear_arrays
+    from fw.plugins.fusion.stack import LateStack, LateStackConfig
+
+    rng = np.random.default_rng(0)
+    y = np.arange(30) % 3
+    Z = rng.normal(size=(30, 400)) + 0.5 * y[:, None] * rng.normal(size=(1, 400))
+    Z = (Z - Z.mean(0)) / Z.std(0)
+    stack = LateStack(LateStackConfig())
+    stack.n_classes = 3
+    for C in (0.01, 1.0):
+        coef, intercept = stack._fit_one(Z, y, C)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            full = LogisticRegression(C=C, max_iter=3000, class_weight="balanced").fit(Z, y)
+        ref_coef, ref_intercept = linear_arrays(full, 3, 400)
+        assert coef.shape == (3, 400)
+        assert np.abs(coef - ref_coef).max() < 2e-2 * np.abs(ref_coef).max()  # (lbfgs stops at its tolerance)
+        probs, ref = LateStack._log_proba(Z, coef, intercept), LateStack._log_proba(Z, ref_coef, ref_intercept)
+        assert np.abs(np.exp(probs) - np.exp(ref)).max() < 1e-3
+    zeros = stack._fit_one(np.zeros((30, 400)), y, 1.0)  # a constant stream: nothing to reduce, still fitted
+    assert zeros[0].shape == (3, 400) and np.all(zeros[0] == 0)

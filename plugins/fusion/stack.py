@@ -85,10 +85,19 @@ class LateStack:
         model = LogisticRegression(
             C=C, max_iter=self.config.max_iter, class_weight="balanced" if self.config.class_weight else None
         )
+        # More numbers than episodes (a camera's 1280 channels x statistics beside a few dozen episodes): the L2
+        # penalty's optimum lies in the span of the episodes' rows (a part of w orthogonal to every row changes no
+        # score and only adds to the penalty; the intercept is not penalised), so fit on the rows' coordinates in
+        # that span (n numbers instead of D) and map the weights back: the same model, 20-100 x faster.
+        span = None
+        if Z.shape[1] > Z.shape[0]:
+            _, s, vt = np.linalg.svd(Z, full_matrices=False)
+            span = vt[s > s[0] * 1e-10] if s.size and s[0] > 0 else None  # (all zero: nothing to reduce)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # lbfgs' ConvergenceWarning: max_iter is the user's to raise
-            model.fit(Z, y)
-        return linear_arrays(model, self.n_classes, Z.shape[1])
+            model.fit(Z if span is None else Z @ span.T, y)
+        coef, intercept = linear_arrays(model, self.n_classes, Z.shape[1] if span is None else span.shape[0])
+        return (coef, intercept) if span is None else (coef @ span, intercept)
 
     @staticmethod
     def _log_proba(Z: np.ndarray, coef: np.ndarray, intercept: np.ndarray) -> np.ndarray:
