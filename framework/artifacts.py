@@ -14,9 +14,10 @@ from rich.console import Console
 from . import report
 from .episodes import EpisodeSet, storage_of
 from .errors import FwError
-from .metrics import SUMMARY_KEYS, levels
+from .metrics import SUMMARY_KEYS
 from .persist import save_pipeline
 from .pipeline import Pipeline
+from .splitresult import SplitResult
 from .study import Study
 from .tracking import Tracker
 
@@ -95,13 +96,12 @@ def split_artifacts(
     folder: Path,
     study: Study,
     name: str,
-    result: dict[str, Any],
+    result: SplitResult,
     classes: list[str],
     pipe: Pipeline | None,
-    predictions: dict[str, list[dict[str, Any]]],
     train_episode: Any = None,
 ) -> None:
-    write_split_folder(folder, study, name, result, classes, pipe, predictions, train_episode)
+    write_split_folder(folder, study, name, result, classes, pipe, train_episode)
     tracker.artifact(child, folder)
 
 
@@ -109,18 +109,17 @@ def write_split_folder(
     folder: Path,
     study: Study,
     name: str,
-    result: dict[str, Any],
+    result: SplitResult,
     classes: list[str],
     pipe: Pipeline | None,
-    predictions: dict[str, list[dict[str, Any]]],
     train_episode: Any = None,
 ) -> None:
     """A split run's artifacts in ``folder`` (where a worker makes them; the driver logs them)."""
     folder.mkdir()
-    (folder / "result.json").write_text(json.dumps(result, indent=1))
-    write_rows(folder / "predictions.csv", predictions.get("episodes", []))
-    write_rows(folder / "step_predictions.csv", predictions.get("steps", []))
-    for level, res in (levels(result) if study.tracking.plots else {}).items():
+    (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
+    write_rows(folder / "predictions.csv", result.predictions)
+    write_rows(folder / "step_predictions.csv", result.step_predictions)
+    for level, res in (result.levels if study.tracking.plots else {}).items():
         report.plot_confusion(
             res["confusion_normalized"], classes, f"{study.name} {name} ({level})", folder / f"confusion_{level}.png"
         )
@@ -136,7 +135,7 @@ def run_artifacts(
     out: Path,
     study: Study,
     data: EpisodeSet,
-    per_split: dict[str, Any],
+    per_split: dict[str, SplitResult],
     summary: dict[str, Any],
     histories: dict[str, list[dict[str, float]]],
     skipped: list[tuple[str, str]],
@@ -147,7 +146,7 @@ def run_artifacts(
         "classes": data.classes,
         "splits": list(per_split),
         "summary": summary,
-        "per_split": per_split,
+        "per_split": {name: result.to_dict() for name, result in per_split.items()},
         "skipped": skipped,
         **extras,
     }
@@ -184,7 +183,7 @@ def run_artifacts(
         for held, scores in unknown["per_held_out"].items():
             for score, res in scores.items():
                 flat[f"unknown_auroc_{score}_{re.sub(r'[^A-Za-z0-9_.-]', '_', held)}_mean"] = res["auroc"]["mean"]
-    online = {n: r["online"]["earliness"] for n, r in per_split.items() if "online" in r}
+    online = {n: r.online["earliness"] for n, r in per_split.items() if r.online is not None}
     if online and study.tracking.plots:
         from .online_eval import earliness_png
 

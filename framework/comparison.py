@@ -147,7 +147,7 @@ def run_variants(
                         lv,
                     )
             curves = {
-                label: [split["online"]["earliness"] for split in r.per_split.values() if "online" in split]
+                label: [split.online["earliness"] for split in r.per_split.values() if split.online is not None]
                 for label, r in results.items()
             }
             if results and all(curves.values()):
@@ -233,9 +233,7 @@ def online_significance(
     from .metrics import online_metrics
 
     values = {
-        label: {
-            s: online_metrics(r.per_split[s]["online"]).get(metric) for s in r.per_split if r.per_split[s].get("online")
-        }
+        label: {s: online_metrics(split.online).get(metric) for s, split in r.per_split.items() if split.online}
         for label, r in results.items()
     }
     values = {k: {s: v for s, v in per.items() if v is not None} for k, per in values.items()}
@@ -269,7 +267,8 @@ def significance(results: dict[str, RunResult], level: str = "case") -> tuple[st
             continue
         common = [s for s in r.per_split if s in ref]
         tests[label] = paired_test(
-            [r.per_split[s][level]["f1_weighted"] for s in common], [ref[s][level]["f1_weighted"] for s in common]
+            [r.per_split[s].levels[level]["f1_weighted"] for s in common],
+            [ref[s].levels[level]["f1_weighted"] for s in common],
         )
     keep = holm({k: t["p"] for k, t in tests.items()})
     for label, t in tests.items():

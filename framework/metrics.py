@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 
+from .splitresult import SplitResult
+
 
 def scores(y_true: np.ndarray, y_pred: np.ndarray, classes: list[str]) -> dict[str, Any]:
     """Weighted and per-class precision/recall/F1, accuracy and the row-normalised confusion matrix."""
@@ -50,28 +52,26 @@ SUMMARY_KEYS = ("precision_weighted", "recall_weighted", "f1_weighted", "accurac
 LEVELS = ("case", "state")
 
 
-def levels(result: dict[str, Any]) -> dict[str, Any]:
-    """The score levels of a split's result (its other keys hold timing and robustness numbers)."""
-    return {k: v for k, v in result.items() if k in LEVELS}
-
-
 def mean_std(values: list[float]) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
-def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean and std over splits of the timings (seconds) and of the scores under test-time noise."""
+def _per_key(dicts: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Mean and std over splits of every number the first split has."""
+    return {k: mean_std([d[k] for d in dicts if k in d]) for k in dicts[0]}
+
+
+def aggregate_extras(per_split: list[SplitResult]) -> dict[str, Any]:
+    """Mean and std over splits of the timings (seconds), model sizes, components' scores, online and unknown-anomaly
+    evaluations, multi-label scores and the scores under test-time noise; the spread between draws."""
     out: dict[str, Any] = {}
-    timings = [r["timing"] for r in per_split if "timing" in r]
-    if timings:
-        out["timing"] = {k: mean_std([t[k] for t in timings if k in t]) for k in timings[0]}
-    sizes = [r["parameters"] for r in per_split if "parameters" in r]
-    if sizes:
-        out["parameters"] = {k: mean_std([z[k] for z in sizes if k in z]) for k in sizes[0]}
-    components = [r["components"] for r in per_split if r.get("components")]
+    if per_split:
+        out["timing"] = _per_key([r.timing for r in per_split])
+        out["parameters"] = _per_key([r.parameters for r in per_split])
+    components = [r.components for r in per_split if r.components]
     if components:
-        out["components"] = {k: mean_std([c[k] for c in components if k in c]) for k in components[0]}
-    online = [r["online"] for r in per_split if r.get("online")]
+        out["components"] = _per_key(components)
+    online = [r.online for r in per_split if r.online]
     if online:
         flat = [online_metrics(o) for o in online]
         keys = list(dict.fromkeys(k for f in flat for k in f))
@@ -80,10 +80,10 @@ def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
     unknown = aggregate_unknown(per_split)
     if unknown:
         out["unknown"] = unknown
-    multi = [r for r in per_split if r.get("multi_label")]
+    multi = [r.multi_label for r in per_split if r.multi_label]
     if multi:
-        out["multi_label"] = aggregate_multilabel(multi, list(multi[0]["multi_label"]["per_class"]))
-    noisy = [r["noise"] for r in per_split if r.get("noise")]
+        out["multi_label"] = aggregate_multilabel(multi, list(multi[0]["per_class"]))
+    noisy = [r.noise for r in per_split if r.noise]
     if noisy:
         out["noise"] = {p: {k: mean_std([n[p][k] for n in noisy if p in n]) for k in SUMMARY_KEYS} for p in noisy[0]}
     drawn = between_draws(per_split)
@@ -92,25 +92,25 @@ def aggregate_extras(per_split: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def between_draws(per_split: list[dict[str, Any]]) -> dict[str, Any]:
+def between_draws(per_split: list[SplitResult]) -> dict[str, Any]:
     """With ``protocol.draws``: per level, every draw's mean ± std of the weighted F1 over its splits, and the spread
     between the draws (the std of the draws' means; the mean ± std over draws x splits is the summary's)."""
-    draws = list(dict.fromkeys(r["draw"] for r in per_split if "draw" in r))
+    draws = list(dict.fromkeys(r.draw for r in per_split if r.draw is not None))
     if not draws:
         return {}
     out: dict[str, Any] = {}
-    for level in levels(per_split[0]):
-        per_draw = {str(d): mean_std([r[level]["f1_weighted"] for r in per_split if r.get("draw") == d]) for d in draws}
+    for level in per_split[0].levels:
+        per_draw = {str(d): mean_std([r.levels[level]["f1_weighted"] for r in per_split if r.draw == d]) for d in draws}
         means = [v["mean"] for v in per_draw.values()]
         out[level] = {"per_draw": per_draw, "between_draws": mean_std(means)}
     return out
 
 
-def aggregate(per_split: list[dict[str, dict[str, Any]]], classes: list[str]) -> dict[str, Any]:
+def aggregate(per_split: list[SplitResult], classes: list[str]) -> dict[str, Any]:
     """Mean and std over splits of every headline and per-class score; the mean normalised confusion matrix."""
     out: dict[str, Any] = {}
-    for level in levels(per_split[0]):
-        runs = [r[level] for r in per_split]
+    for level in per_split[0].levels:
+        runs = [r.levels[level] for r in per_split]
         summary = {
             k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
             for k in SUMMARY_KEYS
@@ -275,10 +275,10 @@ def unknown_metrics(
     return out
 
 
-def aggregate_unknown(per_split: list[dict[str, Any]]) -> dict[str, Any]:
+def aggregate_unknown(per_split: list[SplitResult]) -> dict[str, Any]:
     """Mean and std over splits of every unknown-anomaly metric, overall and per held-out class set (the
     leave-one-class-out table: one row per held-out class)."""
-    rows = [r["unknown"] for r in per_split if r.get("unknown")]
+    rows = [r.unknown for r in per_split if r.unknown]
     if not rows:
         return {}
 
@@ -326,10 +326,8 @@ def multilabel_scores(y_true: np.ndarray, y_pred: np.ndarray, classes: list[str]
     }
 
 
-def aggregate_multilabel(per_split: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
-    runs = [r["multi_label"] for r in per_split if r.get("multi_label")]
-    if not runs:
-        return {}
+def aggregate_multilabel(runs: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
+    """Mean and std over splits of the multi-label scores (each split's :func:`multilabel_scores`)."""
     out: dict[str, Any] = {k: mean_std([r[k] for r in runs]) for k in ("subset_accuracy", "hamming_loss", "f1_macro")}
     out["per_class"] = {
         c: {m: mean_std([r["per_class"][c][m] for r in runs]) for m in ("precision", "recall", "f1")} for c in classes

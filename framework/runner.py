@@ -39,12 +39,13 @@ from .draws import draws_of, open_draws
 from .episodes import DataPreview, EpisodeSet
 from .errors import DataError, FwError, StudyError
 from .executor import Executor, Failure, settle
-from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate, levels
+from .metrics import SUMMARY_KEYS, aggregate, aggregate_extras, evaluate
 from .robustness import pixel_dropout
 from .pipeline import Pipeline
 from .protocol import Split, described, splits
 from .preflight import check_data, preflight
 from .provenance import environment
+from .splitresult import SplitResult
 from .study import Study
 from .studyfile import flatten, study_from_dict
 from .tracking import Tracker, resolve_uri
@@ -57,7 +58,7 @@ EpochHook = Callable[[int, int, dict[str, float]], None]
 class RunResult:
     study: Study
     classes: list[str]
-    per_split: dict[str, dict[str, Any]]
+    per_split: dict[str, SplitResult]
     summary: dict[str, Any]
     run_id: str | None = None
     artifact_uri: str | None = None
@@ -135,7 +136,7 @@ def _widen(predictions: list[Any], known: list[str], classes: list[str]) -> list
 
 def run_split(
     plan: Plan, data: EpisodeSet, split: Split, epoch_callbacks=(), lines=None
-) -> tuple[Pipeline, dict[str, Any]]:
+) -> tuple[Pipeline, SplitResult]:
     """Train on the split's train episodes, test on its test episodes. With classes held out (``split.unknown``) the
     model knows the other classes only: identification is scored on the known test episodes, and the
     unknown-anomaly scores on all of them (known versus unknown)."""
@@ -147,12 +148,11 @@ def run_split(
     pipe = Pipeline(plan, known, data.safe_class, seed=split.seed, fingerprint=data.fingerprint)
     pipe.fit(train, epoch_callbacks, lines)
     predictions = _widen(pipe.predict(test), known, data.classes)
-    result: dict[str, Any] = evaluate(predictions, data.classes)
-    if split.draw is not None:
-        result["draw"] = split.draw
-    for level in levels(result).values():  # a held-out class is never identified: no score of it
+    scored = evaluate(predictions, data.classes)
+    for level in scored.values():  # a held-out class is never identified: no score of it
         for c in split.unknown:
             level["per_class"].pop(c, None)
+    result = SplitResult(scored["case"], scored.get("state"), split.draw)
     if pipe.detector is not None:
         unknown_predictions = _widen(pipe.predict(unknown_test), known, data.classes)
         for ep, p in zip(unknown_test, unknown_predictions):
@@ -163,47 +163,47 @@ def run_split(
         if split.unknown:
             from .metrics import unknown_metrics
 
-            result["unknown"] = {
+            result.unknown = {
                 "held_out": "+".join(split.unknown),
                 "chosen": pipe.detector.chosen,
                 "scores": unknown_metrics(scores, is_unknown, pipe.detector.thresholds),
             }
         predictions = both
-    result["timing"] = dict(pipe.timing)
-    result["parameters"] = pipe.parameters()
+    result.timing = dict(pipe.timing)
+    result.parameters = pipe.parameters()
     if pipe.detection is not None:  # the detector's threshold and how it was calibrated (saved with the model too)
-        result["detection"] = {**pipe.detection.summary(), "maxima": pipe.detection.calibration.get("maxima")}
-    components = pipe.component_scores(test)
-    if components:
-        result["components"] = components
-    noise = {}
+        result.detection = {**pipe.detection.summary(), "maxima": pipe.detection.calibration.get("maxima")}
+    result.components = pipe.component_scores(test) or None
+    noise: dict[str, dict[str, float]] = {}
     for p in plan.study.robustness.pixel_dropout:
         if p == 0:
-            scores = result["case"]
+            under_noise = result.case
         else:
             noisy = [pixel_dropout(ep, p, split.seed) for ep in test]
-            scores = evaluate(_widen(pipe.predict(noisy), known, data.classes), data.classes)["case"]
-        noise[f"{p:g}"] = {k: scores[k] for k in SUMMARY_KEYS}
-    if noise:
-        result["noise"] = noise
+            under_noise = evaluate(_widen(pipe.predict(noisy), known, data.classes), data.classes)["case"]
+        noise[f"{p:g}"] = {k: under_noise[k] for k in SUMMARY_KEYS}
+    result.noise = noise or None
     if plan.study.multi_label is not None:  # sets of classes: every test episode, and those with one / two labels
         from .metrics import multilabel_scores
 
         truth, decided = pipe.label_sets(test), np.stack([p.labels for p in predictions[: len(test)]])
         several = np.array([len(e.label_set) > 1 for e in test])
-        result["multi_label"] = multilabel_scores(truth, decided, known)
+        result.multi_label = multilabel_scores(truth, decided, known)
         for part, keep in (("combined", several), ("single", ~several)):
             if keep.any():
-                result["multi_label"][part] = multilabel_scores(truth[keep], decided[keep], known)
-    result["predictions"] = prediction_rows(predictions, data.classes, split)
+                result.multi_label[part] = multilabel_scores(truth[keep], decided[keep], known)
+    result.predictions, result.step_predictions = prediction_rows(predictions, data.classes, split)
     if plan.study.evaluate.online is not None:
         from .online_eval import evaluate_online
 
-        result["online"] = evaluate_online(pipe, test, plan.study.evaluate.online)
+        result.online = evaluate_online(pipe, test, plan.study.evaluate.online)
+    result.history = pipe.history
     return pipe, result
 
 
-def prediction_rows(predictions: list[Any], classes: list[str], split: Split) -> dict[str, list[dict[str, Any]]]:
+def prediction_rows(
+    predictions: list[Any], classes: list[str], split: Split
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Every test episode (split, seed, episode, true, predicted, each class' probability) and, where the head
     labels steps, every step (with its time) the same way."""
 
@@ -240,35 +240,36 @@ def prediction_rows(predictions: list[Any], classes: list[str], split: Split) ->
                     **{f"p_{c}": float(v) for c, v in zip(classes, probs[k])},
                 }
             )
-    return {"episodes": episodes, "steps": steps}
+    return episodes, steps
 
 
-def _split_metrics(result: dict[str, Any], classes: list[str]) -> dict[str, float]:
-    out = {f"time_{k}": v for k, v in result.get("timing", {}).items()}
-    for p, res in result.get("noise", {}).items():
+def _split_metrics(result: SplitResult, classes: list[str]) -> dict[str, float]:
+    """A split's numbers as the flat metrics of its MLflow run."""
+    out = {f"time_{k}": v for k, v in result.timing.items()}
+    for p, res in (result.noise or {}).items():
         out[f"noise_{p}_f1_weighted"] = res["f1_weighted"]
-    out.update(result.get("components", {}))
-    if "detection" in result:
-        out["detector_threshold"] = float(result["detection"]["threshold"])
-        share = result["detection"].get("calibration_alarm_share")
+    out.update(result.components or {})
+    if result.detection is not None:
+        out["detector_threshold"] = float(result.detection["threshold"])
+        share = result.detection.get("calibration_alarm_share")
         if share is not None:
             out["detector_calibration_alarm_share"] = float(share)
-    if "online" in result:
+    if result.online is not None:
         from .metrics import online_metrics
 
-        out.update(online_metrics(result["online"]))
-    for level, res in levels(result).items():
+        out.update(online_metrics(result.online))
+    for level, scores in result.levels.items():
         for k in SUMMARY_KEYS:
-            out[f"{level}_{k}"] = res[k]
+            out[f"{level}_{k}"] = scores[k]
         for c in classes:
-            if c in res["per_class"]:
-                out[f"{level}_f1_{c}"] = res["per_class"][c]["f1"]
-    for k in ("subset_accuracy", "hamming_loss", "f1_macro"):
-        if "multi_label" in result:
-            out[f"multi_{k}"] = result["multi_label"][k]
-    for score, res in result.get("unknown", {}).get("scores", {}).items():
-        out.update({f"unknown_{k}_{score}": v for k, v in res.items()})
-    out["f1_weighted"] = result["case"]["f1_weighted"]  # the headline: case-level weighted F1
+            if c in scores["per_class"]:
+                out[f"{level}_f1_{c}"] = scores["per_class"][c]["f1"]
+    if result.multi_label is not None:
+        for k in ("subset_accuracy", "hamming_loss", "f1_macro"):
+            out[f"multi_{k}"] = result.multi_label[k]
+    for score, metrics in (result.unknown or {}).get("scores", {}).items():
+        out.update({f"unknown_{k}_{score}": v for k, v in metrics.items()})
+    out["f1_weighted"] = result.case["f1_weighted"]  # the headline: case-level weighted F1
     return out
 
 
@@ -286,8 +287,8 @@ class NullTracker:
         return nullcontext("-")
 
 
-def _finished_splits(tracker: Tracker, parent: str) -> dict[str, tuple[str, dict[str, Any], list[dict[str, float]]]]:
-    """Splits of a run that already have a FINISHED child: (child id, result, per-epoch history)."""
+def _finished_splits(tracker: Tracker, parent: str) -> dict[str, SplitResult]:
+    """The results of a run's splits that already have a FINISHED child, rebuilt from what the child logged."""
     done = {}
     children = tracker.children(parent)
     with tempfile.TemporaryDirectory() as tmp:
@@ -297,18 +298,20 @@ def _finished_splits(tracker: Tracker, parent: str) -> dict[str, tuple[str, dict
                 continue
             folder = Path(tmp) / child.info.run_id
             folder.mkdir()
-            result = json.loads(tracker.download(child.info.run_id, "result.json", folder).read_text())
-            result["predictions"] = {}
-            for key, file in (("episodes", "predictions.csv"), ("steps", "step_predictions.csv")):
+            doc = json.loads(tracker.download(child.info.run_id, "result.json", folder).read_text())
+            rows = {}
+            for file in ("predictions.csv", "step_predictions.csv"):
                 try:
-                    result["predictions"][key] = read_rows(tracker.download(child.info.run_id, file, folder))
+                    rows[file] = read_rows(tracker.download(child.info.run_id, file, folder))
                 except Exception:  # a split without steps has no step_predictions.csv
-                    result["predictions"][key] = []
+                    rows[file] = []
             steps: dict[int, dict[str, float]] = {}
             for key in HISTORY_KEYS:
                 for step, value in tracker.metric_history(child.info.run_id, key):
                     steps.setdefault(step, {"epoch": step})[key] = value
-            done[name] = (child.info.run_id, result, [steps[k] for k in sorted(steps)])
+            done[name] = SplitResult.from_dict(
+                doc, rows["predictions.csv"], rows["step_predictions.csv"], [steps[k] for k in sorted(steps)]
+            )
     return done
 
 
@@ -447,11 +450,7 @@ def run_steps(
             if previous
             else "nothing to resume: no unfinished run of this study; starting a new one"
         )
-    per_split: dict[str, dict[str, Any]] = {name: result for name, (_, result, _) in done.items()}
-    histories: dict[str, list[dict[str, float]]] = {name: hist for name, (_, _, hist) in done.items()}
-    predictions: dict[str, dict[str, list[dict[str, Any]]]] = {
-        n: r.pop("predictions", {}) for n, r in per_split.items()
-    }
+    per_split: dict[str, SplitResult] = dict(done)
     console.print(
         f"[b]{study.name}[/b]: {len(data.episodes)} episodes of {len(data.classes)} classes "
         f"({data.name}), {len(all_splits)} splits ({protocol}), head {plan.head.name}, decision "
@@ -523,12 +522,10 @@ def run_steps(
                         },
                     )
                     pipe, result = run_split(plan, data, split, hooks, lines)
-                    predictions[split.name] = result.pop("predictions")
                     if explained is None:
                         explained = (pipe, [data.episodes[i] for i in split.test])
                     per_split[split.name] = result
-                    histories[split.name] = pipe.history
-                    _log_split(tracker, child, result, pipe.history, pipe.world_size, pipe.notes, data.classes)
+                    _log_split(tracker, child, result, pipe.world_size, pipe.notes, data.classes)
                     if main:
                         split_artifacts(
                             tracker,
@@ -539,7 +536,6 @@ def run_steps(
                             result,
                             data.classes,
                             pipe if study.tracking.save_models else None,
-                            predictions[split.name],
                             data.episodes[split.train[0]],
                         )
                 if plain:
@@ -576,17 +572,8 @@ def run_steps(
                                 child,
                                 {"seed": split.seed, "train_size": len(split.train), "test_size": len(split.test)},
                             )
-                            per_split[split.name], predictions[split.name] = outcome.result, outcome.predictions
-                            histories[split.name] = outcome.history
-                            _log_split(
-                                tracker,
-                                child,
-                                outcome.result,
-                                outcome.history,
-                                outcome.world_size,
-                                outcome.notes,
-                                data.classes,
-                            )
+                            per_split[split.name] = outcome.result
+                            _log_split(tracker, child, outcome.result, outcome.world_size, outcome.notes, data.classes)
                             tracker.artifact(child, outcome.unpack(out / split.name))
                         if outcome.explain:
                             log_explanations(
@@ -598,10 +585,11 @@ def run_steps(
         if not per_split:
             first = next(iter(failed.values()))
             raise FwError(f"every split of {study.name} failed; the first error: {first.error}")
+        histories = {name: result.history for name, result in per_split.items()}  # in the order the splits ended
         order = [s.name for s in all_splits if s.name in per_split]
         per_split = {name: per_split[name] for name in order}
-        episodes_rows = [r for name in order for r in predictions.get(name, {}).get("episodes", [])]
-        step_rows = [r for name in order for r in predictions.get(name, {}).get("steps", [])]
+        episodes_rows = [r for result in per_split.values() for r in result.predictions]
+        step_rows = [r for result in per_split.values() for r in result.step_predictions]
         summary = aggregate(list(per_split.values()), data.classes)
         extras = aggregate_extras(list(per_split.values()))
         if main:
@@ -644,10 +632,10 @@ def run_steps(
     )
 
 
-def _split_line(where: str, result: dict[str, Any]) -> str:
-    t = result.get("timing", {})
+def _split_line(where: str, result: SplitResult) -> str:
+    t = result.timing
     return (
-        f"{where}: test f1_weighted {result['case']['f1_weighted']:.4f} (features {t.get('features_s', 0):.1f} s, "
+        f"{where}: test f1_weighted {result.case['f1_weighted']:.4f} (features {t.get('features_s', 0):.1f} s, "
         f"train {t.get('train_s', 0):.1f} s, test {t.get('test_s', 0):.2f} s)"
     )
 
@@ -655,14 +643,13 @@ def _split_line(where: str, result: dict[str, Any]) -> str:
 def _log_split(
     tracker: Any,
     child: str,
-    result: dict[str, Any],
-    history: list[dict[str, float]],
+    result: SplitResult,
     world_size: int,
     notes: dict[str, Any],
     classes: list[str],
 ) -> None:
     tracker.params(child, {"world_size": world_size, **notes})
-    tracker.history(child, history)
+    tracker.history(child, result.history)
     tracker.metrics(child, _split_metrics(result, classes))
 
 
@@ -680,12 +667,10 @@ def _log_failure(tracker: Any, run_id: str, study: Study, split: Split, failure:
 
 @dataclass
 class SplitOutcome:
-    """What the task of one split gives back to the driver, which may be on another machine: the result, the
-    predictions and learning curve, and the split run's artifact folder (and the explanation pictures) as bytes."""
+    """What the task of one split gives back to the driver, which may be on another machine: the result (with its
+    predictions and learning curve), and the split run's artifact folder (and the explanation pictures) as bytes."""
 
-    result: dict[str, Any]
-    predictions: dict[str, list[dict[str, Any]]]
-    history: list[dict[str, float]]
+    result: SplitResult
     world_size: int
     notes: dict[str, Any]
     files: dict[str, bytes]
@@ -726,7 +711,6 @@ def run_task(
             "must read the same files (a shared folder; FW_CACHE_DIR for simulated sets and features)"
         )
     pipe, result = run_split(plan, data, split)
-    predictions = result.pop("predictions")
     with tempfile.TemporaryDirectory() as tmp:
         folder, pictures = Path(tmp) / split.name, Path(tmp) / "explain"
         write_split_folder(
@@ -736,7 +720,6 @@ def run_task(
             result,
             data.classes,
             pipe if study.tracking.save_models else None,
-            predictions,
             data.episodes[split.train[0]],
         )
         if explain:
@@ -746,8 +729,6 @@ def run_task(
                 pass
         return SplitOutcome(
             result,
-            predictions,
-            pipe.history,
             pipe.world_size,
             dict(pipe.notes),
             _pack(folder),

@@ -95,4 +95,4 @@ def tiny_dataset(tmp_path) -> Path:
 
 def scores_only(per_split: dict) -> dict:
     """A run's per-split results without the wall-clock timings (which differ from run to run)."""
-    return {name: {k: v for k, v in result.items() if k != "timing"} for name, result in per_split.items()}
+    return {name: {k: v for k, v in r.to_dict().items() if k != "timing"} for name, r in per_split.items()}

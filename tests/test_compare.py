@@ -67,9 +67,7 @@ def test_a_comparison_is_one_experiment_with_rows_and_splits_nested_and_a_table(
     preds = pd.DataFrame(lstm.predictions)
     assert list(preds.columns[:5]) == ["split", "seed", "episode", "true", "predicted"]
     assert {f"p_{c}" for c in lstm.classes} <= set(preds.columns)
-    assert len(preds) == sum(
-        r["case"]["per_class"][c]["support"] for r in lstm.per_split.values() for c in lstm.classes
-    )
+    assert len(preds) == sum(r.case["per_class"][c]["support"] for r in lstm.per_split.values() for c in lstm.classes)
     assert preds[[f"p_{c}" for c in lstm.classes]].sum(axis=1).round(5).eq(1).all()
     # a head that labels steps gives one row per step too
     hmm = result.rows["HMM (per-class, Viterbi + vote)"]

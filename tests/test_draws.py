@@ -12,6 +12,7 @@ from mlflow.tracking import MlflowClient
 from conftest import write_dataset
 from fw.framework.metrics import between_draws
 from fw.framework.protocol import splits
+from fw.framework.splitresult import SplitResult
 from fw.framework.study import ProtocolSpec
 
 DRAWS_STUDY = {
@@ -57,11 +58,11 @@ def test_each_draw_is_split_on_its_own():
 
 
 def test_between_draws_is_the_spread_of_the_draws_means():
-    per_split = [{"case": {"f1_weighted": f}, "draw": d} for f, d in ((0.8, 1), (0.6, 1), (0.4, 2), (0.2, 2))]
+    per_split = [SplitResult({"f1_weighted": f}, draw=d) for f, d in ((0.8, 1), (0.6, 1), (0.4, 2), (0.2, 2))]
     out = between_draws(per_split)["case"]
     assert out["per_draw"]["1"]["mean"] == pytest.approx(0.7) and out["per_draw"]["2"]["mean"] == pytest.approx(0.3)
     assert out["between_draws"]["std"] == pytest.approx(0.2)
-    assert between_draws([{"case": {"f1_weighted": 0.5}}]) == {}
+    assert between_draws([SplitResult({"f1_weighted": 0.5})]) == {}
 
 
 @pytest.mark.parametrize(

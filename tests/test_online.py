@@ -354,7 +354,7 @@ def test_a_study_reports_delay_false_alarms_onset_error_and_earliness(saif_set, 
     raw["protocol"] = {"seeds": 1, "test_size": 0.25}
     result = run(study_from_dict(raw), tracking_uri=f"sqlite:///{tmp_path / 'm.db'}")
     (split,) = result.per_split.values()
-    online = split["online"]
+    online = split.online
     rows = {r["episode"]: r for r in online["episodes"]}
     dis = [r for r in rows.values() if r["true"] == "DIS"]
     assert dis and all(r["detected"] == "DIS" and r["detected_at"] >= r["onset"] for r in dis)

@@ -150,7 +150,7 @@ def test_run_reports_known_vs_unknown_and_identification_on_the_known_classes(tm
     assert table["C"]["mahalanobis"]["auroc"]["mean"] == 1.0  # far from every known class
     assert table["C"]["knn"]["auroc"]["mean"] == 1.0
     for name, r in result.per_split.items():  # a held-out class is not identified in its own splits
-        assert name.split("-out-")[1] not in r["case"]["per_class"]
+        assert name.split("-out-")[1] not in r.case["per_class"]
     rows = [r for r in result.predictions if r["split"].endswith("-out-C")]
     assert {r["true"] for r in rows} == {"safe", "A", "B", "C"} and "unknown_knn" in rows[0]
 

@@ -7,6 +7,7 @@ import numpy as np
 from fw.framework.decision import majority_vote
 from fw.framework.metrics import aggregate, scores
 from fw.framework.protocol import inner_folds, splits, validation_split
+from fw.framework.splitresult import SplitResult
 from fw.framework.study import ProtocolSpec
 
 LABELS = ["a"] * 20 + ["b"] * 10 + ["c"] * 10
@@ -85,8 +86,8 @@ def test_scores_weighted_and_per_class():
 
 
 def test_aggregate_gives_mean_and_std():
-    a = {"case": scores(np.array([0, 1]), np.array([0, 1]), ["x", "y"])}
-    b = {"case": scores(np.array([0, 1]), np.array([1, 0]), ["x", "y"])}
+    a = SplitResult(scores(np.array([0, 1]), np.array([0, 1]), ["x", "y"]))
+    b = SplitResult(scores(np.array([0, 1]), np.array([1, 0]), ["x", "y"]))
     agg = aggregate([a, b], ["x", "y"])["case"]
     assert agg["f1_weighted"] == {"mean": 0.5, "std": 0.5}
     assert agg["confusion_normalized"] == [[0.5, 0.5], [0.5, 0.5]]

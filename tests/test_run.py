@@ -80,7 +80,7 @@ def test_majority_vote_gives_state_and_case_levels():
     assert set(result.summary) == {"case", "state"}
     # UCI onsets are 0: every step carries the episode's class, 15 steps per episode
     one = next(iter(result.per_split.values()))
-    assert np.sum(one["state"]["confusion"]) == 15 * np.sum(one["case"]["confusion"])
+    assert np.sum(one.state["confusion"]) == 15 * np.sum(one.case["confusion"])
 
 
 @pytest.mark.parametrize("head", ["gru", "rnn"])

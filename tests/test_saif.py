@@ -225,8 +225,8 @@ def test_the_sound_svm_learns_only_from_the_train_split(saif_data, monkeypatch):
         enc = pipe.fit_encoders["audio"][0]
         assert set(enc.trained_on) == set(seen[0])
         # its own accuracy: cross-validated on the train events, measured on the test events
-        assert result["components"]["audio.sound-classes.sound_accuracy"] > 0.8
-        assert "audio.sound-classes.sound_cv_accuracy_train" in result["components"]
+        assert result.components["audio.sound-classes.sound_accuracy"] > 0.8
+        assert "audio.sound-classes.sound_cv_accuracy_train" in result.components
 
 
 def test_sound_classes_finds_the_drop_and_its_time(saif_data):
@@ -350,7 +350,7 @@ def test_uci_methods_study_puts_the_peer_on_the_same_splits(tmp_path):
     raw["variants"]["MiniRocket + ridge (aeon peer)"]["head"] = {"minirocket": {"kernels": 840}}
     result = run_variants(study_from_dict(raw, root / "studies" / "uci_lp1_methods.yaml"))
     supports = [
-        [{c: v["support"] for c, v in split["case"]["per_class"].items()} for split in r.per_split.values()]
+        [{c: v["support"] for c, v in split.case["per_class"].items()} for split in r.per_split.values()]
         for r in result.rows.values()
     ]
     assert supports[0] == supports[1]  # the same test episodes, class by class

@@ -31,7 +31,7 @@ def tiny_study(*overrides: str):
 
 
 def figures(result) -> dict[str, float]:
-    return {name: split["case"]["f1_weighted"] for name, split in result.per_split.items()}
+    return {name: split.case["f1_weighted"] for name, split in result.per_split.items()}
 
 
 @pytest.fixture(scope="module")

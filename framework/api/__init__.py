@@ -137,19 +137,19 @@ def _common(quiet: Any = False, tracking_uri: Any = None) -> None:
 def _result(r: Any) -> Result:
     import pandas as pd
 
-    from fw.framework.metrics import SUMMARY_KEYS, levels
+    from fw.framework.metrics import SUMMARY_KEYS
 
     metric_rows = []
     for name, res in r.per_split.items():
         seed = next((p["seed"] for p in r.predictions if p["split"] == name), None)
-        for level, scores in levels(res).items():
+        for level, scores in res.levels.items():
             metric_rows.append(
                 {
                     "split": name,
                     "seed": seed,
                     "level": level,
                     **{k: scores[k] for k in SUMMARY_KEYS},
-                    **{f"time_{k}": v for k, v in res.get("timing", {}).items()},
+                    **{f"time_{k}": v for k, v in res.timing.items()},
                 }
             )
     summary = [
