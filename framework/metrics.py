@@ -3,6 +3,7 @@ confusion matrix, mean +- std over seeds, at state (every step) and case (episod
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -56,7 +57,7 @@ def mean_std(values: list[float]) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
-def _per_key(dicts: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+def _per_key(dicts: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
     """Mean and std over splits of every number the first split has."""
     return {k: mean_std([d[k] for d in dicts if k in d]) for k in dicts[0]}
 
@@ -167,7 +168,7 @@ def paired_test(a: list[float], b: list[float]) -> dict[str, Any]:
 
 def holm(pvalues: dict[str, float], alpha: float = 0.05) -> dict[str, bool]:
     """Holm-Bonferroni: which of several p-values stay significant at ``alpha`` together."""
-    out, order = {}, sorted(pvalues, key=pvalues.get)
+    out, order = {}, sorted(pvalues, key=lambda key: pvalues[key])
     still = True
     for i, key in enumerate(order):
         still = still and pvalues[key] <= alpha / (len(order) - i)
