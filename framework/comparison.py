@@ -103,7 +103,7 @@ def run_variants(
                 console.rule(f"[b]{study.name}[/b] row {i + 1}/{len(variants)}: {label}, its splits")
             results[label] = result or finish(steps)
         level = "case"
-        rows = {
+        table_rows = {
             label: {
                 "summary": r.summary,
                 "timing": r.extras.get("timing", {}),
@@ -114,11 +114,13 @@ def run_variants(
         }
         best, tests = significance(results, level)
         for label, test in tests.items():
-            rows[label]["test"] = test
+            table_rows[label]["test"] = test
         n = len(next(iter(results.values())).per_split) if results else 0
         tables = [
             report.comparison_table(
-                rows, f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std over {n} splits (%)", lv
+                table_rows,
+                f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std over {n} splits (%)",
+                lv,
             )
             for lv in ("state", "case")
             if all(lv in r.summary for r in results.values())
@@ -128,19 +130,19 @@ def run_variants(
             tables.insert(
                 0,
                 report.per_class_comparison(
-                    rows, classes, f"{study.name}: state level (every step), mean ± std over {n} splits (%)"
+                    table_rows, classes, f"{study.name}: state level (every step), mean ± std over {n} splits (%)"
                 ),
             )
         if main:
             out = Path(tmp)
-            report.save_comparison(out, rows, level)
+            report.save_comparison(out, table_rows, level)
             report.plot_comparison(
-                rows, f"{study.name} ({level} level, mean ± std over {n} splits)", out / "comparison.png", level
+                table_rows, f"{study.name} ({level} level, mean ± std over {n} splits)", out / "comparison.png", level
             )
             for lv in ("case", "state"):
                 if results and all(lv in r.summary for r in results.values()):
                     report.plot_confusions(
-                        rows,
+                        table_rows,
                         classes,
                         f"{study.name}: mean normalised confusion ({lv} level)",
                         out / f"confusions_{lv}.png",
@@ -167,15 +169,15 @@ def run_variants(
                 if not (out / name).exists():
                     continue
                 tracker.artifact(parent, out / name)
-            tracker.table(parent, report.comparison_frame(rows, level), "comparison_table.json")
+            tracker.table(parent, report.comparison_frame(table_rows, level), "comparison_table.json")
             for label, test in tests.items():
                 tracker.metrics(
-                    rows[label]["run_id"],
+                    table_rows[label]["run_id"],
                     {"vs_best_p": test["p"], "vs_best_effect": test["effect"], "vs_best_delta": test["delta"]},
                 )
-                tracker.tags(rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
-            tracker.tags(rows[best]["run_id"], {"fw.vs_best": "best"})
-            tracker.metrics(parent, {"f1_weighted": rows[best]["summary"][level]["f1_weighted"]["mean"]})
+                tracker.tags(table_rows[label]["run_id"], {"fw.vs_best": test["verdict"]})
+            tracker.tags(table_rows[best]["run_id"], {"fw.vs_best": "best"})
+            tracker.metrics(parent, {"f1_weighted": table_rows[best]["summary"][level]["f1_weighted"]["mean"]})
             tracker.tags(parent, {"fw.best": best, "fw.protocol": next(iter(results.values())).protocol})
         artifact_uri = tracker.artifact_uri(parent)
     console.rule(f"[b]{study.name}[/b]: all rows")
@@ -232,12 +234,12 @@ def online_significance(
     other row's per-split values against it (Holm-corrected, as :func:`significance`)."""
     from .metrics import online_metrics
 
-    values = {
-        label: {s: online_metrics(split.online).get(metric) for s, split in r.per_split.items() if split.online}
-        for label, r in results.items()
-    }
-    values = {k: {s: v for s, v in per.items() if v is not None} for k, per in values.items()}
-    values = {k: v for k, v in values.items() if v}
+    values: dict[str, dict[str, float]] = {}
+    for label, r in results.items():
+        flat = {s: online_metrics(split.online) for s, split in r.per_split.items() if split.online}
+        per = {s: m[metric] for s, m in flat.items() if metric in m}
+        if per:
+            values[label] = per
     if len(values) < 2:
         return "", {}
     best = max(values, key=lambda k: float(np.mean(list(values[k].values()))))
