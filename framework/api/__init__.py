@@ -225,12 +225,14 @@ def ablate(
         from fw.framework.errors import ArgumentError
 
         raise ArgumentError(f"fw.ablate: max_rows must be a whole number >= 1, got {max_rows!r}")
-    return run(
+    result = run(
         ablation_study(_load(study, set), attention=attention, max_rows=None if rows else max_rows),
         quiet=quiet,
         tracking_uri=tracking_uri,
         rows=rows,
     )
+    assert isinstance(result, Comparison)  # an ablation study has variants: one row per subset of streams
+    return result
 
 
 def validate(study: Any, set: list[str] | None = None) -> dict[str, Any]:
