@@ -38,7 +38,8 @@ def _stats(values: list[float]) -> dict[str, float]:
 def tick_auroc(rows: list[dict[str, Any]]) -> float:
     """The detector's scores as a tick classifier: ticks at or after the true onset of an anomalous episode against
     every tick of the safe episodes and the ticks before the onset (a tick without a score ranks lowest)."""
-    pos, neg = [], []
+    pos: list[float] = []
+    neg: list[float] = []
     for r in rows:
         if r["anomalous"] and r["onset"] is None:  # which of its ticks are anomalous is not known: left out
             continue
