@@ -375,7 +375,8 @@ def _differing(runs: list[Any]) -> tuple[dict[str, list[str]], list[str]]:
     for slot in slots:
         per_run = []
         for r in runs:
-            names = {_slot(k)[1] for k in r.data.params if (_slot(k) or ("", ""))[0] == slot}
+            held = [_slot(k) for k in r.data.params]
+            names = {h[1] for h in held if h is not None and h[0] == slot}
             per_run.append("/".join(sorted(names)) or "-")
         if len(set(per_run)) > 1:
             components[slot] = per_run
