@@ -146,7 +146,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
     with _executor(args, study, console) as executor:
         if study.variants:
-            result = run_variants(
+            compared = run_variants(
                 study,
                 tracking_uri=args.tracking_uri,
                 skip_bad=args.skip_bad,
@@ -157,7 +157,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 executor=executor,
             )
             if args.quiet:
-                _print_quiet({label: r for label, r in result.rows.items()}, result.tests)
+                _print_quiet(compared.rows, compared.tests)
         else:
             result = run(
                 study,
