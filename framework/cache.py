@@ -54,13 +54,14 @@ class FeatureCache:
         try:
             with np.load(path, allow_pickle=False) as z:
                 times = z["times"] if z["has_times"] else None
-                feats = Features(z["values"], times, str(z["kind"]))
+                values, kind = z["values"], str(z["kind"])
             if (
-                feats.kind not in ("sequence", "vector")
-                or not np.issubdtype(feats.values.dtype, np.number)
-                or (times is not None and len(times) != len(feats.values))
+                kind not in ("sequence", "vector")
+                or not np.issubdtype(values.dtype, np.number)
+                or (times is not None and len(times) != len(values))
             ):
                 raise ValueError("not a feature entry")
+            feats = Features(values, times, "sequence" if kind == "sequence" else "vector")
         except FileNotFoundError:
             self.misses += 1
             return None
