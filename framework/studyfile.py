@@ -275,7 +275,9 @@ def _drop_path(node: Any, path: list[str | int]) -> None:
         return
     if seg == "*" and isinstance(node, dict):
         children = list(node.values())
-    elif isinstance(node, dict) and seg in node or isinstance(node, list) and isinstance(seg, int) and seg < len(node):
+    elif isinstance(node, dict) and seg in node:
+        children = [node[seg]]
+    elif isinstance(node, list) and isinstance(seg, int) and seg < len(node):
         children = [node[seg]]
     else:
         children = []
