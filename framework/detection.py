@@ -288,7 +288,7 @@ def _same_state(a: Any, b: Any) -> bool:
 def _onset_index(times: np.ndarray, onset: float | None) -> int | None:
     if onset is None:
         return None
-    return int(min(np.searchsorted(times, onset, side="left"), max(len(times) - 1, 0)))
+    return min(int(np.searchsorted(times, onset, side="left")), max(len(times) - 1, 0))
 
 
 def fit_detection(
