@@ -156,8 +156,9 @@ def import_episodes(
                 raise DataError(f"episode '{ep.id}' is already in {out}; give it another id")
             writer.add(ep)
             written.append(ep.id)
-            for line in ep.meta.get("import_notes", []) if notes else []:
-                notes(line)
+            if notes:
+                for line in ep.meta.get("import_notes", []):
+                    notes(line)
         if not written:
             raise DataError("nothing to import")
         writer.close()
