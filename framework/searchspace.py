@@ -55,7 +55,7 @@ def check_space(study: Study) -> int:
         raise StudyError(study.file, "search.protocol", f"the trials' protocol is not valid: {said}") from None
     checked = 0
     for path, dist in study.search.params.items():
-        values = dist.choices if dist.type == "categorical" else [dist.low, dist.high]
+        values: list[Any] = (dist.choices or []) if dist.type == "categorical" else [dist.low, dist.high]
         for value in values:
             if dist.type == "int":
                 value = int(value)
