@@ -128,7 +128,7 @@ def run_online(
                 time.sleep(wait)
         t0, c0 = time.perf_counter(), time.thread_time()
         decision = None
-        probs = None
+        probs: Any = None  # the identifier's class probabilities at this tick (with a per-tick session)
         if session is not None:
             result, decision = session.finish(t) if final else (session.tick(t), None)
             probs = current = _finite(result.probs, t, live.id)
@@ -138,8 +138,9 @@ def run_online(
         score, alarm = watch.tick(t, probs, final)  # after a detection too (--no-stop; the ticks' AUROC)
         found = None
         if alarm and detection is None:
-            if stop_at_detection and getattr(live, "halt", None) is not None:
-                halted = live.halt(t)  # the robot first: the source stops it (the sim source halts the arm)
+            halt = getattr(live, "halt", None)
+            if stop_at_detection and halt is not None:
+                halted = halt(t)  # the robot first: the source stops it (the sim source halts the arm)
             problem = None
             if session is not None:
                 at_probs = probs
