@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Callable
 
 import numpy as np
@@ -119,9 +120,7 @@ class OnlineSession:
             self._by_modality.setdefault(m, []).append(n)
         # streams whose encoders run off the tick (background_lag 0: every encoder on the tick)
         self.background = {
-            n: BackgroundEncoding(
-                lambda msgs, final, n=n: self._encode_messages(n, msgs, final), background_lag, background_wait
-            )
+            n: BackgroundEncoding(partial(self._encode_messages, n), background_lag, background_wait)
             for n, steppers in self.encoders.items()
             if background_lag > 0 and any(optional(s, "background") for s in steppers)
         }
@@ -182,6 +181,7 @@ class OnlineSession:
             new = {"fused": fused}
         if self.model is not None:
             return self.model.push(new)
+        assert self.head is not None  # a fit pipeline steps its head where a neural one steps its model
         (item,) = new.values()
         if item is None or row_count(item) == 0 and item.kind == "sequence":
             return None, None
