@@ -47,7 +47,7 @@ class FrameSequence(Sequence[np.ndarray]):
     def __len__(self) -> int:
         return len(self.paths)
 
-    def __getitem__(self, index):  # type: ignore[override]  # one method for Sequence's int and slice overloads
+    def __getitem__(self, index):  # one method for Sequence's int and slice overloads
         if isinstance(index, slice):
             return FrameSequence(self.paths[index])
         from PIL import Image
@@ -187,7 +187,7 @@ def write_episode(root: Path, episode: Episode) -> dict[str, str]:
     tmp.mkdir(parents=True)
     try:
         streams = {name: _write_stream(tmp, s) for name, s in episode.streams.items()}
-        doc = {
+        doc: dict[str, Any] = {
             "id": episode.id,
             "label": episode.label,
             "onset": episode.onset,

@@ -32,8 +32,8 @@ def shown(value: Any, limit: int = SHOWN) -> str:
     return text if len(text) <= limit else text[: limit - 12] + f"... ({len(text)} chars)"
 
 
-def cut(text: str, limit: int = SHOWN) -> str:
-    """``text`` as is when short, else its start and its length."""
+def cut(text: object, limit: int = SHOWN) -> str:
+    """``text`` (as a str) as is when short, else its start and its length."""
     text = str(text)
     return text if len(text) <= limit else text[: limit - 12] + f"... ({len(text)} chars)"
 
