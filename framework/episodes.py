@@ -129,10 +129,10 @@ class LazyStream(Stream):
             self._loaded = self._loader()
         return self._loaded
 
-    times = property(lambda self: self._get().times)  # type: ignore[assignment]  # a field of Stream, read lazily
-    data = property(lambda self: self._get().data)  # type: ignore[assignment]  # a field of Stream, read lazily
-    rate = property(lambda self: self._get().rate)  # type: ignore[assignment]  # a field of Stream, read lazily
-    columns = property(lambda self: self._get().columns)  # type: ignore[assignment]  # a field of Stream, read lazily
+    times = property(lambda self: self._get().times)  # a field of Stream, read lazily
+    data = property(lambda self: self._get().data)  # a field of Stream, read lazily
+    rate = property(lambda self: self._get().rate)  # a field of Stream, read lazily
+    columns = property(lambda self: self._get().columns)  # a field of Stream, read lazily
 
 
 @dataclass
