@@ -74,6 +74,7 @@ def held_out(spec: ProtocolSpec, labels: list[str], safe_class: str | None) -> l
     present = list(dict.fromkeys(labels))
     if not spec.unknown:
         return [()]
+    rounds: list[tuple[str, ...]]
     if spec.unknown == "leave-one-class-out":
         rounds = [(c,) for c in present if c != safe_class]
     else:
@@ -111,13 +112,14 @@ def check_protocol(
     _check_counts(y, spec)
     held_out(spec, labels, safe_class)
     use_groups = groups is not None and spec.groups == "auto"
+    n_groups = len(set(groups)) if groups is not None else 0
     first = splits(spec.model_copy(update={"seeds": 1, "unknown": []}), labels, groups)
     if use_groups and spec.split == "holdout":
         share = len(first[0].test) / len(y)
         if abs(share - spec.test_size) > SHARE_TOLERANCE:
             raise FwError(
                 f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
-                f"({len(set(groups))} recording groups) would put {share:.0%} of the episodes in the test "
+                f"({n_groups} recording groups) would put {share:.0%} of the episodes in the test "
                 f"side; set protocol.test_size to {share:.2f}, or protocol.groups: off"
             )
     if not val_fraction:
@@ -216,11 +218,12 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
     use_groups = groups is not None and spec.groups == "auto"
     g = np.asarray(groups) if use_groups else None
     if use_groups:
+        n_groups = len(set(groups)) if groups is not None else 0
         need = spec.folds if spec.split == "kfold" else max(2, round(1 / spec.test_size))
-        if len(set(groups)) < need:
+        if n_groups < need:
             raise FwError(
                 f"a group-aware {spec.split} split needs at least {need} recording groups; the data has "
-                f"{len(set(groups))}. Set protocol.groups: off, or add recordings"
+                f"{n_groups}. Set protocol.groups: off, or add recordings"
             )
         largest = int(np.unique(y, return_counts=True)[1].max())
         if largest < need:  # scikit-learn's StratifiedGroupKFold refuses when every class is smaller than its folds
