@@ -51,9 +51,20 @@ def _check_plugins(args: argparse.Namespace) -> int:
     from .registry import load_registry
     from .testing import check_all
 
+    from .registry import did_you_mean
+
+    registry = load_registry()
+    kinds = [args.kind] if args.kind else list(KINDS)
+    known = sorted({n for kind in kinds for n in registry.names(kind)})
+    unknown = [n for n in args.names or [] if n not in known]
+    if unknown:  # (a misspelt name would check nothing and say nothing of why)
+        where = f"no {args.kind} is named" if args.kind else "no installed component is named"
+        raise FwError(
+            f"fw plugins --check: {where} '{unknown[0]}'{did_you_mean(unknown[0], known)} (fw plugins lists them)"
+        )
     counts = {True: 0, False: 0, None: 0}
     components = set()
-    for check in check_all(load_registry(), [args.kind] if args.kind else None, args.names or None):
+    for check in check_all(registry, [args.kind] if args.kind else None, args.names or None):
         print(check.line(), flush=True)
         counts[check.ok] += 1
         components.add((check.kind, check.name))

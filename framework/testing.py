@@ -353,13 +353,17 @@ class _Suite:
             for a, x in zip(outs, inputs):
                 b = fresh.transform(x)
                 _expect(
-                    np.allclose(a.values, b.values, atol=1e-5), "a fresh instance given state() transforms otherwise"
+                    np.allclose(a.values, b.values, atol=1e-5, equal_nan=True),
+                    "a fresh instance given state() transforms otherwise",
                 )
 
         def seeded() -> None:
             _, a = fitted()
             _, b = fitted(again=True)
-            _expect(all(np.array_equal(x.values, y.values) for x, y in zip(a, b)), "the same seed gave other features")
+            _expect(
+                all(np.array_equal(x.values, y.values, equal_nan=True) for x, y in zip(a, b)),
+                "the same seed gave other features",
+            )
 
         yield "fit/transform give Features of the kind its tags say", shapes
         yield "state() is arrays and JSON only; a fresh instance given it transforms alike", state
@@ -370,7 +374,7 @@ class _Suite:
                 _, a = fitted()
                 _, b = fitted(on=slice(0, 2))
                 _expect(
-                    all(np.allclose(x.values, y.values) for x, y in zip(a, b)),
+                    all(np.allclose(x.values, y.values, equal_nan=True) for x, y in zip(a, b)),
                     "tagged frozen, but its features depend on the train split",
                 )
 
@@ -491,7 +495,10 @@ class _Suite:
             for f in outs:
                 problem = features_problem(f, expected)
                 _expect(problem is None, f"combine {problem}")
-            _expect(all(np.array_equal(a.values, b.values) for a, b in zip(outs, again)), "combine is not repeatable")
+            _expect(
+                all(np.array_equal(a.values, b.values, equal_nan=True) for a, b in zip(outs, again)),
+                "combine is not repeatable",
+            )
             return f"D = {outs[0].dim}"
 
         yield "combine gives Features of the kind its tags say, the same each time", combines
@@ -524,7 +531,7 @@ class _Suite:
             for i in range(4):
                 one = {n: f[i] for n, f in streams.items()}
                 _expect(
-                    np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6),
+                    np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6, equal_nan=True),
                     "a fresh instance given state() combines otherwise",
                 )
 

@@ -283,6 +283,49 @@ def test_the_suite_catches_a_module_that_reads_padded_steps_and_a_transform_with
         assert_conforms(registry, "encoder", "leaky")
 
 
+class Nanny:
+    """A fit encoder whose output holds a NaN (a log of a negative value, say)."""
+
+    def __init__(self, config):
+        self.config = config
+
+    def fit(self, inputs, episodes):
+        pass
+
+    def transform(self, item):
+        from fw.framework.contract import Features
+
+        values = np.array(item.values, dtype=np.float64, copy=True)
+        values.flat[0] = np.nan
+        return Features(values, item.times) if values.ndim == 2 else Features.vector(values)
+
+    def state(self):
+        return {}
+
+    def load_state(self, state):
+        pass
+
+
+def test_a_nan_in_an_encoders_output_fails_one_check_not_three_that_blame_other_things():
+    registry = Registry()
+    registry.add(
+        "encoder",
+        "nanny",
+        Nanny,
+        config=StrictConfig,
+        tags={"input": "sequence", "output": "sequence", "trainer": "fit"},
+    )
+    failed = [c.detail for c in check_component(registry, "encoder", "nanny") if c.ok is False]
+    assert len(failed) == 1 and "NaN or infinite value(s)" in failed[0]  # (NaN == NaN in the repeatability checks)
+
+
+def test_fw_plugins_check_of_a_misspelt_name_says_so(fw):
+    code, _, err = fw("plugins", "--check", "standardise")
+    assert code == 3 and "no installed component is named 'standardise'; did you mean 'standardize'?" in err
+    code, _, err = fw("plugins", "--check", "--kind", "head", "standardize")
+    assert code == 3 and "no head is named 'standardize'" in err
+
+
 def test_the_out_of_tree_encoder_head_and_fusion_pass_fw_plugins_check(tmp_path):
     site = install_fake_distribution(
         tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"}, TESTS / "plugin_pkg" / "fw_extra_plugin"
