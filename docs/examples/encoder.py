@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 
 from fw.framework.contract import Config, Features, hookimpl
 
 
-class CenterConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")  # strict: a misspelt option is an error
+class CenterConfig(Config):  # strict (extra="forbid"): a misspelt option is an error
     scale: float = Field(1.0, gt=0, description="multiply the centred channels by this factor")
 
 
