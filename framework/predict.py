@@ -167,7 +167,12 @@ def episodes_at(paths: list[str]) -> list[Episode]:
                 raise DataError(f"{p} has bad episodes; see `fw data check {p}`:", data.problems)
             out.extend(data.episodes)
         else:
-            raise DataError(f"{p} is neither an episode folder (episode.json) nor a data set (dataset.json)")
+            raise DataError(
+                f"{p} is neither an episode folder (episode.json) nor a data set (dataset.json): fw predict reads fw's "
+                "episode format (`fw data import` writes recordings in it); a data source's own episodes (a study's "
+                "data: block, such as the UCI files) are predicted by `fw run`, which writes every test episode's "
+                "prediction (predictions.csv)"
+            )
     return out
 
 
