@@ -211,6 +211,12 @@ class Tracker:
     @classmethod
     def existing(cls, uri: str, experiment: str) -> "Tracker":
         """A tracker over an experiment that must exist (for reading)."""
+        missing = missing_store(uri)
+        if missing is not None:  # (MLflow would create an empty store there)
+            raise FwError(
+                f"no MLflow store at {missing}: nothing has been run with it; give --tracking-uri of the store "
+                "fw run wrote (or run fw there)"
+            )
         _quiet()
         from mlflow.tracking import MlflowClient
 
@@ -466,8 +472,22 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
     return frame, notes
 
 
+def missing_store(uri: str) -> Path | None:
+    """The file of a ``sqlite:///`` store that does not exist (reading it would create an empty one), else None."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    path = Path(uri[len("sqlite:///") :])
+    return None if path.exists() or str(path) in ("", ":memory:") else path
+
+
 def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
     """The saved model of a run's best finished split (or of the split run itself), downloaded into ``tmp``."""
+    missing = missing_store(tracking_uri)
+    if missing is not None:
+        raise FwError(
+            f"'{run_id}' is neither a model folder (with pipeline.json) nor a run: there is no MLflow store at "
+            f"{missing} (give the model folder, or --tracking-uri of the store fw run wrote)"
+        )
     _quiet()
     from mlflow.tracking import MlflowClient
 

@@ -643,3 +643,11 @@ def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_gi
         picked_rows(["  "], ["a", "b"])
     with pytest.raises(FwError, match="a folder is MLflow's old file store; give sqlite:///PATH.db"):
         api.compare("x", tracking_uri="0")
+
+
+def test_reading_a_store_that_is_not_there_does_not_create_it(fw, tmp_path):
+    code, _, err = fw("compare", "quickstart")
+    assert code == 3 and f"no MLflow store at {tmp_path / 'mlflow.db'}" in err
+    code, _, err = fw("predict", "no-such-run", str(tmp_path))
+    assert code == 3 and "nor a run: there is no MLflow store at" in err
+    assert not (tmp_path / "mlflow.db").exists()  # (MLflow would have made an empty one)
