@@ -136,6 +136,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
 
+    if args.final and not args.rows:  # it only lifts the guard on --rows: alone it would be silently ignored
+        raise FwError(
+            "fw run --final allows --rows on the benchmark's test draws, and does nothing without it: pass the "
+            "rows of the final run (--final --rows TEXT ...), or leave --final out to run every row"
+        )
     study = _study(args)
     console, verbosity = _console(args), args.verbose
     if args.rows and not args.final:
@@ -854,7 +859,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
-    from .tracking import resolve_uri, ui_command
+    from .tracking import check_reachable, resolve_uri, ui_command
 
     study_uri = None
     if args.study:
@@ -865,6 +870,7 @@ def cmd_ui(args: argparse.Namespace) -> int:
     if args.optuna:
         return _optuna_dashboard(args.optuna, args.port)
     uri = resolve_uri(args.tracking_uri, study_uri)
+    check_reachable(uri)  # before the server starts: it would retry for minutes, then die
     cmd = ui_command(uri, args.port)
     # MLflow's job execution (a Huey consumer and its workers) is off: the UI alone starts in seconds, in < 1 GB
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}

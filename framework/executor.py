@@ -366,7 +366,12 @@ def make_executor(
         if slots == 1:
             return None
         return LocalPool(slots, per_task, preload)
-    kind, _, address = executor.partition(":")
+    kind, colon, address = executor.partition(":")
+    if kind == "ray" and colon and not address.strip():  # Ray would start a local cluster for an empty address
+        raise FwError(
+            f"--executor {executor[:60]}: no address after 'ray:'; give the cluster's address (--executor "
+            "ray:HOST:PORT, as ray start --head prints it), or --executor ray for this machine"
+        )
     if kind != "ray":
         raise FwError(
             f"--executor {executor[:60]}: unknown executor; choose local (--workers N) or ray "

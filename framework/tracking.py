@@ -27,6 +27,46 @@ def resolve_uri(cli_uri: str | None = None, study_uri: str | None = None) -> str
     return cli_uri or os.environ.get("MLFLOW_TRACKING_URI") or study_uri or default_uri()
 
 
+SQL_SCHEMES = ("postgresql", "mysql", "mssql", "oracle")  # MLflow's database stores served by a server
+CONNECT_TIMEOUT_S = 5
+WHERE_URI = "--tracking-uri / MLFLOW_TRACKING_URI / tracking.uri"
+
+
+def check_reachable(uri: str, what: str = "the MLflow store", where: str = WHERE_URI) -> None:
+    """One connection to a database store, with a short timeout: MLflow tries a database it cannot connect to ten
+    times with a growing wait (about 100 s) before it fails, and a host that does not answer waits on the system's
+    TCP timeout; this says at once what is wrong. A SQLite file or an HTTP server is left to MLflow."""
+    scheme = uri.partition("://")[0].partition("+")[0].lower() if "://" in uri else ""
+    if scheme not in SQL_SCHEMES:
+        return
+    import sqlalchemy
+    from sqlalchemy.pool import NullPool
+
+    timeout = {"connect_timeout": CONNECT_TIMEOUT_S} if scheme in ("postgresql", "mysql") else {}
+    try:
+        engine = sqlalchemy.create_engine(uri, poolclass=NullPool, connect_args=timeout)
+        try:
+            with engine.connect():
+                pass
+        finally:
+            engine.dispose()
+    except ImportError as exc:
+        extra = " (pip install 'fw[postgres]')" if scheme == "postgresql" else ""
+        raise FwError(f"cannot open {what} {uri}: its database driver is not installed{extra}: {exc}") from None
+    except Exception as exc:
+        reason = _first_line(getattr(exc, "orig", None) or exc)
+        reason += f" after {CONNECT_TIMEOUT_S} s" if "timeout" in reason.lower() else ""
+        raise FwError(
+            f"cannot open {what} {uri}: no connection ({reason}); check that its database server "
+            f"runs and accepts connections, and the host, port, user, password and database name in {where}"
+        ) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return cut(lines[0], 200) if lines else type(exc).__name__
+
+
 def _quiet() -> None:
     for name in ("alembic", "mlflow", "mlflow.store", "mlflow.tracking"):
         logging.getLogger(name).setLevel(logging.WARNING)
@@ -138,6 +178,7 @@ class Tracker:
             raise FwError(f"MLflow experiment {cut(repr(experiment), 80)}: {problem}")
         from mlflow.tracking import MlflowClient
 
+        check_reachable(uri)
         self.uri = uri
         self.experiment = experiment
 
@@ -212,6 +253,7 @@ class Tracker:
     def existing(cls, uri: str, experiment: str) -> "Tracker":
         """A tracker over an experiment that must exist (for reading)."""
         _quiet()
+        check_reachable(uri)
         from mlflow.tracking import MlflowClient
 
         try:
@@ -468,6 +510,7 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
 def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
     """The saved model of a run's best finished split (or of the split run itself), downloaded into ``tmp``."""
     _quiet()
+    check_reachable(tracking_uri)
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)

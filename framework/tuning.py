@@ -27,7 +27,7 @@ from .runner import RunResult, run
 from .searchspace import _configured, check_space
 from .study import MAX_TRIALS, Distribution, SearchSpec, Study
 from .studyfile import study_from_dict
-from .tracking import Tracker, owner_tags, resolve_uri, retry_concurrent, store_lock
+from .tracking import Tracker, check_reachable, owner_tags, resolve_uri, retry_concurrent, store_lock
 
 
 def default_storage() -> str:
@@ -178,6 +178,7 @@ def tune(
     console = console or Console()
     storage = storage or default_storage()
     name = study_name or study.name
+    check_reachable(storage, "the Optuna storage", "--storage")
     tracker = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name)
 
     def open_storage() -> Any:

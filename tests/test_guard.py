@@ -643,3 +643,41 @@ def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_gi
         picked_rows(["  "], ["a", "b"])
     with pytest.raises(FwError, match="a folder is MLflow's old file store; give sqlite:///PATH.db"):
         api.compare("x", tracking_uri="0")
+
+
+@pytest.mark.parametrize("command", ["run", "tune", "ui"])
+def test_an_unreachable_database_store_fails_in_seconds_naming_it_without_its_password(fw, tmp_path, command):
+    """MLflow retries a database it cannot connect to for about 100 s; a server that accepts the connection and
+    never answers would wait on the TCP timeout. One connection with a short timeout says so at once."""
+    import socket
+    import time
+
+    uci = Path(__file__).resolve().parent.parent / "studies" / "uci_lp1_lstm.yaml"
+    with socket.socket() as silent:  # accepts connections (the kernel's backlog) and never says a word
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        port = silent.getsockname()[1]
+        for uri in (f"postgresql://u:secret@127.0.0.1:{port}/db", "postgresql://u:secret@127.0.0.1:1/db"):
+            args = {
+                "run": ("run", uci, "--tracking-uri", uri),
+                "tune": ("tune", uci, "--trials", "1", "--storage", uri),
+                "ui": ("ui", "--tracking-uri", uri, "--port", "5999"),
+            }[command]
+            started = time.monotonic()
+            flat = refused(fw, *args, phrase=("postgresql://u:***@127.0.0.1", "check that its database server runs"))
+            assert time.monotonic() - started < 20 and "secret" not in flat, flat
+            assert ("--storage" if command == "tune" else "--tracking-uri") in flat
+
+
+def test_fw_run_final_without_rows_is_refused_saying_what_to_pass(fw, tmp_path):
+    flat = refused(fw, "run", tmp_path / "never-read.yaml", "--final", phrase="--final --rows TEXT")
+    assert "leave --final out" in flat
+
+
+@pytest.mark.parametrize("executor", ["ray:", "ray: ", "ray:  "])
+def test_an_empty_ray_address_is_refused_instead_of_starting_a_local_cluster(executor):
+    from fw.framework.errors import FwError
+    from fw.framework.executor import make_executor
+
+    with pytest.raises(FwError, match="no address after 'ray:'"):
+        make_executor(None, executor)
