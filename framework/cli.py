@@ -445,7 +445,13 @@ def cmd_data_show(args: argparse.Namespace) -> int:
 
 def cmd_data_export(args: argparse.Namespace) -> int:
     data = open_data(args.data, args.param)
-    notes = args.exporter.export(data, Path(args.out), args)
+    out = Path(args.out)
+    if data.root is not None and out.resolve().is_relative_to(Path(data.root).resolve()):
+        raise FwError(
+            f"fw data export --out {out}: it is inside the data set it exports ({data.root}), which would then "
+            "hold a folder that is no episode; choose a folder outside it"
+        )
+    notes = args.exporter.export(data, out, args)
     for line in (
         [f"{len(data.problems)} bad episode(s) left out; see `fw data check`"] if data.problems else []
     ) + notes:
@@ -614,6 +620,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     hints = {"classes": pipe.classes, "modalities": sorted(reads), "data": study.data.model_dump()}
     live = component.make(config).open(hints)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        live.close()
+        raise FwError(f"fw monitor --out {out}: it is a file, not a folder; give a folder for the log (made if new)")
     taken = [
         p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()
     ]

@@ -144,6 +144,12 @@ def features_problem(out: Any, expected: str | None = None) -> str | None:
             return f"gave {len(values)} rows and {n} times; a sequence has one time per row"
         if np.asarray(times).dtype.kind not in "iuf" or not np.isfinite(times).all():
             return "gave times that are not all finite numbers"
+        back = np.flatnonzero(np.diff(np.asarray(times, dtype=np.float64)) < 0)
+        if len(back):  # a stream's clock never goes back, and the fusions and per-step labels read it in order
+            return (
+                f"gave times that go back (row {int(back[0]) + 1} at {float(times[back[0] + 1]):g} s after "
+                f"{float(times[back[0]]):g} s); a sequence's times only grow"
+            )
     elif values.ndim != 1:
         return f"gave values of shape {values.shape} for a vector, which is D (1-D)"
     finite = np.isfinite(values) if values.dtype.kind == "f" else None
@@ -153,14 +159,24 @@ def features_problem(out: Any, expected: str | None = None) -> str | None:
     return None
 
 
-def probabilities_problem(probs: Any, n_classes: int, steps: bool) -> str | None:
-    """What keeps one episode's class probabilities (C, or T x C with ``steps``) from being usable, or None."""
-    probs = np.asarray(probs)
+def probabilities_problem(probs: Any, n_classes: int, steps: bool, sums_to_one: bool = True) -> str | None:
+    """What keeps one episode's class probabilities (C, or T x C with ``steps``) from being usable, or None.
+    ``sums_to_one``: one class each (softmax, a fit head's predict_proba), not independent sigmoids."""
+    try:
+        probs = np.asarray(probs)
+    except ValueError:  # ragged rows
+        return "gave probabilities that are not one array"
     want = "T x C" if steps else "C"
     if probs.ndim != (2 if steps else 1) or probs.shape[-1] != n_classes:
         return f"gave probabilities of shape {probs.shape}; {want} with C = {n_classes} classes is due"
     if probs.dtype.kind not in "biuf" or not np.isfinite(probs).all():
         return "gave NaN or infinite probabilities"
+    if probs.size and (probs.min() < -1e-6 or probs.max() > 1 + 1e-6):
+        return f"gave probabilities outside [0, 1] (from {probs.min():.4g} to {probs.max():.4g})"
+    if sums_to_one and probs.size and np.abs(probs.sum(axis=-1) - 1).max() > 1e-3:
+        sums = probs.sum(axis=-1).reshape(-1)
+        worst = sums[np.argmax(np.abs(sums - 1))]
+        return f"gave probabilities that sum to {worst:.4g}, not 1, over the classes"
     return None
 
 

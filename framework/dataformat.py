@@ -176,6 +176,10 @@ def write_episode(root: Path, episode: Episode) -> dict[str, str]:
     final = root / "episodes" / episode.id
     if final.exists():
         raise DataError(f"episode '{episode.id}' already exists in {root}")
+    if episode.onset is not None and not (math.isfinite(episode.onset) and episode.onset >= 0):  # unreadable later
+        raise DataError(
+            f"episode '{episode.id}': onset {episode.onset} must be a finite number of seconds >= 0 from its start"
+        )
     for name, s in episode.streams.items():
         if name != s.modality:  # the folder is the stream's modality: two names for one folder would collide
             raise DataError(
@@ -463,6 +467,8 @@ def read_episode_doc(folder: Path) -> dict[str, Any]:
     onset = doc.get("onset")
     if onset is not None and not math.isfinite(onset):
         raise DataError(f"{path}: onset must be a finite number of seconds, got {onset}")
+    if onset is not None and onset < 0:  # what fw data import refuses too: an onset is a time within the recording
+        raise DataError(f"{path}: onset {onset:g} s is before the episode's start; give seconds from its start, >= 0")
     return doc
 
 

@@ -29,8 +29,10 @@ class ComposedModel(nn.Module):
         n_classes: int,
         steps: bool,
         stream_heads: bool = False,
+        names: dict[str, list[str]] | None = None,
     ):
         super().__init__()
+        self.names = names or {}  # each stream's trainable encoders' names, for a message on a wrong output
         self.chains = nn.ModuleDict()
         out_dims = {}
         for name, dim in dims.items():
@@ -83,8 +85,16 @@ class ComposedModel(nn.Module):
         outs = {}
         for name, chain in self.chains.items():
             x, mask = inputs[name]
-            for module in chain:
+            for i, module in enumerate(chain):
                 x = module(x, mask)
+                if x.shape[-1] != module.out_dim:  # the next module was built for out_dim
+                    from .errors import ComponentError
+
+                    named = self.names.get(name, [])
+                    raise ComponentError(
+                        f"encoder '{named[i] if i < len(named) else i}' (stream '{name}') built a module whose "
+                        f"output has {x.shape[-1]} features, but its out_dim says {module.out_dim}; fix the encoder"
+                    )
                 if x.ndim == 2:
                     mask = None
             outs[name] = (x, mask)

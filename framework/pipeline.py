@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
@@ -19,10 +20,32 @@ from .compose import Plan
 from .contract import Features, FitHead, Fusion, features_problem, optional, probabilities_problem
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
-from .errors import ComponentError, DataError
+from .errors import ComponentError, DataError, FwError, cut
 from .persist import load_pipeline, save_pipeline
 
 EpochCallback = Callable[[int, dict[str, float]], None]
+
+
+@contextmanager
+def blamed(step: Any, component: str, doing: str) -> Iterator[None]:
+    """An exception a third-party plugin's component raises, as one line naming the component, what it was doing and
+    its package; fw's own components keep their traceback (a bug of fw, to report)."""
+    try:
+        yield
+    except (FwError, MemoryError):
+        raise
+    except Exception as exc:
+        source = getattr(getattr(step, "component", None), "source", "fw")
+        if source == "fw" or "allocate memory" in str(exc):  # torch's out-of-memory: the CLI says what to shrink
+            raise
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        raise ComponentError(
+            f"{component}, of the plugin '{source}', failed {doing}: {type(exc).__name__}"
+            f"{': ' + cut(lines[0], 200) if lines else ''}; fix the plugin (or report it to its authors), or "
+            "remove it from the study"
+        ) from exc
+
+
 if TYPE_CHECKING:  # epochs imports torch: only where a model trains
     from .epochs import TrainingLines
 
@@ -104,7 +127,7 @@ class Pipeline:
             feats = self.cache.get(key) if use_cache else None
             if feats is None:
                 for i, enc in enumerate(encoders[:n]):
-                    item = self._checked(enc.transform(item), name, i, ep)
+                    item = self._transform(enc, name, i, ep, item)
                 feats = item
                 if use_cache:  # checked first: a bad output never reaches the cache
                     self.cache.put(key, feats)
@@ -118,8 +141,10 @@ class Pipeline:
             items, done = self._frozen_prefix(name, episodes)
             for i, enc in enumerate(encoders[done:], done):
                 if fit:
-                    enc.fit(items, episodes)
-                items = [self._checked(enc.transform(x), name, i, ep) for x, ep in zip(items, episodes)]
+                    step = self.plan.streams[name].fit[i]
+                    with blamed(step, f"encoder '{step.name}' (stream '{name}', encoders[{i}])", "fitting"):
+                        enc.fit(items, episodes)
+                items = [self._transform(enc, name, i, ep, x) for x, ep in zip(items, episodes)]
             per_stream[name] = [
                 x if isinstance(x, Features) else self._raw_features(name, x, ep) for x, ep in zip(items, episodes)
             ]
@@ -134,7 +159,10 @@ class Pipeline:
                 )
                 self.timing["fusion_fit_s"] = time.perf_counter() - start
             if fused is None:
-                fused = [self.fusion.combine({n: per_stream[n][i] for n in per_stream}) for i in range(len(episodes))]
+                fused = []
+                for i, ep in enumerate(episodes):
+                    with blamed(self.plan.fusion, f"fusion '{self.plan.fusion.name}'", f"on episode '{ep.id}'"):
+                        fused.append(self.fusion.combine({n: per_stream[n][i] for n in per_stream}))
             elif len(fused) != len(episodes):
                 raise DataError(
                     f"fusion '{self.plan.fusion.name}': fit gave {len(fused)} fused episodes for {len(episodes)}"
@@ -158,6 +186,56 @@ class Pipeline:
                 scores = optional(enc, "score")(episodes)
                 out.update({f"{name}.{step.name}.{k}": float(v) for k, v in scores.items()})
         return out
+
+    def _head_answer(self, answer: Any, episodes: list[Episode], X: list[Features]) -> list[np.ndarray]:
+        """A fit head's answer for these episodes (predict_proba's N x C, or predict_steps' labels of each step) as
+        one array of probabilities per episode, once it has one per episode (and one label per step, a class)."""
+        head, n = f"head '{self.plan.head.name}'", len(self.classes)
+        try:
+            rows = list(answer)
+        except TypeError:
+            raise ComponentError(
+                f"{head} gave a {type(answer).__name__} for {len(episodes)} episodes; fix the head"
+            ) from None
+        if len(rows) != len(episodes):
+            raise ComponentError(
+                f"{head} gave {len(rows)} answers for {len(episodes)} episodes (one row each is due); fix the head"
+            )
+        if not self.plan.steps:
+            return [np.asarray(r, dtype=np.float64) if np.ndim(r) else np.asarray(r) for r in rows]
+        out = []
+        for labels, f, ep in zip(rows, X, episodes):
+            labels = np.asarray(labels)
+            if labels.ndim != 1 or len(labels) != len(f.times) or labels.dtype.kind not in "iu":
+                raise ComponentError(
+                    f"{head} gave step labels of shape {labels.shape} ({labels.dtype}) for episode '{ep.id}', "
+                    f"whose features have {len(f.times)} steps: one class index per step is due; fix the head"
+                )
+            if len(labels) and (labels.min() < 0 or labels.max() >= n):
+                raise ComponentError(
+                    f"{head} gave step label {int(labels.max() if labels.max() >= n else labels.min())} for "
+                    f"episode '{ep.id}'; the classes are 0 to {n - 1}; fix the head"
+                )
+            out.append(np.eye(n)[labels])
+        return out
+
+    def _transform(self, enc: Any, name: str, index: int, episode: Episode, item: Any) -> Any:
+        """The ``index``-th fit encoder of stream ``name`` on ``item`` of ``episode``, its output checked."""
+        step = self.plan.streams[name].fit[index]
+        with blamed(step, f"encoder '{step.name}' (stream '{name}', encoders[{index}])", f"on episode '{episode.id}'"):
+            out = enc.transform(item)
+        rows_in = (
+            len(item.values)
+            if isinstance(item, Features)
+            else len(getattr(item, "times", None) if getattr(item, "times", None) is not None else ())
+        )
+        if isinstance(out, Features) and out.kind == "sequence" and np.ndim(out.values) == 2:
+            if len(out.values) == 0 and rows_in:
+                raise ComponentError(
+                    f"encoder '{step.name}' (stream '{name}', encoders[{index}]) gave a sequence of no rows from "
+                    f"{rows_in} for episode '{episode.id}'; fix the encoder or remove it from the chain"
+                )
+        return self._checked(out, name, index, episode)
 
     def _checked(self, out: Any, name: str, index: int, episode: Episode) -> Any:
         """``out``, the ``index``-th encoder's output of stream ``name`` for ``episode``, once it is Features of the
@@ -246,7 +324,8 @@ class Pipeline:
             self._fit_neural(train, feats, y, y_steps, list(epoch_callbacks), lines)
         else:
             (X,) = feats.values()
-            self.head.fit(X, y, y_steps)
+            with blamed(self.plan.head, f"head '{self.plan.head.name}'", "fitting"):
+                self.head.fit(X, y, y_steps)
         self.timing["train_s"] = time.perf_counter() - start
         if self.plan.unknown_score is not None:
             from .openset import UnknownDetector
@@ -282,21 +361,19 @@ class Pipeline:
             if all(e.label in self.index for e in episodes)
             else (np.full(len(episodes), -1), None)
         )
+        multi = self.plan.multi_label
+        sigmoid = self.plan.neural and multi is not None and multi.mode == "sigmoid"
         if self.plan.neural:
             from .model import predict_model
 
-            multi = self.plan.multi_label
-            probs = predict_model(
-                self.model, feats, self.plan.steps, sigmoid=multi is not None and multi.mode == "sigmoid"
-            )
+            probs = predict_model(self.model, feats, self.plan.steps, sigmoid=sigmoid)
         else:
             (X,) = feats.values()
-            if self.plan.steps:
-                probs = [np.eye(len(self.classes))[s] for s in self.head.predict_steps(X)]
-            else:
-                probs = list(self.head.predict_proba(X))
+            with blamed(self.plan.head, f"head '{self.plan.head.name}'", "predicting"):
+                answer = self.head.predict_steps(X) if self.plan.steps else self.head.predict_proba(X)
+            probs = self._head_answer(answer, episodes, X)
         for p, ep in zip(probs, episodes):
-            problem = probabilities_problem(p, len(self.classes), self.plan.steps)
+            problem = probabilities_problem(p, len(self.classes), self.plan.steps, sums_to_one=not sigmoid)
             if problem:
                 raise ComponentError(
                     f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
@@ -345,6 +422,7 @@ class Pipeline:
             len(self.classes),
             self.plan.steps,
             stream_heads=self.plan.train.stream_loss > 0,
+            names={n: [s.name for s in p.neural] for n, p in self.plan.streams.items()},
         )
 
     def label_sets(self, episodes: list[Episode]) -> np.ndarray:

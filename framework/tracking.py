@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -111,6 +112,28 @@ def store_lock(uri: str) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def create_sqlite_store(uri: str) -> None:
+    """A new SQLite store made whole, then moved into place: MLflow creates its tables in many steps, and a command
+    killed among them (Ctrl-C, kill, a closed terminal) would leave a store that every later command fails to open
+    ("table ... already exists"). Called under :func:`store_lock`; a store that exists is left as it is."""
+    if not uri.startswith("sqlite:///"):
+        return
+    db = Path(uri[len("sqlite:///") :])
+    if db.exists() and db.stat().st_size > 0:
+        return
+    from mlflow.tracking import MlflowClient
+
+    for stale in db.parent.glob(f".{db.name}.creating-*"):  # left by a command killed while it created the store
+        stale.unlink(missing_ok=True)
+    # a name of its own each time: MLflow keeps a store per URI open for the process' life
+    partial = db.with_name(f".{db.name}.creating-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        MlflowClient(tracking_uri=f"sqlite:///{partial.as_posix()}").search_experiments(max_results=1)
+        os.replace(partial, db)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
 def retry_concurrent(action, what: str, attempts: int = 6):
     """Run ``action``; when several workers create the same store, table or experiment at once, one of them
     wins and the others see an integrity error: wait and try again (it then exists)."""
@@ -184,6 +207,7 @@ class Tracker:
 
         def open_store() -> tuple[Any, str]:
             with store_lock(uri):
+                create_sqlite_store(uri)
                 return create()
 
         def create() -> tuple[Any, str]:

@@ -681,3 +681,165 @@ def test_an_empty_ray_address_is_refused_instead_of_starting_a_local_cluster(exe
 
     with pytest.raises(FwError, match="no address after 'ray:'"):
         make_executor(None, executor)
+
+
+# ---- found by the hostile pass (notes/guard-table.md) -----------------------------------------------------------
+
+
+def _raises(f):
+    raise ValueError("index 7 is out of range")
+
+
+def _backwards(f):
+    return Features(f.values, f.times[::-1].copy(), "sequence")
+
+
+def _no_rows(f):
+    return Features(f.values[:0], f.times[:0], "sequence")
+
+
+@pytest.mark.parametrize(
+    "change, phrase",
+    [
+        (_raises, "of the plugin 'test-plugin', failed on episode 'ep0"),
+        (_backwards, "gave times that go back (row 1 at"),
+        (_no_rows, "gave a sequence of no rows from 30"),
+    ],
+)
+def test_a_plugin_encoder_that_raises_or_turns_its_clock_back_or_empties_the_stream_is_named(
+    fw, tmp_path, component, change, phrase
+):
+    component(
+        "encoder",
+        "bad-enc",
+        type("BadEnc", (_Rewrites,), {"change": staticmethod(change)}),
+        tags={"input": "sequence", "output": "same", "trainer": "fit"},
+    )
+    path = study(tmp_path, "[standardize, bad-enc, {pool: {stats: [mean]}}]")
+    flat = refused(fw, "run", path, phrase=("encoder 'bad-enc' (stream 'gripper', encoders[1])", phrase))
+    if change is _raises:
+        assert "ValueError: index 7 is out of range" in flat
+
+
+@pytest.mark.parametrize(
+    "answer, phrase",
+    [
+        (lambda n: np.tile([-1.0, 1.5, 0.5], (n, 1)), "gave probabilities outside [0, 1] (from -1 to 1.5)"),
+        (lambda n: np.tile([0.5, 0.3, 0.4], (n, 1)), "gave probabilities that sum to 1.2, not 1"),
+        (lambda n: np.full((n + 1, 3), 1 / 3), "answers for 4 episodes (one row each is due)"),
+        (lambda n: None, "gave a NoneType for 4 episodes"),
+    ],
+)
+def test_a_fit_heads_probabilities_must_be_one_row_per_episode_each_a_distribution(
+    fw, tmp_path, component, answer, phrase
+):
+    component(
+        "head",
+        "odd-head",
+        type("OddHead", (_NanHead,), {"predict_proba": lambda self, X: answer(len(X))}),
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )
+    path = study(tmp_path, "[standardize, {pool: {stats: [mean]}}]", head="odd-head")
+    refused(fw, "run", path, phrase=("head 'odd-head' ", phrase, "fix the head"))
+
+
+class _WideModule(_NanModule):
+    def forward(self, x, mask):
+        return torch.cat([self.linear(x), x[..., :1]], dim=-1)  # one feature more than its out_dim says
+
+
+def test_a_trainable_encoder_whose_module_gives_another_size_than_its_out_dim_is_named(fw, tmp_path, component):
+    trainable = type("Wide", (_NanTrainable,), {"build": lambda self, in_dim: _WideModule(in_dim)})
+    component("encoder", "wide", trainable, tags={"input": "sequence", "output": "sequence", "trainer": "lightning"})
+    path = study(tmp_path, "[standardize, wide]", head="{gru: {hidden: 4}}")
+    refused(fw, "run", path, phrase="encoder 'wide' (stream 'gripper') built a module whose output has 5 features")
+
+
+def _saved_model(tmp_path: Path) -> tuple[Path, Path]:
+    from fw.framework.compose import compose
+    from fw.framework.dataformat import open_dataset
+    from fw.framework.pipeline import Pipeline
+    from fw.framework.studyfile import load_study
+
+    plan = compose(load_study(study(tmp_path, "[standardize, {pool: {stats: [mean]}}]")))
+    data = open_dataset(tmp_path / "ds")
+    pipe = Pipeline(plan, data.classes, data.safe_class, seed=0)
+    pipe.fit(data.episodes)
+    return pipe.save(tmp_path / "model"), tmp_path / "ds" / "episodes" / data.episodes[0].id
+
+
+def test_fw_monitor_out_that_is_a_file_says_so(fw, tmp_path):
+    model, episode = _saved_model(tmp_path)
+    (tmp_path / "log").write_text("mine")
+    refused(
+        fw, "monitor", model, "--source", "replay", episode, "--out", tmp_path / "log", phrase="is a file, not a folder"
+    )
+    assert (tmp_path / "log").read_text() == "mine"
+
+
+def test_an_export_into_the_data_set_it_exports_is_refused(fw, tmp_path):
+    root = write_dataset(tmp_path / "set", n=3, frames=False)
+    refused(fw, "data", "export", "lerobot", root, "--out", root / "episodes" / "out", phrase="inside the data set")
+    assert not (root / "episodes" / "out").exists() and fw("data", "check", root)[0] == 0
+
+
+def test_an_onset_before_the_start_is_refused_by_check_and_never_written(fw, tmp_path):
+    import hashlib
+    import json
+
+    from fw.framework.dataformat import DatasetWriter
+    from fw.framework.errors import DataError
+    from conftest import make_episode
+
+    root = write_dataset(tmp_path / "set", n=3, frames=False)
+    manifest = json.loads((root / "dataset.json").read_text())
+    entry = next(e for e in manifest["episodes"] if e["label"] != "safe")
+    doc_path = root / "episodes" / entry["id"] / "episode.json"
+    doc = json.loads(doc_path.read_text())
+    doc["onset"] = -3.0
+    doc_path.write_text(json.dumps(doc))  # its checksum too: a set written so, not a file changed afterwards
+    entry["files"]["episode.json"] = hashlib.sha256(doc_path.read_bytes()).hexdigest()
+    (root / "dataset.json").write_text(json.dumps(manifest))
+    code, out, _ = fw("data", "check", root)
+    assert code == 1 and "onset -3 s is before the episode's start" in out
+    episode = make_episode(0, "LOC", -1.0, np.random.default_rng(0), frames=False)
+    with pytest.raises(DataError, match="onset -1.0 must be a finite number of seconds >= 0"):
+        with DatasetWriter(tmp_path / "new", "x", ["safe", "LOC"], "safe") as writer:
+            writer.add(episode)
+
+
+@pytest.mark.parametrize(
+    "args, phrase",
+    [
+        (["--episodes", "1000000000"], "episodes: Input should be less than or equal to 100000"),
+        (["--seed", "-1"], "seed: Input should be greater than or equal to 0"),
+    ],
+)
+def test_fw_data_simulate_refuses_an_absurd_count_and_a_negative_seed_at_once(fw, tmp_path, args, phrase):
+    refused(fw, "data", "simulate", "--out", tmp_path / "sim", *args, phrase=phrase)
+    assert not (tmp_path / "sim").exists()
+
+
+def test_a_command_killed_while_it_creates_the_sqlite_store_leaves_no_half_made_store(tmp_path, monkeypatch):
+    """MLflow creates its tables in many steps; killed among them, the store used to fail every later command
+    ("table ... already exists"). The store is made whole beside its place, then moved in."""
+    import mlflow.tracking
+
+    from fw.framework.tracking import Tracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    real = mlflow.tracking.MlflowClient
+
+    class KilledMidway(real):  # the tables are being made when the command is interrupted
+        def search_experiments(self, *args, **kwargs):
+            super().search_experiments(*args, **kwargs)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(mlflow.tracking, "MlflowClient", KilledMidway)
+    with pytest.raises(KeyboardInterrupt):
+        Tracker(uri, "x")
+    monkeypatch.setattr(mlflow.tracking, "MlflowClient", real)
+    assert not (tmp_path / "mlflow.db").exists() and not list(tmp_path.glob(".mlflow.db.creating-*"))
+    (tmp_path / ".mlflow.db.creating-1").write_bytes(b"half a store, left by kill -9")
+    tracker = Tracker(uri, "x")
+    assert tracker.experiment_id and not list(tmp_path.glob(".mlflow.db.creating-*"))

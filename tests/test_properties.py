@@ -322,7 +322,12 @@ def test_a_mutated_live_stream_ends_in_one_line_or_in_finite_decisions(gripper_p
         m = msgs[i]
         what = data.draw(st.sampled_from(["value", "time", "drop", "type"]))
         if what == "value":
-            row = np.array(m.data, dtype=np.float64, copy=True)
+            try:  # a reading an earlier draw made of another type has no numbers to change
+                row = np.array(m.data, dtype=np.float64, copy=True)
+            except (TypeError, ValueError):
+                continue
+            if row.size == 0:
+                continue
             row.flat[data.draw(st.integers(0, row.size - 1))] = data.draw(
                 st.floats(allow_nan=True, allow_infinity=True)
             )

@@ -55,15 +55,19 @@ Interpreter = Literal["perfect", "realistic"]
 Proportions = Literal["table-6.1", "table-5.1", "uniform"]
 
 
+MAX_EPISODES = 100_000  # about 30 GB at 64 x 64 pixels and days of simulation: a larger count is a typo
+
+
 class SimConfig(Config):
     episodes: int = Field(
         70,
         ge=1,
+        le=MAX_EPISODES,
         description="episodes in the set; with fewer than about 50, proportions: uniform "
         "(Table 6.1's shares leave the rarest classes one or two episodes, which a stratified split "
         "refuses)",
     )
-    seed: int = Field(0, description="the set's seed: the same seed and parameters give byte-identical episodes")
+    seed: int = Field(0, ge=0, description="the set's seed: the same seed and parameters give byte-identical episodes")
     classes: list[str] = Field(
         default_factory=lambda: list(CLASSES),
         description="the classes to simulate, a subset of safe LOC DIS EUA OTA SPC FCA",
@@ -106,7 +110,9 @@ class SimConfig(Config):
         "DIS+SPC, DIS+FCA (the hand takes a bystander object away while the task's own "
         "anomaly happens), each episode labelled with both",
     )
-    combined_episodes: int = Field(0, ge=0, description="episodes of every combined pair, after the single-class ones")
+    combined_episodes: int = Field(
+        0, ge=0, le=MAX_EPISODES, description="episodes of every combined pair, after the single-class ones"
+    )
     attempts: int = Field(6, ge=1, le=20, description="simulations per episode before it is relabelled")
     workers: int = Field(1, ge=1, description="processes (the set does not depend on it)")
 

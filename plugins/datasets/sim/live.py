@@ -34,7 +34,7 @@ CLASSES = ("safe", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA")
 
 
 class LiveSimConfig(Config):
-    seed: int = Field(0, description="the seed of `fw data simulate --seed SEED` whose scene to act out")
+    seed: int = Field(0, ge=0, description="the seed of `fw data simulate --seed SEED` whose scene to act out")
     label: str | None = Field(
         None, description="the class to act out (default: drawn by the seed from the model's classes)"
     )
