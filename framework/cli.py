@@ -918,8 +918,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fw",
         description="Identify robot manipulation anomalies: compose, run, tune and compare studies of plugins.",
-        epilog="exit codes: 0 done; 1 fw data check found bad episodes; 2 usage error; "
-        "3 an error to fix (the message says what); 130 interrupted",
+        epilog="exit codes: 0 done; 1 fw data check found bad episodes, or fw monitor --on-detect's command "
+        "failed; 2 usage error; 3 an error to fix (the message says what); 130 interrupted",
     )
     from .provenance import fw_version
 

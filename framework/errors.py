@@ -3,7 +3,8 @@
 Exit codes of `fw` (documented in README.md):
 
 - 0 success
-- 1 ``fw data check`` found bad episodes (the list is the answer, not a failure of fw)
+- 1 ``fw data check`` found bad episodes (the list is the answer, not a failure of fw), or the command of
+  ``fw monitor --on-detect`` failed (the monitor's log and summary are written; the robot was not stopped by it)
 - 2 a usage error of the command line itself (argparse: unknown option, missing argument)
 - 3 any error a user can fix (:class:`FwError`): a bad study, data set, model folder, store, disk
 - 130 interrupted (Ctrl-C)

@@ -843,3 +843,12 @@ def test_a_command_killed_while_it_creates_the_sqlite_store_leaves_no_half_made_
     (tmp_path / ".mlflow.db.creating-1").write_bytes(b"half a store, left by kill -9")
     tracker = Tracker(uri, "x")
     assert tracker.experiment_id and not list(tmp_path.glob(".mlflow.db.creating-*"))
+
+
+def test_replaying_an_episode_with_an_empty_stream_says_so(fw, tmp_path):
+    model, episode = _saved_model(tmp_path)
+    gripper = episode / "gripper.csv"
+    gripper.write_text(gripper.read_text().splitlines()[0] + "\n")  # the header only
+    refused(
+        fw, "monitor", model, "--source", "replay", episode, "--out", tmp_path / "m", phrase="stream 'gripper' is empty"
+    )

@@ -52,6 +52,13 @@ class Replay:
         missing = [m for m in modalities or [] if m not in {s.modality for s in episode.streams.values()}]
         if missing:
             raise DataError(f"episode '{episode.id}' has no {', '.join(missing)} stream, which the model reads")
+        empty = [
+            s.modality
+            for s in episode.streams.values()
+            if (modalities is None or s.modality in modalities) and len(s.times) == 0
+        ]
+        if empty:  # as fw data check says it of the folder
+            raise DataError(f"episode '{episode.id}': stream '{empty[0]}' is empty (no messages to replay)")
         return LiveEpisode(
             episode.id,
             episode_messages(episode, modalities, self.config.audio_chunk_s),
