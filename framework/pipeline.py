@@ -9,8 +9,8 @@ part. The decision (majority vote) is ``decision.py``; save/load is ``persist.py
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
@@ -187,7 +187,7 @@ class Pipeline:
                 out.update({f"{name}.{step.name}.{k}": float(v) for k, v in scores.items()})
         return out
 
-    def _head_answer(self, answer: Any, episodes: list[Episode], X: list[Features]) -> list[np.ndarray]:
+    def _head_answer(self, answer: Any, episodes: list[Episode], X: list[Features]) -> list[Any]:
         """A fit head's answer for these episodes (predict_proba's N x C, or predict_steps' labels of each step) as
         one array of probabilities per episode, once it has one per episode (and one label per step, a class)."""
         head, n = f"head '{self.plan.head.name}'", len(self.classes)
@@ -202,7 +202,7 @@ class Pipeline:
                 f"{head} gave {len(rows)} answers for {len(episodes)} episodes (one row each is due); fix the head"
             )
         if not self.plan.steps:
-            return [np.asarray(r, dtype=np.float64) if np.ndim(r) else np.asarray(r) for r in rows]
+            return rows  # each checked by probabilities_problem
         out = []
         for labels, f, ep in zip(rows, X, episodes):
             labels = np.asarray(labels)
@@ -379,6 +379,8 @@ class Pipeline:
                     f"head '{self.plan.head.name}' {problem} for episode '{ep.id}'; fix the head"
                     + (" (or the encoders before it: the model's input was checked finite)" if self.plan.neural else "")
                 )
+        if not self.plan.neural:  # a fit head's rows as arrays (a list of lists is an answer too)
+            probs = [np.asarray(p, dtype=np.float64) for p in probs]
         decision = decision_for(self.plan.decision) if self.plan.steps else None
         safe = self.index.get(self.safe_class) if self.plan.vote == "anomalies" else None
         times = [f.times for f in next(iter(feats.values()))] if self.plan.steps else None
