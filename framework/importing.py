@@ -10,13 +10,15 @@ is told through ``notes`` — nothing half-written.
 from __future__ import annotations
 
 import csv
+import os
 import io
 import math
 import re
 import shutil
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 import yaml
@@ -133,12 +135,39 @@ def import_episodes(
     the folders it made), and a folder that holds other things than an fw data set is refused up front."""
     out = Path(out)
     check_out_folder(out)
+    made = next((p for p in (out, *out.parents)[::-1] if not p.exists()), None)  # the first folder this import makes
+    out.mkdir(parents=True, exist_ok=True)
+    with _folder_lock(out):  # two imports into one set at once: the second reads the manifest the first wrote
+        return _import_locked(out, episodes, safe_class, source, notes, classes, made)
+
+
+@contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """``folder`` for this process alone while it is held (a lock on the folder itself: nothing is written in it)."""
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _import_locked(
+    out: Path,
+    episodes: Iterable[Episode],
+    safe_class: str,
+    source: str,
+    notes: Callable[[str], None] | None,
+    classes: Iterable[str],
+    made: Path | None,
+) -> list[str]:
     existed = (out / MANIFEST).exists()
     manifest = read_manifest(out) if existed else None
     taken = {e["id"] for e in manifest["episodes"]} if manifest else set()
     streams = set(manifest.get("modalities") or []) if manifest and manifest["episodes"] else None
     where = f"the set at {out} has"
-    made = next((p for p in (out, *out.parents)[::-1] if not p.exists()), None)  # the first folder this import makes
     had_episodes = (out / "episodes").exists()
     written: list[str] = []
     try:

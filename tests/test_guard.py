@@ -852,3 +852,37 @@ def test_replaying_an_episode_with_an_empty_stream_says_so(fw, tmp_path):
     refused(
         fw, "monitor", model, "--source", "replay", episode, "--out", tmp_path / "m", phrase="stream 'gripper' is empty"
     )
+
+
+def test_two_imports_at_once_into_one_set_keep_both_episodes(fw, tmp_path, monkeypatch):
+    """Both read the manifest, both wrote their episode, the last manifest written won: one episode was left in the
+    folder but not in dataset.json. The set is one import's at a time."""
+    import threading
+    import time
+
+    from fw.framework import dataformat
+    from fw.framework.dataformat import open_dataset
+    from fw.framework.importing import import_episodes
+    from conftest import make_episode
+
+    slow_add = dataformat.DatasetWriter.add
+
+    def add(self, episode, extra=None):
+        time.sleep(0.5)  # both imports are inside at once without the lock
+        slow_add(self, episode, extra)
+
+    monkeypatch.setattr(dataformat.DatasetWriter, "add", add)
+    rng = np.random.default_rng(0)
+    episodes = {name: make_episode(i, "LOC", 1.0, rng, frames=False) for i, name in enumerate(["a", "b"])}
+    for name, episode in episodes.items():
+        episode.id = episode.group = name
+    threads = [
+        threading.Thread(target=import_episodes, args=(tmp_path / "set", [episode], "safe", "test"))
+        for episode in episodes.values()
+    ]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert sorted(e.id for e in open_dataset(tmp_path / "set").episodes) == ["a", "b"]
+    assert fw("data", "check", tmp_path / "set")[0] == 0
