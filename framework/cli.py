@@ -147,6 +147,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
 
+    if args.final and not args.rows:  # it only lifts the guard on --rows: alone it would be silently ignored
+        raise FwError(
+            "fw run --final allows --rows on the benchmark's test draws, and does nothing without it: pass the "
+            "rows of the final run (--final --rows TEXT ...), or leave --final out to run every row"
+        )
     study = _study(args)
     console, verbosity = _console(args), args.verbose
     if args.rows and not args.final:
@@ -451,7 +456,13 @@ def cmd_data_show(args: argparse.Namespace) -> int:
 
 def cmd_data_export(args: argparse.Namespace) -> int:
     data = open_data(args.data, args.param)
-    notes = args.exporter.export(data, Path(args.out), args)
+    out = Path(args.out)
+    if data.root is not None and out.resolve().is_relative_to(Path(data.root).resolve()):
+        raise FwError(
+            f"fw data export --out {out}: it is inside the data set it exports ({data.root}), which would then "
+            "hold a folder that is no episode; choose a folder outside it"
+        )
+    notes = args.exporter.export(data, out, args)
     for line in (
         [f"{len(data.problems)} bad episode(s) left out; see `fw data check`"] if data.problems else []
     ) + notes:
@@ -620,6 +631,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     hints = {"classes": pipe.classes, "modalities": sorted(reads), "data": study.data.model_dump()}
     live = component.make(config).open(hints)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        live.close()
+        raise FwError(f"fw monitor --out {out}: it is a file, not a folder; give a folder for the log (made if new)")
     taken = [
         p for p in (out / f"{live.id}.jsonl", out / f"{live.id}.summary.json", out / f"{live.id}.png") if p.exists()
     ]
@@ -865,7 +879,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
-    from .tracking import resolve_uri, ui_command
+    from .tracking import check_reachable, resolve_uri, ui_command
 
     study_uri = None
     if args.study:
@@ -876,6 +890,7 @@ def cmd_ui(args: argparse.Namespace) -> int:
     if args.optuna:
         return _optuna_dashboard(args.optuna, args.port)
     uri = resolve_uri(args.tracking_uri, study_uri)
+    check_reachable(uri)  # before the server starts: it would retry for minutes, then die
     cmd = ui_command(uri, args.port)
     # MLflow's job execution (a Huey consumer and its workers) is off: the UI alone starts in seconds, in < 1 GB
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
@@ -914,8 +929,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fw",
         description="Identify robot manipulation anomalies: compose, run, tune and compare studies of plugins.",
-        epilog="exit codes: 0 done; 1 fw data check found bad episodes; 2 usage error; "
-        "3 an error to fix (the message says what); 130 interrupted",
+        epilog="exit codes: 0 done; 1 fw data check found bad episodes, or fw monitor --on-detect's command "
+        "failed; 2 usage error; 3 an error to fix (the message says what); 130 interrupted",
     )
     from .provenance import fw_version
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -25,6 +26,46 @@ def default_uri() -> str:
 def resolve_uri(cli_uri: str | None = None, study_uri: str | None = None) -> str:
     """--tracking-uri, then MLFLOW_TRACKING_URI, then the study's tracking.uri, then ./mlflow.db."""
     return cli_uri or os.environ.get("MLFLOW_TRACKING_URI") or study_uri or default_uri()
+
+
+SQL_SCHEMES = ("postgresql", "mysql", "mssql", "oracle")  # MLflow's database stores served by a server
+CONNECT_TIMEOUT_S = 5
+WHERE_URI = "--tracking-uri / MLFLOW_TRACKING_URI / tracking.uri"
+
+
+def check_reachable(uri: str, what: str = "the MLflow store", where: str = WHERE_URI) -> None:
+    """One connection to a database store, with a short timeout: MLflow tries a database it cannot connect to ten
+    times with a growing wait (about 100 s) before it fails, and a host that does not answer waits on the system's
+    TCP timeout; this says at once what is wrong. A SQLite file or an HTTP server is left to MLflow."""
+    scheme = uri.partition("://")[0].partition("+")[0].lower() if "://" in uri else ""
+    if scheme not in SQL_SCHEMES:
+        return
+    import sqlalchemy
+    from sqlalchemy.pool import NullPool
+
+    timeout = {"connect_timeout": CONNECT_TIMEOUT_S} if scheme in ("postgresql", "mysql") else {}
+    try:
+        engine = sqlalchemy.create_engine(uri, poolclass=NullPool, connect_args=timeout)
+        try:
+            with engine.connect():
+                pass
+        finally:
+            engine.dispose()
+    except ImportError as exc:
+        extra = " (pip install 'fw[postgres]')" if scheme == "postgresql" else ""
+        raise FwError(f"cannot open {what} {uri}: its database driver is not installed{extra}: {exc}") from None
+    except Exception as exc:
+        reason = _first_line(getattr(exc, "orig", None) or exc)
+        reason += f" after {CONNECT_TIMEOUT_S} s" if "timeout" in reason.lower() else ""
+        raise FwError(
+            f"cannot open {what} {uri}: no connection ({reason}); check that its database server "
+            f"runs and accepts connections, and the host, port, user, password and database name in {where}"
+        ) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return cut(lines[0], 200) if lines else type(exc).__name__
 
 
 def _quiet() -> None:
@@ -69,6 +110,28 @@ def store_lock(uri: str) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def create_sqlite_store(uri: str) -> None:
+    """A new SQLite store made whole, then moved into place: MLflow creates its tables in many steps, and a command
+    killed among them (Ctrl-C, kill, a closed terminal) would leave a store that every later command fails to open
+    ("table ... already exists"). Called under :func:`store_lock`; a store that exists is left as it is."""
+    if not uri.startswith("sqlite:///"):
+        return
+    db = Path(uri[len("sqlite:///") :])
+    if db.exists() and db.stat().st_size > 0:
+        return
+    from mlflow.tracking import MlflowClient
+
+    for stale in db.parent.glob(f".{db.name}.creating-*"):  # left by a command killed while it created the store
+        stale.unlink(missing_ok=True)
+    # a name of its own each time: MLflow keeps a store per URI open for the process' life
+    partial = db.with_name(f".{db.name}.creating-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        MlflowClient(tracking_uri=f"sqlite:///{partial.as_posix()}").search_experiments(max_results=1)
+        os.replace(partial, db)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def retry_concurrent(action, what: str, attempts: int = 6):
@@ -138,11 +201,13 @@ class Tracker:
             raise FwError(f"MLflow experiment {cut(repr(experiment), 80)}: {problem}")
         from mlflow.tracking import MlflowClient
 
+        check_reachable(uri)
         self.uri = uri
         self.experiment = experiment
 
         def open_store() -> tuple[Any, str]:
             with store_lock(uri):
+                create_sqlite_store(uri)
                 return create()
 
         def create() -> tuple[Any, str]:
@@ -218,6 +283,7 @@ class Tracker:
                 "fw run wrote (or run fw there)"
             )
         _quiet()
+        check_reachable(uri)
         from mlflow.tracking import MlflowClient
 
         try:
@@ -489,6 +555,7 @@ def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
             f"{missing} (give the model folder, or --tracking-uri of the store fw run wrote)"
         )
     _quiet()
+    check_reachable(tracking_uri)
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)

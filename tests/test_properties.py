@@ -322,7 +322,7 @@ def test_a_mutated_live_stream_ends_in_one_line_or_in_finite_decisions(gripper_p
         m = msgs[i]
         what = data.draw(st.sampled_from(["value", "time", "drop", "type"]))
         if what == "value":
-            try:  # (an earlier "type" draw may have left readings that are no numbers, or none, here)
+            try:  # a reading an earlier draw made of another type has no numbers to change
                 row = np.array(m.data, dtype=np.float64, copy=True)
             except (TypeError, ValueError):
                 continue
