@@ -16,7 +16,8 @@ from fw.framework.dataformat import DatasetWriter, open_dataset
 from fw.framework.pipeline import Pipeline
 from fw.framework.protocol import splits
 from fw.framework.registry import load_registry
-from fw.framework.runner import run, run_split
+from fw.framework.runner import run
+from fw.framework.splitrun import run_split
 from fw.framework.studyfile import study_from_dict
 from fw.plugins.fusion.window import spread_events
 
