@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataformat import DatasetWriter
+from .datawriter import DatasetWriter
 from .episodes import Episode, Stream
 
 CLASSES = ["safe", "LOC"]

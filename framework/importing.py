@@ -25,7 +25,8 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from .episodes import Episode
-from .dataformat import MANIFEST, DatasetWriter, check_out_folder, read_manifest, read_text
+from .dataformat import MANIFEST, read_manifest, read_text
+from .datawriter import DatasetWriter, check_out_folder
 from .errors import DataError
 
 

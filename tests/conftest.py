@@ -13,7 +13,7 @@ import pytest
 
 from fw.framework.cli import main
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter
+from fw.framework.datawriter import DatasetWriter
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()

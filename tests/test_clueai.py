@@ -16,7 +16,8 @@ from fw.framework.cache import FeatureCache
 from fw.framework.compose import compose
 from fw.framework.contract import Features
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.errors import FwError
 from fw.framework.pipeline import Pipeline
 from fw.framework.registry import load_registry

@@ -15,7 +15,8 @@ from conftest import TESTS, fw_subprocess, install_fake_distribution
 from fw.framework.compose import compose
 from fw.framework.detection import scores_of, threshold_for
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.pipeline import Pipeline

@@ -11,7 +11,8 @@ import pytest
 
 from conftest import TESTS, make_episode
 from fw.framework.episodes import Episode, Stream, summarize
-from fw.framework.dataformat import DatasetWriter, FrameSequence, check_dataset, open_dataset, read_episode
+from fw.framework.dataformat import FrameSequence, check_dataset, open_dataset, read_episode
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.errors import DataError
 
 sys.path.insert(0, str(TESTS / "data"))

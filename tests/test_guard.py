@@ -360,7 +360,7 @@ def test_validate_and_run_refuse_the_same_search_blocks(fw, tmp_path, search, ph
 
 def _lerobot(fw, tmp_path: Path, classes=("LOC", "safe", "DIS"), labels=("DIS", "safe", "LOC")) -> Path:
     """A small set exported to LeRobot (numeric streams only: no video to decode)."""
-    from fw.framework.dataformat import DatasetWriter
+    from fw.framework.datawriter import DatasetWriter
     from fw.framework.episodes import Episode, Stream
 
     src = tmp_path / "src"
@@ -795,7 +795,7 @@ def test_an_onset_before_the_start_is_refused_by_check_and_never_written(fw, tmp
     import hashlib
     import json
 
-    from fw.framework.dataformat import DatasetWriter
+    from fw.framework.datawriter import DatasetWriter
     from fw.framework.errors import DataError
     from conftest import make_episode
 
@@ -868,18 +868,18 @@ def test_two_imports_at_once_into_one_set_keep_both_episodes(fw, tmp_path, monke
     import threading
     import time
 
-    from fw.framework import dataformat
+    from fw.framework import datawriter
     from fw.framework.dataformat import open_dataset
     from fw.framework.importing import import_episodes
     from conftest import make_episode
 
-    slow_add = dataformat.DatasetWriter.add
+    slow_add = datawriter.DatasetWriter.add
 
     def add(self, episode, extra=None):
         time.sleep(0.5)  # both imports are inside at once without the lock
         slow_add(self, episode, extra)
 
-    monkeypatch.setattr(dataformat.DatasetWriter, "add", add)
+    monkeypatch.setattr(datawriter.DatasetWriter, "add", add)
     rng = np.random.default_rng(0)
     episodes = {name: make_episode(i, "LOC", 1.0, rng, frames=False) for i, name in enumerate(["a", "b"])}
     for name, episode in episodes.items():

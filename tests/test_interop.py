@@ -13,7 +13,8 @@ import soundfile as sf
 
 from conftest import ROOT, SHARED_DATA, TESTS, UCI, write_dataset
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.errors import EXIT_ERROR
 from fw.framework.registry import load_registry
 from fw.framework.testing import assert_conforms

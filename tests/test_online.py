@@ -14,7 +14,8 @@ from conftest import write_dataset
 from test_saif import CLASSES, saif_episode, saif_study
 
 from fw.framework.compose import compose
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.decision import onset_of
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.errors import FwError
 from fw.framework.metrics import auroc, fpr_at_tpr, multilabel_scores, unknown_metrics
 from fw.framework.openset import UnknownDetector

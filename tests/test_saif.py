@@ -12,7 +12,8 @@ import pytest
 from fw.framework.contract import Features
 from fw.framework.compose import compose
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.pipeline import Pipeline
 from fw.framework.protocol import splits
 from fw.framework.registry import load_registry

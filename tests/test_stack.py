@@ -10,7 +10,8 @@ import pytest
 from fw.framework.compose import compose
 from fw.framework.contract import Features
 from fw.framework.episodes import Episode, Stream
-from fw.framework.dataformat import DatasetWriter, open_dataset
+from fw.framework.dataformat import open_dataset
+from fw.framework.datawriter import DatasetWriter
 from fw.framework.errors import FwError
 from fw.framework.pipeline import Pipeline
 from fw.framework.studyfile import study_from_dict

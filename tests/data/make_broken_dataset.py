@@ -31,7 +31,7 @@ EXPECTED = {
 
 def main() -> None:
     from conftest import make_episode  # the same small episodes the tests write
-    from fw.framework.dataformat import DatasetWriter
+    from fw.framework.datawriter import DatasetWriter
 
     out = HERE / "broken-dataset"
     shutil.rmtree(out, ignore_errors=True)

@@ -25,14 +25,12 @@ from fw.framework.episodes import Episode, EpisodeSet, Stream, DataPreview
 from fw.framework.dataformat import (
     EPISODE_FILE,
     MANIFEST,
-    DatasetWriter,
     _sha256,
-    check_out_folder,
     open_dataset,
     preview_dataset,
     read_manifest,
-    write_episode,
 )
+from fw.framework.datawriter import DatasetWriter, check_out_folder, write_episode
 from fw.framework.errors import DataError
 from fw.framework.executor import Executor, Failure, make_executor, parse_workers, settle
 from fw.framework.contract import Config, hookimpl
