@@ -8,7 +8,8 @@ from typing import Any
 
 from .errors import CompositionError, StudyError
 from .study import Study
-from .studyfile import set_path, study_from_dict
+from .studyfile import study_from_dict
+from .studypaths import set_path
 
 
 def _configured(study: Study, values: dict[str, Any], cheap: bool) -> dict[str, Any]:
