@@ -191,7 +191,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _print_quiet(results: dict, tests: dict) -> None:
     """-q: one line per run: its case-level weighted F-score and run id."""
-    from .report import versus
+    from .comparereport import versus
 
     for label, r in results.items():
         f1 = r.summary["case"]["f1_weighted"]

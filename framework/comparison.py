@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 
-from . import report
+from . import comparereport, report
 from .compose import compose
 from .errors import FwError
 from .metrics import holm, mcnemar, paired_test
@@ -121,7 +121,7 @@ def run_variants(
             table_rows[label]["episode_test"] = test
         n = len(next(iter(results.values())).per_split) if results else 0
         tables = [
-            report.comparison_table(
+            comparereport.comparison_table(
                 table_rows,
                 f"{study.name}: {report.LEVEL_TITLE[lv]}, weighted scores, mean ± std over {n} splits (%)",
                 lv,
@@ -133,19 +133,19 @@ def run_variants(
         if all("state" in r.summary for r in results.values()) and results:
             tables.insert(
                 0,
-                report.per_class_comparison(
+                comparereport.per_class_comparison(
                     table_rows, classes, f"{study.name}: state level (every step), mean ± std over {n} splits (%)"
                 ),
             )
         if main:
             out = Path(tmp)
-            report.save_comparison(out, table_rows, level)
-            report.plot_comparison(
+            comparereport.save_comparison(out, table_rows, level)
+            comparereport.plot_comparison(
                 table_rows, f"{study.name} ({level} level, mean ± std over {n} splits)", out / "comparison.png", level
             )
             for lv in ("case", "state"):
                 if results and all(lv in r.summary for r in results.values()):
-                    report.plot_confusions(
+                    comparereport.plot_confusions(
                         table_rows,
                         classes,
                         f"{study.name}: mean normalised confusion ({lv} level)",
@@ -173,7 +173,7 @@ def run_variants(
                 if not (out / name).exists():
                     continue
                 tracker.artifact(parent, out / name)
-            tracker.table(parent, report.comparison_frame(table_rows, level), "comparison_table.json")
+            tracker.table(parent, comparereport.comparison_frame(table_rows, level), "comparison_table.json")
             for label, test in tests.items():
                 tracker.metrics(
                     table_rows[label]["run_id"],
@@ -227,9 +227,9 @@ def run_variants(
     if results:
         console.print(f"protocol: {next(iter(results.values())).protocol}", highlight=False, soft_wrap=True)
     if tests:
-        console.print(report.significance_note(n, tests), soft_wrap=True)
+        console.print(comparereport.significance_note(n, tests), soft_wrap=True)
     if by_episode:
-        console.print(report.episode_significance_note(best, by_episode), soft_wrap=True, highlight=False)
+        console.print(comparereport.episode_significance_note(best, by_episode), soft_wrap=True, highlight=False)
     console.print(
         f"MLflow comparison run {parent} in {tracker.uri}\nartifacts: {artifact_uri} (comparison.png)", soft_wrap=True
     )

@@ -179,7 +179,7 @@ def run(
 ) -> Result | Comparison:
     """`fw run`: a study file (or a Study); a study with ``variants`` gives a Comparison."""
     from fw.framework import comparison, runner
-    from fw.framework.report import comparison_frame
+    from fw.framework.comparereport import comparison_frame
 
     _common(quiet, tracking_uri)
     _expect("resume", resume, (bool,), "True or False")
