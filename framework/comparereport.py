@@ -5,6 +5,8 @@ confusion matrices side by side). A single run's report is ``report``.
 
 from __future__ import annotations
 
+import textwrap
+
 import csv
 import json
 from pathlib import Path
@@ -212,7 +214,11 @@ def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, lev
     metrics = [("precision_weighted", "precision"), ("recall_weighted", "recall"), ("f1_weighted", "F-score")]
     labels = list(rows)
     width = 0.8 / max(len(labels), 1)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(labels) + 4), 4.2))
+    # the legend goes below the bars, each row's name wrapped: long names beside the axes squeezed the bars to a strip
+    names = [textwrap.fill(label, 70, break_long_words=False) for label in labels]
+    columns = 1 if len(labels) <= 8 else 2
+    legend_lines = sum(n.count("\n") + 1 for n in names) / columns
+    fig, ax = plt.subplots(figsize=(max(6.5, 0.9 * len(labels) + 4), 3.6 + 0.17 * legend_lines))
     # one distinct colour per row (tab10 repeats after 10 rows; tab20 after 20, then hues of a wheel)
     cmap = plt.get_cmap("tab10" if len(labels) <= 10 else "tab20" if len(labels) <= 20 else "hsv")
     colours = [cmap(i if len(labels) <= 20 else i / len(labels)) for i in range(len(labels))]
@@ -226,16 +232,15 @@ def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, lev
             width,
             yerr=stds,
             capsize=3,
-            label=label,
+            label=names[i],
             color=colours[i],
         )
     ax.set_xticks(range(len(metrics)), [name for _, name in metrics])
     ax.set_ylabel("%")
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)  # beside, never on a bar
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=columns, frameon=False)
     ax.set_title(_fitted(title, fig), fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # (the legend and a wrapped title kept whole)
     plt.close(fig)
     return path
