@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from .report import _fitted, _plt, pm
+from .report import _fitted, _plt, annotate_cells, pm
 
 
 def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "case") -> Table:
@@ -171,17 +171,7 @@ def plot_confusions(
         ax.imshow(m, cmap="Blues", vmin=0, vmax=1)
         ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right", fontsize=7)
         ax.set_yticks(range(len(classes)), classes, fontsize=7)
-        for i in range(m.shape[0]):
-            for j in range(m.shape[1]):
-                ax.text(
-                    j,
-                    i,
-                    f"{m[i, j]:.2f}",
-                    ha="center",
-                    va="center",
-                    fontsize=6,
-                    color="white" if m[i, j] > 0.5 else "black",
-                )
+        annotate_cells(ax, m, 6)
         ax.set_title(label, fontsize=8)
         ax.set_xlabel("predicted", fontsize=7)
     axes[0][0].set_ylabel("true", fontsize=7)

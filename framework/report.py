@@ -189,6 +189,14 @@ def _fitted(title: str, fig: Any) -> str:
     return textwrap.fill(title, max(30, int(fig.get_figwidth() * 12)), break_long_words=False, break_on_hyphens=True)
 
 
+def annotate_cells(ax: Any, m: np.ndarray, fontsize: float) -> None:
+    """Each cell of a normalised confusion matrix drawn by ``imshow`` gets its share, white on the dark cells."""
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=fontsize,
+                    color="white" if m[i, j] > 0.5 else "black")  # fmt: skip
+
+
 def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, path: Path) -> Path:
     plt = _plt()
     m = np.asarray(matrix, dtype=float)
@@ -199,17 +207,7 @@ def plot_confusion(matrix: list[list[float]], classes: list[str], title: str, pa
     ax.set_yticks(range(len(classes)), classes)
     ax.set_xlabel("predicted")
     ax.set_ylabel("true")
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            ax.text(
-                j,
-                i,
-                f"{m[i, j]:.2f}",
-                ha="center",
-                va="center",
-                color="white" if m[i, j] > 0.5 else "black",
-                fontsize=9,
-            )
+    annotate_cells(ax, m, 9)
     ax.set_title(_fitted(title, fig), fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
