@@ -1,5 +1,5 @@
 # pre-commit install   (then every commit runs what .ci/run runs before the tests)
-# The hooks run the tools of the project's own environment (.venv: pip install -e '.[test]' ruff mypy), so they need
+# The hooks run the tools of the project's own environment (.venv: pip install -e '.[test]' ruff==0.17.8 mypy==2.5.0, the versions .ci/run pins), so they need
 # no network and check with the very versions CI installs.
 repos:
   - repo: local
