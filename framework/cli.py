@@ -208,8 +208,16 @@ def cmd_ablate(args: argparse.Namespace) -> int:
 
     if args.max_rows < 1:
         raise FwError(f"fw ablate --max-rows {args.max_rows}: give a number of rows, 1 or more")
-    study = ablation_study(_study(args), attention=not args.no_attention, max_rows=None if args.rows else args.max_rows)
+    base = _study(args)
+    study = ablation_study(base, attention=not args.no_attention, max_rows=None if args.rows else args.max_rows)
     console = _console(args)
+    if base.variants:  # (its own rows would otherwise vanish without a word)
+        console.print(
+            f"fw ablate takes the study's base and leaves out its {len(base.variants)} row(s) of variants "
+            f"({', '.join(base.variants)}); to ablate a row, write it as a study of its own",
+            highlight=False,
+            soft_wrap=True,
+        )
     with _executor(args, study, console) as executor:
         result = run_variants(
             study,

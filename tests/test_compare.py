@@ -195,6 +195,18 @@ def test_fw_ablate_runs_the_rows_as_one_comparison(fw, tmp_path):
     assert {r.data.params.get("head.gru.attention") for r in runs if r.data.tags.get("fw.variant")} == {"True", "False"}
 
 
+def test_fw_ablate_says_it_leaves_the_studys_own_rows_out(fw, tmp_path):
+    study = tmp_path / "rows.yaml"
+    study.write_text(
+        f"extends: {GRU}\nname: rows\nhead: {{gru: {{attention: true}}}}\n"
+        "variants: {first: {}, second: {train.lr: 0.01}}\n"
+    )
+    small = [a for s in ["protocol.seeds=1", "train.epochs=1", "train.threads=1"] for a in ("--set", s)]
+    code, out, err = fw("ablate", study, "--rows", "attention off", *small)
+    assert code == 0, err
+    assert "fw ablate takes the study's base and leaves out its 2 row(s) of variants (first, second)" in out + err
+
+
 def test_validate_print_is_the_resolved_study_as_pure_yaml(tmp_path):
     done = fw_subprocess("validate", GRU, "--print", "--set", "train.lr=0.002", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
