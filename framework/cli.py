@@ -243,6 +243,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
         from .benchmark import refuse_test_draws
 
         refuse_test_draws(study, "fw tune")
+    console = _console(args)
+    if study.variants:  # (the search space's paths are the base's)
+        console.print(
+            f"fw tune searches the study's base; its {len(study.variants)} row(s) of variants "
+            f"({', '.join(study.variants)}) are not tuned (fw run of the best study runs them, the base's best "
+            "values applied beneath each row's own)",
+            highlight=False,
+            soft_wrap=True,
+        )
     tune(
         study,
         trials=args.trials,
@@ -252,7 +261,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else None,
         heartbeat_s=args.heartbeat,
         grace_s=args.grace,
-        console=_console(args),
+        console=console,
     )
     return 0
 

@@ -604,8 +604,11 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
             except StudyError as exc:
                 raise StudyError(study.file, f"variants.{label}.{dotted}", exc.problem) from None
         for assignment in study._overrides:  # the command line has the last word in every row...
-            if _removed(raw, assignment.split("=", 1)[0].strip()):
+            target = assignment.split("=", 1)[0].strip()
+            if _removed(raw, target):
                 continue  # ...except in the parts a row removes (e.g. a stream it switches off)
+            if re.split(r"[.\[]", target, maxsplit=1)[0] == "search":
+                continue  # ...and the search block, which is the base's (a row has none)
             try:
                 apply_override(raw, assignment)
             except StudyError as exc:

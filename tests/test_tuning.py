@@ -219,6 +219,18 @@ def test_fw_tune_and_fw_compare_on_the_command_line(fw, tmp_path):
     assert code == EXIT_ERROR and "did you mean 'uci-lp1-lstm'?" in err
 
 
+def test_fw_tune_of_a_study_with_rows_says_it_tunes_the_base_and_the_best_study_keeps_them(fw, tmp_path):
+    study = tmp_path / "rows.yaml"
+    study.write_text(f"extends: {STUDY}\nname: rows\nvariants: {{first: {{}}, second: {{train.lr: 0.01}}}}\n")
+    code, out, err = fw("tune", study, "--trials", "1", *fw_argv(*FAST))  # (--set search.x reaches no row)
+    assert code == 0, err
+    assert "fw tune searches the study's base; its 2 row(s) of variants (first, second) are not tuned" in out + err
+    import yaml
+
+    best = yaml.safe_load((tmp_path / "rows-best.yaml").read_text())
+    assert set(best["variants"]) == {"first", "second"}
+
+
 def test_tune_without_search_block_says_what_to_add(fw, tmp_path):
     code, _, err = fw("tune", STUDY, "--set", "search=null")
     assert code == EXIT_ERROR and "has no search block" in err
