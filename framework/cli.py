@@ -926,10 +926,13 @@ def _optuna_dashboard(storage: str, port: int) -> int:
         raise FwError("optuna-dashboard is not installed: pip install optuna-dashboard")
     if "://" not in storage:
         storage = f"sqlite:///{Path(storage).resolve().as_posix()}"
-    if storage.startswith("sqlite:///"):
+    from .tracking import sqlite_file
+
+    db = sqlite_file(storage)
+    if db is not None:
         from .serve import check_optuna_sqlite
 
-        check_optuna_sqlite(Path(storage[len("sqlite:///") :]))
+        check_optuna_sqlite(db)
     print(f"Optuna dashboard for {redact(storage)} on http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
     from .serve import serve_until_stopped
 

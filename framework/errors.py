@@ -33,6 +33,11 @@ def shown(value: Any, limit: int = SHOWN) -> str:
     return text if len(text) <= limit else text[: limit - 12] + f"... ({len(text)} chars)"
 
 
+def first_line(message: object) -> str:
+    """The first non-blank line of ``message`` (an exception's text, say), stripped; '' when it has none."""
+    return next((line.strip() for line in str(message).splitlines() if line.strip()), "")
+
+
 def cut(text: object, limit: int = SHOWN) -> str:
     """``text`` (as a str) as is when short, else its start and its length."""
     text = str(text)

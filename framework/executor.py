@@ -22,7 +22,7 @@ from concurrent.futures import Future, wait, FIRST_COMPLETED
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-from .errors import FwError
+from .errors import FwError, first_line
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 RAY_EXTRA = "pip install 'fw[ray]'"
@@ -323,8 +323,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _first_line(exc: BaseException) -> str:
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    return lines[0][:300] if lines else type(exc).__name__
+    return first_line(exc)[:300] or type(exc).__name__
 
 
 def parse_workers(text: str | None) -> int | None:

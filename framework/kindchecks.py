@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+from abc import ABC, abstractmethod
 import json
 import shutil
 import tempfile
@@ -42,19 +43,21 @@ def _through_disk(state: Any) -> dict[str, Any]:
             return values | {k: z[k] for k in z.files}
 
 
-class KindChecks:
+class KindChecks(ABC):
     """The checks of datasets, sources, importers, exporters and detectors, for the suite of one component: it gives
     the component (``c``), builds it (``make``), says its tags and the folder holding ``example/``."""
 
     c: Component
     folder: Path
 
+    @abstractmethod
     def make(self) -> Any:
-        raise NotImplementedError
+        """The component, built from its example parameters."""
 
     @property
+    @abstractmethod
     def tags(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """The component's tags, with its kind's defaults."""
 
     # ---- datasets and importers
     def _dataset(self) -> Iterator[tuple[str, Callable[[], str | None]]]:

@@ -20,7 +20,7 @@ from .compose import Plan
 from .contract import Features, FitHead, Fusion, features_problem, optional, probabilities_problem
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
-from .errors import ComponentError, DataError, FwError, cut
+from .errors import ComponentError, DataError, FwError, cut, first_line
 from .persist import load_pipeline, save_pipeline
 
 EpochCallback = Callable[[int, dict[str, float]], None]
@@ -38,10 +38,10 @@ def blamed(step: Any, component: str, doing: str) -> Iterator[None]:
         source = getattr(getattr(step, "component", None), "source", "fw")
         if source == "fw" or "allocate memory" in str(exc):  # torch's out-of-memory: the CLI says what to shrink
             raise
-        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        line = first_line(exc)
         raise ComponentError(
             f"{component}, of the plugin '{source}', failed {doing}: {type(exc).__name__}"
-            f"{': ' + cut(lines[0], 200) if lines else ''}; fix the plugin (or report it to its authors), or "
+            f"{': ' + cut(line, 200) if line else ''}; fix the plugin (or report it to its authors), or "
             "remove it from the study"
         ) from exc
 
@@ -224,16 +224,12 @@ class Pipeline:
         step = self.plan.streams[name].fit[index]
         with blamed(step, f"encoder '{step.name}' (stream '{name}', encoders[{index}])", f"on episode '{episode.id}'"):
             out = enc.transform(item)
-        rows_in = (
-            len(item.values)
-            if isinstance(item, Features)
-            else len(getattr(item, "times", None) if getattr(item, "times", None) is not None else ())
-        )
-        if isinstance(out, Features) and out.kind == "sequence" and np.ndim(out.values) == 2:
-            if len(out.values) == 0 and rows_in:
+        if isinstance(out, Features) and out.kind == "sequence" and np.ndim(out.values) == 2 and not len(out.values):
+            given = item.values if isinstance(item, Features) else getattr(item, "times", None)
+            if given is not None and len(given):
                 raise ComponentError(
                     f"encoder '{step.name}' (stream '{name}', encoders[{index}]) gave a sequence of no rows from "
-                    f"{rows_in} for episode '{episode.id}'; fix the encoder or remove it from the chain"
+                    f"{len(given)} for episode '{episode.id}'; fix the encoder or remove it from the chain"
                 )
         return self._checked(out, name, index, episode)
 

@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from .errors import FwError, cut, redact
+from .errors import FwError, cut, first_line, redact
 
 PARAM_VALUE_LIMIT = 6000
 BATCH = 100
@@ -55,17 +55,13 @@ def check_reachable(uri: str, what: str = "the MLflow store", where: str = WHERE
         extra = " (pip install 'fw[postgres]')" if scheme == "postgresql" else ""
         raise FwError(f"cannot open {what} {uri}: its database driver is not installed{extra}: {exc}") from None
     except Exception as exc:
-        reason = _first_line(getattr(exc, "orig", None) or exc)
+        cause = getattr(exc, "orig", None) or exc
+        reason = cut(first_line(cause), 200) or type(cause).__name__
         reason += f" after {CONNECT_TIMEOUT_S} s" if "timeout" in reason.lower() else ""
         raise FwError(
             f"cannot open {what} {uri}: no connection ({reason}); check that its database server "
             f"runs and accepts connections, and the host, port, user, password and database name in {where}"
         ) from None
-
-
-def _first_line(exc: BaseException) -> str:
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    return cut(lines[0], 200) if lines else type(exc).__name__
 
 
 def _quiet() -> None:
@@ -85,24 +81,27 @@ def experiment_problem(name: str) -> str | None:
     return None
 
 
+def sqlite_file(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///PATH`` URI (MLflow's store or Optuna's storage), else None."""
+    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
+
+
 def _artifact_root(uri: str) -> str | None:
     """For a local SQLite store, artifacts go beside the database (found from any working folder)."""
-    if uri.startswith("sqlite:///"):
-        db = Path(uri[len("sqlite:///") :])
-        return (db.parent / "mlruns").resolve().as_uri()
-    return None
+    db = sqlite_file(uri)
+    return None if db is None else (db.parent / "mlruns").resolve().as_uri()
 
 
 @contextmanager
 def store_lock(uri: str) -> Iterator[None]:
     """For a SQLite store, one process at a time creates or migrates it (two `fw run` in a fresh folder would
     otherwise race on MLflow's schema migrations: "duplicate column name"); other stores need no lock."""
-    if not uri.startswith("sqlite:///"):
+    db = sqlite_file(uri)
+    if db is None:
         yield
         return
     import fcntl
 
-    db = Path(uri[len("sqlite:///") :])
     db.parent.mkdir(parents=True, exist_ok=True)
     with open(db.with_name(db.name + ".fw-lock"), "a") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
@@ -116,10 +115,8 @@ def create_sqlite_store(uri: str) -> None:
     """A new SQLite store made whole, then moved into place: MLflow creates its tables in many steps, and a command
     killed among them (Ctrl-C, kill, a closed terminal) would leave a store that every later command fails to open
     ("table ... already exists"). Called under :func:`store_lock`; a store that exists is left as it is."""
-    if not uri.startswith("sqlite:///"):
-        return
-    db = Path(uri[len("sqlite:///") :])
-    if db.exists() and db.stat().st_size > 0:
+    db = sqlite_file(uri)
+    if db is None or (db.exists() and db.stat().st_size > 0):
         return
     from mlflow.tracking import MlflowClient
 
@@ -540,10 +537,8 @@ def compare(uri: str, experiments: list[str], metric: str = "f1_weighted") -> tu
 
 def missing_store(uri: str) -> Path | None:
     """The file of a ``sqlite:///`` store that does not exist (reading it would create an empty one), else None."""
-    if not uri.startswith("sqlite:///"):
-        return None
-    path = Path(uri[len("sqlite:///") :])
-    return None if path.exists() or str(path) in ("", ":memory:") else path
+    path = sqlite_file(uri)
+    return None if path is None or path.exists() or str(path) in ("", ":memory:") else path
 
 
 def model_of_run(run_id: str, tracking_uri: str, tmp: Path) -> Path:
