@@ -274,20 +274,23 @@ class Pipeline:
 
     # ---- fit / predict -----------------------------------------------------------------
     def with_prefixes(self, train: list[Episode]) -> list[Episode]:
-        """The training episodes and ``train.prefixes`` random prefixes of each (seeded), each labelled with what had
-        happened by its end: an anomaly episode cut before its onset is a safe one."""
-        k = self.plan.train.prefixes
-        if not k:
+        """The training episodes, ``train.prefixes`` random prefixes of each (seeded), each labelled with what had
+        happened by its end (an anomaly episode cut before its onset is a safe one), and each anomalous episode cut
+        ``train.onset_prefixes`` seconds after its onset (labelled with its class; a cut past its end is left out)."""
+        k, after = self.plan.train.prefixes, self.plan.train.onset_prefixes
+        if not k and not after:
             return train
         rng = np.random.default_rng([self.seed, 17])
         out = list(train)
         for ep in train:
             start = min(float(s.times[0]) for s in ep.streams.values() if len(s.times))
-            for until in np.sort(rng.uniform(start, start + ep.duration, k)):
+            for until in np.sort(rng.uniform(start, start + ep.duration, k)) if k else ():
                 cut = ep.prefix(float(until))
                 if ep.label != self.safe_class and (ep.onset is None or until < ep.onset):
                     cut.label = self.safe_class if ep.onset is not None else ep.label
                 out.append(cut)
+            if ep.label != self.safe_class and ep.onset is not None:
+                out.extend(ep.prefix(ep.onset + d) for d in sorted(set(after)) if ep.onset + d < start + ep.duration)
         return out
 
     def fit(

@@ -216,6 +216,13 @@ class TrainSpec(_Strict):
         description="random prefixes of every training episode added to the training "
         "set (for online use), each labelled with what had happened by its end",
     )
+    onset_prefixes: list[Annotated[float, Field(ge=0, le=600)]] = Field(
+        default_factory=list,
+        max_length=20,
+        description="seconds after the onset at which every anomalous training episode is also cut and added to "
+        "the training set, labelled with its class (for online use: the histories a detector hands the "
+        "identifier end shortly after an onset; e.g. [0.25, 0.5, 1, 2])",
+    )
 
     @field_validator("devices")
     @classmethod

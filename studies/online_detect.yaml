@@ -41,3 +41,4 @@ variants:
   nearest normal execution at the same phase: {detect.detector: phase-knn}
   LSTM-VAE (Park et al. 2018): {detect.detector: lstm-vae}
   has the anomaly begun?, the identifier also trained on 3 prefixes of each episode: {train.prefixes: 3}
+  has the anomaly begun?, the identifier also trained on each anomaly cut 0.25-2 s after its onset: {train.onset_prefixes: [0.25, 0.5, 1, 2]}

@@ -79,6 +79,7 @@ DETECTORS = [
     {"phase-knn": {"tolerance": 5}},
     "onset-classifier",
     {"lstm-vae": {"window": 5, "hidden": 8, "latent": 2, "epochs": 8}},
+    {"onset-classifier": {"smooth": 4}},
 ]
 
 
@@ -89,7 +90,9 @@ def _fitted(root: Path, detector, budget: float = 0.1) -> tuple[Pipeline, list[E
     return pipe, data.episodes[40:]
 
 
-@pytest.mark.parametrize("detector", DETECTORS, ids=["hmm-monitor", "phase-knn", "onset-classifier", "lstm-vae"])
+@pytest.mark.parametrize(
+    "detector", DETECTORS, ids=["hmm-monitor", "phase-knn", "onset-classifier", "lstm-vae", "onset-smoothed"]
+)
 def test_each_detector_scores_online_as_offline_saves_reloads_and_detects(grip_set, tmp_path, detector):
     pipe, test = _fitted(grip_set, detector)
     cal = pipe.detection.calibration
@@ -119,6 +122,16 @@ def test_each_detector_scores_online_as_offline_saves_reloads_and_detects(grip_s
         else:
             false += len(alarm) > 0
     assert found >= 4 and false <= 3, (found, false)
+
+
+def test_a_smoothed_onset_classifier_scores_the_mean_of_its_last_ticks(grip_set):
+    one, test = _fitted(grip_set, "onset-classifier")
+    four, _ = _fitted(grip_set, {"onset-classifier": {"smooth": 4}})
+    ((_, raw),) = scores_of(one.detection, test[:1])
+    ((_, smooth),) = scores_of(four.detection, test[:1])
+    want = [raw[max(0, i - 3) : i + 1].mean() for i in range(len(raw))]
+    np.testing.assert_allclose(smooth, want, rtol=1e-9, atol=1e-9)
+    assert four.detection.threshold != one.detection.threshold  # calibrated on the smoothed scores
 
 
 def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_episodes(tmp_path):

@@ -389,6 +389,19 @@ def test_training_on_random_prefixes_labels_the_part_before_the_onset_safe(saif_
     assert [c.id for c in out[4:]] == [c.id for c in pipe.with_prefixes(data.episodes[:4])[4:]]
 
 
+def test_training_on_cuts_after_the_onset_adds_each_anomaly_cut_there_with_its_class(saif_set):
+    raw = saif_study(saif_set, "hmm")
+    raw["train"]["onset_prefixes"] = [0.1, 0.3, 500.0]  # the last is past every episode's end: no cut
+    pipe = Pipeline(compose(study_from_dict(raw)), CLASSES, "safe", seed=0)
+    eps = open_dataset(saif_set).episodes[:6]
+    out = pipe.with_prefixes(eps)
+    anomalous = [e for e in eps if e.label != "safe" and e.onset is not None]
+    assert anomalous and len(out) == len(eps) + 2 * len(anomalous)
+    for cut, (ep, d) in zip(out[len(eps) :], [(e, d) for e in anomalous for d in (0.1, 0.3)]):
+        assert cut.id == f"{ep.id}@{ep.onset + d:.3f}" and cut.label == ep.label and cut.onset == ep.onset
+        assert all(s.times[-1] <= ep.onset + d + 1e-9 for s in cut.streams.values() if s.modality != "audio")
+
+
 def test_fw_predict_gives_the_onset_of_a_per_step_model(saif_set, tmp_path, fw):
     raw = saif_study(saif_set, {"gru": {"hidden": 16, "layers": 1}})
     raw["train"].update(epochs=40, threads=1)

@@ -16,6 +16,7 @@ fitted on every training episode (``fit_on: all``) — the anomalous ones need t
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,14 @@ class OnsetConfig(Config):
     every: int = Field(2, ge=1, le=100, description="train on every N-th tick of each episode")
     min_std: float = Field(0.05, gt=0, description="smallest scale of a feature")
     max_iter: int = Field(300, ge=10, le=10000, description="iterations of the logistic regression's solver")
+    smooth: int = Field(
+        1,
+        ge=1,
+        le=100,
+        description="the score is the mean log-odds of the last N ticks (1: the tick's own): a lone noisy tick of a "
+        "safe execution counts for 1/N of itself, an anomaly that lasts keeps its score (N = 3 adds about a "
+        "tick of delay at 0.1 s)",
+    )
 
 
 class _Running:
@@ -64,9 +73,11 @@ class _Running:
 class _Stepper:
     def __init__(self, owner: "OnsetClassifier"):
         self.owner, self.running = owner, _Running(owner.config.baseline)
+        self.last: deque[float] = deque(maxlen=owner.config.smooth)
 
     def push(self, row: np.ndarray) -> float:
-        return self.owner.score(self.running.push(self.owner.scaler(row)))
+        self.last.append(self.owner.score(self.running.push(self.owner.scaler(row))))
+        return float(np.mean(self.last))
 
 
 class OnsetClassifier:
