@@ -9,7 +9,7 @@ long episode — the set's longest episode played again and again, over 25 s —
 tick (``background_lag`` 0.2 s: the decision sees a frame's features 0.2 s after it). Printed, per model, from
 this run's own measurements (a first, warm-up run of the episode is not counted):
 
-A third model is a study with a detector (``detect:``, the hmm-monitor of studies/online_detect.yaml over the
+A third model is a study with a detector (``detect:``, the onset classifier of studies/online_detect.yaml over the
 interpreter's predicates, the gripper and the MFCC): its ticks run the detector only (the identifier labels the
 history once, at a detection; the threshold is set out of reach here so that every tick is measured).
 
@@ -111,7 +111,7 @@ def detect_set() -> Path:
 
 # the detector of studies/online_detect.yaml over its streams, beside the quickstart identifier
 DETECT = (
-    "detect={detector: hmm-monitor, folds: 2, streams: {symbols: {modality: symbols, encoders: [symbolic]}, "
+    "detect={detector: {onset-classifier: {smooth: 6}}, folds: 2, streams: {symbols: {modality: symbols, encoders: [symbolic]}, "
     "gripper: {modality: gripper, encoders: [{channels: {names: [opening, force]}}, standardize]}, "
     "audio: {modality: audio, encoders: [{mfcc: {hop_ms: 32}}, standardize]}}}"
 )
@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         "quickstart": ("quickstart (CLUE-AI)", "quickstart.yaml", []),
         "saif": ("symbol-based LSTM (saif)", "saif.yaml", []),
         "detect": (
-            "hmm-monitor detector (online_detect.yaml's streams; the identifier runs once, at the detection)",
+            "onset-classifier detector (online_detect.yaml's; the identifier runs once, at the detection)",
             "quickstart.yaml",
             [DETECT],
         ),
