@@ -291,6 +291,11 @@ class Pipeline:
                 out.append(cut)
             if ep.label != self.safe_class and ep.onset is not None:
                 out.extend(ep.prefix(ep.onset + d) for d in sorted(set(after)) if ep.onset + d < start + ep.duration)
+        if after and not any(e.label != self.safe_class and e.onset is not None for e in train):
+            raise FwError(
+                "train.onset_prefixes: no anomalous training episode has an onset (this data set gives none), so "
+                "there is nothing to cut after one; leave train.onset_prefixes out, or use train.prefixes"
+            )
         return out
 
     def fit(

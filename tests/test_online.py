@@ -17,6 +17,7 @@ from fw.framework.compose import compose
 from fw.framework.dataformat import open_dataset
 from fw.framework.datawriter import DatasetWriter
 from fw.framework.decision import onset_of
+from fw.framework.errors import FwError
 from fw.framework.messages import LiveEpisode, episode_messages
 from fw.framework.monitor import OnlineSettings, run_online
 from fw.framework.steppers import ConvMaxStepper
@@ -400,6 +401,8 @@ def test_training_on_cuts_after_the_onset_adds_each_anomaly_cut_there_with_its_c
     for cut, (ep, d) in zip(out[len(eps) :], [(e, d) for e in anomalous for d in (0.1, 0.3)]):
         assert cut.id == f"{ep.id}@{ep.onset + d:.3f}" and cut.label == ep.label and cut.onset == ep.onset
         assert all(s.times[-1] <= ep.onset + d + 1e-9 for s in cut.streams.values() if s.modality != "audio")
+    with pytest.raises(FwError, match="no anomalous training episode has an onset"):
+        pipe.with_prefixes([e for e in eps if e.label == "safe"])
 
 
 def test_fw_predict_gives_the_onset_of_a_per_step_model(saif_set, tmp_path, fw):
