@@ -129,7 +129,7 @@ def test_a_smoothed_onset_classifier_scores_the_mean_of_its_last_ticks(grip_set)
     four, _ = _fitted(grip_set, {"onset-classifier": {"smooth": 4}})
     ((_, raw),) = scores_of(one.detection, test[:1])
     ((_, smooth),) = scores_of(four.detection, test[:1])
-    want = [raw[max(0, i - 3) : i + 1].mean() for i in range(len(raw))]
+    want = [raw[i - 3 : i + 1].mean() if i >= 3 else np.nan for i in range(len(raw))]  # no score while warming up
     np.testing.assert_allclose(smooth, want, rtol=1e-9, atol=1e-9)
     assert four.detection.threshold != one.detection.threshold  # calibrated on the smoothed scores
 

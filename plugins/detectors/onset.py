@@ -43,9 +43,9 @@ class OnsetConfig(Config):
         1,
         ge=1,
         le=100,
-        description="the score is the mean log-odds of the last N ticks (1: the tick's own): a lone noisy tick of a "
-        "safe execution counts for 1/N of itself, an anomaly that lasts keeps its score (N = 3 adds about a "
-        "tick of delay at 0.1 s)",
+        description="the score is the mean log-odds of the last N ticks (1: the tick's own), and no score before "
+        "the N-th tick (a warm-up of N - 1 ticks): a lone noisy tick of a safe execution counts for 1/N of "
+        "itself, an anomaly that lasts keeps its score (N = 3 adds about a tick of delay at 0.1 s)",
     )
 
 
@@ -77,6 +77,8 @@ class _Stepper:
 
     def push(self, row: np.ndarray) -> float:
         self.last.append(self.owner.score(self.running.push(self.owner.scaler(row))))
+        if len(self.last) < (self.last.maxlen or 1):  # warming up: a partial window would count its ticks fully
+            return float("nan")
         return float(np.mean(self.last))
 
 
