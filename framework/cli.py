@@ -104,15 +104,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
         note(f"  search: {len(study.search.params)} parameter(s), {check_space(study)} choices and bounds checked")
     if study.variants:
         from .errors import CompositionError, DataError, StudyError
-        from .studyfile import variant_studies
+        from .studyfile import override_notes, variant_studies
 
+        for text in override_notes(study):
+            note(f"  note: {text}")
         for label, variant in variant_studies(study):
             try:
                 vplan = compose(variant)
                 check_before_work(vplan)
             except (CompositionError, StudyError, DataError) as exc:
                 raise CompositionError(f"row '{label}': {exc}") from None
-            note(f"  row '{label}': head {vplan.head.name}, streams {', '.join(vplan.streams)}")
+            detector = f", detector {vplan.detect.detector.name}" if vplan.detect is not None else ""
+            note(f"  row '{label}': head {vplan.head.name}, streams {', '.join(vplan.streams)}{detector}")
     if args.print:
         import yaml
 
@@ -831,6 +834,12 @@ class _DetectCommand:
             raise FwError(f"fw monitor --on-detect {command!r}: {exc}") from None
         if not self.argv:
             raise FwError("fw monitor --on-detect: give a command to run at the detection")
+        shell = [w for w in self.argv if w in (";", "|", "||", "&&", "&", ">", ">>", "<", "2>") or w.endswith(";")]
+        if shell:
+            raise FwError(
+                f"fw monitor --on-detect {command!r}: {shell[0]!r} is shell syntax, and the command runs without a "
+                f"shell (it would be an argument of {self.argv[0]}); wrap it: --on-detect \"sh -c '...'\""
+            )
         self.console = console
         self.thread: Any = None
         self.outcome: dict[str, Any] = {"command": self.argv, "ran": False}
@@ -1231,8 +1240,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         "--on-detect",
         metavar="COMMAND",
         help="run COMMAND at the detection (to stop a robot), with "
-        "FW_DETECTED_CLASS, FW_DETECTED_AT and FW_EPISODE in its environment; the sim source also halts "
-        "its arm",
+        "FW_DETECTED_CLASS, FW_DETECTED_AT and FW_EPISODE in its environment (no shell: for pipes, ; or "
+        "redirections wrap it in sh -c '...'); the sim source also halts its arm",
     )
     sp.add_argument(
         "--no-wait",

@@ -19,7 +19,7 @@ from .metrics import holm, mcnemar, paired_test
 from .executor import Executor
 from .runner import NullTracker, RunResult, advance, config_hash, finish, is_main_process, preflight, run_steps
 from .study import Study
-from .studyfile import variant_studies
+from .studyfile import override_notes, variant_studies
 from .tracking import Tracker, resolve_uri
 
 
@@ -63,6 +63,8 @@ def run_variants(
     time per epoch, a paired test of each row against the best) and a bar chart."""
     console = console or Console()
     variants = variant_studies(study)
+    for text in override_notes(study):
+        console.print(f"note: {text}", highlight=False, soft_wrap=True)
     if rows:
         picked = picked_rows(rows, [label for label, _ in variants])
         chosen = [(label, v) for label, v in variants if label in picked]

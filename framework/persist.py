@@ -205,7 +205,7 @@ def load_detection(folder: Path, plan: Any) -> Any:
         for name, encs in encoders.items():
             for i, enc in enumerate(encs):
                 enc.load_state(_got(f"{name}.{i}", doc["states"], arrays))
-    return FittedDetection(
+    fitted = FittedDetection(
         doc["detector"],
         detector,
         doc["reads"],
@@ -216,3 +216,15 @@ def load_detection(folder: Path, plan: Any) -> Any:
         encoders,
         {k: int(v) for k, v in doc["dims"].items()},
     )
+    if fitted.reads == "streams":  # the detector's state must take the feed's rows (a file of another model?)
+        width = sum(2 * d for d in fitted.dims.values())
+        try:
+            fitted.detector.online().push(np.zeros(width))
+        except Exception as exc:
+            raise DataError(
+                damaged.format(
+                    f"its detector does not take the {width}-wide rows its streams give "
+                    f"({type(exc).__name__}; detector.npz of another model?)"
+                )
+            ) from None
+    return fitted

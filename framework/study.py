@@ -216,7 +216,7 @@ class TrainSpec(_Strict):
         description="random prefixes of every training episode added to the training "
         "set (for online use), each labelled with what had happened by its end",
     )
-    onset_prefixes: list[Annotated[float, Field(ge=0, le=600)]] = Field(
+    onset_prefixes: list[Annotated[float, Field(gt=0, le=600)]] = Field(
         default_factory=list,
         max_length=20,
         description="seconds after the onset at which every anomalous training episode is also cut and added to "

@@ -626,6 +626,29 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
     return out
 
 
+def override_notes(study: Study) -> list[str]:
+    """One line per ``--set`` that replaces, in some rows, a setting those rows make themselves (the command line
+    has the last word in every row, so the rows no longer differ there as their labels say)."""
+    out = []
+    for assignment in study._overrides:
+        target = assignment.split("=", 1)[0].strip()
+        if re.split(r"[.\[]", target, maxsplit=1)[0] == "search":
+            continue
+        hit = [
+            label
+            for label, overrides in (study.variants or {}).items()
+            if any(k == target or k.startswith(target + ".") or target.startswith(k + ".") for k in overrides or {})
+        ]
+        if hit:
+            shown_rows = ", ".join(f"'{cut(label, 50)}'" for label in hit[:3]) + (" ..." if len(hit) > 3 else "")
+            out.append(
+                f"--set {cut(target, 60)} replaces what {len(hit)} row(s) set there themselves ({shown_rows}): "
+                "those rows now run with the command line's value; to compare rows that differ there, leave "
+                "that --set out"
+            )
+    return out
+
+
 def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{'a': {'b': 1}, 'l': [x, y]}`` -> ``{'a.b': 1, 'l.0': x, 'l.1': y}``."""
     out: dict[str, Any] = {}

@@ -134,6 +134,31 @@ def test_a_smoothed_onset_classifier_scores_the_mean_of_its_last_ticks(grip_set)
     assert four.detection.threshold != one.detection.threshold  # calibrated on the smoothed scores
 
 
+def test_a_detector_state_that_does_not_fit_its_streams_is_refused_at_load_in_one_line(grip_set, tmp_path):
+    from fw.framework.errors import DataError
+
+    pipe, _ = _fitted(grip_set, "onset-classifier")
+    pipe.save(tmp_path / "model")
+    npz = tmp_path / "model" / "detector.npz"
+    with np.load(npz) as arrays:
+        state = {k: arrays[k] for k in arrays.files}
+    key = next(k for k in state if k.endswith("coef"))
+    state[key] = np.concatenate([state[key], state[key]])  # another model's, twice as wide
+    np.savez(npz, **state)
+    with pytest.raises(DataError, match="does not take the 4-wide rows its streams give"):
+        Pipeline.load(tmp_path / "model", lambda raw: compose(study_from_dict(raw)))
+
+
+def test_on_detect_refuses_shell_syntax_it_would_pass_as_arguments():
+    from fw.framework.cli import _DetectCommand
+    from fw.framework.errors import FwError
+
+    for command in ("touch stopped; env", "echo a > f", "a | b", "a && b"):
+        with pytest.raises(FwError, match="runs without a shell"):
+            _DetectCommand(command, None)
+    assert _DetectCommand("sh -c 'touch stopped; env > f'", None).argv[0] == "sh"
+
+
 def test_the_calibrated_threshold_keeps_the_false_alarm_budget_on_unseen_safe_episodes(tmp_path):
     rng = np.random.default_rng(9)
     root = tmp_path / "many"

@@ -392,7 +392,7 @@ def test_training_on_random_prefixes_labels_the_part_before_the_onset_safe(saif_
 
 def test_training_on_cuts_after_the_onset_adds_each_anomaly_cut_there_with_its_class(saif_set):
     raw = saif_study(saif_set, "hmm")
-    raw["train"]["onset_prefixes"] = [0.1, 0.3, 500.0]  # the last is past every episode's end: no cut
+    raw["train"]["onset_prefixes"] = [0.1, 0.3]
     pipe = Pipeline(compose(study_from_dict(raw)), CLASSES, "safe", seed=0)
     eps = open_dataset(saif_set).episodes[:6]
     out = pipe.with_prefixes(eps)
@@ -403,6 +403,10 @@ def test_training_on_cuts_after_the_onset_adds_each_anomaly_cut_there_with_its_c
         assert all(s.times[-1] <= ep.onset + d + 1e-9 for s in cut.streams.values() if s.modality != "audio")
     with pytest.raises(FwError, match="no anomalous training episode has an onset"):
         pipe.with_prefixes([e for e in eps if e.label == "safe"])
+    raw["train"]["onset_prefixes"] = [0.1, 500.0]
+    late = Pipeline(compose(study_from_dict(raw)), CLASSES, "safe", seed=0)
+    with pytest.raises(FwError, match="500 s is past the end of every anomalous training episode"):
+        late.with_prefixes(eps)
 
 
 def test_fw_predict_gives_the_onset_of_a_per_step_model(saif_set, tmp_path, fw):

@@ -597,3 +597,12 @@ def test_a_further_camera_adds_its_frames_and_leaves_the_run_as_it_was(fw, tmp_p
         "workspace:30",
     )
     assert code == EXIT_ERROR and "given twice" in err and not (tmp_path / "bad").exists()
+
+
+def test_the_live_sim_refuses_a_label_the_model_was_not_trained_on_in_one_line():
+    from fw.framework.errors import DataError
+    from fw.plugins.datasets.sim.live import LiveSim, LiveSimConfig
+
+    source = LiveSim(LiveSimConfig(label="EUA", image_size=16))
+    with pytest.raises(DataError, match=r"--label EUA is not a class of the model's training set \(safe, LOC, DIS\)"):
+        source.open({"classes": ["safe", "LOC", "DIS"], "modalities": ["gripper"], "data": {}})

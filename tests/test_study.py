@@ -10,7 +10,7 @@ import yaml
 
 from conftest import ROOT, TESTS
 from fw.framework.errors import EXIT_ERROR, StudyError
-from fw.framework.studyfile import apply_override, deep_merge, load_study, variant_studies
+from fw.framework.studyfile import apply_override, deep_merge, load_study, override_notes, variant_studies
 
 BROKEN = sorted(p for p in (TESTS / "broken_studies").glob("*.yaml") if p.name != "base.yaml")
 
@@ -75,6 +75,17 @@ def test_set_overrides_any_field():
     assert study.train.lr == 3e-4 and study.protocol.seeds == 3 and study.head.params["hidden"] == 32
     assert study.streams["wrench"].encoders[0].params == {"eps": 0.01}
     assert study.data.params["problems"] == ["lp4"]
+
+
+def test_a_set_that_replaces_what_rows_set_themselves_is_noted_and_one_that_does_not_is_not():
+    path = ROOT / "studies" / "online_detect.yaml"
+    study = load_study(path, ["detect.detector=hmm-monitor", "protocol.seeds=2", "train.onset_prefixes=[1]"])
+    notes = override_notes(study)
+    assert len(notes) == 2, notes
+    assert notes[0].startswith("--set detect.detector replaces what 8 row(s) set there themselves")
+    assert notes[1].startswith("--set train.onset_prefixes replaces what 5 row(s)")
+    assert all(v.detect.detector.name == "hmm-monitor" for _, v in variant_studies(study))  # as the note says
+    assert override_notes(load_study(path, ["protocol.seeds=2"])) == []
 
 
 def test_set_null_removes_a_field_as_in_a_variant():

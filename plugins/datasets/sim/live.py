@@ -258,6 +258,11 @@ class LiveSim:
         image_size, camera_hz, symbol_hz, gripper_hz = sim.image_size, sim.camera_hz, sim.symbol_hz, sim.gripper_hz
         rate = sim.audio_rate
         classes = sim.classes
+        if c.label is not None and c.label not in classes:
+            raise DataError(
+                f"sim source: --label {c.label} is not a class of the model's training set ({', '.join(classes)}): "
+                "the simulator plays the classes the model knows; choose one of them"
+            )
         intent = c.label or classes[int(np.random.default_rng([c.seed, 7]).integers(len(classes)))]
         # a short queue: the simulation never runs more than a few readings ahead of the monitor, so a halt at a
         # detection takes effect within a tick or so of it
