@@ -198,10 +198,26 @@ def save_comparison(folder: Path, rows: dict[str, dict[str, Any]], level: str = 
     return path
 
 
-def plot_comparison(rows: dict[str, dict[str, Any]], title: str, path: Path, level: str = "case") -> Path:
-    """Grouped bars of precision, recall and F-score per setting with std error bars (like Fig. 6.18)."""
+SCORES = [("precision_weighted", "precision"), ("recall_weighted", "recall"), ("f1_weighted", "F-score")]
+# what a robot user picks a detector by, from each row's online evaluation (its MLflow metrics: mean, std over splits)
+ONLINE = [
+    ("online_detection_rate", "anomalies found"),
+    ("online_false_alarm_rate", "safe episodes\nwith a false alarm"),
+    ("online_identification_f1", "identification F1\nat the detection"),
+    ("online_auroc", "tick AUROC"),
+]
+
+
+def plot_comparison(
+    rows: dict[str, dict[str, Any]],
+    title: str,
+    path: Path,
+    level: str = "case",
+    metrics: list[tuple[str, str]] = SCORES,
+) -> Path:
+    """Grouped bars of ``metrics`` (precision, recall and F-score) per setting with std error bars (like Fig. 6.18);
+    each row's ``summary[level][metric]`` holds its mean and std over the splits (fractions, drawn as %)."""
     plt = _plt()
-    metrics = [("precision_weighted", "precision"), ("recall_weighted", "recall"), ("f1_weighted", "F-score")]
     labels = list(rows)
     width = 0.8 / max(len(labels), 1)
     # the legend goes below the bars, each row's name wrapped: long names beside the axes squeezed the bars to a strip

@@ -164,6 +164,15 @@ def run_variants(
                 earliness_png(
                     curves, f"{study.name}: earliness per row (mean ± std over {n} splits)", out / "earliness.png"
                 )
+                online = {label: {"summary": {"online": r.extras.get("online", {})}} for label, r in results.items()}
+                if all(all(m in o["summary"]["online"] for m, _ in comparereport.ONLINE) for o in online.values()):
+                    comparereport.plot_comparison(
+                        online,
+                        f"{study.name}: online, detect then identify (mean ± std over {n} splits)",
+                        out / "online.png",
+                        "online",
+                        comparereport.ONLINE,
+                    )
             for name in (
                 "comparison.csv",
                 "comparison.json",
@@ -171,6 +180,7 @@ def run_variants(
                 "confusions_case.png",
                 "confusions_state.png",
                 "earliness.png",
+                "online.png",
             ):
                 if not (out / name).exists():
                     continue

@@ -177,24 +177,28 @@ def earliness_png(curves: dict[str, list[list[dict[str, float]]]], title: str, p
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
-    for label, per_split in curves.items():
+    import textwrap
+
+    # several rows: the legend goes below the axes, each name wrapped (long row names over the curves hid them)
+    names = {label: textwrap.fill(label, 70, break_long_words=False) for label in curves}
+    legend_lines = sum(n.count("\n") + 1 for n in names.values()) if len(curves) > 1 else 0
+    fig, ax = plt.subplots(figsize=(6.4, 3.8 + 0.16 * legend_lines), dpi=110)
+    cmap = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20")
+    for i, (label, per_split) in enumerate(curves.items()):
         x = np.array([p["after_onset_s"] for p in per_split[0]])
         f = np.array([[p["f1_weighted"] for p in c] for c in per_split])
         mean, std = f.mean(0), f.std(0)
-        ax.plot(x, mean * 100, marker="o", label=label)
-        ax.fill_between(x, (mean - std) * 100, (mean + std) * 100, alpha=0.15)
+        colour = cmap(i % cmap.N)
+        ax.plot(x, mean * 100, marker="o", label=names[label], color=colour)
+        ax.fill_between(x, (mean - std) * 100, (mean + std) * 100, alpha=0.15, color=colour)
     ax.set_xlabel("seconds after the anomaly's onset")
     ax.set_ylabel("weighted F-score (%)")
     ax.set_ylim(0, 100)
-    import textwrap
-
     ax.set_title("\n".join(textwrap.wrap(title, 80)), fontsize=9)  # a row's long label stays inside the picture
     ax.grid(alpha=0.3)
     if len(curves) > 1:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the legend below kept whole
     plt.close(fig)
     return path
