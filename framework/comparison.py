@@ -164,10 +164,12 @@ def run_variants(
                 earliness_png(
                     curves, f"{study.name}: earliness per row (mean ± std over {n} splits)", out / "earliness.png"
                 )
-                online = {label: {"summary": {"online": r.extras.get("online", {})}} for label, r in results.items()}
-                if all(all(m in o["summary"]["online"] for m, _ in comparereport.ONLINE) for o in online.values()):
+                online_rows = {
+                    label: {"summary": {"online": r.extras.get("online", {})}} for label, r in results.items()
+                }
+                if all(all(m in o["summary"]["online"] for m, _ in comparereport.ONLINE) for o in online_rows.values()):
                     comparereport.plot_comparison(
-                        online,
+                        online_rows,
                         f"{study.name}: online, detect then identify (mean ± std over {n} splits)",
                         out / "online.png",
                         "online",

@@ -332,3 +332,24 @@ def test_a_detector_whose_tick_gives_no_number_is_named_in_one_line(grip_set):
     live = LiveEpisode(test[0].id, episode_messages(test[0]), label=test[0].label, onset=test[0].onset)
     with pytest.raises(ComponentError, match=r"detector 'onset-classifier' gave str 'high' for the tick at"):
         run_online(pipe, live, OnlineSettings(tick=0.1), stop_at_detection=False)
+
+
+def test_detectors_as_rows_of_one_comparison_are_paired_and_pictured(grip_set, tmp_path, capsys):
+    from fw.framework.comparison import online_significance, run_variants
+
+    raw = _study(grip_set, "onset-classifier")
+    raw.update(
+        protocol={"split": "holdout", "test_size": 0.3, "seeds": 3},
+        tracking={"uri": f"sqlite:///{tmp_path}/mlflow.db"},
+        variants={"onset": {}, "nearest": {"detect.detector": {"phase-knn": {"tolerance": 5}}}},
+    )
+    result = run_variants(study_from_dict(raw))
+    assert set(result.rows) == {"onset", "nearest"}
+    best, tests = online_significance(result.rows)
+    assert best in result.rows and set(tests) == set(result.rows) - {best}
+    assert all(0 < t["p"] <= 1 for t in tests.values())
+    assert "paired over the splits against the best row" in capsys.readouterr().out
+    run = result.rows[best].artifact_uri.replace("file://", "")
+    parent = Path(run).parents[1] / result.run_id / "artifacts"
+    for picture in ("online.png", "earliness.png", "comparison.png"):
+        assert (parent / picture).stat().st_size > 10_000, picture
