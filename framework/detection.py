@@ -41,6 +41,11 @@ from .steppers import RowwiseEncoder, online_of, push_chain
 EULER = 0.5772156649015329
 
 
+def row_width(dims: dict[str, int]) -> int:
+    """The width of a feed's row: each stream's mean and maximum, side by side."""
+    return sum(2 * d for d in dims.values())
+
+
 class Feed:
     """The rows a stream-reading detector sees: one per tick, each stream's new rows summed up (mean, max)."""
 
@@ -123,7 +128,7 @@ def replay(episode: Episode, make_feed: Any, tick: float, feed: Feed | None = No
             feed.push(msg)
         times.append(t)
         rows.append(feed.tick(final=last))
-    return np.asarray(times), np.stack(rows) if rows else np.zeros((0, sum(2 * d for d in feed.dims.values())))
+    return np.asarray(times), np.stack(rows) if rows else np.zeros((0, row_width(feed.dims)))
 
 
 def threshold_for(maxima: np.ndarray, budget: float) -> tuple[float, str]:

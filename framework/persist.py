@@ -170,7 +170,7 @@ def save_detection(fitted: Any, folder: Path) -> None:
 
 
 def load_detection(folder: Path, plan: Any) -> Any:
-    from .detection import FittedDetection
+    from .detection import FittedDetection, row_width
 
     doc_path = folder / "detector.json"
     if not doc_path.is_file() or not (folder / "detector.npz").is_file():
@@ -217,7 +217,7 @@ def load_detection(folder: Path, plan: Any) -> Any:
         {k: int(v) for k, v in doc["dims"].items()},
     )
     if fitted.reads == "streams":  # the detector's state must take the feed's rows (a file of another model?)
-        width = sum(2 * d for d in fitted.dims.values())
+        width = row_width(fitted.dims)
         try:
             fitted.detector.online().push(np.zeros(width))
         except Exception as exc:

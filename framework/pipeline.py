@@ -282,34 +282,30 @@ class Pipeline:
             return train
         rng = np.random.default_rng([self.seed, 17])
         out = list(train)
+        longest: float | None = None  # the most an anomalous episode goes on after its onset
         for ep in train:
             start = min(float(s.times[0]) for s in ep.streams.values() if len(s.times))
-            for until in np.sort(rng.uniform(start, start + ep.duration, k)) if k else ():
+            end = start + ep.duration
+            for until in np.sort(rng.uniform(start, end, k)) if k else ():
                 cut = ep.prefix(float(until))
                 if ep.label != self.safe_class and (ep.onset is None or until < ep.onset):
                     cut.label = self.safe_class if ep.onset is not None else ep.label
                 out.append(cut)
-            if ep.label != self.safe_class and ep.onset is not None:
-                out.extend(ep.prefix(ep.onset + d) for d in sorted(set(after)) if ep.onset + d < self._end(ep))
-        if after:
-            timed = [e for e in train if e.label != self.safe_class and e.onset is not None]
-            if not timed:
-                raise FwError(
-                    "train.onset_prefixes: no anomalous training episode has an onset (this data set gives none), "
-                    "so there is nothing to cut after one; leave train.onset_prefixes out, or use train.prefixes"
-                )
-            longest = max(self._end(e) - float(e.onset or 0.0) for e in timed)
-            beyond = [d for d in after if d >= longest]
-            if beyond:
-                raise FwError(
-                    f"train.onset_prefixes: {beyond[0]:g} s is past the end of every anomalous training episode "
-                    f"(the longest goes on {longest:.2f} s after its onset): no cut there; give seconds below that"
-                )
+            if after and ep.label != self.safe_class and ep.onset is not None:
+                out.extend(ep.prefix(ep.onset + d) for d in sorted(set(after)) if ep.onset + d < end)
+                longest = max(longest or 0.0, end - ep.onset)
+        if after and longest is None:
+            raise FwError(
+                "train.onset_prefixes: no anomalous training episode has an onset (this data set gives none), "
+                "so there is nothing to cut after one; leave train.onset_prefixes out, or use train.prefixes"
+            )
+        beyond = [d for d in after if longest is not None and d >= longest]
+        if beyond:
+            raise FwError(
+                f"train.onset_prefixes: {beyond[0]:g} s is past the end of every anomalous training episode "
+                f"(the longest goes on {longest:.2f} s after its onset): no cut there; give seconds below that"
+            )
         return out
-
-    @staticmethod
-    def _end(ep: Episode) -> float:
-        return min(float(s.times[0]) for s in ep.streams.values() if len(s.times)) + ep.duration
 
     def fit(
         self, train: list[Episode], epoch_callbacks: list[EpochCallback] = (), lines: TrainingLines | None = None
