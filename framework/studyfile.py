@@ -352,7 +352,7 @@ def _override_at(path: str, overrides: tuple[str, ...] | list[str]) -> str | Non
     if not here:
         return None
     for assignment in reversed(overrides):
-        written = _segments(assignment.split("=", 1)[0].strip())
+        written = _segments(_target(assignment))
         if written and all(w == "*" or w == h for w, h in zip(written, here)):
             return assignment
     return None
@@ -369,7 +369,7 @@ def attributed(exc: StudyError, overrides: tuple[str, ...] | list[str]) -> Study
             parts.append(part)
             continue
         moved = True
-        same = _segments(part.path) == _segments(assignment.split("=", 1)[0].strip())
+        same = _segments(part.path) == _segments(_target(assignment))
         parts.append(
             StudyError(
                 part.file,
@@ -588,6 +588,16 @@ def _drop_nones(value: Any) -> Any:
     return value
 
 
+def _target(assignment: str) -> str:
+    """The field path a ``--set PATH=VALUE`` assigns."""
+    return assignment.split("=", 1)[0].strip()
+
+
+def _in_search(target: str) -> bool:
+    """Whether a field path lies in the ``search`` block (the base's: no row has one)."""
+    return re.split(r"[.\[]", target, maxsplit=1)[0] == "search"
+
+
 def variant_studies(study: Study) -> list[tuple[str, Study]]:
     """Every row of a study's ``variants`` as a study of its own (named ``<study>/<label>``)."""
     base = study.to_dict()
@@ -604,10 +614,10 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
             except StudyError as exc:
                 raise StudyError(study.file, f"variants.{label}.{dotted}", exc.problem) from None
         for assignment in study._overrides:  # the command line has the last word in every row...
-            target = assignment.split("=", 1)[0].strip()
+            target = _target(assignment)
             if _removed(raw, target):
                 continue  # ...except in the parts a row removes (e.g. a stream it switches off)
-            if re.split(r"[.\[]", target, maxsplit=1)[0] == "search":
+            if _in_search(target):
                 continue  # ...and the search block, which is the base's (a row has none)
             try:
                 apply_override(raw, assignment)
@@ -631,13 +641,13 @@ def override_notes(study: Study) -> list[str]:
     has the last word in every row, so the rows no longer differ there as their labels say)."""
     out = []
     for assignment in study._overrides:
-        target = assignment.split("=", 1)[0].strip()
-        if re.split(r"[.\[]", target, maxsplit=1)[0] == "search":
-            continue
+        target = _target(assignment)
+        if _in_search(target):
+            continue  # never applied to a row (variant_studies)
         hit = [
             label
             for label, overrides in (study.variants or {}).items()
-            if any(k == target or k.startswith(target + ".") or target.startswith(k + ".") for k in overrides or {})
+            if any(_override_at(k, [assignment]) for k in overrides or {})
         ]
         if hit:
             shown_rows = ", ".join(f"'{cut(label, 50)}'" for label in hit[:3]) + (" ..." if len(hit) > 3 else "")

@@ -86,6 +86,11 @@ def test_a_set_that_replaces_what_rows_set_themselves_is_noted_and_one_that_does
     assert notes[1].startswith("--set train.onset_prefixes replaces what 5 row(s)")
     assert all(v.detect.detector.name == "hmm-monitor" for _, v in variant_studies(study))  # as the note says
     assert override_notes(load_study(path, ["protocol.seeds=2"])) == []
+    # a field above a row's indexed path (rows set streams.vision.encoders[1]) is one too
+    table = ROOT / "studies" / "table_6_9_transformer.yaml"
+    (note,) = override_notes(load_study(table, ["streams.vision.encoders=[efficientnet-lite0, lstm]"]))
+    assert note.startswith("--set streams.vision.encoders replaces what 4 row(s)")
+    assert override_notes(load_study(table, ["streams.audio.encoders=[mfcc, mfcc-cnn]"])) == []
 
 
 def test_set_null_removes_a_field_as_in_a_variant():
