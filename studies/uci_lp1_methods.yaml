@@ -15,6 +15,15 @@ variants:
   logistic regression on pooled stats (classical):
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     head: logreg
+  # fw's own tree row: extremely randomised trees on 15 statistics per axis (the peers' 7, the quartiles, the
+  # largest magnitude, the summed change and its spread, when the extremes came), chosen over the peers' forest on
+  # other splits (seeds 100-109) of LP1-LP5, not on the ones reported
+  extra trees on 15 pooled stats (fw):
+    streams.wrench.encoders:
+      - standardize
+      - {pool: {stats: [mean, std, min, max, first, last, slope, variation, diff_std, q25, median, q75, argmax,
+                        argmin, abs_max]}}
+    head: extra-trees
   # the peers: what a practitioner gets in a few lines of scikit-learn or aeon, here on fw's splits
   random forest on pooled stats (peer, 500 trees):
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]

@@ -25,7 +25,11 @@ from fw.framework.testing import check_component
 from fw.plugins.datasets.uci import UciConfig, UciRobotFailures
 from fw.plugins.encoders.signal import Pool, PoolConfig
 
-VECTOR_HEADS = {"random-forest": {"n_estimators": 100}, "gradient-boosting": {"max_iter": 50}}
+VECTOR_HEADS = {
+    "random-forest": {"n_estimators": 100},
+    "extra-trees": {"n_estimators": 100},
+    "gradient-boosting": {"max_iter": 50},
+}
 SEQUENCE_HEADS = {
     "minirocket": {"kernels": 840},
     "multirocket": {"kernels": 168},
@@ -88,13 +92,16 @@ def test_the_split_seed_fixes_each_peer_head(name, lp1):
 
 
 def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
-    from sklearn.ensemble import HistGradientBoostingClassifier, RandomForestClassifier
+    from sklearn.ensemble import ExtraTreesClassifier, HistGradientBoostingClassifier, RandomForestClassifier
 
     _, y, _, vectors, train, test = lp1
     V = np.stack([v.values for v in vectors])
     forest, _ = fitted("random-forest", {"n_estimators": 100, "max_features": 0.5, "min_samples_leaf": 2}, lp1, seed=3)
     ref = RandomForestClassifier(100, max_features=0.5, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
     assert np.allclose(forest.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-12)
+    extra, _ = fitted("extra-trees", {"n_estimators": 100, "min_samples_leaf": 2}, lp1, seed=3)
+    ref = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
+    assert np.allclose(extra.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-12)
     boost, _ = fitted(
         "gradient-boosting", {"max_iter": 50, "learning_rate": 0.2, "max_leaf_nodes": 7, "l2_regularization": 0.5}, lp1
     )
@@ -107,6 +114,31 @@ def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
         early_stopping=False,
     ).fit(V[train], y[train])
     assert np.allclose(boost.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-9)
+
+
+ALL_STATS = PoolConfig.model_fields["stats"].annotation.__args__[0].__args__
+
+
+@pytest.mark.parametrize("cuts", [(17,), (1, 6, 7, 17), (3, 4, 5, 16, 17)])
+def test_every_pool_statistic_online_equals_the_whole_sequences(cuts):
+    """Pushed in pieces of any size (one row at a time too), the running statistics are those of the whole
+    sequence: the quartiles, the summed change across pieces, the time of a repeated extreme (its first)."""
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(17, 3)).astype(np.float32)
+    v[5, 1] = v[9, 1] = v.max() + 1  # a maximum reached twice: argmax is the first
+    v[2, 0] = v[11, 0] = v.min() - 1
+    t = np.linspace(0.5, 3.7, 17)
+    pool = Pool(PoolConfig(stats=list(ALL_STATS)))
+    whole = pool.transform(Features(v, t, "sequence")).values
+    running, start = pool.online(), 0
+    for end in cuts:
+        out = running.push(Features(v[start:end], t[start:end], "sequence"))
+        start = end
+    assert len(whole) == 3 * len(ALL_STATS) == 45
+    np.testing.assert_allclose(out.values, whole, rtol=1e-6, atol=1e-6)
+    named = dict(zip(ALL_STATS, whole.reshape(len(ALL_STATS), 3)))
+    assert named["argmax"][1] == pytest.approx(t[5] - t[0]) and named["argmin"][0] == pytest.approx(t[2] - t[0])
+    assert named["variation"][2] == pytest.approx(np.abs(np.diff(v[:, 2])).sum(), rel=1e-5)
 
 
 def test_gradient_boosting_of_two_classes_and_a_class_the_split_lacks(lp1):

@@ -3,6 +3,8 @@ practitioner tries first on small tabular sets, one label per episode:
 
 - ``random-forest``: scikit-learn's ``RandomForestClassifier`` (bagged trees, a random subset of features at each
   split); its seed is the split's seed unless the config names one.
+- ``extra-trees``: scikit-learn's ``ExtraTreesClassifier`` (the forest's parameters; thresholds drawn at random, no
+  bootstrap).
 - ``gradient-boosting``: scikit-learn's ``HistGradientBoostingClassifier`` (boosted trees on binned features); early
   stopping is off by default, because its validation part would be a handful of episodes on sets this small.
 
@@ -171,11 +173,14 @@ class RandomForest(_TreeHead):
     def example_params(cls) -> dict[str, Any]:
         return {"n_estimators": 20}
 
-    def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
+    def _estimator(self) -> Any:
         from sklearn.ensemble import RandomForestClassifier
 
+        return RandomForestClassifier
+
+    def fit(self, X: list[Features], y: np.ndarray, y_steps: list[np.ndarray] | None) -> None:
         c = self.config
-        model = RandomForestClassifier(
+        model = self._estimator()(
             n_estimators=c.n_estimators,
             max_features=None if c.max_features == "all" else c.max_features,
             min_samples_leaf=c.min_samples_leaf,
@@ -208,6 +213,18 @@ class RandomForest(_TreeHead):
         # scikit-learn's trees compare float32 features with float64 thresholds
         leaves = self.trees.leaves(self._matrix(X).astype(np.float32).astype(np.float64))
         return self.trees.value[leaves].mean(axis=1)
+
+
+class ExtraTrees(RandomForest):
+    """Extremely randomised trees (scikit-learn's ExtraTreesClassifier) on one vector per episode: each split's
+    threshold drawn at random, each tree grown on the whole train split."""
+
+    name = "extra-trees"
+
+    def _estimator(self) -> Any:
+        from sklearn.ensemble import ExtraTreesClassifier
+
+        return ExtraTreesClassifier
 
 
 class BoostingConfig(Config):
@@ -311,6 +328,13 @@ def fw_register(registry):
         "head",
         "random-forest",
         RandomForest,
+        config=ForestConfig,
+        tags={"input": "vector", "steps": False, "trainer": "fit"},
+    )
+    registry.add(
+        "head",
+        "extra-trees",
+        ExtraTrees,
         config=ForestConfig,
         tags={"input": "vector", "steps": False, "trainer": "fit"},
     )

@@ -160,6 +160,14 @@ class Pool:
             "first": lambda: v[0],
             "last": lambda: v[-1],
             "slope": lambda: np.polyfit(t, v, 1)[0] if len(v) > 1 else np.zeros(v.shape[1]),
+            "median": lambda: np.median(v, 0),
+            "q25": lambda: np.quantile(v, 0.25, axis=0),
+            "q75": lambda: np.quantile(v, 0.75, axis=0),
+            "abs_max": lambda: np.abs(v).max(0),
+            "variation": lambda: np.abs(np.diff(v, axis=0)).sum(0),
+            "diff_std": lambda: np.diff(v, axis=0).std(0) if len(v) > 1 else np.zeros(v.shape[1]),
+            "argmax": lambda: np.asarray(t, np.float64)[v.argmax(0)],
+            "argmin": lambda: np.asarray(t, np.float64)[v.argmin(0)],
         }
         return Features.vector(np.concatenate([parts[s]() for s in self.config.stats]))
 
@@ -174,13 +182,17 @@ class Pool:
 
 
 class RunningPool:
-    """Pool online: running sums, extremes, first and last row, so a push costs the new rows only."""
+    """Pool online: running sums, extremes, first and last row, so a push costs the new rows only (the quartiles
+    and the median keep every row seen: they cannot be updated from sums)."""
+
+    QUANTILES = {"median": 0.5, "q25": 0.25, "q75": 0.75}
 
     def __init__(self, stats: list[str]):
         self.stats = stats
         self.n = 0
         self.t0: float | None = None
         self.sums: dict[str, np.ndarray] = {}
+        self.rows: list[np.ndarray] | None = [] if set(stats) & set(self.QUANTILES) else None
 
     def push(self, item: Any) -> Features | None:
         f = _features(item)
@@ -200,9 +212,29 @@ class RunningPool:
                 "first": v[0].copy(),
                 "t": np.zeros(1),
                 "tt": np.zeros(1),
+                "absmax": np.zeros(v.shape[1]),
+                "argmax": np.full(v.shape[1], t[0] - self.t0),
+                "argmin": np.full(v.shape[1], t[0] - self.t0),
+                "dabs": z.copy(),
+                "d": z.copy(),
+                "dd": z.copy(),
             }
         t = t - self.t0
         s = self.sums
+        if self.n:  # the change from the last row of the previous push to this push's first counts too
+            d = np.diff(np.concatenate([s["last"][None], v]), axis=0)
+        else:
+            d = np.diff(v, axis=0)
+        s["dabs"] += np.abs(d).sum(0)
+        s["d"] += d.sum(0)
+        s["dd"] += (d * d).sum(0)
+        s["absmax"] = np.maximum(s["absmax"], np.abs(v).max(0))
+        i_max, i_min = v.argmax(0), v.argmin(0)  # the first of equal values, as np.argmax over the whole sequence
+        cols = np.arange(v.shape[1])
+        s["argmax"] = np.where(v[i_max, cols] > s["max"], t[i_max], s["argmax"])
+        s["argmin"] = np.where(v[i_min, cols] < s["min"], t[i_min], s["argmin"])
+        if self.rows is not None:
+            self.rows.append(v.copy())
         s["v"] += v.sum(0)
         s["vv"] += (v * v).sum(0)
         s["tv"] += (t[:, None] * v).sum(0)
@@ -223,7 +255,17 @@ class RunningPool:
             "first": s["first"],
             "last": s["last"],
             "slope": (n * s["tv"] - s["t"][0] * s["v"]) / denom if n > 1 and denom > 0 else np.zeros(len(mean)),
+            "abs_max": s["absmax"],
+            "variation": s["dabs"],
+            "diff_std": (
+                np.sqrt(np.maximum(s["dd"] / (n - 1) - (s["d"] / (n - 1)) ** 2, 0.0)) if n > 1 else np.zeros(len(mean))
+            ),
+            "argmax": s["argmax"],
+            "argmin": s["argmin"],
         }
+        if self.rows is not None:
+            rows = np.concatenate(self.rows)
+            parts.update({k: np.quantile(rows, q, axis=0) for k, q in self.QUANTILES.items()})
         return Features.vector(np.concatenate([parts[k] for k in self.stats]))
 
     def finish(self) -> Features | None:

@@ -29,9 +29,30 @@ class PcaConfig(Config):
 
 
 class PoolConfig(Config):
-    stats: list[Literal["mean", "std", "min", "max", "first", "last", "slope"]] = Field(
+    stats: list[
+        Literal[
+            "mean",
+            "std",
+            "min",
+            "max",
+            "first",
+            "last",
+            "slope",
+            "median",
+            "q25",
+            "q75",
+            "abs_max",
+            "variation",
+            "diff_std",
+            "argmax",
+            "argmin",
+        ]
+    ] = Field(
         default_factory=lambda: ["mean", "std", "min", "max", "last"],
-        description="the statistics of every channel over the steps, side by side",
+        description="the statistics of every channel over the steps, side by side: mean, std, min, max, first, "
+        "last, slope (least squares over time); median, q25, q75 (quartiles); abs_max (largest magnitude); variation "
+        "(the summed absolute change from step to step); diff_std (the spread of those changes); argmax, argmin "
+        "(seconds from the first step to the largest / smallest value)",
     )
 
 
