@@ -16,8 +16,9 @@ variants:
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     head: logreg
   # fw's own tree row: extremely randomised trees on 15 statistics per axis (the peers' 7, the quartiles, the
-  # largest magnitude, the summed change and its spread, when the extremes came), chosen over the peers' forest on
-  # other splits (seeds 100-109) of LP1-LP5, not on the ones reported
+  # largest magnitude, the summed change and its spread, when the extremes came), chosen on other splits (seeds
+  # 100-109) of LP1-LP5, not on the ones reported: there it led the peers' forest on LP4 and LP5, tied on LP3 and
+  # trailed on LP1 and LP2 (docs/results/uci.md)
   extra trees on 15 pooled stats (fw):
     streams.wrench.encoders:
       - standardize

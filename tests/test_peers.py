@@ -141,6 +141,25 @@ def test_every_pool_statistic_online_equals_the_whole_sequences(cuts):
     assert named["variation"][2] == pytest.approx(np.abs(np.diff(v[:, 2])).sum(), rel=1e-5)
 
 
+def test_a_channel_with_nan_has_no_extreme_online_or_offline():
+    """argmax/argmin of a channel that holds NaN are NaN (named by the pipeline's finite check), however pushed."""
+    v = np.array([[0.0, 1.0], [2.0, 5.0], [1.0, 0.0], [np.nan, 2.0], [3.0, 1.0], [0.5, 0.2]], np.float32)
+    t = np.arange(6) * 0.5
+    pool = Pool(PoolConfig(stats=["argmax", "argmin"]))
+    whole = pool.transform(Features(v, t, "sequence")).values
+    assert np.isnan(whole[[0, 2]]).all() and whole[1] == 0.5 and whole[3] == 1.0
+    for step in (1, 2, 6):
+        running = pool.online()
+        for i in range(0, 6, step):
+            out = running.push(Features(v[i : i + step], t[i : i + step], "sequence"))
+        np.testing.assert_array_equal(out.values, whole)
+
+
+def test_a_pool_of_no_statistics_is_refused():
+    with pytest.raises(ValueError, match="at least 1"):
+        PoolConfig(stats=[])
+
+
 def test_gradient_boosting_of_two_classes_and_a_class_the_split_lacks(lp1):
     data, y, _, vectors, train, test = lp1
     two = [i for i in train if y[i] in (1, 3)]
@@ -164,6 +183,7 @@ def test_each_peer_head_passes_the_conformance_suite(name):
         ({"random-forest": {"n_trees": 10}}, "n_trees"),
         ({"gradient-boosting": {"learning_rate": 0}}, "learning_rate"),
         ({"hydra": {"groups": 1}}, "groups"),
+        ({"extra-trees": {"class_weight": "balanced_subsample"}}, "class_weight"),  # no bootstrap sample to weigh
     ],
 )
 def test_a_bad_peer_config_is_refused_in_one_line(params, says, tmp_path):

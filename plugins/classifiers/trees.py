@@ -8,7 +8,7 @@ practitioner tries first on small tabular sets, one label per episode:
 - ``gradient-boosting``: scikit-learn's ``HistGradientBoostingClassifier`` (boosted trees on binned features); early
   stopping is off by default, because its validation part would be a handful of episodes on sets this small.
 
-Both are fitted by scikit-learn and saved as plain arrays (npz) and JSON, every tree's nodes: split feature,
+All three are fitted by scikit-learn and saved as plain arrays (npz) and JSON, every tree's nodes: split feature,
 threshold, children and leaf values; nothing is pickled. They predict from those arrays, fitted or loaded alike.
 """
 
@@ -87,7 +87,7 @@ class Trees:
 
 
 class _TreeHead:
-    """What both ensembles share: the classes, the vectors, one label per episode, arrays on disk."""
+    """What the ensembles share: the classes, the vectors, one label per episode, arrays on disk."""
 
     name = ""
     trees: Trees | None = None
@@ -161,6 +161,14 @@ class ForestConfig(Config):
         return value
 
 
+class ExtraTreesConfig(ForestConfig):
+    class_weight: Literal["balanced"] | None = Field(  # type: ignore[assignment]
+        None,
+        description="balanced: weigh classes by their inverse frequency in the train split (each tree is grown on "
+        "the whole of it: there is no bootstrap sample to weigh on its own)",
+    )
+
+
 class RandomForest(_TreeHead):
     """A random forest (scikit-learn) on one vector per episode."""
 
@@ -220,6 +228,9 @@ class ExtraTrees(RandomForest):
     threshold drawn at random, each tree grown on the whole train split."""
 
     name = "extra-trees"
+
+    def __init__(self, config: ExtraTreesConfig):
+        self.config = config
 
     def _estimator(self) -> Any:
         from sklearn.ensemble import ExtraTreesClassifier
@@ -335,7 +346,7 @@ def fw_register(registry):
         "head",
         "extra-trees",
         ExtraTrees,
-        config=ForestConfig,
+        config=ExtraTreesConfig,
         tags={"input": "vector", "steps": False, "trainer": "fit"},
     )
     registry.add(

@@ -166,8 +166,9 @@ class Pool:
             "abs_max": lambda: np.abs(v).max(0),
             "variation": lambda: np.abs(np.diff(v, axis=0)).sum(0),
             "diff_std": lambda: np.diff(v, axis=0).std(0) if len(v) > 1 else np.zeros(v.shape[1]),
-            "argmax": lambda: np.asarray(t, np.float64)[v.argmax(0)],
-            "argmin": lambda: np.asarray(t, np.float64)[v.argmin(0)],
+            # a channel holding NaN has no extreme: NaN, which the pipeline's finite check then names
+            "argmax": lambda: np.where(np.isnan(v).any(0), np.nan, np.asarray(t, np.float64)[v.argmax(0)]),
+            "argmin": lambda: np.where(np.isnan(v).any(0), np.nan, np.asarray(t, np.float64)[v.argmin(0)]),
         }
         return Features.vector(np.concatenate([parts[s]() for s in self.config.stats]))
 
@@ -233,6 +234,7 @@ class RunningPool:
         cols = np.arange(v.shape[1])
         s["argmax"] = np.where(v[i_max, cols] > s["max"], t[i_max], s["argmax"])
         s["argmin"] = np.where(v[i_min, cols] < s["min"], t[i_min], s["argmin"])
+        s["nan"] = s.get("nan", np.zeros(v.shape[1], bool)) | np.isnan(v).any(0)
         if self.rows is not None:
             self.rows.append(v.copy())
         s["v"] += v.sum(0)
@@ -260,12 +262,15 @@ class RunningPool:
             "diff_std": (
                 np.sqrt(np.maximum(s["dd"] / (n - 1) - (s["d"] / (n - 1)) ** 2, 0.0)) if n > 1 else np.zeros(len(mean))
             ),
-            "argmax": s["argmax"],
-            "argmin": s["argmin"],
+            "argmax": np.where(s["nan"], np.nan, s["argmax"]),
+            "argmin": np.where(s["nan"], np.nan, s["argmin"]),
         }
         if self.rows is not None:
-            rows = np.concatenate(self.rows)
-            parts.update({k: np.quantile(rows, q, axis=0) for k, q in self.QUANTILES.items()})
+            if len(self.rows) > 1:  # one array from now on: a tick joins its new rows only
+                self.rows = [np.concatenate(self.rows)]
+            wanted = [k for k in self.QUANTILES if k in self.stats]
+            values = np.quantile(self.rows[0], [self.QUANTILES[k] for k in wanted], axis=0)
+            parts.update(dict(zip(wanted, values)))
         return Features.vector(np.concatenate([parts[k] for k in self.stats]))
 
     def finish(self) -> Features | None:

@@ -49,10 +49,13 @@ class PoolConfig(Config):
         ]
     ] = Field(
         default_factory=lambda: ["mean", "std", "min", "max", "last"],
+        min_length=1,
         description="the statistics of every channel over the steps, side by side: mean, std, min, max, first, "
         "last, slope (least squares over time); median, q25, q75 (quartiles); abs_max (largest magnitude); variation "
         "(the summed absolute change from step to step); diff_std (the spread of those changes); argmax, argmin "
-        "(seconds from the first step to the largest / smallest value)",
+        "(seconds from the first step to the largest / smallest value). Online (fw monitor) every statistic costs "
+        "the new rows only, except median, q25 and q75, which keep every row and cost a pass over them at each tick: "
+        "leave them out for long live streams",
     )
 
 
