@@ -296,16 +296,26 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
     check_source(study, bench)
     console, verbosity = _console(args), args.verbose
-    if study.variants:
-        from .comparison import run_variants
+    with _executor(args, study, console) as executor:
+        if study.variants:
+            from .comparison import run_variants
 
-        results = run_variants(
-            study, tracking_uri=args.tracking_uri, rows=args.rows, console=console, verbosity=verbosity
-        ).rows
-    else:
-        from .runner import run
+            results = run_variants(
+                study,
+                tracking_uri=args.tracking_uri,
+                rows=args.rows,
+                console=console,
+                verbosity=verbosity,
+                executor=executor,
+            ).rows
+        else:
+            from .runner import run
 
-        results = {study.name: run(study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity)}
+            results = {
+                study.name: run(
+                    study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity, executor=executor
+                )
+            }
     if args.development:
         print(f"development draws {draws}: not written to the leaderboard (its rows are on the test draws)")
         return 0
@@ -1075,6 +1085,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     )
     sp.add_argument("--render", action="store_true", help="only regenerate the leaderboard page from its JSON")
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
+    with_executor(sp)
     with_verbosity(sp)
     sp.set_defaults(func=cmd_benchmark)
 

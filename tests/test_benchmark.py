@@ -87,6 +87,21 @@ def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
     assert row["parameters"]["trained"] > 0 and "train_s" in row["time_s"] and row["commit"]
     page = board.with_suffix(".md").read_text()
     assert "## standard" in page and "| mini-draws |" in page and "## hard" in page
+    # the draws x splits as tasks of 2 workers: the same row
+    again = tmp_path / "again.json"
+    code, out, err = fw(
+        "benchmark",
+        write(tmp_path, doc),
+        "--leaderboard",
+        again,
+        "--workers",
+        "2",
+        "--tracking-uri",
+        f"sqlite:///{tmp_path / 'w.db'}",
+    )
+    assert code == 0 and "splits run on local pool" in out, err
+    (parallel,) = json.loads(again.read_text())
+    assert parallel["case"] == row["case"] and parallel["splits"] == row["splits"]
     # the same method again replaces its row; --render rewrites the page from the JSON alone
     board.with_suffix(".md").unlink()
     code, out, err = fw("benchmark", "--render", "--leaderboard", board)
