@@ -30,7 +30,7 @@ def test_unknown_name_lists_choices_and_suggests():
     message = str(info.value)
     assert (
         "did you mean 'lstm'?" in message
-        and "Choices: crf, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer"
+        and "Choices: crf, extra-trees, gradient-boosting, gru, hmm, hydra, ipca-hmm, logreg, lstm, minirocket, mlp, multirocket, random-forest, rnn, transformer"
         in message
     )
 
