@@ -124,15 +124,16 @@ def main() -> None:
             for name in order:
                 folder = Path(tmp) / f"r{r}"
                 folder.mkdir(exist_ok=True)
+                stem = name.split(",")[0].replace(" ", "-")  # the setting's MLflow store: folder/stem.db
                 cluster = ray_cluster() if executors[name] is None else None
                 try:
                     executor = ["--executor", f"ray:{cluster.address}"] if cluster is not None else executors[name]
-                    wall, lines = command(folder, name.split(",")[0].replace(" ", "-"), executor, args.epochs)
+                    wall, lines = command(folder, stem, executor, args.epochs)
                 finally:
                     if cluster is not None:
                         cluster.shutdown()
                 walls[name].append(wall)
-                train[name].append(trained(folder / f"{name.split(',')[0].replace(' ', '-')}.db"))
+                train[name].append(trained(folder / f"{stem}.db"))
                 results.setdefault(name, lines)
                 print(
                     f"  round {r + 1}: {name}: {wall:.1f} s, the splits' training {train[name][-1]:.1f} s summed  "

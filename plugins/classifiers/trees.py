@@ -229,9 +229,6 @@ class ExtraTrees(RandomForest):
 
     name = "extra-trees"
 
-    def __init__(self, config: ExtraTreesConfig):
-        self.config = config
-
     def _estimator(self) -> Any:
         from sklearn.ensemble import ExtraTreesClassifier
 

@@ -219,6 +219,7 @@ class RunningPool:
                 "dabs": z.copy(),
                 "d": z.copy(),
                 "dd": z.copy(),
+                "nan": np.zeros(v.shape[1], bool),
             }
         t = t - self.t0
         s = self.sums
@@ -234,7 +235,7 @@ class RunningPool:
         cols = np.arange(v.shape[1])
         s["argmax"] = np.where(v[i_max, cols] > s["max"], t[i_max], s["argmax"])
         s["argmin"] = np.where(v[i_min, cols] < s["min"], t[i_min], s["argmin"])
-        s["nan"] = s.get("nan", np.zeros(v.shape[1], bool)) | np.isnan(v).any(0)
+        s["nan"] |= np.isnan(v).any(0)
         if self.rows is not None:
             self.rows.append(v.copy())
         s["v"] += v.sum(0)
@@ -266,10 +267,8 @@ class RunningPool:
             "argmin": np.where(s["nan"], np.nan, s["argmin"]),
         }
         if self.rows is not None:
-            if len(self.rows) > 1:  # one array from now on: a tick joins its new rows only
-                self.rows = [np.concatenate(self.rows)]
             wanted = [k for k in self.QUANTILES if k in self.stats]
-            values = np.quantile(self.rows[0], [self.QUANTILES[k] for k in wanted], axis=0)
+            values = np.quantile(np.concatenate(self.rows), [self.QUANTILES[k] for k in wanted], axis=0)
             parts.update(dict(zip(wanted, values)))
         return Features.vector(np.concatenate([parts[k] for k in self.stats]))
 
