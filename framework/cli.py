@@ -285,6 +285,11 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     bench = load_benchmark()
     board = Path(args.leaderboard) if args.leaderboard else LEADERBOARD
     if args.render:
+        if args.workers is not None or args.executor is not None:  # they would be silently ignored
+            raise FwError(
+                "fw benchmark --render only rewrites the leaderboard page and runs nothing: leave --workers and "
+                "--executor out, or name a study to run"
+            )
         print(f"wrote {write_page(board, bench)}")
         return 0
     if not args.study:

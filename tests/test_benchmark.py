@@ -62,6 +62,8 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     assert code == 3 and "the benchmark's draws are of sim-tabletop" in err and "Traceback" not in err
     code, _, err = fw("benchmark")
     assert code == 3 and "--render" in err
+    code, _, err = fw("benchmark", "--render", "--workers", "2", "--leaderboard", tmp_path / "b.json")
+    assert code == 3 and "runs nothing" in err and "Traceback" not in err
 
 
 def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
