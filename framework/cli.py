@@ -31,37 +31,39 @@ def _study(args: argparse.Namespace):
 def cmd_plugins(args: argparse.Namespace) -> int:
     from .registry import load_registry
 
+    registry = load_registry()
+    _known_names(args, registry)
     if args.check:
-        return _check_plugins(args)
+        return _check_plugins(args, registry)
     table = Table(title="fw components")
-    for col in ("kind", "name", "source", "tags", "parameters (default)"):
+    for col in ("kind", "name", "description", "source", "tags", "parameters (default)"):
         table.add_column(col, overflow="fold")
-    for c in load_registry():
-        if args.kind and c.kind != args.kind:
+    for c in registry:
+        if (args.kind and c.kind != args.kind) or (args.names and c.name not in args.names):
             continue
         tags = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) else v}" for k, v in c.tags.items())
         params = "\n".join(f"{n}: {t} = {d!r}" for n, t, d in c.parameters()) or "-"
-        table.add_row(*map(escape, (c.kind, c.name, c.source, tags, params)))  # list[str] is text, not markup
+        table.add_row(*map(escape, (c.kind, c.name, c.doc or "-", c.source, tags, params)))  # text, not markup
     Console(width=max(120, Console().width)).print(table)
     return 0
 
 
-def _check_plugins(args: argparse.Namespace) -> int:
-    """The conformance suite over the installed components: one line per check, exit 1 if any fails."""
-    from .registry import load_registry
-    from .testing import check_all
-
+def _known_names(args: argparse.Namespace, registry) -> None:
+    """A misspelt name would list or check nothing and say nothing of why: one line with the closest name."""
     from .registry import did_you_mean
 
-    registry = load_registry()
     kinds = [args.kind] if args.kind else list(KINDS)
     known = sorted({n for kind in kinds for n in registry.names(kind)})
     unknown = [n for n in args.names or [] if n not in known]
-    if unknown:  # (a misspelt name would check nothing and say nothing of why)
+    if unknown:
         where = f"no {args.kind} is named" if args.kind else "no installed component is named"
-        raise FwError(
-            f"fw plugins --check: {where} '{unknown[0]}'{did_you_mean(unknown[0], known)} (fw plugins lists them)"
-        )
+        raise FwError(f"fw plugins: {where} '{unknown[0]}'{did_you_mean(unknown[0], known)} (fw plugins lists them)")
+
+
+def _check_plugins(args: argparse.Namespace, registry) -> int:
+    """The conformance suite over the installed components: one line per check, exit 1 if any fails."""
+    from .testing import check_all
+
     counts = {True: 0, False: 0, None: 0}
     components = set()
     for check in check_all(registry, [args.kind] if args.kind else None, args.names or None):
@@ -1017,14 +1019,16 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             help="override any field, e.g. --set train.lr=3e-4 --set protocol.seeds=3",
         )
 
-    sp = sub.add_parser("plugins", help="list every component: kind, name, source package, parameters")
+    sp = sub.add_parser(
+        "plugins", help="list every component (or those named): kind, name, description, source package, parameters"
+    )
     sp.add_argument("--kind", choices=list(KINDS))
     sp.add_argument(
         "--check",
         action="store_true",
         help="run the conformance suite (fw.framework.testing) over the components: one line per check",
     )
-    sp.add_argument("names", nargs="*", help="with --check: only these components")
+    sp.add_argument("names", nargs="*", help="only these components (listed, or with --check checked)")
     sp.set_defaults(func=cmd_plugins)
 
     sp = sub.add_parser("validate", help="check a study file and its composition without running it")

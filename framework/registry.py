@@ -35,6 +35,12 @@ class NoConfig(Config):
     """Config of a component without parameters."""
 
 
+def _first_sentence(doc: str) -> str:
+    """A docstring's first sentence (of its first paragraph, its lines joined): the component's one-line description."""
+    paragraph = " ".join(line.strip() for line in doc.split("\n\n", 1)[0].splitlines())
+    return re.split(r"(?<=[.!?])\s+(?=[A-Z`(])", paragraph, maxsplit=1)[0]
+
+
 @dataclass(frozen=True)
 class Component:
     kind: str
@@ -252,7 +258,7 @@ class Registry:
             config,
             contract.resolved_tags(kind, dict(tags or {})),
             self._source,
-            lines.splitlines()[0] if lines else "",
+            _first_sentence(lines),
         )
 
     def names(self, kind: str) -> list[str]:

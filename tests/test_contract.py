@@ -326,6 +326,14 @@ def test_fw_plugins_check_of_a_misspelt_name_says_so(fw):
     assert code == 3 and "no head is named 'standardize'" in err
 
 
+def test_fw_plugins_lists_the_named_components_with_their_descriptions(fw):
+    code, out, _ = fw("plugins", "extra-trees", "random-forest")
+    assert code == 0 and "extra-trees" in out and "random-forest" in out and "logreg" not in out
+    assert "ExtraTrees" in out or "extremely" in out.lower() or "extra trees" in out.lower()  # its description
+    code, _, err = fw("plugins", "extra-tree")
+    assert code == 3 and "no installed component is named 'extra-tree'; did you mean 'extra-trees'?" in err
+
+
 def test_the_out_of_tree_encoder_head_and_fusion_pass_fw_plugins_check(tmp_path):
     site = install_fake_distribution(
         tmp_path / "site", "fw-extra-plugin", {"extra": "fw_extra_plugin"}, TESTS / "plugin_pkg" / "fw_extra_plugin"

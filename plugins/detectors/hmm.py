@@ -78,6 +78,8 @@ class _Stepper:
 
 
 class HmmMonitor:
+    """An HMM execution monitor with a progress-based threshold (Park et al., ICRA 2016)."""
+
     def __init__(self, config: HmmMonitorConfig):
         self.config = config
         self.scaler = Scaler(config.min_std)

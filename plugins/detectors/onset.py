@@ -83,6 +83,8 @@ class _Stepper:
 
 
 class OnsetClassifier:
+    """Whether the anomaly has begun by this tick: a classifier of the prefix's running summaries, fitted on labels."""
+
     def __init__(self, config: OnsetConfig):
         self.config = config
         self.scaler = Scaler(config.min_std)

@@ -50,6 +50,8 @@ class _Stepper:
 
 
 class PhaseKnn:
+    """A causal change score: the distance to the nearest safe execution at the same phase of the task."""
+
     def __init__(self, config: PhaseKnnConfig):
         self.config = config
         self.scaler = Scaler(config.min_std)

@@ -38,6 +38,8 @@ class _RuleStepper:
 
 
 class ProbabilityRule:
+    """An anomaly class once the identifier gives it the highest probability, at least threshold, on persistence ticks."""
+
     def __init__(self, config: RuleConfig):
         self.config = config
         self.safe: int | None = None

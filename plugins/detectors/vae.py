@@ -90,6 +90,8 @@ class _Stepper:
 
 
 class LstmVae:
+    """The reconstruction score of an LSTM variational autoencoder of normal executions (Park et al., RA-L 2018)."""
+
     def __init__(self, config: LstmVaeConfig):
         self.config = config
         self.scaler = Scaler(config.min_std)

@@ -120,7 +120,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.signal:Pca",
         config=PcaConfig,
         tags={"input": "any", "output": "same", "trainer": "fit"},
-        doc="Each row projected on the principal components of the train split's rows: a wide per-step vector (frame",
+        doc="Each row projected on the principal components of the train split's rows: a wide per-step vector made short.",
     )
     registry.add(
         "encoder",
@@ -128,7 +128,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.signal:Delta",
         config=DeltaConfig,
         tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"},
-        doc="Each step's features and their change since the reference step (the first, or the first ``after_s`` into",
+        doc="Each step's features and their change since the reference step (the first, or ``after_s`` into the stream).",
     )
     registry.add(
         "encoder",
