@@ -200,21 +200,25 @@ def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
         "design on; ± is the std over draws x splits, *between draws* the std of the draws' means. F in %, "
         "weighted over classes; per-class F at case level (one label per episode). The data column gives "
         "the set of each draw (episodes, classes, frame size, interpreter): rows on different sets do not "
-        "compare.",
+        "compare. *Development draws* gives the same method on the level's development draws, where designs are "
+        "chosen (`fw benchmark STUDY --level LEVEL --development`), when it was run: far above the test figure, "
+        "the design fits those draws more than the task.",
         "",
     ]
+    development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
     for level in bench.levels:
         mine = sorted(
-            (r for r in rows if r.get("level") == level), key=lambda r: -r.get("case", {}).get("f1_weighted", 0)
+            (r for r in rows if r.get("level") == level and r.get("draws_kind") != "development"),
+            key=lambda r: -r.get("case", {}).get("f1_weighted", 0),
         )
         lines += [f"## {level}", ""]
         if not mine:
             lines += ["No rows yet.", ""]
             continue
         lines += [
-            "| method | case F | between draws | state F | per class (case F) | online: delay, false "
-            "alarms | parameters (trained / fixed) | train / test s | data | commit |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| method | case F | between draws | development draws: case F | state F | per class (case F) | "
+            "online: delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for r in mine:
             case, state = r.get("case", {}), r.get("state")
@@ -233,15 +237,28 @@ def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
                 ", ".join(f"{k} {v}" for k, v in d.items() if k != "draws")
                 + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
             )
+            dev = development.get(_beside(r))
+            beside = (
+                f"{_pct(dev['case'].get('f1_weighted'))} ± {_pct(dev['case'].get('std'))} (draws "
+                f"{', '.join(map(str, dev.get('data', {}).get('draws', [])))}, {str(dev.get('commit', '-'))[:8]})"
+                if dev and "case" in dev
+                else "-"
+            )
             lines.append(
                 f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
-                f"{_pct(case.get('between_draws_std'))} | "
+                f"{_pct(case.get('between_draws_std'))} | {beside} | "
                 f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
                 f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
                 f"{t.get('test_s', '-')} | {data} | {str(r.get('commit', '-'))[:8]} |"
             )
         lines.append("")
     return "\n".join(lines)
+
+
+def _beside(row: dict[str, Any]) -> str:
+    """What pairs a test row with its development figure: the method, the level and the set, its draws apart."""
+    data = {k: v for k, v in (row.get("data") or {}).items() if k != "draws"}
+    return json.dumps([row.get("method"), row.get("level"), data], sort_keys=True)
 
 
 def write_page(json_path: Path, bench: Benchmark) -> Path:

@@ -323,10 +323,17 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                     study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity, executor=executor
                 )
             }
-    if args.development:
-        print(f"development draws {draws}: not written to the leaderboard (its rows are on the test draws)")
+    rows = [leaderboard_row(label, r.study, args.level, r, code_commit()) for label, r in results.items()]
+    if args.development:  # kept beside the test rows, never ranked among them
+        for row in rows:
+            row["draws_kind"] = "development"
+        add_rows(board, rows)
+        print(
+            f"development draws {draws}: {len(rows)} figure(s) beside the test rows of level {args.level} in {board} "
+            f"(not ranked: the leaderboard's rows are on the test draws); wrote {write_page(board, bench)}"
+        )
         return 0
-    add_rows(board, [leaderboard_row(label, r.study, args.level, r, code_commit()) for label, r in results.items()])
+    add_rows(board, rows)
     print(f"{len(results)} row(s) of level {args.level} in {board}; wrote {write_page(board, bench)}")
     return 0
 
@@ -1086,7 +1093,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument(
         "--development",
         action="store_true",
-        help="run over the level's development draws instead (printed, not written to the leaderboard)",
+        help="run over the level's development draws instead: the figure goes beside the test row, not ranked",
     )
     sp.add_argument(
         "--leaderboard",

@@ -104,6 +104,24 @@ def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
     assert code == 0 and "splits run on local pool" in out, err
     (parallel,) = json.loads(again.read_text())
     assert parallel["case"] == row["case"] and parallel["splits"] == row["splits"]
+    # the development draws: their figure beside the test row, not a row of its own
+    code, out, err = fw(
+        "benchmark",
+        write(tmp_path, doc),
+        "--development",
+        "--leaderboard",
+        board,
+        "--tracking-uri",
+        f"sqlite:///{tmp_path / 'dev.db'}",
+    )
+    assert code == 0 and "not ranked" in out, err
+    test_row, dev_row = json.loads(board.read_text())
+    assert dev_row["draws_kind"] == "development" and dev_row["data"]["draws"] == BENCH.levels["standard"].development
+    assert test_row == row
+    page = board.with_suffix(".md").read_text()
+    assert page.count("| mini-draws |") == 1
+    dev_draws = ", ".join(map(str, BENCH.levels["standard"].development))
+    assert f"{100 * dev_row['case']['f1_weighted']:.2f} ± {100 * dev_row['case']['std']:.2f} (draws {dev_draws}" in page
     # the same method again replaces its row; --render rewrites the page from the JSON alone
     board.with_suffix(".md").unlink()
     code, out, err = fw("benchmark", "--render", "--leaderboard", board)
