@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import datetime
 import json
+import re
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -163,23 +164,90 @@ def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: 
     return row
 
 
-def read_rows(path: Path) -> list[dict[str, Any]]:
+Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+
+
+class _Scores(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+    f1_weighted: Fraction
+    std: Fraction | None = None
+    between_draws_std: Fraction | None = None
+    per_class: dict[str, Fraction] = {}
+
+
+class _Data(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+    draws: list[int] = []
+
+
+class _Row(BaseModel):
+    """What the page reads of a leaderboard row (``leaderboard_row`` writes it): checked before it is rendered."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+    method: str = Field(min_length=1)
+    level: str
+    data: _Data
+    splits: int | None = None
+    case: _Scores
+    state: _Scores | None = None
+    online: dict[str, Annotated[float, Field(allow_inf_nan=False)] | None] | None = None
+    parameters: dict[str, int] = {}
+    time_s: dict[str, Annotated[float, Field(ge=0, allow_inf_nan=False)]] = {}
+    commit: str | None = None
+    draws_kind: Literal["development", "test"] | None = Field(
+        None, description="'development': a figure on the development draws, shown beside its test row, not ranked"
+    )
+
+
+def read_rows(path: Path, levels: list[str] | None = None) -> list[dict[str, Any]]:
+    """The rows of the leaderboard at ``path`` (none if there is no file yet), each checked as the page reads it;
+    with ``levels``, each row's level is one of them. A bad file is one line that names its row and field."""
     if not path.is_file():
+        if path.exists():
+            raise FwError(f"{path} is not a leaderboard (a folder, not a JSON file)")
         return []
     try:
-        rows = json.loads(path.read_text())
+        rows = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise FwError(f"{path} is not a leaderboard (not UTF-8 text)") from None
     except json.JSONDecodeError as exc:
         raise FwError(f"{path} is not a leaderboard (not JSON: {exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise FwError(f"{path} is not a leaderboard (nested too deep to read)") from None
     if not isinstance(rows, list) or not all(isinstance(r, dict) and "method" in r for r in rows):
         raise FwError(f"{path} is not a leaderboard (a JSON list of rows, each with a method)")
+    seen: dict[str, int] = {}
+    for i, row in enumerate(rows, 1):
+        try:
+            _Row.model_validate(row)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(part) for part in err["loc"])
+            err["msg"] = re.sub(r" or instance of \w+", "", err["msg"])
+            raise FwError(
+                f"{path} is not a leaderboard: row {i} ({str(row.get('method'))[:60]!r}), {where}: {err['msg']}"
+            ) from None
+        if levels is not None and row["level"] not in levels:
+            raise FwError(
+                f"{path}: row {i} ({row['method'][:60]!r}) is at level {row['level']!r}, which the benchmark "
+                f"has not (its levels: {', '.join(levels)})"
+            )
+        key = _slot(row)
+        if key in seen:
+            what = "development figure" if row.get("draws_kind") == "development" else "row"
+            raise FwError(
+                f"{path}: row {i} repeats row {seen[key]} ({row['method'][:60]!r} at {row['level']}, the same "
+                f"{what} of the same set): remove one of them"
+            )
+        seen[key] = i
     return rows
 
 
 def add_rows(path: Path, new: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The leaderboard at ``path`` with ``new`` in it (each replacing the row of the same method, level and data)."""
-    key = lambda r: json.dumps([r.get(k) for k in METHOD_KEYS], sort_keys=True)  # noqa: E731
-    replaced = {key(r) for r in new}
-    rows = [r for r in read_rows(path) if key(r) not in replaced] + new
+    """The leaderboard at ``path`` with ``new`` in it (each replacing the row of the same method, level and data; a
+    development figure, the figure of the same method, level and set on any development draws)."""
+    replaced = {_slot(r) for r in new}
+    rows = [r for r in read_rows(path) if _slot(r) not in replaced] + new
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rows, indent=1) + "\n")
     return rows
@@ -189,70 +257,87 @@ def _pct(value: Any) -> str:
     return "-" if value is None else f"{100 * value:.2f}"
 
 
-def render(rows: list[dict[str, Any]], bench: Benchmark) -> str:
-    """The leaderboard page: a table per level, best case-level weighted F1 first."""
+def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/results/leaderboard.json") -> str:
+    """The leaderboard page: a table per level, best case-level weighted F1 first, each method's figure on the
+    development draws beside its test row."""
     lines = [
         "# Leaderboard",
         "",
-        "Generated by `fw benchmark --render` from `docs/results/leaderboard.json` (do not edit by hand; "
+        f"Generated by `fw benchmark --render` from `{source}` (do not edit by hand; "
         "`fw benchmark STUDY --level LEVEL` adds a study's rows). Each row is one method run over the level's "
         "**test draws** of `studies/benchmark/benchmark.yaml`, which no study, probe or tuning of fw chose a "
         "design on; ± is the std over draws x splits, *between draws* the std of the draws' means. F in %, "
         "weighted over classes; per-class F at case level (one label per episode). The data column gives "
-        "the set of each draw (episodes, classes, frame size, interpreter): rows on different sets do not "
-        "compare. *Development draws* gives the same method on the level's development draws, where designs are "
-        "chosen (`fw benchmark STUDY --level LEVEL --development`), when it was run: far above the test figure, "
-        "the design fits those draws more than the task.",
+        "the set of each draw (episodes, classes, frame size, interpreter, ...): rows on different sets do not "
+        "compare. *Development draws* gives the same method on the same set's development draws, where designs "
+        "are chosen (`fw benchmark STUDY --level LEVEL --development`), where it was run: a development figure "
+        "well above the test figure says that the design fits the draws it was chosen on more than the task.",
         "",
     ]
     development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
+    paired: set[str] = set()
     for level in bench.levels:
         mine = sorted(
-            (r for r in rows if r.get("level") == level and r.get("draws_kind") != "development"),
-            key=lambda r: -r.get("case", {}).get("f1_weighted", 0),
+            (r for r in rows if r["level"] == level and r.get("draws_kind") != "development"),
+            key=lambda r: -r["case"]["f1_weighted"],
         )
         lines += [f"## {level}", ""]
         if not mine:
             lines += ["No rows yet.", ""]
-            continue
-        lines += [
-            "| method | case F | between draws | development draws: case F | state F | per class (case F) | "
-            "online: delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-        ]
+        else:
+            lines += [
+                "| method | case F | between draws | development draws: case F | state F | per class (case F) | "
+                "online: delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            ]
         for r in mine:
-            case, state = r.get("case", {}), r.get("state")
-            per_class = ", ".join(f"{c} {_pct(v)}" for c, v in case.get("per_class", {}).items())
+            case, state = r["case"], r.get("state")
+            per_class = ", ".join(f"{_cell(c)} {_pct(v)}" for c, v in case.get("per_class", {}).items())
             online = r.get("online")
+            delay = (online or {}).get("online_delay_median_s")
             on = (
-                f"{online.get('online_delay_median_s', float('nan')):.2f} s, "
-                f"{_pct(online.get('online_false_alarm_rate'))} %"
+                f"{'-' if delay is None else f'{delay:.2f}'} s, {_pct(online.get('online_false_alarm_rate'))} %"
                 if online
                 else "-"
             )
             p = r.get("parameters") or {}
-            t = r.get("time_s", {})
-            d = r.get("data", {})
+            t = r.get("time_s") or {}
+            d = r["data"]
             data = (
-                ", ".join(f"{k} {v}" for k, v in d.items() if k != "draws")
-                + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits', '-')} splits"
+                ", ".join(f"{_cell(k)} {_cell(v)}" for k, v in d.items() if k != "draws")
+                + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits') or '-'} splits"
             )
             dev = development.get(_beside(r))
-            beside = (
-                f"{_pct(dev['case'].get('f1_weighted'))} ± {_pct(dev['case'].get('std'))} (draws "
-                f"{', '.join(map(str, dev.get('data', {}).get('draws', [])))}, {str(dev.get('commit', '-'))[:8]})"
-                if dev and "case" in dev
-                else "-"
-            )
+            if dev is not None:
+                paired.add(_beside(r))
             lines.append(
-                f"| {r['method']} | {_pct(case.get('f1_weighted'))} ± {_pct(case.get('std'))} | "
-                f"{_pct(case.get('between_draws_std'))} | {beside} | "
-                f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state['std']) if state else '-'} | {per_class} | "
+                f"| {_cell(r['method'])} | {_pct(case['f1_weighted'])} ± {_pct(case.get('std'))} | "
+                f"{_pct(case.get('between_draws_std'))} | {_development(dev)} | "
+                f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state.get('std')) if state else '-'} | {per_class} | "
                 f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
-                f"{t.get('test_s', '-')} | {data} | {str(r.get('commit', '-'))[:8]} |"
+                f"{t.get('test_s', '-')} | {data} | {str(r.get('commit') or '-')[:8]} |"
             )
+        alone = [r for k, r in development.items() if r["level"] == level and k not in paired]
+        if alone:  # (its test row not run yet, or run on another set)
+            lines += [
+                "",
+                "Development figures without a test row of the same set: "
+                + "; ".join(f"{_cell(r['method'])} {_development(r)}" for r in alone),
+            ]
         lines.append("")
     return "\n".join(lines)
+
+
+def _development(row: dict[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+    case, draws = row["case"], ", ".join(map(str, row["data"].get("draws", [])))
+    return f"{_pct(case['f1_weighted'])} ± {_pct(case.get('std'))} (draws {draws}; commit {str(row.get('commit') or '-')[:8]})"
+
+
+def _cell(value: Any) -> str:
+    """Text that keeps a markdown table's cell: no column bar, no line break."""
+    return str(value).replace("|", "\\|").replace("\n", " ").replace("\r", " ")
 
 
 def _beside(row: dict[str, Any]) -> str:
@@ -261,7 +346,34 @@ def _beside(row: dict[str, Any]) -> str:
     return json.dumps([row.get("method"), row.get("level"), data], sort_keys=True)
 
 
+def _slot(row: dict[str, Any]) -> str:
+    """What one row of the leaderboard holds: a test row per method, level and data (draws included); a development
+    figure per method, level and set."""
+    if row.get("draws_kind") == "development":
+        return "development " + _beside(row)
+    return json.dumps([row.get(k) for k in METHOD_KEYS], sort_keys=True)
+
+
+def board_path(given: str | None) -> Path:
+    """The leaderboard's JSON file: the shipped one, or one that ``--leaderboard`` names (a .json file: its page is
+    written beside it, as .md)."""
+    if given is None:
+        return LEADERBOARD
+    path = Path(given)
+    if not given.strip() or path.suffix.lower() != ".json":
+        raise FwError(
+            f"--leaderboard {given!r}: name the leaderboard's JSON file, ending in .json (its page is written "
+            "beside it with .md)"
+        )
+    return path
+
+
 def write_page(json_path: Path, bench: Benchmark) -> Path:
     page = json_path.with_suffix(".md")
-    page.write_text(render(read_rows(json_path), bench))
+    source = "docs/results/leaderboard.json" if json_path.resolve() == LEADERBOARD else str(json_path)
+    text = render(read_rows(json_path, list(bench.levels)), bench, source)
+    try:
+        page.write_text(text)
+    except OSError as exc:
+        raise FwError(f"cannot write the leaderboard page {page}: {exc.strerror or exc}") from None
     return page

@@ -49,15 +49,33 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def _known_names(args: argparse.Namespace, registry) -> None:
-    """A misspelt name would list or check nothing and say nothing of why: one line with the closest name."""
+    """A misspelt name would list or check nothing and say nothing of why: one line with every unknown name and the
+    closest name to each (or the kind it is of, when --kind names another)."""
     from .registry import did_you_mean
 
     kinds = [args.kind] if args.kind else list(KINDS)
     known = sorted({n for kind in kinds for n in registry.names(kind)})
-    unknown = [n for n in args.names or [] if n not in known]
-    if unknown:
-        where = f"no {args.kind} is named" if args.kind else "no installed component is named"
-        raise FwError(f"fw plugins: {where} '{unknown[0]}'{did_you_mean(unknown[0], known)} (fw plugins lists them)")
+    unknown = [n for n in dict.fromkeys(args.names or []) if n not in known]
+    if not unknown:
+        return
+    anywhere = {n: kind for kind in KINDS for n in registry.names(kind)}
+
+    def a(kind: str) -> str:
+        return ("an " if kind[:1] in "aeiou" else "a ") + kind
+
+    what = []
+    for name in unknown:
+        if not name.strip():
+            what.append("a component name is empty")
+        elif name in anywhere:  # (only with --kind: every kind is searched without it)
+            what.append(
+                f"'{name}' is {a(anywhere[name])}, not {a(args.kind)} (drop --kind, or --kind {anywhere[name]})"
+            )
+        else:
+            where = f"no {args.kind} is named" if args.kind else "no installed component is named"
+            what.append(f"{where} '{name}'{did_you_mean(name, known)}")
+    listing = f"fw plugins --kind {args.kind}" if args.kind else "fw plugins"
+    raise FwError(f"fw plugins: {'; '.join(what)} ({listing} lists them)")
 
 
 def _check_plugins(args: argparse.Namespace, registry) -> int:
@@ -273,8 +291,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
     from .benchmark import (
-        LEADERBOARD,
         add_rows,
+        board_path,
         check_level,
         check_source,
         code_commit,
@@ -285,15 +303,31 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     )
 
     bench = load_benchmark()
-    board = Path(args.leaderboard) if args.leaderboard else LEADERBOARD
+    board = board_path(args.leaderboard)
     if args.render:
-        if args.workers is not None or args.executor is not None:  # they would be silently ignored
-            raise FwError(
-                "fw benchmark --render only rewrites the leaderboard page and runs nothing: leave --workers and "
-                "--executor out, or name a study to run"
+        ignored = [
+            flag
+            for flag, given in (
+                ("a study", args.study),
+                ("--set", args.set),
+                ("--level", args.level),
+                ("--rows", args.rows),
+                ("--development", args.development),
+                ("--workers", args.workers is not None),
+                ("--executor", args.executor is not None),
             )
+            if given
+        ]
+        if ignored:  # they would be silently ignored
+            raise FwError(
+                f"fw benchmark --render only rewrites the leaderboard page and runs nothing: leave "
+                f"{', '.join(ignored)} out, or run the study without --render"
+            )
+        if not board.is_file():
+            raise FwError(f"fw benchmark --render: no leaderboard at {board} (fw benchmark STUDY writes one)")
         print(f"wrote {write_page(board, bench)}")
         return 0
+    args.level = args.level or bench.default_level
     if not args.study:
         raise FwError("fw benchmark: name a study to run over a level's test draws, or give --render")
     check_level(args.level, bench)
@@ -1029,7 +1063,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp = sub.add_parser(
         "plugins", help="list every component (or those named): kind, name, description, source package, parameters"
     )
-    sp.add_argument("--kind", choices=list(KINDS))
+    sp.add_argument("--kind", choices=list(KINDS), help="only the components of this kind")
     sp.add_argument(
         "--check",
         action="store_true",
@@ -1086,8 +1120,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     )
     sp.add_argument(
         "--level",
-        default="standard",
-        help="the difficulty level (default standard; the levels are those of studies/benchmark/benchmark.yaml)",
+        help="the difficulty level (default: the benchmark's, standard; the levels are those of "
+        "studies/benchmark/benchmark.yaml)",
     )
     sp.add_argument("--rows", nargs="+", metavar="TEXT", help="of a study with variants, run only these rows")
     sp.add_argument(

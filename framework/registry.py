@@ -38,7 +38,9 @@ class NoConfig(Config):
 def _first_sentence(doc: str) -> str:
     """A docstring's first sentence (of its first paragraph, its lines joined): the component's one-line description."""
     paragraph = " ".join(line.strip() for line in doc.split("\n\n", 1)[0].splitlines())
-    return re.split(r"(?<=[.!?])\s+(?=[A-Z`(])", paragraph, maxsplit=1)[0]
+    # a sentence ends at . ! or ? before a capital, not after an abbreviation (e.g., i.e., vs., et al., Fig.)
+    end = r"(?<!\be\.g\.)(?<!\bi\.e\.)(?<!\bvs\.)(?<!\bal\.)(?<!\bFig\.)(?<!\bcf\.)(?<=[.!?])\s+(?=[A-Z`(])"
+    return re.split(end, paragraph, maxsplit=1)[0]
 
 
 @dataclass(frozen=True)
@@ -142,8 +144,10 @@ def type_name(annotation: Any) -> str:
 
 
 def did_you_mean(name: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.5)
-    return f"; did you mean '{close[0]}'?" if close else ""
+    """'; did you mean X?' with the closest of ``choices`` (letter case apart), or nothing."""
+    lower = {c.lower(): c for c in choices}
+    close = difflib.get_close_matches(name.lower(), list(lower), n=1, cutoff=0.5)
+    return f"; did you mean '{lower[close[0]]}'?" if close else ""
 
 
 _IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
@@ -239,7 +243,7 @@ class Registry:
         """Register one component after checking it against its kind's interface (one line if it does not fit).
         ``factory`` may be an import path ``"module:Name"``, imported (and checked) when first built or checked, so
         that registering does not import what the component needs to run; ``doc``: its one-line description
-        (default: the first line of the factory's docstring)."""
+        (default: the first sentence of the factory's docstring)."""
         key = (kind, name)
         if key in self.components:
             other = self.components[key].source

@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from conftest import ROOT, write_dataset
-from fw.framework.benchmark import load_benchmark, render
+from fw.framework.benchmark import load_benchmark, read_rows, render
+from fw.framework.errors import FwError
 from test_draws import DRAWS_STUDY, write
 
 BENCH = load_benchmark()
@@ -130,7 +131,7 @@ def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
 
 def test_the_page_ranks_rows_best_first():
     rows = [
-        {"method": m, "level": "hard", "case": {"f1_weighted": f, "std": 0.01, "per_class": {}}}
+        _row(method=m, case={"f1_weighted": f, "std": 0.01, "per_class": {}})
         for m, f in (("worse", 0.5), ("better", 0.8))
     ]
     page = render(rows, BENCH)
@@ -150,3 +151,68 @@ def test_methods_study_validates_at_every_level(fw, level):
     )
     assert code == 0, err
     assert yaml.safe_load((ROOT / "studies" / "benchmark" / "methods.yaml").read_text())["variants"]
+
+
+def _row(**change):
+    row = {
+        "method": "m",
+        "level": "hard",
+        "data": {"episodes": 60, "draws": BENCH.levels["hard"].test},
+        "splits": 30,
+        "case": {"f1_weighted": 0.5, "std": 0.1, "per_class": {"safe": 0.4}},
+        "commit": "abc",
+    }
+    return {**row, **change}
+
+
+DEV = {"draws_kind": "development", "data": {"episodes": 60, "draws": BENCH.levels["hard"].development}}
+
+
+@pytest.mark.parametrize(
+    "rows, says",
+    [
+        ([_row(case=None)], "row 1 ('m'), case: Input should be a valid dictionary"),
+        ([_row(case={"f1_weighted": "0.5"})], "case.f1_weighted: Input should be a valid number"),
+        ([_row(case={"f1_weighted": True})], "case.f1_weighted: Input should be a valid number"),
+        ([_row(case={"f1_weighted": 67.3})], "case.f1_weighted: Input should be less than or equal to 1"),
+        ([_row(case={"f1_weighted": float("nan")})], "case.f1_weighted: Input should be a finite number"),
+        ([_row(data="episodes 60")], "data: Input should be a valid dictionary"),
+        ([_row(data={"draws": 5})], "data.draws: Input should be a valid list"),
+        ([_row(level="extreme")], "is at level 'extreme', which the benchmark has not"),
+        (
+            [_row(), _row(**{**DEV, "draws_kind": "dev"})],
+            "row 2 ('m'), draws_kind: Input should be 'development' or 'test'",
+        ),
+        ([_row(), _row()], "row 2 repeats row 1"),
+        ([_row(), _row(**DEV), _row(**{**DEV, "data": {"episodes": 60, "draws": [0]}})], "row 3 repeats row 2"),
+        ([_row(online="fast")], "online: Input should be a valid dictionary"),
+        ([_row(time_s=None)], "time_s: Input should be a valid dictionary"),
+    ],
+)
+def test_a_damaged_leaderboard_is_one_line_naming_its_row_and_field(tmp_path, rows, says):
+    board = tmp_path / "board.json"
+    board.write_text(json.dumps(rows))
+    with pytest.raises(FwError, match=re.escape(says)):
+        read_rows(board, list(BENCH.levels))
+
+
+def test_a_development_figure_sits_beside_its_test_row_or_is_named_alone():
+    page = render([_row(), _row(**DEV, case={"f1_weighted": 0.6, "std": 0.2}), _row(method="x | y\nz")], BENCH)
+    dev = ", ".join(map(str, BENCH.levels["hard"].development))
+    assert f"| m | 50.00 ± 10.00 | - | 60.00 ± 20.00 (draws {dev}; commit abc) |" in page
+    assert "| x \\| y z |" in page and page.count("60.00 ± 20.00") == 1  # (a cell keeps its table; never ranked)
+    alone = render([_row(**DEV)], BENCH)
+    assert (
+        "No rows yet" in alone
+        and f"Development figures without a test row of the same set: m 50.00 ± 10.00 (draws {dev}" in alone
+    )
+
+
+def test_render_refuses_what_it_would_ignore_and_a_board_that_is_not_there(fw, tmp_path):
+    code, _, err = fw("benchmark", "--render", "--level", "hard", "--rows", "x")
+    assert code == 3 and "leave --level, --rows out" in err
+    code, _, err = fw("benchmark", "--render", "--leaderboard", tmp_path / "none.json")
+    assert code == 3 and "no leaderboard at" in err
+    for bad in ("", str(tmp_path / "board.md")):
+        code, _, err = fw("benchmark", "--render", "--leaderboard", bad)
+        assert code == 3 and "ending in .json" in err and "Traceback" not in err

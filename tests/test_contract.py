@@ -323,7 +323,9 @@ def test_fw_plugins_check_of_a_misspelt_name_says_so(fw):
     code, _, err = fw("plugins", "--check", "standardise")
     assert code == 3 and "no installed component is named 'standardise'; did you mean 'standardize'?" in err
     code, _, err = fw("plugins", "--check", "--kind", "head", "standardize")
-    assert code == 3 and "no head is named 'standardize'" in err
+    assert code == 3 and "'standardize' is an encoder, not a head (drop --kind, or --kind encoder)" in err
+    code, _, err = fw("plugins", "--kind", "head", "lstn", "")
+    assert code == 3 and "no head is named 'lstn'; did you mean 'lstm'?" in err and "a component name is empty" in err
 
 
 def test_fw_plugins_lists_the_named_components_with_their_descriptions(fw):

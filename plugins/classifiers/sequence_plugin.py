@@ -48,7 +48,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:LSTM",
         config=RecurrentConfig,
         tags={"input": "sequence", "steps": True, "trainer": "lightning"},
-        doc="LSTM (thesis §5.4.4: 2 layers, 128 units)",
+        doc="LSTM (thesis §5.4.4: 2 layers, 128 units).",
     )
     registry.add(
         "encoder",
@@ -56,7 +56,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:LSTM",
         config=RecurrentConfig,
         tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-        doc="LSTM (thesis §5.4.4: 2 layers, 128 units)",
+        doc="LSTM (thesis §5.4.4: 2 layers, 128 units).",
     )
     registry.add(
         "head",
@@ -64,7 +64,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:GRU",
         config=RecurrentConfig,
         tags={"input": "sequence", "steps": True, "trainer": "lightning"},
-        doc="GRU (thesis §5.4.4: 2 layers, 128 units)",
+        doc="GRU (thesis §5.4.4: 2 layers, 128 units).",
     )
     registry.add(
         "encoder",
@@ -72,7 +72,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:GRU",
         config=RecurrentConfig,
         tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-        doc="GRU (thesis §5.4.4: 2 layers, 128 units)",
+        doc="GRU (thesis §5.4.4: 2 layers, 128 units).",
     )
     registry.add(
         "head",
@@ -80,7 +80,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:RNN",
         config=RecurrentConfig,
         tags={"input": "sequence", "steps": True, "trainer": "lightning"},
-        doc="Elman RNN with tanh units",
+        doc="Elman RNN with tanh units.",
     )
     registry.add(
         "encoder",
@@ -88,5 +88,5 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.classifiers.sequence:RNN",
         config=RecurrentConfig,
         tags={"input": "sequence", "output": "vector", "trainer": "lightning"},
-        doc="Elman RNN with tanh units",
+        doc="Elman RNN with tanh units.",
     )

@@ -70,7 +70,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.cnn:Vgg16",
         config=CnnConfig,
         tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True},
-        doc="VGG16 conv layers (14.7 M parameters); flattened 512 x 7 x 7 features",
+        doc="VGG16 conv layers (14.7 M parameters); flattened 512 x 7 x 7 features.",
     )
     registry.add(
         "encoder",
@@ -78,7 +78,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.cnn:AlexNet",
         config=CnnConfig,
         tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True},
-        doc="AlexNet conv layers (2.4 M parameters); flattened 256 x 6 x 6",
+        doc="AlexNet conv layers (2.4 M parameters); flattened 256 x 6 x 6 features.",
     )
     registry.add(
         "encoder",
@@ -86,7 +86,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.cnn:ResNet18",
         config=CnnConfig,
         tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True},
-        doc="ResNet18 without fc; pool: false keeps the 512 x 7 x 7 map",
+        doc="ResNet18 without fc; pool: false keeps the 512 x 7 x 7 map.",
     )
     registry.add(
         "encoder",
@@ -94,7 +94,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.cnn:ResNet101",
         config=CnnConfig,
         tags={"modality": ("frames",), "output": "sequence", "trainer": "fit", "frozen": True},
-        doc="ResNet101 without fc; pool: false keeps the 2048 x 7 x 7 map",
+        doc="ResNet101 without fc; pool: false keeps the 2048 x 7 x 7 map.",
     )
     registry.add(
         "encoder",

@@ -1,10 +1,14 @@
-# The shipped methods of the leaderboard (docs/results/leaderboard.md), one row each, on the benchmark's set:
-# the 249 episodes of Table 6.1 with the realistic scene interpreter, 10 holdout splits in each test draw.
-#   fw benchmark studies/benchmark/methods.yaml --level standard    (and easy, hard)
+# The shipped methods of the leaderboard (docs/results/leaderboard.md), one row each, on the benchmark's set: draws
+# of 60 episodes in Table 6.1's shares of 7 classes, 64 px frames, the realistic scene interpreter, 10 holdout
+# splits in each test draw (a level's five rows: about 50 minutes on a 2-core CPU with --workers 2).
+#   fw benchmark studies/benchmark/methods.yaml --level standard --workers 2    (and easy, hard; --development)
+# Draws of the 249 episodes of clue_ai.yaml: --set data.params.episodes=249 --set data.params.image_size=128 (rows
+# of another set: the leaderboard keeps them apart).
 # The late-stack rows are those of clue_ai_steps.yaml (fw's best identifier), CLUE-AI as the thesis trains it is
 # clue_ai.yaml, the symbol-based rows are Table 5.1's heads on the same set (its early fusion and majority vote).
 extends: clue_ai.yaml
 name: benchmark-methods
+data: {params: {episodes: 60, image_size: 64}}
 explain: {episodes: 0, per_class: false}
 variants:
   late-stack, four classifiers (the change at the end apart):
