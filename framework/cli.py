@@ -37,14 +37,15 @@ def cmd_plugins(args: argparse.Namespace) -> int:
         return _check_plugins(args, registry)
     table = Table(title="fw components")
     for col in ("kind", "name", "description", "source", "tags", "parameters (default)"):
-        table.add_column(col, overflow="fold")
+        # (the parameters' column keeps a field's line whole: the description wraps at word ends instead)
+        table.add_column(col, overflow="fold", min_width=36 if col.startswith("parameters") else None)
     for c in registry:
         if (args.kind and c.kind != args.kind) or (args.names and c.name not in args.names):
             continue
         tags = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) else v}" for k, v in c.tags.items())
         params = "\n".join(f"{n}: {t} = {d!r}" for n, t, d in c.parameters()) or "-"
         table.add_row(*map(escape, (c.kind, c.name, c.doc or "-", c.source, tags, params)))  # text, not markup
-    Console(width=max(120, Console().width)).print(table)
+    Console(width=max(150, Console().width)).print(table)
     return 0
 
 
