@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -246,11 +247,27 @@ def read_rows(path: Path, levels: list[str] | None = None) -> list[dict[str, Any
 def add_rows(path: Path, new: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The leaderboard at ``path`` with ``new`` in it (each replacing the row of the same method, level and data; a
     development figure, the figure of the same method, level and set on any development draws)."""
+    import fcntl
+
     replaced = {_slot(r) for r in new}
-    rows = [r for r in read_rows(path) if _slot(r) not in replaced] + new
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rows, indent=1) + "\n")
+    # one writer at a time (two fw benchmark ending together would each drop the other's rows), and the file
+    # replaced whole (a command killed while writing leaves the board it had)
+    with open(path.with_name(path.name + ".fw-lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows = [r for r in read_rows(path) if _slot(r) not in replaced] + new
+        _write_whole(path, json.dumps(rows, indent=1) + "\n")
     return rows
+
+
+def _write_whole(path: Path, text: str) -> None:
+    partial = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    try:
+        partial.write_text(text, encoding="utf-8")
+        os.replace(partial, path)
+    except OSError as exc:
+        partial.unlink(missing_ok=True)
+        raise FwError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def _pct(value: Any) -> str:
@@ -372,8 +389,5 @@ def write_page(json_path: Path, bench: Benchmark) -> Path:
     page = json_path.with_suffix(".md")
     source = "docs/results/leaderboard.json" if json_path.resolve() == LEADERBOARD else str(json_path)
     text = render(read_rows(json_path, list(bench.levels)), bench, source)
-    try:
-        page.write_text(text)
-    except OSError as exc:
-        raise FwError(f"cannot write the leaderboard page {page}: {exc.strerror or exc}") from None
+    _write_whole(page, text)
     return page

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 import yaml
@@ -216,3 +217,25 @@ def test_render_refuses_what_it_would_ignore_and_a_board_that_is_not_there(fw, t
     for bad in ("", str(tmp_path / "board.md")):
         code, _, err = fw("benchmark", "--render", "--leaderboard", bad)
         assert code == 3 and "ending in .json" in err and "Traceback" not in err
+
+
+def _add_many(board: str, who: str) -> None:
+    from fw.framework.benchmark import add_rows
+
+    for i in range(15):
+        add_rows(Path(board), [_row(method=f"{who}{i}")])
+
+
+def test_two_writers_at_once_keep_each_others_rows(tmp_path):
+    import multiprocessing
+
+    board = tmp_path / "board.json"
+    context = multiprocessing.get_context("fork")
+    writers = [context.Process(target=_add_many, args=(str(board), who)) for who in ("a", "b")]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join(60)
+    assert [w.exitcode for w in writers] == [0, 0]
+    assert sorted(r["method"] for r in read_rows(board)) == sorted(f"{w}{i}" for w in "ab" for i in range(15))
+    assert not list(tmp_path.glob(".board.json.partial-*"))  # each write replaced the file whole
