@@ -7,7 +7,7 @@ from pydantic import BaseModel, ConfigDict
 
 from conftest import ROOT, TESTS, fw_subprocess, install_fake_distribution
 from fw.framework.errors import EXIT_ERROR, RegistryError
-from fw.framework.registry import Registry, _ScopedRegistry, load_registry
+from fw.framework.registry import Registry, _ScopedRegistry, _first_sentence, load_registry
 
 
 def test_builtins_come_through_entry_points():
@@ -159,5 +159,4 @@ def test_a_component_registered_by_import_path_says_what_its_factory_says():
     lazy = [c for c in load_registry() if isinstance(c.target, str)]
     assert len(lazy) >= 20
     for c in lazy:
-        doc = (c.factory.__doc__ or "").strip().splitlines()
-        assert c.doc == (doc[0] if doc else ""), (c.kind, c.name)
+        assert c.doc == _first_sentence((c.factory.__doc__ or "").strip()), (c.kind, c.name)

@@ -210,8 +210,8 @@ def _variant(cell: str, doc: str) -> type[Recurrent]:
 
 
 VARIANTS = {
-    "lstm": _variant("lstm", "LSTM (thesis §5.4.4: 2 layers, 128 units)"),
-    "gru": _variant("gru", "GRU (thesis §5.4.4: 2 layers, 128 units)"),
-    "rnn": _variant("rnn", "Elman RNN with tanh units"),
+    "lstm": _variant("lstm", "LSTM (thesis §5.4.4: 2 layers, 128 units)."),
+    "gru": _variant("gru", "GRU (thesis §5.4.4: 2 layers, 128 units)."),
+    "rnn": _variant("rnn", "Elman RNN with tanh units."),
 }
 LSTM, GRU, RNN = VARIANTS["lstm"], VARIANTS["gru"], VARIANTS["rnn"]  # the factories sequence_plugin names

@@ -499,13 +499,19 @@ class _LiteTrunk(nn.Module):
 
 
 VARIANTS = {
-    "vgg16": _variant("Vgg16", "vgg16", False, "VGG16 conv layers (14.7 M parameters); flattened 512 x 7 x 7 features"),
+    "vgg16": _variant(
+        "Vgg16", "vgg16", False, "VGG16 conv layers (14.7 M parameters); flattened 512 x 7 x 7 features."
+    ),
     "alexnet": _variant(
-        "AlexNet", "alexnet", False, "AlexNet conv layers (2.4 M parameters); flattened 256 x 6 x 6", min_size=63
+        "AlexNet",
+        "alexnet",
+        False,
+        "AlexNet conv layers (2.4 M parameters); flattened 256 x 6 x 6 features.",
+        min_size=63,
     ),  # 11 x 11 / 4 conv and three 3 x 3 / 2 max pools
-    "resnet18": _variant("ResNet18", "resnet18", True, "ResNet18 without fc; pool: false keeps the 512 x 7 x 7 map"),
+    "resnet18": _variant("ResNet18", "resnet18", True, "ResNet18 without fc; pool: false keeps the 512 x 7 x 7 map."),
     "resnet101": _variant(
-        "ResNet101", "resnet101", True, "ResNet101 without fc; pool: false keeps the 2048 x 7 x 7 map"
+        "ResNet101", "resnet101", True, "ResNet101 without fc; pool: false keeps the 2048 x 7 x 7 map."
     ),
     "efficientnet-lite0": EfficientNetLite0,
 }

@@ -74,8 +74,10 @@ class Standardize:
 
 
 class Pca:
-    """Each row projected on the principal components of the train split's rows: a wide per-step vector (frame
-    CNN cells and their change: 10 240 numbers at 2 x 2 cells) becomes a short one, and the LSTM after it has 256
+    """Each row projected on the principal components of the train split's rows: a wide per-step vector made short.
+
+    A wide per-step vector (frame CNN cells and their change: 10 240 numbers at 2 x 2 cells) becomes a short one, and
+    the LSTM after it has 256
     inputs per step instead of 10 240 (40 times fewer input weights; an epoch on the 249 set 8 s instead of 35)."""
 
     def __init__(self, config: PcaConfig):
@@ -277,9 +279,10 @@ class RunningPool:
 
 
 class Delta:
-    """Each step's features and their change since the reference step (the first, or the first ``after_s`` into
-    the stream): what moved, appeared or vanished in the scene since the task began (a moved object and a removed one
-    differ there, not in one frame).
+    """Each step's features and their change since the reference step (the first, or the one after_s seconds in).
+
+    The change since the first step (or the first ``after_s`` into the stream) is what moved, appeared or vanished
+    in the scene since the task began (a moved object and a removed one differ there, not in one frame).
 
     With ``cells: N`` the change is taken cell by cell and summarised per channel by its largest and smallest value
     over the cells (where it happened is dropped): an object slid to another place raises its features in one cell

@@ -128,7 +128,7 @@ def fw_register(registry: Registrar) -> None:
         "fw.plugins.encoders.signal:Delta",
         config=DeltaConfig,
         tags={"input": "sequence", "output": "sequence", "trainer": "fit", "cells": "keep"},
-        doc="Each step's features and their change since the reference step (the first, or the one after_s seconds into the stream).",
+        doc="Each step's features and their change since the reference step (the first, or the one after_s seconds in).",
     )
     registry.add(
         "encoder",
