@@ -247,14 +247,12 @@ def read_rows(path: Path, levels: list[str] | None = None) -> list[dict[str, Any
 def add_rows(path: Path, new: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The leaderboard at ``path`` with ``new`` in it (each replacing the row of the same method, level and data; a
     development figure, the figure of the same method, level and set on any development draws)."""
-    import fcntl
+    from .locks import exclusive
 
     replaced = {_slot(r) for r in new}
-    path.parent.mkdir(parents=True, exist_ok=True)
     # one writer at a time (two fw benchmark ending together would each drop the other's rows), and the file
     # replaced whole (a command killed while writing leaves the board it had)
-    with open(path.with_name(path.name + ".fw-lock"), "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with exclusive(path.with_name(path.name + ".fw-lock")):
         rows = [r for r in read_rows(path) if _slot(r) not in replaced] + new
         _write_whole(path, json.dumps(rows, indent=1) + "\n")
     return rows
@@ -292,7 +290,7 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
         "",
     ]
     development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
-    paired: set[str] = set()
+    tested = {_beside(r) for r in rows if r.get("draws_kind") != "development"}
     for level in bench.levels:
         mine = sorted(
             (r for r in rows if r["level"] == level and r.get("draws_kind") != "development"),
@@ -324,17 +322,14 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
                 ", ".join(f"{_cell(k)} {_cell(v)}" for k, v in d.items() if k != "draws")
                 + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits') or '-'} splits"
             )
-            dev = development.get(_beside(r))
-            if dev is not None:
-                paired.add(_beside(r))
             lines.append(
                 f"| {_cell(r['method'])} | {_pct(case['f1_weighted'])} ± {_pct(case.get('std'))} | "
-                f"{_pct(case.get('between_draws_std'))} | {_development(dev)} | "
+                f"{_pct(case.get('between_draws_std'))} | {_development(development.get(_beside(r)))} | "
                 f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state.get('std')) if state else '-'} | {per_class} | "
                 f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
                 f"{t.get('test_s', '-')} | {data} | {str(r.get('commit') or '-')[:8]} |"
             )
-        alone = [r for k, r in development.items() if r["level"] == level and k not in paired]
+        alone = [r for k, r in development.items() if r["level"] == level and k not in tested]
         if alone:  # (its test row not run yet, or run on another set)
             lines += [
                 "",

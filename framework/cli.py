@@ -358,18 +358,20 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                     study, tracking_uri=args.tracking_uri, console=console, verbosity=verbosity, executor=executor
                 )
             }
-    rows = [leaderboard_row(label, r.study, args.level, r, code_commit()) for label, r in results.items()]
+    commit = code_commit()
+    rows = [leaderboard_row(label, r.study, args.level, r, commit) for label, r in results.items()]
     if args.development:  # kept beside the test rows, never ranked among them
         for row in rows:
             row["draws_kind"] = "development"
-        add_rows(board, rows)
+    add_rows(board, rows)
+    page = write_page(board, bench)
+    if args.development:
         print(
             f"development draws {draws}: {len(rows)} figure(s) beside the test rows of level {args.level} in {board} "
-            f"(not ranked: the leaderboard's rows are on the test draws); wrote {write_page(board, bench)}"
+            f"(not ranked: the leaderboard's rows are on the test draws); wrote {page}"
         )
-        return 0
-    add_rows(board, rows)
-    print(f"{len(results)} row(s) of level {args.level} in {board}; wrote {write_page(board, bench)}")
+    else:
+        print(f"{len(rows)} row(s) of level {args.level} in {board}; wrote {page}")
     return 0
 
 

@@ -100,15 +100,10 @@ def store_lock(uri: str) -> Iterator[None]:
     if db is None:
         yield
         return
-    import fcntl
+    from .locks import exclusive
 
-    db.parent.mkdir(parents=True, exist_ok=True)
-    with open(db.with_name(db.name + ".fw-lock"), "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    with exclusive(db.with_name(db.name + ".fw-lock")):
+        yield
 
 
 def create_sqlite_store(uri: str) -> None:
