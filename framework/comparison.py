@@ -63,14 +63,14 @@ def run_variants(
     time per epoch, a paired test of each row against the best) and a bar chart."""
     console = console or Console()
     variants = variant_studies(study)
-    for text in override_notes(study):
+    picked = picked_rows(rows, [label for label, _ in variants]) if rows else None
+    for text in override_notes(study, picked):
         console.print(f"note: {text}", highlight=False, soft_wrap=True)
-    if rows:
-        picked = picked_rows(rows, [label for label, _ in variants])
+    if picked is not None:
         chosen = [(label, v) for label, v in variants if label in picked]
         if not chosen:
             raise FwError(
-                f"no row of {study.name} matches {', '.join(rows)}; rows: {', '.join(l for l, _ in variants)}"
+                f"no row of {study.name} matches {', '.join(rows or [])}; rows: {', '.join(l for l, _ in variants)}"
             )
         variants = chosen
     for _, variant in variants:  # refuse a broken row before any work

@@ -636,9 +636,10 @@ def variant_studies(study: Study) -> list[tuple[str, Study]]:
     return out
 
 
-def override_notes(study: Study) -> list[str]:
+def override_notes(study: Study, rows: list[str] | None = None) -> list[str]:
     """One line per ``--set`` that replaces, in some rows, a setting those rows make themselves (the command line
-    has the last word in every row, so the rows no longer differ there as their labels say)."""
+    has the last word in every row, so the rows no longer differ there as their labels say); with ``rows`` (the
+    labels ``--rows`` picked), only in those rows."""
     out = []
     for assignment in study._overrides:
         target = _target(assignment)
@@ -647,7 +648,7 @@ def override_notes(study: Study) -> list[str]:
         hit = [
             label
             for label, overrides in (study.variants or {}).items()
-            if any(_override_at(k, [assignment]) for k in overrides or {})
+            if (rows is None or label in rows) and any(_override_at(k, [assignment]) for k in overrides or {})
         ]
         if hit:
             shown_rows = ", ".join(f"'{cut(label, 50)}'" for label in hit[:3]) + (" ..." if len(hit) > 3 else "")

@@ -91,6 +91,11 @@ def test_a_set_that_replaces_what_rows_set_themselves_is_noted_and_one_that_does
     (note,) = override_notes(load_study(table, ["streams.vision.encoders=[efficientnet-lite0, lstm]"]))
     assert note.startswith("--set streams.vision.encoders replaces what 4 row(s)")
     assert override_notes(load_study(table, ["streams.audio.encoders=[mfcc, mfcc-cnn]"])) == []
+    # with --rows, only the rows picked count (the others do not run)
+    hmm = [label for label in study.variants if label.startswith("HMM monitor")]
+    assert len(hmm) == 2
+    assert override_notes(study, hmm[:1])[0].startswith("--set detect.detector replaces what 1 row(s)")
+    assert override_notes(study, []) == []
 
 
 def test_set_null_removes_a_field_as_in_a_variant():
