@@ -286,7 +286,10 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
         "the set of each draw (episodes, classes, frame size, interpreter, ...): rows on different sets do not "
         "compare. *Development draws* gives the same method on the same set's development draws, where designs "
         "are chosen (`fw benchmark STUDY --level LEVEL --development`), where it was run: a development figure "
-        "well above the test figure says that the design fits the draws it was chosen on more than the task.",
+        "well above the test figure says that the design fits the draws it was chosen on more than the task. "
+        "*Parameters*: trained counts a network's parameters or what a fitted classifier learnt (weights, trees' "
+        "thresholds and leaf values, an HMM's probabilities), fixed the frozen networks' (a frame CNN); a row "
+        "measured before fw counted fitted classifiers says *not counted*.",
         "",
     ]
     development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
@@ -326,7 +329,7 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
                 f"| {_cell(r['method'])} | {_pct(case['f1_weighted'])} ± {_pct(case.get('std'))} | "
                 f"{_pct(case.get('between_draws_std'))} | {_development(development.get(_beside(r)))} | "
                 f"{_pct(state['f1_weighted']) + ' ± ' + _pct(state.get('std')) if state else '-'} | {per_class} | "
-                f"{on} | {p.get('trained', '-')} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
+                f"{on} | {_trained(p.get('trained', '-'))} / {p.get('fixed', '-')} | {t.get('train_s', '-')} / "
                 f"{t.get('test_s', '-')} | {data} | {str(r.get('commit') or '-')[:8]} |"
             )
         alone = [r for k, r in development.items() if r["level"] == level and k not in tested]
@@ -338,6 +341,12 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
             ]
         lines.append("")
     return "\n".join(lines)
+
+
+def _trained(count: Any) -> str:
+    """A row's trained parameters; 0 is what rows measured before fw counted fitted classifiers hold (every
+    method here learns something), not a count."""
+    return "not counted" if count == 0 else str(count)
 
 
 def _development(row: dict[str, Any] | None) -> str:

@@ -52,10 +52,16 @@ def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "
 
 
 def parameters_cell(size: dict[str, Any]) -> str:
-    """Table 6.3's count in millions: the fixed networks (a frozen frame CNN) + the trained model."""
+    """Table 6.3's count in millions: the fixed networks (a frozen frame CNN) + the trained model (or the fitted
+    classifier's numbers); a count under 10 000 with two significant digits, so that it does not read as none."""
     if not size:
         return "-"
-    return f"{size['fixed']['mean'] / 1e6:.2f} + {size['trained']['mean'] / 1e6:.2f}"
+
+    def millions(n: float) -> str:
+        m = n / 1e6
+        return f"{m:.2f}" if m == 0 or m >= 0.01 else np.format_float_positional(m, precision=2, fractional=False)
+
+    return f"{millions(size['fixed']['mean'])} + {millions(size['trained']['mean'])}"
 
 
 def versus(test: dict[str, Any] | None) -> str:

@@ -302,6 +302,11 @@ class Fusion(Interface):
         """A stepper for ``fw monitor`` (see fw.framework.steppers). Default: None (fw fuses the whole prefix)."""
         return None
 
+    def parameter_count(self) -> int:
+        """After ``fit``: how many numbers it learnt (a stacking fusion's per-stream weights), counted with the
+        pipeline's trained parameters. Default: 0."""
+        return 0
+
 
 class ModuleFusion(Fusion):
     """Kind ``fusion``, ``trainer: lightning``: ``combine`` for fixed features, ``build`` inside the model."""
@@ -328,6 +333,11 @@ class FitHead(Interface):
     def predict_steps(self, X: list[Features]) -> list[np.ndarray]:
         """Per-step class indices; required with tag ``steps: True``."""
         raise NotImplementedError
+
+    def parameter_count(self) -> int:
+        """After ``fit``: how many numbers the classifier learnt (weights, a tree's thresholds and leaf values, an
+        HMM's probabilities), the pipeline's trained parameters as a network's are. Default: 0 (not counted)."""
+        return 0
 
     def save(self, folder: Path) -> None:
         """Write the fitted model in a safe format (no pickles)."""

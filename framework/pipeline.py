@@ -17,7 +17,7 @@ import numpy as np
 
 from .cache import FeatureCache, chain_token
 from .compose import Plan
-from .contract import Features, FitHead, Fusion, features_problem, optional, probabilities_problem
+from .contract import Features, FitEncoder, FitHead, Fusion, features_problem, optional, probabilities_problem
 from .decision import Prediction, decide_set, decision_for, predictions
 from .episodes import Episode, Stream
 from .errors import ComponentError, DataError, FwError, cut, first_line
@@ -356,9 +356,15 @@ class Pipeline:
 
     def parameters(self) -> dict[str, int]:
         """How many parameters the pipeline has (Table 6.3): in fixed networks its encoders run (a frozen CNN) and
-        in the trained model."""
-        fixed = sum(int(optional(enc, "parameter_count")()) for encs in self.fit_encoders.values() for enc in encs)
+        trained: the model's, or a fitted classifier's and a stacking fusion's learnt numbers."""
+        fixed = sum(
+            int(optional(enc, "parameter_count", FitEncoder)()) for encs in self.fit_encoders.values() for enc in encs
+        )
         trained = int(sum(p.numel() for p in self.model.parameters())) if self.model is not None else 0
+        if not self.plan.neural:
+            trained += int(optional(self.head, "parameter_count", FitHead)())
+        if self.fusion is not None and self.plan.fusion_side == "fit":
+            trained += int(optional(self.fusion, "parameter_count", Fusion)())
         return {"fixed": fixed, "trained": trained}
 
     def predict(self, episodes: list[Episode]) -> list[Prediction]:

@@ -437,6 +437,13 @@ class _Suite(KindChecks):
                     np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6, equal_nan=True),
                     "a fresh instance given state() combines otherwise",
                 )
+            counts = [optional(f, "parameter_count", Fusion)() for f in (fusion, fresh)]
+            _expect(
+                all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 0 for c in counts)
+                and counts[0] == counts[1],
+                f"parameter_count() gave {counts[0]!r} fitted and {counts[1]!r} restored: a whole number >= 0, the "
+                "same after load_state",
+            )
 
         yield "fit gives one fused Features of the same width per train episode (or None)", fits
         yield "state() is arrays and JSON only; a fresh instance given it combines alike", state
@@ -503,6 +510,13 @@ class _Suite(KindChecks):
                     )
                 pickles = [p.name for p in Path(tmp).rglob("*") if p.suffix in (".pkl", ".pickle", ".joblib")]
                 _expect(not pickles, f"save() wrote pickles ({pickles[0] if pickles else ''})")
+                counts = [optional(h, "parameter_count", FitHead)() for h in (head, fresh)]
+                _expect(
+                    all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 0 for c in counts)
+                    and counts[0] == counts[1],
+                    f"parameter_count() gave {counts[0]!r} fitted and {counts[1]!r} loaded: a whole number >= 0, the "
+                    "same after load",
+                )
 
         def seeded() -> None:
             _expect(
@@ -524,7 +538,7 @@ class _Suite(KindChecks):
                     _expect(bool(np.all((s >= 0) & (s < n_classes))), "predict_steps gave a class index out of range")
 
             yield "predict_steps gives a class per step", steps
-        yield "save/load into a fresh instance predicts alike (no pickles)", round_trip
+        yield "save/load into a fresh instance predicts alike (no pickles), counts its parameters alike", round_trip
         yield "the same seed fits the same model", seeded
 
     def _head_lightning(self) -> Iterator[tuple[str, Callable[[], str | None]]]:

@@ -137,6 +137,11 @@ def test_the_page_ranks_rows_best_first():
     ]
     page = render(rows, BENCH)
     assert page.index("| better |") < page.index("| worse |")
+    # a row from before fitted classifiers were counted holds 0 trained parameters: not a count
+    counted = render(
+        [_row(parameters={"trained": 129, "fixed": 0}), _row(method="old", parameters={"trained": 0})], BENCH
+    )
+    assert "| 129 / 0 |" in counted and "| not counted / - |" in counted
 
 
 def test_shipped_leaderboard_page_is_the_render_of_its_json():

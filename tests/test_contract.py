@@ -346,7 +346,10 @@ def test_the_out_of_tree_encoder_head_and_fusion_pass_fw_plugins_check(tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.splitlines()
     assert lines[-1] == "19 checks of 3 components: 19 hold, 0 fail, 0 skipped"
-    assert "ok   head extra-centroid: save/load into a fresh instance predicts alike (no pickles)" in lines
+    assert (
+        "ok   head extra-centroid: save/load into a fresh instance predicts alike (no pickles), counts its parameters alike"
+        in lines
+    )
     assert "ok   fusion extra-gated-concat: a state dict saves and loads into a freshly built module" in lines
 
 

@@ -114,6 +114,11 @@ def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
         early_stopping=False,
     ).fit(V[train], y[train])
     assert np.allclose(boost.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-9)
+    # what they learnt, counted as a network's parameters are: every split's threshold and the leaves' values
+    ref = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
+    inner = sum(int((t.tree_.children_left >= 0).sum()) for t in ref.estimators_)
+    leaves = sum(int(np.count_nonzero(t.tree_.value[t.tree_.children_left < 0])) for t in ref.estimators_)
+    assert extra.parameter_count() == inner + leaves > 0
 
 
 ALL_STATS = PoolConfig.model_fields["stats"].annotation.__args__[0].__args__
@@ -238,6 +243,10 @@ def test_a_dedupe_run_splits_only_distinct_recordings_and_says_so(tmp_path):
     ((label, row),) = [(label, v) for label, v in variant_studies(study) if label.startswith("logistic")]
     result = run(row, tracking_uri=f"sqlite:///{tmp_path / 'm.db'}")
     assert result.protocol == "stratified 80/20 holdout, 2 seeds, 1 repeated recording removed"
+    # the logistic regression's weights and intercepts: 3 classes x (42 pooled numbers + 1)
+    assert (
+        result.extras["parameters"]["trained"]["mean"] == 3 * 43 and result.extras["parameters"]["fixed"]["mean"] == 0
+    )
     tested = [r["episode"] for r in result.predictions]
     data = UciRobotFailures(UciConfig(root=str(UCI), problems=["lp4"])).open(UCI)
     _, dropped = data.without_repeats()

@@ -80,6 +80,10 @@ class LinearHead:
     def predict_steps(self, X: list[Features]) -> list[np.ndarray]:
         raise FwError(f"{type(self).__name__.lower()} gives one label per episode: use decision: episode")
 
+    def parameter_count(self) -> int:
+        """The linear map's weights and intercepts (the standardisation's means and scales apart)."""
+        return 0 if self.coef is None or self.intercept is None else int(self.coef.size + self.intercept.size)
+
 
 class Logreg(LinearHead):
     """Multinomial logistic regression on one vector per episode (a classical baseline)."""

@@ -145,6 +145,10 @@ class Hmm:
             )
         return arrays
 
+    def parameter_count(self) -> int:
+        """Every model's start and transition probabilities, means and variances (with ipca-hmm, its projection)."""
+        return int(sum(np.size(a) for a in self._arrays().values()))
+
     def save(self, folder: Path) -> None:
         np.savez(folder / "hmm.npz", **self._arrays())
         (folder / "hmm.json").write_text(
@@ -327,6 +331,13 @@ class Crf:
         steps = self.predict_steps(X)
         n = self.n_classes or max(self.labels) + 1
         return np.stack([np.bincount(s, minlength=n) / max(len(s), 1) for s in steps])
+
+    def parameter_count(self) -> int:
+        """The weights crfsuite kept: one per (feature, label) pair it uses and one per label transition."""
+        if self._model_bytes is None:
+            return 0
+        info = self._open().info()
+        return len(info.state_features) + len(info.transitions)
 
     def save(self, folder: Path) -> None:
         (folder / "model.crfsuite").write_bytes(self._model_bytes)

@@ -132,6 +132,13 @@ class _TreeHead:
     def _extra(self) -> dict[str, np.ndarray]:
         return {}
 
+    def parameter_count(self) -> int:
+        """Every split's threshold and the non-zero values of the leaves."""
+        if self.trees is None:
+            return 0
+        inner = self.trees.left >= 0
+        return int(inner.sum() + np.count_nonzero(self.trees.value[~inner]))
+
     def _restore(self, arrays: dict[str, np.ndarray]) -> None:
         """Nothing beyond the trees."""
 
@@ -325,6 +332,10 @@ class GradientBoosting(_TreeHead):
 
     def _extra(self) -> dict[str, np.ndarray]:
         return {"baseline": self.baseline, "classes": self.classes}
+
+    def parameter_count(self) -> int:
+        """The trees' thresholds and leaf values and the baseline score of every class."""
+        return super().parameter_count() + (0 if self.baseline is None else int(np.size(self.baseline)))
 
     def _restore(self, arrays: dict[str, np.ndarray]) -> None:
         self.baseline, self.classes = arrays["baseline"], arrays["classes"]

@@ -202,6 +202,10 @@ class LateStack:
             parts.append(self._log_proba((v - m["mean"]) / m["std"], m["coef"], m["intercept"])[0])
         return Features.vector(np.concatenate(parts))
 
+    def parameter_count(self) -> int:
+        """Every stream's logistic regression: its weights and intercepts."""
+        return int(sum(m["coef"].size + m["intercept"].size for m in self.models.values()))
+
     def state(self) -> dict[str, Any]:
         out: dict[str, Any] = {"order": self.order, "n_classes": self.n_classes, "chosen": self.chosen}
         for name, m in self.models.items():
