@@ -287,9 +287,10 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
         "compare. *Development draws* gives the same method on the same set's development draws, where designs "
         "are chosen (`fw benchmark STUDY --level LEVEL --development`), where it was run: a development figure "
         "well above the test figure says that the design fits the draws it was chosen on more than the task. "
-        "*Parameters*: trained counts a network's parameters or what a fitted classifier learnt (weights, trees' "
-        "thresholds and leaf values, an HMM's probabilities), fixed the frozen networks' (a frame CNN); a row "
-        "measured before fw counted fitted classifiers says *not counted*.",
+        "*Parameters*: trained counts the trained network's parameters, or what the fitted classifier and a stacking "
+        "fusion learnt (weights, trees' thresholds and leaf values, an HMM's probabilities), not what fitted encoders "
+        "(a PCA, the sound classifier) or an online detector learn; fixed the frozen networks' (a frame CNN). "
+        "*not counted*: a row measured before fw counted fitted classifiers, or of one that does not count its own.",
         "",
     ]
     development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
@@ -344,8 +345,8 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
 
 
 def _trained(count: Any) -> str:
-    """A row's trained parameters; 0 is what rows measured before fw counted fitted classifiers hold (every
-    method here learns something), not a count."""
+    """A row's trained parameters; 0 is what rows measured before fw counted fitted classifiers hold, or a row whose
+    classifier does not count its own (every method here learns something): not a count."""
     return "not counted" if count == 0 else str(count)
 
 

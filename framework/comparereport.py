@@ -53,13 +53,15 @@ def comparison_table(rows: dict[str, dict[str, Any]], title: str, level: str = "
 
 def parameters_cell(size: dict[str, Any]) -> str:
     """Table 6.3's count in millions: the fixed networks (a frozen frame CNN) + the trained model (or the fitted
-    classifier's numbers); a count under 10 000 with two significant digits, so that it does not read as none."""
+    classifier's numbers); a count under 100 000 with two significant digits, so that it does not read as none."""
     if not size:
         return "-"
 
     def millions(n: float) -> str:
         m = n / 1e6
-        return f"{m:.2f}" if m == 0 or m >= 0.01 else np.format_float_positional(m, precision=2, fractional=False)
+        if m == 0 or m >= 0.1:
+            return f"{m:.2f}"
+        return np.format_float_positional(m, precision=2, unique=False, fractional=False)
 
     return f"{millions(size['fixed']['mean'])} + {millions(size['trained']['mean'])}"
 

@@ -510,12 +510,13 @@ class _Suite(KindChecks):
                     )
                 pickles = [p.name for p in Path(tmp).rglob("*") if p.suffix in (".pkl", ".pickle", ".joblib")]
                 _expect(not pickles, f"save() wrote pickles ({pickles[0] if pickles else ''})")
-                counts = [optional(h, "parameter_count", FitHead)() for h in (head, fresh)]
+                counts = [optional(h, "parameter_count", FitHead)() for h in (head, fresh, self.make())]
                 _expect(
                     all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 0 for c in counts)
-                    and counts[0] == counts[1],
-                    f"parameter_count() gave {counts[0]!r} fitted and {counts[1]!r} loaded: a whole number >= 0, the "
-                    "same after load",
+                    and counts[0] == counts[1]
+                    and counts[2] == 0,
+                    f"parameter_count() gave {counts[0]!r} fitted, {counts[1]!r} loaded and {counts[2]!r} before fit: a "
+                    "whole number >= 0, the same after load, 0 before fit",
                 )
 
         def seeded() -> None:

@@ -114,11 +114,22 @@ def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
         early_stopping=False,
     ).fit(V[train], y[train])
     assert np.allclose(boost.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-9)
-    # what they learnt, counted as a network's parameters are: every split's threshold and the leaves' values
+    # what they learnt, counted as a network's parameters are: every split's threshold and the leaves' values, from
+    # scikit-learn's own node counts
     ref = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
-    inner = sum(int((t.tree_.children_left >= 0).sum()) for t in ref.estimators_)
-    leaves = sum(int(np.count_nonzero(t.tree_.value[t.tree_.children_left < 0])) for t in ref.estimators_)
-    assert extra.parameter_count() == inner + leaves > 0
+    nodes = sum(t.tree_.node_count for t in ref.estimators_)
+    leaves = sum(t.tree_.n_leaves for t in ref.estimators_)
+    assert extra.parameter_count() == (nodes - leaves) + leaves * ref.n_classes_
+    ref = HistGradientBoostingClassifier(
+        max_iter=50,
+        learning_rate=0.2,
+        max_leaf_nodes=7,
+        l2_regularization=0.5,
+        min_samples_leaf=5,
+        early_stopping=False,
+    ).fit(V[train], y[train])
+    nodes = sum(len(p.nodes) for per_class in ref._predictors for p in per_class)
+    assert boost.parameter_count() == nodes + ref.n_trees_per_iteration_
 
 
 ALL_STATS = PoolConfig.model_fields["stats"].annotation.__args__[0].__args__

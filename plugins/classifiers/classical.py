@@ -37,6 +37,15 @@ def linear_arrays(model: Any, n_classes: int, n_features: int) -> tuple[np.ndarr
     return coef, intercept
 
 
+def linear_count(coef: np.ndarray | None, intercept: np.ndarray | None) -> int:
+    """The numbers a linear fit learnt, from ``linear_arrays``' padded arrays: D weights and an intercept for each
+    class row the fit gave (not the rows of classes it never saw, nor a binary fit's zero row)."""
+    if coef is None or intercept is None:
+        return 0
+    learnt = (intercept > -1e8) & (np.any(coef != 0, axis=1) | (intercept != 0))
+    return int(learnt.sum() * (coef.shape[1] + 1))
+
+
 class LogregConfig(Config):
     C: float = Field(1.0, gt=0, description="inverse regularisation strength")
     class_weight: bool = Field(True, description="balanced class weights")
@@ -82,7 +91,7 @@ class LinearHead:
 
     def parameter_count(self) -> int:
         """The linear map's weights and intercepts (the standardisation's means and scales apart)."""
-        return 0 if self.coef is None or self.intercept is None else int(self.coef.size + self.intercept.size)
+        return linear_count(self.coef, self.intercept)
 
 
 class Logreg(LinearHead):

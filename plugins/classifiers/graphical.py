@@ -147,6 +147,8 @@ class Hmm:
 
     def parameter_count(self) -> int:
         """Every model's start and transition probabilities, means and variances (with ipca-hmm, its projection)."""
+        if not self.models:
+            return 0
         return int(sum(np.size(a) for a in self._arrays().values()))
 
     def save(self, folder: Path) -> None:

@@ -133,11 +133,12 @@ class _TreeHead:
         return {}
 
     def parameter_count(self) -> int:
-        """Every split's threshold and the non-zero values of the leaves."""
+        """Every split's threshold and every leaf's class shares (one per class the fit saw)."""
         if self.trees is None:
             return 0
         inner = self.trees.left >= 0
-        return int(inner.sum() + np.count_nonzero(self.trees.value[~inner]))
+        seen = int(np.any(self.trees.value != 0, axis=0).sum())
+        return int(inner.sum() + (~inner).sum() * seen)
 
     def _restore(self, arrays: dict[str, np.ndarray]) -> None:
         """Nothing beyond the trees."""
@@ -334,8 +335,12 @@ class GradientBoosting(_TreeHead):
         return {"baseline": self.baseline, "classes": self.classes}
 
     def parameter_count(self) -> int:
-        """The trees' thresholds and leaf values and the baseline score of every class."""
-        return super().parameter_count() + (0 if self.baseline is None else int(np.size(self.baseline)))
+        """Every split's threshold, every leaf's value (one score: each tree is of one class) and the baseline score of
+        every class."""
+        if self.trees is None:
+            return 0
+        inner = self.trees.left >= 0
+        return int(inner.sum() + (~inner).sum() + np.size(self.baseline))
 
     def _restore(self, arrays: dict[str, np.ndarray]) -> None:
         self.baseline, self.classes = arrays["baseline"], arrays["classes"]

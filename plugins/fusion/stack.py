@@ -25,7 +25,7 @@ from pydantic import Field, field_validator
 from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import DataError, FwError
 from fw.framework.openset import softmax
-from fw.plugins.classifiers.classical import linear_arrays
+from fw.plugins.classifiers.classical import linear_arrays, linear_count
 
 FLOOR = 1e-4
 
@@ -204,7 +204,7 @@ class LateStack:
 
     def parameter_count(self) -> int:
         """Every stream's logistic regression: its weights and intercepts."""
-        return int(sum(m["coef"].size + m["intercept"].size for m in self.models.values()))
+        return sum(linear_count(m["coef"], m["intercept"]) for m in self.models.values())
 
     def state(self) -> dict[str, Any]:
         out: dict[str, Any] = {"order": self.order, "n_classes": self.n_classes, "chosen": self.chosen}
