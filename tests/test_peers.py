@@ -100,8 +100,8 @@ def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
     ref = RandomForestClassifier(100, max_features=0.5, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
     assert np.allclose(forest.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-12)
     extra, _ = fitted("extra-trees", {"n_estimators": 100, "min_samples_leaf": 2}, lp1, seed=3)
-    ref = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
-    assert np.allclose(extra.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-12)
+    ref_extra = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
+    assert np.allclose(extra.predict_proba([vectors[i] for i in test]), ref_extra.predict_proba(V[test]), atol=1e-12)
     boost, _ = fitted(
         "gradient-boosting", {"max_iter": 50, "learning_rate": 0.2, "max_leaf_nodes": 7, "l2_regularization": 0.5}, lp1
     )
@@ -116,18 +116,9 @@ def test_the_tree_heads_give_scikit_learns_own_probabilities(lp1):
     assert np.allclose(boost.predict_proba([vectors[i] for i in test]), ref.predict_proba(V[test]), atol=1e-9)
     # what they learnt, counted as a network's parameters are: every split's threshold and the leaves' values, from
     # scikit-learn's own node counts
-    ref = ExtraTreesClassifier(100, min_samples_leaf=2, random_state=3).fit(V[train], y[train])
-    nodes = sum(t.tree_.node_count for t in ref.estimators_)
-    leaves = sum(t.tree_.n_leaves for t in ref.estimators_)
-    assert extra.parameter_count() == (nodes - leaves) + leaves * ref.n_classes_
-    ref = HistGradientBoostingClassifier(
-        max_iter=50,
-        learning_rate=0.2,
-        max_leaf_nodes=7,
-        l2_regularization=0.5,
-        min_samples_leaf=5,
-        early_stopping=False,
-    ).fit(V[train], y[train])
+    nodes = sum(t.tree_.node_count for t in ref_extra.estimators_)
+    leaves = sum(t.tree_.n_leaves for t in ref_extra.estimators_)
+    assert extra.parameter_count() == (nodes - leaves) + leaves * ref_extra.n_classes_
     nodes = sum(len(p.nodes) for per_class in ref._predictors for p in per_class)
     assert boost.parameter_count() == nodes + ref.n_trees_per_iteration_
 
