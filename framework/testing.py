@@ -78,6 +78,11 @@ def seed_all(seed: int) -> None:
         pass
 
 
+def _count(value: Any) -> bool:
+    """A parameter count: a whole number >= 0 (not a bool)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0
+
+
 def _sequences(n: int = 6, dim: int = 5, seed: int = 0) -> list[Features]:
     rng = np.random.default_rng(seed)
     return [
@@ -437,11 +442,10 @@ class _Suite(KindChecks):
                     np.allclose(fusion.combine(one).values, fresh.combine(one).values, atol=1e-6, equal_nan=True),
                     "a fresh instance given state() combines otherwise",
                 )
-            counts = [optional(f, "parameter_count", Fusion)() for f in (fusion, fresh)]
+            fitted, restored = (optional(f, "parameter_count", Fusion)() for f in (fusion, fresh))
             _expect(
-                all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 0 for c in counts)
-                and counts[0] == counts[1],
-                f"parameter_count() gave {counts[0]!r} fitted and {counts[1]!r} restored: a whole number >= 0, the "
+                _count(fitted) and fitted == restored,
+                f"parameter_count() gave {fitted!r} fitted and {restored!r} restored: a whole number >= 0, the "
                 "same after load_state",
             )
 
@@ -510,12 +514,12 @@ class _Suite(KindChecks):
                     )
                 pickles = [p.name for p in Path(tmp).rglob("*") if p.suffix in (".pkl", ".pickle", ".joblib")]
                 _expect(not pickles, f"save() wrote pickles ({pickles[0] if pickles else ''})")
-                counts = [optional(h, "parameter_count", FitHead)() for h in (head, fresh, self.make())]
+                fitted_n, loaded, unfitted = (
+                    optional(h, "parameter_count", FitHead)() for h in (head, fresh, self.make())
+                )
                 _expect(
-                    all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 0 for c in counts)
-                    and counts[0] == counts[1]
-                    and counts[2] == 0,
-                    f"parameter_count() gave {counts[0]!r} fitted, {counts[1]!r} loaded and {counts[2]!r} before fit: a "
+                    _count(fitted_n) and fitted_n == loaded and _count(unfitted) and unfitted == 0,
+                    f"parameter_count() gave {fitted_n!r} fitted, {loaded!r} loaded and {unfitted!r} before fit: a "
                     "whole number >= 0, the same after load, 0 before fit",
                 )
 

@@ -22,12 +22,15 @@ from fw.framework.errors import FwError
 from fw.framework.openset import softmax
 
 
+UNSEEN = -1e9  # the intercept of a class a linear fit never saw: never predicted
+
+
 def linear_arrays(model: Any, n_classes: int, n_features: int) -> tuple[np.ndarray, np.ndarray]:
     """A fitted scikit-learn linear classifier's weights as C x D and C arrays over every class index: a class the fit
-    never saw gets an intercept of -1e9 (never predicted); a binary fit's one row is the second class's score."""
+    never saw gets the intercept ``UNSEEN`` (never predicted); a binary fit's one row is the second class's score."""
     n = n_classes or int(max(model.classes_)) + 1
     coef = np.zeros((n, n_features))
-    intercept = np.full(n, -1e9)
+    intercept = np.full(n, UNSEEN)
     if coef.shape[0] and model.coef_.shape[0] == 1 and len(model.classes_) == 2:
         a, b = model.classes_
         coef[b], intercept[b] = model.coef_[0], model.intercept_[0]
@@ -42,7 +45,7 @@ def linear_count(coef: np.ndarray | None, intercept: np.ndarray | None) -> int:
     class row the fit gave (not the rows of classes it never saw, nor a binary fit's zero row)."""
     if coef is None or intercept is None:
         return 0
-    learnt = (intercept > -1e8) & (np.any(coef != 0, axis=1) | (intercept != 0))
+    learnt = (intercept != UNSEEN) & (np.any(coef != 0, axis=1) | (intercept != 0))
     return int(learnt.sum() * (coef.shape[1] + 1))
 
 

@@ -77,8 +77,8 @@ class Pca:
     """Each row projected on the principal components of the train split's rows: a wide per-step vector made short.
 
     A wide per-step vector (frame CNN cells and their change: 10 240 numbers at 2 x 2 cells) becomes a short one, and
-    the LSTM after it has 256
-    inputs per step instead of 10 240 (40 times fewer input weights; an epoch on the 249 set 8 s instead of 35)."""
+    the LSTM after it has 256 inputs per step instead of 10 240 (40 times fewer input weights; an epoch on the 249 set
+    8 s instead of 35)."""
 
     def __init__(self, config: PcaConfig):
         self.config = config

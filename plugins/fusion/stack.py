@@ -25,7 +25,7 @@ from pydantic import Field, field_validator
 from fw.framework.contract import Config, Features, hookimpl
 from fw.framework.errors import DataError, FwError
 from fw.framework.openset import softmax
-from fw.plugins.classifiers.classical import linear_arrays, linear_count
+from fw.plugins.classifiers.classical import UNSEEN, linear_arrays, linear_count
 
 FLOOR = 1e-4
 
@@ -79,7 +79,7 @@ class LateStack:
 
         present = np.unique(y)
         if len(present) == 1:  # nothing to fit: that class always (scikit-learn refuses one class)
-            intercept = np.full(self.n_classes, -1e9)
+            intercept = np.full(self.n_classes, UNSEEN)
             intercept[present[0]] = 0.0
             return np.zeros((self.n_classes, Z.shape[1])), intercept
         model = LogisticRegression(
