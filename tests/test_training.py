@@ -185,6 +185,60 @@ def test_full_length_batches_skip_packing_with_the_same_numbers(cell):
     assert torch.equal(fast, module.out(out[:, -1]))
 
 
+def _packed_outputs(module, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    from torch import nn
+
+    packed = nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
+    out, _ = module.rnn(packed)
+    out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
+    return out
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru", "rnn"])
+@pytest.mark.parametrize("attention", [False, True])
+def test_padded_batches_give_the_valid_outputs_packing_gives(cell, attention):
+    """One direction runs the padded batch unpacked: every valid step's output, the episode's (last valid step)
+    and the per-step logits are the packed run's up to rounding, and the padding never reaches them."""
+    from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+
+    torch.manual_seed(0)
+    lengths = torch.tensor([15, 4, 9, 1, 12])
+    mask = torch.arange(15)[None, :] < lengths[:, None]
+    x = torch.randn(5, 15, 6)
+    noisy = x.clone()
+    noisy[~mask] = 1e3  # whatever stands in the padding
+    for steps in (False, True):
+        module = RecurrentModule(cell, 6, RecurrentConfig(hidden=16, layers=2, attention=attention), 4, steps=steps)
+        module.eval()
+        out = _packed_outputs(module, x, lengths)
+        if attention:
+            out = module._attention(out, mask)
+        want = module.out(out) if steps else module.out(out[torch.arange(5), lengths - 1])
+        for inputs in (x, noisy):
+            got = module(inputs, mask)
+            if steps:
+                torch.testing.assert_close(got[mask], want[mask], rtol=1e-5, atol=1e-6)
+            else:
+                torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_bidirectional_padded_batches_stay_packed():
+    """Both directions: the backward one must start at each sequence's own end, so the batch is packed (exactly
+    the packed numbers, whatever the padding holds)."""
+    from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
+
+    torch.manual_seed(0)
+    module = RecurrentModule("lstm", 6, RecurrentConfig(hidden=16, layers=1, bidirectional=True), 4, steps=True)
+    module.eval()
+    lengths = torch.tensor([15, 4, 9])
+    mask = torch.arange(15)[None, :] < lengths[:, None]
+    x = torch.randn(3, 15, 6)
+    noisy = x.clone()
+    noisy[~mask] = 1e3
+    want = module.out(_packed_outputs(module, x, lengths))
+    assert torch.equal(module(noisy, mask)[mask], want[mask])
+
+
 def _equal_batches(a: dict, b: dict) -> None:
     assert a.keys() == b.keys() == {"inputs", "y", "lengths"}
     assert a["inputs"].keys() == b["inputs"].keys()

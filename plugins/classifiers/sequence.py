@@ -135,12 +135,19 @@ class RecurrentModule(nn.Module):
         x = self.enter(x)
         if mask is not None and bool(mask.all()):
             mask = None  # every sequence fills the batch: the same numbers without packing and masking, faster
-        if mask is not None:
+        if mask is not None and self.rnn.bidirectional:
+            # the backward direction must begin at each sequence's own last step: packed
             lengths = mask.long().sum(dim=1).clamp(min=1).cpu()
             packed = nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
             out, _ = self.rnn(packed)
             out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
         else:
+            # One direction: a step's output depends on the steps before it only, so the padding after a sequence
+            # changes none of its valid outputs, and everything after reads them through the mask (the last valid
+            # step, masked attention keys, masked means, per-step outputs cut to each length). Packing gives the
+            # same numbers up to rounding, but its backward on the CPU grows with the square of the length (torch
+            # slices the packed steps one by one; each slice's gradient is a zeroed tensor of the whole): 5x the
+            # time at 300 steps of a 2 x 128 LSTM, 250x at 1500 (bench/recurrent_padding.py).
             out, _ = self.rnn(x)
         if self.attend is not None:
             out = self._attention(out, mask)
