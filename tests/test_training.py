@@ -197,29 +197,40 @@ def _packed_outputs(module, x: torch.Tensor, lengths: torch.Tensor) -> torch.Ten
 @pytest.mark.parametrize("cell", ["lstm", "gru", "rnn"])
 @pytest.mark.parametrize("attention", [False, True])
 def test_padded_batches_give_the_valid_outputs_packing_gives(cell, attention):
-    """One direction runs the padded batch unpacked: every valid step's output, the episode's (last valid step)
-    and the per-step logits are the packed run's up to rounding, and the padding never reaches them."""
+    """One direction runs the padded batch unpacked: every valid step's output, the episode's (last valid step),
+    the per-step logits and the weights' gradients are the packed run's up to rounding, and the padding, even
+    non-finite, never reaches them."""
     from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
 
     torch.manual_seed(0)
     lengths = torch.tensor([15, 4, 9, 1, 12])
     mask = torch.arange(15)[None, :] < lengths[:, None]
     x = torch.randn(5, 15, 6)
-    noisy = x.clone()
+    noisy, broken = x.clone(), x.clone()
     noisy[~mask] = 1e3  # whatever stands in the padding
+    broken[~mask] = float("nan")
     for steps in (False, True):
         module = RecurrentModule(cell, 6, RecurrentConfig(hidden=16, layers=2, attention=attention), 4, steps=steps)
         module.eval()
+
+        def grads(logits: torch.Tensor) -> list[torch.Tensor]:
+            module.zero_grad()
+            (logits[mask] if steps else logits).square().sum().backward()
+            return [p.grad.clone() for p in module.parameters()]
+
         out = _packed_outputs(module, x, lengths)
         if attention:
             out = module._attention(out, mask)
         want = module.out(out) if steps else module.out(out[torch.arange(5), lengths - 1])
-        for inputs in (x, noisy):
+        want_grads = grads(want)
+        for inputs in (x, noisy, broken):
             got = module(inputs, mask)
             if steps:
                 torch.testing.assert_close(got[mask], want[mask], rtol=1e-5, atol=1e-6)
             else:
                 torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+            for g, w in zip(grads(got), want_grads):
+                torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
 
 
 def test_bidirectional_padded_batches_stay_packed():

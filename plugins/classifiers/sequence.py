@@ -146,8 +146,13 @@ class RecurrentModule(nn.Module):
             # changes none of its valid outputs, and everything after reads them through the mask (the last valid
             # step, masked attention keys, masked means, per-step outputs cut to each length). Packing gives the
             # same numbers up to rounding, but its backward on the CPU grows with the square of the length (torch
-            # slices the packed steps one by one; each slice's gradient is a zeroed tensor of the whole): 5x the
-            # time at 300 steps of a 2 x 128 LSTM, 250x at 1500 (bench/recurrent_padding.py).
+            # slices the packed steps one by one; each slice's gradient is a zeroed tensor of the whole): 4.6x the
+            # time at 300 steps of a 2 x 128 LSTM, 21x at 1000 (bench/recurrent_padding.py). The padding is zeroed
+            # first: a plugin's non-finite padding would otherwise reach the gradients (0 x NaN). (With dropout
+            # between layers or after the cell its random masks fall on other elements than packing's: the same
+            # training in distribution, not to the digit.)
+            if mask is not None:
+                x = x.masked_fill(~mask[..., None], 0.0)
             out, _ = self.rnn(x)
         if self.attend is not None:
             out = self._attention(out, mask)
