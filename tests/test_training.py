@@ -172,16 +172,13 @@ def test_only_one_cpu_process_takes_the_lean_loop():
 
 @pytest.mark.parametrize("cell", ["lstm", "gru"])
 def test_full_length_batches_skip_packing_with_the_same_numbers(cell):
-    from torch import nn
     from fw.plugins.classifiers.sequence import RecurrentConfig, RecurrentModule
 
     torch.manual_seed(0)
     module = RecurrentModule(cell, 6, RecurrentConfig(hidden=16, layers=2), 4, steps=False)
     x = torch.randn(5, 15, 6)
     fast = module(x, torch.ones(5, 15, dtype=torch.bool))  # full mask: no packing
-    packed = nn.utils.rnn.pack_padded_sequence(x, torch.full((5,), 15), batch_first=True, enforce_sorted=False)
-    out, _ = module.rnn(packed)
-    out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=15)
+    out = _packed_outputs(module, x, torch.full((5,), 15))
     assert torch.equal(fast, module.out(out[:, -1]))
 
 

@@ -134,7 +134,7 @@ class RecurrentModule(nn.Module):
         valid (the last valid step is then the last step, no gather)."""
         x = self.enter(x)
         if mask is not None and bool(mask.all()):
-            mask = None  # every sequence fills the batch: the same numbers without packing and masking, faster
+            mask = None  # every sequence fills the batch: the same numbers without masking, faster
         if mask is not None and self.rnn.bidirectional:
             # the backward direction must begin at each sequence's own last step: packed
             lengths = mask.long().sum(dim=1).clamp(min=1).cpu()
