@@ -114,7 +114,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"  data: {plan.dataset.name}\n  streams: {chains}\n  fusion: {plan.fusion.name if plan.fusion else '-'}"
         f"\n  head: {plan.head.name} ({plan.head.trainer}), decision: {study.decision}"
         f"\n  protocol: {study.protocol.split}, {study.protocol.seeds} seed(s)"
+        + (f", draws {', '.join(map(str, study.protocol.draws))}" if study.protocol.draws else "")
     )
+    from .benchmark import refuse_test_draws
+
+    try:
+        refuse_test_draws(study, "fw run")
+    except FwError as exc:  # (valid, but a run needs --final)
+        note(f"  note: {exc}")
     if preview is not None:
         note(f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}")
     for text in notes:
@@ -171,17 +178,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
 
-    if args.final and not args.rows:  # it only lifts the guard on --rows: alone it would be silently ignored
-        raise FwError(
-            "fw run --final allows --rows on the benchmark's test draws, and does nothing without it: pass the "
-            "rows of the final run (--final --rows TEXT ...), or leave --final out to run every row"
-        )
     study = _study(args)
     console, verbosity = _console(args), args.verbose
-    if args.rows and not args.final:
+    if not args.final:
         from .benchmark import refuse_test_draws
 
-        refuse_test_draws(study, "fw run --rows")
+        refuse_test_draws(study, "fw run --rows" if args.rows else "fw run")
     if args.rows and not study.variants:
         raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
     with _executor(args, study, console) as executor:
@@ -233,6 +235,10 @@ def cmd_ablate(args: argparse.Namespace) -> int:
     if args.max_rows < 1:
         raise FwError(f"fw ablate --max-rows {args.max_rows}: give a number of rows, 1 or more")
     base = _study(args)
+    if not args.final:
+        from .benchmark import refuse_test_draws
+
+        refuse_test_draws(base, "fw ablate")
     study = ablation_study(base, attention=not args.no_attention, max_rows=None if args.rows else args.max_rows)
     console = _console(args)
     if base.variants:  # (its own rows would otherwise vanish without a word)
@@ -266,7 +272,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if not args.final:
         from .benchmark import refuse_test_draws
 
-        refuse_test_draws(study, "fw tune")
+        refuse_test_draws(study, "fw tune", search=True)
     console = _console(args)
     if study.variants:  # (the search space's paths are the base's)
         console.print(
@@ -300,6 +306,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         leaderboard_row,
         load_benchmark,
         overrides,
+        read_rows,
         write_page,
     )
 
@@ -328,7 +335,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
             raise FwError(f"fw benchmark --render: no leaderboard at {board} (fw benchmark STUDY writes one)")
         print(f"wrote {write_page(board, bench)}")
         return 0
-    args.level = args.level or bench.default_level
+    args.level = bench.default_level if args.level is None else args.level
     if not args.study:
         raise FwError("fw benchmark: name a study to run over a level's test draws, or give --render")
     check_level(args.level, bench)
@@ -337,6 +344,18 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
     check_source(study, bench)
+    if args.rows and not study.variants:
+        raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
+    read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
+    for given in args.set or []:
+        key = given.split("=", 1)[0].strip()
+        if key in (f"data.params.{bench.level_param}", "protocol.draws"):
+            err_console.print(
+                f"note: --set {key} gives way to fw benchmark's level {args.level} and its "
+                f"{'development' if args.development else 'test'} draws {draws}",
+                highlight=False,
+                soft_wrap=True,
+            )
     console, verbosity = _console(args), args.verbose
     with _executor(args, study, console) as executor:
         if study.variants:
@@ -1104,7 +1123,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument(
         "--final",
         action="store_true",
-        help="allow --rows on the benchmark's test draws (studies/benchmark/benchmark.yaml): the one final run",
+        help="allow a run on the benchmark's test draws (studies/benchmark/benchmark.yaml): the one final run",
     )
     with_verbosity(sp)
     sp.set_defaults(func=cmd_run)
@@ -1165,6 +1184,11 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="finish the newest unfinished run of each row: only its missing splits run",
+    )
+    sp.add_argument(
+        "--final",
+        action="store_true",
+        help="allow the ablation on the benchmark's test draws (studies/benchmark/benchmark.yaml): the final run",
     )
     with_executor(sp)
     with_verbosity(sp)

@@ -53,6 +53,57 @@ def test_rows_and_tuning_on_a_test_draw_are_refused_unless_final(fw, tmp_path):
     assert "test draws" not in err and "search" in err
 
 
+TEST = BENCH.levels["standard"].test
+
+
+@pytest.mark.parametrize(
+    "search, says",
+    [  # a search that reaches a test draw through its values, not its study
+        (
+            {"params": {"data.params.seed": {"type": "int", "low": TEST[0] - 3, "high": TEST[0] + 5}}},
+            f"(its search can draw data.params.seed={TEST[0]})",
+        ),
+        (
+            {"params": {"data.params.seed": {"type": "categorical", "choices": [1, TEST[-1]]}}},
+            f"(its search can draw data.params.seed={TEST[-1]})",
+        ),
+        (
+            {"protocol": {"split": "kfold", "folds": 2, "seeds": 1, "draws": [1, TEST[1]]}},
+            "(its search's protocol, search.protocol)",
+        ),
+    ],
+)
+def test_tuning_that_can_draw_a_test_draw_is_refused_unless_final(fw, tmp_path, search, says):
+    one = {"split": "kfold", "folds": 2, "seeds": 1}  # (one set: its seed is the draw)
+    doc = {**DRAWS_STUDY, "protocol": one, "search": {"metric": "f1_weighted", "params": {}, **search}}
+    code, _, err = fw("tune", write(tmp_path, doc), "--trials", "1")
+    assert code == 3 and "test draws" in err and says in err and len(err.strip().splitlines()) == 1, err
+    # a seed range beside the test draws is not refused for them
+    doc["search"] = {"metric": "f1_weighted", "params": {"data.params.seed": {"type": "int", "low": 1, "high": 3}}}
+    code, _, err = fw("tune", write(tmp_path, doc), "--trials", "0")
+    assert "test draws" not in err
+
+
+def test_any_run_or_ablation_on_a_test_draw_needs_final(fw, tmp_path):
+    study = _on_test_draw(tmp_path)
+    code, out, _ = fw("validate", _on_test_draw(tmp_path, draws=[1, TEST[0]]))
+    assert code == 0 and f"draws 1, {TEST[0]}" in out and "note: fw run: mini-draws reads the benchmark's test" in out
+    for args in (("run", study), ("ablate", study)):
+        code, _, err = fw(*args)
+        assert code == 3 and f"{args[0]}: mini-draws" in err and "--final" in err, err
+    plain = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1}}
+    code, out, err = fw(
+        "run",
+        write(tmp_path, plain),
+        "--set",
+        f"data.params.seed={TEST[0]}",
+        "--final",
+        "--tracking-uri",
+        f"sqlite:///{tmp_path / 'f.db'}",
+    )
+    assert code == 0 and "f1_weighted" in out, err  # --final alone: the one final run
+
+
 def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--level", "extreme")
     assert code == 3 and "no level 'extreme'" in err and "easy, standard, hard" in err
@@ -64,6 +115,14 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     assert code == 3 and "the benchmark's draws are of sim-tabletop" in err and "Traceback" not in err
     code, _, err = fw("benchmark")
     assert code == 3 and "--render" in err
+    code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--level", "")
+    assert code == 3 and "no level ''" in err
+    code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--rows", "a")
+    assert code == 3 and "has none" in err
+    damaged = tmp_path / "damaged.json"
+    damaged.write_text('[{"method": "m", "lev')
+    code, out, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--leaderboard", damaged)
+    assert code == 3 and "not a leaderboard" in err and "splits" not in out  # refused before any run
     code, _, err = fw("benchmark", "--render", "--workers", "2", "--leaderboard", tmp_path / "b.json")
     assert code == 3 and "runs nothing" in err and "Traceback" not in err
 
@@ -200,6 +259,25 @@ def test_a_damaged_leaderboard_is_one_line_naming_its_row_and_field(tmp_path, ro
     board.write_text(json.dumps(rows))
     with pytest.raises(FwError, match=re.escape(says)):
         read_rows(board, list(BENCH.levels))
+
+
+def test_rows_on_other_sets_get_tables_of_their_own_and_studies_keep_their_rows(tmp_path):
+    small = {"episodes": 6, "draws": BENCH.levels["hard"].test}
+    tiny = _row(method="tiny", data=small, case={"f1_weighted": 0.99, "std": 0})
+    page = render([_row(), _row(method="n"), tiny], BENCH)  # (the set of most rows first)
+    hard = page[page.index("## hard") :]
+    assert "### set 1 of 2: episodes 60" in hard and "### set 2 of 2: episodes 6" in hard
+    assert hard.index("| m |") < hard.index("### set 2") < hard.index("| tiny |")  # never ranked above "m"
+    from fw.framework.benchmark import add_rows
+
+    board = tmp_path / "board.json"
+    add_rows(board, [_row(study="a.yaml")])
+    rows = add_rows(board, [_row(study="b.yaml", case={"f1_weighted": 0.7, "std": 0})])
+    assert [r["study"] for r in rows] == ["a.yaml", "b.yaml"]  # the same method's name in another study
+    page = render(rows, BENCH)
+    assert "| m (b.yaml) | 70.00" in page and "| m (a.yaml) | 50.00" in page
+    rows = add_rows(board, [_row(study="a.yaml", case={"f1_weighted": 0.6, "std": 0})])
+    assert len(rows) == 2  # the same study's row again replaces its own
 
 
 def test_a_development_figure_sits_beside_its_test_row_or_is_named_alone():

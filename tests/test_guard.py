@@ -677,11 +677,6 @@ def test_an_unreachable_database_store_fails_in_seconds_naming_it_without_its_pa
             assert ("--storage" if command == "tune" else "--tracking-uri") in flat
 
 
-def test_fw_run_final_without_rows_is_refused_saying_what_to_pass(fw, tmp_path):
-    flat = refused(fw, "run", tmp_path / "never-read.yaml", "--final", phrase="--final --rows TEXT")
-    assert "leave --final out" in flat
-
-
 @pytest.mark.parametrize("executor", ["ray:", "ray: ", "ray:  "])
 def test_an_empty_ray_address_is_refused_instead_of_starting_a_local_cluster(executor):
     from fw.framework.errors import FwError
