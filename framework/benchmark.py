@@ -115,9 +115,14 @@ def _searched(study: Study, bench: Benchmark) -> list[tuple[str, Study]]:
             low, high, step = int(dist.low), int(dist.high), int(dist.step or 1)
             inside = [t for t in tests if low <= t <= high and (t - low) % step == 0]
             reach[path] = [low, high, *inside]
-    trials = study_from_dict(_configured(study, {}, True), study.file)
-    found: list[tuple[str, Study]] = [("its search's protocol, search.protocol", trials)]
-    for combo in itertools.islice(itertools.product(*reach.values()), 10_000):
+    found: list[tuple[str, Study]] = []
+    try:
+        found.append(
+            ("its search's protocol, search.protocol", study_from_dict(_configured(study, {}, True), study.file))
+        )
+    except FwError:
+        pass  # (a protocol that makes no study: fw tune's own check of the space says so, naming search.protocol)
+    for combo in itertools.islice(itertools.product(*reach.values()), 10_000) if reach else ():
         values = dict(zip(reach, combo, strict=True))
         try:
             each = study_from_dict(_configured(study, values, True), study.file)
