@@ -60,15 +60,36 @@ def level_of(study: Study, bench: Benchmark) -> str | None:
 
 def _seeds(study: Study) -> set[int]:
     """The draws a study's data reads: its protocol's draws, else its one set's seed (the source's default when
-    unset)."""
+    unset), read as the data set reads it ("09101" and 9101.0 are draw 9101)."""
     if study.protocol.draws:
         return set(study.protocol.draws)
     if "seed" in study.data.params:
-        return {study.data.params["seed"]}
+        seed = _as_draw(study.data.params["seed"])
+        return set() if seed is None else {seed}
     from .registry import load_registry
 
     field = load_registry().get("dataset", study.data.source).config.model_fields.get("seed")
     return {field.default} if field is not None and isinstance(field.default, int) else set()
+
+
+def _as_draw(value: Any) -> int | None:
+    """A seed as the number it names, or None for what names none (the data set refuses it then)."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else None
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _study_path(study: Study) -> str:
+    """The study a row comes from: its file's path from the repository when it is in it, else the whole path."""
+    if study.file is None:
+        return study.name
+    path = Path(study.file).resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None, search: bool = False) -> None:
@@ -111,10 +132,11 @@ def _searched(study: Study, bench: Benchmark) -> list[tuple[str, Study]]:
             continue  # (a model's parameter reads no draw)
         if dist.type == "categorical":
             reach[path] = list(dist.choices or [])
-        elif dist.type == "int" and dist.low is not None and dist.high is not None:
-            low, high, step = int(dist.low), int(dist.high), int(dist.step or 1)
-            inside = [t for t in tests if low <= t <= high and (t - low) % step == 0]
-            reach[path] = [low, high, *inside]
+        elif dist.type in ("int", "float") and dist.low is not None and dist.high is not None:
+            low, high = dist.low, dist.high  # (a float range names every draw inside it)
+            step = dist.step if dist.type == "int" else None
+            inside = [t for t in tests if low <= t <= high and (step is None or (t - low) % step == 0)]
+            reach[path] = [low, high, *inside] if dist.type == "float" else [int(low), int(high), *inside]
     found: list[tuple[str, Study]] = []
     try:
         found.append(
@@ -173,7 +195,7 @@ def leaderboard_row(method: str, study: Study, level: str, result: Any, commit: 
     row: dict[str, Any] = {
         "method": method,
         "level": level,
-        "study": study.file.name if study.file else study.name,
+        "study": _study_path(study),
         # the data source's own settings as its config gives them (fw names none of them), lists by their length
         "data": {
             k: (len(v) if isinstance(v, list) else v)

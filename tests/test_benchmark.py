@@ -71,6 +71,8 @@ TEST = BENCH.levels["standard"].test
             {"protocol": {"split": "kfold", "folds": 2, "seeds": 1, "draws": [1, TEST[1]]}},
             "(its search's protocol, search.protocol)",
         ),
+        ({"params": {"data.params.seed": {"type": "float", "low": TEST[0] - 0.5, "high": TEST[0] + 0.5}}}, "seed="),
+        ({"params": {"data.params.seed": {"type": "categorical", "choices": [0, f"0{TEST[0]}"]}}}, f"'0{TEST[0]}'"),
     ],
 )
 def test_tuning_that_can_draw_a_test_draw_is_refused_unless_final(fw, tmp_path, search, says):
@@ -88,7 +90,7 @@ def test_any_run_or_ablation_on_a_test_draw_needs_final(fw, tmp_path):
     study = _on_test_draw(tmp_path)
     code, out, _ = fw("validate", _on_test_draw(tmp_path, draws=[1, TEST[0]]))
     assert code == 0 and f"draws 1, {TEST[0]}" in out and "note: fw run: mini-draws reads the benchmark's test" in out
-    for args in (("run", study), ("ablate", study)):
+    for args in (("run", study), ("ablate", study), ("run", study, "--set", f'data.params.seed="0{TEST[0]}"')):
         code, _, err = fw(*args)
         assert code == 3 and f"{args[0]}: mini-draws" in err and "--final" in err, err
     plain = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1}}
