@@ -60,28 +60,19 @@ def level_of(study: Study, bench: Benchmark) -> str | None:
 
 def _seeds(study: Study) -> set[int]:
     """The draws a study's data reads: its protocol's draws, else its one set's seed (the source's default when
-    unset), read as the data set reads it ("09101" and 9101.0 are draw 9101)."""
+    unset), read by the data set's own config ("09101" and 9101.0 are draw 9101)."""
     if study.protocol.draws:
         return set(study.protocol.draws)
-    if "seed" in study.data.params:
-        seed = _as_draw(study.data.params["seed"])
-        return set() if seed is None else {seed}
     from .registry import load_registry
 
-    field = load_registry().get("dataset", study.data.source).config.model_fields.get("seed")
-    return {field.default} if field is not None and isinstance(field.default, int) else set()
-
-
-def _as_draw(value: Any) -> int | None:
-    """A seed as the number it names, or None for what names none (the data set refuses it then)."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, float):
-        return int(value) if value.is_integer() else None
+    config = load_registry().get("dataset", study.data.source).config
+    if "seed" not in config.model_fields:
+        return set()
     try:
-        return int(value)
-    except (TypeError, ValueError):
-        return None
+        seed = getattr(config.model_validate(study.data.params), "seed", None)
+    except ValidationError:
+        return set()  # (the data set refuses these parameters itself)
+    return {seed} if isinstance(seed, int) else set()
 
 
 def _study_path(study: Study) -> str:
@@ -100,13 +91,14 @@ def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None
 
     bench = bench or load_benchmark()
     searched = _searched(study, bench) if search else []
-    for label, each in [("", study), *variant_studies(study), *searched]:
+    rows = [(f"row {label}", each) for label, each in variant_studies(study)]
+    for label, each in [("", study), *rows, *searched]:
         level = level_of(each, bench)
         if level is None or level not in bench.levels:
             continue
         touched = sorted(_seeds(each) & set(bench.levels[level].test))
         if touched:
-            where = f" ({label})" if label.startswith("its search") else f" (row {label})" if label else ""
+            where = f" ({label})" if label else ""
             raise FwError(
                 f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}, "
                 f"which choose no design; work on its development draws {bench.levels[level].development}, "
@@ -374,8 +366,7 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
         named = [r["method"] for r in mine]
         for n, group in enumerate(sorted(sets.values(), key=len, reverse=True)):
             if len(sets) > 1:
-                said = ", ".join(f"{_cell(k)} {_cell(v)}" for k, v in _set(group[0]).items())
-                lines += [*([""] if n else []), f"### set {n + 1} of {len(sets)}: {said}", ""]
+                lines += [*([""] if n else []), f"### set {n + 1} of {len(sets)}: {_said(_set(group[0]))}", ""]
             lines += [
                 "| method | case F | between draws | development draws: case F | state F | per class (case F) | "
                 "online: delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
@@ -407,10 +398,8 @@ def _line(r: dict[str, Any], development: dict[str, dict[str, Any]], twice: bool
     )
     p = r.get("parameters") or {}
     t = r.get("time_s") or {}
-    d = r["data"]
     data = (
-        ", ".join(f"{_cell(k)} {_cell(v)}" for k, v in d.items() if k != "draws")
-        + f", draws {', '.join(map(str, d.get('draws', [])))}, {r.get('splits') or '-'} splits"
+        _said(_set(r)) + f", draws {', '.join(map(str, r['data'].get('draws', [])))}, {r.get('splits') or '-'} splits"
     )
     method = _cell(r["method"]) + (f" ({_cell(r.get('study'))})" if twice else "")
     return (
@@ -443,6 +432,11 @@ def _cell(value: Any) -> str:
 def _beside(row: dict[str, Any]) -> str:
     """What pairs a test row with its development figure: the method, its study, the level and the set."""
     return json.dumps([row.get("method"), row.get("study"), row.get("level"), _set(row)], sort_keys=True)
+
+
+def _said(data: dict[str, Any]) -> str:
+    """A set's settings as a cell says them."""
+    return ", ".join(f"{_cell(k)} {_cell(v)}" for k, v in data.items())
 
 
 def _set(row: dict[str, Any]) -> dict[str, Any]:

@@ -174,6 +174,11 @@ def _executor(args: argparse.Namespace, study: Any, console: Console) -> Any:
     return executor
 
 
+def _rows_need_variants(rows: list[str] | None, study) -> None:
+    if rows and not study.variants:
+        raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .runner import run
     from .comparison import run_variants
@@ -184,8 +189,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from .benchmark import refuse_test_draws
 
         refuse_test_draws(study, "fw run --rows" if args.rows else "fw run")
-    if args.rows and not study.variants:
-        raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
+    _rows_need_variants(args.rows, study)
     with _executor(args, study, console) as executor:
         if study.variants:
             compared = run_variants(
@@ -344,8 +348,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
     check_source(study, bench)
-    if args.rows and not study.variants:
-        raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
+    _rows_need_variants(args.rows, study)
     read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
     for given in args.set or []:
         key = given.split("=", 1)[0].strip()
