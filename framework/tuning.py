@@ -70,6 +70,45 @@ def sample(trial: Any, params: dict[str, Distribution]) -> dict[str, Any]:
 _MISSING = object()
 
 
+def _distribution(dist: Distribution) -> Any:
+    """The Optuna distribution ``sample`` draws ``dist`` from (what a storage records for each trial)."""
+    d = _optuna().distributions
+    if dist.type == "categorical":
+        return d.CategoricalDistribution(dist.choices)
+    if dist.type == "int":
+        return d.IntDistribution(int(dist.low), int(dist.high), step=int(dist.step or 1), log=dist.log)
+    return d.FloatDistribution(dist.low, dist.high, step=dist.step, log=dist.log)
+
+
+def check_stored(ostudy: Any, search: SearchSpec, name: str, storage: str) -> None:
+    """Refuse, before any trial, a search that the Optuna study it continues cannot take: a parameter whose kind
+    (int, float, categorical) or whose choices changed since its earlier trials. Optuna would fail the first trial
+    that samples it, with a traceback; a range that moved is fine (Optuna allows it)."""
+    optuna = _optuna()
+    stored: dict[str, Any] = {}
+    for trial in ostudy.get_trials(deepcopy=False):
+        stored.update(trial.distributions)
+    for path, dist in search.params.items():
+        if path not in stored:
+            continue
+        new = _distribution(dist)
+        try:
+            optuna.distributions.check_distribution_compatibility(stored[path], new)
+        except ValueError:
+            raise FwError(
+                f"the Optuna study '{name}' in {storage} searched {path} as {_said(stored[path])}; this search "
+                f"gives it as {_said(new)}, which one Optuna study cannot mix: tune it under a new "
+                "--study-name (or in another --storage)"
+            ) from None
+
+
+def _said(dist: Any) -> str:
+    if hasattr(dist, "choices"):
+        return f"a choice of {list(dist.choices)}"
+    kind = "int" if type(dist).__name__ == "IntDistribution" else "float"
+    return f"{'a log ' if dist.log else 'an ' if kind == 'int' else 'a '}{kind} from {dist.low} to {dist.high}"
+
+
 def configure(study: Study, values: dict[str, Any], cheap: bool) -> Study:
     """A new study: a fresh copy of ``study`` with the sampled values at their config paths (and the search's
     cheaper protocol). ``study`` itself is never changed, so no value of one trial reaches another."""
@@ -204,6 +243,7 @@ def tune(
         ),
         f"the Optuna study '{name}' in {storage}",
     )
+    check_stored(ostudy, search, name, storage)
     worker = sum(1 for k in ostudy.user_attrs if k.startswith("fw.worker:"))
     ostudy.set_user_attr(f"fw.worker:{socket.gethostname()}:{os.getpid()}:{worker}", True)
     ostudy.sampler = _sampler(search, worker)

@@ -231,6 +231,26 @@ def test_fw_tune_of_a_study_with_rows_says_it_tunes_the_base_and_the_best_study_
     assert set(best["variants"]) == {"first", "second"}
 
 
+def test_a_search_whose_parameter_changed_kind_since_the_stored_trials_is_refused_before_any_trial(fw, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    earlier = optuna.create_study(storage=storage, study_name="uci-lp1-lstm", direction="maximize")
+    earlier.add_trial(  # an earlier search drew the hidden size as an int range; the shipped study makes it a choice
+        optuna.trial.create_trial(
+            params={"head.lstm.hidden": 48},
+            distributions={"head.lstm.hidden": optuna.distributions.IntDistribution(16, 64)},
+            value=0.5,
+        )
+    )
+    code, out, err = fw("tune", STUDY, "--trials", "1", "--storage", storage, *fw_argv(*FAST))
+    assert code == EXIT_ERROR
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "searched head.lstm.hidden as an int from 16 to 64; this search gives it as a choice of [32, 64, 128]" in err
+    assert "--study-name" in err
+    assert len(earlier.get_trials()) == 1  # no trial started
+    code, _, err = fw("tune", STUDY, "--trials", "1", "--storage", storage, "--study-name", "again", *fw_argv(*FAST))
+    assert code == 0, err
+
+
 def test_tune_without_search_block_says_what_to_add(fw, tmp_path):
     code, _, err = fw("tune", STUDY, "--set", "search=null")
     assert code == EXIT_ERROR and "has no search block" in err
