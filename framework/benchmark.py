@@ -75,6 +75,30 @@ def _seeds(study: Study) -> set[int]:
     return {seed} if isinstance(seed, int) else set()
 
 
+def _reads(study: Study, bench: Benchmark) -> tuple[str | None, set[int], str]:
+    """The level and draws a study's data reads, and how it reads them: the benchmark's source directly, or a
+    folder of fw's episode format that the simulator wrote (`fw data simulate --out`, or a copy of its cache),
+    known by the parameters in its manifest. (None, ...) when the data is neither."""
+    level = level_of(study, bench)
+    if level is not None:
+        return level, _seeds(study), ""
+    if study.data.source != "episodes" or not isinstance(study.data.params.get("path"), str):
+        return None, set(), ""
+    from .dataformat import read_manifest
+
+    path = Path(study.data.params["path"]).expanduser()
+    folder = path if path.is_absolute() else study.base_dir / path
+    try:
+        sim = read_manifest(folder).get("sim")
+    except (FwError, OSError):
+        return None, set(), ""  # (the data set says what is wrong with its folder itself)
+    params = sim.get("params") if isinstance(sim, dict) else None
+    if not isinstance(params, dict) or not isinstance(params.get("seed"), int):
+        return None, set(), ""
+    written = f" (its folder {folder} holds the simulated draw {params['seed']})"
+    return str(params.get(bench.level_param, bench.default_level)), {params["seed"]}, written
+
+
 def _study_path(study: Study) -> str:
     """The study a row comes from: its file's path from the repository when it is in it, else the whole path."""
     if study.file is None:
@@ -93,14 +117,14 @@ def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None
     searched = _searched(study, bench) if search else []
     rows = [(f"row {label}", each) for label, each in variant_studies(study)]
     for label, each in [("", study), *rows, *searched]:
-        level = level_of(each, bench)
+        level, seeds, written = _reads(each, bench)
         if level is None or level not in bench.levels:
             continue
-        touched = sorted(_seeds(each) & set(bench.levels[level].test))
+        touched = sorted(seeds & set(bench.levels[level].test))
         if touched:
             where = f" ({label})" if label else ""
             raise FwError(
-                f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}, "
+                f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}{written}, "
                 f"which choose no design; work on its development draws {bench.levels[level].development}, "
                 f"or pass --final for the one final run"
             )

@@ -106,6 +106,27 @@ def test_any_run_or_ablation_on_a_test_draw_needs_final(fw, tmp_path):
     assert code == 0 and "f1_weighted" in out, err  # --final alone: the one final run
 
 
+def test_a_folder_the_simulator_wrote_of_a_test_draw_is_a_test_draw(fw, tmp_path):
+    code, _, err = fw(
+        "data", "simulate", "--out", tmp_path / "d", "--episodes", "4", "--classes", "safe", "DIS",
+        "--proportions", "uniform", "--image-size", "32", "--seed", str(BENCH.levels["hard"].test[0]),
+        "--difficulty", "hard",
+    )  # fmt: skip
+    assert code == 0, err
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["sim"]["params"]["difficulty"] == "hard"
+    doc = {**DRAWS_STUDY, "data": {"source": "episodes", "params": {"path": "d"}}}
+    doc["protocol"] = {"split": "kfold", "folds": 2, "seeds": 1}
+    code, _, err = fw("run", write(tmp_path, doc))
+    assert code == 3 and len(err.strip().splitlines()) == 1, err
+    assert f"test draws [{BENCH.levels['hard'].test[0]}] of level hard (its folder " in err and "--final" in err
+    # a folder of a development draw is not refused
+    manifest = json.loads((tmp_path / "d" / "dataset.json").read_text())
+    manifest["sim"]["params"]["seed"] = BENCH.levels["hard"].development[0]
+    (tmp_path / "d" / "dataset.json").write_text(json.dumps(manifest))
+    code, _, err = fw("validate", write(tmp_path, doc))
+    assert code == 0 and "test draws" not in err, err
+
+
 def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     code, _, err = fw("benchmark", write(tmp_path, DRAWS_STUDY), "--level", "extreme")
     assert code == 3 and "no level 'extreme'" in err and "easy, standard, hard" in err

@@ -540,6 +540,7 @@ def _simulate_command(args: Any) -> int:
             "camera_hz": args.camera_hz,
             "camera": args.camera,
             "interpreter": args.interpreter,
+            "difficulty": args.difficulty,
             "combined": args.combined,
             "combined_episodes": args.combined_episodes,
         }.items()
@@ -613,7 +614,8 @@ def fw_data_commands(commands, registry):
 
     def described(field: str) -> str:  # the option's help: its config field's description and default
         info = SimConfig.model_fields[field]
-        return f"{info.description} (default: {info.get_default(call_default_factory=True)})"
+        said = f"{info.description} (default: {info.get_default(call_default_factory=True)})"
+        return said.replace("%", "%%")  # (argparse formats a help text with %)
 
     sp.add_argument("--out", required=True, help="the data set folder (run again on it, it completes the set)")
     sp.add_argument("--episodes", type=int, help=described("episodes"))
@@ -640,6 +642,7 @@ def fw_data_commands(commands, registry):
         help="scene interpreter of the symbols: perfect, or realistic (a template-matching detector's "
         "misses, arm occlusion, pose noise, spurious unknowns, latency)",
     )
+    sp.add_argument("--difficulty", choices=get_args(Difficulty), help=described("difficulty"))
     sp.add_argument(
         "--combined",
         nargs="+",
