@@ -107,16 +107,25 @@ def _study_path(study: Study) -> str:
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
-def refuse_test_draws(study: Study, command: str, bench: Benchmark | None = None, search: bool = False) -> None:
-    """``command`` (fw run, fw tune, fw ablate) would look at the draws its study reads: refuse it on a study (or any
-    of its rows, or with ``search`` any configuration its search can draw) whose data touches the benchmark's test
-    draws of its level. Only ``--final`` (the one final run) and ``fw benchmark`` read them."""
-    from .studyfile import variant_studies
-
+def refuse_test_draws(
+    study: Study, command: str, bench: Benchmark | None = None, search: bool = False, rows: list[str] | None = None
+) -> None:
+    """``command`` (fw run, fw tune, fw ablate) would look at the draws its study reads: refuse it on a study whose
+    data touches the benchmark's test draws of its level. What is checked is what the command runs: for `fw run`
+    of a study with variants (``rows`` given, [] for every row) the rows it picks, else the study itself, and with
+    ``search`` every configuration its search can draw. Only ``--final`` (the one final run) and ``fw benchmark``
+    read them."""
     bench = bench or load_benchmark()
     searched = _searched(study, bench) if search else []
-    rows = [(f"row {label}", each) for label, each in variant_studies(study)]
-    for label, each in [("", study), *rows, *searched]:
+    runs: list[tuple[str, Study]] = [("", study)]
+    if rows is not None and study.variants:
+        from .comparison import picked_rows
+        from .studyfile import variant_studies
+
+        variants = variant_studies(study)
+        picked = picked_rows(rows, [label for label, _ in variants]) if rows else [label for label, _ in variants]
+        runs = [(f"row {label}", each) for label, each in variants if label in picked]
+    for label, each in [*runs, *searched]:
         level, seeds, written = _reads(each, bench)
         if level is None or level not in bench.levels:
             continue

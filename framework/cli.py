@@ -119,7 +119,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .benchmark import refuse_test_draws
 
     try:
-        refuse_test_draws(study, "fw run")
+        refuse_test_draws(study, "fw run", rows=[])
     except FwError as exc:  # (valid, but a run needs --final)
         note(f"  note: {exc}")
     if preview is not None:
@@ -188,7 +188,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.final:
         from .benchmark import refuse_test_draws
 
-        refuse_test_draws(study, "fw run --rows" if args.rows else "fw run")
+        refuse_test_draws(study, "fw run --rows" if args.rows else "fw run", rows=args.rows or [])
     _rows_need_variants(args.rows, study)
     with _executor(args, study, console) as executor:
         if study.variants:

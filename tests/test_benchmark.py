@@ -53,6 +53,21 @@ def test_rows_and_tuning_on_a_test_draw_are_refused_unless_final(fw, tmp_path):
     assert "test draws" not in err and "search" in err
 
 
+def test_only_the_rows_a_run_picks_are_checked(fw, tmp_path):
+    on_test = {"data.params.seed": BENCH.levels["standard"].test[0]}
+    doc = {
+        **DRAWS_STUDY,
+        "protocol": {"split": "kfold", "folds": 2, "seeds": 1},
+        "variants": {"dev": {}, "probe": on_test},
+    }
+    study = write(tmp_path, doc)
+    for args in (("run", study), ("run", study, "--rows", "probe")):
+        code, _, err = fw(*args)
+        assert code == 3 and "(row probe) reads the benchmark's test draws" in err, err
+    code, out, err = fw("run", study, "--rows", "dev", "--tracking-uri", f"sqlite:///{tmp_path / 'r.db'}")
+    assert code == 0 and "test draws" not in err, err  # the row on the test draw does not run
+
+
 TEST = BENCH.levels["standard"].test
 
 
@@ -89,7 +104,11 @@ def test_tuning_that_can_draw_a_test_draw_is_refused_unless_final(fw, tmp_path, 
 def test_any_run_or_ablation_on_a_test_draw_needs_final(fw, tmp_path):
     study = _on_test_draw(tmp_path)
     code, out, _ = fw("validate", _on_test_draw(tmp_path, draws=[1, TEST[0]]))
-    assert code == 0 and f"draws 1, {TEST[0]}" in out and "note: fw run: mini-draws reads the benchmark's test" in out
+    assert (
+        code == 0
+        and f"draws 1, {TEST[0]}" in out
+        and "note: fw run: mini-draws (row a) reads the benchmark's test" in out
+    )
     for args in (("run", study), ("ablate", study), ("run", study, "--set", f'data.params.seed="0{TEST[0]}"')):
         code, _, err = fw(*args)
         assert code == 3 and f"{args[0]}: mini-draws" in err and "--final" in err, err
