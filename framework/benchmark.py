@@ -63,16 +63,23 @@ def _seeds(study: Study) -> set[int]:
     unset), read by the data set's own config ("09101" and 9101.0 are draw 9101)."""
     if study.protocol.draws:
         return set(study.protocol.draws)
+    seed = _seed_as_read(study.data.source, study.data.params)
+    return set() if seed is None else {seed}
+
+
+def _seed_as_read(source: str, params: dict[str, Any]) -> int | None:
+    """The seed a data set of ``source`` reads from ``params``, coerced by its own config ("09101", 9101.0: 9101),
+    its default when unset; None when it has no seed or refuses these parameters (it says so itself)."""
     from .registry import load_registry
 
-    config = load_registry().get("dataset", study.data.source).config
+    config = load_registry().get("dataset", source).config
     if "seed" not in config.model_fields:
-        return set()
+        return None
     try:
-        seed = getattr(config.model_validate(study.data.params), "seed", None)
+        seed = getattr(config.model_validate(params), "seed", None)
     except ValidationError:
-        return set()  # (the data set refuses these parameters itself)
-    return {seed} if isinstance(seed, int) else set()
+        return None
+    return seed if isinstance(seed, int) else None
 
 
 def _reads(study: Study, bench: Benchmark) -> tuple[str | None, set[int], str]:
@@ -93,10 +100,11 @@ def _reads(study: Study, bench: Benchmark) -> tuple[str | None, set[int], str]:
     except (FwError, OSError):
         return None, set(), ""  # (the data set says what is wrong with its folder itself)
     params = sim.get("params") if isinstance(sim, dict) else None
-    if not isinstance(params, dict) or not isinstance(params.get("seed"), int):
+    seed = _seed_as_read(bench.source, {"seed": params.get("seed")}) if isinstance(params, dict) else None
+    if params is None or seed is None:
         return None, set(), ""
-    written = f" (its folder {folder} holds the simulated draw {params['seed']})"
-    return str(params.get(bench.level_param, bench.default_level)), {params["seed"]}, written
+    written = f" (its folder {folder} holds the simulated draw {seed})"
+    return str(params.get(bench.level_param, bench.default_level)), {seed}, written
 
 
 def _study_path(study: Study) -> str:

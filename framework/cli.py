@@ -120,7 +120,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     try:
         refuse_test_draws(study, "fw run", rows=[])
-    except FwError as exc:  # (valid, but a run needs --final)
+        if study.search is not None:
+            refuse_test_draws(study, "fw tune", search=True)
+    except FwError as exc:  # (valid, but a run or its search needs --final)
         note(f"  note: {exc}")
     if preview is not None:
         note(f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}")
@@ -286,7 +288,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             highlight=False,
             soft_wrap=True,
         )
-    tune(
+    result = tune(
         study,
         trials=args.trials,
         storage=args.storage,
@@ -297,6 +299,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
         grace_s=args.grace,
         console=console,
     )
+    if args.quiet:  # (the table and the best line went to the quiet console)
+        print(
+            f"best: trial {result.best_trial}, {result.metric} = {result.best_value:.4f}; study file: {result.best_file}"
+        )
     return 0
 
 

@@ -268,9 +268,16 @@ def read_episode(folder: Path, lazy: bool = True) -> Episode:
     return Episode(doc["id"], doc["label"], streams, doc.get("onset"), doc.get("group"), doc.get("meta", {}), labels)
 
 
+_JSON_KIND = {list: "list", str: "string", int: "number", float: "number", bool: "boolean", type(None): "null"}
+
+
 def read_manifest(root: str | Path) -> dict[str, Any]:
     root = Path(root)
     path = root / MANIFEST
+    if not root.exists():
+        raise DataError(
+            f"{root} does not exist; give the folder of an fw data set (a relative path in a study is read from the study file's folder)"
+        )
     if not root.is_dir():
         raise DataError(f"{root} is not a folder")
     if not path.is_file():
@@ -282,8 +289,12 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DataError(f"{path} is not valid JSON: {cut(str(exc), 100)}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+    if not isinstance(manifest, dict):
+        raise DataError(
+            f"{path} is not an fw episode manifest: it holds a JSON {type(manifest).__name__}, not an object"
+        )
+    if manifest.get("format") != FORMAT:
+        got = manifest.get("format")
         raise DataError(f"{path} is not an fw episode manifest (format {shown(got, 40)}, expected {FORMAT!r})")
     check_manifest(path, manifest)
     return manifest

@@ -64,6 +64,33 @@ def check_reachable(uri: str, what: str = "the MLflow store", where: str = WHERE
         ) from None
 
 
+_OWN_TABLES = {"an MLflow store": ("experiments", WHERE_URI), "an Optuna storage": ("studies", "--storage")}
+
+
+def check_own_tables(uri: str, what: str, where: str) -> None:
+    """Refuse a SQLite file that holds another program's tables (an Optuna storage given as the MLflow store, an
+    MLflow store as --storage): the program would add its own tables to the file and then fail on the schema,
+    with advice about versions that does not apply. A new or empty file, or one that is no database, is left to
+    the program."""
+    import sqlite3
+    from contextlib import closing
+
+    db = sqlite_file(uri)
+    if db is None or not db.is_file() or db.stat().st_size == 0:
+        return
+    try:
+        with closing(sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)) as connection:
+            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    except sqlite3.Error:
+        return
+    own = _OWN_TABLES[what][0]
+    if not tables or own in tables:
+        return
+    other = next((name for name, (table, _) in _OWN_TABLES.items() if table in tables), None)
+    said = f"{other}: give it as {_OWN_TABLES[other][1]}" if other else ", ".join(sorted(tables)[:4])
+    raise FwError(f"{uri} is not {what}: it holds another program's tables ({said}); give {where} a new file or {what}")
+
+
 def _quiet() -> None:
     for name in ("alembic", "mlflow", "mlflow.store", "mlflow.tracking"):
         logging.getLogger(name).setLevel(logging.WARNING)
@@ -194,6 +221,7 @@ class Tracker:
         from mlflow.tracking import MlflowClient
 
         check_reachable(uri)
+        check_own_tables(uri, "an MLflow store", WHERE_URI)
         self.uri = uri
         self.experiment = experiment
 
@@ -276,6 +304,7 @@ class Tracker:
             )
         _quiet()
         check_reachable(uri)
+        check_own_tables(uri, "an MLflow store", WHERE_URI)
         from mlflow.tracking import MlflowClient
 
         try:

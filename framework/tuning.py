@@ -22,12 +22,20 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from .errors import CompositionError, FwError, StudyError, redact, shown
+from .errors import CompositionError, FwError, StudyError, first_line, redact, shown
 from .runner import RunResult, run
 from .searchspace import _configured, check_space
 from .study import MAX_TRIALS, Distribution, SearchSpec, Study
 from .studyfile import study_from_dict
-from .tracking import Tracker, check_reachable, owner_tags, resolve_uri, retry_concurrent, store_lock
+from .tracking import (
+    Tracker,
+    check_own_tables,
+    check_reachable,
+    owner_tags,
+    resolve_uri,
+    retry_concurrent,
+    store_lock,
+)
 
 
 def default_storage() -> str:
@@ -86,7 +94,14 @@ def check_stored(ostudy: Any, search: SearchSpec, name: str, storage: str) -> No
     that samples it, with a traceback; a range that moved is fine (Optuna allows it)."""
     optuna = _optuna()
     stored: dict[str, Any] = {}
-    for trial in ostudy.get_trials(deepcopy=False):
+    try:
+        trials = ostudy.get_trials(deepcopy=False)
+    except (ValueError, KeyError, TypeError) as exc:  # (a stored distribution that is not JSON, or not Optuna's)
+        raise FwError(
+            f"cannot read the trials of the Optuna study '{name}' in {storage}: a stored trial is damaged "
+            f"({first_line(exc)}); tune under a new --study-name (or in another --storage)"
+        ) from None
+    for trial in trials:
         stored.update(trial.distributions)
     for path, dist in search.params.items():
         if path not in stored:
@@ -143,6 +158,8 @@ class TuneResult:
     best_file: Path
     n_complete: int
     parent_run: str
+    best_trial: int = 0
+    metric: str = ""
 
 
 _PARENT_SETTLE_S = 2.0
@@ -218,6 +235,7 @@ def tune(
     storage = storage or default_storage()
     name = study_name or study.name
     check_reachable(storage, "the Optuna storage", "--storage")
+    check_own_tables(storage, "an Optuna storage", "--storage")
     tracker = Tracker(resolve_uri(tracking_uri, study.tracking.uri), study.tracking.experiment or study.name)
 
     def open_storage() -> Any:
@@ -413,7 +431,7 @@ def _finish(
     _best_trial_pictures(tracker, best, study.name)
     tracker.metrics(parent, {"best_objective": best.value, "trials_complete": len(complete)})
     tracker.tags(parent, {"fw.best_trial": str(best.number), "fw.metric": search.metric, "fw.importance": note})
-    return TuneResult(name, best.value, best.params, best_file, len(complete), parent)
+    return TuneResult(name, best.value, best.params, best_file, len(complete), parent, best.number, search.metric)
 
 
 def _best_trial_pictures(tracker: Tracker, best: Any, name: str) -> None:

@@ -95,6 +95,9 @@ def test_tuning_that_can_draw_a_test_draw_is_refused_unless_final(fw, tmp_path, 
     doc = {**DRAWS_STUDY, "protocol": one, "search": {"metric": "f1_weighted", "params": {}, **search}}
     code, _, err = fw("tune", write(tmp_path, doc), "--trials", "1")
     assert code == 3 and "test draws" in err and says in err and len(err.strip().splitlines()) == 1, err
+    code, out, err = fw("validate", write(tmp_path, doc))
+    noted = code == 0 and "note: fw tune: mini-draws" in out and says in out  # (valid: only tuning it needs --final)
+    assert noted or (code == 3 and "does not make a valid study" in err), out + err  # (a float range over a seed)
     # a seed range beside the test draws is not refused for them
     doc["search"] = {"metric": "f1_weighted", "params": {"data.params.seed": {"type": "int", "low": 1, "high": 3}}}
     code, _, err = fw("tune", write(tmp_path, doc), "--trials", "0")
@@ -138,8 +141,15 @@ def test_a_folder_the_simulator_wrote_of_a_test_draw_is_a_test_draw(fw, tmp_path
     code, _, err = fw("run", write(tmp_path, doc))
     assert code == 3 and len(err.strip().splitlines()) == 1, err
     assert f"test draws [{BENCH.levels['hard'].test[0]}] of level hard (its folder " in err and "--final" in err
-    # a folder of a development draw is not refused
     manifest = json.loads((tmp_path / "d" / "dataset.json").read_text())
+    manifest["sim"]["params"]["seed"] = f"0{BENCH.levels['hard'].test[0]}"  # (read as the data set reads a seed)
+    (tmp_path / "d" / "dataset.json").write_text(json.dumps(manifest))
+    code, out, _ = fw("validate", write(tmp_path, doc))
+    assert (
+        code == 0
+        and f"note: fw run: mini-draws reads the benchmark's test draws [{BENCH.levels['hard'].test[0]}]" in out
+    )
+    # a folder of a development draw is not refused
     manifest["sim"]["params"]["seed"] = BENCH.levels["hard"].development[0]
     (tmp_path / "d" / "dataset.json").write_text(json.dumps(manifest))
     code, _, err = fw("validate", write(tmp_path, doc))

@@ -201,9 +201,10 @@ def test_the_tune_table_shows_no_objective_for_a_pruned_trial(tmp_path, monkeypa
 
 
 def test_fw_tune_and_fw_compare_on_the_command_line(fw, tmp_path):
-    code, out, err = fw("tune", STUDY, "--trials", "2", *fw_argv(*FAST))
+    code, out, err = fw("tune", STUDY, "--trials", "2", "-q", *fw_argv(*FAST))
     assert code == 0, err
     assert (tmp_path / "uci-lp1-lstm-best.yaml").is_file()
+    assert out.startswith("best: trial ") and "uci-lp1-lstm-best.yaml" in out and len(out.splitlines()) == 1, out
     code, out, err = fw("compare", "uci-lp1-lstm", "--csv")
     assert code == 0 and "Optuna study 'uci-lp1-lstm'" in err
     import io
@@ -249,6 +250,34 @@ def test_a_search_whose_parameter_changed_kind_since_the_stored_trials_is_refuse
     assert len(earlier.get_trials()) == 1  # no trial started
     code, _, err = fw("tune", STUDY, "--trials", "1", "--storage", storage, "--study-name", "again", *fw_argv(*FAST))
     assert code == 0, err
+
+
+def test_a_damaged_stored_trial_and_another_programs_database_are_one_line_each(fw, tmp_path):
+    import sqlite3
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    earlier = optuna.create_study(storage=storage, study_name="uci-lp1-lstm", direction="maximize")
+    earlier.add_trial(
+        optuna.trial.create_trial(
+            params={"train.lr": 1e-3},
+            distributions={"train.lr": optuna.distributions.FloatDistribution(1e-4, 1e-2, log=True)},
+            value=0.5,
+        )
+    )
+    with sqlite3.connect(tmp_path / "optuna.db") as db:
+        db.execute("UPDATE trial_params SET distribution_json = '{garbage'")
+    code, _, err = fw("tune", STUDY, "--trials", "1", "--storage", storage, *fw_argv(*FAST))
+    assert code == EXIT_ERROR and err.count("\n") == 1 and "a stored trial is damaged" in err, err
+    # an MLflow store given as --storage, and an Optuna storage as the MLflow store: refused, the file untouched
+    code, _, err = fw("run", ROOT / "studies" / "uci_lp1_trees.yaml", "--set", "protocol.seeds=1", "-q")
+    assert code == 0, err
+    mlflow_db = tmp_path / "mlflow.db"
+    before = mlflow_db.read_bytes()
+    code, _, err = fw("tune", STUDY, "--trials", "1", "--storage", f"sqlite:///{mlflow_db}", *fw_argv(*FAST))
+    assert code == EXIT_ERROR and "is not an Optuna storage" in err and "give it as --tracking-uri" in err, err
+    assert mlflow_db.read_bytes() == before
+    code, _, err = fw("compare", "uci-lp1-lstm", "--tracking-uri", storage)
+    assert code == EXIT_ERROR and "is not an MLflow store" in err and "give it as --storage" in err, err
 
 
 def test_tune_without_search_block_says_what_to_add(fw, tmp_path):
