@@ -291,7 +291,7 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         raise DataError(f"{path} is not valid JSON: {cut(str(exc), 100)}") from None
     if not isinstance(manifest, dict):
         raise DataError(
-            f"{path} is not an fw episode manifest: it holds a JSON {type(manifest).__name__}, not an object"
+            f"{path} is not an fw episode manifest: it holds a JSON {_JSON_KIND.get(type(manifest), 'value')}, not an object"
         )
     if manifest.get("format") != FORMAT:
         got = manifest.get("format")

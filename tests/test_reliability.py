@@ -165,6 +165,7 @@ def episodes_study(tmp_path: Path, data: Path, extra: str = "") -> Path:
 def test_validate_refuses_a_missing_data_root(fw, tmp_path):
     refused(fw, "validate", UCI_STUDY, "--set", f"data.params.root={tmp_path / 'nowhere'}", phrase="not found")
     refused(fw, "validate", episodes_study(tmp_path, tmp_path / "nowhere"), phrase="does not exist")
+    refused(fw, "run", episodes_study(tmp_path, tmp_path / "nowhere"), phrase="nowhere does not exist; give the folder")
 
 
 def test_validate_refuses_a_root_that_is_a_file_or_no_data_set(fw, tmp_path):
@@ -172,6 +173,8 @@ def test_validate_refuses_a_root_that_is_a_file_or_no_data_set(fw, tmp_path):
     refused(fw, "validate", episodes_study(tmp_path, tmp_path / "file"), phrase="is not a folder")
     (tmp_path / "plain").mkdir()
     refused(fw, "validate", episodes_study(tmp_path, tmp_path / "plain"), phrase="is not an fw data set")
+    (tmp_path / "plain" / "dataset.json").write_text("[1, 2]")
+    refused(fw, "validate", episodes_study(tmp_path, tmp_path / "plain"), phrase="it holds a JSON list, not an object")
 
 
 def test_validate_refuses_data_without_episodes_or_with_one_class(fw, tmp_path):
