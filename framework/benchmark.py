@@ -93,8 +93,7 @@ def _reads(study: Study, bench: Benchmark) -> tuple[str | None, set[int], str]:
         return None, set(), ""
     from .dataformat import read_manifest
 
-    path = Path(study.data.params["path"]).expanduser()
-    folder = path if path.is_absolute() else study.base_dir / path
+    folder = study.resolve_path(study.data.params["path"])  # (as the episodes source reads it)
     try:
         sim = read_manifest(folder).get("sim")
     except (FwError, OSError):

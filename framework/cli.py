@@ -116,12 +116,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"\n  protocol: {study.protocol.split}, {study.protocol.seeds} seed(s)"
         + (f", draws {', '.join(map(str, study.protocol.draws))}" if study.protocol.draws else "")
     )
-    from .benchmark import refuse_test_draws
+    from .benchmark import load_benchmark, refuse_test_draws
 
+    bench = load_benchmark()
     try:
-        refuse_test_draws(study, "fw run", rows=[])
+        refuse_test_draws(study, "fw run", bench, rows=[])
         if study.search is not None:
-            refuse_test_draws(study, "fw tune", search=True)
+            refuse_test_draws(study, "fw tune", bench, search=True)
     except FwError as exc:  # (valid, but a run or its search needs --final)
         note(f"  note: {exc}")
     if preview is not None:
@@ -300,9 +301,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         console=console,
     )
     if args.quiet:  # (the table and the best line went to the quiet console)
-        print(
-            f"best: trial {result.best_trial}, {result.metric} = {result.best_value:.4f}; study file: {result.best_file}"
-        )
+        print(result.said)
     return 0
 
 

@@ -161,6 +161,11 @@ class TuneResult:
     best_trial: int = 0
     metric: str = ""
 
+    @property
+    def said(self) -> str:
+        """The line that ends a search: its best trial and the study file written for it."""
+        return f"best: trial {self.best_trial}, {self.metric} = {self.best_value:.4f}; study file: {self.best_file}"
+
 
 _PARENT_SETTLE_S = 2.0
 
@@ -419,9 +424,8 @@ def _finish(
             ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items()),
         )
     console.print(table)
-    console.print(
-        f"best: trial {best.number}, {search.metric} = {best.value:.4f}; study file: {best_file}", soft_wrap=True
-    )
+    result = TuneResult(name, best.value, best.params, best_file, len(complete), parent, best.number, search.metric)
+    console.print(result.said, soft_wrap=True)
     with tempfile.TemporaryDirectory() as tmp:
         pngs, note = _plots(ostudy, Path(tmp), search.metric, len(complete), importance_min_trials(search))
         for png in pngs:
@@ -431,7 +435,7 @@ def _finish(
     _best_trial_pictures(tracker, best, study.name)
     tracker.metrics(parent, {"best_objective": best.value, "trials_complete": len(complete)})
     tracker.tags(parent, {"fw.best_trial": str(best.number), "fw.metric": search.metric, "fw.importance": note})
-    return TuneResult(name, best.value, best.params, best_file, len(complete), parent, best.number, search.metric)
+    return result
 
 
 def _best_trial_pictures(tracker: Tracker, best: Any, name: str) -> None:
