@@ -120,7 +120,7 @@ def check_stored(ostudy: Any, search: SearchSpec, name: str, storage: str) -> No
 def _said(dist: Any) -> str:
     if hasattr(dist, "choices"):
         return f"a choice of {list(dist.choices)}"
-    kind = "int" if type(dist).__name__ == "IntDistribution" else "float"
+    kind = "int" if isinstance(dist, _optuna().distributions.IntDistribution) else "float"
     return f"{'a log ' if dist.log else 'an ' if kind == 'int' else 'a '}{kind} from {dist.low} to {dist.high}"
 
 
@@ -158,8 +158,8 @@ class TuneResult:
     best_file: Path
     n_complete: int
     parent_run: str
-    best_trial: int = 0
-    metric: str = ""
+    best_trial: int
+    metric: str
 
     @property
     def said(self) -> str:
