@@ -70,10 +70,6 @@ def _bounded(img: Any, path: Path) -> None:
 def preview_dataset(root: str | Path) -> DataPreview:
     """The preview of an on-disk data set, from its manifest alone."""
     root = Path(root)
-    if not root.exists():
-        raise DataError(
-            f"data set {root} does not exist; check data.params (relative paths are relative to the study file)"
-        )
     manifest = read_manifest(root)
     episodes = manifest["episodes"]
     groups = [e.get("group") for e in episodes]
