@@ -132,18 +132,26 @@ def refuse_test_draws(
         variants = variant_studies(study)
         picked = picked_rows(rows, [label for label, _ in variants]) if rows else [label for label, _ in variants]
         runs = [(f"row {label}", each) for label, each in variants if label in picked]
+    hits: list[tuple[str, list[int], str, str]] = []  # (label, test draws read, level, how the data names them)
     for label, each in [*runs, *searched]:
         level, seeds, written = _reads(each, bench)
         if level is None or level not in bench.levels:
             continue
         touched = sorted(seeds & set(bench.levels[level].test))
         if touched:
-            where = f" ({label})" if label else ""
-            raise FwError(
-                f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}{written}, "
-                f"which choose no design; work on its development draws {bench.levels[level].development}, "
-                f"or pass --final for the one final run"
-            )
+            hits.append((label, touched, level, written))
+    if not hits:
+        return
+    label, touched, level, written = hits[0]
+    rows_hit = [h[0] for h in hits if h[0].startswith("row ") and h[1:] == hits[0][1:]]
+    if label.startswith("row ") and len(rows_hit) > 1:  # (every row that reads the same draws is named, not the first)
+        label = "every row" if len(rows_hit) == len(runs) else "rows " + ", ".join(r[4:] for r in rows_hit)
+    where = f" ({label})" if label else ""
+    raise FwError(
+        f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}{written}, "
+        f"which choose no design; work on its development draws {bench.levels[level].development}, "
+        f"or pass --final for the one final run"
+    )
 
 
 def _searched(study: Study, bench: Benchmark) -> list[tuple[str, Study]]:
@@ -387,7 +395,12 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
         "parameters, or what the fitted classifier and a stacking fusion learnt (weights, trees' thresholds and leaf "
         "values, an HMM's probabilities), not what fitted encoders (a PCA, the sound classifier) or an online "
         "detector learn; fixed the frozen networks' (a frame CNN). "
-        "*not counted*: a row measured before fw counted fitted classifiers, or of one that does not count its own.",
+        "*not counted*: a row measured before fw counted fitted classifiers, or of one that does not count its own. "
+        "*Online*: a row that detects online gives, beside its identifier's F on whole episodes (its case and "
+        "state F), the share of anomalous test episodes its detector fired on at or after the anomaly's onset, the "
+        "median delay from the onset to the alarm, and its false alarm rate (the share of safe episodes it fired "
+        "on), each the mean over the splits: what a robot watching the stream gets is the detected share, not the "
+        "case F.",
         "",
     ]
     development = {_beside(r): r for r in rows if r.get("draws_kind") == "development"}
@@ -409,7 +422,7 @@ def render(rows: list[dict[str, Any]], bench: Benchmark, source: str = "docs/res
                 lines += [*([""] if n else []), f"### set {n + 1} of {len(sets)}: {_said(_set(group[0]))}", ""]
             lines += [
                 "| method | case F | between draws | development draws: case F | state F | per class (case F) | "
-                "online: delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
+                "online: detected, delay, false alarms | parameters (trained / fixed) | train / test s | data | commit |",
                 "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
             ]
             lines += [_line(r, development, named.count(r["method"]) > 1) for r in group]
@@ -432,7 +445,8 @@ def _line(r: dict[str, Any], development: dict[str, dict[str, Any]], twice: bool
     online = r.get("online")
     delay = (online or {}).get("online_delay_median_s")
     on = (
-        f"{'-' if delay is None else f'{delay:.2f}'} s, {_pct(online.get('online_false_alarm_rate'))} %"
+        f"{_pct(online.get('online_detection_rate'))} %, {'-' if delay is None else f'{delay:.2f}'} s, "
+        f"{_pct(online.get('online_false_alarm_rate'))} %"
         if online
         else "-"
     )

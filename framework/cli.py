@@ -20,6 +20,7 @@ from .contract import KINDS
 from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError, redact
 
 err_console = Console(stderr=True)
+ROWS_HELP = "of a study with variants, run only these rows: a row's whole label, or text its label contains"
 
 
 def _study(args: argparse.Namespace):
@@ -1125,7 +1126,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         "--rows",
         nargs="+",
         metavar="TEXT",
-        help="of a study with variants, run only these rows: a row's whole label, or text its label contains",
+        help=ROWS_HELP,
     )
     with_executor(sp)
     sp.add_argument(
@@ -1153,7 +1154,12 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         help="the difficulty level (default: the benchmark's, standard; the levels are those of "
         "studies/benchmark/benchmark.yaml)",
     )
-    sp.add_argument("--rows", nargs="+", metavar="TEXT", help="of a study with variants, run only these rows")
+    sp.add_argument(
+        "--rows",
+        nargs="+",
+        metavar="TEXT",
+        help=ROWS_HELP,
+    )
     sp.add_argument(
         "--development",
         action="store_true",
@@ -1161,7 +1167,8 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     )
     sp.add_argument(
         "--leaderboard",
-        help="the leaderboard's JSON file (default docs/results/leaderboard.json; its page is the .md beside it)",
+        help="the leaderboard's JSON file (default: fw's own docs/results/leaderboard.json, in the checkout fw is "
+        "installed from, wherever the command runs; its page is the .md beside it)",
     )
     sp.add_argument("--render", action="store_true", help="only regenerate the leaderboard page from its JSON")
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
@@ -1185,9 +1192,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         metavar="N",
         help="refuse to plan more rows than this (default 64; --rows picks some instead)",
     )
-    sp.add_argument(
-        "--rows", nargs="+", metavar="TEXT", help="run only these rows: a row's whole label, or text its label contains"
-    )
+    sp.add_argument("--rows", nargs="+", metavar="TEXT", help=ROWS_HELP.removeprefix("of a study with variants, "))
     sp.add_argument(
         "--resume",
         action="store_true",

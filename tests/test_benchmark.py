@@ -64,6 +64,9 @@ def test_only_the_rows_a_run_picks_are_checked(fw, tmp_path):
     for args in (("run", study), ("run", study, "--rows", "probe")):
         code, _, err = fw(*args)
         assert code == 3 and "(row probe) reads the benchmark's test draws" in err, err
+    doc["variants"]["probe 2"] = on_test  # two of three rows on the test draw: both named
+    code, _, err = fw("run", write(tmp_path, doc))
+    assert code == 3 and "(rows probe, probe 2) reads the benchmark's test draws" in err, err
     code, out, err = fw("run", study, "--rows", "dev", "--tracking-uri", f"sqlite:///{tmp_path / 'r.db'}")
     assert code == 0 and "test draws" not in err, err  # the row on the test draw does not run
 
@@ -110,7 +113,7 @@ def test_any_run_or_ablation_on_a_test_draw_needs_final(fw, tmp_path):
     assert (
         code == 0
         and f"draws 1, {TEST[0]}" in out
-        and "note: fw run: mini-draws (row a) reads the benchmark's test" in out
+        and "note: fw run: mini-draws (every row) reads the benchmark's test" in out  # (both rows, not the first)
     )
     for args in (("run", study), ("ablate", study), ("run", study, "--set", f'data.params.seed="0{TEST[0]}"')):
         code, _, err = fw(*args)
@@ -253,6 +256,9 @@ def test_the_page_ranks_rows_best_first():
         [_row(parameters={"trained": 129, "fixed": 0}), _row(method="old", parameters={"trained": 0})], BENCH
     )
     assert "| 129 / 0 |" in counted and "| not counted / - |" in counted
+    # an online row shows the share its detector found beside its delay and false alarms
+    online = {"online_detection_rate": 0.3722, "online_delay_median_s": 1.5239, "online_false_alarm_rate": 0.025}
+    assert "| 37.22 %, 1.52 s, 2.50 % |" in render([_row(online=online)], BENCH)
 
 
 def test_shipped_leaderboard_page_is_the_render_of_its_json():

@@ -1,6 +1,6 @@
 # fw's benchmark on the simulated tabletop: per difficulty level (sim-tabletop's `difficulty`), the draws (the set's
-# `seed`) on which designs are chosen — development — and those on which they are reported — test. `fw tune` and
-# `fw run --rows` refuse a study whose data touches a test draw unless given --final; `fw benchmark STUDY --level L`
+# `seed`) on which designs are chosen — development — and those on which they are reported — test. `fw run`,
+# `fw tune` and `fw ablate` refuse a study whose data touches a test draw unless given --final; `fw benchmark STUDY --level L`
 # runs a study over L's test draws and writes its leaderboard row (docs/results/leaderboard.md).
 # Development draw 0 is the seed-0 set every study of chapters 5 and 6 was designed on; the test seeds are used by no
 # study in studies/ and must stay so.

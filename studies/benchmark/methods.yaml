@@ -1,6 +1,7 @@
 # The shipped methods of the leaderboard (docs/results/leaderboard.md), one row each, on the benchmark's set: draws
 # of 60 episodes in Table 6.1's shares of 7 classes, 64 px frames, the realistic scene interpreter, 10 holdout
-# splits in each test draw (a level's five rows: about 50 minutes on a 2-core CPU with --workers 2).
+# splits in each test draw (this file's five rows of a level: about 50 minutes on a 2-core CPU with --workers 2; the
+# leaderboard's sixth row, detect then identify, is studies/online_detect.yaml's, with its own command).
 #   fw benchmark studies/benchmark/methods.yaml --level standard --workers 2    (and easy, hard; --development)
 # Draws of the 249 episodes of clue_ai.yaml: --set data.params.episodes=249 --set data.params.image_size=128 (rows
 # of another set: the leaderboard keeps them apart).

@@ -40,7 +40,7 @@ LEVELS: dict[str, Level] = {
         0.0,
         None,
         "no distractors, half the camera jitter, and a realistic interpreter without misses, spurious "
-        "unknowns or pose noise (occlusion by the arm still leaves objects unknown)",
+        "unknowns or lateral/tilt pose noise (depth noise and occlusion by the arm as at standard)",
     ),
     "standard": Level(
         (1, 3),
@@ -68,7 +68,7 @@ LEVELS: dict[str, Level] = {
         "clutter (three or four distractors, of any colour, the task objects' too), subtle LOC slides of "
         "5-9 cm (LOC beyond 3.5 cm), near-miss safe episodes (in half the episodes without a hand anomaly a "
         "hand nudges a bystander by 1-2.5 cm), 2.5 x the camera jitter, and twice the interpreter's misses, "
-        "spurious unknowns and pose noise, objects less than 65 % visible (clutter, the arm) not matched",
+        "spurious unknowns and lateral/tilt pose noise, objects less than 65 % visible (clutter, the arm) not matched",
     ),
 }
 STANDARD = LEVELS["standard"]
