@@ -53,6 +53,7 @@ nav:
       - Write a source: how-to/source.md
       - Write a detector: how-to/detector.md
       - Compare methods with significance: how-to/compare.md
+      - Rank a method on the benchmark: how-to/benchmark.md
       - Tune hyperparameters: how-to/tune.md
       - Train beyond one machine: how-to/beyond-one-machine.md
       - Run on several workers or a Ray cluster: how-to/workers.md
