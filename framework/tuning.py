@@ -64,14 +64,13 @@ def sample(trial: Any, params: dict[str, Distribution]) -> dict[str, Any]:
     for path, dist in params.items():
         if dist.when and any(values.get(k, _MISSING) != v for k, v in dist.when.items()):
             continue
+        d = _distribution(dist)  # (one mapping of a search parameter to Optuna's, here and for check_stored)
         if dist.type == "categorical":
-            values[path] = trial.suggest_categorical(path, dist.choices)
+            values[path] = trial.suggest_categorical(path, d.choices)
         elif dist.type == "int":
-            values[path] = trial.suggest_int(
-                path, int(dist.low), int(dist.high), step=int(dist.step or 1), log=dist.log
-            )
+            values[path] = trial.suggest_int(path, d.low, d.high, step=d.step, log=d.log)
         else:
-            values[path] = trial.suggest_float(path, dist.low, dist.high, step=dist.step, log=dist.log)
+            values[path] = trial.suggest_float(path, d.low, d.high, step=d.step, log=d.log)
     return values
 
 
