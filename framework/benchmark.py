@@ -125,6 +125,7 @@ def refuse_test_draws(
     bench = bench or load_benchmark()
     searched = _searched(study, bench) if search else []
     runs: list[tuple[str, Study]] = [("", study)]
+    every = 1  # the study's rows, picked or not
     if rows is not None and study.variants:
         from .comparison import picked_rows
         from .studyfile import variant_studies
@@ -132,6 +133,7 @@ def refuse_test_draws(
         variants = variant_studies(study)
         picked = picked_rows(rows, [label for label, _ in variants]) if rows else [label for label, _ in variants]
         runs = [(f"row {label}", each) for label, each in variants if label in picked]
+        every = len(variants)
     hits: list[tuple[str, list[int], str, str]] = []  # (label, test draws read, level, how the data names them)
     for label, each in [*runs, *searched]:
         level, seeds, written = _reads(each, bench)
@@ -143,9 +145,11 @@ def refuse_test_draws(
     if not hits:
         return
     label, touched, level, written = hits[0]
-    rows_hit = [h[0] for h in hits if h[0].startswith("row ") and h[1:] == hits[0][1:]]
-    if label.startswith("row ") and len(rows_hit) > 1:  # (every row that reads the same draws is named, not the first)
-        label = "every row" if len(rows_hit) == len(runs) else "rows " + ", ".join(r[4:] for r in rows_hit)
+    if label.startswith("row "):  # (every row on a test draw of the first one's level is named, with their draws)
+        same = [h for h in hits if h[0].startswith("row ") and h[2] == level]
+        touched = sorted({d for h in same for d in h[1]})
+        if len(same) > 1:
+            label = "every row" if len(same) == every else "rows " + ", ".join(h[0][4:] for h in same)
     where = f" ({label})" if label else ""
     raise FwError(
         f"{command}: {study.name}{where} reads the benchmark's test draws {touched} of level {level}{written}, "

@@ -356,12 +356,18 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     check_source(study, bench)
     _rows_need_variants(args.rows, study)
     read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
-    for given in args.set or []:
-        key = given.split("=", 1)[0].strip()
-        if key in (f"data.params.{bench.level_param}", "protocol.draws"):
+    given = {s.split("=", 1)[0].strip() for s in args.set or []}
+    own = load_study(args.study, args.set or [])  # (what the study file and --set ask, before the level's draws)
+    kind = "development" if args.development else "test"
+    used = {
+        f"data.params.{bench.level_param}": (own.data.params.get(bench.level_param), args.level),
+        "protocol.draws": (own.protocol.draws, list(draws)),
+    }
+    for key, (asked, runs) in used.items():
+        if key in given or (asked is not None and asked != runs):
+            said = f"--set {key}" if key in given else f"the study's {key}: {asked}"
             err_console.print(
-                f"note: --set {key} gives way to fw benchmark's level {args.level} and its "
-                f"{'development' if args.development else 'test'} draws {draws}",
+                f"note: {said} gives way to fw benchmark's level {args.level} and its {kind} draws {draws}",
                 highlight=False,
                 soft_wrap=True,
             )

@@ -64,9 +64,11 @@ def test_only_the_rows_a_run_picks_are_checked(fw, tmp_path):
     for args in (("run", study), ("run", study, "--rows", "probe")):
         code, _, err = fw(*args)
         assert code == 3 and "(row probe) reads the benchmark's test draws" in err, err
-    doc["variants"]["probe 2"] = on_test  # two of three rows on the test draw: both named
-    code, _, err = fw("run", write(tmp_path, doc))
-    assert code == 3 and "(rows probe, probe 2) reads the benchmark's test draws" in err, err
+    doc["variants"]["probe 2"] = {"data.params.seed": BENCH.levels["standard"].test[1]}  # two of three rows
+    for args in (("run", write(tmp_path, doc)), ("run", write(tmp_path, doc), "--rows", "probe", "probe 2")):
+        code, _, err = fw(*args)  # both named with both their draws, and not "every row" when only they are picked
+        says = f"(rows probe, probe 2) reads the benchmark's test draws {sorted(BENCH.levels['standard'].test[:2])}"
+        assert code == 3 and says in err, err
     code, out, err = fw("run", study, "--rows", "dev", "--tracking-uri", f"sqlite:///{tmp_path / 'r.db'}")
     assert code == 0 and "test draws" not in err, err  # the row on the test draw does not run
 
@@ -184,7 +186,7 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
 
 def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
     board = tmp_path / "board.json"
-    doc = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1}}
+    doc = {**DRAWS_STUDY, "protocol": {"split": "kfold", "folds": 2, "seeds": 1, "draws": [1, 2]}}
     code, out, err = fw(
         "benchmark",
         write(tmp_path, doc),
@@ -196,6 +198,8 @@ def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
         f"sqlite:///{tmp_path / 'b.db'}",
     )
     assert code == 0, err
+    assert "note: the study's protocol.draws: [1, 2] gives way to fw benchmark's level standard" in err
+    assert "data.params.difficulty" not in err  # (the study names no level: nothing to say)
     rows = json.loads(board.read_text())
     assert len(rows) == 1
     row = rows[0]
