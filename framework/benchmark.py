@@ -5,6 +5,7 @@ leaderboard page rendered from them."""
 
 from __future__ import annotations
 
+
 import datetime
 import json
 import os
@@ -204,10 +205,29 @@ def check_level(level: str, bench: Benchmark) -> None:
         raise FwError(f"fw benchmark: no level {level!r}; the benchmark's levels: {', '.join(bench.levels)}")
 
 
+def _placing(level: str, draws: list[int], bench: Benchmark) -> dict[str, Any]:
+    """The fields that put a study at ``level`` over ``draws``, with their values."""
+    return {f"data.params.{bench.level_param}": level, "protocol.draws": list(draws)}
+
+
 def overrides(level: str, draws: list[int], bench: Benchmark) -> list[str]:
     """The ``--set`` that put a study at ``level`` over ``draws`` (its protocol's splits made in each): the command
     line's, so that they have the last word in every row of a comparison too."""
-    return [f"data.params.{bench.level_param}={level}", f"protocol.draws=[{', '.join(map(str, draws))}]"]
+    return [f"{key}={value}" for key, value in _placing(level, draws, bench).items()]
+
+
+def giving_way(own: Study, given: set[str], level: str, draws: list[int], bench: Benchmark) -> list[str]:
+    """What gives way to fw benchmark's level and draws: a ``--set`` of either (``given``, the paths set), or the
+    study's own (``own``, the study before they are put) where it asks another, each as a note says it."""
+    asked = own.model_dump(include={"data", "protocol"})
+    out = []
+    for key, value in _placing(level, draws, bench).items():
+        mine: Any = asked
+        for part in key.split("."):  # (the study's value at the field's path, None where it has none)
+            mine = mine.get(part) if isinstance(mine, dict) else None
+        if key in given or (mine is not None and mine != value):
+            out.append(f"--set {key}" if key in given else f"the study's {key}: {mine}")
+    return out
 
 
 def check_source(study: Study, bench: Benchmark) -> None:

@@ -313,6 +313,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         check_level,
         check_source,
         code_commit,
+        giving_way,
         leaderboard_row,
         load_benchmark,
         overrides,
@@ -349,7 +350,8 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     if not args.study:
         raise FwError("fw benchmark: name a study to run over a level's test draws, or give --render")
     check_level(args.level, bench)
-    draws = getattr(bench.levels[args.level], "development" if args.development else "test")
+    kind = "development" if args.development else "test"
+    draws = getattr(bench.levels[args.level], kind)
     from .studyfile import load_study
 
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
@@ -358,19 +360,12 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
     given = {s.split("=", 1)[0].strip() for s in args.set or []}
     own = load_study(args.study, args.set or [])  # (what the study file and --set ask, before the level's draws)
-    kind = "development" if args.development else "test"
-    used = {
-        f"data.params.{bench.level_param}": (own.data.params.get(bench.level_param), args.level),
-        "protocol.draws": (own.protocol.draws, list(draws)),
-    }
-    for key, (asked, runs) in used.items():
-        if key in given or (asked is not None and asked != runs):
-            said = f"--set {key}" if key in given else f"the study's {key}: {asked}"
-            err_console.print(
-                f"note: {said} gives way to fw benchmark's level {args.level} and its {kind} draws {draws}",
-                highlight=False,
-                soft_wrap=True,
-            )
+    for said in giving_way(own, given, args.level, draws, bench):
+        err_console.print(
+            f"note: {said} gives way to fw benchmark's level {args.level} and its {kind} draws {draws}",
+            highlight=False,
+            soft_wrap=True,
+        )
     console, verbosity = _console(args), args.verbose
     with _executor(args, study, console) as executor:
         if study.variants:
