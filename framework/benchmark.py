@@ -173,8 +173,8 @@ def _searched(study: Study, bench: Benchmark) -> list[tuple[str, Study]]:
     tests = sorted({d for level in bench.levels.values() for d in level.test})
     reach: dict[str, list[Any]] = {}
     for path, dist in study.search.params.items():
-        if not path.startswith(("data.", "protocol.")):
-            continue  # (a model's parameter reads no draw)
+        if path.split(".")[0] not in ("data", "protocol"):
+            continue  # (a model's parameter reads no draw; a whole data or protocol block can)
         if dist.type == "categorical":
             reach[path] = list(dist.choices or [])
         elif dist.type in ("int", "float") and dist.low is not None and dist.high is not None:
@@ -228,6 +228,27 @@ def giving_way(own: Study, given: set[str], level: str, draws: list[int], bench:
         if key in given or (mine is not None and mine != value):
             out.append(f"--set {key}" if key in given else f"the study's {key}: {mine}")
     return out
+
+
+def check_placed(study: Study, level: str, draws: list[int], bench: Benchmark, rows: list[str] | None = None) -> None:
+    """Refuse a study one of whose rows would not run at ``level`` over ``draws``: a row that removes the data's
+    parameters or the protocol's draws (``data.params: null``) is not placed by the command line's --set, and its
+    leaderboard row would name a level and draws it did not run on. With ``rows`` (--rows), only the rows it picks."""
+    from .comparison import picked_rows
+    from .studyfile import variant_studies
+
+    runs = variant_studies(study) if study.variants else [("", study)]
+    picked = (
+        picked_rows(rows, [label for label, _ in runs]) if rows and study.variants else [label for label, _ in runs]
+    )
+    for label, each in (r for r in runs if r[0] in picked):
+        if each.data.params.get(bench.level_param) != level or list(each.protocol.draws or []) != list(draws):
+            row = f" (row {label})" if label else ""
+            raise FwError(
+                f"fw benchmark: {study.name}{row} would not run at level {level} over its draws {draws}: it removes "
+                f"data.params.{bench.level_param} or protocol.draws that fw benchmark sets; leave them in the row "
+                "(set the row's other data parameters one by one)"
+            )
 
 
 def check_source(study: Study, bench: Benchmark) -> None:

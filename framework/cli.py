@@ -120,12 +120,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .benchmark import load_benchmark, refuse_test_draws
 
     bench = load_benchmark()
-    try:
-        refuse_test_draws(study, "fw run", bench, rows=[])
-        if study.search is not None:
-            refuse_test_draws(study, "fw tune", bench, search=True)
-    except FwError as exc:  # (valid, but a run or its search needs --final)
-        note(f"  note: {exc}")
+    for command, search in (("fw run", False), ("fw tune", True)) if study.search is not None else (("fw run", False),):
+        try:  # (each said: a study whose rows and whose search read test draws has two notes)
+            refuse_test_draws(study, command, bench, search=search, rows=None if search else [])
+        except FwError as exc:  # (valid, but a run or its search needs --final)
+            note(f"  note: {exc}")
     if preview is not None:
         note(f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}")
     for text in notes:
@@ -311,6 +310,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         add_rows,
         board_path,
         check_level,
+        check_placed,
         check_source,
         code_commit,
         giving_way,
@@ -357,6 +357,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
     check_source(study, bench)
     _rows_need_variants(args.rows, study)
+    check_placed(study, args.level, draws, bench, args.rows)
     read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
     given = {s.split("=", 1)[0].strip() for s in args.set or []}
     own = load_study(args.study, args.set or [])  # (what the study file and --set ask, before the level's draws)

@@ -74,6 +74,7 @@ def test_only_the_rows_a_run_picks_are_checked(fw, tmp_path):
 
 
 TEST = BENCH.levels["standard"].test
+_WHOLE_DATA = {**DRAWS_STUDY["data"], "params": {**DRAWS_STUDY["data"]["params"], "seed": TEST[0]}}
 
 
 @pytest.mark.parametrize(
@@ -93,6 +94,10 @@ TEST = BENCH.levels["standard"].test
         ),
         ({"params": {"data.params.seed": {"type": "float", "low": TEST[0] - 0.5, "high": TEST[0] + 0.5}}}, "seed="),
         ({"params": {"data.params.seed": {"type": "categorical", "choices": [0, f"0{TEST[0]}"]}}}, f"'0{TEST[0]}'"),
+        (  # a whole data block as the searched value
+            {"params": {"data": {"type": "categorical", "choices": [_WHOLE_DATA]}}},
+            "(its search can draw data={",
+        ),
     ],
 )
 def test_tuning_that_can_draw_a_test_draw_is_refused_unless_final(fw, tmp_path, search, says):
@@ -182,6 +187,12 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     assert code == 3 and "not a leaderboard" in err and "splits" not in out  # refused before any run
     code, _, err = fw("benchmark", "--render", "--workers", "2", "--leaderboard", tmp_path / "b.json")
     assert code == 3 and "runs nothing" in err and "Traceback" not in err
+    # a row that removes the data's parameters would escape the level's --set: refused, the other row is not
+    rows = {**DRAWS_STUDY, "variants": {"ok": {}, "bare": {"data.params": None}}}
+    code, out, err = fw("benchmark", write(tmp_path, rows), "--level", "hard", "--leaderboard", tmp_path / "r.json")
+    assert code == 3 and "(row bare) would not run at level hard" in err and "splits" not in out, err
+    code, _, err = fw("benchmark", write(tmp_path, rows), "--rows", "ok", "--leaderboard", tmp_path / "r.json")
+    assert "would not run" not in err
 
 
 def test_benchmark_writes_a_leaderboard_row_and_its_page(fw, tmp_path):
