@@ -16,15 +16,16 @@ variants:
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
     head: logreg
   # fw's own tree row: extremely randomised trees on 15 statistics per axis (the peers' 7, the quartiles, the
-  # largest magnitude, the summed change and its spread, when the extremes came), chosen on other splits (seeds
-  # 100-109) of LP1-LP5, not on the ones reported: there it led the peers' forest on LP4 and LP5, tied on LP3 and
-  # trailed on LP1 and LP2 (docs/results/uci.md)
+  # largest magnitude, the summed change and its spread, when the extremes came), half the statistics tried at each
+  # split and the classes weighed inversely to their shares; chosen on other splits (seeds 100-109) of LP1-LP5,
+  # not on the ones reported: there it led the peers' best on LP3-LP5 and trailed it on LP1 (-0.56) and LP2
+  # (-1.67), less than the same trees with the forest's defaults did on LP2 (-4.08; docs/results/uci.md)
   extra trees on 15 pooled stats (fw):
     streams.wrench.encoders:
       - standardize
       - {pool: {stats: [mean, std, min, max, first, last, slope, variation, diff_std, q25, median, q75, argmax,
                         argmin, abs_max]}}
-    head: extra-trees
+    head: {extra-trees: {max_features: 0.5, class_weight: balanced}}
   # the peers: what a practitioner gets in a few lines of scikit-learn or aeon, here on fw's splits
   random forest on pooled stats (peer, 500 trees):
     streams.wrench.encoders: [standardize, {pool: {stats: [mean, std, min, max, first, last, slope]}}]
