@@ -132,7 +132,11 @@ def refuse_test_draws(
         from .studyfile import variant_studies
 
         variants = variant_studies(study)
-        picked = picked_rows(rows, [label for label, _ in variants]) if rows else [label for label, _ in variants]
+        picked = (
+            picked_rows(rows, [label for label, _ in variants], study.name)
+            if rows
+            else [label for label, _ in variants]
+        )
         runs = [(f"row {label}", each) for label, each in variants if label in picked]
         every = len(variants)
     hits: list[tuple[str, list[int], str, str]] = []  # (label, test draws read, level, how the data names them)
@@ -239,7 +243,9 @@ def check_placed(study: Study, level: str, draws: list[int], bench: Benchmark, r
 
     runs = variant_studies(study) if study.variants else [("", study)]
     picked = (
-        picked_rows(rows, [label for label, _ in runs]) if rows and study.variants else [label for label, _ in runs]
+        picked_rows(rows, [label for label, _ in runs], study.name)
+        if rows and study.variants
+        else [label for label, _ in runs]
     )
     for label, each in (r for r in runs if r[0] in picked):
         if each.data.params.get(bench.level_param) != level or list(each.protocol.draws or []) != list(draws):

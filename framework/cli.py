@@ -20,7 +20,10 @@ from .contract import KINDS
 from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError, redact
 
 err_console = Console(stderr=True)
-ROWS_HELP = "of a study with variants, run only these rows: a row's whole label, or text its label contains"
+ROWS_HELP = (
+    "of a study with variants, run only these rows: a row's whole label, or text its label contains (any case); a "
+    "text that picks no row is refused"
+)
 
 
 def _study(args: argparse.Namespace):

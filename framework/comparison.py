@@ -33,16 +33,25 @@ class ComparisonResult:
     episode_tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> the same over the test episodes
 
 
-def picked_rows(rows: list[str], labels: list[str]) -> list[str]:
+def picked_rows(rows: list[str], labels: list[str], study: str = "the study") -> list[str]:
     """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
-    `sv+sp`), any other text every row whose label contains it."""
+    `sv+sp`), any other text every row whose label contains it. A text that picks no row is refused, naming it and
+    every row (quoted: a label may hold commas), so that a misspelt row is not silently left out."""
     blank = [r for r in rows if not r.strip()]
     if blank:
         raise FwError("--rows: an empty text picks every row; give text that a row's label contains")
     chosen: set[str] = set()
-    for text in (r.lower() for r in rows):
-        exact = [label for label in labels if label.lower() == text]
-        chosen.update(exact or [label for label in labels if text in label.lower()])
+    missed = []
+    for text in rows:
+        exact = [label for label in labels if label.lower() == text.lower()]
+        hits = exact or [label for label in labels if text.lower() in label.lower()]
+        missed += [] if hits else [text]
+        chosen.update(hits)
+    if missed:
+        raise FwError(
+            f"--rows: no row of {study} matches {', '.join(map(repr, missed))} (a row is picked by a text its label "
+            f"contains, in any case); rows: {', '.join(map(repr, labels))}"
+        )
     return [label for label in labels if label in chosen]
 
 
@@ -63,16 +72,11 @@ def run_variants(
     time per epoch, a paired test of each row against the best) and a bar chart."""
     console = console or Console()
     variants = variant_studies(study)
-    picked = picked_rows(rows, [label for label, _ in variants]) if rows else None
+    picked = picked_rows(rows, [label for label, _ in variants], study.name) if rows else None
     for text in override_notes(study, picked):
         console.print(f"note: {text}", highlight=False, soft_wrap=True)
-    if picked is not None:
-        chosen = [(label, v) for label, v in variants if label in picked]
-        if not chosen:
-            raise FwError(
-                f"no row of {study.name} matches {', '.join(rows or [])}; rows: {', '.join(l for l, _ in variants)}"
-            )
-        variants = chosen
+    if picked is not None:  # (never empty: picked_rows refuses a text that picks no row)
+        variants = [(label, v) for label, v in variants if label in picked]
     for _, variant in variants:  # refuse a broken row before any work
         preflight(compose(variant))
     main = is_main_process()

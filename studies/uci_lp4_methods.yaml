@@ -2,7 +2,8 @@
 # heads and a classical baseline beside the peers a practitioner would try (a random forest and gradient-boosted
 # trees on summary statistics; aeon's MiniRocket, MultiRocket and HYDRA on the series), every row on the same
 # group-aware 80/20 splits (10 seeds), so the paired test pairs any two rows. The other problems run with the same
-# file: --set data.params.root=FOLDER --set 'data.params.problems=[lp2]' (lp2, lp3, lp5); the peers' own protocol
+# file: --set name=uci-lp2-methods --set data.params.root=FOLDER --set 'data.params.problems=[lp2]' (lp2, lp3,
+# lp5; the name keeps each problem's runs apart in MLflow); the peers' own protocol
 # (stratified after removing repeated recordings): --set protocol.dedupe=true --set protocol.groups=off.
 extends: uci_base.yaml
 name: uci-lp4-methods
@@ -17,9 +18,10 @@ variants:
     head: logreg
   # fw's own tree row: extremely randomised trees on 15 statistics per axis (the peers' 7, the quartiles, the
   # largest magnitude, the summed change and its spread, when the extremes came), half the statistics tried at each
-  # split and the classes weighed inversely to their shares; chosen on other splits (seeds 100-109) of LP1-LP5,
-  # not on the ones reported: there it led the peers' best on LP3-LP5 and trailed it on LP1 (-0.56) and LP2
-  # (-1.67), less than the same trees with the forest's defaults did on LP2 (-4.08; docs/results/uci.md)
+  # split and the classes weighed inversely to their shares; picked on other splits (seeds 100-109) of LP1-LP5,
+  # not by its figures on the ones reported (a second version, searched for after the first, the forest's
+  # defaults, fell short on those): on seeds 100-109 it led the peers' best on LP3-LP5 and trailed it on LP1
+  # (-0.56) and LP2 (-1.67), less than the first version did on LP2 (-4.08; docs/results/uci.md)
   extra trees on 15 pooled stats (fw):
     streams.wrench.encoders:
       - standardize

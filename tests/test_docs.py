@@ -270,6 +270,7 @@ def test_the_first_hours_own_set_runs_at_a_tiny_size(tmp_path, monkeypatch):
 
 def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
     from fw.framework.comparison import picked_rows
+    from fw.framework.errors import FwError
     from fw.framework.studyfile import load_study
 
     missed = []
@@ -281,7 +282,10 @@ def test_every_rows_text_in_the_docs_picks_a_row_of_its_study():
         if not (ROOT / args.study).is_file():  # a study the page writes itself (its own test validates it)
             continue
         labels = list(load_study(ROOT / args.study).variants or {})
-        missed += [f"{page}: {args.study} --rows {text!r}" for text in args.rows if not picked_rows([text], labels)]
+        try:
+            picked_rows(args.rows, labels)
+        except FwError as e:
+            missed.append(f"{page}: {args.study}: {e}")
     assert not missed, "\n".join(missed)
 
 

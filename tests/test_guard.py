@@ -645,6 +645,19 @@ def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_gi
         api.compare("x", tracking_uri="0")
 
 
+def test_a_rows_text_that_picks_no_row_is_refused_naming_it_even_beside_texts_that_do():
+    from fw.framework.comparison import picked_rows
+    from fw.framework.errors import FwError
+
+    labels = ["random forest (peer, 500 trees)", "extra trees on 15 pooled stats (fw)", "a, b\nc"]
+    assert picked_rows(["FOREST", "extra trees"], labels) == labels[:2]
+    with pytest.raises(FwError) as e:
+        picked_rows(["forest", "extra tree (fw"], labels, "uci-lp1-methods")
+    text = str(e.value)
+    assert text.startswith("--rows: no row of uci-lp1-methods matches 'extra tree (fw' (") and "\n" not in text
+    assert "rows: 'random forest (peer, 500 trees)', 'extra trees on 15 pooled stats (fw)', 'a, b\\nc'" in text
+
+
 def test_reading_a_store_that_is_not_there_does_not_create_it(fw, tmp_path):
     code, _, err = fw("compare", "quickstart")
     assert code == 3 and f"no MLflow store at {tmp_path / 'mlflow.db'}" in err
