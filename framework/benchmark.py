@@ -137,7 +137,7 @@ def refuse_test_draws(
             if rows
             else [label for label, _ in variants]
         )
-        runs = [(f"row {label}", each) for label, each in variants if label in picked]
+        runs = [(f"row {label!r}", each) for label, each in variants if label in picked]
         every = len(variants)
     hits: list[tuple[str, list[int], str, str]] = []  # (label, test draws read, level, how the data names them)
     for label, each in [*runs, *searched]:
@@ -249,7 +249,7 @@ def check_placed(study: Study, level: str, draws: list[int], bench: Benchmark, r
     )
     for label, each in (r for r in runs if r[0] in picked):
         if each.data.params.get(bench.level_param) != level or list(each.protocol.draws or []) != list(draws):
-            row = f" (row {label})" if label else ""
+            row = f" (row {label!r})" if label else ""
             raise FwError(
                 f"fw benchmark: {study.name}{row} would not run at level {level} over its draws {draws}: it removes "
                 f"data.params.{bench.level_param} or protocol.draws that fw benchmark sets; leave them in the row "

@@ -21,8 +21,9 @@ from .errors import EXIT_BAD_EPISODES, EXIT_ERROR, EXIT_INTERRUPTED, FwError, re
 
 err_console = Console(stderr=True)
 ROWS_HELP = (
-    "of a study with variants, run only these rows: a row's whole label, or text its label contains (any case); a "
-    "text that picks no row is refused"
+    "of a study with variants, run only these rows: a row's whole label picks that row alone, other text every row "
+    "whose label contains it (any case); several texts, each its own argument (--rows LSTM GRU); a text that picks "
+    "no row is refused"
 )
 
 
@@ -180,9 +181,15 @@ def _executor(args: argparse.Namespace, study: Any, console: Console) -> Any:
     return executor
 
 
-def _rows_need_variants(rows: list[str] | None, study) -> None:
+def _check_rows(rows: list[str] | None, study) -> None:
+    """Refuse --rows on a study without variants, or with a text that picks none of its rows, before any work (a
+    pool of workers or a Ray cluster is not started for a misspelt row)."""
     if rows and not study.variants:
         raise FwError(f"--rows picks rows of a study with variants; {study.name} has none")
+    if rows:
+        from .comparison import picked_rows
+
+        picked_rows(rows, list(study.variants), study.name)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -191,11 +198,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     study = _study(args)
     console, verbosity = _console(args), args.verbose
+    _check_rows(args.rows, study)
     if not args.final:
         from .benchmark import refuse_test_draws
 
         refuse_test_draws(study, "fw run --rows" if args.rows else "fw run", rows=args.rows or [])
-    _rows_need_variants(args.rows, study)
     with _executor(args, study, console) as executor:
         if study.variants:
             compared = run_variants(
@@ -250,11 +257,12 @@ def cmd_ablate(args: argparse.Namespace) -> int:
 
         refuse_test_draws(base, "fw ablate")
     study = ablation_study(base, attention=not args.no_attention, max_rows=None if args.rows else args.max_rows)
+    _check_rows(args.rows, study)
     console = _console(args)
     if base.variants:  # (its own rows would otherwise vanish without a word)
         console.print(
             f"fw ablate takes the study's base and leaves out its {len(base.variants)} row(s) of variants "
-            f"({', '.join(base.variants)}); to ablate a row, write it as a study of its own",
+            f"({', '.join(map(repr, base.variants))}); to ablate a row, write it as a study of its own",
             highlight=False,
             soft_wrap=True,
         )
@@ -359,7 +367,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     study = load_study(args.study, [*(args.set or []), *overrides(args.level, draws, bench)])
     check_source(study, bench)
-    _rows_need_variants(args.rows, study)
+    _check_rows(args.rows, study)
     check_placed(study, args.level, draws, bench, args.rows)
     read_rows(board, list(bench.levels))  # a damaged board stops the command before its runs, not after
     given = {s.split("=", 1)[0].strip() for s in args.set or []}
@@ -1130,6 +1138,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument(
         "--rows",
         nargs="+",
+        action="extend",
         metavar="TEXT",
         help=ROWS_HELP,
     )
@@ -1162,6 +1171,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.add_argument(
         "--rows",
         nargs="+",
+        action="extend",
         metavar="TEXT",
         help=ROWS_HELP,
     )
@@ -1197,7 +1207,9 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         metavar="N",
         help="refuse to plan more rows than this (default 64; --rows picks some instead)",
     )
-    sp.add_argument("--rows", nargs="+", metavar="TEXT", help=ROWS_HELP.removeprefix("of a study with variants, "))
+    sp.add_argument(
+        "--rows", nargs="+", action="extend", metavar="TEXT", help=ROWS_HELP.removeprefix("of a study with variants, ")
+    )
     sp.add_argument(
         "--resume",
         action="store_true",

@@ -33,24 +33,35 @@ class ComparisonResult:
     episode_tests: dict[str, dict[str, Any]] = field(default_factory=dict)  # row -> the same over the test episodes
 
 
+def _shown(text: str, limit: int = 80) -> str:
+    """A --rows text or a label in a message: quoted (a label may hold commas or a line break), a long one cut."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + f"... ({len(text)} chars)"
+
+
 def picked_rows(rows: list[str], labels: list[str], study: str = "the study") -> list[str]:
     """The labels ``--rows`` picks, in study order: a text equal to a whole label picks that row alone (`sp` is not
-    `sv+sp`), any other text every row whose label contains it. A text that picks no row is refused, naming it and
-    every row (quoted: a label may hold commas), so that a misspelt row is not silently left out."""
+    `sv+sp`; the label's own case first, so rows `LSTM` and `lstm` can each be picked), any other text every row
+    whose label contains it, in any case; spaces around a text do not count. A text that picks no row is refused,
+    naming it and every row (quoted), so that a misspelt row is not silently left out."""
     blank = [r for r in rows if not r.strip()]
     if blank:
-        raise FwError("--rows: an empty text picks every row; give text that a row's label contains")
+        raise FwError(
+            f"--rows: the text {_shown(blank[0])} is blank, and an empty text would pick every row; give text "
+            "that a row's label contains"
+        )
     chosen: set[str] = set()
-    missed = []
-    for text in rows:
-        exact = [label for label in labels if label.lower() == text.lower()]
+    missed: list[str] = []
+    for text in (r.strip() for r in rows):
+        exact = [label for label in labels if label == text] or [l for l in labels if l.lower() == text.lower()]
         hits = exact or [label for label in labels if text.lower() in label.lower()]
-        missed += [] if hits else [text]
+        if not hits and text not in missed:
+            missed.append(text)
         chosen.update(hits)
     if missed:
         raise FwError(
-            f"--rows: no row of {study} matches {', '.join(map(repr, missed))} (a row is picked by a text its label "
-            f"contains, in any case); rows: {', '.join(map(repr, labels))}"
+            f"--rows: no row of {study} matches {', '.join(map(_shown, missed))} (a row is picked by a text its label "
+            f"contains, in any case; several texts go after one --rows, each its own argument); rows: "
+            f"{', '.join(map(_shown, labels))}"
         )
     return [label for label in labels if label in chosen]
 

@@ -63,11 +63,11 @@ def test_only_the_rows_a_run_picks_are_checked(fw, tmp_path):
     study = write(tmp_path, doc)
     for args in (("run", study), ("run", study, "--rows", "probe")):
         code, _, err = fw(*args)
-        assert code == 3 and "(row probe) reads the benchmark's test draws" in err, err
+        assert code == 3 and "(row 'probe') reads the benchmark's test draws" in err, err
     doc["variants"]["probe 2"] = {"data.params.seed": BENCH.levels["standard"].test[1]}  # two of three rows
     for args in (("run", write(tmp_path, doc)), ("run", write(tmp_path, doc), "--rows", "probe", "probe 2")):
         code, _, err = fw(*args)  # both named with both their draws, and not "every row" when only they are picked
-        says = f"(rows probe, probe 2) reads the benchmark's test draws {sorted(BENCH.levels['standard'].test[:2])}"
+        says = f"(rows 'probe', 'probe 2') reads the benchmark's test draws {sorted(BENCH.levels['standard'].test[:2])}"
         assert code == 3 and says in err, err
     code, out, err = fw("run", study, "--rows", "dev", "--tracking-uri", f"sqlite:///{tmp_path / 'r.db'}")
     assert code == 0 and "test draws" not in err, err  # the row on the test draw does not run
@@ -190,7 +190,7 @@ def test_benchmark_refuses_what_it_cannot_run(fw, tmp_path):
     # a row that removes the data's parameters would escape the level's --set: refused, the other row is not
     rows = {**DRAWS_STUDY, "variants": {"ok": {}, "bare": {"data.params": None}}}
     code, out, err = fw("benchmark", write(tmp_path, rows), "--level", "hard", "--leaderboard", tmp_path / "r.json")
-    assert code == 3 and "(row bare) would not run at level hard" in err and "splits" not in out, err
+    assert code == 3 and "(row 'bare') would not run at level hard" in err and "splits" not in out, err
     code, _, err = fw("benchmark", write(tmp_path, rows), "--rows", "ok", "--leaderboard", tmp_path / "r.json")
     assert "would not run" not in err
 

@@ -204,7 +204,7 @@ def test_fw_ablate_says_it_leaves_the_studys_own_rows_out(fw, tmp_path):
     small = [a for s in ["protocol.seeds=1", "train.epochs=1", "train.threads=1"] for a in ("--set", s)]
     code, out, err = fw("ablate", study, "--rows", "attention off", *small)
     assert code == 0, err
-    assert "fw ablate takes the study's base and leaves out its 2 row(s) of variants (first, second)" in out + err
+    assert "fw ablate takes the study's base and leaves out its 2 row(s) of variants ('first', 'second')" in out + err
 
 
 def test_validate_print_is_the_resolved_study_as_pure_yaml(tmp_path):

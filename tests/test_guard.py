@@ -11,7 +11,7 @@ import pytest
 import torch
 from pydantic import BaseModel, ConfigDict
 
-from conftest import write_dataset
+from conftest import ROOT, write_dataset
 from fw.framework.contract import Features
 from fw.framework.errors import EXIT_ERROR, RegistryError
 from fw.framework.registry import Registry, _ScopedRegistry, load_registry
@@ -639,7 +639,7 @@ def test_an_empty_rows_text_is_refused_and_a_folder_tracking_uri_says_what_to_gi
     from fw.framework.comparison import picked_rows
     from fw.framework.errors import FwError
 
-    with pytest.raises(FwError, match="an empty text picks every row"):
+    with pytest.raises(FwError, match="an empty text would pick every row"):
         picked_rows(["  "], ["a", "b"])
     with pytest.raises(FwError, match="a folder is MLflow's old file store; give sqlite:///PATH.db"):
         api.compare("x", tracking_uri="0")
@@ -656,6 +656,22 @@ def test_a_rows_text_that_picks_no_row_is_refused_naming_it_even_beside_texts_th
     text = str(e.value)
     assert text.startswith("--rows: no row of uci-lp1-methods matches 'extra tree (fw' (") and "\n" not in text
     assert "rows: 'random forest (peer, 500 trees)', 'extra trees on 15 pooled stats (fw)', 'a, b\\nc'" in text
+    assert picked_rows([" forest "], labels) == labels[:1]  # spaces around a text do not count
+    assert picked_rows(["LSTM"], ["LSTM", "lstm"]) == ["LSTM"]  # a whole label in its own case picks it alone
+    assert picked_rows(["Lstm"], ["LSTM", "lstm"]) == ["LSTM", "lstm"]
+    with pytest.raises(FwError, match=r"matches 'nope', 'x{80}'\.\.\. \(500 chars\)"):
+        picked_rows(["nope", "nope", "x" * 500], labels)  # each missed text once, a long one cut
+
+
+def test_rows_given_twice_add_up_and_a_misspelt_row_is_refused_before_any_worker_starts(fw):
+    from fw.framework.cli import parser
+
+    for command in (["run", "s.yaml"], ["ablate", "s.yaml"], ["benchmark", "s.yaml"]):
+        assert parser().parse_args([*command, "--rows", "NOPE", "--rows", "LSTM"]).rows == ["NOPE", "LSTM"]
+    study = str(ROOT / "studies" / "uci_lp1_methods.yaml")
+    code, out, err = fw("run", study, "--rows", "NOPE", "--rows", "logistic", "--final", "--workers", "2")
+    assert code == 3 and err.startswith("error: --rows: no row of uci-lp1-methods matches 'NOPE'"), err
+    assert "splits run on" not in out + err and len(err.strip().splitlines()) == 1
 
 
 def test_reading_a_store_that_is_not_there_does_not_create_it(fw, tmp_path):
