@@ -1,8 +1,11 @@
 """The screening behind fw's extra-trees row on the UCI data (docs/results/uci.md): fourteen variants beside the peers'
 forest and boosting, on fw's own group-aware splits of LP1-LP5 at the development seeds 100-109 (never the reported
-0-9), each variant's gap to the best peer per problem. A plain scikit-learn loop (13 minutes on 2 cores shared with the test suite);
-unlike fw's rows it does not standardize the channels first, which moves the largest-magnitude statistic and so the
-figures by up to a couple of points — the variant it picks was then run in fw itself, as the page says.
+0-9), each variant's gap to the best peer per problem. fw's `pool` encoder computes the statistics and scikit-learn
+fits the models in a plain loop (13 minutes on 2 cores); unlike fw's rows it does not standardize the channels first,
+which moves the largest-magnitude statistic and so the figures by up to a couple of points — the variant it picks
+was then run in fw itself, as the page says. (The screening was first run with the statistics in float64, where
+`pool` gives float32: the boosting rows' figures moved by up to 1 point, the trees' not at all, every worst gap and
+the choice stayed the same.)
 
     .venv/bin/python docs/results/uci_screen.py FOLDER   # FOLDER holds lp1.data.txt ... lp5.data.txt
 """
@@ -20,7 +23,10 @@ from sklearn.metrics import f1_score
 
 from fw.framework.protocol import splits
 from fw.framework.study import ProtocolSpec
+from fw.framework.features import Features
 from fw.plugins.datasets.uci import WINDOW_S, parse
+from fw.plugins.encoders.signal import Pool
+from fw.plugins.encoders.signal_plugin import PoolConfig
 
 PROBLEMS = ["lp1", "lp2", "lp3", "lp4", "lp5"]
 S7 = ["mean", "std", "min", "max", "first", "last", "slope"]
@@ -28,27 +34,9 @@ S15 = S7 + ["variation", "diff_std", "q25", "median", "q75", "argmax", "argmin",
 
 
 def stats(v: np.ndarray, which: list[str]) -> np.ndarray:
-    """The statistics of fw's `pool` encoder, every channel of v (steps x channels)."""
-    t = np.linspace(0, WINDOW_S, len(v))
-    d = np.diff(v, axis=0)
-    part = {
-        "mean": lambda: v.mean(0),
-        "std": lambda: v.std(0),
-        "min": lambda: v.min(0),
-        "max": lambda: v.max(0),
-        "first": lambda: v[0],
-        "last": lambda: v[-1],
-        "slope": lambda: np.polyfit(t, v, 1)[0],
-        "median": lambda: np.median(v, 0),
-        "q25": lambda: np.quantile(v, 0.25, 0),
-        "q75": lambda: np.quantile(v, 0.75, 0),
-        "abs_max": lambda: np.abs(v).max(0),
-        "variation": lambda: np.abs(d).sum(0),
-        "diff_std": lambda: d.std(0),
-        "argmax": lambda: t[v.argmax(0)],
-        "argmin": lambda: t[v.argmin(0)],
-    }
-    return np.concatenate([part[s]() for s in which])
+    """fw's `pool` encoder's statistics of every channel of v (steps x channels), on the UCI clock."""
+    times = np.linspace(0, WINDOW_S, len(v))
+    return Pool(PoolConfig(stats=which)).transform(Features(v, times, "sequence")).values
 
 
 def magnitudes(v: np.ndarray) -> np.ndarray:
