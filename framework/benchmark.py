@@ -5,7 +5,6 @@ leaderboard page rendered from them."""
 
 from __future__ import annotations
 
-
 import datetime
 import json
 import os
@@ -128,17 +127,10 @@ def refuse_test_draws(
     runs: list[tuple[str, Study]] = [("", study)]
     every = 1  # the study's rows, picked or not
     if rows is not None and study.variants:
-        from .comparison import picked_rows
-        from .studyfile import variant_studies
+        from .comparison import picked_variants
 
-        variants = variant_studies(study)
-        picked = (
-            picked_rows(rows, [label for label, _ in variants], study.name)
-            if rows
-            else [label for label, _ in variants]
-        )
-        runs = [(f"row {label!r}", each) for label, each in variants if label in picked]
-        every = len(variants)
+        runs = [(f"row {label!r}", each) for label, each in picked_variants(study, rows)]
+        every = len(study.variants)
     hits: list[tuple[str, list[int], str, str]] = []  # (label, test draws read, level, how the data names them)
     for label, each in [*runs, *searched]:
         level, seeds, written = _reads(each, bench)
@@ -238,16 +230,9 @@ def check_placed(study: Study, level: str, draws: list[int], bench: Benchmark, r
     """Refuse a study one of whose rows would not run at ``level`` over ``draws``: a row that removes the data's
     parameters or the protocol's draws (``data.params: null``) is not placed by the command line's --set, and its
     leaderboard row would name a level and draws it did not run on. With ``rows`` (--rows), only the rows it picks."""
-    from .comparison import picked_rows
-    from .studyfile import variant_studies
+    from .comparison import picked_variants
 
-    runs = variant_studies(study) if study.variants else [("", study)]
-    picked = (
-        picked_rows(rows, [label for label, _ in runs], study.name)
-        if rows and study.variants
-        else [label for label, _ in runs]
-    )
-    for label, each in (r for r in runs if r[0] in picked):
+    for label, each in picked_variants(study, rows) if study.variants else [("", study)]:
         if each.data.params.get(bench.level_param) != level or list(each.protocol.draws or []) != list(draws):
             row = f" (row {label!r})" if label else ""
             raise FwError(

@@ -1095,6 +1095,10 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             "(default 1). See the how-to 'Run on several workers or a Ray cluster'",
         )
 
+    def with_rows(sp: argparse.ArgumentParser, help: str = ROWS_HELP) -> None:
+        # (extend: the texts of several --rows add up, so that none is dropped unchecked)
+        sp.add_argument("--rows", nargs="+", action="extend", metavar="TEXT", help=help)
+
     def with_study(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("study", help="study YAML file")
         sp.add_argument(
@@ -1135,13 +1139,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         action="store_true",
         help="finish the newest unfinished run of this same study: only its missing splits run",
     )
-    sp.add_argument(
-        "--rows",
-        nargs="+",
-        action="extend",
-        metavar="TEXT",
-        help=ROWS_HELP,
-    )
+    with_rows(sp)
     with_executor(sp)
     sp.add_argument(
         "--final",
@@ -1168,13 +1166,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         help="the difficulty level (default: the benchmark's, standard; the levels are those of "
         "studies/benchmark/benchmark.yaml)",
     )
-    sp.add_argument(
-        "--rows",
-        nargs="+",
-        action="extend",
-        metavar="TEXT",
-        help=ROWS_HELP,
-    )
+    with_rows(sp)
     sp.add_argument(
         "--development",
         action="store_true",
@@ -1207,9 +1199,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         metavar="N",
         help="refuse to plan more rows than this (default 64; --rows picks some instead)",
     )
-    sp.add_argument(
-        "--rows", nargs="+", action="extend", metavar="TEXT", help=ROWS_HELP.removeprefix("of a study with variants, ")
-    )
+    with_rows(sp, ROWS_HELP.removeprefix("of a study with variants, "))
     sp.add_argument(
         "--resume",
         action="store_true",

@@ -66,6 +66,15 @@ def picked_rows(rows: list[str], labels: list[str], study: str = "the study") ->
     return [label for label in labels if label in chosen]
 
 
+def picked_variants(study: Study, rows: list[str] | None) -> list[tuple[str, Study]]:
+    """Every row of a study with variants as its own study, or with ``rows`` (--rows) those it picks."""
+    variants = variant_studies(study)
+    if not rows:
+        return variants
+    picked = picked_rows(rows, [label for label, _ in variants], study.name)
+    return [(label, each) for label, each in variants if label in picked]
+
+
 def run_variants(
     study: Study,
     tracking_uri: str | None = None,
@@ -82,12 +91,9 @@ def run_variants(
     MLflow experiment (comparison run -> row runs -> split runs), ending with the table of all rows (mean ± std,
     time per epoch, a paired test of each row against the best) and a bar chart."""
     console = console or Console()
-    variants = variant_studies(study)
-    picked = picked_rows(rows, [label for label, _ in variants], study.name) if rows else None
-    for text in override_notes(study, picked):
+    variants = picked_variants(study, rows)  # (never empty: picked_rows refuses a text that picks no row)
+    for text in override_notes(study, [label for label, _ in variants] if rows else None):
         console.print(f"note: {text}", highlight=False, soft_wrap=True)
-    if picked is not None:  # (never empty: picked_rows refuses a text that picks no row)
-        variants = [(label, v) for label, v in variants if label in picked]
     for _, variant in variants:  # refuse a broken row before any work
         preflight(compose(variant))
     main = is_main_process()
