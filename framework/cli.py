@@ -118,8 +118,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     note(
         f"  data: {plan.dataset.name}\n  streams: {chains}\n  fusion: {plan.fusion.name if plan.fusion else '-'}"
         f"\n  head: {plan.head.name} ({plan.head.trainer}), decision: {study.decision}"
-        f"\n  protocol: {study.protocol.split}, {study.protocol.seeds} seed(s)"
-        + (f", draws {', '.join(map(str, study.protocol.draws))}" if study.protocol.draws else "")
+        f"\n  protocol: {_protocol_words(study.protocol, preview)}"
     )
     from .benchmark import load_benchmark, refuse_test_draws
 
@@ -156,6 +155,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         sys.stdout.write(yaml.safe_dump(resolved(study, plan), sort_keys=False))
     return 0
+
+
+def _protocol_words(spec: Any, preview: Any) -> str:
+    """The protocol as `fw run` will print it: group-aware where the data has groups (known from its preview; without
+    one, said as a condition), repeated recordings removed when deduplicated (how many, the run says)."""
+    from .protocol import described
+
+    text = described(spec, preview.groups if preview is not None else None)
+    if preview is None and spec.groups == "auto":
+        text += " (group-aware where the data gives groups)"
+    return text + (", repeated recordings removed" if spec.dedupe else "")
 
 
 def _console(args: argparse.Namespace) -> Console:
@@ -1098,9 +1108,11 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     def with_rows(sp: argparse.ArgumentParser, help: str = ROWS_HELP) -> None:
         # (extend: the texts of several --rows add up, so that none is dropped unchecked)
         sp.add_argument("--rows", nargs="+", action="extend", metavar="TEXT", help=help)
+        sp.set_defaults(rows_parser=sp)  # for study_after_rows
 
-    def with_study(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("study", help="study YAML file")
+    def with_study(sp: argparse.ArgumentParser, after_rows: bool = False) -> None:
+        # after_rows: `--rows` may have taken the study's path (study_after_rows gives it back or says it is missing)
+        sp.add_argument("study", nargs="?" if after_rows else None, help="study YAML file")
         sp.add_argument(
             "--set",
             action="append",
@@ -1131,7 +1143,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_validate)
 
     sp = sub.add_parser("run", help="run a study: train and evaluate over its protocol, log to MLflow")
-    with_study(sp)
+    with_study(sp, after_rows=True)
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument(
@@ -1188,7 +1200,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         help="a comparison of every subset of the study's streams (and attention on and "
         "off where the study has it), on the same splits, with paired tests",
     )
-    with_study(sp)
+    with_study(sp, after_rows=True)
     sp.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI or ./mlflow.db)")
     sp.add_argument("--skip-bad", action="store_true", help="leave bad episodes out instead of stopping")
     sp.add_argument("--no-attention", action="store_true", help="vary only the streams")
@@ -1391,6 +1403,7 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser(argv).parse_args(argv)
+        study_after_rows(args)
         return args.func(args)
     except FwError as exc:
         text = str(exc).encode("utf-8", "replace").decode("utf-8")  # a message may quote undecodable input
@@ -1425,6 +1438,27 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err_console.print("interrupted")
         return EXIT_INTERRUPTED
+
+
+def study_after_rows(args: argparse.Namespace) -> None:
+    """`fw run --rows LSTM GRU study.yaml`: --rows takes every word after it, so argparse hands the study's path to it;
+    a last text that names a YAML file is the study. Without one, say what is missing and how to place it."""
+    sp = vars(args).pop("rows_parser", None)
+    if sp is None or args.study is not None:
+        return
+    if args.rows and args.rows[-1].endswith((".yaml", ".yml")):
+        args.study = args.rows.pop()
+        if not args.rows:
+            sp.error("--rows takes the texts of the rows to run, e.g. --rows LSTM GRU")
+    elif args.func is not cmd_benchmark:  # (fw benchmark --render needs no study)
+        sp.error(
+            "the following arguments are required: study"
+            + (
+                " (--rows takes every word after it: put the study before --rows, or end its texts with --)"
+                if args.rows
+                else ""
+            )
+        )
 
 
 def _memory_params() -> list[str]:

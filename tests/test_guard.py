@@ -674,6 +674,27 @@ def test_rows_given_twice_add_up_and_a_misspelt_row_is_refused_before_any_worker
     assert "splits run on" not in out + err and len(err.strip().splitlines()) == 1
 
 
+def test_a_study_given_after_rows_is_the_study_and_a_missing_one_says_where_to_put_it(capsys):
+    from fw.framework.cli import main, parser, study_after_rows
+
+    for command in ("run", "ablate", "benchmark"):
+        args = parser().parse_args([command, "--rows", "LSTM", "GRU", "s.yaml"])
+        study_after_rows(args)
+        assert (args.study, args.rows) == ("s.yaml", ["LSTM", "GRU"]) and "rows_parser" not in vars(args)
+    for argv, says in (
+        (["run", "--rows", "LSTM", "study"], "put the study before --rows, or end its texts with --"),
+        (["ablate", "--rows", "s.yml"], "--rows takes the texts of the rows to run"),
+        (["run"], "the following arguments are required: study"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and says in err and "Traceback" not in err, err
+    args = parser().parse_args(["benchmark", "--render"])
+    study_after_rows(args)
+    assert args.study is None  # the page alone needs no study
+
+
 def test_reading_a_store_that_is_not_there_does_not_create_it(fw, tmp_path):
     code, _, err = fw("compare", "quickstart")
     assert code == 3 and f"no MLflow store at {tmp_path / 'mlflow.db'}" in err

@@ -226,6 +226,14 @@ def test_dedupe_removes_lp4s_repeated_recording_and_nothing_else():
     assert len(both.without_repeats()[1]) == 1
 
 
+def test_validate_states_the_protocol_as_the_run_will(fw):
+    study = ROOT / "studies" / "uci_lp4_methods.yaml"
+    code, out, _ = fw("validate", study)
+    assert code == 0 and "  protocol: group-aware stratified 80/20 holdout, 10 seeds\n" in out
+    code, out, _ = fw("validate", study, "--set", "protocol.dedupe=true", "--set", "protocol.groups=off")
+    assert code == 0 and "  protocol: stratified 80/20 holdout, 10 seeds, repeated recordings removed\n" in out
+
+
 def test_dedupe_keeps_the_first_copy_whatever_its_id_label_or_group():
     t = np.linspace(0, 1, 5)
     rng = np.random.default_rng(0)
