@@ -31,6 +31,18 @@ def _group_folds(n_splits: int, seed: int) -> StratifiedGroupKFold:
     return StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
 
 
+def _group_holdout(idx: np.ndarray, y: np.ndarray, groups: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, ...]:
+    """A group-aware stratified holdout: one of ``k`` group folds as the held-out part. scikit-learn builds the folds
+    group by group, the groups with the most episodes of a class first, each into the best fold so far, the first on
+    a tie: a group of repeated recordings lands in fold 0 at every seed (and keeps its class's other episodes out of
+    it). So the held-out fold is drawn with the seed, and every group is held out with the same chance, 1/k. When
+    every group is one episode, the folds are a stratified draw over the episodes and fold 0 is taken, as fw always
+    did (the same splits as before on such data)."""
+    folds = list(_group_folds(k, seed).split(idx, y, groups))
+    single = len(set(groups.tolist())) == len(groups)
+    return folds[0 if single else int(np.random.default_rng(seed).integers(k))]
+
+
 def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
     need = spec.folds if spec.split == "kfold" else 2
     values, counts = np.unique(y, return_counts=True)
@@ -245,7 +257,7 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
         for seed in range(spec.first_seed, spec.first_seed + spec.seeds):
             if spec.split == "holdout":
                 if use_groups:
-                    train, test = next(_group_folds(max(2, round(1 / spec.test_size)), seed).split(idx, y, g))
+                    train, test = _group_holdout(idx, y, g, max(2, round(1 / spec.test_size)), seed)
                 else:
                     train, test = next(
                         StratifiedShuffleSplit(1, test_size=spec.test_size, random_state=seed).split(idx, y)
@@ -276,7 +288,7 @@ def validation_split(
             folds = min(max(2, round(1 / fraction)), len(set(groups)), int(np.unique(y, return_counts=True)[1].max()))
             if folds < 2:
                 return idx, idx[:0]
-            train, val = next(_group_folds(folds, seed).split(idx, y, np.asarray(groups)))
+            train, val = _group_holdout(idx, y, np.asarray(groups), folds, seed)
         else:
             try:
                 train, val = next(StratifiedShuffleSplit(1, test_size=fraction, random_state=seed).split(idx, y))

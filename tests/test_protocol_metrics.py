@@ -56,6 +56,32 @@ def test_group_aware_versions_keep_groups_together():
     assert len(ungrouped.test) == 8
 
 
+def test_a_group_aware_holdout_holds_out_every_group_as_often_a_repeated_recording_too():
+    """scikit-learn's group folds take the groups with the most episodes of a class first, into fold 0 on a tie: fold
+    0 alone as the test split held a pair of repeated recordings out at every seed, and the other episodes of its class
+    never (UCI LP3: 7 of its 9 slightly-moved episodes were never tested over 100 seeds)."""
+    from sklearn.model_selection import StratifiedGroupKFold
+
+    labels = ["a"] * 20 + ["b"] * 9 + ["c"] * 11
+    groups = [f"e{i}" for i in range(len(labels))]
+    groups[21] = groups[20]  # two recordings of one b episode
+    y, n = np.array(labels), 200
+    tested = np.zeros(len(labels))
+    for s in splits(ProtocolSpec(seeds=n), labels, groups):
+        tested[s.test] += 1
+        g = np.array(groups)
+        assert not set(g[s.train]) & set(g[s.test])
+        assert sorted(set(y[s.test])) == ["a", "b", "c"] or 20 in s.test
+    assert tested[20] == tested[21] and 0.1 < tested[20] / n < 0.3  # the pair: about 1 in 5, not every time
+    assert tested.min() / n > 0.1 and tested.max() / n < 0.3  # every episode held out about 1 time in 5
+    # every group one episode: the same splits as fold 0 of scikit-learn's group folds (fw's splits until now)
+    single = [f"e{i}" for i in range(len(labels))]
+    idx = np.arange(len(labels))
+    for s in splits(ProtocolSpec(seeds=5), labels, single):
+        fold0 = next(StratifiedGroupKFold(5, shuffle=True, random_state=s.seed).split(idx, y, np.array(single)))[1]
+        assert np.array_equal(s.test, np.sort(fold0))
+
+
 def test_validation_split_is_inside_the_train_split():
     y = np.array([0] * 10 + [1] * 10)
     train, val = validation_split(y, None, 0.2, 0)
