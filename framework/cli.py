@@ -23,7 +23,7 @@ err_console = Console(stderr=True)
 ROWS_HELP = (
     "of a study with variants, run only these rows: a row's whole label picks that row alone, other text every row "
     "whose label contains it (any case); several texts, each its own argument (--rows LSTM GRU); a text that picks "
-    "no row is refused"
+    "no row is refused; the study may come last (--rows LSTM GRU study.yaml)"
 )
 
 
@@ -129,7 +129,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
         except FwError as exc:  # (valid, but a run or its search needs --final)
             note(f"  note: {exc}")
     if preview is not None:
-        note(f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}")
+        note(
+            f"  episodes: {len(preview.labels)} of {len(set(preview.labels))} classes in {preview.where}"
+            + (  # (repeats are found in the recordings' content, which a preview does not read)
+                " before repeated recordings are removed: fw run checks the splits again without them"
+                if study.protocol.dedupe
+                else ""
+            )
+        )
     for text in notes:
         note(f"  note: {text}")
     if study.search:
@@ -163,9 +170,7 @@ def _protocol_words(spec: Any, preview: Any) -> str:
     from .protocol import described
 
     text = described(spec, preview.groups if preview is not None else None)
-    if preview is None and spec.groups == "auto":
-        text += " (group-aware where the data gives groups)"
-    return text + (", repeated recordings removed" if spec.dedupe else "")
+    return text + (" (group-aware where the data gives groups)" if preview is None and spec.groups == "auto" else "")
 
 
 def _console(args: argparse.Namespace) -> Console:
@@ -1444,17 +1449,25 @@ def study_after_rows(args: argparse.Namespace) -> None:
     """`fw run --rows LSTM GRU study.yaml`: --rows takes every word after it, so argparse hands the study's path to it;
     a last text that names a YAML file is the study. Without one, say what is missing and how to place it."""
     sp = vars(args).pop("rows_parser", None)
-    if sp is None or args.study is not None:
+    if sp is None:
         return
-    if args.rows and args.rows[-1].endswith((".yaml", ".yml")):
+    studies = [t for t in args.rows or [] if t.lower().endswith((".yaml", ".yml")) and Path(t).is_file()]
+    if args.study is None and args.rows and args.rows[-1].lower().endswith((".yaml", ".yml")):
         args.study = args.rows.pop()
         if not args.rows:
-            sp.error("--rows takes the texts of the rows to run, e.g. --rows LSTM GRU")
-    elif args.func is not cmd_benchmark:  # (fw benchmark --render needs no study)
+            sp.error("--rows takes the texts of the rows to run (words of their names), then the study")
+        studies = studies[:-1] if studies and studies[-1] == args.study else studies
+    if args.study is not None and studies:
+        sp.error(f"two studies given ({studies[0]} and {args.study}): {sp.prog} runs one")
+    if args.study is None and (args.func is not cmd_benchmark or (args.rows and not args.render)):  # (--render: none)
         sp.error(
             "the following arguments are required: study"
             + (
-                " (--rows takes every word after it: put the study before --rows, or end its texts with --)"
+                f" ({studies[0]} is among the --rows texts, which take every word after --rows: put the study "
+                "before --rows, or last)"
+                if studies
+                else " (--rows takes every word after it: put the study before --rows, or after its texts and a --, "
+                "e.g. --rows LSTM GRU -- study.yaml)"
                 if args.rows
                 else ""
             )

@@ -35,12 +35,16 @@ def _group_holdout(idx: np.ndarray, y: np.ndarray, groups: np.ndarray, k: int, s
     """A group-aware stratified holdout: one of ``k`` group folds as the held-out part. scikit-learn builds the folds
     group by group, the groups with the most episodes of a class first, each into the best fold so far, the first on
     a tie: a group of repeated recordings lands in fold 0 at every seed (and keeps its class's other episodes out of
-    it). So the held-out fold is drawn with the seed, and every group is held out with the same chance, 1/k. When
-    every group is one episode, the folds are a stratified draw over the episodes and fold 0 is taken, as fw always
-    did (the same splits as before on such data)."""
+    it). So the held-out fold is drawn with the seed, among the folds that leave an episode of every class to train
+    on (a class whose episodes are all one group is then never held out: it could not be trained on), and every other
+    group is held out with about the same chance, 1/k. When every group is one episode, the folds are a stratified
+    draw over the episodes and fold 0 is taken, as fw always did (the same splits as before on such data)."""
     folds = list(_group_folds(k, seed).split(idx, y, groups))
-    single = len(set(groups.tolist())) == len(groups)
-    return folds[0 if single else int(np.random.default_rng(seed).integers(k))]
+    if len(set(groups.tolist())) == len(groups):
+        return folds[0]
+    classes = len(set(y.tolist()))
+    fit = [f for f in folds if len(set(y[f[0]].tolist())) == classes] or folds
+    return fit[int(np.random.default_rng(seed).integers(len(fit)))]
 
 
 def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
@@ -57,9 +61,11 @@ def _check_counts(y: np.ndarray, spec: ProtocolSpec) -> None:
 
 def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None = None) -> str:
     """The protocol in words, for the results: e.g. ``group-aware stratified 80/20 holdout, 10 seeds`` or
-    ``stratified 80/20 holdout, 10 seeds, 1 repeated recording removed`` (``dropped``: None when not deduplicated)."""
+    ``stratified 80/20 holdout, 10 seeds, 1 repeated recording removed`` (``dropped``: how many, None when not known
+    yet: said without a number when the protocol deduplicates)."""
     grouped = "group-aware " if groups is not None and spec.groups == "auto" else ""
-    share = round(100 * spec.test_size)
+    # a group-aware holdout holds out one of round(1 / test_size) group folds: its share is that fold's
+    share = round(100 / max(2, round(1 / spec.test_size))) if grouped else round(100 * spec.test_size)
     split = f"{100 - share}/{share} holdout" if spec.split == "holdout" else f"{spec.folds}-fold"
     seeds = f"{spec.seeds} seed{'s' if spec.seeds != 1 else ''}"
     if spec.first_seed:
@@ -67,6 +73,8 @@ def described(spec: ProtocolSpec, groups: list[str] | None, dropped: int | None 
     text = f"{grouped}stratified {split}, {seeds}"
     if dropped is not None:
         text += f", {dropped} repeated recording{'s' if dropped != 1 else ''} removed"
+    elif spec.dedupe:
+        text += ", repeated recordings removed"
     if spec.unknown:
         text += ", unknown: " + (spec.unknown if isinstance(spec.unknown, str) else "+".join(spec.unknown))
     if spec.draws:
@@ -125,15 +133,37 @@ def check_protocol(
     held_out(spec, labels, safe_class)
     use_groups = groups is not None and spec.groups == "auto"
     n_groups = len(set(groups)) if groups is not None else 0
-    first = splits(spec.model_copy(update={"seeds": 1, "unknown": []}), labels, groups)
+    every = splits(spec.model_copy(update={"unknown": []}), labels, groups)
+    first = every[:1]
     if use_groups and spec.split == "holdout":
-        share = len(first[0].test) / len(y)
+        # every seed's: the group folds differ from seed to seed, and so does the share they hold out
+        shares = [len(s.test) / len(y) for s in every]
+        worst = max(range(len(shares)), key=lambda i: abs(shares[i] - spec.test_size))
+        share = shares[worst]
         if abs(share - spec.test_size) > SHARE_TOLERANCE:
+            steady = max(shares) - min(shares) <= SHARE_TOLERANCE  # else no other test_size fits every seed either
             raise FwError(
                 f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
-                f"({n_groups} recording groups) would put {share:.0%} of the episodes in the test "
-                f"side; set protocol.test_size to {share:.2f}, or protocol.groups: off"
+                f"({n_groups} recording groups) would put {share:.0%} of the episodes in the test side"
+                + (
+                    f" at seed {every[worst].seed} ({min(shares):.0%}-{max(shares):.0%} over its seeds)"
+                    if len(every) > 1
+                    else ""
+                )
+                + (
+                    f"; set protocol.test_size to {share:.2f}, or protocol.groups: off"
+                    if steady
+                    else "; set protocol.groups: off, or add recordings"
+                )
             )
+        for s in every:
+            missing = sorted(set(labels) - set(y[s.train].tolist()))
+            if missing:
+                raise FwError(
+                    f"the group-aware split of {where} at seed {s.seed} has no episode of {', '.join(missing)} to "
+                    f"train on: no fold of its {n_groups} recording groups leaves every class on the train side. "
+                    "Set protocol.groups: off, or add recordings of those classes"
+                )
     if not val_fraction:
         return []
     train = first[0].train

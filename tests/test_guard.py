@@ -674,15 +674,27 @@ def test_rows_given_twice_add_up_and_a_misspelt_row_is_refused_before_any_worker
     assert "splits run on" not in out + err and len(err.strip().splitlines()) == 1
 
 
-def test_a_study_given_after_rows_is_the_study_and_a_missing_one_says_where_to_put_it(capsys):
+def test_a_study_given_after_rows_is_the_study_and_a_missing_one_says_where_to_put_it(capsys, tmp_path):
     from fw.framework.cli import main, parser, study_after_rows
 
     for command in ("run", "ablate", "benchmark"):
-        args = parser().parse_args([command, "--rows", "LSTM", "GRU", "s.yaml"])
-        study_after_rows(args)
-        assert (args.study, args.rows) == ("s.yaml", ["LSTM", "GRU"]) and "rows_parser" not in vars(args)
+        for path in ("s.yaml", "S.YML"):
+            args = parser().parse_args([command, "--rows", "LSTM", "GRU", path])
+            study_after_rows(args)
+            assert (args.study, args.rows) == (path, ["LSTM", "GRU"]) and "rows_parser" not in vars(args)
+    one, two = tmp_path / "one.yaml", tmp_path / "two.yaml"
+    one.write_text("name: one\n")
+    two.write_text("name: two\n")
+    args = parser().parse_args(["run", str(one), "--rows", "x.yaml"])  # no such file: a row's text
+    study_after_rows(args)
+    assert (args.study, args.rows) == (str(one), ["x.yaml"])
     for argv, says in (
-        (["run", "--rows", "LSTM", "study"], "put the study before --rows, or end its texts with --"),
+        (["run", "--rows", "LSTM", "study"], "put the study before --rows, or after its texts and a --"),
+        (["run", "--rows", "LSTM", "--"], "e.g. --rows LSTM GRU -- study.yaml"),
+        (["benchmark", "--rows", "LSTM"], "put the study before --rows"),
+        (["run", "--rows", "LSTM", str(one), "GRU"], f"{one} is among the --rows texts"),
+        (["run", "--rows", "LSTM", str(one), str(two)], f"two studies given ({one} and {two})"),
+        (["run", str(two), "--rows", "LSTM", str(one)], f"two studies given ({one} and {two})"),
         (["ablate", "--rows", "s.yml"], "--rows takes the texts of the rows to run"),
         (["run"], "the following arguments are required: study"),
     ):

@@ -232,6 +232,8 @@ def test_validate_states_the_protocol_as_the_run_will(fw):
     assert code == 0 and "  protocol: group-aware stratified 80/20 holdout, 10 seeds\n" in out
     code, out, _ = fw("validate", study, "--set", "protocol.dedupe=true", "--set", "protocol.groups=off")
     assert code == 0 and "  protocol: stratified 80/20 holdout, 10 seeds, repeated recordings removed\n" in out
+    # (the preview holds the repeats: said, and the run checks the splits again without them)
+    assert "117 of 3 classes" in out and "before repeated recordings are removed: fw run checks" in out
 
 
 def test_dedupe_keeps_the_first_copy_whatever_its_id_label_or_group():

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fw.framework.decision import majority_vote
 from fw.framework.metrics import aggregate, scores
-from fw.framework.protocol import inner_folds, splits, validation_split
+from fw.framework.errors import FwError
+from fw.framework.protocol import check_protocol, described, inner_folds, splits, validation_split
 from fw.framework.splitresult import SplitResult
 from fw.framework.study import ProtocolSpec
 
@@ -80,6 +82,46 @@ def test_a_group_aware_holdout_holds_out_every_group_as_often_a_repeated_recordi
     for s in splits(ProtocolSpec(seeds=5), labels, single):
         fold0 = next(StratifiedGroupKFold(5, shuffle=True, random_state=s.seed).split(idx, y, np.array(single)))[1]
         assert np.array_equal(s.test, np.sort(fold0))
+
+
+def test_a_group_aware_holdout_never_draws_the_fold_that_holds_a_whole_class_and_refuses_when_every_fold_does():
+    """A class whose episodes are one recording group is kept on the train side (a test split holding it would train
+    without the class and score it 0); when every fold holds such a class, the protocol check refuses, naming it."""
+    labels = ["a"] * 8 + ["b"] * 8 + ["c"] * 2
+    groups = [f"e{i}" for i in range(18)]
+    groups[17] = groups[16]  # both c episodes: one recording
+    assert all("c" in np.array(labels)[s.train] for s in splits(ProtocolSpec(seeds=50), labels, groups))
+    y = np.array(["a"] * 100 + ["b"] * 100 + ["c"] * 3)
+    g = [f"e{i}" for i in range(200)] + ["c"] * 3
+    assert all("c" in y[validation_split(y, g, 0.15, seed)[0]] for seed in range(50))
+    labels = ["a"] * 40 + [c for c in "bcdef" for _ in range(2)]  # five classes, each one group of two
+    groups = [f"e{i}" for i in range(40)] + [c for c in "bcdef" for _ in range(2)]
+    with pytest.raises(FwError, match=r"at seed \d+ has no episode of [b-f] to train on"):
+        check_protocol(ProtocolSpec(), labels, groups, None)
+
+
+def test_the_test_share_is_checked_at_every_seed_and_described_as_the_group_folds_give_it():
+    rng = np.random.default_rng(0)
+    for _ in range(400):  # a grouped data set whose first seed holds out 20 % and a later one does not
+        sizes = rng.integers(1, 7, 12)
+        groups = [f"g{i}" for i, m in enumerate(sizes) for _ in range(m)]
+        labels = [("a", "b", "c")[i % 3] for i, m in enumerate(sizes) for _ in range(m)]
+        try:
+            shares = [len(s.test) / len(labels) for s in splits(ProtocolSpec(), labels, groups)]
+        except FwError:
+            continue
+        if abs(shares[0] - 0.2) <= 0.05 and max(abs(x - 0.2) for x in shares) > 0.05:
+            break
+    else:
+        raise AssertionError("no such data set drawn")
+    with pytest.raises(FwError, match=r"in the test side at seed [1-9]"):
+        check_protocol(ProtocolSpec(), labels, groups, None)
+    # round(1 / test_size) group folds, one held out: 0.22 holds out a fifth, 0.35 a third
+    assert "80/20 holdout" in described(ProtocolSpec(test_size=0.22), groups)
+    assert "67/33 holdout" in described(ProtocolSpec(test_size=0.35), groups)
+    assert "65/35 holdout" in described(ProtocolSpec(test_size=0.35), None)
+    assert described(ProtocolSpec(dedupe=True), None).endswith("10 seeds, repeated recordings removed")
+    assert described(ProtocolSpec(dedupe=True), None, 2).endswith("10 seeds, 2 repeated recordings removed")
 
 
 def test_validation_split_is_inside_the_train_split():
