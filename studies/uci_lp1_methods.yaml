@@ -20,8 +20,9 @@ variants:
   # largest magnitude, the summed change and its spread, when the extremes came), half the statistics tried at each
   # split and the classes weighed inversely to their shares; picked on other splits (seeds 100-109) of LP1-LP5,
   # not by its figures on the ones reported (a second version, searched for after the first, the forest's
-  # defaults, fell short on those): on seeds 100-109 it led the peers' best on LP3-LP5 and trailed it on LP1
-  # (-0.56) and LP2 (-1.67), less than the first version did on LP2 (-4.08; docs/results/uci.md)
+  # defaults, fell short on those). On seeds 100-109 of the splits before commit da62589 it led the peers' best on
+  # LP3-LP5 and trailed it on LP1 (-0.56) and LP2 (-1.67), less than the first version did on LP2 (-4.08); on the
+  # new splits it trails on LP1-LP4 and leads on LP5, and the same screening still picks it (docs/results/uci.md)
   extra trees on 15 pooled stats (fw):
     streams.wrench.encoders:
       - standardize

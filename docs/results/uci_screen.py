@@ -2,7 +2,7 @@
 forest and boosting, on fw's own group-aware splits of LP1-LP5 at the development seeds 100-109 (never the reported
 0-9), each variant's gap to the best peer per problem. fw's `pool` encoder computes the statistics and scikit-learn
 fits the models in a plain loop (13 minutes on 2 cores); unlike fw's rows it does not standardize the channels first,
-which moves the largest-magnitude statistic and so the figures by up to a couple of points — the variant it picks
+which moves the largest-magnitude statistic and so the figures by up to 4 points — the variant it picks
 was then run in fw itself, as the page says. (The screening was first run with the statistics in float64, where
 `pool` gives float32: the boosting rows' figures moved by up to 1 point, the trees' not at all, every worst gap and
 the choice stayed the same.)
