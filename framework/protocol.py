@@ -142,18 +142,16 @@ def check_protocol(
         share = shares[worst]
         if abs(share - spec.test_size) > SHARE_TOLERANCE:
             steady = max(shares) - min(shares) <= SHARE_TOLERANCE  # else no other test_size fits every seed either
+            low, high = f"{min(shares):.0%}", f"{max(shares):.0%}"
             raise FwError(
                 f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
-                f"({n_groups} recording groups) would put {share:.0%} of the episodes in the test side"
+                f"({n_groups} recording groups) would put "
                 + (
-                    f" at seed {every[worst].seed} ({min(shares):.0%}-{max(shares):.0%} over its seeds)"
-                    if len(every) > 1
-                    else ""
-                )
-                + (
-                    f"; set protocol.test_size to {share:.2f}, or protocol.groups: off"
+                    f"{low if low == high else f'{low}-{high}'} of the episodes in the test side; set "
+                    f"protocol.test_size to {float(np.mean(shares)):.2f}, or protocol.groups: off"
                     if steady
-                    else "; set protocol.groups: off, or add recordings"
+                    else f"{share:.0%} of the episodes in the test side at seed {every[worst].seed} ({low}-{high} "
+                    "over its seeds); set protocol.groups: off, or add recordings"
                 )
             )
         for s in every:
