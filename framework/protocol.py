@@ -284,7 +284,7 @@ def _splits(spec: ProtocolSpec, labels: list[str], groups: list[str] | None) -> 
         warnings.filterwarnings("ignore", message=".*least populated class.*")
         for seed in range(spec.first_seed, spec.first_seed + spec.seeds):
             if spec.split == "holdout":
-                if use_groups:
+                if g is not None:  # (use_groups)
                     train, test = _group_holdout(idx, y, g, max(2, round(1 / spec.test_size)), seed)
                 else:
                     train, test = next(
