@@ -124,7 +124,8 @@ def yaml_problem(exc: yaml.YAMLError) -> str:
 
 def _read_yaml(path: Path, where: str) -> dict[str, Any]:
     if not path.is_file():
-        raise StudyError(where or None, "", f"study file {shown(str(path))} does not exist")
+        what = "is a folder, not a study file" if path.is_dir() else "does not exist"
+        raise StudyError(where or None, "", f"study file {shown(str(path))} {what}")
     size = path.stat().st_size
     if size > MAX_STUDY_BYTES:
         raise StudyError(path, "", f"is {size} bytes; a study file holds at most {MAX_STUDY_BYTES} (is it a study?)")
@@ -243,6 +244,12 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if "=" not in assignment:
         raise StudyError(None, assignment, "an override is written path=value, e.g. train.lr=3e-4")
     dotted, text = assignment.split("=", 1)
+    if not text.strip():  # (YAML reads nothing as null, which removes the field: say so rather than do it unasked)
+        raise StudyError(
+            None,
+            dotted.strip(),
+            f"no value; give one, or {dotted.strip()}=null to remove the field (its default then applies)",
+        )
     try:
         value = parse_yaml(text)
     except _YamlLimit as exc:

@@ -113,6 +113,16 @@ def test_set_errors_name_the_file_and_the_override():
         load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr"])
     with pytest.raises(StudyError, match=r"uci_lp1_lstm.yaml: --set train.lr=fast: Input should be a valid number"):
         load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["train.lr=fast"])
+    # nothing after '=' (YAML's null, which removes the field) is refused, not taken as the default unasked
+    with pytest.raises(StudyError, match=r"--set protocol.seeds=: no value; give one, or protocol.seeds=null"):
+        load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["protocol.seeds="])
+    assert load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["protocol.seeds=null"]).protocol.seeds == 10
+
+
+def test_a_folder_given_as_the_study_is_named_as_one(tmp_path):
+    (tmp_path / "d.yaml").mkdir()
+    with pytest.raises(StudyError, match=r"d.yaml' is a folder, not a study file"):
+        load_study(tmp_path / "d.yaml")
 
 
 def test_set_into_a_list_needs_an_existing_item():
