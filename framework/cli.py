@@ -1466,8 +1466,8 @@ def study_after_rows(args: argparse.Namespace) -> None:
                 f" ({studies[0]} is among the --rows texts, which take every word after --rows: put the study "
                 "before --rows, or last)"
                 if studies
-                else " (--rows takes every word after it: put the study before --rows, or after its texts and a --, "
-                "e.g. --rows LSTM GRU -- study.yaml)"
+                else " (--rows takes every word after it: put the study and every option before --rows, or the study "
+                "last: --rows LSTM GRU study.yaml)"
                 if args.rows
                 else ""
             )

@@ -117,6 +117,43 @@ def held_out(spec: ProtocolSpec, labels: list[str], safe_class: str | None) -> l
     return rounds
 
 
+def _share_misses(spec: ProtocolSpec, y: np.ndarray, groups: list[str]) -> tuple[list[float], int] | None:
+    """A group-aware holdout's test shares over the seeds and the seed that misses test_size most, when one misses it
+    by more than SHARE_TOLERANCE (else None)."""
+    every = _splits(spec, list(y), groups)
+    shares = [len(s.test) / len(y) for s in every]
+    worst = max(range(len(shares)), key=lambda i: abs(shares[i] - spec.test_size))
+    return (shares, every[worst].seed) if abs(shares[worst] - spec.test_size) > SHARE_TOLERANCE else None
+
+
+def _share_refusal(spec: ProtocolSpec, y: np.ndarray, groups: list[str], where: str) -> None:
+    """Refuse a group-aware holdout whose test share misses test_size at some seed, suggesting a test_size only when
+    the split it gives passes the same check (another test_size is another number of group folds)."""
+    missed = _share_misses(spec, y, groups)
+    if missed is None:
+        return
+    shares, seed = missed
+    low, high = f"{min(shares):.0%}", f"{max(shares):.0%}"
+    said = (
+        f"{low} of the episodes in the test side"
+        if low == high
+        else f"{low}-{high} of the episodes in the test side over its seeds (seed {seed}: "
+        f"{shares[seed - spec.first_seed]:.0%})"
+    )
+    fix = "protocol.groups: off, or add recordings"
+    suggested = round(float(np.mean(shares)), 2)
+    if 0 < suggested < 1 and suggested != spec.test_size:
+        try:
+            if _share_misses(spec.model_copy(update={"test_size": suggested}), y, groups) is None:
+                fix = f"protocol.test_size to {suggested:.2f}, or protocol.groups: off"
+        except (FwError, ValueError):  # (too few groups or episodes for that many folds)
+            pass
+    raise FwError(
+        f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} ({len(set(groups))} recording "
+        f"groups) would put {said}; set {fix}"
+    )
+
+
 def check_protocol(
     spec: ProtocolSpec,
     labels: list[str],
@@ -126,57 +163,48 @@ def check_protocol(
     safe_class: str | None = None,
 ) -> list[str]:
     """Refuse, before any work, splits that the data cannot give: too few episodes of a class, more folds than
-    groups, or a group-aware test split whose share misses test_size by more than 5 points. A group-aware
-    validation split that misses val_fraction so is said (returned as a note naming its share)."""
+    groups, a group-aware test split whose share misses test_size by more than 5 points at some seed, a group-aware
+    split with a class missing from its train side. Said (returned as notes): a class that a group-aware holdout
+    never tests (its episodes are one recording group), a group-aware validation split that misses val_fraction."""
     y = np.asarray(labels)
     _check_counts(y, spec)
     held_out(spec, labels, safe_class)
     use_groups = groups is not None and spec.groups == "auto"
-    n_groups = len(set(groups)) if groups is not None else 0
     every = splits(spec.model_copy(update={"unknown": []}), labels, groups)
-    first = every[:1]
-    if use_groups and spec.split == "holdout":
-        # every seed's: the group folds differ from seed to seed, and so does the share they hold out
-        shares = [len(s.test) / len(y) for s in every]
-        worst = max(range(len(shares)), key=lambda i: abs(shares[i] - spec.test_size))
-        share = shares[worst]
-        if abs(share - spec.test_size) > SHARE_TOLERANCE:
-            steady = max(shares) - min(shares) <= SHARE_TOLERANCE  # else no other test_size fits every seed either
-            low, high = f"{min(shares):.0%}", f"{max(shares):.0%}"
-            raise FwError(
-                f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} "
-                f"({n_groups} recording groups) would put "
-                + (
-                    f"{low if low == high else f'{low}-{high}'} of the episodes in the test side; set "
-                    f"protocol.test_size to {float(np.mean(shares)):.2f}, or protocol.groups: off"
-                    if steady
-                    else f"{share:.0%} of the episodes in the test side at seed {every[worst].seed} ({low}-{high} "
-                    "over its seeds); set protocol.groups: off, or add recordings"
-                )
-            )
+    notes: list[str] = []
+    if use_groups and groups is not None:
+        if spec.split == "holdout":
+            _share_refusal(spec, y, groups, where)
         for s in every:
             missing = sorted(set(labels) - set(y[s.train].tolist()))
             if missing:
                 raise FwError(
-                    f"the group-aware split of {where} at seed {s.seed} has no episode of {', '.join(missing)} to "
-                    f"train on: no fold of its {n_groups} recording groups leaves every class on the train side. "
-                    "Set protocol.groups: off, or add recordings of those classes"
+                    f"the group-aware split {s.name} of {where} has no episode of {', '.join(missing)} to train on: "
+                    "every recording group of it is on the test side. Set protocol.groups: off, or add recordings of "
+                    "those classes"
                 )
+        tested = set(y[np.concatenate([s.test for s in every])].tolist())
+        never = [c for c in dict.fromkeys(labels) if c not in tested]
+        if never:
+            notes.append(
+                f"class {', '.join(never)}: its episodes are one recording group, which the group-aware holdout keeps "
+                "on the train side: trained on, never tested (protocol.groups: off tests it, or add recordings)"
+            )
     if not val_fraction:
-        return []
-    train = first[0].train
+        return notes
+    train = every[0].train
     if len(train) < 4 or groups is None:
-        return []  # too few to hold any out (training runs without early stopping), or a stratified split
-    _, val = validation_split(y[train], list(np.asarray(groups)[train]), val_fraction, first[0].seed)
+        return notes  # too few to hold any out (training runs without early stopping), or a stratified split
+    _, val = validation_split(y[train], list(np.asarray(groups)[train]), val_fraction, every[0].seed)
     share = len(val) / len(train)
     if abs(share - val_fraction) > SHARE_TOLERANCE:
         # said, not refused: early stopping still works, only on another share than asked
-        return [
+        notes.append(
             f"train.val_fraction {val_fraction:g}: the group-aware validation split of {where} holds out "
             f"{share:.0%} of the train episodes ({len(set(np.asarray(groups)[train]))} recording groups); set "
             f"train.val_fraction to {share:.2f} to say so, or add recordings"
-        ]
-    return []
+        )
+    return notes
 
 
 def splits(

@@ -124,7 +124,13 @@ def yaml_problem(exc: yaml.YAMLError) -> str:
 
 def _read_yaml(path: Path, where: str) -> dict[str, Any]:
     if not path.is_file():
-        what = "is a folder, not a study file" if path.is_dir() else "does not exist"
+        what = (
+            "is a folder, not a study file"
+            if path.is_dir()
+            else "is not a regular file (a device or a pipe)"
+            if path.exists()
+            else "does not exist"
+        )
         raise StudyError(where or None, "", f"study file {shown(str(path))} {what}")
     size = path.stat().st_size
     if size > MAX_STUDY_BYTES:
@@ -244,18 +250,25 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if "=" not in assignment:
         raise StudyError(None, assignment, "an override is written path=value, e.g. train.lr=3e-4")
     dotted, text = assignment.split("=", 1)
-    if not text.strip():  # (YAML reads nothing as null, which removes the field: say so rather than do it unasked)
-        raise StudyError(
-            None,
-            dotted.strip(),
-            f"no value; give one, or {dotted.strip()}=null to remove the field (its default then applies)",
-        )
     try:
         value = parse_yaml(text)
     except _YamlLimit as exc:
         raise StudyError(None, dotted.strip(), f"the value is not accepted: {exc.problem}") from None
     except yaml.YAMLError:
         value = text
+    if value is None and dotted.strip() and text.strip() not in ("null", "Null", "NULL", "~"):
+        # nothing, or only a YAML comment ('#'): read as null, which removes the field; say so rather than do it
+        raise StudyError(
+            None,
+            dotted.strip(),
+            "no value"
+            + (
+                f" (YAML reads '#' as the start of a comment: quote it, {dotted.strip()}='{text.strip()}')"
+                if "#" in text
+                else ""
+            )
+            + f"; give one, or {dotted.strip()}=null to remove the field (its default then applies)",
+        )
     segments = _segments(dotted.strip())
     if segments[:1] == ["data"]:  # relative paths of data.params given on the command line: the working folder's
         value = _anchor_written_at(value, segments[1:], Path.cwd())

@@ -689,9 +689,9 @@ def test_a_study_given_after_rows_is_the_study_and_a_missing_one_says_where_to_p
     study_after_rows(args)
     assert (args.study, args.rows) == (str(one), ["x.yaml"])
     for argv, says in (
-        (["run", "--rows", "LSTM", "study"], "put the study before --rows, or after its texts and a --"),
-        (["run", "--rows", "LSTM", "--"], "e.g. --rows LSTM GRU -- study.yaml"),
-        (["benchmark", "--rows", "LSTM"], "put the study before --rows"),
+        (["run", "--rows", "LSTM", "study"], "put the study and every option before --rows, or the study last"),
+        (["run", "--rows", "LSTM", "--"], "the study last: --rows LSTM GRU study.yaml"),
+        (["benchmark", "--rows", "LSTM"], "put the study and every option before --rows"),
         (["run", "--rows", "LSTM", str(one), "GRU"], f"{one} is among the --rows texts"),
         (["run", "--rows", "LSTM", str(one), str(two)], f"two studies given ({one} and {two})"),
         (["run", str(two), "--rows", "LSTM", str(one)], f"two studies given ({one} and {two})"),

@@ -96,8 +96,16 @@ def test_a_group_aware_holdout_never_draws_the_fold_that_holds_a_whole_class_and
     assert all("c" in y[validation_split(y, g, 0.15, seed)[0]] for seed in range(50))
     labels = ["a"] * 40 + [c for c in "bcdef" for _ in range(2)]  # five classes, each one group of two
     groups = [f"e{i}" for i in range(40)] + [c for c in "bcdef" for _ in range(2)]
-    with pytest.raises(FwError, match=r"at seed \d+ has no episode of [b-f] to train on"):
+    with pytest.raises(FwError, match=r"split seed\d+ of the data set has no episode of [b-f] to train on"):
         check_protocol(ProtocolSpec(), labels, groups, None)
+    # a group-aware k-fold tests every group once: a class that is one group lacks from a fold's train side
+    labels, groups = ["a"] * 3 + ["b"] * 3 + ["c"] * 4, ["A"] * 3 + ["B"] * 3 + ["c1", "c2", "c3", "c4"]
+    with pytest.raises(FwError, match=r"split seed0-fold\d of the data set has no episode of [ab] to train on"):
+        check_protocol(ProtocolSpec(split="kfold", folds=2, seeds=2), labels, groups, None)
+    # a holdout keeps such a class on the train side at every seed: said, as never tested
+    labels, groups = ["a"] * 20 + ["b"] * 20 + ["c"] * 3, [f"e{i}" for i in range(40)] + ["C"] * 3
+    (note,) = check_protocol(ProtocolSpec(), labels, groups, None)
+    assert note.startswith("class c: its episodes are one recording group") and "never tested" in note
 
 
 def test_the_test_share_is_checked_at_every_seed_and_described_as_the_group_folds_give_it():
@@ -114,8 +122,18 @@ def test_the_test_share_is_checked_at_every_seed_and_described_as_the_group_fold
             break
     else:
         raise AssertionError("no such data set drawn")
-    with pytest.raises(FwError, match=r"in the test side at seed [1-9]"):
+    with pytest.raises(FwError, match=r"in the test side over its seeds \(seed [1-9]: \d+%\)"):
         check_protocol(ProtocolSpec(), labels, groups, None)
+    # a test_size is suggested only when the split it gives (another number of group folds) passes the check
+    labels = [f"k{c}" for c, n in ((0, 14), (1, 3), (2, 7)) for _ in range(n)]
+    groups = "g0 g1 g2 g2 g3 g3 g3 g4 g4 g4 g4 g4 g5 g5 g6 g6 g6 g7 g8 g8 g8 g8 g8 g9".split()
+    with pytest.raises(FwError, match=r"set protocol.groups: off, or add recordings$"):
+        check_protocol(ProtocolSpec(test_size=0.1), labels, groups, None)  # the mean share, 0.05, needs 20 groups
+    with pytest.raises(
+        FwError, match=r"would put 50% of the episodes in the test side; set protocol.test_size to 0.50"
+    ):
+        check_protocol(ProtocolSpec(test_size=0.4), ["a"] * 44 + ["b"] * 44, [f"e{i}" for i in range(88)], None)
+    check_protocol(ProtocolSpec(test_size=0.5), ["a"] * 44 + ["b"] * 44, [f"e{i}" for i in range(88)], None)
     # round(1 / test_size) group folds, one held out: 0.22 holds out a fifth, 0.35 a third
     assert "80/20 holdout" in described(ProtocolSpec(test_size=0.22), groups)
     assert "67/33 holdout" in described(ProtocolSpec(test_size=0.35), groups)

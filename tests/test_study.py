@@ -117,6 +117,10 @@ def test_set_errors_name_the_file_and_the_override():
     with pytest.raises(StudyError, match=r"--set protocol.seeds=: no value; give one, or protocol.seeds=null"):
         load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["protocol.seeds="])
     assert load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["protocol.seeds=null"]).protocol.seeds == 10
+    with pytest.raises(StudyError, match=r"--set name=#1: no value \(YAML reads '#' .*: quote it, name='#1'\)"):
+        load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["name=#1"])  # a YAML comment: null too
+    with pytest.raises(StudyError, match=r"--set =: an override needs a field path before '='"):
+        load_study(ROOT / "studies" / "uci_lp1_lstm.yaml", ["="])
 
 
 def test_a_folder_given_as_the_study_is_named_as_one(tmp_path):
