@@ -1451,12 +1451,11 @@ def study_after_rows(args: argparse.Namespace) -> None:
     sp = vars(args).pop("rows_parser", None)
     if sp is None:
         return
-    studies = [t for t in args.rows or [] if t.lower().endswith((".yaml", ".yml")) and Path(t).is_file()]
     if args.study is None and args.rows and args.rows[-1].lower().endswith((".yaml", ".yml")):
         args.study = args.rows.pop()
         if not args.rows:
             sp.error("--rows takes the texts of the rows to run (words of their names), then the study")
-        studies = studies[:-1] if studies and studies[-1] == args.study else studies
+    studies = [t for t in args.rows or [] if t.lower().endswith((".yaml", ".yml")) and Path(t).is_file()]
     if args.study is not None and studies:
         sp.error(f"two studies given ({studies[0]} and {args.study}): {sp.prog} runs one")
     if args.study is None and (args.func is not cmd_benchmark or (args.rows and not args.render)):  # (--render: none)

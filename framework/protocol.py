@@ -117,37 +117,45 @@ def held_out(spec: ProtocolSpec, labels: list[str], safe_class: str | None) -> l
     return rounds
 
 
-def _share_misses(spec: ProtocolSpec, y: np.ndarray, groups: list[str]) -> tuple[list[float], int] | None:
-    """A group-aware holdout's test shares over the seeds and the seed that misses test_size most, when one misses it
-    by more than SHARE_TOLERANCE (else None)."""
-    every = _splits(spec, list(y), groups)
-    shares = [len(s.test) / len(y) for s in every]
+def _share_misses(spec: ProtocolSpec, every: list[Split], n: int) -> tuple[list[float], Split] | None:
+    """A group-aware holdout's test shares over its splits (of ``n`` episodes) and the split that misses test_size
+    most, when one misses it by more than SHARE_TOLERANCE (else None)."""
+    shares = [len(s.test) / n for s in every]
     worst = max(range(len(shares)), key=lambda i: abs(shares[i] - spec.test_size))
-    return (shares, every[worst].seed) if abs(shares[worst] - spec.test_size) > SHARE_TOLERANCE else None
+    return (shares, every[worst]) if abs(shares[worst] - spec.test_size) > SHARE_TOLERANCE else None
 
 
-def _share_refusal(spec: ProtocolSpec, y: np.ndarray, groups: list[str], where: str) -> None:
-    """Refuse a group-aware holdout whose test share misses test_size at some seed, suggesting a test_size only when
-    the split it gives passes the same check (another test_size is another number of group folds)."""
-    missed = _share_misses(spec, y, groups)
+def _share_fits(spec: ProtocolSpec, y: np.ndarray, groups: list[str]) -> bool:
+    """Whether the group-aware holdout of ``spec`` passes the share check (not when the data cannot give its folds)."""
+    try:
+        return _share_misses(spec, _splits(spec, list(y), groups), len(y)) is None
+    except (FwError, ValueError):  # too few groups or episodes for that many folds
+        return False
+
+
+def _share_refusal(spec: ProtocolSpec, y: np.ndarray, groups: list[str], every: list[Split], where: str) -> None:
+    """Refuse a group-aware holdout (its splits ``every``) whose test share misses test_size at some seed, suggesting
+    a test_size only when the split it gives passes the same check (another test_size is another number of group
+    folds)."""
+    missed = _share_misses(spec, every, len(y))
     if missed is None:
         return
-    shares, seed = missed
+    shares, worst = missed
     low, high = f"{min(shares):.0%}", f"{max(shares):.0%}"
     said = (
         f"{low} of the episodes in the test side"
         if low == high
-        else f"{low}-{high} of the episodes in the test side over its seeds (seed {seed}: "
-        f"{shares[seed - spec.first_seed]:.0%})"
+        else f"{low}-{high} of the episodes in the test side over its seeds (seed {worst.seed}: "
+        f"{len(worst.test) / len(y):.0%})"
     )
-    fix = "protocol.groups: off, or add recordings"
     suggested = round(float(np.mean(shares)), 2)
-    if 0 < suggested < 1 and suggested != spec.test_size:
-        try:
-            if _share_misses(spec.model_copy(update={"test_size": suggested}), y, groups) is None:
-                fix = f"protocol.test_size to {suggested:.2f}, or protocol.groups: off"
-        except (FwError, ValueError):  # (too few groups or episodes for that many folds)
-            pass
+    fix = (
+        f"protocol.test_size to {suggested:.2f}, or protocol.groups: off"
+        if 0 < suggested < 1
+        and suggested != spec.test_size
+        and _share_fits(spec.model_copy(update={"test_size": suggested}), y, groups)
+        else "protocol.groups: off, or add recordings"
+    )
     raise FwError(
         f"protocol.test_size {spec.test_size:g}: the group-aware split of {where} ({len(set(groups))} recording "
         f"groups) would put {said}; set {fix}"
@@ -169,12 +177,11 @@ def check_protocol(
     y = np.asarray(labels)
     _check_counts(y, spec)
     held_out(spec, labels, safe_class)
-    use_groups = groups is not None and spec.groups == "auto"
-    every = splits(spec.model_copy(update={"unknown": []}), labels, groups)
+    every = splits(spec.model_copy(update={"unknown": []}), labels, groups)  # (no draws: the plain protocol's)
     notes: list[str] = []
-    if use_groups and groups is not None:
+    if groups is not None and spec.groups == "auto":
         if spec.split == "holdout":
-            _share_refusal(spec, y, groups, where)
+            _share_refusal(spec, y, groups, every, where)
         for s in every:
             missing = sorted(set(labels) - set(y[s.train].tolist()))
             if missing:

@@ -250,31 +250,32 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if "=" not in assignment:
         raise StudyError(None, assignment, "an override is written path=value, e.g. train.lr=3e-4")
     dotted, text = assignment.split("=", 1)
+    dotted = dotted.strip()
     try:
         value = parse_yaml(text)
     except _YamlLimit as exc:
-        raise StudyError(None, dotted.strip(), f"the value is not accepted: {exc.problem}") from None
+        raise StudyError(None, dotted, f"the value is not accepted: {exc.problem}") from None
     except yaml.YAMLError:
         value = text
-    if value is None and dotted.strip() and text.strip() not in ("null", "Null", "NULL", "~"):
+    if value is None and dotted and text.strip() not in ("null", "Null", "NULL", "~"):
         # nothing, or only a YAML comment ('#'): read as null, which removes the field; say so rather than do it
         raise StudyError(
             None,
-            dotted.strip(),
+            dotted,
             "no value"
             + (
-                f" (YAML reads '#' as the start of a comment: quote it, {dotted.strip()}='{text.strip()}')"
+                f" (YAML reads '#' as the start of a comment: quote it, {dotted}='{text.strip()}')"
                 if "#" in text
                 else ""
             )
-            + f"; give one, or {dotted.strip()}=null to remove the field (its default then applies)",
+            + f"; give one, or {dotted}=null to remove the field (its default then applies)",
         )
-    segments = _segments(dotted.strip())
+    segments = _segments(dotted)
     if segments[:1] == ["data"]:  # relative paths of data.params given on the command line: the working folder's
         value = _anchor_written_at(value, segments[1:], Path.cwd())
-    set_path(raw, dotted.strip(), value)
+    set_path(raw, dotted, value)
     if value is None:  # `path=null` removes the field, as `null` does in `extends` and in a variant (e.g. a stream)
-        _drop_path(raw, _segments(dotted.strip()))
+        _drop_path(raw, segments)
 
 
 def _loc(loc: tuple[Any, ...]) -> str:
